@@ -1,0 +1,29 @@
+//! Errors of ingest: the dataset format's, plus input files that cannot be read as their kind.
+
+use std::path::PathBuf;
+
+/// A `Result` whose error is [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// What went wrong during ingest.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// Reading or writing the dataset format failed.
+    #[error(transparent)]
+    Dataset(#[from] dpdata_schemas::Error),
+    /// An input that is not what its kind requires.
+    #[error("{path}: {message}")]
+    Input {
+        /// The input file or folder.
+        path: PathBuf,
+        /// What is wrong and what would fix it.
+        message: String,
+    },
+}
+
+impl Error {
+    /// An input error on `path`.
+    pub fn input(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
+        Error::Input { path: path.into(), message: message.into() }
+    }
+}

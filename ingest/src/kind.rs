@@ -1,0 +1,52 @@
+//! Input kinds and their detection from what a path holds.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Result};
+
+/// A kind of input ingest can read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SourceKind {
+    /// A LeRobot dataset folder (v2.0, v2.1, v3.0).
+    Lerobot,
+    /// A diffusion_policy ReplayBuffer zarr folder.
+    Zarr,
+}
+
+impl SourceKind {
+    /// The kind's name as the CLI and manifest spell it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SourceKind::Lerobot => "lerobot",
+            SourceKind::Zarr => "zarr",
+        }
+    }
+
+    /// Detects the kind of `path`: `meta/info.json` means LeRobot, a `.zgroup`/`zarr.json` group with
+    /// `meta/episode_ends` means zarr.
+    pub fn detect(path: &Path) -> Result<SourceKind> {
+        if !path.exists() {
+            return Err(Error::input(path, "does not exist"));
+        }
+        if path.join("meta/info.json").is_file() {
+            return Ok(SourceKind::Lerobot);
+        }
+        let zarr_group = path.join(".zgroup").is_file() || path.join("zarr.json").is_file();
+        if zarr_group || path.join("meta/episode_ends").is_dir() {
+            return Ok(SourceKind::Zarr);
+        }
+        if path.join("meta").is_dir() || path.join("data").is_dir() {
+            return Err(Error::input(
+                path,
+                "looks like a LeRobot dataset but meta/info.json is missing; a zarr ReplayBuffer needs .zgroup and meta/episode_ends",
+            ));
+        }
+        Err(Error::input(
+            path,
+            "unknown input kind: expected a LeRobot dataset folder (meta/info.json) or a zarr ReplayBuffer (.zgroup, data/, meta/episode_ends); force one with --kind",
+        ))
+    }
+}

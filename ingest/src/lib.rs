@@ -1,0 +1,12 @@
+//! dpdata ingest: reads LeRobot datasets and diffusion_policy zarr buffers, maps their arrays to
+//! features as `dpdata.toml` says, and writes a dpdata dataset with training chunks.
+
+mod error;
+pub mod kind;
+pub mod mapping;
+pub mod pipeline;
+pub mod source;
+
+pub use error::{Error, Result};
+pub use kind::SourceKind;
+pub use pipeline::{ingest, IngestReport, IngestRequest, InputReport};

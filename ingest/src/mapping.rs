@@ -1,0 +1,190 @@
+//! Turns the `[features]` of a config into a plan over a source's arrays, and applies it per episode.
+
+use std::path::Path;
+
+use dpdata_schemas::config::{Config, SourceConfig};
+use dpdata_schemas::images::encode_png;
+use dpdata_schemas::{Column, FeatureShape, FeatureSpec};
+
+use crate::{Error, Result};
+
+/// One array (or column) a source offers: its name and the shape of one row.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SourceArray {
+    /// Name (`state`, `observation.state`, ...).
+    pub name: String,
+    /// Shape of one frame.
+    pub row_shape: Vec<usize>,
+}
+
+impl SourceArray {
+    /// Values per frame.
+    pub fn width(&self) -> usize {
+        self.row_shape.iter().product()
+    }
+
+    /// Whether one frame is an `[H, W, C]` image with 1, 3 or 4 channels.
+    pub fn is_image(&self) -> bool {
+        matches!(self.row_shape.as_slice(), [_, _, 1 | 3 | 4])
+    }
+}
+
+/// How one output feature is assembled.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedFeature {
+    /// The output spec.
+    pub spec: FeatureSpec,
+    /// Source arrays with the dims taken from each, in concatenation order (one array for images).
+    pub parts: Vec<(String, Vec<usize>)>,
+}
+
+/// One episode's data of one source array, as the source delivers it.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SourceColumn {
+    /// Row-major f32 values, `frames * width`.
+    Values(Vec<f32>),
+    /// PNG bytes per frame.
+    Png(Vec<Vec<u8>>),
+}
+
+/// Plans the features of `config` over `arrays`; with no `[features]`, every array passes through.
+pub fn plan(config: &Config, arrays: &[SourceArray], input: &Path) -> Result<Vec<PlannedFeature>> {
+    if config.features.is_empty() {
+        return Ok(arrays.iter().map(|a| pass_through(a)).collect());
+    }
+    config.features.iter().map(|(name, feature)| plan_feature(name, &feature.resolved_sources(name)?, feature.names.clone(), arrays, input)).collect()
+}
+
+fn pass_through(array: &SourceArray) -> PlannedFeature {
+    let spec = match array.row_shape.as_slice() {
+        [h, w, c] if array.is_image() => FeatureSpec::image(&array.name, *h as u32, *w as u32, *c as u32),
+        _ => FeatureSpec::vector(&array.name, array.width(), None),
+    };
+    PlannedFeature { spec, parts: vec![(array.name.clone(), (0..array.width()).collect())] }
+}
+
+fn plan_feature(
+    name: &str,
+    sources: &[SourceConfig],
+    names: Option<Vec<String>>,
+    arrays: &[SourceArray],
+    input: &Path,
+) -> Result<PlannedFeature> {
+    let key = format!("features.\"{name}\"");
+    let mut parts = Vec::new();
+    for source in sources {
+        let array = arrays.iter().find(|a| a.name == source.array).ok_or_else(|| {
+            let known: Vec<&str> = arrays.iter().map(|a| a.name.as_str()).collect();
+            Error::input(input, format!("{key}: array `{}` does not exist; the input has {known:?}", source.array))
+        })?;
+        if array.is_image() && source.dims.is_none() {
+            if sources.len() != 1 {
+                return Err(Error::input(input, format!("{key}: image array `{}` cannot be concatenated with others", array.name)));
+            }
+            let [h, w, c] = array.row_shape[..] else { unreachable!("is_image checks three dims") };
+            let spec = FeatureSpec::image(name, h as u32, w as u32, c as u32);
+            return Ok(PlannedFeature { spec, parts: vec![(array.name.clone(), Vec::new())] });
+        }
+        let width = array.width();
+        let dims = source.dims.clone().unwrap_or_else(|| (0..width).collect());
+        if let Some(bad) = dims.iter().find(|d| **d >= width) {
+            return Err(Error::input(
+                input,
+                format!("{key}: dim {bad} of array `{}` is out of range (it has {width} values per frame)", array.name),
+            ));
+        }
+        parts.push((array.name.clone(), dims));
+    }
+    let dim = parts.iter().map(|(_, d)| d.len()).sum();
+    if let Some(names) = &names {
+        if names.len() != dim {
+            return Err(Error::input(input, format!("{key}.names has {} names for {dim} dims", names.len())));
+        }
+    }
+    Ok(PlannedFeature { spec: FeatureSpec::vector(name, dim, names), parts })
+}
+
+impl PlannedFeature {
+    /// Builds this feature's column for an episode of `frames` frames from its source columns.
+    pub fn build(&self, frames: usize, columns: &[&SourceColumn], context: &str) -> Result<Column> {
+        match &self.spec.shape {
+            FeatureShape::Image { height, width, channels } => match columns.first() {
+                Some(SourceColumn::Png(pngs)) => Ok(Column::Image(pngs.clone())),
+                Some(SourceColumn::Values(values)) => {
+                    let size = (*height * *width * *channels) as usize;
+                    let pngs = values
+                        .chunks_exact(size)
+                        .map(|frame| {
+                            let pixels: Vec<u8> = frame.iter().map(|v| v.round().clamp(0.0, 255.0) as u8).collect();
+                            encode_png(&pixels, *width, *height, *channels)
+                        })
+                        .collect::<dpdata_schemas::Result<Vec<_>>>()?;
+                    Ok(Column::Image(pngs))
+                }
+                None => Err(Error::input(context, format!("no source column for `{}`", self.spec.name))),
+            },
+            FeatureShape::Vector { dim } => {
+                let mut out = Vec::with_capacity(frames * dim);
+                let sources: Vec<(&[f32], usize, &[usize])> = self
+                    .parts
+                    .iter()
+                    .zip(columns)
+                    .map(|((array, dims), column)| match column {
+                        SourceColumn::Values(v) if frames > 0 => Ok((v.as_slice(), v.len() / frames, dims.as_slice())),
+                        SourceColumn::Values(_) => Ok((&[][..], 0, dims.as_slice())),
+                        SourceColumn::Png(_) => Err(Error::input(context, format!("array `{array}` is an image, not a vector"))),
+                    })
+                    .collect::<Result<_>>()?;
+                for frame in 0..frames {
+                    for (values, width, dims) in &sources {
+                        let row = &values[frame * width..(frame + 1) * width];
+                        out.extend(dims.iter().map(|d| row[*d]));
+                    }
+                }
+                Ok(Column::Vector(out))
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn arrays() -> Vec<SourceArray> {
+        vec![
+            SourceArray { name: "keypoint".into(), row_shape: vec![9, 2] },
+            SourceArray { name: "state".into(), row_shape: vec![5] },
+            SourceArray { name: "img".into(), row_shape: vec![4, 4, 3] },
+        ]
+    }
+
+    #[test]
+    fn pusht_mapping_concatenates_in_order() {
+        let config = Config::parse(
+            "[features.\"observation.state\"]\nsources = [{ array = \"keypoint\" }, { array = \"state\", dims = [0, 1] }]\n[features.\"observation.image\"]\narray = \"img\"\n",
+        )
+        .expect("config");
+        let planned = plan(&config, &arrays(), Path::new("x.zarr")).expect("plan");
+        let image = planned.iter().find(|p| p.spec.name == "observation.image").expect("image");
+        assert_eq!(image.spec.shape, FeatureShape::Image { height: 4, width: 4, channels: 3 });
+        let state = planned.iter().find(|p| p.spec.name == "observation.state").expect("state");
+        assert_eq!(state.spec.vector_dim(), Some(20));
+        let keypoints = SourceColumn::Values((0..36).map(|v| v as f32).collect());
+        let states = SourceColumn::Values((100..110).map(|v| v as f32).collect());
+        let Column::Vector(values) = state.build(2, &[&keypoints, &states], "test").expect("build") else { panic!("vector") };
+        assert_eq!(values.len(), 40);
+        assert_eq!(&values[17..20], &[17.0, 100.0, 101.0]);
+        assert_eq!(&values[37..40], &[35.0, 105.0, 106.0]);
+    }
+
+    #[test]
+    fn missing_arrays_and_dims_are_named() {
+        let config = Config::parse("[features.action]\narray = \"act\"\n").expect("config");
+        let err = plan(&config, &arrays(), Path::new("x.zarr")).expect_err("missing").to_string();
+        assert!(err.contains("x.zarr") && err.contains("`act`") && err.contains("features.\"action\""), "{err}");
+        let config = Config::parse("[features.action]\narray = \"state\"\ndims = [7]\n").expect("config");
+        let err = plan(&config, &arrays(), Path::new("x.zarr")).expect_err("dim").to_string();
+        assert!(err.contains("dim 7"), "{err}");
+    }
+}

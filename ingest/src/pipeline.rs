@@ -1,0 +1,257 @@
+//! `dpdata ingest`: inputs -> planned features -> episodes -> a dpdata dataset, with a report.
+
+use std::path::{Path, PathBuf};
+
+use dpdata_schemas::config::Config;
+use dpdata_schemas::lerobot::LeRobotDataset;
+use dpdata_schemas::manifest::{fingerprint, InputRecord};
+use dpdata_schemas::{DatasetSpec, DatasetWriter, Episode, EpisodeOrigin, Provenance};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::kind::SourceKind;
+use crate::mapping::{plan, PlannedFeature, SourceColumn};
+use crate::source::{lerobot, zarr::ZarrSource};
+use crate::{Error, Result};
+
+/// Episodes built in parallel and handed to the writer together.
+const EPISODE_BATCH: usize = 16;
+
+/// What to ingest, and where.
+#[derive(Debug, Clone)]
+pub struct IngestRequest {
+    /// Input files or folders, in episode order.
+    pub inputs: Vec<PathBuf>,
+    /// Forces the kind of every input instead of detecting it.
+    pub kind: Option<SourceKind>,
+    /// The config.
+    pub config: Config,
+    /// The dataset folder to create.
+    pub out: PathBuf,
+    /// Replace an existing dataset at `out`.
+    pub overwrite: bool,
+}
+
+/// What ingest saw of one input.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct InputReport {
+    /// The path as given.
+    pub path: String,
+    /// Its kind.
+    pub kind: SourceKind,
+    /// Episodes taken from it.
+    pub episodes: usize,
+    /// Frames taken from it.
+    pub frames: usize,
+    /// Things skipped or worth knowing.
+    pub warnings: Vec<String>,
+}
+
+/// The result of an ingest (also written to `dpdata/report.json`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct IngestReport {
+    /// Per input.
+    pub inputs: Vec<InputReport>,
+    /// Episodes in the dataset.
+    pub episodes: usize,
+    /// Frames in the dataset.
+    pub frames: usize,
+    /// Training chunk rows.
+    pub chunk_rows: usize,
+}
+
+enum Opened {
+    Lerobot(LeRobotDataset),
+    Zarr(ZarrSource),
+}
+
+struct PreparedInput {
+    path: PathBuf,
+    kind: SourceKind,
+    opened: Opened,
+    plan: Vec<PlannedFeature>,
+    spec: DatasetSpec,
+    warnings: Vec<String>,
+}
+
+fn prepare(path: &Path, kind: Option<SourceKind>, config: &Config) -> Result<PreparedInput> {
+    let kind = match kind {
+        Some(kind) => kind,
+        None => SourceKind::detect(path)?,
+    };
+    let (opened, arrays, source_fps, robot_type, warnings) = match kind {
+        SourceKind::Lerobot => {
+            let dataset = lerobot::open(path)?;
+            let arrays = lerobot::source_arrays(&dataset);
+            let (fps, robot, skipped) = (dataset.info.fps, dataset.info.robot_type.clone(), dataset.skipped.clone());
+            (Opened::Lerobot(dataset), arrays, Some(fps), robot, skipped)
+        }
+        SourceKind::Zarr => {
+            let source = ZarrSource::open(path)?;
+            if config.features.is_empty() {
+                let names: Vec<String> = source.arrays.iter().map(|a| a.name.clone()).collect();
+                return Err(Error::input(
+                    path,
+                    format!("a zarr input needs [features] in the config mapping its arrays {names:?} (see presets/pusht.toml)"),
+                ));
+            }
+            let arrays = source.source_arrays();
+            (Opened::Zarr(source), arrays, None, None, Vec::new())
+        }
+    };
+    let fps = match (config.fps, source_fps) {
+        (Some(fps), Some(source)) if fps != source => {
+            return Err(Error::input(
+                path,
+                format!("config fps = {fps} but the input is recorded at {source} fps; resampling a LeRobot input is not supported, so unset fps or set it to {source}"),
+            ))
+        }
+        (Some(fps), _) => fps,
+        (None, Some(source)) => source,
+        (None, None) => return Err(Error::input(path, "the input has no frame rate: set `fps` in the config (Push-T: fps = 10)")),
+    };
+    let plan = plan(config, &arrays, path)?;
+    let spec = DatasetSpec {
+        fps,
+        robot_type: config.robot_type.clone().or(robot_type),
+        features: plan.iter().map(|p| p.spec.clone()).collect(),
+    };
+    Ok(PreparedInput { path: path.to_path_buf(), kind, opened, plan, spec, warnings })
+}
+
+fn build_episode(
+    plan: &[PlannedFeature],
+    columns: &[(String, SourceColumn)],
+    length: usize,
+    task: String,
+    origin: EpisodeOrigin,
+    context: &str,
+) -> Result<Episode> {
+    let built = plan
+        .iter()
+        .map(|feature| {
+            let sources = feature
+                .parts
+                .iter()
+                .map(|(array, _)| {
+                    columns.iter().find(|(name, _)| name == array).map(|(_, c)| c).ok_or_else(|| Error::input(context, format!("no column `{array}`")))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            feature.build(length, &sources, context)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(Episode { task, length, columns: built, origin })
+}
+
+fn zarr_episodes(source: &ZarrSource, input: &PreparedInput, index: usize, config: &Config, writer: &mut DatasetWriter, report: &mut InputReport) -> Result<()> {
+    let needed: Vec<String> = {
+        let mut names: Vec<String> = input.plan.iter().flat_map(|p| p.parts.iter().map(|(a, _)| a.clone())).collect();
+        names.sort();
+        names.dedup();
+        names
+    };
+    let task = config.task.clone().unwrap_or_else(|| "default".into());
+    let ranges: Vec<(usize, (u64, u64))> = source.episode_ranges().into_iter().enumerate().filter(|(_, (s, e))| e > s).collect();
+    let empty = source.episode_ends.len() - ranges.len();
+    if empty > 0 {
+        report.warnings.push(format!("{empty} empty episodes skipped"));
+    }
+    for batch in ranges.chunks(EPISODE_BATCH) {
+        let episodes = batch
+            .par_iter()
+            .map(|&(episode, (start, end))| {
+                let context = format!("{} episode {episode}", input.path.display());
+                let columns = needed
+                    .iter()
+                    .map(|name| source.read_rows(name, start, end).map(|c| (name.clone(), c)))
+                    .collect::<Result<Vec<_>>>()?;
+                let origin = EpisodeOrigin { input: index, source_episode: episode, from_frame: start as usize, to_frame: end as usize };
+                build_episode(&input.plan, &columns, (end - start) as usize, task.clone(), origin, &context)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        report.episodes += episodes.len();
+        report.frames += episodes.iter().map(|e| e.length).sum::<usize>();
+        writer.write_episodes(episodes)?;
+    }
+    Ok(())
+}
+
+fn lerobot_episodes(dataset: &LeRobotDataset, input: &PreparedInput, index: usize, writer: &mut DatasetWriter, report: &mut InputReport) -> Result<()> {
+    let mut pending: Vec<Episode> = Vec::new();
+    let mut flush = |pending: &mut Vec<Episode>, writer: &mut DatasetWriter| -> Result<()> {
+        let batch = std::mem::take(pending);
+        let built = batch
+            .into_par_iter()
+            .map(|episode| {
+                let context = format!("{} episode {}", input.path.display(), episode.origin.source_episode);
+                let (length, task, origin) = (episode.length, episode.task.clone(), episode.origin.clone());
+                let columns = lerobot::source_columns(dataset, episode);
+                build_episode(&input.plan, &columns, length, task, origin, &context)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        report.episodes += built.len();
+        report.frames += built.iter().map(|e| e.length).sum::<usize>();
+        writer.write_episodes(built)?;
+        Ok(())
+    };
+    dataset.read_episodes(index, |episode: Episode| -> Result<()> {
+        if episode.length > 0 {
+            pending.push(episode);
+        }
+        if pending.len() == EPISODE_BATCH {
+            flush(&mut pending, writer)?;
+        }
+        Ok(())
+    })?;
+    flush(&mut pending, writer)
+}
+
+/// Ingests every input into one dataset at `request.out` (written aside, then renamed into place).
+pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
+    if request.inputs.is_empty() {
+        return Err(Error::input(&request.out, "no inputs given"));
+    }
+    request.config.validate()?;
+    let prepared = request.inputs.iter().map(|p| prepare(p, request.kind, &request.config)).collect::<Result<Vec<_>>>()?;
+    let spec = prepared[0].spec.clone();
+    if let Some(other) = prepared.iter().find(|p| p.spec.features != spec.features || p.spec.fps != spec.fps) {
+        return Err(Error::input(
+            &other.path,
+            format!("its features or fps differ from those of {}: every input of one dataset must map to the same features", prepared[0].path.display()),
+        ));
+    }
+    let mut writer = DatasetWriter::create(&request.out, spec, Some(&request.config.chunks), request.overwrite)?;
+    let mut reports = Vec::new();
+    let mut records = Vec::new();
+    for (index, input) in prepared.iter().enumerate() {
+        let mut report = InputReport {
+            path: input.path.display().to_string(),
+            kind: input.kind,
+            episodes: 0,
+            frames: 0,
+            warnings: input.warnings.clone(),
+        };
+        match &input.opened {
+            Opened::Zarr(source) => zarr_episodes(source, input, index, &request.config, &mut writer, &mut report)?,
+            Opened::Lerobot(dataset) => lerobot_episodes(dataset, input, index, &mut writer, &mut report)?,
+        }
+        let (size, sha256) = fingerprint(&input.path)?;
+        records.push(InputRecord { path: input.path.display().to_string(), kind: input.kind.as_str().into(), size, sha256 });
+        reports.push(report);
+    }
+    let episodes = reports.iter().map(|r| r.episodes).sum();
+    if episodes == 0 {
+        return Err(Error::input(&prepared[0].path, "no episode with frames in any input"));
+    }
+    let frames = reports.iter().map(|r| r.frames).sum();
+    let mut report = IngestReport { inputs: reports, episodes, frames, chunk_rows: 0 };
+    let provenance = Provenance {
+        config: request.config.clone(),
+        inputs: records,
+        seeds: Default::default(),
+        report: serde_json::to_value(&report).unwrap_or_default(),
+    };
+    let written = writer.finish(Some(provenance))?;
+    report.chunk_rows = written.chunk_rows;
+    Ok(report)
+}

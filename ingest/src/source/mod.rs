@@ -1,0 +1,4 @@
+//! Ingest sources, one module per kind.
+
+pub mod lerobot;
+pub mod zarr;

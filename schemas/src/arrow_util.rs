@@ -1,0 +1,248 @@
+//! Small Arrow and parquet helpers shared by the dataset and chunk tables.
+
+use std::fs::File;
+use std::path::Path;
+use std::sync::Arc;
+
+use arrow::array::{
+    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int64Array,
+    RecordBatch,
+};
+use arrow::datatypes::{DataType, Field, Schema};
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::ArrowWriter;
+use parquet::basic::Compression;
+use parquet::file::properties::WriterProperties;
+
+use crate::{Error, Result};
+
+/// The list item field pyarrow and `datasets` use: `item`, nullable.
+pub fn item_field(data_type: DataType) -> Arc<Field> {
+    Arc::new(Field::new("item", data_type, true))
+}
+
+/// The type `fixed_size_list<item: T>[size]`.
+pub fn fixed_list_type(item: DataType, size: usize) -> DataType {
+    DataType::FixedSizeList(item_field(item), size as i32)
+}
+
+/// A fixed-size list array over `values` (length a multiple of `size`).
+pub fn fixed_list(values: ArrayRef, size: usize) -> Result<ArrayRef> {
+    let item = item_field(values.data_type().clone());
+    FixedSizeListArray::try_new(item, size as i32, values, None)
+        .map(|a| Arc::new(a) as ArrayRef)
+        .map_err(|e| Error::invalid("fixed-size list", e.to_string()))
+}
+
+/// `fixed_size_list<float32>[size]` from row-major values.
+pub fn fixed_list_f32(values: Vec<f32>, size: usize) -> Result<ArrayRef> {
+    fixed_list(Arc::new(Float32Array::from(values)), size)
+}
+
+/// `fixed_size_list<bool>[size]` from row-major values.
+pub fn fixed_list_bool(values: Vec<bool>, size: usize) -> Result<ArrayRef> {
+    fixed_list(Arc::new(BooleanArray::from(values)), size)
+}
+
+/// `fixed_size_list<int64>[size]` from row-major values.
+pub fn fixed_list_i64(values: Vec<i64>, size: usize) -> Result<ArrayRef> {
+    fixed_list(Arc::new(Int64Array::from(values)), size)
+}
+
+/// Writer settings LeRobot uses: SNAPPY, dictionary encoding on.
+pub fn writer_properties() -> WriterProperties {
+    WriterProperties::builder()
+        .set_compression(Compression::SNAPPY)
+        .set_dictionary_enabled(true)
+        .set_max_row_group_row_count(None)
+        .set_created_by(format!("dpdata {}", env!("CARGO_PKG_VERSION")))
+        .build()
+}
+
+/// Writes `groups` to `path`, one row group per batch.
+pub fn write_row_groups(
+    path: &Path,
+    schema: Arc<Schema>,
+    groups: impl IntoIterator<Item = RecordBatch>,
+) -> Result<()> {
+    let file = File::create(path).map_err(|e| Error::io(path, e))?;
+    let mut writer = ArrowWriter::try_new(file, schema, Some(writer_properties()))
+        .map_err(|e| Error::parquet(path, e))?;
+    for batch in groups {
+        writer.write(&batch).map_err(|e| Error::parquet(path, e))?;
+        writer.flush().map_err(|e| Error::parquet(path, e))?;
+    }
+    writer.close().map_err(|e| Error::parquet(path, e))?;
+    Ok(())
+}
+
+/// Reads every batch of a parquet file.
+pub fn read_parquet(path: &Path) -> Result<(Arc<Schema>, Vec<RecordBatch>)> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let builder =
+        ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| Error::parquet(path, e))?;
+    let schema = builder.schema().clone();
+    let reader = builder
+        .with_batch_size(65_536)
+        .build()
+        .map_err(|e| Error::parquet(path, e))?;
+    let batches = reader
+        .collect::<std::result::Result<Vec<_>, _>>()
+        .map_err(|e| Error::arrow(path, e))?;
+    Ok((schema, batches))
+}
+
+/// The named column of a batch, or an error naming the file and column.
+pub fn column<'a>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a ArrayRef> {
+    batch
+        .column_by_name(name)
+        .ok_or_else(|| Error::format(path, format!("missing column `{name}`")))
+}
+
+/// Any numeric (or boolean) array as f32 values; lists are flattened.
+pub fn to_f32_values(array: &dyn Array, what: &str, path: &Path) -> Result<Vec<f32>> {
+    use arrow::array::AsArray;
+    use arrow::datatypes as t;
+    let bad = || {
+        Error::format(
+            path,
+            format!(
+                "column `{what}` has type {}, not a number or a list of numbers",
+                array.data_type()
+            ),
+        )
+    };
+    Ok(match array.data_type() {
+        DataType::Float32 => array.as_primitive::<t::Float32Type>().values().to_vec(),
+        DataType::Float64 => array
+            .as_primitive::<t::Float64Type>()
+            .values()
+            .iter()
+            .map(|v| *v as f32)
+            .collect(),
+        DataType::Int64 => array
+            .as_primitive::<t::Int64Type>()
+            .values()
+            .iter()
+            .map(|v| *v as f32)
+            .collect(),
+        DataType::Int32 => array
+            .as_primitive::<t::Int32Type>()
+            .values()
+            .iter()
+            .map(|v| *v as f32)
+            .collect(),
+        DataType::Int16 => array
+            .as_primitive::<t::Int16Type>()
+            .values()
+            .iter()
+            .map(|v| f32::from(*v))
+            .collect(),
+        DataType::Int8 => array
+            .as_primitive::<t::Int8Type>()
+            .values()
+            .iter()
+            .map(|v| f32::from(*v))
+            .collect(),
+        DataType::UInt8 => array
+            .as_primitive::<t::UInt8Type>()
+            .values()
+            .iter()
+            .map(|v| f32::from(*v))
+            .collect(),
+        DataType::Float16 => array
+            .as_primitive::<t::Float16Type>()
+            .values()
+            .iter()
+            .map(|v| v.to_f32())
+            .collect(),
+        DataType::Boolean => array
+            .as_boolean()
+            .iter()
+            .map(|v| f32::from(u8::from(v.unwrap_or(false))))
+            .collect(),
+        DataType::FixedSizeList(_, _) => {
+            let list = array.as_fixed_size_list();
+            let size = list.value_length() as usize;
+            let values = to_f32_values(list.values().as_ref(), what, path)?;
+            let start = list.offset() * size;
+            values[start..start + list.len() * size].to_vec()
+        }
+        DataType::List(_) => {
+            let list = array.as_list::<i32>();
+            let values = to_f32_values(list.values().as_ref(), what, path)?;
+            let offsets = list.value_offsets();
+            values[offsets[0] as usize..offsets[list.len()] as usize].to_vec()
+        }
+        DataType::LargeList(_) => {
+            let list = array.as_list::<i64>();
+            let values = to_f32_values(list.values().as_ref(), what, path)?;
+            let offsets = list.value_offsets();
+            values[offsets[0] as usize..offsets[list.len()] as usize].to_vec()
+        }
+        _ => return Err(bad()),
+    })
+}
+
+/// An integer column as i64 values.
+pub fn to_i64_values(array: &dyn Array, what: &str, path: &Path) -> Result<Vec<i64>> {
+    use arrow::array::AsArray;
+    use arrow::datatypes as t;
+    Ok(match array.data_type() {
+        DataType::Int64 => array.as_primitive::<t::Int64Type>().values().to_vec(),
+        DataType::Int32 => array
+            .as_primitive::<t::Int32Type>()
+            .values()
+            .iter()
+            .map(|v| i64::from(*v))
+            .collect(),
+        DataType::UInt32 => array
+            .as_primitive::<t::UInt32Type>()
+            .values()
+            .iter()
+            .map(|v| i64::from(*v))
+            .collect(),
+        DataType::UInt64 => array
+            .as_primitive::<t::UInt64Type>()
+            .values()
+            .iter()
+            .map(|v| *v as i64)
+            .collect(),
+        _ => {
+            return Err(Error::format(
+                path,
+                format!(
+                    "column `{what}` has type {}, not an integer",
+                    array.data_type()
+                ),
+            ))
+        }
+    })
+}
+
+/// A boolean fixed-size list column's values.
+pub fn to_bool_values(array: &dyn Array, what: &str, path: &Path) -> Result<Vec<bool>> {
+    use arrow::array::AsArray;
+    match array.data_type() {
+        DataType::FixedSizeList(_, _) => {
+            let list = array.as_fixed_size_list();
+            let size = list.value_length() as usize;
+            let values = to_bool_values(list.values().as_ref(), what, path)?;
+            Ok(values[list.offset() * size..(list.offset() + list.len()) * size].to_vec())
+        }
+        DataType::Boolean => Ok(array
+            .as_boolean()
+            .iter()
+            .map(|v| v.unwrap_or(false))
+            .collect()),
+        other => Err(Error::format(
+            path,
+            format!("column `{what}` has type {other}, not booleans"),
+        )),
+    }
+}
+
+/// A float64 array (for stats lists).
+pub fn f64_array(values: Vec<f64>) -> ArrayRef {
+    Arc::new(Float64Array::from(values))
+}

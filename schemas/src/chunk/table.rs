@@ -1,0 +1,215 @@
+//! `dpdata/chunks.json` and `dpdata/chunks/file-NNN.parquet`: the chunk spec, normalizers, stats and rows.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use arrow::array::{ArrayRef, Int64Array, RecordBatch};
+use arrow::datatypes::{DataType, Field, Schema};
+use serde::{Deserialize, Serialize};
+
+use super::build::{ChunkNormalizers, ChunkRows, ChunkSet, ChunkSpec, ChunkStats};
+use crate::arrow_util::{
+    column, fixed_list_bool, fixed_list_f32, fixed_list_i64, fixed_list_type, read_parquet,
+    to_bool_values, to_f32_values, to_i64_values, write_row_groups,
+};
+use crate::stats::VectorStats;
+use crate::{Error, Result};
+
+/// The format tag of `chunks.json`.
+pub const CHUNKS_FORMAT: &str = "dpdata.chunks/1";
+
+/// Summary statistics as written for people (the mergeable state is beside it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StatsView {
+    /// Per-dim minimum.
+    pub min: Vec<f64>,
+    /// Per-dim maximum.
+    pub max: Vec<f64>,
+    /// Per-dim mean.
+    pub mean: Vec<f64>,
+    /// Per-dim population std.
+    pub std: Vec<f64>,
+    /// Per-dim 1% quantile.
+    pub q01: Vec<f64>,
+    /// Per-dim 99% quantile.
+    pub q99: Vec<f64>,
+    /// Values per dim.
+    pub count: u64,
+}
+
+impl From<&VectorStats> for StatsView {
+    fn from(stats: &VectorStats) -> Self {
+        let s = stats.summary();
+        let q = |key: &str| s.get(key).map(<[f64]>::to_vec).unwrap_or_default();
+        StatsView {
+            q01: q("q01"),
+            q99: q("q99"),
+            min: s.min,
+            max: s.max,
+            mean: s.mean,
+            std: s.std,
+            count: s.count,
+        }
+    }
+}
+
+/// Summaries of observation and action stats.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChunkStatsView {
+    /// Observation rows.
+    pub obs: StatsView,
+    /// Encoded action rows.
+    pub action: StatsView,
+}
+
+/// The content of `dpdata/chunks.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChunksFile {
+    /// Always [`CHUNKS_FORMAT`].
+    pub format: String,
+    /// How the rows were cut.
+    pub spec: ChunkSpec,
+    /// The normalizers applied to `obs` and `action`.
+    pub normalizers: ChunkNormalizers,
+    /// Stats summaries of the unnormalized encoded values.
+    pub stats: ChunkStatsView,
+    /// The mergeable stats state (count, mean, M2, min, max, sketch per dim).
+    pub mergeable_stats: ChunkStats,
+    /// Number of chunk rows.
+    pub rows: usize,
+    /// The chunk parquet files, relative to the dataset root.
+    pub files: Vec<String>,
+}
+
+impl ChunksFile {
+    /// Describes a chunk set stored in `files`.
+    pub fn new(set: &ChunkSet, files: Vec<String>) -> ChunksFile {
+        ChunksFile {
+            format: CHUNKS_FORMAT.into(),
+            spec: set.spec.clone(),
+            normalizers: set.normalizers.clone(),
+            stats: ChunkStatsView {
+                obs: (&set.stats.obs).into(),
+                action: (&set.stats.action).into(),
+            },
+            mergeable_stats: set.stats.clone(),
+            rows: set.rows.len(),
+            files,
+        }
+    }
+
+    /// Reads `chunks.json`.
+    pub fn read(path: &Path) -> Result<ChunksFile> {
+        let text = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let file: ChunksFile = serde_json::from_slice(&text).map_err(|e| Error::json(path, e))?;
+        if file.format != CHUNKS_FORMAT {
+            return Err(Error::format(
+                path,
+                format!("format `{}` is not `{CHUNKS_FORMAT}`", file.format),
+            ));
+        }
+        Ok(file)
+    }
+}
+
+fn chunk_schema(spec: &ChunkSpec) -> Arc<Schema> {
+    let (to, tp) = (spec.obs_horizon, spec.pred_horizon);
+    Arc::new(Schema::new(vec![
+        Field::new("episode_index", DataType::Int64, false),
+        Field::new("frame_index", DataType::Int64, false),
+        Field::new("index", DataType::Int64, false),
+        Field::new(
+            "obs",
+            fixed_list_type(DataType::Float32, to * spec.obs_dim),
+            false,
+        ),
+        Field::new(
+            "action",
+            fixed_list_type(DataType::Float32, tp * spec.codec.action_dim),
+            false,
+        ),
+        Field::new("obs_is_pad", fixed_list_type(DataType::Boolean, to), false),
+        Field::new(
+            "action_is_pad",
+            fixed_list_type(DataType::Boolean, tp),
+            false,
+        ),
+        Field::new("obs_index", fixed_list_type(DataType::Int64, to), false),
+    ]))
+}
+
+/// Writes the rows to one parquet file, one row group per episode.
+pub fn write_chunk_rows(path: &Path, set: &ChunkSet) -> Result<()> {
+    let spec = &set.spec;
+    let rows = &set.rows;
+    let schema = chunk_schema(spec);
+    let (to, tp) = (spec.obs_horizon, spec.pred_horizon);
+    let (w_obs, w_act) = (to * spec.obs_dim, tp * spec.codec.action_dim);
+    let mut groups = Vec::new();
+    let mut start = 0;
+    while start < rows.len() {
+        let episode = rows.episode_index[start];
+        let end = start
+            + rows.episode_index[start..]
+                .iter()
+                .take_while(|e| **e == episode)
+                .count();
+        let columns: Vec<ArrayRef> = vec![
+            Arc::new(Int64Array::from(rows.episode_index[start..end].to_vec())),
+            Arc::new(Int64Array::from(rows.frame_index[start..end].to_vec())),
+            Arc::new(Int64Array::from(rows.index[start..end].to_vec())),
+            fixed_list_f32(rows.obs[start * w_obs..end * w_obs].to_vec(), w_obs)?,
+            fixed_list_f32(rows.action[start * w_act..end * w_act].to_vec(), w_act)?,
+            fixed_list_bool(rows.obs_is_pad[start * to..end * to].to_vec(), to)?,
+            fixed_list_bool(rows.action_is_pad[start * tp..end * tp].to_vec(), tp)?,
+            fixed_list_i64(rows.obs_index[start * to..end * to].to_vec(), to)?,
+        ];
+        groups.push(
+            RecordBatch::try_new(schema.clone(), columns).map_err(|e| Error::arrow(path, e))?,
+        );
+        start = end;
+    }
+    write_row_groups(path, schema, groups)
+}
+
+/// Reads chunk rows back from a parquet file.
+pub fn read_chunk_rows(path: &Path) -> Result<ChunkRows> {
+    let (_, batches) = read_parquet(path)?;
+    let mut rows = ChunkRows::default();
+    for batch in &batches {
+        rows.episode_index.extend(to_i64_values(
+            column(batch, "episode_index", path)?,
+            "episode_index",
+            path,
+        )?);
+        rows.frame_index.extend(to_i64_values(
+            column(batch, "frame_index", path)?,
+            "frame_index",
+            path,
+        )?);
+        rows.index
+            .extend(to_i64_values(column(batch, "index", path)?, "index", path)?);
+        rows.obs
+            .extend(to_f32_values(column(batch, "obs", path)?, "obs", path)?);
+        rows.action.extend(to_f32_values(
+            column(batch, "action", path)?,
+            "action",
+            path,
+        )?);
+        rows.obs_is_pad.extend(to_bool_values(
+            column(batch, "obs_is_pad", path)?,
+            "obs_is_pad",
+            path,
+        )?);
+        rows.action_is_pad.extend(to_bool_values(
+            column(batch, "action_is_pad", path)?,
+            "action_is_pad",
+            path,
+        )?);
+        let obs_index = column(batch, "obs_index", path)?;
+        let list = arrow::array::AsArray::as_fixed_size_list(obs_index.as_ref());
+        rows.obs_index
+            .extend(to_i64_values(list.values().as_ref(), "obs_index", path)?);
+    }
+    Ok(rows)
+}

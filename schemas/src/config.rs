@@ -1,0 +1,429 @@
+//! `dpdata.toml`: which source arrays become which features, and how chunks are cut and normalized.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Result};
+
+/// The whole configuration of an ingest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Output frame rate. Sources with a rate of their own (LeRobot) use theirs when unset; zarr needs it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fps: Option<u32>,
+    /// Task string for episodes whose source has none (zarr).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub task: Option<String>,
+    /// `robot_type` written to `meta/info.json`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot_type: Option<String>,
+    /// Output features by name (`observation.state`, `action`, `observation.image`, ...). Empty means
+    /// every feature of a LeRobot source passes through unchanged.
+    #[serde(default)]
+    pub features: BTreeMap<String, FeatureConfig>,
+    /// How training chunks are cut, represented and normalized.
+    #[serde(default)]
+    pub chunks: ChunkConfig,
+}
+
+/// Where one output feature comes from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct FeatureConfig {
+    /// The source array (zarr `data/<array>`) or column (LeRobot) the feature is read from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub array: Option<String>,
+    /// Which dims of that array (after flattening each row) to keep, in order; all when unset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dims: Option<Vec<usize>>,
+    /// Several sources concatenated in order, instead of `array`/`dims`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sources: Vec<SourceConfig>,
+    /// Per-dim names written to `meta/info.json`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub names: Option<Vec<String>>,
+}
+
+/// One source of a concatenated feature.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SourceConfig {
+    /// The source array or column.
+    pub array: String,
+    /// Which dims of it to keep; all when unset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dims: Option<Vec<usize>>,
+}
+
+impl FeatureConfig {
+    /// The sources of this feature in concatenation order (`array`/`dims` or `sources`).
+    pub fn resolved_sources(&self, feature: &str) -> Result<Vec<SourceConfig>> {
+        let key = format!("features.\"{feature}\"");
+        match (&self.array, self.sources.is_empty()) {
+            (Some(_), false) => Err(Error::config(
+                key,
+                "set either `array` (with optional `dims`) or `sources = [...]`, not both",
+            )),
+            (None, true) => Err(Error::config(
+                key,
+                "no source: add `array = \"<name>\"` or `sources = [{ array = \"<name>\" }]`",
+            )),
+            (Some(array), true) => Ok(vec![SourceConfig {
+                array: array.clone(),
+                dims: self.dims.clone(),
+            }]),
+            (None, false) if self.dims.is_some() => Err(Error::config(
+                format!("{key}.dims"),
+                "with `sources`, put `dims` inside each source",
+            )),
+            (None, false) => Ok(self.sources.clone()),
+        }
+    }
+}
+
+/// The action representation the model is trained on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ActionRepr {
+    /// Actions as recorded.
+    Absolute,
+    /// Action dims minus the mapped state dims of the current frame.
+    #[default]
+    Relative,
+    /// Row 0 relative to the current state, every later row minus the row before it.
+    Delta,
+}
+
+/// A normalization mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum NormalizeMode {
+    /// diffusion_policy `limits`: [min, max] to [-1, 1]; a range under 1e-4 maps to 0.
+    #[default]
+    MinMax,
+    /// (x - mean) / std; a std under 1e-4 only centres.
+    MeanStd,
+    /// [q01, q99] to [-1, 1], not clipped.
+    Quantile,
+    /// Unchanged.
+    Identity,
+}
+
+/// Normalization for observations and actions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NormalizeConfig {
+    /// Mode for the stacked observation vector.
+    pub obs: NormalizeMode,
+    /// Mode for the action chunk.
+    pub action: NormalizeMode,
+}
+
+impl Default for NormalizeConfig {
+    fn default() -> Self {
+        NormalizeConfig {
+            obs: NormalizeMode::MinMax,
+            action: NormalizeMode::MinMax,
+        }
+    }
+}
+
+/// `normalize = "min_max"` or `normalize = { obs = "...", action = "..." }`.
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum NormalizeInput {
+    Both(NormalizeMode),
+    Each(NormalizeConfig),
+}
+
+fn deserialize_normalize<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<NormalizeConfig, D::Error> {
+    match NormalizeInput::deserialize(d) {
+        Ok(NormalizeInput::Both(mode)) => Ok(NormalizeConfig { obs: mode, action: mode }),
+        Ok(NormalizeInput::Each(each)) => Ok(each),
+        Err(_) => Err(serde::de::Error::custom(
+            "expected one of \"min_max\", \"mean_std\", \"quantile\", \"identity\", or { obs = \"...\", action = \"...\" }",
+        )),
+    }
+}
+
+/// How windows are cut (diffusion_policy's SequenceSampler) and what they hold.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ChunkConfig {
+    /// To: stacked observations per sample.
+    pub obs_horizon: usize,
+    /// Tp: predicted actions per sample (the window length).
+    pub pred_horizon: usize,
+    /// Ta: actions executed per inference.
+    pub action_horizon: usize,
+    /// The feature holding actions.
+    pub action_feature: String,
+    /// The vector features stacked into `obs`, in order; unset = every `observation.*` vector feature by name.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub obs_features: Option<Vec<String>>,
+    /// The action representation.
+    pub action: ActionRepr,
+    /// The state feature that relative and delta actions are taken against.
+    pub relative_to: String,
+    /// Which action dims are made relative; unset = all. The others stay absolute (a gripper, say).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub action_dims: Option<Vec<usize>>,
+    /// For each relative action dim, the dim of `relative_to` it is taken against; unset = the same index.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub state_dims: Option<Vec<usize>>,
+    /// Normalization of `obs` and `action`.
+    #[serde(deserialize_with = "deserialize_normalize")]
+    pub normalize: NormalizeConfig,
+}
+
+impl Default for ChunkConfig {
+    fn default() -> Self {
+        ChunkConfig {
+            obs_horizon: 2,
+            pred_horizon: 16,
+            action_horizon: 8,
+            action_feature: "action".into(),
+            obs_features: None,
+            action: ActionRepr::Relative,
+            relative_to: "observation.state".into(),
+            action_dims: None,
+            state_dims: None,
+            normalize: NormalizeConfig::default(),
+        }
+    }
+}
+
+impl Config {
+    /// Reads and validates a config file.
+    pub fn load(path: &Path) -> Result<Config> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Config::parse(&text).map_err(|e| match e {
+            Error::ConfigFile { message, .. } => Error::ConfigFile {
+                path: path.to_path_buf(),
+                message,
+            },
+            Error::Config { key, message } => Error::ConfigFile {
+                path: path.to_path_buf(),
+                message: format!("key `{key}`: {message}"),
+            },
+            other => other,
+        })
+    }
+
+    /// Parses and validates config text.
+    pub fn parse(text: &str) -> Result<Config> {
+        let config: Config = toml::from_str(text).map_err(|e| Error::ConfigFile {
+            path: "<config>".into(),
+            message: with_suggestion(&e.to_string()),
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks values that the types cannot: horizons, source definitions.
+    pub fn validate(&self) -> Result<()> {
+        let c = &self.chunks;
+        if c.obs_horizon == 0 {
+            return Err(Error::config("chunks.obs_horizon", "must be at least 1"));
+        }
+        if c.action_horizon == 0 {
+            return Err(Error::config("chunks.action_horizon", "must be at least 1"));
+        }
+        if c.pred_horizon + 1 < c.obs_horizon + c.action_horizon {
+            return Err(Error::config(
+                "chunks.pred_horizon",
+                format!(
+                    "must be at least obs_horizon + action_horizon - 1 = {} so the executed actions fit the window",
+                    c.obs_horizon + c.action_horizon - 1
+                ),
+            ));
+        }
+        if let (Some(a), Some(s)) = (&c.action_dims, &c.state_dims) {
+            if a.len() != s.len() {
+                return Err(Error::config(
+                    "chunks.state_dims",
+                    format!("has {} entries but chunks.action_dims has {}: give one state dim per action dim", s.len(), a.len()),
+                ));
+            }
+        }
+        if self.fps == Some(0) {
+            return Err(Error::config("fps", "must be positive"));
+        }
+        for (name, feature) in &self.features {
+            if name.trim().is_empty() {
+                return Err(Error::config("features", "a feature name is empty"));
+            }
+            feature.resolved_sources(name)?;
+        }
+        Ok(())
+    }
+
+    /// The config as TOML with every key present (defaults filled in); unset optional keys are comments.
+    pub fn render(&self) -> String {
+        let mut out =
+            String::from("# dpdata.toml with every default filled in (dpdata config show)\n");
+        if self.fps.is_none() {
+            out.push_str("# fps = <unset: the source's own rate; required for zarr>\n");
+        }
+        if self.task.is_none() {
+            out.push_str("# task = <unset: the source's tasks; zarr episodes get \"default\">\n");
+        }
+        if self.robot_type.is_none() {
+            out.push_str("# robot_type = <unset: null>\n");
+        }
+        if self.features.is_empty() {
+            out.push_str(
+                "# [features.\"<name>\"] <none: a LeRobot source passes through every feature>\n",
+            );
+        }
+        if self.chunks.obs_features.is_none() {
+            out.push_str(
+                "# chunks.obs_features = <unset: every observation.* vector feature, by name>\n",
+            );
+        }
+        if self.chunks.action_dims.is_none() {
+            out.push_str("# chunks.action_dims = <unset: every action dim>\n");
+        }
+        if self.chunks.state_dims.is_none() {
+            out.push_str("# chunks.state_dims = <unset: the same indices as action_dims>\n");
+        }
+        out.push('\n');
+        out.push_str(
+            &toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot render: {e}\n")),
+        );
+        out
+    }
+
+    /// A stable hash of the normalized config (sha256 of its canonical JSON).
+    pub fn hash(&self) -> String {
+        use sha2::Digest;
+        let json = serde_json::to_vec(self).unwrap_or_default();
+        hex(&sha2::Sha256::digest(json))
+    }
+}
+
+/// Lower-case hex of bytes.
+pub fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Adds "did you mean" to serde's unknown-field message.
+fn with_suggestion(message: &str) -> String {
+    let Some(start) = message.find("unknown field `") else {
+        return message.to_string();
+    };
+    let rest = &message[start + "unknown field `".len()..];
+    let Some(end) = rest.find('`') else {
+        return message.to_string();
+    };
+    let unknown = &rest[..end];
+    let expected: Vec<&str> = rest[end..].split('`').skip(2).step_by(2).collect();
+    match expected
+        .iter()
+        .min_by_key(|candidate| edit_distance(unknown, candidate))
+    {
+        Some(best) if edit_distance(unknown, best) <= 3.max(unknown.len() / 3) => {
+            format!("{}\ndid you mean `{best}`?", message.trim_end())
+        }
+        _ => message.to_string(),
+    }
+}
+
+/// Levenshtein distance between two short strings.
+fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut previous: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut current = vec![i + 1];
+        for (j, cb) in b.iter().enumerate() {
+            let substitution = previous[j] + usize::from(ca != *cb);
+            current.push(substitution.min(previous[j + 1] + 1).min(current[j] + 1));
+        }
+        previous = current;
+    }
+    previous[b.len()]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_follow_diffusion_policy() {
+        let config = Config::parse("").expect("empty config");
+        assert_eq!(config.chunks.obs_horizon, 2);
+        assert_eq!(config.chunks.pred_horizon, 16);
+        assert_eq!(config.chunks.action_horizon, 8);
+        assert_eq!(config.chunks.action, ActionRepr::Relative);
+        assert_eq!(config.chunks.normalize.action, NormalizeMode::MinMax);
+    }
+
+    #[test]
+    fn unknown_key_is_named_with_a_suggestion() {
+        let err = Config::parse("[chunks]\nobs_horizn = 3\n").expect_err("typo");
+        let text = err.to_string();
+        assert!(text.contains("obs_horizn"), "{text}");
+        assert!(text.contains("did you mean `obs_horizon`?"), "{text}");
+    }
+
+    #[test]
+    fn normalize_accepts_one_mode_or_a_table() {
+        let one = Config::parse("[chunks]\nnormalize = \"quantile\"\n").expect("one mode");
+        assert_eq!(
+            one.chunks.normalize,
+            NormalizeConfig {
+                obs: NormalizeMode::Quantile,
+                action: NormalizeMode::Quantile
+            }
+        );
+        let each =
+            Config::parse("[chunks]\nnormalize = { obs = \"identity\", action = \"mean_std\" }\n")
+                .expect("table");
+        assert_eq!(
+            each.chunks.normalize,
+            NormalizeConfig {
+                obs: NormalizeMode::Identity,
+                action: NormalizeMode::MeanStd
+            }
+        );
+        assert!(Config::parse("[chunks]\nnormalize = \"minmax\"\n").is_err());
+    }
+
+    #[test]
+    fn horizons_are_checked() {
+        let err = Config::parse("[chunks]\npred_horizon = 4\n").expect_err("too short");
+        assert!(err.to_string().contains("chunks.pred_horizon"), "{err}");
+    }
+
+    #[test]
+    fn sources_and_array_are_exclusive() {
+        let err = Config::parse("[features.a]\narray = \"x\"\nsources = [{ array = \"y\" }]\n")
+            .expect_err("both");
+        assert!(err.to_string().contains("features.\"a\""), "{err}");
+        let ok = Config::parse(
+            "[features.a]\nsources = [{ array = \"y\", dims = [1] }, { array = \"z\" }]\n",
+        )
+        .expect("sources");
+        assert_eq!(
+            ok.features["a"]
+                .resolved_sources("a")
+                .expect("resolved")
+                .len(),
+            2
+        );
+    }
+
+    #[test]
+    fn render_round_trips() {
+        let config =
+            Config::parse("fps = 10\n[features.action]\narray = \"action\"\n").expect("config");
+        let rendered = config.render();
+        assert!(rendered.contains("obs_horizon = 2"), "{rendered}");
+        assert_eq!(Config::parse(&rendered).expect("rendered parses"), config);
+    }
+}

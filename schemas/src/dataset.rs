@@ -1,0 +1,200 @@
+//! Writes a complete dpdata dataset: the LeRobot v3.0 part plus `dpdata/` (manifest, chunks, report),
+//! staged and renamed into place.
+
+use std::path::{Path, PathBuf};
+
+use crate::atomic::StagedDir;
+use crate::chunk::table::{write_chunk_rows, ChunksFile};
+use crate::chunk::{ChunkSet, ChunkSpec, EpisodeVectors};
+use crate::config::{ChunkConfig, Config};
+use crate::episode::{DatasetSpec, Episode};
+use crate::lerobot::info::write_json_pretty;
+use crate::lerobot::LeRobotWriter;
+use crate::manifest::{EpisodeProvenance, InputRecord, Lineage, Manifest, MANIFEST_FORMAT};
+use crate::{Error, Result};
+
+/// Relative path of the chunk table.
+pub const CHUNKS_PARQUET: &str = "dpdata/chunks/file-000.parquet";
+
+/// What `dpdata/` records besides the chunks.
+#[derive(Debug, Clone)]
+pub struct Provenance {
+    /// The normalized config.
+    pub config: Config,
+    /// Every input.
+    pub inputs: Vec<InputRecord>,
+    /// Seeds by purpose.
+    pub seeds: std::collections::BTreeMap<String, u64>,
+    /// The ingest report, written to `dpdata/report.json` (with `chunk_rows` filled in).
+    pub report: serde_json::Value,
+}
+
+/// Counts of what was written.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct WrittenDataset {
+    /// The final path.
+    pub path: PathBuf,
+    /// Episodes.
+    pub episodes: usize,
+    /// Frames.
+    pub frames: usize,
+    /// Chunk rows (0 without chunks).
+    pub chunk_rows: usize,
+}
+
+struct Chunking {
+    spec: ChunkSpec,
+    config: ChunkConfig,
+    episodes: Vec<EpisodeVectors>,
+}
+
+/// Streams episodes into a new dataset at a target path.
+pub struct DatasetWriter {
+    staged: StagedDir,
+    lerobot: LeRobotWriter,
+    chunking: Option<Chunking>,
+    frames: usize,
+}
+
+impl DatasetWriter {
+    /// Starts a dataset at `target`; with `chunks`, training chunks and `dpdata/` are written too.
+    pub fn create(
+        target: &Path,
+        spec: DatasetSpec,
+        chunks: Option<&ChunkConfig>,
+        overwrite: bool,
+    ) -> Result<DatasetWriter> {
+        let chunking = chunks
+            .map(|config| {
+                ChunkSpec::resolve(config, &spec).map(|spec| Chunking {
+                    spec,
+                    config: config.clone(),
+                    episodes: Vec::new(),
+                })
+            })
+            .transpose()?;
+        let staged = StagedDir::create(target, overwrite)?;
+        let lerobot = LeRobotWriter::create(staged.path(), spec)?;
+        Ok(DatasetWriter {
+            staged,
+            lerobot,
+            chunking,
+            frames: 0,
+        })
+    }
+
+    /// Appends episodes in order.
+    pub fn write_episodes(&mut self, episodes: Vec<Episode>) -> Result<()> {
+        if let Some(chunking) = &mut self.chunking {
+            let spec = self.lerobot.spec();
+            for episode in &episodes {
+                chunking.episodes.push(episode_vectors(
+                    spec,
+                    &chunking.spec,
+                    episode,
+                    chunking.episodes.len(),
+                    self.frames,
+                )?);
+                self.frames += episode.length;
+            }
+        } else {
+            self.frames += episodes.iter().map(|e| e.length).sum::<usize>();
+        }
+        self.lerobot.write_episodes(episodes)
+    }
+
+    /// Writes the metadata (and chunks with their provenance) and moves the dataset into place.
+    pub fn finish(self, provenance: Option<Provenance>) -> Result<WrittenDataset> {
+        let root = self.staged.path().to_path_buf();
+        let written = self.lerobot.finish()?;
+        let mut chunk_rows = 0;
+        if let Some(chunking) = self.chunking {
+            let provenance = provenance.ok_or_else(|| {
+                Error::invalid(
+                    "dataset",
+                    "a chunked dataset needs its provenance (config, inputs)",
+                )
+            })?;
+            let set = ChunkSet::build(chunking.spec, &chunking.episodes, chunking.config.normalize);
+            chunk_rows = set.rows.len();
+            let dpdata = root.join("dpdata");
+            std::fs::create_dir_all(dpdata.join("chunks")).map_err(|e| Error::io(&dpdata, e))?;
+            write_chunk_rows(&root.join(CHUNKS_PARQUET), &set)?;
+            let chunks = ChunksFile::new(&set, vec![CHUNKS_PARQUET.into()]);
+            let json = serde_json::to_value(&chunks)
+                .map_err(|e| Error::json(dpdata.join("chunks.json"), e))?;
+            write_json_pretty(&dpdata.join("chunks.json"), &json)?;
+            let manifest = Manifest {
+                format: MANIFEST_FORMAT.into(),
+                dpdata_version: env!("CARGO_PKG_VERSION").into(),
+                config_hash: provenance.config.hash(),
+                config: provenance.config,
+                inputs: provenance.inputs,
+                episodes: written
+                    .iter()
+                    .map(|e| EpisodeProvenance {
+                        episode_index: e.episode_index,
+                        origin: e.origin.clone(),
+                        lineage: Lineage::original(),
+                    })
+                    .collect(),
+                seeds: provenance.seeds,
+            };
+            let json = serde_json::to_value(&manifest)
+                .map_err(|e| Error::json(dpdata.join("manifest.json"), e))?;
+            write_json_pretty(&dpdata.join("manifest.json"), &json)?;
+            let mut report = provenance.report;
+            if let Some(object) = report.as_object_mut() {
+                object.insert("chunk_rows".into(), chunk_rows.into());
+            }
+            write_json_pretty(&dpdata.join("report.json"), &report)?;
+        }
+        let episodes = written.len();
+        let path = self.staged.commit()?;
+        Ok(WrittenDataset {
+            path,
+            episodes,
+            frames: self.frames,
+            chunk_rows,
+        })
+    }
+}
+
+/// The stacked observation and action rows of one episode.
+fn episode_vectors(
+    spec: &DatasetSpec,
+    chunk: &ChunkSpec,
+    episode: &Episode,
+    episode_index: usize,
+    from: usize,
+) -> Result<EpisodeVectors> {
+    let vector = |name: &str| -> Result<&[f32]> {
+        spec.feature_index(name)
+            .and_then(|i| episode.vector(i))
+            .ok_or_else(|| {
+                Error::invalid(
+                    format!("episode {episode_index}"),
+                    format!("no vector feature `{name}`"),
+                )
+            })
+    };
+    let n = episode.length;
+    let mut obs = Vec::with_capacity(n * chunk.obs_dim);
+    let parts = chunk
+        .obs_features
+        .iter()
+        .map(|p| vector(&p.name).map(|v| (v, p.dim)))
+        .collect::<Result<Vec<_>>>()?;
+    for frame in 0..n {
+        for (values, dim) in &parts {
+            obs.extend_from_slice(&values[frame * dim..(frame + 1) * dim]);
+        }
+    }
+    Ok(EpisodeVectors {
+        episode_index: episode_index as i64,
+        from_index: from as i64,
+        length: n,
+        obs,
+        action: vector(&chunk.action_feature)?.to_vec(),
+    })
+}

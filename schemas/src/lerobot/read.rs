@@ -1,0 +1,457 @@
+//! Reads LeRobot v2.0, v2.1 and v3.0 datasets (as LeRobot writes them) into whole episodes.
+
+use std::path::{Path, PathBuf};
+
+use arrow::array::{Array, AsArray, RecordBatch};
+use arrow::compute::concat_batches;
+use serde_json::Value;
+
+use super::info::{expand_template, CodebaseVersion, FeatureInfo, Info, DEFAULT_COLUMNS};
+use crate::arrow_util::{column, read_parquet, to_f32_values, to_i64_values};
+use crate::episode::{Column, DatasetSpec, Episode, EpisodeOrigin, FeatureShape, FeatureSpec};
+use crate::images::{decode, encode_png, is_png};
+use crate::{Error, Result};
+
+/// One episode as the dataset's metadata lists it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeEntry {
+    /// `episode_index`.
+    pub index: usize,
+    /// `length`.
+    pub length: usize,
+    /// `tasks`.
+    pub tasks: Vec<String>,
+    /// The data file holding its frames.
+    pub data_file: PathBuf,
+}
+
+/// An opened LeRobot dataset.
+#[derive(Debug, Clone)]
+pub struct LeRobotDataset {
+    /// The dataset root.
+    pub root: PathBuf,
+    /// `meta/info.json`.
+    pub info: Info,
+    /// Task strings by `task_index`.
+    pub tasks: Vec<String>,
+    /// Episodes in index order.
+    pub episodes: Vec<EpisodeEntry>,
+    /// The features that are read (vectors and images), as a spec.
+    pub spec: DatasetSpec,
+    /// Features that are declared but not read, and why.
+    pub skipped: Vec<String>,
+}
+
+fn is_default_column(name: &str) -> bool {
+    DEFAULT_COLUMNS.iter().any(|(n, _)| *n == name)
+}
+
+fn feature_spec(f: &FeatureInfo) -> std::result::Result<FeatureSpec, String> {
+    match f.dtype.as_str() {
+        "video" => Err(format!(
+            "video feature `{}` skipped: dpdata does not decode video yet",
+            f.name
+        )),
+        "string" | "language" => Err(format!(
+            "{} feature `{}` skipped: not a number",
+            f.dtype, f.name
+        )),
+        "image" => {
+            let channel_first = f
+                .names
+                .as_ref()
+                .and_then(|n| n.first())
+                .is_some_and(|n| n.starts_with("channel"));
+            let (h, w, c) = match (f.shape.as_slice(), channel_first) {
+                ([c, h, w], true) => (*h, *w, *c),
+                ([h, w, c], false) => (*h, *w, *c),
+                _ => {
+                    return Err(format!(
+                        "image feature `{}` has shape {:?}, not [H, W, C]",
+                        f.name, f.shape
+                    ))
+                }
+            };
+            Ok(FeatureSpec::image(&f.name, h as u32, w as u32, c as u32))
+        }
+        _ => {
+            let dim = f.shape.iter().product::<usize>().max(1);
+            let names = f.names.clone().filter(|n| n.len() == dim);
+            Ok(FeatureSpec::vector(&f.name, dim, names))
+        }
+    }
+}
+
+impl LeRobotDataset {
+    /// Opens the dataset at `root`: info, tasks and episode list (frames are read later).
+    pub fn open(root: &Path) -> Result<LeRobotDataset> {
+        let info = Info::read(root)?;
+        let mut features = Vec::new();
+        let mut skipped = Vec::new();
+        for f in info.features.iter().filter(|f| !is_default_column(&f.name)) {
+            match feature_spec(f) {
+                Ok(spec) => features.push(spec),
+                Err(why) => skipped.push(why),
+            }
+        }
+        let spec = DatasetSpec {
+            fps: info.fps,
+            robot_type: info.robot_type.clone(),
+            features,
+        };
+        let (tasks, episodes) = match info.version {
+            CodebaseVersion::V20 | CodebaseVersion::V21 => {
+                (read_tasks_jsonl(root)?, read_episodes_jsonl(root, &info)?)
+            }
+            CodebaseVersion::V30 => (
+                read_tasks_parquet(root)?,
+                read_episodes_parquet(root, &info)?,
+            ),
+        };
+        Ok(LeRobotDataset {
+            root: root.to_path_buf(),
+            info,
+            tasks,
+            episodes,
+            spec,
+            skipped,
+        })
+    }
+
+    /// Total frames over the listed episodes.
+    pub fn total_frames(&self) -> usize {
+        self.episodes.iter().map(|e| e.length).sum()
+    }
+
+    /// Reads every episode in order and hands each to `sink`. One data file is in memory at a time.
+    pub fn read_episodes<E: From<Error>>(
+        &self,
+        input: usize,
+        mut sink: impl FnMut(Episode) -> std::result::Result<(), E>,
+    ) -> std::result::Result<(), E> {
+        let mut current: Option<(PathBuf, RecordBatch, Vec<i64>)> = None;
+        let mut from = 0usize;
+        for entry in &self.episodes {
+            if current
+                .as_ref()
+                .is_none_or(|(path, _, _)| *path != entry.data_file)
+            {
+                let (schema, batches) = read_parquet(&entry.data_file)?;
+                let table = concat_batches(&schema, &batches)
+                    .map_err(|e| Error::arrow(&entry.data_file, e))?;
+                let episode_column = to_i64_values(
+                    column(&table, "episode_index", &entry.data_file)?,
+                    "episode_index",
+                    &entry.data_file,
+                )?;
+                current = Some((entry.data_file.clone(), table, episode_column));
+            }
+            let Some((path, table, episode_column)) = current.as_ref() else {
+                continue;
+            };
+            let rows: Vec<usize> = episode_column
+                .iter()
+                .enumerate()
+                .filter(|(_, e)| **e == entry.index as i64)
+                .map(|(i, _)| i)
+                .collect();
+            if rows.len() != entry.length {
+                return Err(Error::format(
+                    path,
+                    format!(
+                        "episode {} has {} rows but the metadata says length {}",
+                        entry.index,
+                        rows.len(),
+                        entry.length
+                    ),
+                )
+                .into());
+            }
+            let contiguous = rows.windows(2).all(|w| w[1] == w[0] + 1);
+            let rows_table = match (rows.first(), contiguous) {
+                (Some(first), true) => table.slice(*first, rows.len()),
+                _ => {
+                    let indices =
+                        arrow::array::UInt32Array::from_iter_values(rows.iter().map(|r| *r as u32));
+                    arrow::compute::take_record_batch(table, &indices)
+                        .map_err(|e| Error::arrow(path, e))?
+                }
+            };
+            let episode = self.episode_from_rows(
+                entry,
+                &rows_table,
+                path,
+                EpisodeOrigin {
+                    input,
+                    source_episode: entry.index,
+                    from_frame: from,
+                    to_frame: from + entry.length,
+                },
+            )?;
+            from += entry.length;
+            sink(episode)?;
+        }
+        Ok(())
+    }
+
+    fn episode_from_rows(
+        &self,
+        entry: &EpisodeEntry,
+        table: &RecordBatch,
+        path: &Path,
+        origin: EpisodeOrigin,
+    ) -> Result<Episode> {
+        let n = table.num_rows();
+        let mut columns = Vec::with_capacity(self.spec.features.len());
+        for feature in &self.spec.features {
+            let array = column(table, &feature.name, path)?;
+            columns.push(match feature.shape {
+                FeatureShape::Vector { dim } => {
+                    let values = to_f32_values(array.as_ref(), &feature.name, path)?;
+                    if values.len() != n * dim {
+                        return Err(Error::format(
+                            path,
+                            format!(
+                                "column `{}` holds {} values for {n} rows of shape [{dim}]",
+                                feature.name,
+                                values.len()
+                            ),
+                        ));
+                    }
+                    Column::Vector(values)
+                }
+                FeatureShape::Image { .. } => {
+                    Column::Image(self.images(array.as_ref(), &feature.name, path)?)
+                }
+            });
+        }
+        let task = match table.column_by_name("task_index") {
+            Some(tasks) => to_i64_values(tasks.as_ref(), "task_index", path)?
+                .first()
+                .and_then(|i| self.tasks.get(*i as usize))
+                .cloned(),
+            None => None,
+        };
+        let task = task
+            .or_else(|| entry.tasks.first().cloned())
+            .unwrap_or_default();
+        Ok(Episode {
+            task,
+            length: n,
+            columns,
+            origin,
+        })
+    }
+
+    fn images(&self, array: &dyn Array, name: &str, path: &Path) -> Result<Vec<Vec<u8>>> {
+        let structs = array.as_struct_opt().ok_or_else(|| {
+            Error::format(
+                path,
+                format!(
+                    "image column `{name}` has type {}, not struct<bytes, path>",
+                    array.data_type()
+                ),
+            )
+        })?;
+        let bytes = structs
+            .column_by_name("bytes")
+            .and_then(|b| b.as_binary_opt::<i32>().cloned());
+        let paths = structs
+            .column_by_name("path")
+            .and_then(|p| p.as_string_opt::<i32>().cloned());
+        (0..structs.len())
+            .map(|row| {
+                let data = match (&bytes, &paths) {
+                    (Some(b), _) if b.is_valid(row) => b.value(row).to_vec(),
+                    (_, Some(p)) if p.is_valid(row) => {
+                        let file = self.root.join(p.value(row));
+                        std::fs::read(&file).map_err(|e| Error::io(&file, e))?
+                    }
+                    _ => {
+                        return Err(Error::format(
+                            path,
+                            format!("image column `{name}` row {row} has neither bytes nor path"),
+                        ))
+                    }
+                };
+                if is_png(&data) {
+                    Ok(data)
+                } else {
+                    let frame = decode(&data, &format!("{}: `{name}` row {row}", path.display()))?;
+                    encode_png(&frame.pixels, frame.width, frame.height, frame.channels)
+                }
+            })
+            .collect()
+    }
+}
+
+fn read_jsonl(path: &Path) -> Result<Vec<Value>> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    text.lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| serde_json::from_str(l).map_err(|e| Error::json(path, e)))
+        .collect()
+}
+
+fn read_tasks_jsonl(root: &Path) -> Result<Vec<String>> {
+    let path = root.join("meta/tasks.jsonl");
+    let mut tasks = Vec::new();
+    for line in read_jsonl(&path)? {
+        let index = line
+            .get("task_index")
+            .and_then(Value::as_u64)
+            .ok_or_else(|| Error::format(&path, "a line has no task_index"))?;
+        let task = line
+            .get("task")
+            .and_then(Value::as_str)
+            .unwrap_or_default()
+            .to_string();
+        let index = index as usize;
+        if tasks.len() <= index {
+            tasks.resize(index + 1, String::new());
+        }
+        tasks[index] = task;
+    }
+    Ok(tasks)
+}
+
+fn string_list(value: Option<&Value>) -> Vec<String> {
+    value
+        .and_then(Value::as_array)
+        .map(|a| {
+            a.iter()
+                .filter_map(|v| v.as_str().map(str::to_string))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn read_episodes_jsonl(root: &Path, info: &Info) -> Result<Vec<EpisodeEntry>> {
+    let path = root.join("meta/episodes.jsonl");
+    let mut episodes = Vec::new();
+    for line in read_jsonl(&path)? {
+        let get = |key: &str| {
+            line.get(key)
+                .and_then(Value::as_u64)
+                .ok_or_else(|| Error::format(&path, format!("a line has no `{key}`")))
+        };
+        let index = get("episode_index")? as usize;
+        let length = get("length")? as usize;
+        let chunk = index / info.chunks_size.max(1);
+        let file = expand_template(
+            &info.data_path,
+            &[
+                ("episode_chunk", chunk),
+                ("episode_index", index),
+                ("chunk_index", chunk),
+            ],
+        );
+        episodes.push(EpisodeEntry {
+            index,
+            length,
+            tasks: string_list(line.get("tasks")),
+            data_file: root.join(file),
+        });
+    }
+    episodes.sort_by_key(|e| e.index);
+    Ok(episodes)
+}
+
+fn parquet_files_under(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for entry in std::fs::read_dir(&d).map_err(|e| Error::io(&d, e))? {
+            let p = entry.map_err(|e| Error::io(&d, e))?.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.extension().is_some_and(|x| x == "parquet") {
+                files.push(p);
+            }
+        }
+    }
+    files.sort();
+    Ok(files)
+}
+
+fn read_tasks_parquet(root: &Path) -> Result<Vec<String>> {
+    let path = root.join("meta/tasks.parquet");
+    let (_, batches) = read_parquet(&path)?;
+    let mut tasks = Vec::new();
+    for batch in &batches {
+        let indices = to_i64_values(column(batch, "task_index", &path)?, "task_index", &path)?;
+        let names = batch
+            .column_by_name("task")
+            .or_else(|| batch.column_by_name("__index_level_0__"))
+            .ok_or_else(|| {
+                Error::format(&path, "no task column (`task` or `__index_level_0__`)")
+            })?;
+        let names = arrow::compute::cast(names, &arrow::datatypes::DataType::Utf8)
+            .map_err(|e| Error::arrow(&path, e))?;
+        let names = names.as_string::<i32>();
+        for (row, index) in indices.iter().enumerate() {
+            let index = *index as usize;
+            if tasks.len() <= index {
+                tasks.resize(index + 1, String::new());
+            }
+            tasks[index] = names.value(row).to_string();
+        }
+    }
+    Ok(tasks)
+}
+
+fn read_episodes_parquet(root: &Path, info: &Info) -> Result<Vec<EpisodeEntry>> {
+    let dir = root.join("meta/episodes");
+    let files = parquet_files_under(&dir)?;
+    if files.is_empty() {
+        return Err(Error::format(
+            &dir,
+            "no episode metadata parquet files (meta/episodes/chunk-*/file-*.parquet)",
+        ));
+    }
+    let mut episodes = Vec::new();
+    for path in files {
+        let (_, batches) = read_parquet(&path)?;
+        for batch in &batches {
+            let ints = |name: &str| -> Result<Vec<i64>> {
+                to_i64_values(column(batch, name, &path)?, name, &path)
+            };
+            let (index, length, chunk, file) = (
+                ints("episode_index")?,
+                ints("length")?,
+                ints("data/chunk_index")?,
+                ints("data/file_index")?,
+            );
+            let tasks = batch
+                .column_by_name("tasks")
+                .and_then(|t| t.as_list_opt::<i32>().cloned());
+            for row in 0..batch.num_rows() {
+                let task_list = tasks
+                    .as_ref()
+                    .map(|t| {
+                        let values = t.value(row);
+                        values
+                            .as_string_opt::<i32>()
+                            .map(|s| s.iter().flatten().map(str::to_string).collect())
+                            .unwrap_or_default()
+                    })
+                    .unwrap_or_default();
+                let data = expand_template(
+                    &info.data_path,
+                    &[
+                        ("chunk_index", chunk[row] as usize),
+                        ("file_index", file[row] as usize),
+                    ],
+                );
+                episodes.push(EpisodeEntry {
+                    index: index[row] as usize,
+                    length: length[row] as usize,
+                    tasks: task_list,
+                    data_file: root.join(data),
+                });
+            }
+        }
+    }
+    episodes.sort_by_key(|e| e.index);
+    Ok(episodes)
+}

@@ -1,0 +1,555 @@
+//! Writes a LeRobot v3.0 dataset: data parquet (one row group per episode, files rolled at 100 MB),
+//! `meta/tasks.parquet`, `meta/episodes/...`, `meta/stats.json`, `meta/info.json`.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use arrow::array::{
+    ArrayRef, BinaryArray, Float32Array, Float64Builder, Int64Array, Int64Builder, ListBuilder,
+    RecordBatch, StringArray, StringBuilder, StructArray,
+};
+use arrow::datatypes::{DataType, Field, Fields, Schema};
+use parquet::arrow::ArrowWriter;
+use rayon::prelude::*;
+use serde_json::{json, Map, Value};
+
+use super::hf::huggingface_metadata;
+use super::info::{
+    expand_template, info_json_v3, write_json_pretty, Totals, CHUNKS_SIZE, DATA_FILES_SIZE_IN_MB,
+    DATA_PATH_V3, DEFAULT_COLUMNS, EPISODES_PATH_V3,
+};
+use crate::arrow_util::{fixed_list_f32, fixed_list_type, write_row_groups, writer_properties};
+use crate::episode::{Column, DatasetSpec, Episode, EpisodeOrigin, FeatureShape};
+use crate::images::channel_stats;
+use crate::stats::{VectorStats, QUANTILES, SUMMARY_KEYS};
+use crate::{Error, Result};
+
+/// Statistics of one feature (or default column) over some frames.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FeatureStats {
+    /// The feature.
+    pub name: String,
+    /// Per-dim (per-channel for images) stats.
+    pub stats: VectorStats,
+    /// Whether the feature is an image (stats nest as (C, 1, 1)).
+    pub image: bool,
+    /// The `count` LeRobot reports: frames, or sampled frames for images.
+    pub count: u64,
+}
+
+impl FeatureStats {
+    fn merge(&mut self, other: &FeatureStats) {
+        self.stats.merge(&other.stats);
+        self.count += other.count;
+    }
+
+    /// The stats as LeRobot's JSON: `min, max, mean, std, count, q01..q99`.
+    pub fn to_json(&self) -> Value {
+        let summary = self.stats.summary();
+        let shape = |values: &[f64]| -> Value {
+            if self.image {
+                Value::Array(values.iter().map(|v| json!([[v]])).collect())
+            } else {
+                json!(values)
+            }
+        };
+        let mut out = Map::new();
+        for key in ["min", "max", "mean", "std"] {
+            out.insert(key.into(), shape(summary.get(key).unwrap_or_default()));
+        }
+        out.insert("count".into(), json!([self.count]));
+        for (key, _) in QUANTILES {
+            out.insert(key.into(), shape(summary.get(key).unwrap_or_default()));
+        }
+        Value::Object(out)
+    }
+}
+
+/// What was written about one episode.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeMeta {
+    /// Index in the dataset.
+    pub episode_index: usize,
+    /// Its task.
+    pub task: String,
+    /// Frames.
+    pub length: usize,
+    /// Data file location.
+    pub chunk_index: usize,
+    /// Data file location.
+    pub file_index: usize,
+    /// Global index of the first frame.
+    pub from_index: usize,
+    /// Global index after the last frame.
+    pub to_index: usize,
+    /// Where it came from.
+    pub origin: EpisodeOrigin,
+    stats: Vec<FeatureStats>,
+}
+
+struct OpenFile {
+    writer: ArrowWriter<File>,
+    path: PathBuf,
+}
+
+/// Streams episodes into a LeRobot v3.0 dataset folder.
+pub struct LeRobotWriter {
+    root: PathBuf,
+    spec: DatasetSpec,
+    schema: Arc<Schema>,
+    open: Option<OpenFile>,
+    location: (usize, usize),
+    tasks: BTreeMap<String, usize>,
+    episodes: Vec<EpisodeMeta>,
+    total_frames: usize,
+}
+
+fn data_schema(spec: &DatasetSpec) -> Arc<Schema> {
+    let mut fields: Vec<Field> = spec
+        .features
+        .iter()
+        .map(|f| match f.shape {
+            FeatureShape::Vector { dim: 1 } => Field::new(&f.name, DataType::Float32, true),
+            FeatureShape::Vector { dim } => {
+                Field::new(&f.name, fixed_list_type(DataType::Float32, dim), true)
+            }
+            FeatureShape::Image { .. } => {
+                Field::new(&f.name, DataType::Struct(image_fields()), true)
+            }
+        })
+        .collect();
+    for (name, dtype) in DEFAULT_COLUMNS {
+        let data_type = if dtype == "float32" {
+            DataType::Float32
+        } else {
+            DataType::Int64
+        };
+        fields.push(Field::new(name, data_type, true));
+    }
+    let metadata = [("huggingface".to_string(), huggingface_metadata(spec))]
+        .into_iter()
+        .collect();
+    Arc::new(Schema::new_with_metadata(fields, metadata))
+}
+
+fn image_fields() -> Fields {
+    Fields::from(vec![
+        Field::new("bytes", DataType::Binary, true),
+        Field::new("path", DataType::Utf8, true),
+    ])
+}
+
+impl LeRobotWriter {
+    /// Starts a dataset in the (empty) folder `root`.
+    pub fn create(root: &Path, spec: DatasetSpec) -> Result<LeRobotWriter> {
+        if spec.fps == 0 {
+            return Err(Error::invalid("dataset", "fps must be positive"));
+        }
+        Ok(LeRobotWriter {
+            root: root.to_path_buf(),
+            schema: data_schema(&spec),
+            spec,
+            open: None,
+            location: (0, 0),
+            tasks: BTreeMap::new(),
+            episodes: Vec::new(),
+            total_frames: 0,
+        })
+    }
+
+    /// The spec being written.
+    pub fn spec(&self) -> &DatasetSpec {
+        &self.spec
+    }
+
+    /// Episodes written so far.
+    pub fn episodes(&self) -> &[EpisodeMeta] {
+        &self.episodes
+    }
+
+    /// Appends episodes in order; tables and stats are built in parallel, rows written in order.
+    pub fn write_episodes(&mut self, episodes: Vec<Episode>) -> Result<()> {
+        let mut placed = Vec::with_capacity(episodes.len());
+        let mut from = self.total_frames;
+        for (i, episode) in episodes.iter().enumerate() {
+            let episode_index = self.episodes.len() + i;
+            episode.validate(&self.spec, &format!("episode {episode_index}"))?;
+            let next_task = self.tasks.len();
+            let task_index = *self.tasks.entry(episode.task.clone()).or_insert(next_task);
+            placed.push((episode_index, task_index, from));
+            from += episode.length;
+        }
+        let built: Vec<(RecordBatch, Vec<FeatureStats>)> = episodes
+            .par_iter()
+            .zip(&placed)
+            .map(|(episode, &(episode_index, task_index, from))| {
+                build_episode(
+                    &self.spec,
+                    &self.schema,
+                    episode,
+                    episode_index,
+                    task_index,
+                    from,
+                )
+            })
+            .collect::<Result<_>>()?;
+        for ((episode, (episode_index, _, from)), (batch, stats)) in
+            episodes.into_iter().zip(placed).zip(built)
+        {
+            let (chunk_index, file_index) = self.location;
+            let open = self.open_file()?;
+            open.writer
+                .write(&batch)
+                .map_err(|e| Error::parquet(&open.path, e))?;
+            open.writer
+                .flush()
+                .map_err(|e| Error::parquet(&open.path, e))?;
+            let full = open.writer.bytes_written() as u64 >= DATA_FILES_SIZE_IN_MB * 1024 * 1024;
+            self.total_frames += episode.length;
+            self.episodes.push(EpisodeMeta {
+                episode_index,
+                task: episode.task,
+                length: episode.length,
+                chunk_index,
+                file_index,
+                from_index: from,
+                to_index: from + episode.length,
+                origin: episode.origin,
+                stats,
+            });
+            if full {
+                self.close_file()?;
+                self.location = if file_index + 1 == CHUNKS_SIZE {
+                    (chunk_index + 1, 0)
+                } else {
+                    (chunk_index, file_index + 1)
+                };
+            }
+        }
+        Ok(())
+    }
+
+    fn open_file(&mut self) -> Result<&mut OpenFile> {
+        if self.open.is_none() {
+            let (chunk_index, file_index) = self.location;
+            let path = self.root.join(expand_template(
+                DATA_PATH_V3,
+                &[("chunk_index", chunk_index), ("file_index", file_index)],
+            ));
+            if let Some(parent) = path.parent() {
+                std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+            }
+            let file = File::create(&path).map_err(|e| Error::io(&path, e))?;
+            let writer = ArrowWriter::try_new(file, self.schema.clone(), Some(writer_properties()))
+                .map_err(|e| Error::parquet(&path, e))?;
+            self.open = Some(OpenFile { writer, path });
+        }
+        self.open
+            .as_mut()
+            .ok_or_else(|| Error::invalid("dataset", "no open data file"))
+    }
+
+    fn close_file(&mut self) -> Result<()> {
+        if let Some(open) = self.open.take() {
+            open.writer
+                .close()
+                .map_err(|e| Error::parquet(&open.path, e))?;
+        }
+        Ok(())
+    }
+}
+
+fn build_episode(
+    spec: &DatasetSpec,
+    schema: &Arc<Schema>,
+    episode: &Episode,
+    episode_index: usize,
+    task_index: usize,
+    from: usize,
+) -> Result<(RecordBatch, Vec<FeatureStats>)> {
+    let n = episode.length;
+    let context = format!("episode {episode_index}");
+    let mut columns: Vec<ArrayRef> = Vec::new();
+    let mut stats = Vec::new();
+    for (feature, column) in spec.features.iter().zip(&episode.columns) {
+        match (&feature.shape, column) {
+            (FeatureShape::Vector { dim }, Column::Vector(values)) => {
+                columns.push(if *dim == 1 {
+                    Arc::new(Float32Array::from(values.clone()))
+                } else {
+                    fixed_list_f32(values.clone(), *dim)?
+                });
+                let mut s = VectorStats::new(*dim);
+                s.push_rows(values);
+                stats.push(FeatureStats {
+                    name: feature.name.clone(),
+                    stats: s,
+                    image: false,
+                    count: n as u64,
+                });
+            }
+            (FeatureShape::Image { channels, .. }, Column::Image(frames)) => {
+                let bytes = BinaryArray::from_iter_values(frames.iter());
+                let paths =
+                    StringArray::from_iter_values((0..n).map(|i| format!("frame-{i:06}.png")));
+                let array = StructArray::try_new(
+                    image_fields(),
+                    vec![Arc::new(bytes), Arc::new(paths)],
+                    None,
+                )
+                .map_err(|e| Error::invalid(&context, e.to_string()))?;
+                columns.push(Arc::new(array));
+                let (s, count) = channel_stats(
+                    frames,
+                    *channels,
+                    &format!("{context}, feature `{}`", feature.name),
+                )?;
+                stats.push(FeatureStats {
+                    name: feature.name.clone(),
+                    stats: s,
+                    image: true,
+                    count,
+                });
+            }
+            _ => {
+                return Err(Error::invalid(
+                    &context,
+                    format!("feature `{}` has the wrong column kind", feature.name),
+                ))
+            }
+        }
+    }
+    let fps = spec.fps as f32;
+    let timestamp: Vec<f32> = (0..n).map(|i| i as f32 / fps).collect();
+    let defaults: [Vec<f64>; 5] = [
+        timestamp.iter().map(|t| f64::from(*t)).collect(),
+        (0..n).map(|i| i as f64).collect(),
+        vec![episode_index as f64; n],
+        (from..from + n).map(|i| i as f64).collect(),
+        vec![task_index as f64; n],
+    ];
+    columns.push(Arc::new(Float32Array::from(timestamp)));
+    columns.push(Arc::new(Int64Array::from_iter_values(0..n as i64)));
+    columns.push(Arc::new(Int64Array::from(vec![episode_index as i64; n])));
+    columns.push(Arc::new(Int64Array::from_iter_values(
+        from as i64..(from + n) as i64,
+    )));
+    columns.push(Arc::new(Int64Array::from(vec![task_index as i64; n])));
+    for ((name, _), values) in DEFAULT_COLUMNS.iter().zip(defaults) {
+        let mut s = VectorStats::new(1);
+        values.iter().for_each(|v| s.dims[0].push(*v));
+        stats.push(FeatureStats {
+            name: (*name).into(),
+            stats: s,
+            image: false,
+            count: n as u64,
+        });
+    }
+    let batch = RecordBatch::try_new(schema.clone(), columns)
+        .map_err(|e| Error::invalid(&context, e.to_string()))?;
+    Ok((batch, stats))
+}
+
+impl LeRobotWriter {
+    /// Closes the data files and writes the metadata files. Returns the episodes written.
+    pub fn finish(mut self) -> Result<Vec<EpisodeMeta>> {
+        self.close_file()?;
+        let meta = self.root.join("meta");
+        std::fs::create_dir_all(&meta).map_err(|e| Error::io(&meta, e))?;
+        self.write_tasks(&meta.join("tasks.parquet"))?;
+        self.write_episodes_meta()?;
+        let mut global: Option<Vec<FeatureStats>> = None;
+        for episode in &self.episodes {
+            match &mut global {
+                None => global = Some(episode.stats.clone()),
+                Some(all) => all
+                    .iter_mut()
+                    .zip(&episode.stats)
+                    .for_each(|(a, b)| a.merge(b)),
+            }
+        }
+        let stats: Map<String, Value> = global
+            .unwrap_or_default()
+            .iter()
+            .map(|f| (f.name.clone(), f.to_json()))
+            .collect();
+        write_json_pretty(&meta.join("stats.json"), &Value::Object(stats))?;
+        let totals = Totals {
+            episodes: self.episodes.len(),
+            frames: self.total_frames,
+            tasks: self.tasks.len(),
+        };
+        write_json_pretty(&meta.join("info.json"), &info_json_v3(&self.spec, totals))?;
+        Ok(self.episodes)
+    }
+
+    fn write_tasks(&self, path: &Path) -> Result<()> {
+        let mut by_index: Vec<(&String, &usize)> = self.tasks.iter().collect();
+        by_index.sort_by_key(|(_, i)| **i);
+        let pandas = json!({
+            "index_columns": ["task"],
+            "column_indexes": [{"name": null, "field_name": null, "pandas_type": "unicode", "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
+            "columns": [
+                {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64", "metadata": null},
+                {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": null}
+            ],
+            "creator": {"library": "dpdata", "version": env!("CARGO_PKG_VERSION")},
+            "pandas_version": "2.2.3"
+        });
+        let schema = Arc::new(Schema::new_with_metadata(
+            vec![
+                Field::new("task_index", DataType::Int64, true),
+                Field::new("task", DataType::Utf8, true),
+            ],
+            [("pandas".to_string(), pandas.to_string())]
+                .into_iter()
+                .collect(),
+        ));
+        let batch = RecordBatch::try_new(
+            schema.clone(),
+            vec![
+                Arc::new(Int64Array::from_iter_values(
+                    by_index.iter().map(|(_, i)| **i as i64),
+                )),
+                Arc::new(StringArray::from_iter_values(
+                    by_index.iter().map(|(t, _)| t.as_str()),
+                )),
+            ],
+        )
+        .map_err(|e| Error::arrow(path, e))?;
+        write_row_groups(path, schema, [batch])
+    }
+
+    fn write_episodes_meta(&self) -> Result<()> {
+        let path = self.root.join(expand_template(
+            EPISODES_PATH_V3,
+            &[("chunk_index", 0), ("file_index", 0)],
+        ));
+        if let Some(parent) = path.parent() {
+            std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+        }
+        let Some(first) = self.episodes.first() else {
+            return Err(Error::invalid("dataset", "no episodes to write"));
+        };
+        let mut fields = vec![
+            Field::new("episode_index", DataType::Int64, true),
+            Field::new(
+                "tasks",
+                DataType::List(Arc::new(Field::new("item", DataType::Utf8, true))),
+                true,
+            ),
+            Field::new("length", DataType::Int64, true),
+            Field::new("data/chunk_index", DataType::Int64, true),
+            Field::new("data/file_index", DataType::Int64, true),
+            Field::new("dataset_from_index", DataType::Int64, true),
+            Field::new("dataset_to_index", DataType::Int64, true),
+        ];
+        let list_of = |t: DataType| DataType::List(Arc::new(Field::new("item", t, true)));
+        for f in &first.stats {
+            for key in stat_keys() {
+                let data_type = match (key, f.image) {
+                    ("count", _) => list_of(DataType::Int64),
+                    (_, true) => list_of(list_of(list_of(DataType::Float64))),
+                    (_, false) => list_of(DataType::Float64),
+                };
+                fields.push(Field::new(
+                    format!("stats/{}/{key}", f.name),
+                    data_type,
+                    true,
+                ));
+            }
+        }
+        fields.push(Field::new(
+            "meta/episodes/chunk_index",
+            DataType::Int64,
+            true,
+        ));
+        fields.push(Field::new(
+            "meta/episodes/file_index",
+            DataType::Int64,
+            true,
+        ));
+        let schema = Arc::new(Schema::new(fields));
+        let groups = self
+            .episodes
+            .chunks(10)
+            .map(|group| episodes_batch(schema.clone(), group).map_err(|e| Error::arrow(&path, e)))
+            .collect::<Result<Vec<_>>>()?;
+        write_row_groups(&path, schema, groups)
+    }
+}
+
+/// `min, max, mean, std, count, q01..q99`.
+fn stat_keys() -> impl Iterator<Item = &'static str> {
+    SUMMARY_KEYS[..4]
+        .iter()
+        .copied()
+        .chain(["count"])
+        .chain(SUMMARY_KEYS[4..].iter().copied())
+}
+
+fn episodes_batch(
+    schema: Arc<Schema>,
+    group: &[EpisodeMeta],
+) -> std::result::Result<RecordBatch, arrow::error::ArrowError> {
+    let ints = |f: &dyn Fn(&EpisodeMeta) -> usize| -> ArrayRef {
+        Arc::new(Int64Array::from_iter_values(
+            group.iter().map(|e| f(e) as i64),
+        ))
+    };
+    let mut tasks = ListBuilder::new(StringBuilder::new());
+    for e in group {
+        tasks.values().append_value(&e.task);
+        tasks.append(true);
+    }
+    let mut columns: Vec<ArrayRef> = vec![
+        ints(&|e| e.episode_index),
+        Arc::new(tasks.finish()),
+        ints(&|e| e.length),
+        ints(&|e| e.chunk_index),
+        ints(&|e| e.file_index),
+        ints(&|e| e.from_index),
+        ints(&|e| e.to_index),
+    ];
+    let summaries: Vec<Vec<_>> = group
+        .iter()
+        .map(|e| e.stats.iter().map(|f| f.stats.summary()).collect())
+        .collect();
+    for (f_index, feature) in group[0].stats.iter().enumerate() {
+        for key in stat_keys() {
+            if key == "count" {
+                let mut b = ListBuilder::new(Int64Builder::new());
+                for e in group {
+                    b.values().append_value(e.stats[f_index].count as i64);
+                    b.append(true);
+                }
+                columns.push(Arc::new(b.finish()));
+            } else if feature.image {
+                let mut b =
+                    ListBuilder::new(ListBuilder::new(ListBuilder::new(Float64Builder::new())));
+                for summary in &summaries {
+                    for v in summary[f_index].get(key).unwrap_or_default() {
+                        b.values().values().values().append_value(*v);
+                        b.values().values().append(true);
+                        b.values().append(true);
+                    }
+                    b.append(true);
+                }
+                columns.push(Arc::new(b.finish()));
+            } else {
+                let mut b = ListBuilder::new(Float64Builder::new());
+                for summary in &summaries {
+                    b.values()
+                        .append_slice(summary[f_index].get(key).unwrap_or_default());
+                    b.append(true);
+                }
+                columns.push(Arc::new(b.finish()));
+            }
+        }
+    }
+    columns.push(ints(&|_| 0));
+    columns.push(ints(&|_| 0));
+    RecordBatch::try_new(schema, columns)
+}

@@ -1,0 +1,22 @@
+//! The dpdata dataset format and everything shared by the pipeline's crates: the config
+//! (`dpdata.toml`), the LeRobot v2/v3 reader and v3 writer, training chunks with their action
+//! representations, stats and normalizers, the manifest, crash-safe output folders and the sample task.
+
+pub mod arrow_util;
+pub mod atomic;
+pub mod chunk;
+pub mod config;
+pub mod dataset;
+pub mod episode;
+mod error;
+pub mod images;
+pub mod lerobot;
+pub mod manifest;
+pub mod rng;
+pub mod sample_task;
+pub mod stats;
+
+pub use config::Config;
+pub use dataset::{DatasetWriter, Provenance, WrittenDataset};
+pub use episode::{Column, DatasetSpec, Episode, EpisodeOrigin, FeatureShape, FeatureSpec};
+pub use error::{Error, Result};

@@ -1,0 +1,121 @@
+//! `dpdata/manifest.json`: what built the dataset (version, config and its hash, inputs with their
+//! hashes) and where every episode came from.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::config::{hex, Config};
+use crate::episode::EpisodeOrigin;
+use crate::{Error, Result};
+
+/// The format tag of `manifest.json`.
+pub const MANIFEST_FORMAT: &str = "dpdata.manifest/1";
+
+/// One input of an ingest.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct InputRecord {
+    /// The path as given.
+    pub path: String,
+    /// The detected or forced kind (`lerobot`, `zarr`, ...).
+    pub kind: String,
+    /// Total bytes (all files for a folder).
+    pub size: u64,
+    /// sha256 of the file, or of every file's relative path and content for a folder.
+    pub sha256: String,
+}
+
+/// How an episode came to be.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Lineage {
+    /// `original`, `mirror`, `erase` or `synthetic`.
+    pub kind: String,
+    /// The episode it was derived from.
+    pub parent: Option<usize>,
+    /// Transform parameters.
+    pub params: Option<serde_json::Value>,
+    /// Whether it was validated (originals are).
+    pub validated: bool,
+}
+
+impl Lineage {
+    /// An episode read from an input as it is.
+    pub fn original() -> Lineage {
+        Lineage {
+            kind: "original".into(),
+            parent: None,
+            params: None,
+            validated: true,
+        }
+    }
+}
+
+/// One episode's provenance.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeProvenance {
+    /// Index in the dataset.
+    pub episode_index: usize,
+    /// Where its frames came from.
+    pub origin: EpisodeOrigin,
+    /// How it was made.
+    pub lineage: Lineage,
+}
+
+/// The content of `dpdata/manifest.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Always [`MANIFEST_FORMAT`].
+    pub format: String,
+    /// The dpdata version that wrote it.
+    pub dpdata_version: String,
+    /// The normalized config.
+    pub config: Config,
+    /// sha256 of the normalized config.
+    pub config_hash: String,
+    /// Every input.
+    pub inputs: Vec<InputRecord>,
+    /// Every episode.
+    pub episodes: Vec<EpisodeProvenance>,
+    /// Seeds used, by purpose.
+    pub seeds: std::collections::BTreeMap<String, u64>,
+}
+
+/// Size and sha256 of a file, or of a folder's files (sorted relative paths, each path and content hashed).
+pub fn fingerprint(path: &Path) -> Result<(u64, String)> {
+    let mut hasher = Sha256::new();
+    let mut size = 0u64;
+    if path.is_dir() {
+        let mut files = Vec::new();
+        let mut stack = vec![path.to_path_buf()];
+        while let Some(dir) = stack.pop() {
+            for entry in std::fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))? {
+                let p = entry.map_err(|e| Error::io(&dir, e))?.path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else {
+                    files.push(p);
+                }
+            }
+        }
+        files.sort();
+        for file in files {
+            let bytes = std::fs::read(&file).map_err(|e| Error::io(&file, e))?;
+            let relative = file
+                .strip_prefix(path)
+                .unwrap_or(&file)
+                .to_string_lossy()
+                .replace('\\', "/");
+            hasher.update(relative.as_bytes());
+            hasher.update([0]);
+            hasher.update((bytes.len() as u64).to_le_bytes());
+            hasher.update(&bytes);
+            size += bytes.len() as u64;
+        }
+    } else {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        size = bytes.len() as u64;
+        hasher.update(&bytes);
+    }
+    Ok((size, hex(&hasher.finalize())))
+}

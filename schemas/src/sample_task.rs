@@ -1,0 +1,230 @@
+//! The bimodal sample task: a point agent goes around a round obstacle to a goal, left or right.
+//!
+//! The world is the unit square, y up. Demonstrations take the left way three times in four. The action
+//! is the absolute target position (as in Push-T); the agent moves halfway to its target each step.
+//! The same simulator serves the sample data, rollouts and validation.
+
+use crate::rng::Rng;
+
+/// Frames per second of the task.
+pub const FPS: u32 = 10;
+/// Side of the rendered top-down image, in pixels.
+pub const IMAGE_SIZE: u32 = 64;
+/// The task string of every episode.
+pub const TASK: &str = "go around the obstacle to the goal";
+
+/// Which way around the obstacle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// Passing with the obstacle on the right (x < 0.5).
+    Left,
+    /// Passing with the obstacle on the left (x > 0.5).
+    Right,
+}
+
+/// The task geometry and dynamics.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SampleTask {
+    /// Obstacle centre.
+    pub obstacle: [f64; 2],
+    /// Obstacle radius.
+    pub obstacle_radius: f64,
+    /// Goal centre.
+    pub goal: [f64; 2],
+    /// Distance to the goal that counts as reached.
+    pub goal_radius: f64,
+    /// Agent radius (for collisions).
+    pub agent_radius: f64,
+    /// Mean start position.
+    pub start: [f64; 2],
+    /// Fraction of the way to the target the agent moves per step.
+    pub gain: f64,
+}
+
+impl Default for SampleTask {
+    fn default() -> Self {
+        SampleTask {
+            obstacle: [0.5, 0.5],
+            obstacle_radius: 0.16,
+            goal: [0.5, 0.88],
+            goal_radius: 0.05,
+            agent_radius: 0.03,
+            start: [0.5, 0.12],
+            gain: 0.5,
+        }
+    }
+}
+
+/// One demonstration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Demo {
+    /// The way it goes.
+    pub mode: Mode,
+    /// Agent positions, one `[x, y]` per frame.
+    pub states: Vec<[f32; 2]>,
+    /// Commanded targets, one per frame (`actions[t]` is applied to `states[t]`).
+    pub actions: Vec<[f32; 2]>,
+}
+
+fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+impl SampleTask {
+    /// The agent position after applying `action` (the target) at `position`.
+    pub fn step(&self, position: [f64; 2], action: [f64; 2]) -> [f64; 2] {
+        [
+            position[0] + self.gain * (action[0] - position[0]),
+            position[1] + self.gain * (action[1] - position[1]),
+        ]
+    }
+
+    /// Whether the agent at `position` touches the obstacle.
+    pub fn collides(&self, position: [f64; 2]) -> bool {
+        distance(position, self.obstacle) < self.obstacle_radius + self.agent_radius
+    }
+
+    /// Whether the agent at `position` is at the goal.
+    pub fn reached(&self, position: [f64; 2]) -> bool {
+        distance(position, self.goal) < self.goal_radius
+    }
+
+    /// The mode of a path: the side of the obstacle it passes at the obstacle's height.
+    pub fn mode_of(&self, path: &[[f32; 2]]) -> Mode {
+        let at_obstacle = path.iter().min_by(|a, b| {
+            (f64::from(a[1]) - self.obstacle[1])
+                .abs()
+                .total_cmp(&(f64::from(b[1]) - self.obstacle[1]).abs())
+        });
+        match at_obstacle {
+            Some(p) if f64::from(p[0]) > self.obstacle[0] => Mode::Right,
+            _ => Mode::Left,
+        }
+    }
+
+    /// A scripted teleoperator's demonstration: via a waypoint beside the obstacle to the goal, with
+    /// hand jitter, ending with a few frames at rest on the goal.
+    pub fn demo(&self, mode: Mode, rng: &mut Rng) -> Demo {
+        let side = if mode == Mode::Left { -1.0 } else { 1.0 };
+        let clearance = self.obstacle_radius + self.agent_radius + 0.09 + rng.range(0.0, 0.04);
+        let waypoint = [
+            self.obstacle[0] + side * clearance,
+            self.obstacle[1] + rng.range(-0.03, 0.03),
+        ];
+        let waypoints = [waypoint, self.goal];
+        let speed = 0.025 + rng.range(-0.004, 0.004);
+        let mut position = [
+            self.start[0] + rng.range(-0.04, 0.04),
+            self.start[1] + rng.range(-0.02, 0.02),
+        ];
+        let (mut states, mut actions) = (Vec::new(), Vec::new());
+        let mut target = 0;
+        let mut rest = 0;
+        while states.len() < 400 && rest < 3 {
+            let goal = waypoints[target];
+            let to_goal = [goal[0] - position[0], goal[1] - position[1]];
+            let length = (to_goal[0].powi(2) + to_goal[1].powi(2)).sqrt();
+            let reach = (speed / self.gain).min(length);
+            let mut action = if length > 1e-9 {
+                [
+                    position[0] + to_goal[0] / length * reach,
+                    position[1] + to_goal[1] / length * reach,
+                ]
+            } else {
+                position
+            };
+            action[0] += 0.003 * rng.normal();
+            action[1] += 0.003 * rng.normal();
+            states.push([position[0] as f32, position[1] as f32]);
+            actions.push([action[0] as f32, action[1] as f32]);
+            position = self.step(position, action);
+            if target == 0 && distance(position, waypoint) < 0.04 {
+                target = 1;
+            }
+            if target == 1 && self.reached(position) {
+                rest += 1;
+            }
+        }
+        Demo {
+            mode,
+            states,
+            actions,
+        }
+    }
+
+    /// `count` demonstrations from `seed`; every fourth goes right (a 75/25 split).
+    pub fn demos(&self, count: usize, seed: u64) -> Vec<Demo> {
+        (0..count)
+            .map(|i| {
+                let mode = if i % 4 == 3 { Mode::Right } else { Mode::Left };
+                self.demo(
+                    mode,
+                    &mut Rng::new(seed.wrapping_mul(0x1000_0001).wrapping_add(i as u64)),
+                )
+            })
+            .collect()
+    }
+
+    /// A top-down RGB image (HWC, `IMAGE_SIZE` square) of the scene with the agent at `position`.
+    pub fn render(&self, position: [f64; 2]) -> Vec<u8> {
+        let n = IMAGE_SIZE as usize;
+        let mut pixels = vec![0u8; n * n * 3];
+        for row in 0..n {
+            for col in 0..n {
+                let p = [
+                    (col as f64 + 0.5) / n as f64,
+                    1.0 - (row as f64 + 0.5) / n as f64,
+                ];
+                let color = if distance(p, position) < self.agent_radius {
+                    [30, 80, 220]
+                } else if distance(p, self.obstacle) < self.obstacle_radius {
+                    [90, 90, 90]
+                } else if distance(p, self.goal) < self.goal_radius {
+                    [60, 180, 75]
+                } else {
+                    [240, 240, 240]
+                };
+                pixels[(row * n + col) * 3..(row * n + col) * 3 + 3].copy_from_slice(&color);
+            }
+        }
+        pixels
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn demos_reach_the_goal_without_collisions_in_both_modes() {
+        let task = SampleTask::default();
+        let demos = task.demos(40, 0);
+        assert_eq!(demos.iter().filter(|d| d.mode == Mode::Right).count(), 10);
+        for demo in &demos {
+            assert!(
+                demo.states.len() > 20 && demo.states.len() < 400,
+                "length {}",
+                demo.states.len()
+            );
+            assert!(demo
+                .states
+                .iter()
+                .all(|s| !task.collides([f64::from(s[0]), f64::from(s[1])])));
+            let last = demo.states[demo.states.len() - 1];
+            assert!(task.reached([f64::from(last[0]), f64::from(last[1])]));
+            assert_eq!(task.mode_of(&demo.states), demo.mode);
+        }
+    }
+
+    #[test]
+    fn render_draws_the_agent() {
+        let task = SampleTask::default();
+        let pixels = task.render([0.5, 0.12]);
+        let n = IMAGE_SIZE as usize;
+        let (row, col) = (n - 1 - (0.12 * n as f64) as usize, n / 2);
+        assert_eq!(
+            &pixels[(row * n + col) * 3..(row * n + col) * 3 + 3],
+            &[30, 80, 220]
+        );
+    }
+}

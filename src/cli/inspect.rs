@@ -1,0 +1,169 @@
+//! `dpdata inspect`: a dataset's episodes, features, chunk spec and stats, or what ingest would see of
+//! an input.
+
+use std::path::Path;
+
+use dpdata_ingest::source::zarr::ZarrSource;
+use dpdata_ingest::SourceKind;
+use dpdata_schemas::chunk::table::ChunksFile;
+use dpdata_schemas::lerobot::LeRobotDataset;
+use dpdata_schemas::FeatureShape;
+use serde_json::{json, Value};
+
+/// Describes `path` and prints it.
+pub fn run(path: &Path, json: bool) -> anyhow::Result<()> {
+    let value = match SourceKind::detect(path)? {
+        SourceKind::Lerobot => describe_dataset(path)?,
+        SourceKind::Zarr => describe_zarr(path)?,
+    };
+    if json {
+        println!("{value}");
+    } else {
+        print!("{}", render(&value));
+    }
+    Ok(())
+}
+
+fn lengths_summary(lengths: &[usize]) -> Value {
+    let total: usize = lengths.iter().sum();
+    json!({
+        "min": lengths.iter().min(),
+        "max": lengths.iter().max(),
+        "mean": if lengths.is_empty() { 0.0 } else { total as f64 / lengths.len() as f64 },
+    })
+}
+
+fn describe_dataset(path: &Path) -> anyhow::Result<Value> {
+    let dataset = LeRobotDataset::open(path)?;
+    let features: Vec<Value> = dataset
+        .spec
+        .features
+        .iter()
+        .map(|f| match &f.shape {
+            FeatureShape::Vector { dim } => json!({ "name": f.name, "dtype": "float32", "shape": [dim], "names": f.names }),
+            FeatureShape::Image { height, width, channels } => {
+                json!({ "name": f.name, "dtype": "image", "shape": [height, width, channels] })
+            }
+        })
+        .collect();
+    let lengths: Vec<usize> = dataset.episodes.iter().map(|e| e.length).collect();
+    let mut value = json!({
+        "ok": true,
+        "path": path.display().to_string(),
+        "kind": "lerobot",
+        "codebase_version": dataset.info.version.as_str(),
+        "fps": dataset.info.fps,
+        "robot_type": dataset.info.robot_type,
+        "episodes": dataset.episodes.len(),
+        "frames": dataset.total_frames(),
+        "episode_length": lengths_summary(&lengths),
+        "tasks": dataset.tasks,
+        "features": features,
+        "skipped_features": dataset.skipped,
+    });
+    let chunks_path = path.join("dpdata/chunks.json");
+    if chunks_path.is_file() {
+        let chunks = ChunksFile::read(&chunks_path)?;
+        let spec = &chunks.spec;
+        value["kind"] = "dpdata".into();
+        value["chunks"] = json!({
+            "rows": chunks.rows,
+            "obs_horizon": spec.obs_horizon,
+            "pred_horizon": spec.pred_horizon,
+            "action_horizon": spec.action_horizon,
+            "obs_features": spec.obs_features,
+            "obs_dim": spec.obs_dim,
+            "image_features": spec.image_features,
+            "action_feature": spec.action_feature,
+            "action_dim": spec.codec.action_dim,
+            "action": spec.codec.representation,
+            "relative_to": spec.state_feature,
+            "action_dims": spec.codec.action_dims,
+            "state_dims": spec.codec.state_dims,
+            "normalize": { "obs": chunks.normalizers.obs.mode, "action": chunks.normalizers.action.mode },
+        });
+        value["stats"] = serde_json::to_value(&chunks.stats)?;
+        let report_path = path.join("dpdata/report.json");
+        if let Ok(bytes) = std::fs::read(&report_path) {
+            value["report"] = serde_json::from_slice(&bytes).unwrap_or(Value::Null);
+        }
+    }
+    Ok(value)
+}
+
+fn describe_zarr(path: &Path) -> anyhow::Result<Value> {
+    let source = ZarrSource::open(path)?;
+    let lengths: Vec<usize> = source.episode_ranges().iter().map(|(s, e)| (e - s) as usize).collect();
+    let arrays: Vec<Value> = source.arrays.iter().map(|a| json!({ "name": a.name, "shape": a.shape, "dtype": a.dtype })).collect();
+    Ok(json!({
+        "ok": true,
+        "path": path.display().to_string(),
+        "kind": "zarr",
+        "episodes": lengths.len(),
+        "frames": lengths.iter().sum::<usize>(),
+        "episode_length": lengths_summary(&lengths),
+        "arrays": arrays,
+    }))
+}
+
+fn list(values: &Value) -> String {
+    values.as_array().map(|a| a.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(", ")).unwrap_or_default()
+}
+
+fn render(value: &Value) -> String {
+    let mut out = String::new();
+    let line = |out: &mut String, text: String| {
+        out.push_str(&text);
+        out.push('\n');
+    };
+    line(&mut out, format!("{} ({})", value["path"].as_str().unwrap_or_default(), value["kind"].as_str().unwrap_or_default()));
+    if let Some(version) = value["codebase_version"].as_str() {
+        line(&mut out, format!("  LeRobot {version}, {} fps, robot {}", value["fps"], value["robot_type"]));
+    }
+    let l = &value["episode_length"];
+    line(
+        &mut out,
+        format!(
+            "  {} episodes, {} frames (episode length min {} / mean {:.1} / max {})",
+            value["episodes"],
+            value["frames"],
+            l["min"],
+            l["mean"].as_f64().unwrap_or(0.0),
+            l["max"]
+        ),
+    );
+    if let Some(tasks) = value["tasks"].as_array() {
+        line(&mut out, format!("  tasks: {}", list(&Value::Array(tasks.clone()))));
+    }
+    for key in ["features", "arrays"] {
+        if let Some(items) = value[key].as_array() {
+            line(&mut out, format!("  {key}:"));
+            for f in items {
+                line(&mut out, format!("    {:<28} {:<8} [{}]", f["name"].as_str().unwrap_or_default(), f["dtype"].as_str().unwrap_or_default(), list(&f["shape"])));
+            }
+        }
+    }
+    for skipped in value["skipped_features"].as_array().into_iter().flatten() {
+        line(&mut out, format!("  skipped: {}", skipped.as_str().unwrap_or_default()));
+    }
+    let c = &value["chunks"];
+    if c.is_object() {
+        line(
+            &mut out,
+            format!(
+                "  chunks: {} rows; To={} Tp={} Ta={}; obs [{}x{}] from {}; action [{}x{}] {} to `{}` dims {} <- state dims {}; normalize obs {} action {}",
+                c["rows"], c["obs_horizon"], c["pred_horizon"], c["action_horizon"], c["obs_horizon"], c["obs_dim"],
+                list(&Value::Array(c["obs_features"].as_array().cloned().unwrap_or_default().iter().map(|p| p["name"].clone()).collect())),
+                c["pred_horizon"], c["action_dim"], c["action"], c["relative_to"], list(&c["action_dims"]), list(&c["state_dims"]),
+                c["normalize"]["obs"], c["normalize"]["action"]
+            ),
+        );
+        let s = &value["stats"]["action"];
+        line(&mut out, format!("  action stats (encoded): min [{}] max [{}] mean [{}]", short(&s["min"]), short(&s["max"]), short(&s["mean"])));
+    }
+    out
+}
+
+fn short(values: &Value) -> String {
+    values.as_array().map(|a| a.iter().map(|v| format!("{:.4}", v.as_f64().unwrap_or(f64::NAN))).collect::<Vec<_>>().join(", ")).unwrap_or_default()
+}

@@ -1,0 +1,122 @@
+//! Command-line definitions (clap) and dispatch to one module per subcommand.
+
+mod config;
+mod ingest;
+mod inspect;
+mod sample_data;
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+/// Robot teleoperation logs to diffusion-policy training data.
+#[derive(Debug, Parser)]
+#[command(name = "dpdata", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Ingest LeRobot datasets or diffusion_policy zarr buffers into a dpdata dataset.
+    Ingest {
+        /// Input files or folders, in episode order.
+        #[arg(required = true)]
+        inputs: Vec<PathBuf>,
+        /// The dataset folder to create.
+        #[arg(long)]
+        out: PathBuf,
+        /// The dpdata.toml config.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Force the input kind instead of detecting it.
+        #[arg(long, value_enum)]
+        kind: Option<KindArg>,
+        /// Replace an existing dataset at --out.
+        #[arg(long)]
+        overwrite: bool,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Describe a dataset (episodes, features, chunks, stats) or an input (what ingest would see).
+    Inspect {
+        /// A dpdata or LeRobot dataset, or a zarr buffer.
+        path: PathBuf,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Show or check a dpdata.toml.
+    Config {
+        #[command(subcommand)]
+        action: ConfigAction,
+    },
+    /// Write the bimodal sample task (a point agent goes around an obstacle) as a LeRobot v3.0 dataset.
+    SampleData {
+        /// The dataset folder to create.
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of demonstrations (every fourth goes right).
+        #[arg(long, default_value_t = 40)]
+        episodes: usize,
+        /// Seed of the scripted teleoperator's jitter.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Replace an existing dataset at --out.
+        #[arg(long)]
+        overwrite: bool,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum ConfigAction {
+    /// Print the config with every default filled in (the defaults alone without a file).
+    Show {
+        /// The config file.
+        file: Option<PathBuf>,
+    },
+    /// Validate a config file; a bad key is named with the fix.
+    Check {
+        /// The config file.
+        file: PathBuf,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum KindArg {
+    Lerobot,
+    Zarr,
+}
+
+impl Cli {
+    /// Whether the command asked for JSON output.
+    pub fn json(&self) -> bool {
+        match &self.command {
+            Command::Ingest { json, .. } | Command::Inspect { json, .. } => *json,
+            Command::Config { action: ConfigAction::Check { json, .. } } => *json,
+            _ => false,
+        }
+    }
+}
+
+/// Runs the parsed command.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Ingest { inputs, out, config, kind, overwrite, json } => {
+            let kind = kind.map(|k| match k {
+                KindArg::Lerobot => dpdata_ingest::SourceKind::Lerobot,
+                KindArg::Zarr => dpdata_ingest::SourceKind::Zarr,
+            });
+            ingest::run(ingest::Args { inputs, out, config, kind, overwrite, json })
+        }
+        Command::Inspect { path, json } => inspect::run(&path, json),
+        Command::Config { action: ConfigAction::Show { file } } => config::show(file.as_deref()),
+        Command::Config { action: ConfigAction::Check { file, json } } => config::check(&file, json),
+        Command::SampleData { out, episodes, seed, overwrite } => sample_data::run(&out, episodes, seed, overwrite),
+    }
+}

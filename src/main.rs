@@ -1,0 +1,23 @@
+//! The `dpdata` command: parse, run, map the outcome to an exit code (0 ok, 1 failure, 2 usage).
+
+mod cli;
+
+use std::process::ExitCode;
+
+use clap::Parser;
+
+fn main() -> ExitCode {
+    let args = cli::Cli::parse();
+    let json = args.json();
+    match cli::run(args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error) => {
+            let message = format!("{error:#}");
+            if json {
+                println!("{}", serde_json::json!({ "ok": false, "error": message }));
+            }
+            eprintln!("error: {message}");
+            ExitCode::from(1)
+        }
+    }
+}
