@@ -50,17 +50,34 @@ pub enum SourceColumn {
 /// Plans the features of `config` over `arrays`; with no `[features]`, every array passes through.
 pub fn plan(config: &Config, arrays: &[SourceArray], input: &Path) -> Result<Vec<PlannedFeature>> {
     if config.features.is_empty() {
-        return Ok(arrays.iter().map(|a| pass_through(a)).collect());
+        return Ok(arrays.iter().map(pass_through).collect());
     }
-    config.features.iter().map(|(name, feature)| plan_feature(name, &feature.resolved_sources(name)?, feature.names.clone(), arrays, input)).collect()
+    config
+        .features
+        .iter()
+        .map(|(name, feature)| {
+            plan_feature(
+                name,
+                &feature.resolved_sources(name)?,
+                feature.names.clone(),
+                arrays,
+                input,
+            )
+        })
+        .collect()
 }
 
 fn pass_through(array: &SourceArray) -> PlannedFeature {
     let spec = match array.row_shape.as_slice() {
-        [h, w, c] if array.is_image() => FeatureSpec::image(&array.name, *h as u32, *w as u32, *c as u32),
+        [h, w, c] if array.is_image() => {
+            FeatureSpec::image(&array.name, *h as u32, *w as u32, *c as u32)
+        }
         _ => FeatureSpec::vector(&array.name, array.width(), None),
     };
-    PlannedFeature { spec, parts: vec![(array.name.clone(), (0..array.width()).collect())] }
+    PlannedFeature {
+        spec,
+        parts: vec![(array.name.clone(), (0..array.width()).collect())],
+    }
 }
 
 fn plan_feature(
@@ -73,17 +90,37 @@ fn plan_feature(
     let key = format!("features.\"{name}\"");
     let mut parts = Vec::new();
     for source in sources {
-        let array = arrays.iter().find(|a| a.name == source.array).ok_or_else(|| {
-            let known: Vec<&str> = arrays.iter().map(|a| a.name.as_str()).collect();
-            Error::input(input, format!("{key}: array `{}` does not exist; the input has {known:?}", source.array))
-        })?;
+        let array = arrays
+            .iter()
+            .find(|a| a.name == source.array)
+            .ok_or_else(|| {
+                let known: Vec<&str> = arrays.iter().map(|a| a.name.as_str()).collect();
+                Error::input(
+                    input,
+                    format!(
+                        "{key}: array `{}` does not exist; the input has {known:?}",
+                        source.array
+                    ),
+                )
+            })?;
         if array.is_image() && source.dims.is_none() {
             if sources.len() != 1 {
-                return Err(Error::input(input, format!("{key}: image array `{}` cannot be concatenated with others", array.name)));
+                return Err(Error::input(
+                    input,
+                    format!(
+                        "{key}: image array `{}` cannot be concatenated with others",
+                        array.name
+                    ),
+                ));
             }
-            let [h, w, c] = array.row_shape[..] else { unreachable!("is_image checks three dims") };
+            let [h, w, c] = array.row_shape[..] else {
+                unreachable!("is_image checks three dims")
+            };
             let spec = FeatureSpec::image(name, h as u32, w as u32, c as u32);
-            return Ok(PlannedFeature { spec, parts: vec![(array.name.clone(), Vec::new())] });
+            return Ok(PlannedFeature {
+                spec,
+                parts: vec![(array.name.clone(), Vec::new())],
+            });
         }
         let width = array.width();
         let dims = source.dims.clone().unwrap_or_else(|| (0..width).collect());
@@ -98,30 +135,46 @@ fn plan_feature(
     let dim = parts.iter().map(|(_, d)| d.len()).sum();
     if let Some(names) = &names {
         if names.len() != dim {
-            return Err(Error::input(input, format!("{key}.names has {} names for {dim} dims", names.len())));
+            return Err(Error::input(
+                input,
+                format!("{key}.names has {} names for {dim} dims", names.len()),
+            ));
         }
     }
-    Ok(PlannedFeature { spec: FeatureSpec::vector(name, dim, names), parts })
+    Ok(PlannedFeature {
+        spec: FeatureSpec::vector(name, dim, names),
+        parts,
+    })
 }
 
 impl PlannedFeature {
     /// Builds this feature's column for an episode of `frames` frames from its source columns.
     pub fn build(&self, frames: usize, columns: &[&SourceColumn], context: &str) -> Result<Column> {
         match &self.spec.shape {
-            FeatureShape::Image { height, width, channels } => match columns.first() {
+            FeatureShape::Image {
+                height,
+                width,
+                channels,
+            } => match columns.first() {
                 Some(SourceColumn::Png(pngs)) => Ok(Column::Image(pngs.clone())),
                 Some(SourceColumn::Values(values)) => {
                     let size = (*height * *width * *channels) as usize;
                     let pngs = values
                         .chunks_exact(size)
                         .map(|frame| {
-                            let pixels: Vec<u8> = frame.iter().map(|v| v.round().clamp(0.0, 255.0) as u8).collect();
+                            let pixels: Vec<u8> = frame
+                                .iter()
+                                .map(|v| v.round().clamp(0.0, 255.0) as u8)
+                                .collect();
                             encode_png(&pixels, *width, *height, *channels)
                         })
                         .collect::<dpdata_schemas::Result<Vec<_>>>()?;
                     Ok(Column::Image(pngs))
                 }
-                None => Err(Error::input(context, format!("no source column for `{}`", self.spec.name))),
+                None => Err(Error::input(
+                    context,
+                    format!("no source column for `{}`", self.spec.name),
+                )),
             },
             FeatureShape::Vector { dim } => {
                 let mut out = Vec::with_capacity(frames * dim);
@@ -130,9 +183,14 @@ impl PlannedFeature {
                     .iter()
                     .zip(columns)
                     .map(|((array, dims), column)| match column {
-                        SourceColumn::Values(v) if frames > 0 => Ok((v.as_slice(), v.len() / frames, dims.as_slice())),
+                        SourceColumn::Values(v) if frames > 0 => {
+                            Ok((v.as_slice(), v.len() / frames, dims.as_slice()))
+                        }
                         SourceColumn::Values(_) => Ok((&[][..], 0, dims.as_slice())),
-                        SourceColumn::Png(_) => Err(Error::input(context, format!("array `{array}` is an image, not a vector"))),
+                        SourceColumn::Png(_) => Err(Error::input(
+                            context,
+                            format!("array `{array}` is an image, not a vector"),
+                        )),
                     })
                     .collect::<Result<_>>()?;
                 for frame in 0..frames {
@@ -153,9 +211,18 @@ mod tests {
 
     fn arrays() -> Vec<SourceArray> {
         vec![
-            SourceArray { name: "keypoint".into(), row_shape: vec![9, 2] },
-            SourceArray { name: "state".into(), row_shape: vec![5] },
-            SourceArray { name: "img".into(), row_shape: vec![4, 4, 3] },
+            SourceArray {
+                name: "keypoint".into(),
+                row_shape: vec![9, 2],
+            },
+            SourceArray {
+                name: "state".into(),
+                row_shape: vec![5],
+            },
+            SourceArray {
+                name: "img".into(),
+                row_shape: vec![4, 4, 3],
+            },
         ]
     }
 
@@ -166,13 +233,31 @@ mod tests {
         )
         .expect("config");
         let planned = plan(&config, &arrays(), Path::new("x.zarr")).expect("plan");
-        let image = planned.iter().find(|p| p.spec.name == "observation.image").expect("image");
-        assert_eq!(image.spec.shape, FeatureShape::Image { height: 4, width: 4, channels: 3 });
-        let state = planned.iter().find(|p| p.spec.name == "observation.state").expect("state");
+        let image = planned
+            .iter()
+            .find(|p| p.spec.name == "observation.image")
+            .expect("image");
+        assert_eq!(
+            image.spec.shape,
+            FeatureShape::Image {
+                height: 4,
+                width: 4,
+                channels: 3
+            }
+        );
+        let state = planned
+            .iter()
+            .find(|p| p.spec.name == "observation.state")
+            .expect("state");
         assert_eq!(state.spec.vector_dim(), Some(20));
         let keypoints = SourceColumn::Values((0..36).map(|v| v as f32).collect());
         let states = SourceColumn::Values((100..110).map(|v| v as f32).collect());
-        let Column::Vector(values) = state.build(2, &[&keypoints, &states], "test").expect("build") else { panic!("vector") };
+        let Column::Vector(values) = state
+            .build(2, &[&keypoints, &states], "test")
+            .expect("build")
+        else {
+            panic!("vector")
+        };
         assert_eq!(values.len(), 40);
         assert_eq!(&values[17..20], &[17.0, 100.0, 101.0]);
         assert_eq!(&values[37..40], &[35.0, 105.0, 106.0]);
@@ -181,10 +266,18 @@ mod tests {
     #[test]
     fn missing_arrays_and_dims_are_named() {
         let config = Config::parse("[features.action]\narray = \"act\"\n").expect("config");
-        let err = plan(&config, &arrays(), Path::new("x.zarr")).expect_err("missing").to_string();
-        assert!(err.contains("x.zarr") && err.contains("`act`") && err.contains("features.\"action\""), "{err}");
-        let config = Config::parse("[features.action]\narray = \"state\"\ndims = [7]\n").expect("config");
-        let err = plan(&config, &arrays(), Path::new("x.zarr")).expect_err("dim").to_string();
+        let err = plan(&config, &arrays(), Path::new("x.zarr"))
+            .expect_err("missing")
+            .to_string();
+        assert!(
+            err.contains("x.zarr") && err.contains("`act`") && err.contains("features.\"action\""),
+            "{err}"
+        );
+        let config =
+            Config::parse("[features.action]\narray = \"state\"\ndims = [7]\n").expect("config");
+        let err = plan(&config, &arrays(), Path::new("x.zarr"))
+            .expect_err("dim")
+            .to_string();
         assert!(err.contains("dim 7"), "{err}");
     }
 }

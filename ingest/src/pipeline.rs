@@ -83,7 +83,11 @@ fn prepare(path: &Path, kind: Option<SourceKind>, config: &Config) -> Result<Pre
         SourceKind::Lerobot => {
             let dataset = lerobot::open(path)?;
             let arrays = lerobot::source_arrays(&dataset);
-            let (fps, robot, skipped) = (dataset.info.fps, dataset.info.robot_type.clone(), dataset.skipped.clone());
+            let (fps, robot, skipped) = (
+                dataset.info.fps,
+                dataset.info.robot_type.clone(),
+                dataset.skipped.clone(),
+            );
             (Opened::Lerobot(dataset), arrays, Some(fps), robot, skipped)
         }
         SourceKind::Zarr => {
@@ -116,7 +120,14 @@ fn prepare(path: &Path, kind: Option<SourceKind>, config: &Config) -> Result<Pre
         robot_type: config.robot_type.clone().or(robot_type),
         features: plan.iter().map(|p| p.spec.clone()).collect(),
     };
-    Ok(PreparedInput { path: path.to_path_buf(), kind, opened, plan, spec, warnings })
+    Ok(PreparedInput {
+        path: path.to_path_buf(),
+        kind,
+        opened,
+        plan,
+        spec,
+        warnings,
+    })
 }
 
 fn build_episode(
@@ -134,27 +145,54 @@ fn build_episode(
                 .parts
                 .iter()
                 .map(|(array, _)| {
-                    columns.iter().find(|(name, _)| name == array).map(|(_, c)| c).ok_or_else(|| Error::input(context, format!("no column `{array}`")))
+                    columns
+                        .iter()
+                        .find(|(name, _)| name == array)
+                        .map(|(_, c)| c)
+                        .ok_or_else(|| Error::input(context, format!("no column `{array}`")))
                 })
                 .collect::<Result<Vec<_>>>()?;
             feature.build(length, &sources, context)
         })
         .collect::<Result<Vec<_>>>()?;
-    Ok(Episode { task, length, columns: built, origin })
+    Ok(Episode {
+        task,
+        length,
+        columns: built,
+        origin,
+    })
 }
 
-fn zarr_episodes(source: &ZarrSource, input: &PreparedInput, index: usize, config: &Config, writer: &mut DatasetWriter, report: &mut InputReport) -> Result<()> {
+fn zarr_episodes(
+    source: &ZarrSource,
+    input: &PreparedInput,
+    index: usize,
+    config: &Config,
+    writer: &mut DatasetWriter,
+    report: &mut InputReport,
+) -> Result<()> {
     let needed: Vec<String> = {
-        let mut names: Vec<String> = input.plan.iter().flat_map(|p| p.parts.iter().map(|(a, _)| a.clone())).collect();
+        let mut names: Vec<String> = input
+            .plan
+            .iter()
+            .flat_map(|p| p.parts.iter().map(|(a, _)| a.clone()))
+            .collect();
         names.sort();
         names.dedup();
         names
     };
     let task = config.task.clone().unwrap_or_else(|| "default".into());
-    let ranges: Vec<(usize, (u64, u64))> = source.episode_ranges().into_iter().enumerate().filter(|(_, (s, e))| e > s).collect();
+    let ranges: Vec<(usize, (u64, u64))> = source
+        .episode_ranges()
+        .into_iter()
+        .enumerate()
+        .filter(|(_, (s, e))| e > s)
+        .collect();
     let empty = source.episode_ends.len() - ranges.len();
     if empty > 0 {
-        report.warnings.push(format!("{empty} empty episodes skipped"));
+        report
+            .warnings
+            .push(format!("{empty} empty episodes skipped"));
     }
     for batch in ranges.chunks(EPISODE_BATCH) {
         let episodes = batch
@@ -163,10 +201,26 @@ fn zarr_episodes(source: &ZarrSource, input: &PreparedInput, index: usize, confi
                 let context = format!("{} episode {episode}", input.path.display());
                 let columns = needed
                     .iter()
-                    .map(|name| source.read_rows(name, start, end).map(|c| (name.clone(), c)))
+                    .map(|name| {
+                        source
+                            .read_rows(name, start, end)
+                            .map(|c| (name.clone(), c))
+                    })
                     .collect::<Result<Vec<_>>>()?;
-                let origin = EpisodeOrigin { input: index, source_episode: episode, from_frame: start as usize, to_frame: end as usize };
-                build_episode(&input.plan, &columns, (end - start) as usize, task.clone(), origin, &context)
+                let origin = EpisodeOrigin {
+                    input: index,
+                    source_episode: episode,
+                    from_frame: start as usize,
+                    to_frame: end as usize,
+                };
+                build_episode(
+                    &input.plan,
+                    &columns,
+                    (end - start) as usize,
+                    task.clone(),
+                    origin,
+                    &context,
+                )
             })
             .collect::<Result<Vec<_>>>()?;
         report.episodes += episodes.len();
@@ -176,15 +230,26 @@ fn zarr_episodes(source: &ZarrSource, input: &PreparedInput, index: usize, confi
     Ok(())
 }
 
-fn lerobot_episodes(dataset: &LeRobotDataset, input: &PreparedInput, index: usize, writer: &mut DatasetWriter, report: &mut InputReport) -> Result<()> {
+fn lerobot_episodes(
+    dataset: &LeRobotDataset,
+    input: &PreparedInput,
+    index: usize,
+    writer: &mut DatasetWriter,
+    report: &mut InputReport,
+) -> Result<()> {
     let mut pending: Vec<Episode> = Vec::new();
     let mut flush = |pending: &mut Vec<Episode>, writer: &mut DatasetWriter| -> Result<()> {
         let batch = std::mem::take(pending);
         let built = batch
             .into_par_iter()
             .map(|episode| {
-                let context = format!("{} episode {}", input.path.display(), episode.origin.source_episode);
-                let (length, task, origin) = (episode.length, episode.task.clone(), episode.origin.clone());
+                let context = format!(
+                    "{} episode {}",
+                    input.path.display(),
+                    episode.origin.source_episode
+                );
+                let (length, task, origin) =
+                    (episode.length, episode.task.clone(), episode.origin.clone());
                 let columns = lerobot::source_columns(dataset, episode);
                 build_episode(&input.plan, &columns, length, task, origin, &context)
             })
@@ -212,15 +277,27 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
         return Err(Error::input(&request.out, "no inputs given"));
     }
     request.config.validate()?;
-    let prepared = request.inputs.iter().map(|p| prepare(p, request.kind, &request.config)).collect::<Result<Vec<_>>>()?;
+    let prepared = request
+        .inputs
+        .iter()
+        .map(|p| prepare(p, request.kind, &request.config))
+        .collect::<Result<Vec<_>>>()?;
     let spec = prepared[0].spec.clone();
-    if let Some(other) = prepared.iter().find(|p| p.spec.features != spec.features || p.spec.fps != spec.fps) {
+    if let Some(other) = prepared
+        .iter()
+        .find(|p| p.spec.features != spec.features || p.spec.fps != spec.fps)
+    {
         return Err(Error::input(
             &other.path,
             format!("its features or fps differ from those of {}: every input of one dataset must map to the same features", prepared[0].path.display()),
         ));
     }
-    let mut writer = DatasetWriter::create(&request.out, spec, Some(&request.config.chunks), request.overwrite)?;
+    let mut writer = DatasetWriter::create(
+        &request.out,
+        spec,
+        Some(&request.config.chunks),
+        request.overwrite,
+    )?;
     let mut reports = Vec::new();
     let mut records = Vec::new();
     for (index, input) in prepared.iter().enumerate() {
@@ -232,19 +309,41 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
             warnings: input.warnings.clone(),
         };
         match &input.opened {
-            Opened::Zarr(source) => zarr_episodes(source, input, index, &request.config, &mut writer, &mut report)?,
-            Opened::Lerobot(dataset) => lerobot_episodes(dataset, input, index, &mut writer, &mut report)?,
+            Opened::Zarr(source) => zarr_episodes(
+                source,
+                input,
+                index,
+                &request.config,
+                &mut writer,
+                &mut report,
+            )?,
+            Opened::Lerobot(dataset) => {
+                lerobot_episodes(dataset, input, index, &mut writer, &mut report)?
+            }
         }
         let (size, sha256) = fingerprint(&input.path)?;
-        records.push(InputRecord { path: input.path.display().to_string(), kind: input.kind.as_str().into(), size, sha256 });
+        records.push(InputRecord {
+            path: input.path.display().to_string(),
+            kind: input.kind.as_str().into(),
+            size,
+            sha256,
+        });
         reports.push(report);
     }
     let episodes = reports.iter().map(|r| r.episodes).sum();
     if episodes == 0 {
-        return Err(Error::input(&prepared[0].path, "no episode with frames in any input"));
+        return Err(Error::input(
+            &prepared[0].path,
+            "no episode with frames in any input",
+        ));
     }
     let frames = reports.iter().map(|r| r.frames).sum();
-    let mut report = IngestReport { inputs: reports, episodes, frames, chunk_rows: 0 };
+    let mut report = IngestReport {
+        inputs: reports,
+        episodes,
+        frames,
+        chunk_rows: 0,
+    };
     let provenance = Provenance {
         config: request.config.clone(),
         inputs: records,

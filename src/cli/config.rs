@@ -22,7 +22,10 @@ pub fn show(file: Option<&Path>) -> anyhow::Result<()> {
 pub fn check(file: &Path, json: bool) -> anyhow::Result<()> {
     let config = Config::load(file)?;
     if json {
-        println!("{}", serde_json::json!({ "ok": true, "file": file.display().to_string(), "config_hash": config.hash() }));
+        println!(
+            "{}",
+            serde_json::json!({ "ok": true, "file": file.display().to_string(), "config_hash": config.hash() })
+        );
     } else {
         println!("{}: ok", file.display());
     }

@@ -19,7 +19,13 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let config = super::config::load(args.config.as_deref())?;
     let started = Instant::now();
-    let request = IngestRequest { inputs: args.inputs, kind: args.kind, config, out: args.out.clone(), overwrite: args.overwrite };
+    let request = IngestRequest {
+        inputs: args.inputs,
+        kind: args.kind,
+        config,
+        out: args.out.clone(),
+        overwrite: args.overwrite,
+    };
     let report = dpdata_ingest::ingest(&request)?;
     let seconds = started.elapsed().as_secs_f64();
     if args.json {
@@ -31,7 +37,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         return Ok(());
     }
     for input in &report.inputs {
-        println!("{} ({}): {} episodes, {} frames", input.path, input.kind.as_str(), input.episodes, input.frames);
+        println!(
+            "{} ({}): {} episodes, {} frames",
+            input.path,
+            input.kind.as_str(),
+            input.episodes,
+            input.frames
+        );
         for warning in &input.warnings {
             println!("  warning: {warning}");
         }

@@ -40,8 +40,14 @@ fn describe_dataset(path: &Path) -> anyhow::Result<Value> {
         .features
         .iter()
         .map(|f| match &f.shape {
-            FeatureShape::Vector { dim } => json!({ "name": f.name, "dtype": "float32", "shape": [dim], "names": f.names }),
-            FeatureShape::Image { height, width, channels } => {
+            FeatureShape::Vector { dim } => {
+                json!({ "name": f.name, "dtype": "float32", "shape": [dim], "names": f.names })
+            }
+            FeatureShape::Image {
+                height,
+                width,
+                channels,
+            } => {
                 json!({ "name": f.name, "dtype": "image", "shape": [height, width, channels] })
             }
         })
@@ -93,8 +99,16 @@ fn describe_dataset(path: &Path) -> anyhow::Result<Value> {
 
 fn describe_zarr(path: &Path) -> anyhow::Result<Value> {
     let source = ZarrSource::open(path)?;
-    let lengths: Vec<usize> = source.episode_ranges().iter().map(|(s, e)| (e - s) as usize).collect();
-    let arrays: Vec<Value> = source.arrays.iter().map(|a| json!({ "name": a.name, "shape": a.shape, "dtype": a.dtype })).collect();
+    let lengths: Vec<usize> = source
+        .episode_ranges()
+        .iter()
+        .map(|(s, e)| (e - s) as usize)
+        .collect();
+    let arrays: Vec<Value> = source
+        .arrays
+        .iter()
+        .map(|a| json!({ "name": a.name, "shape": a.shape, "dtype": a.dtype }))
+        .collect();
     Ok(json!({
         "ok": true,
         "path": path.display().to_string(),
@@ -107,7 +121,15 @@ fn describe_zarr(path: &Path) -> anyhow::Result<Value> {
 }
 
 fn list(values: &Value) -> String {
-    values.as_array().map(|a| a.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(", ")).unwrap_or_default()
+    values
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .map(|v| v.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        })
+        .unwrap_or_default()
 }
 
 fn render(value: &Value) -> String {
@@ -116,9 +138,22 @@ fn render(value: &Value) -> String {
         out.push_str(&text);
         out.push('\n');
     };
-    line(&mut out, format!("{} ({})", value["path"].as_str().unwrap_or_default(), value["kind"].as_str().unwrap_or_default()));
+    line(
+        &mut out,
+        format!(
+            "{} ({})",
+            value["path"].as_str().unwrap_or_default(),
+            value["kind"].as_str().unwrap_or_default()
+        ),
+    );
     if let Some(version) = value["codebase_version"].as_str() {
-        line(&mut out, format!("  LeRobot {version}, {} fps, robot {}", value["fps"], value["robot_type"]));
+        line(
+            &mut out,
+            format!(
+                "  LeRobot {version}, {} fps, robot {}",
+                value["fps"], value["robot_type"]
+            ),
+        );
     }
     let l = &value["episode_length"];
     line(
@@ -133,18 +168,32 @@ fn render(value: &Value) -> String {
         ),
     );
     if let Some(tasks) = value["tasks"].as_array() {
-        line(&mut out, format!("  tasks: {}", list(&Value::Array(tasks.clone()))));
+        line(
+            &mut out,
+            format!("  tasks: {}", list(&Value::Array(tasks.clone()))),
+        );
     }
     for key in ["features", "arrays"] {
         if let Some(items) = value[key].as_array() {
             line(&mut out, format!("  {key}:"));
             for f in items {
-                line(&mut out, format!("    {:<28} {:<8} [{}]", f["name"].as_str().unwrap_or_default(), f["dtype"].as_str().unwrap_or_default(), list(&f["shape"])));
+                line(
+                    &mut out,
+                    format!(
+                        "    {:<28} {:<8} [{}]",
+                        f["name"].as_str().unwrap_or_default(),
+                        f["dtype"].as_str().unwrap_or_default(),
+                        list(&f["shape"])
+                    ),
+                );
             }
         }
     }
     for skipped in value["skipped_features"].as_array().into_iter().flatten() {
-        line(&mut out, format!("  skipped: {}", skipped.as_str().unwrap_or_default()));
+        line(
+            &mut out,
+            format!("  skipped: {}", skipped.as_str().unwrap_or_default()),
+        );
     }
     let c = &value["chunks"];
     if c.is_object() {
@@ -159,11 +208,27 @@ fn render(value: &Value) -> String {
             ),
         );
         let s = &value["stats"]["action"];
-        line(&mut out, format!("  action stats (encoded): min [{}] max [{}] mean [{}]", short(&s["min"]), short(&s["max"]), short(&s["mean"])));
+        line(
+            &mut out,
+            format!(
+                "  action stats (encoded): min [{}] max [{}] mean [{}]",
+                short(&s["min"]),
+                short(&s["max"]),
+                short(&s["mean"])
+            ),
+        );
     }
     out
 }
 
 fn short(values: &Value) -> String {
-    values.as_array().map(|a| a.iter().map(|v| format!("{:.4}", v.as_f64().unwrap_or(f64::NAN))).collect::<Vec<_>>().join(", ")).unwrap_or_default()
+    values
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .map(|v| format!("{:.4}", v.as_f64().unwrap_or(f64::NAN)))
+                .collect::<Vec<_>>()
+                .join(", ")
+        })
+        .unwrap_or_default()
 }

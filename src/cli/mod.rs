@@ -98,7 +98,9 @@ impl Cli {
     pub fn json(&self) -> bool {
         match &self.command {
             Command::Ingest { json, .. } | Command::Inspect { json, .. } => *json,
-            Command::Config { action: ConfigAction::Check { json, .. } } => *json,
+            Command::Config {
+                action: ConfigAction::Check { json, .. },
+            } => *json,
             _ => false,
         }
     }
@@ -107,16 +109,39 @@ impl Cli {
 /// Runs the parsed command.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Ingest { inputs, out, config, kind, overwrite, json } => {
+        Command::Ingest {
+            inputs,
+            out,
+            config,
+            kind,
+            overwrite,
+            json,
+        } => {
             let kind = kind.map(|k| match k {
                 KindArg::Lerobot => dpdata_ingest::SourceKind::Lerobot,
                 KindArg::Zarr => dpdata_ingest::SourceKind::Zarr,
             });
-            ingest::run(ingest::Args { inputs, out, config, kind, overwrite, json })
+            ingest::run(ingest::Args {
+                inputs,
+                out,
+                config,
+                kind,
+                overwrite,
+                json,
+            })
         }
         Command::Inspect { path, json } => inspect::run(&path, json),
-        Command::Config { action: ConfigAction::Show { file } } => config::show(file.as_deref()),
-        Command::Config { action: ConfigAction::Check { file, json } } => config::check(&file, json),
-        Command::SampleData { out, episodes, seed, overwrite } => sample_data::run(&out, episodes, seed, overwrite),
+        Command::Config {
+            action: ConfigAction::Show { file },
+        } => config::show(file.as_deref()),
+        Command::Config {
+            action: ConfigAction::Check { file, json },
+        } => config::check(&file, json),
+        Command::SampleData {
+            out,
+            episodes,
+            seed,
+            overwrite,
+        } => sample_data::run(&out, episodes, seed, overwrite),
     }
 }

@@ -30,7 +30,14 @@ pub fn run(out: &Path, episodes: usize, seed: u64, overwrite: bool) -> anyhow::R
         let images = demo
             .states
             .iter()
-            .map(|s| encode_png(&task.render([f64::from(s[0]), f64::from(s[1])]), IMAGE_SIZE, IMAGE_SIZE, 3))
+            .map(|s| {
+                encode_png(
+                    &task.render([f64::from(s[0]), f64::from(s[1])]),
+                    IMAGE_SIZE,
+                    IMAGE_SIZE,
+                    3,
+                )
+            })
             .collect::<dpdata_schemas::Result<Vec<_>>>()?;
         let episode = Episode {
             task: TASK.into(),
@@ -40,7 +47,12 @@ pub fn run(out: &Path, episodes: usize, seed: u64, overwrite: bool) -> anyhow::R
                 Column::Vector(demo.actions.iter().flatten().copied().collect()),
                 Column::Image(images),
             ],
-            origin: EpisodeOrigin { input: 0, source_episode: index, from_frame: from, to_frame: from + length },
+            origin: EpisodeOrigin {
+                input: 0,
+                source_episode: index,
+                from_frame: from,
+                to_frame: from + length,
+            },
         };
         from += length;
         writer.write_episodes(vec![episode])?;

@@ -23,7 +23,11 @@ pub fn source_arrays(dataset: &LeRobotDataset) -> Vec<SourceArray> {
             name: f.name.clone(),
             row_shape: match f.shape {
                 FeatureShape::Vector { dim } => vec![dim],
-                FeatureShape::Image { height, width, channels } => vec![height as usize, width as usize, channels as usize],
+                FeatureShape::Image {
+                    height,
+                    width,
+                    channels,
+                } => vec![height as usize, width as usize, channels as usize],
             },
         })
         .collect()

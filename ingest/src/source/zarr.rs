@@ -40,10 +40,19 @@ fn array_metadata(dir: &Path) -> Option<(Vec<u64>, String)> {
         return None;
     };
     let value: Value = serde_json::from_slice(&std::fs::read(file).ok()?).ok()?;
-    if value.get("node_type").and_then(Value::as_str).is_some_and(|t| t != "array") {
+    if value
+        .get("node_type")
+        .and_then(Value::as_str)
+        .is_some_and(|t| t != "array")
+    {
         return None;
     }
-    let shape = value.get(shape_key)?.as_array()?.iter().map(Value::as_u64).collect::<Option<Vec<_>>>()?;
+    let shape = value
+        .get(shape_key)?
+        .as_array()?
+        .iter()
+        .map(Value::as_u64)
+        .collect::<Option<Vec<_>>>()?;
     let dtype = match value.get(dtype_key)? {
         Value::String(s) => s.clone(),
         other => other.to_string(),
@@ -54,28 +63,42 @@ fn array_metadata(dir: &Path) -> Option<(Vec<u64>, String)> {
 impl ZarrSource {
     /// Opens the buffer at `path` and checks that every array covers `episode_ends[-1]` rows.
     pub fn open(path: &Path) -> Result<ZarrSource> {
-        let store = Arc::new(FilesystemStore::new(path).map_err(|e| Error::input(path, format!("cannot open as zarr: {e}")))?);
+        let store = Arc::new(
+            FilesystemStore::new(path)
+                .map_err(|e| Error::input(path, format!("cannot open as zarr: {e}")))?,
+        );
         let ends_dir = path.join("meta/episode_ends");
         if array_metadata(&ends_dir).is_none() {
-            return Err(Error::input(path, "no meta/episode_ends array: not a diffusion_policy ReplayBuffer"));
+            return Err(Error::input(
+                path,
+                "no meta/episode_ends array: not a diffusion_policy ReplayBuffer",
+            ));
         }
         let ends_array = Array::open(store.clone(), "/meta/episode_ends")
             .map_err(|e| Error::input(&ends_dir, format!("cannot open: {e}")))?;
         let n = ends_array.shape().first().copied().unwrap_or(0);
         let ends: Vec<i64> = ends_array
-            .retrieve_array_subset::<Vec<i64>>(&ArraySubset::new_with_ranges(&[0..n]))
+            .retrieve_array_subset::<Vec<i64>>(&ArraySubset::new_with_shape(vec![n]))
             .map_err(|e| Error::input(&ends_dir, format!("cannot read: {e}")))?;
         if ends.windows(2).any(|w| w[1] < w[0]) || ends.first().is_some_and(|e| *e < 0) {
-            return Err(Error::input(&ends_dir, "episode ends are not non-decreasing and non-negative"));
+            return Err(Error::input(
+                &ends_dir,
+                "episode ends are not non-decreasing and non-negative",
+            ));
         }
         let episode_ends: Vec<u64> = ends.iter().map(|e| *e as u64).collect();
         let data = path.join("data");
         let mut arrays = Vec::new();
-        let entries = std::fs::read_dir(&data).map_err(|e| Error::input(&data, format!("cannot list the data arrays: {e}")))?;
+        let entries = std::fs::read_dir(&data)
+            .map_err(|e| Error::input(&data, format!("cannot list the data arrays: {e}")))?;
         for entry in entries {
             let entry = entry.map_err(|e| Error::input(&data, e.to_string()))?;
             if let Some((shape, dtype)) = array_metadata(&entry.path()) {
-                arrays.push(ZarrArrayInfo { name: entry.file_name().to_string_lossy().into_owned(), shape, dtype });
+                arrays.push(ZarrArrayInfo {
+                    name: entry.file_name().to_string_lossy().into_owned(),
+                    shape,
+                    dtype,
+                });
             }
         }
         arrays.sort_by(|a, b| a.name.cmp(&b.name));
@@ -90,22 +113,39 @@ impl ZarrSource {
         let disagree: Vec<String> = arrays
             .iter()
             .filter(|a| a.shape.first().copied() != Some(total))
-            .map(|a| format!("data/{} has {} rows", a.name, a.shape.first().copied().unwrap_or(0)))
+            .map(|a| {
+                format!(
+                    "data/{} has {} rows",
+                    a.name,
+                    a.shape.first().copied().unwrap_or(0)
+                )
+            })
             .collect();
         if !disagree.is_empty() {
             return Err(Error::input(
                 path,
-                format!("arrays disagree in length: meta/episode_ends ends at {total}, but {}", disagree.join(", ")),
+                format!(
+                    "arrays disagree in length: meta/episode_ends ends at {total}, but {}",
+                    disagree.join(", ")
+                ),
             ));
         }
-        Ok(ZarrSource { path: path.to_path_buf(), handles, arrays, episode_ends })
+        Ok(ZarrSource {
+            path: path.to_path_buf(),
+            handles,
+            arrays,
+            episode_ends,
+        })
     }
 
     /// The arrays as mapping sources (row shapes after axis 0).
     pub fn source_arrays(&self) -> Vec<SourceArray> {
         self.arrays
             .iter()
-            .map(|a| SourceArray { name: a.name.clone(), row_shape: a.shape[1..].iter().map(|d| *d as usize).collect() })
+            .map(|a| SourceArray {
+                name: a.name.clone(),
+                row_shape: a.shape[1..].iter().map(|d| *d as usize).collect(),
+            })
             .collect()
     }
 
@@ -131,19 +171,54 @@ impl ZarrSource {
             .ok_or_else(|| Error::input(&self.path, format!("no array data/{name}")))?;
         let (info, array) = (&self.arrays[position], &self.handles[position]);
         let array_path = self.path.join("data").join(name);
-        let mut ranges = vec![start..end];
+        let mut ranges = Vec::with_capacity(info.shape.len());
+        ranges.push(start..end);
         ranges.extend(info.shape[1..].iter().map(|d| 0..*d));
         let subset = ArraySubset::new_with_ranges(&ranges);
-        let fail = |e: zarrs::array::ArrayError| Error::input(&array_path, format!("cannot read rows {start}..{end}: {e}"));
+        let fail = |e: zarrs::array::ArrayError| {
+            Error::input(&array_path, format!("cannot read rows {start}..{end}: {e}"))
+        };
         let dtype = info.dtype.trim_start_matches(['<', '>', '|', '=']);
         let values: Vec<f32> = match dtype {
-            "f4" | "float32" => array.retrieve_array_subset::<Vec<f32>>(&subset).map_err(fail)?,
-            "f8" | "float64" => array.retrieve_array_subset::<Vec<f64>>(&subset).map_err(fail)?.into_iter().map(|v| v as f32).collect(),
-            "i8" | "int64" => array.retrieve_array_subset::<Vec<i64>>(&subset).map_err(fail)?.into_iter().map(|v| v as f32).collect(),
-            "i4" | "int32" => array.retrieve_array_subset::<Vec<i32>>(&subset).map_err(fail)?.into_iter().map(|v| v as f32).collect(),
-            "u1" | "uint8" => array.retrieve_array_subset::<Vec<u8>>(&subset).map_err(fail)?.into_iter().map(f32::from).collect(),
-            "b1" | "bool" => array.retrieve_array_subset::<Vec<bool>>(&subset).map_err(fail)?.into_iter().map(|v| f32::from(u8::from(v))).collect(),
-            other => return Err(Error::input(&array_path, format!("dtype `{other}` is not supported (float, int, uint8, bool are)"))),
+            "f4" | "float32" => array
+                .retrieve_array_subset::<Vec<f32>>(&subset)
+                .map_err(fail)?,
+            "f8" | "float64" => array
+                .retrieve_array_subset::<Vec<f64>>(&subset)
+                .map_err(fail)?
+                .into_iter()
+                .map(|v| v as f32)
+                .collect(),
+            "i8" | "int64" => array
+                .retrieve_array_subset::<Vec<i64>>(&subset)
+                .map_err(fail)?
+                .into_iter()
+                .map(|v| v as f32)
+                .collect(),
+            "i4" | "int32" => array
+                .retrieve_array_subset::<Vec<i32>>(&subset)
+                .map_err(fail)?
+                .into_iter()
+                .map(|v| v as f32)
+                .collect(),
+            "u1" | "uint8" => array
+                .retrieve_array_subset::<Vec<u8>>(&subset)
+                .map_err(fail)?
+                .into_iter()
+                .map(f32::from)
+                .collect(),
+            "b1" | "bool" => array
+                .retrieve_array_subset::<Vec<bool>>(&subset)
+                .map_err(fail)?
+                .into_iter()
+                .map(|v| f32::from(u8::from(v)))
+                .collect(),
+            other => {
+                return Err(Error::input(
+                    &array_path,
+                    format!("dtype `{other}` is not supported (float, int, uint8, bool are)"),
+                ))
+            }
         };
         Ok(SourceColumn::Values(values))
     }

@@ -68,7 +68,7 @@ impl Normalizer {
 /// a range under [`RANGE_EPS`] gets scale 1 and maps its values to `x - min` (0 for a constant).
 fn limits(min: f64, max: f64) -> (f64, f64) {
     let range = max - min;
-    if !(range >= RANGE_EPS) {
+    if range.is_nan() || range < RANGE_EPS {
         return (1.0, -min);
     }
     let scale = 2.0 / range;
@@ -94,7 +94,10 @@ mod tests {
         assert!((n.scale[0] - 0.004_008_016).abs() < 1e-8);
         assert!((n.offset[1] + 1.102_880_658).abs() < 1e-8);
         let y = n.normalize(&[12.0, 511.0]);
-        assert!((y[0] + 1.0).abs() < 1e-12 && (y[1] - 1.0).abs() < 1e-12, "{y:?}");
+        assert!(
+            (y[0] + 1.0).abs() < 1e-12 && (y[1] - 1.0).abs() < 1e-12,
+            "{y:?}"
+        );
     }
 
     #[test]

@@ -1,0 +1,176 @@
+//! Bad input gets a clear error naming the file and what is wrong, exit code 1, no panic, and no
+//! partial output.
+
+use std::path::Path;
+
+use crate::common::{dpdata, make_input, python, ZARR_CONFIG};
+
+/// Runs an ingest expected to fail; checks the exit code, the message and that nothing was left behind.
+fn assert_fails(args: &[&str], out: &Path, expected: &[&str]) {
+    let result = dpdata(args);
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert_eq!(result.status.code(), Some(1), "{args:?}: {stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    for needle in expected {
+        assert!(
+            stderr.contains(needle),
+            "message lacks `{needle}`: {stderr}"
+        );
+    }
+    assert!(!out.exists(), "no output at {}", out.display());
+    let parent = out.parent().expect("parent");
+    let leftovers: Vec<_> = std::fs::read_dir(parent)
+        .expect("ls")
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains(".partial-"))
+        .collect();
+    assert!(leftovers.is_empty(), "staging folders left: {leftovers:?}");
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}
+
+#[test]
+fn missing_info_json_is_named() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let input = dir.path().join("broken");
+    std::fs::create_dir_all(input.join("meta")).expect("mkdir");
+    std::fs::create_dir_all(input.join("data/chunk-000")).expect("mkdir");
+    let out = dir.path().join("out");
+    assert_fails(
+        &["ingest", s(&input), "--out", s(&out)],
+        &out,
+        &["meta/info.json is missing", s(&input)],
+    );
+    assert_fails(
+        &["ingest", s(&input), "--kind", "lerobot", "--out", s(&out)],
+        &out,
+        &["meta/info.json", "not found"],
+    );
+}
+
+#[test]
+fn truncated_parquet_is_named() {
+    let Some(python) = python("truncated_parquet_is_named") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let input = make_input(&python, "lerobot-v30", dir.path());
+    let data = input.join("data/chunk-000/file-000.parquet");
+    let bytes = std::fs::read(&data).expect("read");
+    std::fs::write(&data, &bytes[..bytes.len() / 2]).expect("truncate");
+    let out = dir.path().join("out");
+    assert_fails(
+        &["ingest", s(&input), "--out", s(&out)],
+        &out,
+        &["file-000.parquet", "parquet"],
+    );
+}
+
+#[test]
+fn zarr_arrays_of_different_lengths_are_named() {
+    let Some(python) = python("zarr_arrays_of_different_lengths_are_named") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let input = make_input(&python, "zarr-mismatch", dir.path());
+    let config = dir.path().join("dpdata.toml");
+    std::fs::write(&config, ZARR_CONFIG).expect("config");
+    let out = dir.path().join("out");
+    assert_fails(
+        &[
+            "ingest",
+            s(&input),
+            "--config",
+            s(&config),
+            "--out",
+            s(&out),
+        ],
+        &out,
+        &[
+            "arrays disagree in length",
+            "data/action has 66 rows",
+            "ends at 70",
+        ],
+    );
+}
+
+#[test]
+fn unknown_config_key_is_named_with_the_fix() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("dpdata.toml");
+    std::fs::write(&config, "[chunks]\npred_horizn = 16\n").expect("config");
+    let input = dir.path().join("in");
+    std::fs::create_dir_all(&input).expect("mkdir");
+    let out = dir.path().join("out");
+    assert_fails(
+        &[
+            "ingest",
+            s(&input),
+            "--config",
+            s(&config),
+            "--out",
+            s(&out),
+        ],
+        &out,
+        &["dpdata.toml", "pred_horizn", "did you mean `pred_horizon`?"],
+    );
+    let check = dpdata(&["config", "check", s(&config), "--json"]);
+    assert_eq!(check.status.code(), Some(1));
+    let stdout = String::from_utf8_lossy(&check.stdout);
+    let value: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    assert_eq!(value["ok"], false);
+    assert!(value["error"]
+        .as_str()
+        .expect("error")
+        .contains("pred_horizn"));
+}
+
+#[test]
+fn feature_mapped_to_a_missing_array_is_named() {
+    let Some(python) = python("feature_mapped_to_a_missing_array_is_named") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let input = make_input(&python, "zarr", dir.path());
+    let config = dir.path().join("dpdata.toml");
+    std::fs::write(
+        &config,
+        ZARR_CONFIG.replace("array = \"action\"", "array = \"actions\""),
+    )
+    .expect("config");
+    let out = dir.path().join("out");
+    assert_fails(
+        &[
+            "ingest",
+            s(&input),
+            "--config",
+            s(&config),
+            "--out",
+            s(&out),
+        ],
+        &out,
+        &[
+            "features.\"action\"",
+            "array `actions` does not exist",
+            "\"state\"",
+        ],
+    );
+}
+
+#[test]
+fn an_existing_dataset_is_kept_unless_overwrite() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("sample");
+    let first = dpdata(&["sample-data", "--out", s(&out), "--episodes", "4"]);
+    assert!(first.status.success());
+    let before = std::fs::read(out.join("meta/info.json")).expect("info");
+    let again = dpdata(&["sample-data", "--out", s(&out), "--episodes", "8"]);
+    assert_eq!(again.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("--overwrite"));
+    assert_eq!(
+        std::fs::read(out.join("meta/info.json")).expect("info"),
+        before
+    );
+}

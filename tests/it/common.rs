@@ -1,0 +1,128 @@
+//! Helpers: the binary, the fixtures folder, the project venv's Python, temporary inputs.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// Runs `dpdata` with `args`.
+pub fn dpdata(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_dpdata"))
+        .args(args)
+        .output()
+        .expect("run dpdata")
+}
+
+/// Runs `dpdata` and insists on success, returning stdout.
+pub fn dpdata_ok(args: &[&str]) -> String {
+    let out = dpdata(args);
+    assert!(
+        out.status.success(),
+        "dpdata {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("utf-8")
+}
+
+/// The workspace root.
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The shared fixtures (`DPDATA_FIXTURES`, else `../shared/fixtures`), or `None` after printing a skip.
+pub fn fixtures(test: &str) -> Option<PathBuf> {
+    let dir = std::env::var_os("DPDATA_FIXTURES")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("../shared/fixtures"));
+    if dir.is_dir() {
+        Some(dir)
+    } else {
+        eprintln!(
+            "skipped {test}: no fixtures at {} (set DPDATA_FIXTURES)",
+            dir.display()
+        );
+        None
+    }
+}
+
+/// The project venv's Python with pyarrow (`DPDATA_PYTHON`, else `.venv/bin/python`). Without one the
+/// test is skipped, except under CI, where `make test` must have created it.
+pub fn python(test: &str) -> Option<PathBuf> {
+    let python = std::env::var_os("DPDATA_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join(".venv/bin/python"));
+    let works = Command::new(&python)
+        .args(["-c", "import pyarrow, datasets, zarr"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if works {
+        return Some(python);
+    }
+    assert!(
+        std::env::var_os("CI").is_none(),
+        "{test}: no project venv at {} (run `make venv`)",
+        python.display()
+    );
+    eprintln!(
+        "skipped {test}: no project venv at {} (run `make venv`)",
+        python.display()
+    );
+    None
+}
+
+/// Runs a script from `tests/python` and returns its stdout, failing the test with its output otherwise.
+pub fn run_python(python: &Path, script: &str, args: &[&str]) -> String {
+    let out = Command::new(python)
+        .arg(root().join("tests/python").join(script))
+        .args(args)
+        .output()
+        .expect("run python");
+    assert!(
+        out.status.success(),
+        "{script} {args:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("utf-8")
+}
+
+/// Writes an input of `kind` (see tests/python/make_inputs.py) under `dir`.
+pub fn make_input(python: &Path, kind: &str, dir: &Path) -> PathBuf {
+    let path = dir.join(kind);
+    run_python(
+        python,
+        "make_inputs.py",
+        &[kind, path.to_str().expect("utf-8 path")],
+    );
+    path
+}
+
+/// Every file under `dir` with its bytes, sorted by relative path.
+pub fn tree_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for entry in std::fs::read_dir(&d).expect("read_dir") {
+            let p = entry.expect("entry").path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(dir).expect("prefix").display().to_string();
+                out.push((rel, std::fs::read(&p).expect("read")));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// The config used for the test zarr (tests/python/make_inputs.py).
+pub const ZARR_CONFIG: &str = "fps = 15\n\
+[features.\"observation.state\"]\narray = \"state\"\n\
+[features.action]\narray = \"action\"\n\
+[features.\"observation.image\"]\narray = \"img\"\n\
+[chunks]\nstate_dims = [0, 1]\n";
+
+/// Parses stdout as one JSON object.
+pub fn json(stdout: &str) -> serde_json::Value {
+    serde_json::from_str(stdout.trim())
+        .unwrap_or_else(|e| panic!("not one JSON object ({e}): {stdout}"))
+}

@@ -1,0 +1,126 @@
+//! LeRobot v2.1 and v3.0 inputs (written with pyarrow by LeRobot's layout rules, and the real G1
+//! v2.1 fixture) ingest to v3.0 datasets that pyarrow and `datasets` read back with the same values.
+
+use dpdata_schemas::lerobot::LeRobotDataset;
+use dpdata_schemas::Column;
+
+use crate::common::{dpdata_ok, fixtures, json, make_input, python, run_python};
+
+fn round_trip(kind: &str) {
+    let Some(python) = python(kind) else { return };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let input = make_input(&python, kind, dir.path());
+    let out = dir.path().join("out");
+    let report = json(&dpdata_ok(&[
+        "ingest",
+        input.to_str().expect("path"),
+        "--out",
+        out.to_str().expect("path"),
+        "--json",
+    ]));
+    assert_eq!(report["episodes"], 3);
+    assert_eq!(report["frames"], 23 + 17 + 30);
+    assert_eq!(report["chunk_rows"], (23 - 7) + (17 - 7) + (30 - 7));
+    let warnings = report["inputs"][0]["warnings"].to_string();
+    assert!(
+        warnings.contains("observation.images.front"),
+        "the video feature is reported as skipped: {warnings}"
+    );
+    let check = json(&run_python(
+        &python,
+        "check_dataset.py",
+        &[out.to_str().expect("path"), input.to_str().expect("path")],
+    ));
+    assert_eq!(check["rows"], 70);
+    assert_eq!(check["datasets_features"]["observation.state"], "List");
+    assert_eq!(
+        check["datasets_features"]["observation.images.wrist"],
+        "Image"
+    );
+    assert_eq!(
+        check["image_shapes"]["observation.images.wrist"],
+        serde_json::json!([8, 6, 3])
+    );
+    // Our own reader sees the same tasks as the source.
+    let ours = LeRobotDataset::open(&out).expect("open ours");
+    let source = LeRobotDataset::open(&input).expect("open source");
+    let tasks = |d: &LeRobotDataset| {
+        d.episodes
+            .iter()
+            .map(|e| e.tasks.clone())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(tasks(&ours), tasks(&source));
+    assert_eq!(ours.tasks, vec!["pick the cube", "place the cube"]);
+}
+
+#[test]
+fn lerobot_v21_round_trips() {
+    round_trip("lerobot-v21");
+}
+
+#[test]
+fn lerobot_v30_round_trips() {
+    round_trip("lerobot-v30");
+}
+
+#[test]
+fn real_g1_v21_dataset_reads_with_its_values() {
+    let Some(fixtures) = fixtures("real_g1_v21_dataset_reads_with_its_values") else {
+        return;
+    };
+    let input = fixtures.join("lerobot/g1-v2.1");
+    let dataset = LeRobotDataset::open(&input).expect("open g1");
+    assert_eq!(dataset.info.fps, 30);
+    assert_eq!(dataset.episodes.len(), 3);
+    assert_eq!(dataset.total_frames(), 1215);
+    let state = dataset
+        .spec
+        .features
+        .iter()
+        .find(|f| f.name == "observation.state")
+        .expect("state");
+    assert_eq!(state.vector_dim(), Some(26));
+    assert_eq!(
+        state.names.as_ref().map(Vec::len),
+        Some(26),
+        "names as a list of lists are flattened"
+    );
+    assert!(dataset.skipped.iter().any(|s| s.contains("video")));
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("g1");
+    let report = json(&dpdata_ok(&[
+        "ingest",
+        input.to_str().expect("path"),
+        "--out",
+        out.to_str().expect("path"),
+        "--json",
+    ]));
+    assert_eq!(report["frames"], 1215);
+    // The values we wrote equal the values in the source parquet, frame by frame.
+    let ours = LeRobotDataset::open(&out).expect("open ours");
+    let mut source_states = Vec::new();
+    dataset
+        .read_episodes(0, |e| -> dpdata_schemas::Result<()> {
+            let i = dataset
+                .spec
+                .feature_index("observation.state")
+                .expect("state");
+            if let Column::Vector(v) = &e.columns[i] {
+                source_states.extend_from_slice(v);
+            }
+            Ok(())
+        })
+        .expect("read source");
+    let mut our_states = Vec::new();
+    ours.read_episodes(0, |e| -> dpdata_schemas::Result<()> {
+        let i = ours.spec.feature_index("observation.state").expect("state");
+        if let Column::Vector(v) = &e.columns[i] {
+            our_states.extend_from_slice(v);
+        }
+        Ok(())
+    })
+    .expect("read ours");
+    assert_eq!(source_states.len(), 1215 * 26);
+    assert_eq!(our_states, source_states);
+}

@@ -1,0 +1,9 @@
+//! End-to-end tests of the `dpdata` CLI: real files in (written by independent Python writers or read
+//! from the shared fixtures), datasets out, read back by the reference readers.
+
+mod bad_input;
+mod cli;
+mod common;
+mod lerobot;
+mod pusht;
+mod zarr;

@@ -1,0 +1,172 @@
+"""Writes small inputs with independent writers (pyarrow, zarr), following LeRobot's and
+diffusion_policy's layout rules, for dpdata's tests.
+
+usage: make_inputs.py lerobot-v21 DIR | lerobot-v30 DIR | zarr DIR | zarr-mismatch DIR
+"""
+import io
+import json
+import os
+import sys
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from PIL import Image
+
+FPS = 15
+LENGTHS = [23, 17, 30]
+TASKS = ["pick the cube", "place the cube"]
+
+
+def episode_values(ep, length):
+    rng = np.random.default_rng(100 + ep)
+    state = rng.normal(size=(length, 3)).astype(np.float32) * 10
+    action = (state + rng.normal(size=(length, 3)).astype(np.float32)).astype(np.float32)
+    reward = rng.uniform(size=length).astype(np.float32)
+    images = rng.integers(0, 255, size=(length, 8, 6, 3), dtype=np.uint8)
+    return state, action, reward, images
+
+
+def png(pixels):
+    buffer = io.BytesIO()
+    Image.fromarray(pixels).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def features(version):
+    names = ["x", "y", "z"]
+    feats = {
+        "observation.state": {"dtype": "float32", "shape": [3], "names": names},
+        "action": {"dtype": "float32", "shape": [3], "names": {"motors": names}},
+        "next.reward": {"dtype": "float32", "shape": [1], "names": None},
+        "observation.images.wrist": {"dtype": "image", "shape": [8, 6, 3], "names": ["height", "width", "channels"]},
+        "observation.images.front": {"dtype": "video", "shape": [8, 6, 3], "names": ["height", "width", "channels"]},
+    }
+    for name, dtype in [("timestamp", "float32"), ("frame_index", "int64"), ("episode_index", "int64"), ("index", "int64"), ("task_index", "int64")]:
+        feats[name] = {"dtype": dtype, "shape": [1], "names": None}
+    return feats
+
+
+def hf_metadata(list_type):
+    seq = lambda n: {"feature": {"dtype": "float32", "_type": "Value"}, "length": n, "_type": list_type}
+    feats = {
+        "observation.state": seq(3),
+        "action": seq(3),
+        "next.reward": {"dtype": "float32", "_type": "Value"},
+        "observation.images.wrist": {"_type": "Image"},
+    }
+    for name, dtype in [("timestamp", "float32"), ("frame_index", "int64"), ("episode_index", "int64"), ("index", "int64"), ("task_index", "int64")]:
+        feats[name] = {"dtype": dtype, "_type": "Value"}
+    return json.dumps({"info": {"features": feats}})
+
+
+def frame_table(ep, start, list_type, image_path_fmt):
+    length = LENGTHS[ep]
+    state, action, reward, images = episode_values(ep, length)
+    image_type = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
+    columns = {
+        "observation.state": pa.FixedSizeListArray.from_arrays(pa.array(state.reshape(-1)), 3),
+        "action": pa.FixedSizeListArray.from_arrays(pa.array(action.reshape(-1)), 3),
+        "next.reward": pa.array(reward),
+        "observation.images.wrist": pa.array(
+            [{"bytes": png(images[i]), "path": image_path_fmt.format(i)} for i in range(length)], type=image_type
+        ),
+        "timestamp": pa.array((np.arange(length) / FPS).astype(np.float32)),
+        "frame_index": pa.array(np.arange(length, dtype=np.int64)),
+        "episode_index": pa.array(np.full(length, ep, dtype=np.int64)),
+        "index": pa.array(np.arange(start, start + length, dtype=np.int64)),
+        "task_index": pa.array(np.full(length, ep % 2, dtype=np.int64)),
+    }
+    table = pa.table(columns)
+    return table.replace_schema_metadata({"huggingface": hf_metadata(list_type)})
+
+
+def info(version, data_path, extra):
+    out = {
+        "codebase_version": version,
+        "robot_type": "test_arm",
+        "total_episodes": len(LENGTHS),
+        "total_frames": sum(LENGTHS),
+        "total_tasks": len(TASKS),
+        "chunks_size": 1000,
+        "fps": FPS,
+        "splits": {"train": f"0:{len(LENGTHS)}"},
+        "data_path": data_path,
+        "video_path": "videos/...",
+        "features": features(version),
+    }
+    out.update(extra)
+    return out
+
+
+def write_v21(root):
+    os.makedirs(f"{root}/meta", exist_ok=True)
+    os.makedirs(f"{root}/data/chunk-000", exist_ok=True)
+    start = 0
+    with open(f"{root}/meta/episodes.jsonl", "w") as episodes:
+        for ep, length in enumerate(LENGTHS):
+            table = frame_table(ep, start, "Sequence", "frame_{:06d}.png")
+            pq.write_table(table, f"{root}/data/chunk-000/episode_{ep:06d}.parquet")
+            episodes.write(json.dumps({"episode_index": ep, "tasks": [TASKS[ep % 2]], "length": length}) + "\n")
+            start += length
+    with open(f"{root}/meta/tasks.jsonl", "w") as tasks:
+        for i, task in enumerate(TASKS):
+            tasks.write(json.dumps({"task_index": i, "task": task}) + "\n")
+    data_path = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
+    with open(f"{root}/meta/info.json", "w") as f:
+        json.dump(info("v2.1", data_path, {"total_videos": 0, "total_chunks": 1}), f, indent=4)
+
+
+def write_v30(root):
+    os.makedirs(f"{root}/meta/episodes/chunk-000", exist_ok=True)
+    os.makedirs(f"{root}/data/chunk-000", exist_ok=True)
+    start = 0
+    tables = []
+    rows = []
+    for ep, length in enumerate(LENGTHS):
+        tables.append(frame_table(ep, start, "List", "frame-{:06d}.png"))
+        rows.append({
+            "episode_index": ep, "tasks": [TASKS[ep % 2]], "length": length,
+            "data/chunk_index": 0, "data/file_index": 0,
+            "dataset_from_index": start, "dataset_to_index": start + length,
+        })
+        start += length
+    writer = pq.ParquetWriter(f"{root}/data/chunk-000/file-000.parquet", tables[0].schema, compression="snappy")
+    for table in tables:
+        writer.write_table(table)  # one row group per episode, as lerobot's recorder
+    writer.close()
+    pq.write_table(pa.Table.from_pylist(rows), f"{root}/meta/episodes/chunk-000/file-000.parquet")
+    # lerobot 0.4.x wrote the tasks index unnamed: the column is __index_level_0__.
+    pq.write_table(pa.table({"task_index": pa.array([0, 1], pa.int64()), "__index_level_0__": TASKS}), f"{root}/meta/tasks.parquet")
+    data_path = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+    with open(f"{root}/meta/info.json", "w") as f:
+        json.dump(info("v3.0", data_path, {"data_files_size_in_mb": 100, "video_files_size_in_mb": 500}), f, indent=4)
+
+
+def write_zarr(root, mismatch):
+    import zarr
+    from numcodecs import Blosc
+
+    group = zarr.open_group(root, mode="w")
+    data = group.create_group("data")
+    meta = group.create_group("meta")
+    states, actions, images = [], [], []
+    for ep, length in enumerate(LENGTHS):
+        state, action, _, image = episode_values(ep, length)
+        states.append(state)
+        actions.append(action[:, :2])
+        images.append(image.astype(np.float32))
+    compressor = Blosc(cname="zstd", clevel=5, shuffle=Blosc.BITSHUFFLE)
+    state = np.concatenate(states)
+    data.array("state", state, chunks=(16, 3), compressor=compressor)
+    action = np.concatenate(actions)
+    if mismatch:
+        action = action[:-4]
+    data.array("action", action, chunks=(16, 2), compressor=compressor)
+    data.array("img", np.concatenate(images), chunks=(16, 8, 6, 3), compressor=compressor)
+    meta.array("episode_ends", np.cumsum(LENGTHS).astype(np.int64), compressor=compressor)
+
+
+if __name__ == "__main__":
+    kind, root = sys.argv[1], sys.argv[2]
+    {"lerobot-v21": write_v21, "lerobot-v30": write_v30}.get(kind, lambda r: write_zarr(r, kind == "zarr-mismatch"))(root)
