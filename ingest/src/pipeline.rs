@@ -289,47 +289,42 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
     {
         return Err(Error::input(
             &other.path,
-            format!("its features or fps differ from those of {}: every input of one dataset must map to the same features", prepared[0].path.display()),
+            format!(
+                "its features or fps differ from those of {}: every input of one dataset must map to the same features",
+                prepared[0].path.display()
+            ),
         ));
     }
-    let mut writer = DatasetWriter::create(
+    let writer = DatasetWriter::create(
         &request.out,
         spec,
         Some(&request.config.chunks),
         request.overwrite,
     )?;
-    let mut reports = Vec::new();
-    let mut records = Vec::new();
-    for (index, input) in prepared.iter().enumerate() {
-        let mut report = InputReport {
-            path: input.path.display().to_string(),
-            kind: input.kind,
-            episodes: 0,
-            frames: 0,
-            warnings: input.warnings.clone(),
-        };
-        match &input.opened {
-            Opened::Zarr(source) => zarr_episodes(
-                source,
-                input,
-                index,
-                &request.config,
-                &mut writer,
-                &mut report,
-            )?,
-            Opened::Lerobot(dataset) => {
-                lerobot_episodes(dataset, input, index, &mut writer, &mut report)?
-            }
-        }
-        let (size, sha256) = fingerprint(&input.path)?;
-        records.push(InputRecord {
-            path: input.path.display().to_string(),
-            kind: input.kind.as_str().into(),
+    // Inputs are hashed for the manifest on a thread of their own while the episodes are written.
+    let (fingerprints, written) = std::thread::scope(|scope| {
+        let hashing = scope.spawn(|| {
+            prepared
+                .iter()
+                .map(|p| fingerprint(&p.path))
+                .collect::<dpdata_schemas::Result<Vec<_>>>()
+        });
+        let written = write_inputs(&prepared, &request.config, writer);
+        (hashing.join(), written)
+    });
+    let (writer, reports) = written?;
+    let fingerprints =
+        fingerprints.map_err(|_| Error::input(&request.out, "hashing the inputs failed"))??;
+    let records = prepared
+        .iter()
+        .zip(fingerprints)
+        .map(|(p, (size, sha256))| InputRecord {
+            path: p.path.display().to_string(),
+            kind: p.kind.as_str().into(),
             size,
             sha256,
-        });
-        reports.push(report);
-    }
+        })
+        .collect();
     let episodes = reports.iter().map(|r| r.episodes).sum();
     if episodes == 0 {
         return Err(Error::input(
@@ -353,4 +348,32 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
     let written = writer.finish(Some(provenance))?;
     report.chunk_rows = written.chunk_rows;
     Ok(report)
+}
+
+/// Streams every input's episodes into the writer, in input order.
+fn write_inputs(
+    prepared: &[PreparedInput],
+    config: &Config,
+    mut writer: DatasetWriter,
+) -> Result<(DatasetWriter, Vec<InputReport>)> {
+    let mut reports = Vec::new();
+    for (index, input) in prepared.iter().enumerate() {
+        let mut report = InputReport {
+            path: input.path.display().to_string(),
+            kind: input.kind,
+            episodes: 0,
+            frames: 0,
+            warnings: input.warnings.clone(),
+        };
+        match &input.opened {
+            Opened::Zarr(source) => {
+                zarr_episodes(source, input, index, config, &mut writer, &mut report)?
+            }
+            Opened::Lerobot(dataset) => {
+                lerobot_episodes(dataset, input, index, &mut writer, &mut report)?
+            }
+        }
+        reports.push(report);
+    }
+    Ok((writer, reports))
 }

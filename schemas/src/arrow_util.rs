@@ -5,8 +5,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use arrow::array::{
-    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int64Array,
-    RecordBatch,
+    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int64Array, RecordBatch,
 };
 use arrow::datatypes::{DataType, Field, Schema};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
@@ -49,11 +48,21 @@ pub fn fixed_list_i64(values: Vec<i64>, size: usize) -> Result<ArrayRef> {
     fixed_list(Arc::new(Int64Array::from(values)), size)
 }
 
-/// Writer settings LeRobot uses: SNAPPY, dictionary encoding on.
-pub fn writer_properties() -> WriterProperties {
+/// Whether a table is written with dictionary encoding (LeRobot's tables) or plain (float-heavy
+/// tables of our own, where dictionaries only cost time).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dictionary {
+    /// Dictionary encoding on, as LeRobot writes.
+    On,
+    /// Plain encoding.
+    Off,
+}
+
+/// Writer settings: SNAPPY as LeRobot uses, dictionary encoding as asked.
+pub fn writer_properties(dictionary: Dictionary) -> WriterProperties {
     WriterProperties::builder()
         .set_compression(Compression::SNAPPY)
-        .set_dictionary_enabled(true)
+        .set_dictionary_enabled(dictionary == Dictionary::On)
         .set_max_row_group_row_count(None)
         .set_created_by(format!("dpdata {}", env!("CARGO_PKG_VERSION")))
         .build()
@@ -61,12 +70,13 @@ pub fn writer_properties() -> WriterProperties {
 
 /// Writes `groups` to `path`, one row group per batch.
 pub fn write_row_groups(
+    dictionary: Dictionary,
     path: &Path,
     schema: Arc<Schema>,
     groups: impl IntoIterator<Item = RecordBatch>,
 ) -> Result<()> {
     let file = File::create(path).map_err(|e| Error::io(path, e))?;
-    let mut writer = ArrowWriter::try_new(file, schema, Some(writer_properties()))
+    let mut writer = ArrowWriter::try_new(file, schema, Some(writer_properties(dictionary)))
         .map_err(|e| Error::parquet(path, e))?;
     for batch in groups {
         writer.write(&batch).map_err(|e| Error::parquet(path, e))?;
@@ -240,9 +250,4 @@ pub fn to_bool_values(array: &dyn Array, what: &str, path: &Path) -> Result<Vec<
             format!("column `{what}` has type {other}, not booleans"),
         )),
     }
-}
-
-/// A float64 array (for stats lists).
-pub fn f64_array(values: Vec<f64>) -> ArrayRef {
-    Arc::new(Float64Array::from(values))
 }

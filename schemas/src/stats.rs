@@ -4,12 +4,28 @@
 //! variance; the sketch's buckets add). Quantiles come from a relative-error sketch (DDSketch-style
 //! logarithmic buckets, 0.5% relative accuracy), which merges without knowing the range in advance.
 
-use std::collections::BTreeMap;
-
 use serde::{Deserialize, Serialize};
 
 /// Relative accuracy of quantile estimates.
+#[cfg(test)]
 const SKETCH_ALPHA: f64 = 0.005;
+/// Bucket growth factor `(1 + alpha) / (1 - alpha)`.
+const GAMMA: f64 = 1.010_050_251_256_281_2;
+/// `1 / log2(GAMMA)`: bucket index = ceil(log2(x) / log2(GAMMA)).
+const INV_LOG2_GAMMA: f64 = 69.314_140_429_494_43;
+/// Mantissa bits that index the log2 table.
+const TABLE_BITS: u32 = 12;
+
+/// `log2(1 + (m + 0.5) / 2^TABLE_BITS)` for every leading-mantissa value `m`: a bucket index is then an
+/// exponent, a table look-up and a multiply instead of a logarithm (relative error 2^-13 in `x`).
+fn log2_table() -> &'static [f64] {
+    static TABLE: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        (0..1u32 << TABLE_BITS)
+            .map(|m| (1.0 + (f64::from(m) + 0.5) / f64::from(1u32 << TABLE_BITS)).log2())
+            .collect()
+    })
+}
 /// Magnitudes below this count as zero in the sketch.
 const SKETCH_MIN_MAGNITUDE: f64 = 1e-9;
 
@@ -112,26 +128,81 @@ impl DimStats {
 /// Logarithmic buckets of positive and negative magnitudes plus a zero count.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct Sketch {
-    /// Bucket index -> count for positive values.
-    pub positive: BTreeMap<i32, u64>,
-    /// Bucket index -> count for negative values (by magnitude).
-    pub negative: BTreeMap<i32, u64>,
+    /// Counts of positive values by bucket index.
+    pub positive: Buckets,
+    /// Counts of negative values by bucket index (of the magnitude).
+    pub negative: Buckets,
     /// Values of magnitude under 1e-9.
     pub zero: u64,
 }
 
-fn gamma() -> f64 {
-    (1.0 + SKETCH_ALPHA) / (1.0 - SKETCH_ALPHA)
+/// Dense bucket counts from a first index on (serialized as `[index, count]` pairs of the non-empty ones).
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(from = "Vec<(i32, u64)>", into = "Vec<(i32, u64)>")]
+pub struct Buckets {
+    first: i32,
+    counts: Vec<u64>,
+}
+
+impl Buckets {
+    fn add(&mut self, index: i32, n: u64) {
+        if self.counts.is_empty() {
+            self.first = index;
+        } else if index < self.first {
+            let grow = (self.first - index) as usize;
+            self.counts.splice(0..0, std::iter::repeat_n(0, grow));
+            self.first = index;
+        }
+        let at = (index - self.first) as usize;
+        if at >= self.counts.len() {
+            self.counts.resize(at + 1, 0);
+        }
+        self.counts[at] += n;
+    }
+
+    /// Non-empty buckets, from the lowest index up.
+    pub fn iter(&self) -> impl DoubleEndedIterator<Item = (i32, u64)> + '_ {
+        self.counts
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| **c > 0)
+            .map(|(i, c)| (self.first + i as i32, *c))
+    }
+
+    fn total(&self) -> u64 {
+        self.counts.iter().sum()
+    }
+}
+
+impl From<Vec<(i32, u64)>> for Buckets {
+    fn from(pairs: Vec<(i32, u64)>) -> Self {
+        let mut buckets = Buckets::default();
+        pairs.into_iter().for_each(|(i, n)| buckets.add(i, n));
+        buckets
+    }
+}
+
+impl From<Buckets> for Vec<(i32, u64)> {
+    fn from(buckets: Buckets) -> Self {
+        buckets.iter().collect()
+    }
 }
 
 impl Sketch {
     fn bucket(magnitude: f64) -> i32 {
-        (magnitude.ln() / gamma().ln()).ceil() as i32
+        let bits = magnitude.to_bits();
+        let exponent = ((bits >> 52) & 0x7ff) as i32 - 1023;
+        let log2 = if exponent == -1023 {
+            magnitude.log2()
+        } else {
+            f64::from(exponent)
+                + log2_table()[(bits >> (52 - TABLE_BITS)) as usize & ((1 << TABLE_BITS) - 1)]
+        };
+        (log2 * INV_LOG2_GAMMA).ceil() as i32
     }
 
     fn representative(index: i32) -> f64 {
-        let g = gamma();
-        2.0 * g.powi(index) / (g + 1.0)
+        2.0 * GAMMA.powi(index) / (GAMMA + 1.0)
     }
 
     /// Adds one value.
@@ -147,25 +218,27 @@ impl Sketch {
         if x.abs() < SKETCH_MIN_MAGNITUDE {
             self.zero += n;
         } else if x > 0.0 {
-            *self.positive.entry(Self::bucket(x)).or_default() += n;
+            self.positive.add(Self::bucket(x), n);
         } else {
-            *self.negative.entry(Self::bucket(-x)).or_default() += n;
+            self.negative.add(Self::bucket(-x), n);
         }
     }
 
     /// Adds another sketch's buckets.
     pub fn merge(&mut self, other: &Sketch) {
-        for (k, v) in &other.positive {
-            *self.positive.entry(*k).or_default() += v;
-        }
-        for (k, v) in &other.negative {
-            *self.negative.entry(*k).or_default() += v;
-        }
+        other
+            .positive
+            .iter()
+            .for_each(|(k, v)| self.positive.add(k, v));
+        other
+            .negative
+            .iter()
+            .for_each(|(k, v)| self.negative.add(k, v));
         self.zero += other.zero;
     }
 
     fn total(&self) -> u64 {
-        self.positive.values().sum::<u64>() + self.negative.values().sum::<u64>() + self.zero
+        self.positive.total() + self.negative.total() + self.zero
     }
 
     /// The value at rank `q * (n - 1)`, from the smallest value up.
@@ -179,23 +252,23 @@ impl Sketch {
         for (index, count) in self.negative.iter().rev() {
             seen += count;
             if seen > rank {
-                return -Self::representative(*index);
+                return -Self::representative(index);
             }
         }
         seen += self.zero;
         if seen > rank {
             return 0.0;
         }
-        for (index, count) in &self.positive {
+        for (index, count) in self.positive.iter() {
             seen += count;
             if seen > rank {
-                return Self::representative(*index);
+                return Self::representative(index);
             }
         }
         self.positive
-            .keys()
+            .iter()
             .next_back()
-            .map_or(0.0, |i| Self::representative(*i))
+            .map_or(0.0, |(i, _)| Self::representative(i))
     }
 }
 
@@ -332,6 +405,18 @@ mod tests {
         assert_eq!(merged.min, whole.min);
         assert_eq!(merged.max, whole.max);
         assert_eq!(merged.sketch, whole.sketch);
+    }
+
+    #[test]
+    fn sketch_constants_follow_alpha() {
+        let gamma = (1.0 + SKETCH_ALPHA) / (1.0 - SKETCH_ALPHA);
+        assert!((GAMMA - gamma).abs() < 1e-15);
+        assert!((INV_LOG2_GAMMA - 1.0 / gamma.log2()).abs() < 1e-9);
+        // The table look-up lands in the bucket of the exact logarithm, or next to it.
+        for x in [1e-6, 0.37, 1.0, 2.5, 511.0, 1e9] {
+            let exact = (f64::log2(x) * INV_LOG2_GAMMA).ceil() as i32;
+            assert!((Sketch::bucket(x) - exact).abs() <= 1, "{x}");
+        }
     }
 
     #[test]

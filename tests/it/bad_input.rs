@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use crate::common::{dpdata, make_input, python, ZARR_CONFIG};
+use crate::common::{dpdata, make_input, python, zarr_input, ZARR_CONFIG};
 
 /// Runs an ingest expected to fail; checks the exit code, the message and that nothing was left behind.
 fn assert_fails(args: &[&str], out: &Path, expected: &[&str]) {
@@ -74,9 +74,7 @@ fn zarr_arrays_of_different_lengths_are_named() {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
-    let input = make_input(&python, "zarr-mismatch", dir.path());
-    let config = dir.path().join("dpdata.toml");
-    std::fs::write(&config, ZARR_CONFIG).expect("config");
+    let (input, config) = zarr_input(&python, "zarr-mismatch", dir.path());
     let out = dir.path().join("out");
     assert_fails(
         &[
@@ -133,13 +131,9 @@ fn feature_mapped_to_a_missing_array_is_named() {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
-    let input = make_input(&python, "zarr", dir.path());
-    let config = dir.path().join("dpdata.toml");
-    std::fs::write(
-        &config,
-        ZARR_CONFIG.replace("array = \"action\"", "array = \"actions\""),
-    )
-    .expect("config");
+    let (input, config) = zarr_input(&python, "zarr", dir.path());
+    let renamed = ZARR_CONFIG.replace("array = \"action\"", "array = \"actions\"");
+    std::fs::write(&config, renamed).expect("config");
     let out = dir.path().join("out");
     assert_fails(
         &[

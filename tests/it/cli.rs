@@ -1,6 +1,6 @@
 //! The CLI surface on the sample task: sample-data -> ingest -> inspect, config show/check, usage errors.
 
-use crate::common::{dpdata, dpdata_ok, json, root, tree_bytes};
+use crate::common::{dpdata, dpdata_ok, ingest_json, json, root, tree_bytes};
 
 #[test]
 fn sample_task_ingests_and_inspects() {
@@ -23,15 +23,7 @@ fn sample_task_ingests_and_inspects() {
     assert_eq!(raw_info["kind"], "lerobot");
     assert_eq!(raw_info["codebase_version"], "v3.0");
     let preset = root().join("presets/sample.toml");
-    let report = json(&dpdata_ok(&[
-        "ingest",
-        raw.to_str().expect("path"),
-        "--config",
-        preset.to_str().expect("path"),
-        "--out",
-        out.to_str().expect("path"),
-        "--json",
-    ]));
+    let report = ingest_json(&raw, Some(&preset), &out);
     let frames = raw_info["frames"].as_u64().expect("frames");
     assert_eq!(report["frames"].as_u64(), Some(frames));
     assert_eq!(report["chunk_rows"].as_u64(), Some(frames - 7 * 12));
@@ -65,14 +57,7 @@ fn sample_task_ingests_and_inspects() {
 
     // Images and all: two ingests of the same input are byte-identical.
     let again = dir.path().join("again");
-    dpdata_ok(&[
-        "ingest",
-        raw.to_str().expect("path"),
-        "--config",
-        preset.to_str().expect("path"),
-        "--out",
-        again.to_str().expect("path"),
-    ]);
+    ingest_json(&raw, Some(&preset), &again);
     assert!(tree_bytes(&out) == tree_bytes(&again), "two ingests differ");
 }
 

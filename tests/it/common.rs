@@ -126,3 +126,36 @@ pub fn json(stdout: &str) -> serde_json::Value {
     serde_json::from_str(stdout.trim())
         .unwrap_or_else(|e| panic!("not one JSON object ({e}): {stdout}"))
 }
+
+/// `dpdata ingest INPUT [--config CONFIG] --out OUT --json`, insisting on success; the parsed report.
+pub fn ingest_json(input: &Path, config: Option<&Path>, out: &Path) -> serde_json::Value {
+    let mut args = vec!["ingest", input.to_str().expect("utf-8 path")];
+    if let Some(config) = config {
+        args.extend(["--config", config.to_str().expect("utf-8 path")]);
+    }
+    args.extend(["--out", out.to_str().expect("utf-8 path"), "--json"]);
+    json(&dpdata_ok(&args))
+}
+
+/// A test zarr of `kind` (`zarr` or `zarr-mismatch`) and the config that maps it.
+pub fn zarr_input(python: &Path, kind: &str, dir: &Path) -> (PathBuf, PathBuf) {
+    let input = make_input(python, kind, dir);
+    let config = dir.join("dpdata.toml");
+    std::fs::write(&config, ZARR_CONFIG).expect("write config");
+    (input, config)
+}
+
+/// Every frame's values of a vector feature of a LeRobot dataset, in episode order.
+pub fn vector_values(dataset: &dpdata_schemas::lerobot::LeRobotDataset, feature: &str) -> Vec<f32> {
+    let index = dataset.spec.feature_index(feature).expect("feature exists");
+    let mut values = Vec::new();
+    dataset
+        .read_episodes(0, |episode| -> dpdata_schemas::Result<()> {
+            if let dpdata_schemas::Column::Vector(v) = &episode.columns[index] {
+                values.extend_from_slice(v);
+            }
+            Ok(())
+        })
+        .expect("read episodes");
+    values
+}

@@ -2,22 +2,15 @@
 //! v2.1 fixture) ingest to v3.0 datasets that pyarrow and `datasets` read back with the same values.
 
 use dpdata_schemas::lerobot::LeRobotDataset;
-use dpdata_schemas::Column;
 
-use crate::common::{dpdata_ok, fixtures, json, make_input, python, run_python};
+use crate::common::{fixtures, ingest_json, json, make_input, python, run_python, vector_values};
 
 fn round_trip(kind: &str) {
     let Some(python) = python(kind) else { return };
     let dir = tempfile::tempdir().expect("tempdir");
     let input = make_input(&python, kind, dir.path());
     let out = dir.path().join("out");
-    let report = json(&dpdata_ok(&[
-        "ingest",
-        input.to_str().expect("path"),
-        "--out",
-        out.to_str().expect("path"),
-        "--json",
-    ]));
+    let report = ingest_json(&input, None, &out);
     assert_eq!(report["episodes"], 3);
     assert_eq!(report["frames"], 23 + 17 + 30);
     assert_eq!(report["chunk_rows"], (23 - 7) + (17 - 7) + (30 - 7));
@@ -89,38 +82,12 @@ fn real_g1_v21_dataset_reads_with_its_values() {
     assert!(dataset.skipped.iter().any(|s| s.contains("video")));
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("g1");
-    let report = json(&dpdata_ok(&[
-        "ingest",
-        input.to_str().expect("path"),
-        "--out",
-        out.to_str().expect("path"),
-        "--json",
-    ]));
+    let report = ingest_json(&input, None, &out);
     assert_eq!(report["frames"], 1215);
     // The values we wrote equal the values in the source parquet, frame by frame.
     let ours = LeRobotDataset::open(&out).expect("open ours");
-    let mut source_states = Vec::new();
-    dataset
-        .read_episodes(0, |e| -> dpdata_schemas::Result<()> {
-            let i = dataset
-                .spec
-                .feature_index("observation.state")
-                .expect("state");
-            if let Column::Vector(v) = &e.columns[i] {
-                source_states.extend_from_slice(v);
-            }
-            Ok(())
-        })
-        .expect("read source");
-    let mut our_states = Vec::new();
-    ours.read_episodes(0, |e| -> dpdata_schemas::Result<()> {
-        let i = ours.spec.feature_index("observation.state").expect("state");
-        if let Column::Vector(v) = &e.columns[i] {
-            our_states.extend_from_slice(v);
-        }
-        Ok(())
-    })
-    .expect("read ours");
+    let source_states = vector_values(&dataset, "observation.state");
+    let our_states = vector_values(&ours, "observation.state");
     assert_eq!(source_states.len(), 1215 * 26);
     assert_eq!(our_states, source_states);
 }

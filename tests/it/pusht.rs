@@ -7,7 +7,7 @@ use dpdata_schemas::chunk::build::absolute_actions;
 use dpdata_schemas::chunk::table::{read_chunk_rows, ChunksFile};
 use sha2::{Digest, Sha256};
 
-use crate::common::{dpdata_ok, fixtures, json, root};
+use crate::common::{fixtures, ingest_json, root};
 
 fn digest_prefix(values: &[f32]) -> String {
     let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
@@ -39,16 +39,7 @@ fn pusht_zarr_ingests_to_diffusion_policy_chunks() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("pusht");
     let preset = root().join("presets/pusht.toml");
-    let args = [
-        "ingest",
-        zarr.to_str().expect("path"),
-        "--config",
-        preset.to_str().expect("path"),
-        "--out",
-        out.to_str().expect("path"),
-        "--json",
-    ];
-    let report = json(&dpdata_ok(&args));
+    let report = ingest_json(&zarr, Some(&preset), &out);
     assert_eq!(report["episodes"], 206);
     assert_eq!(report["frames"], 25_650);
     assert_eq!(report["chunk_rows"], 24_208);

@@ -1,27 +1,12 @@
 //! diffusion_policy zarr buffers written by the `zarr` package ingest with the values it reads, the
 //! relative chunks invert to the source actions, and the same input gives byte-identical datasets.
 
-use std::path::Path;
-
 use dpdata_schemas::chunk::build::absolute_actions;
 use dpdata_schemas::chunk::table::{read_chunk_rows, ChunksFile};
 use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::Column;
 
-use crate::common::{dpdata_ok, json, make_input, python, run_python, tree_bytes, ZARR_CONFIG};
-
-fn ingest(input: &Path, config: &Path, out: &Path) -> serde_json::Value {
-    let args = [
-        "ingest",
-        input.to_str().expect("path"),
-        "--config",
-        config.to_str().expect("path"),
-        "--out",
-        out.to_str().expect("path"),
-        "--json",
-    ];
-    json(&dpdata_ok(&args))
-}
+use crate::common::{ingest_json, json, python, run_python, tree_bytes, zarr_input};
 
 #[test]
 fn zarr_values_chunks_and_determinism() {
@@ -29,11 +14,9 @@ fn zarr_values_chunks_and_determinism() {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
-    let input = make_input(&python, "zarr", dir.path());
-    let config = dir.path().join("dpdata.toml");
-    std::fs::write(&config, ZARR_CONFIG).expect("config");
+    let (input, config) = zarr_input(&python, "zarr", dir.path());
     let out = dir.path().join("a");
-    let report = ingest(&input, &config, &out);
+    let report = ingest_json(&input, Some(&config), &out);
     assert_eq!(
         (report["episodes"].as_u64(), report["frames"].as_u64()),
         (Some(3), Some(70))
@@ -120,7 +103,7 @@ fn zarr_values_chunks_and_determinism() {
 
     // The same input and config give a byte-identical dataset.
     let again = dir.path().join("b");
-    ingest(&input, &config, &again);
+    ingest_json(&input, Some(&config), &again);
     let (a, b) = (tree_bytes(&out), tree_bytes(&again));
     assert_eq!(
         a.iter().map(|(p, _)| p).collect::<Vec<_>>(),

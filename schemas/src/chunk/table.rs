@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::build::{ChunkNormalizers, ChunkRows, ChunkSet, ChunkSpec, ChunkStats};
 use crate::arrow_util::{
     column, fixed_list_bool, fixed_list_f32, fixed_list_i64, fixed_list_type, read_parquet,
-    to_bool_values, to_f32_values, to_i64_values, write_row_groups,
+    to_bool_values, to_f32_values, to_i64_values, write_row_groups, Dictionary,
 };
 use crate::stats::VectorStats;
 use crate::{Error, Result};
@@ -169,7 +169,7 @@ pub fn write_chunk_rows(path: &Path, set: &ChunkSet) -> Result<()> {
         );
         start = end;
     }
-    write_row_groups(path, schema, groups)
+    write_row_groups(Dictionary::Off, path, schema, groups)
 }
 
 /// Reads chunk rows back from a parquet file.

@@ -20,7 +20,9 @@ use super::info::{
     expand_template, info_json_v3, write_json_pretty, Totals, CHUNKS_SIZE, DATA_FILES_SIZE_IN_MB,
     DATA_PATH_V3, DEFAULT_COLUMNS, EPISODES_PATH_V3,
 };
-use crate::arrow_util::{fixed_list_f32, fixed_list_type, write_row_groups, writer_properties};
+use crate::arrow_util::{
+    fixed_list_f32, fixed_list_type, write_row_groups, writer_properties, Dictionary,
+};
 use crate::episode::{Column, DatasetSpec, Episode, EpisodeOrigin, FeatureShape};
 use crate::images::channel_stats;
 use crate::stats::{VectorStats, QUANTILES, SUMMARY_KEYS};
@@ -242,8 +244,12 @@ impl LeRobotWriter {
                 std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
             }
             let file = File::create(&path).map_err(|e| Error::io(&path, e))?;
-            let writer = ArrowWriter::try_new(file, self.schema.clone(), Some(writer_properties()))
-                .map_err(|e| Error::parquet(&path, e))?;
+            let writer = ArrowWriter::try_new(
+                file,
+                self.schema.clone(),
+                Some(writer_properties(Dictionary::On)),
+            )
+            .map_err(|e| Error::parquet(&path, e))?;
             self.open = Some(OpenFile { writer, path });
         }
         self.open
@@ -419,7 +425,7 @@ impl LeRobotWriter {
             ],
         )
         .map_err(|e| Error::arrow(path, e))?;
-        write_row_groups(path, schema, [batch])
+        write_row_groups(Dictionary::On, path, schema, [batch])
     }
 
     fn write_episodes_meta(&self) -> Result<()> {
@@ -477,7 +483,7 @@ impl LeRobotWriter {
             .chunks(10)
             .map(|group| episodes_batch(schema.clone(), group).map_err(|e| Error::arrow(&path, e)))
             .collect::<Result<Vec<_>>>()?;
-        write_row_groups(&path, schema, groups)
+        write_row_groups(Dictionary::On, &path, schema, groups)
     }
 }
 
