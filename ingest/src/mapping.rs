@@ -47,6 +47,19 @@ pub enum SourceColumn {
     Png(Vec<Vec<u8>>),
 }
 
+impl SourceColumn {
+    /// Rows `rows` of a column holding `total` rows.
+    pub fn rows(&self, rows: std::ops::Range<usize>, total: usize) -> SourceColumn {
+        match self {
+            SourceColumn::Values(values) => {
+                let width = values.len() / total.max(1);
+                SourceColumn::Values(values[rows.start * width..rows.end * width].to_vec())
+            }
+            SourceColumn::Png(frames) => SourceColumn::Png(frames[rows].to_vec()),
+        }
+    }
+}
+
 /// Plans the features of `config` over `arrays`; with no `[features]`, every array passes through.
 pub fn plan(config: &Config, arrays: &[SourceArray], input: &Path) -> Result<Vec<PlannedFeature>> {
     if config.features.is_empty() {

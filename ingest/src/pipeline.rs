@@ -194,19 +194,27 @@ fn zarr_episodes(
             .warnings
             .push(format!("{empty} empty episodes skipped"));
     }
-    for batch in ranges.chunks(EPISODE_BATCH) {
-        let episodes = batch
+    let build_batch = |batch: &[(usize, (u64, u64))]| -> Result<Vec<Episode>> {
+        // One read per array for the whole batch, so a chunk shared by two episodes is decoded once.
+        let (first, last) = (batch[0].1 .0, batch[batch.len() - 1].1 .1);
+        let block = needed
+            .iter()
+            .map(|name| source.read_rows(name, first, last).map(|c| (name, c)))
+            .collect::<Result<Vec<_>>>()?;
+        batch
             .par_iter()
             .map(|&(episode, (start, end))| {
                 let context = format!("{} episode {episode}", input.path.display());
-                let columns = needed
+                let rows = (start - first) as usize..(end - first) as usize;
+                let columns = block
                     .iter()
-                    .map(|name| {
-                        source
-                            .read_rows(name, start, end)
-                            .map(|c| (name.clone(), c))
+                    .map(|(name, column)| {
+                        (
+                            (*name).clone(),
+                            column.rows(rows.clone(), (last - first) as usize),
+                        )
                     })
-                    .collect::<Result<Vec<_>>>()?;
+                    .collect::<Vec<_>>();
                 let origin = EpisodeOrigin {
                     input: index,
                     source_episode: episode,
@@ -222,12 +230,28 @@ fn zarr_episodes(
                     &context,
                 )
             })
-            .collect::<Result<Vec<_>>>()?;
-        report.episodes += episodes.len();
-        report.frames += episodes.iter().map(|e| e.length).sum::<usize>();
-        writer.write_episodes(episodes)?;
-    }
-    Ok(())
+            .collect::<Result<Vec<_>>>()
+    };
+    // Reading and encoding the next batch overlaps with writing the current one.
+    std::thread::scope(|scope| {
+        let (sender, batches) = std::sync::mpsc::sync_channel::<Result<Vec<Episode>>>(1);
+        scope.spawn(move || {
+            for batch in ranges.chunks(EPISODE_BATCH) {
+                let built = build_batch(batch);
+                let failed = built.is_err();
+                if sender.send(built).is_err() || failed {
+                    break;
+                }
+            }
+        });
+        for built in batches {
+            let episodes = built?;
+            report.episodes += episodes.len();
+            report.frames += episodes.iter().map(|e| e.length).sum::<usize>();
+            writer.write_episodes(episodes)?;
+        }
+        Ok(())
+    })
 }
 
 fn lerobot_episodes(

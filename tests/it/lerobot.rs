@@ -1,4 +1,4 @@
-//! LeRobot v2.1 and v3.0 inputs (written with pyarrow by LeRobot's layout rules, and the real G1
+//! LeRobot v2.0, v2.1 and v3.0 inputs (written with pyarrow by LeRobot's layout rules, and the real G1
 //! v2.1 fixture) ingest to v3.0 datasets that pyarrow and `datasets` read back with the same values.
 
 use dpdata_schemas::lerobot::LeRobotDataset;
@@ -45,6 +45,11 @@ fn round_trip(kind: &str) {
     };
     assert_eq!(tasks(&ours), tasks(&source));
     assert_eq!(ours.tasks, vec!["pick the cube", "place the cube"]);
+}
+
+#[test]
+fn lerobot_v20_round_trips() {
+    round_trip("lerobot-v20");
 }
 
 #[test]

@@ -1,7 +1,7 @@
 """Writes small inputs with independent writers (pyarrow, zarr), following LeRobot's and
 diffusion_policy's layout rules, for dpdata's tests.
 
-usage: make_inputs.py lerobot-v21 DIR | lerobot-v30 DIR | zarr DIR | zarr-mismatch DIR
+usage: make_inputs.py lerobot-v20 DIR | lerobot-v21 DIR | lerobot-v30 DIR | zarr DIR | zarr-mismatch DIR
 """
 import io
 import json
@@ -99,7 +99,7 @@ def info(version, data_path, extra):
     return out
 
 
-def write_v21(root):
+def write_v2(root, version):
     os.makedirs(f"{root}/meta", exist_ok=True)
     os.makedirs(f"{root}/data/chunk-000", exist_ok=True)
     start = 0
@@ -114,7 +114,11 @@ def write_v21(root):
             tasks.write(json.dumps({"task_index": i, "task": task}) + "\n")
     data_path = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
     with open(f"{root}/meta/info.json", "w") as f:
-        json.dump(info("v2.1", data_path, {"total_videos": 0, "total_chunks": 1}), f, indent=4)
+        json.dump(info(version, data_path, {"total_videos": 0, "total_chunks": 1}), f, indent=4)
+    if version == "v2.0":
+        # v2.0 keeps global stats in meta/stats.json (v2.1 replaced it by episodes_stats.jsonl).
+        with open(f"{root}/meta/stats.json", "w") as f:
+            json.dump({"observation.state": {"mean": [0.0] * 3, "std": [1.0] * 3, "min": [-1.0] * 3, "max": [1.0] * 3}}, f)
 
 
 def write_v30(root):
@@ -169,4 +173,9 @@ def write_zarr(root, mismatch):
 
 if __name__ == "__main__":
     kind, root = sys.argv[1], sys.argv[2]
-    {"lerobot-v21": write_v21, "lerobot-v30": write_v30}.get(kind, lambda r: write_zarr(r, kind == "zarr-mismatch"))(root)
+    writers = {
+        "lerobot-v20": lambda r: write_v2(r, "v2.0"),
+        "lerobot-v21": lambda r: write_v2(r, "v2.1"),
+        "lerobot-v30": write_v30,
+    }
+    writers.get(kind, lambda r: write_zarr(r, kind == "zarr-mismatch"))(root)
