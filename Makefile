@@ -1,6 +1,7 @@
 # dpdata: `make demo` runs the main job on the sample data, `make test` runs every check.
 # Both create the project venv (.venv) the tests and benchmarks use.
 
+SHELL := /bin/bash
 PYTHON ?= python3
 VENV := .venv
 PY := $(abspath $(VENV))/bin/python
@@ -28,7 +29,9 @@ demo: venv
 test: venv
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets -- -D warnings
-	cargo test --workspace
+	set -o pipefail; cargo test --workspace 2>&1 | tee $(CARGO_TARGET_DIR)/dpdata-test.log
+	@awk '/^test result:/ { passed += $$4; failed += $$6 } END { printf "%d passed, %d failed\n", passed, failed }' \
+		$(CARGO_TARGET_DIR)/dpdata-test.log
 
 bench: venv
 	cargo build --release --bin dpdata
