@@ -120,6 +120,13 @@ fn describe_zarr(path: &Path) -> anyhow::Result<Value> {
     }))
 }
 
+/// A JSON value as text: strings without quotes.
+fn text(value: &Value) -> String {
+    value
+        .as_str()
+        .map_or_else(|| value.to_string(), str::to_string)
+}
+
 fn list(values: &Value) -> String {
     values
         .as_array()
@@ -151,7 +158,8 @@ fn render(value: &Value) -> String {
             &mut out,
             format!(
                 "  LeRobot {version}, {} fps, robot {}",
-                value["fps"], value["robot_type"]
+                value["fps"],
+                text(&value["robot_type"])
             ),
         );
     }
@@ -200,11 +208,11 @@ fn render(value: &Value) -> String {
         line(
             &mut out,
             format!(
-                "  chunks: {} rows; To={} Tp={} Ta={}; obs [{}x{}] from {}; action [{}x{}] {} to `{}` dims {} <- state dims {}; normalize obs {} action {}",
+                "  chunks: {} rows; To={} Tp={} Ta={}; obs [{}x{}] from {}; action [{}x{}] {} to {} dims {} <- state dims {}; normalize obs {} action {}",
                 c["rows"], c["obs_horizon"], c["pred_horizon"], c["action_horizon"], c["obs_horizon"], c["obs_dim"],
                 list(&Value::Array(c["obs_features"].as_array().cloned().unwrap_or_default().iter().map(|p| p["name"].clone()).collect())),
-                c["pred_horizon"], c["action_dim"], c["action"], c["relative_to"], list(&c["action_dims"]), list(&c["state_dims"]),
-                c["normalize"]["obs"], c["normalize"]["action"]
+                c["pred_horizon"], c["action_dim"], text(&c["action"]), text(&c["relative_to"]), list(&c["action_dims"]), list(&c["state_dims"]),
+                text(&c["normalize"]["obs"]), text(&c["normalize"]["action"])
             ),
         );
         let s = &value["stats"]["action"];
