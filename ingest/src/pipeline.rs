@@ -130,15 +130,17 @@ fn prepare(path: &Path, kind: Option<SourceKind>, config: &Config) -> Result<Pre
     })
 }
 
+/// Assembles one episode of `input` from its source columns and checks it against the input's spec.
 fn build_episode(
-    plan: &[PlannedFeature],
+    input: &PreparedInput,
     columns: &[(String, SourceColumn)],
     length: usize,
     task: String,
     origin: EpisodeOrigin,
     context: &str,
 ) -> Result<Episode> {
-    let built = plan
+    let built = input
+        .plan
         .iter()
         .map(|feature| {
             let sources = feature
@@ -155,12 +157,14 @@ fn build_episode(
             feature.build(length, &sources, context)
         })
         .collect::<Result<Vec<_>>>()?;
-    Ok(Episode {
+    let episode = Episode {
         task,
         length,
         columns: built,
         origin,
-    })
+    };
+    episode.validate(&input.spec, context)?;
+    Ok(episode)
 }
 
 fn zarr_episodes(
@@ -222,7 +226,7 @@ fn zarr_episodes(
                     to_frame: end as usize,
                 };
                 build_episode(
-                    &input.plan,
+                    input,
                     &columns,
                     (end - start) as usize,
                     task.clone(),
@@ -275,7 +279,7 @@ fn lerobot_episodes(
                 let (length, task, origin) =
                     (episode.length, episode.task.clone(), episode.origin.clone());
                 let columns = lerobot::source_columns(dataset, episode);
-                build_episode(&input.plan, &columns, length, task, origin, &context)
+                build_episode(input, &columns, length, task, origin, &context)
             })
             .collect::<Result<Vec<_>>>()?;
         report.episodes += built.len();

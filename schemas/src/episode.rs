@@ -121,7 +121,7 @@ pub struct Episode {
 }
 
 impl Episode {
-    /// Checks every column against the spec: widths, lengths, kinds.
+    /// Checks every column against the spec: widths, lengths, kinds, finite values.
     pub fn validate(&self, spec: &DatasetSpec, context: &str) -> Result<()> {
         if self.columns.len() != spec.features.len() {
             return Err(Error::invalid(
@@ -148,6 +148,20 @@ impl Episode {
                     ),
                 ));
             }
+            if let (FeatureShape::Vector { dim }, Column::Vector(values)) = (&feature.shape, column)
+            {
+                if let Some(i) = values.iter().position(|x| !x.is_finite()) {
+                    return Err(Error::invalid(
+                        format!("{context}, feature `{}`", feature.name),
+                        format!(
+                            "frame {} dim {} is {}, not a finite number",
+                            i / dim,
+                            i % dim,
+                            values[i]
+                        ),
+                    ));
+                }
+            }
         }
         Ok(())
     }
@@ -158,5 +172,48 @@ impl Episode {
             Some(Column::Vector(v)) => Some(v),
             _ => None,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec() -> DatasetSpec {
+        DatasetSpec {
+            fps: 10,
+            robot_type: None,
+            features: vec![FeatureSpec::vector("observation.state", 2, None)],
+        }
+    }
+
+    fn episode(values: Vec<f32>) -> Episode {
+        let origin = EpisodeOrigin {
+            input: 0,
+            source_episode: 0,
+            from_frame: 0,
+            to_frame: 2,
+        };
+        Episode {
+            task: String::new(),
+            length: 2,
+            columns: vec![Column::Vector(values)],
+            origin,
+        }
+    }
+
+    #[test]
+    fn widths_and_finite_values_are_checked() {
+        assert!(episode(vec![0.0, 1.0, 2.0, 3.0])
+            .validate(&spec(), "episode 0")
+            .is_ok());
+        let short = episode(vec![0.0, 1.0, 2.0])
+            .validate(&spec(), "episode 0")
+            .expect_err("short");
+        assert!(short.to_string().contains("`observation.state`"), "{short}");
+        let nan = episode(vec![0.0, 1.0, 2.0, f32::NAN])
+            .validate(&spec(), "episode 0")
+            .expect_err("nan");
+        assert!(nan.to_string().contains("frame 1 dim 1 is NaN"), "{nan}");
     }
 }

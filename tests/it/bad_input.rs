@@ -95,6 +95,33 @@ fn zarr_arrays_of_different_lengths_are_named() {
 }
 
 #[test]
+fn non_finite_values_are_named() {
+    let Some(python) = python("non_finite_values_are_named") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (input, config) = zarr_input(&python, "zarr-nan", dir.path());
+    let out = dir.path().join("out");
+    assert_fails(
+        &[
+            "ingest",
+            s(&input),
+            "--config",
+            s(&config),
+            "--out",
+            s(&out),
+        ],
+        &out,
+        &[
+            s(&input),
+            "episode 0",
+            "`observation.state`",
+            "frame 5 dim 1 is NaN",
+        ],
+    );
+}
+
+#[test]
 fn unknown_config_key_is_named_with_the_fix() {
     let dir = tempfile::tempdir().expect("tempdir");
     let config = dir.path().join("dpdata.toml");

@@ -1,7 +1,7 @@
 """Writes small inputs with independent writers (pyarrow, zarr), following LeRobot's and
 diffusion_policy's layout rules, for dpdata's tests.
 
-usage: make_inputs.py lerobot-v20 DIR | lerobot-v21 DIR | lerobot-v30 DIR | zarr DIR | zarr-mismatch DIR
+usage: make_inputs.py lerobot-v20 DIR | lerobot-v21 DIR | lerobot-v30 DIR | zarr DIR | zarr-mismatch DIR | zarr-nan DIR
 """
 import io
 import json
@@ -147,7 +147,7 @@ def write_v30(root):
         json.dump(info("v3.0", data_path, {"data_files_size_in_mb": 100, "video_files_size_in_mb": 500}), f, indent=4)
 
 
-def write_zarr(root, mismatch):
+def write_zarr(root, flaw):
     import zarr
     from numcodecs import Blosc
 
@@ -162,9 +162,11 @@ def write_zarr(root, mismatch):
         images.append(image.astype(np.float32))
     compressor = Blosc(cname="zstd", clevel=5, shuffle=Blosc.BITSHUFFLE)
     state = np.concatenate(states)
+    if flaw == "nan":
+        state[5, 1] = np.nan
     data.array("state", state, chunks=(16, 3), compressor=compressor)
     action = np.concatenate(actions)
-    if mismatch:
+    if flaw == "mismatch":
         action = action[:-4]
     data.array("action", action, chunks=(16, 2), compressor=compressor)
     data.array("img", np.concatenate(images), chunks=(16, 8, 6, 3), compressor=compressor)
@@ -178,4 +180,4 @@ if __name__ == "__main__":
         "lerobot-v21": lambda r: write_v2(r, "v2.1"),
         "lerobot-v30": write_v30,
     }
-    writers.get(kind, lambda r: write_zarr(r, kind == "zarr-mismatch"))(root)
+    writers.get(kind, lambda r: write_zarr(r, kind.removeprefix("zarr").removeprefix("-")))(root)

@@ -177,7 +177,12 @@ impl LeRobotWriter {
         let mut from = self.total_frames;
         for (i, episode) in episodes.iter().enumerate() {
             let episode_index = self.episodes.len() + i;
-            episode.validate(&self.spec, &format!("episode {episode_index}"))?;
+            let origin = &episode.origin;
+            let context = format!(
+                "episode {episode_index} (input {}, source episode {})",
+                origin.input, origin.source_episode
+            );
+            episode.validate(&self.spec, &context)?;
             let next_task = self.tasks.len();
             let task_index = *self.tasks.entry(episode.task.clone()).or_insert(next_task);
             placed.push((episode_index, task_index, from));
