@@ -14,6 +14,8 @@ pub enum SourceKind {
     Lerobot,
     /// A diffusion_policy ReplayBuffer zarr folder.
     Zarr,
+    /// An MCAP file (inspected; ingest is not built yet).
+    Mcap,
 }
 
 impl SourceKind {
@@ -22,14 +24,24 @@ impl SourceKind {
         match self {
             SourceKind::Lerobot => "lerobot",
             SourceKind::Zarr => "zarr",
+            SourceKind::Mcap => "mcap",
         }
     }
 
-    /// Detects the kind of `path`: `meta/info.json` means LeRobot, a `.zgroup`/`zarr.json` group with
-    /// `meta/episode_ends` means zarr.
+    /// Detects the kind of `path`: a file with the MCAP magic is MCAP, a folder with `meta/info.json` is
+    /// LeRobot, a `.zgroup`/`zarr.json` group with `meta/episode_ends` is zarr.
     pub fn detect(path: &Path) -> Result<SourceKind> {
         if !path.exists() {
             return Err(Error::input(path, "does not exist"));
+        }
+        if path.is_file() {
+            if crate::source::mcap::is_mcap(path) {
+                return Ok(SourceKind::Mcap);
+            }
+            return Err(Error::input(
+                path,
+                "unknown file kind: not an MCAP file (no MCAP magic bytes); inputs are MCAP files, LeRobot dataset folders or zarr folders",
+            ));
         }
         if path.join("meta/info.json").is_file() {
             return Ok(SourceKind::Lerobot);

@@ -102,6 +102,12 @@ fn prepare(path: &Path, kind: Option<SourceKind>, config: &Config) -> Result<Pre
             let arrays = source.source_arrays();
             (Opened::Zarr(source), arrays, None, None, Vec::new())
         }
+        SourceKind::Mcap => {
+            return Err(Error::input(
+                path,
+                "MCAP ingest (topics to features, synchronization) is not built yet; `dpdata inspect` reads MCAP files",
+            ))
+        }
     };
     let fps = match (config.fps, source_fps) {
         (Some(fps), Some(source)) if fps != source => {

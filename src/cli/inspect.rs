@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use dpdata_ingest::source::mcap;
 use dpdata_ingest::source::zarr::ZarrSource;
 use dpdata_ingest::SourceKind;
 use dpdata_schemas::chunk::table::ChunksFile;
@@ -15,6 +16,7 @@ pub fn run(path: &Path, json: bool) -> anyhow::Result<()> {
     let value = match SourceKind::detect(path)? {
         SourceKind::Lerobot => describe_dataset(path)?,
         SourceKind::Zarr => describe_zarr(path)?,
+        SourceKind::Mcap => describe_mcap(path)?,
     };
     if json {
         println!("{value}");
@@ -97,6 +99,45 @@ fn describe_dataset(path: &Path) -> anyhow::Result<Value> {
     Ok(value)
 }
 
+fn describe_mcap(path: &Path) -> anyhow::Result<Value> {
+    let (scan, topics) = mcap::summarize(path)?;
+    let seconds = |ns: u64| ns as f64 * 1e-9;
+    let first = topics.values().map(|t| t.first_ns).min();
+    let last = topics.values().map(|t| t.last_ns).max();
+    let channels: Vec<Value> = scan
+        .channels
+        .values()
+        .map(|c| {
+            let t = topics.get(&c.id).cloned().unwrap_or_default();
+            let span = seconds(t.last_ns.saturating_sub(t.first_ns));
+            json!({
+                "topic": c.topic,
+                "channel_id": c.id,
+                "message_encoding": c.message_encoding,
+                "schema": c.schema.as_ref().map(|s| s.name.clone()),
+                "schema_encoding": c.schema.as_ref().map(|s| s.encoding.clone()),
+                "messages": t.messages,
+                "rate_hz": if t.messages > 1 && span > 0.0 { (t.messages - 1) as f64 / span } else { 0.0 },
+            })
+        })
+        .collect();
+    Ok(json!({
+        "ok": true,
+        "path": path.display().to_string(),
+        "kind": "mcap",
+        "messages": topics.values().map(|t| t.messages).sum::<u64>(),
+        "start_ns": first,
+        "end_ns": last,
+        "duration_s": match (first, last) { (Some(a), Some(b)) => seconds(b - a), _ => 0.0 },
+        "channels": channels,
+        "attachments": scan.attachments.iter().map(|a| json!({ "name": a.name, "media_type": a.media_type, "log_time_ns": a.log_time_ns, "size": a.size })).collect::<Vec<_>>(),
+        "metadata": scan.metadata.iter().map(|(name, values)| json!({ "name": name, "metadata": values })).collect::<Vec<_>>(),
+        "orphan_messages": scan.orphan_messages,
+        "truncated": scan.truncated.is_some(),
+        "truncation": scan.truncated,
+    }))
+}
+
 fn describe_zarr(path: &Path) -> anyhow::Result<Value> {
     let source = ZarrSource::open(path)?;
     let lengths: Vec<usize> = source
@@ -153,6 +194,54 @@ fn render(value: &Value) -> String {
             value["kind"].as_str().unwrap_or_default()
         ),
     );
+    if value["kind"] == "mcap" {
+        line(
+            &mut out,
+            format!(
+                "  {} messages over {:.3} s",
+                value["messages"],
+                value["duration_s"].as_f64().unwrap_or(0.0)
+            ),
+        );
+        for c in value["channels"].as_array().into_iter().flatten() {
+            line(
+                &mut out,
+                format!(
+                    "    {:<32} {:<6} {:<36} {:>7} msgs {:>8.2} Hz",
+                    text(&c["topic"]),
+                    text(&c["message_encoding"]),
+                    text(&c["schema"]),
+                    c["messages"],
+                    c["rate_hz"].as_f64().unwrap_or(0.0)
+                ),
+            );
+        }
+        for a in value["attachments"].as_array().into_iter().flatten() {
+            line(
+                &mut out,
+                format!(
+                    "  attachment {} ({}, {} bytes)",
+                    text(&a["name"]),
+                    text(&a["media_type"]),
+                    a["size"]
+                ),
+            );
+        }
+        for m in value["metadata"].as_array().into_iter().flatten() {
+            let keys: Vec<&String> = m["metadata"]
+                .as_object()
+                .map(|o| o.keys().collect())
+                .unwrap_or_default();
+            line(
+                &mut out,
+                format!("  metadata {}: keys {keys:?}", text(&m["name"])),
+            );
+        }
+        if let Some(why) = value["truncation"].as_str() {
+            line(&mut out, format!("  truncated: {why}"));
+        }
+        return out;
+    }
     if let Some(version) = value["codebase_version"].as_str() {
         line(
             &mut out,

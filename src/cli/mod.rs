@@ -42,7 +42,7 @@ enum Command {
     },
     /// Describe a dataset (episodes, features, chunks, stats) or an input (what ingest would see).
     Inspect {
-        /// A dpdata or LeRobot dataset, or a zarr buffer.
+        /// A dpdata or LeRobot dataset, a zarr buffer or an MCAP file.
         path: PathBuf,
         /// Print one JSON object instead of text.
         #[arg(long)]
@@ -91,6 +91,7 @@ enum ConfigAction {
 enum KindArg {
     Lerobot,
     Zarr,
+    Mcap,
 }
 
 impl Cli {
@@ -120,6 +121,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let kind = kind.map(|k| match k {
                 KindArg::Lerobot => dpdata_ingest::SourceKind::Lerobot,
                 KindArg::Zarr => dpdata_ingest::SourceKind::Zarr,
+                KindArg::Mcap => dpdata_ingest::SourceKind::Mcap,
             });
             ingest::run(ingest::Args {
                 inputs,

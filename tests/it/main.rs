@@ -5,5 +5,6 @@ mod bad_input;
 mod cli;
 mod common;
 mod lerobot;
+mod mcap;
 mod pusht;
 mod zarr;
