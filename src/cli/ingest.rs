@@ -5,14 +5,45 @@ use std::time::Instant;
 
 use dpdata_ingest::{IngestRequest, SourceKind};
 
-/// Parsed arguments.
+/// Arguments of `dpdata ingest`.
+#[derive(Debug, clap::Args)]
 pub struct Args {
+    /// Input files or folders, in episode order.
+    #[arg(required = true)]
     pub inputs: Vec<PathBuf>,
+    /// The dataset folder to create.
+    #[arg(long)]
     pub out: PathBuf,
+    /// The dpdata.toml config.
+    #[arg(long)]
     pub config: Option<PathBuf>,
-    pub kind: Option<SourceKind>,
+    /// Force the input kind instead of detecting it.
+    #[arg(long, value_enum)]
+    pub kind: Option<KindArg>,
+    /// Replace an existing dataset at --out.
+    #[arg(long)]
     pub overwrite: bool,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
     pub json: bool,
+}
+
+/// `--kind` values.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum KindArg {
+    Lerobot,
+    Zarr,
+    Mcap,
+}
+
+impl From<KindArg> for SourceKind {
+    fn from(kind: KindArg) -> Self {
+        match kind {
+            KindArg::Lerobot => SourceKind::Lerobot,
+            KindArg::Zarr => SourceKind::Zarr,
+            KindArg::Mcap => SourceKind::Mcap,
+        }
+    }
 }
 
 /// Runs an ingest and prints its report.
@@ -21,7 +52,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let started = Instant::now();
     let request = IngestRequest {
         inputs: args.inputs,
-        kind: args.kind,
+        kind: args.kind.map(SourceKind::from),
         config,
         out: args.out.clone(),
         overwrite: args.overwrite,

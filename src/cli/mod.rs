@@ -7,7 +7,7 @@ mod sample_data;
 
 use std::path::PathBuf;
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Parser, Subcommand};
 
 /// Robot teleoperation logs to diffusion-policy training data.
 #[derive(Debug, Parser)]
@@ -20,26 +20,7 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Ingest LeRobot datasets or diffusion_policy zarr buffers into a dpdata dataset.
-    Ingest {
-        /// Input files or folders, in episode order.
-        #[arg(required = true)]
-        inputs: Vec<PathBuf>,
-        /// The dataset folder to create.
-        #[arg(long)]
-        out: PathBuf,
-        /// The dpdata.toml config.
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Force the input kind instead of detecting it.
-        #[arg(long, value_enum)]
-        kind: Option<KindArg>,
-        /// Replace an existing dataset at --out.
-        #[arg(long)]
-        overwrite: bool,
-        /// Print one JSON object instead of text.
-        #[arg(long)]
-        json: bool,
-    },
+    Ingest(ingest::Args),
     /// Describe a dataset (episodes, features, chunks, stats) or an input (what ingest would see).
     Inspect {
         /// A dpdata or LeRobot dataset, a zarr buffer or an MCAP file.
@@ -87,18 +68,11 @@ enum ConfigAction {
     },
 }
 
-#[derive(Debug, Clone, Copy, ValueEnum)]
-enum KindArg {
-    Lerobot,
-    Zarr,
-    Mcap,
-}
-
 impl Cli {
     /// Whether the command asked for JSON output.
     pub fn json(&self) -> bool {
         match &self.command {
-            Command::Ingest { json, .. } | Command::Inspect { json, .. } => *json,
+            Command::Ingest(ingest::Args { json, .. }) | Command::Inspect { json, .. } => *json,
             Command::Config {
                 action: ConfigAction::Check { json, .. },
             } => *json,
@@ -110,28 +84,7 @@ impl Cli {
 /// Runs the parsed command.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Ingest {
-            inputs,
-            out,
-            config,
-            kind,
-            overwrite,
-            json,
-        } => {
-            let kind = kind.map(|k| match k {
-                KindArg::Lerobot => dpdata_ingest::SourceKind::Lerobot,
-                KindArg::Zarr => dpdata_ingest::SourceKind::Zarr,
-                KindArg::Mcap => dpdata_ingest::SourceKind::Mcap,
-            });
-            ingest::run(ingest::Args {
-                inputs,
-                out,
-                config,
-                kind,
-                overwrite,
-                json,
-            })
-        }
+        Command::Ingest(args) => ingest::run(args),
         Command::Inspect { path, json } => inspect::run(&path, json),
         Command::Config {
             action: ConfigAction::Show { file },

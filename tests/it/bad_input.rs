@@ -68,24 +68,40 @@ fn truncated_parquet_is_named() {
     );
 }
 
-#[test]
-fn zarr_arrays_of_different_lengths_are_named() {
-    let Some(python) = python("zarr_arrays_of_different_lengths_are_named") else {
+/// Ingests a test zarr of `kind` (with `config`, else the standard mapping), expecting a failure that
+/// names the input and says each of `expected`.
+fn assert_zarr_fails(test: &str, kind: &str, config: Option<String>, expected: &[&str]) {
+    let Some(python) = python(test) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
-    let (input, config) = zarr_input(&python, "zarr-mismatch", dir.path());
+    let (input, config_path) = zarr_input(&python, kind, dir.path());
+    if let Some(text) = config {
+        std::fs::write(&config_path, text).expect("config");
+    }
     let out = dir.path().join("out");
+    let mut needles = vec![s(&input)];
+    needles.extend_from_slice(expected);
     assert_fails(
         &[
             "ingest",
             s(&input),
             "--config",
-            s(&config),
+            s(&config_path),
             "--out",
             s(&out),
         ],
         &out,
+        &needles,
+    );
+}
+
+#[test]
+fn zarr_arrays_of_different_lengths_are_named() {
+    assert_zarr_fails(
+        "zarr_arrays_of_different_lengths_are_named",
+        "zarr-mismatch",
+        None,
         &[
             "arrays disagree in length",
             "data/action has 66 rows",
@@ -96,28 +112,11 @@ fn zarr_arrays_of_different_lengths_are_named() {
 
 #[test]
 fn non_finite_values_are_named() {
-    let Some(python) = python("non_finite_values_are_named") else {
-        return;
-    };
-    let dir = tempfile::tempdir().expect("tempdir");
-    let (input, config) = zarr_input(&python, "zarr-nan", dir.path());
-    let out = dir.path().join("out");
-    assert_fails(
-        &[
-            "ingest",
-            s(&input),
-            "--config",
-            s(&config),
-            "--out",
-            s(&out),
-        ],
-        &out,
-        &[
-            s(&input),
-            "episode 0",
-            "`observation.state`",
-            "frame 5 dim 1 is NaN",
-        ],
+    assert_zarr_fails(
+        "non_finite_values_are_named",
+        "zarr-nan",
+        None,
+        &["episode 0", "`observation.state`", "frame 5 dim 1 is NaN"],
     );
 }
 
@@ -154,24 +153,10 @@ fn unknown_config_key_is_named_with_the_fix() {
 
 #[test]
 fn feature_mapped_to_a_missing_array_is_named() {
-    let Some(python) = python("feature_mapped_to_a_missing_array_is_named") else {
-        return;
-    };
-    let dir = tempfile::tempdir().expect("tempdir");
-    let (input, config) = zarr_input(&python, "zarr", dir.path());
-    let renamed = ZARR_CONFIG.replace("array = \"action\"", "array = \"actions\"");
-    std::fs::write(&config, renamed).expect("config");
-    let out = dir.path().join("out");
-    assert_fails(
-        &[
-            "ingest",
-            s(&input),
-            "--config",
-            s(&config),
-            "--out",
-            s(&out),
-        ],
-        &out,
+    assert_zarr_fails(
+        "feature_mapped_to_a_missing_array_is_named",
+        "zarr",
+        Some(ZARR_CONFIG.replace("array = \"action\"", "array = \"actions\"")),
         &[
             "features.\"action\"",
             "array `actions` does not exist",

@@ -179,40 +179,13 @@ impl ZarrSource {
             Error::input(&array_path, format!("cannot read rows {start}..{end}: {e}"))
         };
         let dtype = info.dtype.trim_start_matches(['<', '>', '|', '=']);
-        let values: Vec<f32> = match dtype {
-            "f4" | "float32" => array
-                .retrieve_array_subset::<Vec<f32>>(&subset)
-                .map_err(fail)?,
-            "f8" | "float64" => array
-                .retrieve_array_subset::<Vec<f64>>(&subset)
-                .map_err(fail)?
-                .into_iter()
-                .map(|v| v as f32)
-                .collect(),
-            "i8" | "int64" => array
-                .retrieve_array_subset::<Vec<i64>>(&subset)
-                .map_err(fail)?
-                .into_iter()
-                .map(|v| v as f32)
-                .collect(),
-            "i4" | "int32" => array
-                .retrieve_array_subset::<Vec<i32>>(&subset)
-                .map_err(fail)?
-                .into_iter()
-                .map(|v| v as f32)
-                .collect(),
-            "u1" | "uint8" => array
-                .retrieve_array_subset::<Vec<u8>>(&subset)
-                .map_err(fail)?
-                .into_iter()
-                .map(f32::from)
-                .collect(),
-            "b1" | "bool" => array
-                .retrieve_array_subset::<Vec<bool>>(&subset)
-                .map_err(fail)?
-                .into_iter()
-                .map(|v| f32::from(u8::from(v)))
-                .collect(),
+        let values = match dtype {
+            "f4" | "float32" => retrieve_f32::<f32>(array, &subset, |v| v),
+            "f8" | "float64" => retrieve_f32::<f64>(array, &subset, |v| v as f32),
+            "i8" | "int64" => retrieve_f32::<i64>(array, &subset, |v| v as f32),
+            "i4" | "int32" => retrieve_f32::<i32>(array, &subset, |v| v as f32),
+            "u1" | "uint8" => retrieve_f32::<u8>(array, &subset, f32::from),
+            "b1" | "bool" => retrieve_f32::<bool>(array, &subset, |v| f32::from(u8::from(v))),
             other => {
                 return Err(Error::input(
                     &array_path,
@@ -220,6 +193,22 @@ impl ZarrSource {
                 ))
             }
         };
-        Ok(SourceColumn::Values(values))
+        Ok(SourceColumn::Values(values.map_err(fail)?))
     }
+}
+
+/// Reads `subset` as elements of `T` and converts each to f32.
+fn retrieve_f32<T>(
+    array: &Array<FilesystemStore>,
+    subset: &ArraySubset,
+    convert: impl Fn(T) -> f32,
+) -> std::result::Result<Vec<f32>, zarrs::array::ArrayError>
+where
+    Vec<T>: zarrs::array::FromArrayBytes,
+{
+    Ok(array
+        .retrieve_array_subset::<Vec<T>>(subset)?
+        .into_iter()
+        .map(convert)
+        .collect())
 }
