@@ -22,8 +22,9 @@ venv: $(VENV)/.installed
 
 demo: venv
 	cargo build --bin dpdata
-	$(BIN) sample-data --out $(DEMO)/raw --overwrite
-	$(BIN) ingest $(DEMO)/raw --config presets/sample.toml --out $(DEMO)/dataset --overwrite
+	$(BIN) sample-data --out $(DEMO)/logs --overwrite
+	$(BIN) inspect $(DEMO)/logs/episode_000000.mcap
+	$(BIN) ingest $(DEMO)/logs --config presets/sample.toml --out $(DEMO)/dataset --overwrite
 	$(BIN) inspect $(DEMO)/dataset
 
 test: venv
@@ -36,6 +37,7 @@ test: venv
 bench: venv
 	cargo build --release --bin dpdata
 	$(PY) bench/pusht_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
+	$(PY) bench/mcap_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 
 clean:
 	rm -rf $(DEMO)

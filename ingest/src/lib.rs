@@ -3,8 +3,11 @@
 
 mod error;
 pub mod kind;
+pub mod logs;
 pub mod mapping;
+pub mod message;
 pub mod pipeline;
+pub mod sample_logs;
 pub mod source;
 
 pub use error::{Error, Result};

@@ -103,19 +103,22 @@ fn plan_feature(
     let key = format!("features.\"{name}\"");
     let mut parts = Vec::new();
     for source in sources {
-        let array = arrays
-            .iter()
-            .find(|a| a.name == source.array)
-            .ok_or_else(|| {
-                let known: Vec<&str> = arrays.iter().map(|a| a.name.as_str()).collect();
-                Error::input(
-                    input,
-                    format!(
-                        "{key}: array `{}` does not exist; the input has {known:?}",
-                        source.array
-                    ),
-                )
-            })?;
+        let Some(wanted) = &source.array else {
+            return Err(Error::input(
+                input,
+                format!(
+                    "{key} reads topic `{}`, but this input has arrays, not topics (map it with `array = ...`)",
+                    source.topic.as_deref().unwrap_or_default()
+                ),
+            ));
+        };
+        let array = arrays.iter().find(|a| &a.name == wanted).ok_or_else(|| {
+            let known: Vec<&str> = arrays.iter().map(|a| a.name.as_str()).collect();
+            Error::input(
+                input,
+                format!("{key}: array `{wanted}` does not exist; the input has {known:?}"),
+            )
+        })?;
         if array.is_image() && source.dims.is_none() {
             if sources.len() != 1 {
                 return Err(Error::input(

@@ -10,6 +10,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::kind::SourceKind;
+use crate::logs::{self, Collected, LogPlan, LogReport};
 use crate::mapping::{plan, PlannedFeature, SourceColumn};
 use crate::source::{lerobot, zarr::ZarrSource};
 use crate::{Error, Result};
@@ -45,6 +46,11 @@ pub struct InputReport {
     pub frames: usize,
     /// Things skipped or worth knowing.
     pub warnings: Vec<String>,
+    /// Whether the input ended early (a cut or damaged log): what was complete was ingested.
+    pub truncated: bool,
+    /// Logs: per topic counts and synchronization.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub log: Option<LogReport>,
 }
 
 /// The result of an ingest (also written to `dpdata/report.json`).
@@ -63,6 +69,7 @@ pub struct IngestReport {
 enum Opened {
     Lerobot(LeRobotDataset),
     Zarr(ZarrSource),
+    Log(LogPlan),
 }
 
 struct PreparedInput {
@@ -103,10 +110,24 @@ fn prepare(path: &Path, kind: Option<SourceKind>, config: &Config) -> Result<Pre
             (Opened::Zarr(source), arrays, None, None, Vec::new())
         }
         SourceKind::Mcap => {
-            return Err(Error::input(
-                path,
-                "MCAP ingest (topics to features, synchronization) is not built yet; `dpdata inspect` reads MCAP files",
-            ))
+            let fps = config.fps.ok_or_else(|| {
+                Error::input(path, "a log input needs `fps` in the config: the frame rate of the synchronized episodes")
+            })?;
+            let plan = LogPlan::new(config, path)?;
+            let spec = DatasetSpec {
+                fps,
+                robot_type: config.robot_type.clone(),
+                // Filled in from the first log's messages.
+                features: Vec::new(),
+            };
+            return Ok(PreparedInput {
+                path: path.to_path_buf(),
+                kind,
+                opened: Opened::Log(plan),
+                plan: Vec::new(),
+                spec,
+                warnings: Vec::new(),
+            });
         }
     };
     let fps = match (config.fps, source_fps) {
@@ -311,11 +332,12 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
         return Err(Error::input(&request.out, "no inputs given"));
     }
     request.config.validate()?;
-    let prepared = request
-        .inputs
+    let inputs = expand_inputs(&request.inputs, request.kind)?;
+    let mut prepared = inputs
         .iter()
         .map(|p| prepare(p, request.kind, &request.config))
         .collect::<Result<Vec<_>>>()?;
+    let first_log = fill_log_specs(&mut prepared, &request.config)?;
     let spec = prepared[0].spec.clone();
     if let Some(other) = prepared
         .iter()
@@ -343,7 +365,7 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
                 .map(|p| fingerprint(&p.path))
                 .collect::<dpdata_schemas::Result<Vec<_>>>()
         });
-        let written = write_inputs(&prepared, &request.config, writer);
+        let written = write_inputs(&prepared, &request.config, writer, first_log);
         (hashing.join(), written)
     });
     let (writer, reports) = written?;
@@ -384,20 +406,185 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
     Ok(report)
 }
 
+/// Folders of MCAP files (split bags, one file per episode) become their files, in name order.
+fn expand_inputs(inputs: &[PathBuf], kind: Option<SourceKind>) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for input in inputs {
+        let folder_of_logs = input.is_dir()
+            && matches!(kind, None | Some(SourceKind::Mcap))
+            && SourceKind::detect(input).is_err();
+        match folder_of_logs
+            .then(|| logs::files_in(input))
+            .transpose()?
+            .flatten()
+        {
+            Some(files) => out.extend(files),
+            None => out.push(input.clone()),
+        }
+    }
+    Ok(out)
+}
+
+/// Reads the first log input and gives every log input the feature specs its messages show; the
+/// first log's collection is kept so it is not read twice.
+fn fill_log_specs(prepared: &mut [PreparedInput], config: &Config) -> Result<Option<Collected>> {
+    let Some(first) = prepared
+        .iter()
+        .position(|p| matches!(p.opened, Opened::Log(_)))
+    else {
+        return Ok(None);
+    };
+    let Opened::Log(plan) = &prepared[first].opened else {
+        return Ok(None);
+    };
+    let path = prepared[first].path.clone();
+    let collected = logs::collect(
+        &path,
+        plan,
+        config.sync.clock,
+        config.episodes.marker_topic.as_deref(),
+    )?;
+    let features = logs::feature_specs(plan, &collected).map_err(|e| Error::input(&path, e))?;
+    for input in prepared.iter_mut() {
+        if matches!(input.opened, Opened::Log(_)) {
+            input.spec.features = features.clone();
+        }
+    }
+    Ok(Some(collected))
+}
+
+/// Log files read and cut into episodes in parallel, this many at a time.
+const LOG_BATCH: usize = 8;
+
+/// One log file to episodes and its report.
+fn log_episodes(
+    input: &PreparedInput,
+    index: usize,
+    config: &Config,
+    collected: Option<Collected>,
+) -> Result<(Vec<Episode>, InputReport)> {
+    let Opened::Log(plan) = &input.opened else {
+        return Err(Error::input(&input.path, "not a log input"));
+    };
+    let collected = match collected {
+        Some(c) => c,
+        None => logs::collect(
+            &input.path,
+            plan,
+            config.sync.clock,
+            config.episodes.marker_topic.as_deref(),
+        )?,
+    };
+    let specs = logs::feature_specs(plan, &collected).map_err(|e| Error::input(&input.path, e))?;
+    if specs != input.spec.features {
+        return Err(Error::input(
+            &input.path,
+            "its topics give features of other sizes than the first log's: every input of one dataset must map to the same features",
+        ));
+    }
+    let (cut, sync) = logs::build(plan, &collected, config, input.spec.fps, &specs)
+        .map_err(|e| Error::input(&input.path, e))?;
+    let task = config.task.clone().unwrap_or_else(|| "default".into());
+    let mut episodes = Vec::with_capacity(cut.len());
+    for (k, episode) in cut.into_iter().enumerate() {
+        let context = format!("{} episode {k}", input.path.display());
+        let episode = Episode {
+            task: task.clone(),
+            length: episode.length,
+            columns: episode.columns,
+            origin: EpisodeOrigin {
+                input: index,
+                source_episode: k,
+                from_frame: episode.ticks.start,
+                to_frame: episode.ticks.end,
+            },
+        };
+        episode.validate(&input.spec, &context)?;
+        episodes.push(episode);
+    }
+    let mut warnings = input.warnings.clone();
+    if let Some(why) = &collected.truncated {
+        warnings.push(format!(
+            "truncated: {why}; every complete message before it was read"
+        ));
+    }
+    warnings.extend(sync.skipped.iter().cloned());
+    for counts in collected.topics.values().filter(|c| c.mapped) {
+        for (reason, n) in &counts.skipped {
+            warnings.push(format!("{}: {n} messages skipped: {reason}", counts.topic));
+        }
+    }
+    let report = InputReport {
+        path: input.path.display().to_string(),
+        kind: input.kind,
+        episodes: episodes.len(),
+        frames: episodes.iter().map(|e| e.length).sum(),
+        warnings,
+        truncated: collected.truncated.is_some(),
+        log: Some(LogReport {
+            topics: collected.topics,
+            sync,
+        }),
+    };
+    Ok((episodes, report))
+}
+
 /// Streams every input's episodes into the writer, in input order.
 fn write_inputs(
     prepared: &[PreparedInput],
     config: &Config,
     mut writer: DatasetWriter,
+    mut first_log: Option<Collected>,
 ) -> Result<(DatasetWriter, Vec<InputReport>)> {
     let mut reports = Vec::new();
-    for (index, input) in prepared.iter().enumerate() {
+    let mut index = 0;
+    while index < prepared.len() {
+        let input = &prepared[index];
+        if matches!(input.opened, Opened::Log(_)) {
+            // A run of log inputs: files are read in parallel batches while earlier ones are written.
+            let end = prepared[index..]
+                .iter()
+                .position(|p| !matches!(p.opened, Opened::Log(_)))
+                .map_or(prepared.len(), |n| index + n);
+            let mut first = first_log.take();
+            let start = index;
+            std::thread::scope(|scope| -> Result<()> {
+                let (sender, batches) = std::sync::mpsc::sync_channel(1);
+                scope.spawn(move || {
+                    for batch in (start..end).collect::<Vec<_>>().chunks(LOG_BATCH) {
+                        let collected: Vec<Option<Collected>> =
+                            batch.iter().map(|_| first.take()).collect();
+                        let built: Vec<Result<(Vec<Episode>, InputReport)>> = batch
+                            .par_iter()
+                            .zip(collected)
+                            .map(|(&i, c)| log_episodes(&prepared[i], i, config, c))
+                            .collect();
+                        let failed = built.iter().any(|b| b.is_err());
+                        if sender.send(built).is_err() || failed {
+                            break;
+                        }
+                    }
+                });
+                for built in batches {
+                    for result in built {
+                        let (episodes, report) = result?;
+                        writer.write_episodes(episodes)?;
+                        reports.push(report);
+                    }
+                }
+                Ok(())
+            })?;
+            index = end;
+            continue;
+        }
         let mut report = InputReport {
             path: input.path.display().to_string(),
             kind: input.kind,
             episodes: 0,
             frames: 0,
             warnings: input.warnings.clone(),
+            truncated: false,
+            log: None,
         };
         match &input.opened {
             Opened::Zarr(source) => {
@@ -406,8 +593,10 @@ fn write_inputs(
             Opened::Lerobot(dataset) => {
                 lerobot_episodes(dataset, input, index, &mut writer, &mut report)?
             }
+            Opened::Log(_) => unreachable!("log inputs are handled above"),
         }
         reports.push(report);
+        index += 1;
     }
     Ok((writer, reports))
 }

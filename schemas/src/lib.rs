@@ -11,6 +11,7 @@ pub mod episode;
 mod error;
 pub mod images;
 pub mod lerobot;
+pub mod log_config;
 pub mod manifest;
 pub mod rng;
 pub mod sample_task;

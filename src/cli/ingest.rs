@@ -75,6 +75,31 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             input.episodes,
             input.frames
         );
+        if let Some(log) = &input.log {
+            let decoded: u64 = log
+                .topics
+                .values()
+                .filter(|t| t.mapped)
+                .map(|t| t.decoded)
+                .sum();
+            let read: u64 = log.topics.values().map(|t| t.messages).sum();
+            let worst = log
+                .sync
+                .staleness
+                .iter()
+                .max_by(|a, b| a.max_s.total_cmp(&b.max_s));
+            println!(
+                "  {read} messages read, {decoded} decoded into features; {} ticks, {} stale{}",
+                log.sync.ticks,
+                log.sync.stale_ticks,
+                worst.map_or(String::new(), |w| format!(
+                    "; worst staleness {:.1} ms ({} from {})",
+                    w.max_s * 1e3,
+                    w.feature,
+                    w.topic
+                ))
+            );
+        }
         for warning in &input.warnings {
             println!("  warning: {warning}");
         }

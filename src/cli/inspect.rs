@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use dpdata_ingest::message::Codec;
 use dpdata_ingest::source::mcap;
 use dpdata_ingest::source::zarr::ZarrSource;
 use dpdata_ingest::SourceKind;
@@ -13,10 +14,17 @@ use serde_json::{json, Value};
 
 /// Describes `path` and prints it.
 pub fn run(path: &Path, json: bool) -> anyhow::Result<()> {
-    let value = match SourceKind::detect(path)? {
-        SourceKind::Lerobot => describe_dataset(path)?,
-        SourceKind::Zarr => describe_zarr(path)?,
-        SourceKind::Mcap => describe_mcap(path)?,
+    let logs = match path.is_dir() && SourceKind::detect(path).is_err() {
+        true => dpdata_ingest::logs::files_in(path)?,
+        false => None,
+    };
+    let value = match logs {
+        Some(files) => describe_mcap_folder(path, &files)?,
+        None => match SourceKind::detect(path)? {
+            SourceKind::Lerobot => describe_dataset(path)?,
+            SourceKind::Zarr => describe_zarr(path)?,
+            SourceKind::Mcap => describe_mcap(path)?,
+        },
     };
     if json {
         println!("{value}");
@@ -110,6 +118,11 @@ fn describe_mcap(path: &Path) -> anyhow::Result<Value> {
         .map(|c| {
             let t = topics.get(&c.id).cloned().unwrap_or_default();
             let span = seconds(t.last_ns.saturating_sub(t.first_ns));
+            let schema = c
+                .schema
+                .as_ref()
+                .map(|s| (s.name.as_str(), s.encoding.as_str(), s.data.as_slice()));
+            let codec = Codec::for_channel(&c.message_encoding, schema);
             json!({
                 "topic": c.topic,
                 "channel_id": c.id,
@@ -118,6 +131,8 @@ fn describe_mcap(path: &Path) -> anyhow::Result<Value> {
                 "schema_encoding": c.schema.as_ref().map(|s| s.encoding.clone()),
                 "messages": t.messages,
                 "rate_hz": if t.messages > 1 && span > 0.0 { (t.messages - 1) as f64 / span } else { 0.0 },
+                "decodable": codec.is_ok(),
+                "not_decodable": codec.err(),
             })
         })
         .collect();
@@ -135,6 +150,29 @@ fn describe_mcap(path: &Path) -> anyhow::Result<Value> {
         "orphan_messages": scan.orphan_messages,
         "truncated": scan.truncated.is_some(),
         "truncation": scan.truncated,
+    }))
+}
+
+/// A folder of MCAP files (a split bag, or one file per episode): each file, and totals per topic.
+fn describe_mcap_folder(path: &Path, files: &[std::path::PathBuf]) -> anyhow::Result<Value> {
+    let described = files
+        .iter()
+        .map(|f| describe_mcap(f))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let mut topics: std::collections::BTreeMap<String, u64> = Default::default();
+    for file in &described {
+        for c in file["channels"].as_array().into_iter().flatten() {
+            *topics.entry(text(&c["topic"])).or_default() += c["messages"].as_u64().unwrap_or(0);
+        }
+    }
+    Ok(json!({
+        "ok": true,
+        "path": path.display().to_string(),
+        "kind": "mcap_folder",
+        "messages": topics.values().sum::<u64>(),
+        "topics": topics,
+        "truncated": described.iter().any(|f| f["truncated"] == true),
+        "files": described,
     }))
 }
 
@@ -163,9 +201,12 @@ fn describe_zarr(path: &Path) -> anyhow::Result<Value> {
 
 /// A JSON value as text: strings without quotes.
 fn text(value: &Value) -> String {
-    value
-        .as_str()
-        .map_or_else(|| value.to_string(), str::to_string)
+    match value {
+        Value::Null => "-".into(),
+        other => other
+            .as_str()
+            .map_or_else(|| other.to_string(), str::to_string),
+    }
 }
 
 fn list(values: &Value) -> String {
@@ -194,6 +235,23 @@ fn render(value: &Value) -> String {
             value["kind"].as_str().unwrap_or_default()
         ),
     );
+    if value["kind"] == "mcap_folder" {
+        for file in value["files"].as_array().into_iter().flatten() {
+            out.push_str(&render(file));
+        }
+        line(
+            &mut out,
+            format!(
+                "total: {} messages in {} files",
+                value["messages"],
+                value["files"].as_array().map_or(0, Vec::len)
+            ),
+        );
+        for (topic, count) in value["topics"].as_object().into_iter().flatten() {
+            line(&mut out, format!("    {topic:<32} {count:>7} msgs"));
+        }
+        return out;
+    }
     if value["kind"] == "mcap" {
         line(
             &mut out,
@@ -215,6 +273,9 @@ fn render(value: &Value) -> String {
                     c["rate_hz"].as_f64().unwrap_or(0.0)
                 ),
             );
+            if let Some(why) = c["not_decodable"].as_str() {
+                line(&mut out, format!("      not decodable: {why}"));
+            }
         }
         for a in value["attachments"].as_array().into_iter().flatten() {
             line(

@@ -1,5 +1,6 @@
 //! Command-line definitions (clap) and dispatch to one module per subcommand.
 
+mod cat;
 mod config;
 mod ingest;
 mod inspect;
@@ -29,16 +30,31 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Print the messages of an MCAP file decoded to JSON lines (`topic`, `log_time`, `type`, `message`).
+    Cat {
+        /// The MCAP file.
+        path: PathBuf,
+        /// Only these topics (repeat the flag for several).
+        #[arg(long = "topic")]
+        topics: Vec<String>,
+        /// Stop after this many messages.
+        #[arg(long)]
+        limit: Option<usize>,
+    },
     /// Show or check a dpdata.toml.
     Config {
         #[command(subcommand)]
         action: ConfigAction,
     },
-    /// Write the bimodal sample task (a point agent goes around an obstacle) as a LeRobot v3.0 dataset.
+    /// Write the bimodal sample task (a point agent goes around an obstacle): teleop logs, one ROS 2
+    /// MCAP file per demonstration, or a LeRobot v3.0 dataset.
     SampleData {
-        /// The dataset folder to create.
+        /// The folder to create.
         #[arg(long)]
         out: PathBuf,
+        /// What to write.
+        #[arg(long, value_enum, default_value = "mcap")]
+        format: sample_data::Format,
         /// Number of demonstrations (every fourth goes right).
         #[arg(long, default_value_t = 40)]
         episodes: usize,
@@ -86,6 +102,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Ingest(args) => ingest::run(args),
         Command::Inspect { path, json } => inspect::run(&path, json),
+        Command::Cat {
+            path,
+            topics,
+            limit,
+        } => cat::run(&path, &topics, limit),
         Command::Config {
             action: ConfigAction::Show { file },
         } => config::show(file.as_deref()),
@@ -94,9 +115,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         } => config::check(&file, json),
         Command::SampleData {
             out,
+            format,
             episodes,
             seed,
             overwrite,
-        } => sample_data::run(&out, episodes, seed, overwrite),
+        } => sample_data::run(&out, episodes, seed, format, overwrite),
     }
 }

@@ -1,14 +1,67 @@
-//! `dpdata sample-data`: the bimodal sample task as a LeRobot v3.0 dataset.
+//! `dpdata sample-data`: the bimodal sample task as teleop logs (one ROS 2 MCAP per demonstration) or
+//! as a LeRobot v3.0 dataset.
 
 use std::path::Path;
 
+use dpdata_ingest::sample_logs;
+use dpdata_schemas::atomic::StagedDir;
 use dpdata_schemas::images::encode_png;
-use dpdata_schemas::sample_task::{SampleTask, FPS, IMAGE_SIZE, TASK};
+use dpdata_schemas::sample_task::{Demo, Mode, SampleTask, FPS, IMAGE_SIZE, TASK};
 use dpdata_schemas::{Column, DatasetSpec, DatasetWriter, Episode, EpisodeOrigin, FeatureSpec};
 
+/// What `sample-data` writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Format {
+    /// One ROS 2 MCAP file per demonstration (multi-rate topics, jittered timestamps).
+    Mcap,
+    /// A LeRobot v3.0 dataset at the task's 10 fps.
+    Lerobot,
+}
+
 /// Writes `episodes` demonstrations to `out`.
-pub fn run(out: &Path, episodes: usize, seed: u64, overwrite: bool) -> anyhow::Result<()> {
+pub fn run(
+    out: &Path,
+    episodes: usize,
+    seed: u64,
+    format: Format,
+    overwrite: bool,
+) -> anyhow::Result<()> {
     anyhow::ensure!(episodes > 0, "--episodes must be at least 1");
+    let task = SampleTask::default();
+    let demos = task.demos(episodes, seed);
+    let rights = demos.iter().filter(|d| d.mode == Mode::Right).count();
+    let modes = format!("({} left, {rights} right)", episodes - rights);
+    match format {
+        Format::Mcap => {
+            let staged = StagedDir::create(out, overwrite)?;
+            let messages = sample_logs::write_demos(staged.path(), &task, &demos, seed)?;
+            let path = staged.commit()?;
+            let [state, command, camera] = sample_logs::RATES;
+            println!(
+                "wrote {}: {episodes} episodes {modes} as MCAP logs, {messages} messages ({} at {state} Hz, {} at {command} Hz, {} at {camera} Hz)",
+                path.display(),
+                sample_logs::STATE_TOPIC,
+                sample_logs::COMMAND_TOPIC,
+                sample_logs::CAMERA_TOPIC,
+            );
+        }
+        Format::Lerobot => {
+            let (path, frames) = write_lerobot(out, &task, &demos, overwrite)?;
+            println!(
+                "wrote {}: {episodes} episodes {modes}, {frames} frames at {FPS} fps",
+                path.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+fn write_lerobot(
+    out: &Path,
+    task: &SampleTask,
+    demos: &[Demo],
+    overwrite: bool,
+) -> anyhow::Result<(std::path::PathBuf, usize)> {
     let xy = Some(vec!["x".to_string(), "y".to_string()]);
     let spec = DatasetSpec {
         fps: FPS,
@@ -19,13 +72,9 @@ pub fn run(out: &Path, episodes: usize, seed: u64, overwrite: bool) -> anyhow::R
             FeatureSpec::image("observation.image", IMAGE_SIZE, IMAGE_SIZE, 3),
         ],
     };
-    let task = SampleTask::default();
-    let demos = task.demos(episodes, seed);
     let mut writer = DatasetWriter::create(out, spec, None, overwrite)?;
     let mut from = 0;
-    let mut rights = 0;
     for (index, demo) in demos.iter().enumerate() {
-        rights += usize::from(demo.mode == dpdata_schemas::sample_task::Mode::Right);
         let length = demo.states.len();
         let images = demo
             .states
@@ -58,13 +107,5 @@ pub fn run(out: &Path, episodes: usize, seed: u64, overwrite: bool) -> anyhow::R
         writer.write_episodes(vec![episode])?;
     }
     let written = writer.finish(None)?;
-    println!(
-        "wrote {}: {} episodes ({} left, {} right), {} frames at {FPS} fps",
-        written.path.display(),
-        written.episodes,
-        written.episodes - rights,
-        rights,
-        written.frames
-    );
-    Ok(())
+    Ok((written.path, written.frames))
 }

@@ -171,12 +171,12 @@ fn an_existing_dataset_is_kept_unless_overwrite() {
     let out = dir.path().join("sample");
     let first = dpdata(&["sample-data", "--out", s(&out), "--episodes", "4"]);
     assert!(first.status.success());
-    let before = std::fs::read(out.join("meta/info.json")).expect("info");
+    let before = std::fs::read(out.join("episode_000000.mcap")).expect("info");
     let again = dpdata(&["sample-data", "--out", s(&out), "--episodes", "8"]);
     assert_eq!(again.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&again.stderr).contains("--overwrite"));
     assert_eq!(
-        std::fs::read(out.join("meta/info.json")).expect("info"),
+        std::fs::read(out.join("episode_000000.mcap")).expect("info"),
         before
     );
 }

@@ -1,5 +1,7 @@
 //! The CLI surface on the sample task: sample-data -> ingest -> inspect, config show/check, usage errors.
 
+use dpdata_schemas::sample_task::SampleTask;
+
 use crate::common::{dpdata, dpdata_ok, ingest_json, json, root, tree_bytes};
 
 #[test]
@@ -20,12 +22,27 @@ fn sample_task_ingests_and_inspects() {
         raw.to_str().expect("path"),
         "--json",
     ]));
-    assert_eq!(raw_info["kind"], "lerobot");
-    assert_eq!(raw_info["codebase_version"], "v3.0");
+    assert_eq!(raw_info["kind"], "mcap_folder");
+    assert_eq!(raw_info["files"].as_array().map(Vec::len), Some(12));
+    let demos = SampleTask::default().demos(12, 0);
+    let steps: usize = demos.iter().map(|d| d.states.len()).sum();
+    // 50, 20 and 10 messages per second over each demo's 10 fps steps.
+    assert_eq!(
+        raw_info["topics"]["/robot/joint_states"].as_u64(),
+        Some(5 * steps as u64)
+    );
+    assert_eq!(
+        raw_info["topics"]["/camera/image/compressed"].as_u64(),
+        Some(steps as u64)
+    );
     let preset = root().join("presets/sample.toml");
     let report = ingest_json(&raw, Some(&preset), &out);
-    let frames = raw_info["frames"].as_u64().expect("frames");
-    assert_eq!(report["frames"].as_u64(), Some(frames));
+    let frames = report["frames"].as_u64().expect("frames");
+    // The grid ends at the last camera frame, whose jitter may put it a hair before the last step.
+    assert!(
+        frames <= steps as u64 && frames >= (steps - 12) as u64,
+        "{frames} frames of {steps} steps"
+    );
     assert_eq!(report["chunk_rows"].as_u64(), Some(frames - 7 * 12));
     let info = json(&dpdata_ok(&[
         "inspect",
@@ -46,8 +63,8 @@ fn sample_task_ingests_and_inspects() {
         .collect();
     assert_eq!(
         features,
-        vec!["observation.state", "action", "observation.image"],
-        "a pass-through keeps the source order"
+        vec!["action", "observation.image", "observation.state"],
+        "configured features come in name order"
     );
     let text = dpdata_ok(&["inspect", out.to_str().expect("path")]);
     assert!(
@@ -55,10 +72,54 @@ fn sample_task_ingests_and_inspects() {
         "{text}"
     );
 
-    // Images and all: two ingests of the same input are byte-identical.
+    // Logs and datasets, images and all, are byte-identical when made twice.
+    let raw_again = dir.path().join("raw-again");
+    dpdata_ok(&[
+        "sample-data",
+        "--out",
+        raw_again.to_str().expect("path"),
+        "--episodes",
+        "12",
+    ]);
+    assert!(
+        tree_bytes(&raw) == tree_bytes(&raw_again),
+        "two sample-data runs differ"
+    );
     let again = dir.path().join("again");
     ingest_json(&raw, Some(&preset), &again);
     assert!(tree_bytes(&out) == tree_bytes(&again), "two ingests differ");
+}
+
+#[test]
+fn sample_task_as_lerobot_passes_through() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let raw = dir.path().join("raw");
+    let text = dpdata_ok(&[
+        "sample-data",
+        "--format",
+        "lerobot",
+        "--out",
+        raw.to_str().expect("path"),
+        "--episodes",
+        "4",
+    ]);
+    assert!(text.contains("4 episodes (3 left, 1 right)"), "{text}");
+    let info = json(&dpdata_ok(&[
+        "inspect",
+        raw.to_str().expect("path"),
+        "--json",
+    ]));
+    assert_eq!(info["codebase_version"], "v3.0");
+    let steps: usize = SampleTask::default()
+        .demos(4, 0)
+        .iter()
+        .map(|d| d.states.len())
+        .sum();
+    assert_eq!(info["frames"].as_u64(), Some(steps as u64));
+    let config = dir.path().join("passthrough.toml");
+    std::fs::write(&config, "[chunks]\nstate_dims = [0, 1]\n").expect("config");
+    let report = ingest_json(&raw, Some(&config), &dir.path().join("dataset"));
+    assert_eq!(report["frames"].as_u64(), Some(steps as u64));
 }
 
 #[test]

@@ -50,7 +50,10 @@ pub fn python(test: &str) -> Option<PathBuf> {
         .map(PathBuf::from)
         .unwrap_or_else(|| root().join(".venv/bin/python"));
     let works = Command::new(&python)
-        .args(["-c", "import pyarrow, datasets, zarr"])
+        .args([
+            "-c",
+            "import pyarrow, datasets, zarr, mcap, mcap_ros2, rosbags",
+        ])
         .output()
         .is_ok_and(|o| o.status.success());
     if works {

@@ -5,6 +5,7 @@ mod bad_input;
 mod cli;
 mod common;
 mod lerobot;
+mod logs;
 mod mcap;
 mod pusht;
 mod zarr;

@@ -1,0 +1,315 @@
+//! One pass over a log file: every message on a mapped topic is decoded (only the fields the plan
+//! needs) into time series, images are kept as payloads, and every topic is counted.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use dpdata_schemas::config::Clock;
+use serde::Serialize;
+
+use super::plan::{FeatureSource, LogPlan};
+use super::sync::Series;
+use crate::message::image::{ImagePayload, ImageReader};
+use crate::message::path::FieldPath;
+use crate::message::{Codec, Extractor};
+use crate::source::mcap::{self, McapChannel, RawMessage};
+use crate::{Error, Result};
+
+/// Distinct skip reasons kept per topic; later ones are counted under "other".
+const MAX_REASONS: usize = 8;
+
+/// What happened to the messages of one topic.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Default)]
+pub struct TopicCounts {
+    /// The topic.
+    pub topic: String,
+    /// Its message type.
+    pub schema: Option<String>,
+    /// Messages read.
+    pub messages: u64,
+    /// Messages decoded into a feature.
+    pub decoded: u64,
+    /// Messages skipped, by reason.
+    pub skipped: BTreeMap<String, u64>,
+    /// Whether a feature reads this topic.
+    pub mapped: bool,
+}
+
+impl TopicCounts {
+    fn skip(&mut self, reason: String) {
+        let key = if self.skipped.len() < MAX_REASONS || self.skipped.contains_key(&reason) {
+            reason
+        } else {
+            "other".into()
+        };
+        *self.skipped.entry(key).or_default() += 1;
+    }
+}
+
+/// Camera payloads of one topic in time order.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ImageSeries {
+    /// Times, ns, ascending.
+    pub times: Vec<i64>,
+    /// Payloads, one per time.
+    pub payloads: Vec<ImagePayload>,
+}
+
+/// Everything one file gave.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Collected {
+    /// Vector series by slot.
+    pub vectors: Vec<Series>,
+    /// Image series by slot.
+    pub images: Vec<ImageSeries>,
+    /// Times of the marker topic's messages.
+    pub markers: Vec<i64>,
+    /// Times of every decoded message on a mapped topic, ascending (for gap splitting).
+    pub activity: Vec<i64>,
+    /// Per topic, by name.
+    pub topics: BTreeMap<String, TopicCounts>,
+    /// Why reading stopped early, for a truncated or damaged file.
+    pub truncated: Option<String>,
+}
+
+/// What one channel feeds.
+struct Feed {
+    /// Vector sources on this topic: (slot, first path, path count, dims).
+    vectors: Vec<(usize, usize, usize)>,
+    extractor: Option<Extractor>,
+    images: Vec<(usize, ImageReader)>,
+    /// Reads `header.stamp` when the clock asks for it.
+    stamp: Option<Extractor>,
+    marker: bool,
+}
+
+fn time_of(message: &RawMessage<'_>, clock: Clock, stamp: Option<&Extractor>) -> i64 {
+    let fallback = match clock {
+        Clock::PublishTime => message.publish_time_ns,
+        _ => message.log_time_ns,
+    } as i64;
+    match stamp.map(|s| s.extract(message.data)) {
+        Some(Ok(e)) if e.values.len() == 2 => {
+            (e.values[0] as i64) * 1_000_000_000 + e.values[1] as i64
+        }
+        _ => fallback,
+    }
+}
+
+fn build_feed(
+    plan: &LogPlan,
+    channel: &McapChannel,
+    clock: Clock,
+    marker_topic: Option<&str>,
+) -> std::result::Result<Option<Feed>, String> {
+    let marker = marker_topic == Some(channel.topic.as_str());
+    let mut paths: Vec<FieldPath> = Vec::new();
+    let mut vectors = Vec::new();
+    let mut image_slots = Vec::new();
+    for feature in &plan.features {
+        match &feature.source {
+            FeatureSource::Vector(sources) => {
+                for source in sources.iter().filter(|s| s.topic == channel.topic) {
+                    vectors.push((source.slot, paths.len(), source.fields.len()));
+                    paths.extend(source.fields.iter().cloned());
+                }
+            }
+            FeatureSource::Image { topic, slot, .. } if *topic == channel.topic => {
+                image_slots.push(*slot)
+            }
+            _ => {}
+        }
+    }
+    if vectors.is_empty() && image_slots.is_empty() && !marker {
+        return Ok(None);
+    }
+    let schema = channel
+        .schema
+        .as_ref()
+        .map(|s| (s.name.as_str(), s.encoding.as_str(), s.data.as_slice()));
+    let codec = Codec::for_channel(&channel.message_encoding, schema);
+    if vectors.is_empty() && image_slots.is_empty() {
+        // A marker topic only needs its times.
+        return Ok(Some(Feed {
+            vectors,
+            extractor: None,
+            images: Vec::new(),
+            stamp: None,
+            marker,
+        }));
+    }
+    let codec = codec?;
+    let stamp = match (clock, &codec) {
+        (Clock::HeaderStamp, Codec::Ros { registry, .. })
+            if registry.root_def().field_index("header").is_some() =>
+        {
+            let path = FieldPath::parse("header.stamp").map_err(|e| e.to_string())?;
+            Extractor::new(codec.clone(), vec![path]).ok()
+        }
+        _ => None,
+    };
+    let extractor = if vectors.is_empty() {
+        None
+    } else {
+        Some(
+            Extractor::new(codec.clone(), paths)
+                .map_err(|e| format!("topic {}: {e}", channel.topic))?,
+        )
+    };
+    let images = image_slots
+        .into_iter()
+        .map(|slot| ImageReader::new(&codec).map(|r| (slot, r)))
+        .collect::<std::result::Result<Vec<_>, _>>()
+        .map_err(|e| format!("topic {}: {e}", channel.topic))?;
+    Ok(Some(Feed {
+        vectors,
+        extractor,
+        images,
+        stamp,
+        marker,
+    }))
+}
+
+/// A series under construction: samples in file order.
+#[derive(Default)]
+struct Pending {
+    times: Vec<i64>,
+    values: Vec<f64>,
+    width: Option<usize>,
+    quaternions: Vec<usize>,
+}
+
+/// Reads `path` once and collects what `plan` maps.
+pub fn collect(
+    path: &Path,
+    plan: &LogPlan,
+    clock: Clock,
+    marker_topic: Option<&str>,
+) -> Result<Collected> {
+    let mut feeds: BTreeMap<u16, std::result::Result<Option<Feed>, String>> = BTreeMap::new();
+    let mut pending: Vec<Pending> = (0..plan.vector_slots).map(|_| Pending::default()).collect();
+    let mut images: Vec<Vec<(i64, ImagePayload)>> = vec![Vec::new(); plan.image_slots];
+    let mut collected = Collected::default();
+    let mapped = plan.topics();
+    let scan = mcap::read(path, |channel, message| {
+        let counts = collected
+            .topics
+            .entry(channel.topic.clone())
+            .or_insert_with(|| TopicCounts {
+                topic: channel.topic.clone(),
+                schema: channel.schema.as_ref().map(|s| s.name.clone()),
+                mapped: mapped.contains(&channel.topic.as_str()),
+                ..TopicCounts::default()
+            });
+        counts.messages += 1;
+        let feed = feeds
+            .entry(channel.id)
+            .or_insert_with(|| build_feed(plan, channel, clock, marker_topic));
+        let feed = match feed {
+            Ok(Some(feed)) => feed,
+            Ok(None) => return Ok(()),
+            Err(reason) => {
+                counts.skip(reason.clone());
+                return Ok(());
+            }
+        };
+        let time = time_of(&message, clock, feed.stamp.as_ref());
+        if feed.marker {
+            collected.markers.push(time);
+        }
+        if let Some(extractor) = &feed.extractor {
+            let extracted = match extractor.extract(message.data) {
+                Ok(e) => e,
+                Err(reason) => {
+                    counts.skip(reason);
+                    return Ok(());
+                }
+            };
+            // Check every source's width before any is appended, so a message counts once.
+            let mut rows = Vec::with_capacity(feed.vectors.len());
+            for &(slot, first, count) in &feed.vectors {
+                let start = extracted.starts[first];
+                let end = extracted
+                    .starts
+                    .get(first + count)
+                    .copied()
+                    .unwrap_or(extracted.values.len());
+                let width = end - start;
+                if let Some(expected) = pending[slot].width {
+                    if expected != width {
+                        counts.skip(format!(
+                            "{width} values where earlier messages had {expected}"
+                        ));
+                        return Ok(());
+                    }
+                }
+                let quaternions: Vec<usize> = extracted
+                    .quaternions
+                    .iter()
+                    .filter(|&&q| q >= start && q + 4 <= end)
+                    .map(|q| q - start)
+                    .collect();
+                rows.push((slot, start, end, quaternions));
+            }
+            for (slot, start, end, quaternions) in rows {
+                let series = &mut pending[slot];
+                if series.width.is_none() {
+                    series.width = Some(end - start);
+                    series.quaternions = quaternions;
+                }
+                series.times.push(time);
+                series
+                    .values
+                    .extend_from_slice(&extracted.values[start..end]);
+            }
+        }
+        for (slot, reader) in &feed.images {
+            match reader.payload(message.data) {
+                Ok(payload) => images[*slot].push((time, payload)),
+                Err(reason) => {
+                    counts.skip(reason);
+                    return Ok(());
+                }
+            }
+        }
+        if !feed.vectors.is_empty() || !feed.images.is_empty() {
+            counts.decoded += 1;
+            collected.activity.push(time);
+        }
+        Ok(())
+    })
+    .map_err(|e| match e {
+        Error::Input { .. } => e,
+        other => Error::input(path, other.to_string()),
+    })?;
+    collected.truncated = scan.truncated;
+    collected.vectors = pending.into_iter().map(into_series).collect();
+    collected.images = images
+        .into_iter()
+        .map(|mut samples| {
+            samples.sort_by_key(|(t, _)| *t);
+            let (times, payloads) = samples.into_iter().unzip();
+            ImageSeries { times, payloads }
+        })
+        .collect();
+    collected.markers.sort_unstable();
+    collected.activity.sort_unstable();
+    Ok(collected)
+}
+
+/// Sorts a series into time order (stable: equal times keep file order).
+fn into_series(p: Pending) -> Series {
+    let width = p.width.unwrap_or(0);
+    let mut order: Vec<usize> = (0..p.times.len()).collect();
+    order.sort_by_key(|&i| p.times[i]);
+    let mut values = Vec::with_capacity(p.values.len());
+    for &i in &order {
+        values.extend_from_slice(&p.values[i * width..(i + 1) * width]);
+    }
+    Series {
+        times: order.iter().map(|&i| p.times[i]).collect(),
+        values,
+        width,
+        quaternions: p.quaternions,
+    }
+}

@@ -1,0 +1,533 @@
+//! Collected series to episodes: windows (per file, split on gaps or at markers), a fixed frame grid
+//! per window, every feature sampled onto it, stale frames dropped or split off, actions derived from
+//! the next state, idle frames trimmed.
+
+use std::ops::Range;
+
+use dpdata_schemas::config::{Config, EpisodeSplit, OnStale, SyncMethod};
+use dpdata_schemas::images::encode_png;
+use dpdata_schemas::{Column, FeatureSpec};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use super::collect::{Collected, ImageSeries};
+use super::plan::{FeatureSource, LogFeature, LogPlan};
+use super::sync::{grid, sample, sample_indices, Series};
+
+/// How far one feature source's samples were from the frames that used them.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Staleness {
+    /// The feature.
+    pub feature: String,
+    /// The topic.
+    pub topic: String,
+    /// The method.
+    pub method: SyncMethod,
+    /// Largest staleness over the kept frames, seconds.
+    pub max_s: f64,
+    /// Mean staleness over the kept frames, seconds.
+    pub mean_s: f64,
+}
+
+/// What synchronization did to one file.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct SyncReport {
+    /// Windows the file was cut into (one unless split on gaps or markers).
+    pub windows: usize,
+    /// Frame ticks on the grids.
+    pub ticks: usize,
+    /// Ticks dropped (or split at) because a sample was missing or too old.
+    pub stale_ticks: usize,
+    /// Frames trimmed as idle.
+    pub trimmed_frames: usize,
+    /// Per feature source.
+    pub staleness: Vec<Staleness>,
+    /// Windows or runs that gave no episode, and why.
+    pub skipped: Vec<String>,
+}
+
+/// One episode cut from a file: its frames' columns in plan order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogEpisode {
+    /// Frames.
+    pub length: usize,
+    /// Columns, one per planned feature.
+    pub columns: Vec<Column>,
+    /// The first and one-past-last tick of the file's frame grid it covers.
+    pub ticks: Range<usize>,
+}
+
+/// The spec of every planned feature, from the widths `collected` shows.
+pub fn feature_specs(plan: &LogPlan, collected: &Collected) -> Result<Vec<FeatureSpec>, String> {
+    let mut specs: Vec<FeatureSpec> = Vec::new();
+    for feature in &plan.features {
+        let spec = match &feature.source {
+            FeatureSource::Vector(sources) => {
+                let mut dim = 0;
+                for source in sources {
+                    let series = &collected.vectors[source.slot];
+                    if series.times.is_empty() {
+                        return Err(no_messages(feature, &source.topic, collected));
+                    }
+                    dim += match &source.dims {
+                        Some(dims) => {
+                            if let Some(bad) = dims.iter().find(|&&d| d >= series.width) {
+                                return Err(format!(
+                                    "features.\"{}\": dim {bad} is out of range: the fields of {} give {} values",
+                                    feature.name, source.topic, series.width
+                                ));
+                            }
+                            dims.len()
+                        }
+                        None => series.width,
+                    };
+                }
+                if let Some(names) = &feature.names {
+                    if names.len() != dim {
+                        return Err(format!(
+                            "features.\"{}\".names has {} names for {dim} values",
+                            feature.name,
+                            names.len()
+                        ));
+                    }
+                }
+                FeatureSpec::vector(&feature.name, dim, feature.names.clone())
+            }
+            FeatureSource::Image {
+                topic,
+                height,
+                width,
+                slot,
+            } => {
+                if collected.images[*slot].times.is_empty() {
+                    return Err(no_messages(feature, topic, collected));
+                }
+                FeatureSpec::image(&feature.name, *height, *width, 3)
+            }
+            FeatureSource::NextState(state) => {
+                let dim = plan
+                    .features
+                    .iter()
+                    .position(|f| f.name == *state)
+                    .and_then(|i| specs.get(i).map(|s| s.vector_dim()))
+                    .flatten();
+                let dim = match dim {
+                    Some(dim) => dim,
+                    // The state comes later in name order: compute its width on its own.
+                    None => {
+                        let state_feature = plan.features.iter().find(|f| f.name == *state);
+                        let plan_one = LogPlan {
+                            features: state_feature.into_iter().cloned().collect(),
+                            ..plan.clone()
+                        };
+                        feature_specs(&plan_one, collected)?[0]
+                            .vector_dim()
+                            .unwrap_or(0)
+                    }
+                };
+                FeatureSpec::vector(&feature.name, dim, feature.names.clone())
+            }
+        };
+        specs.push(spec);
+    }
+    Ok(specs)
+}
+
+fn no_messages(feature: &LogFeature, topic: &str, collected: &Collected) -> String {
+    match collected.topics.get(topic) {
+        None => format!(
+            "features.\"{}\": topic {topic} is not in the file (it has {:?})",
+            feature.name,
+            collected.topics.keys().collect::<Vec<_>>()
+        ),
+        Some(counts) => format!(
+            "features.\"{}\": none of the {} messages on {topic} could be decoded: {:?}",
+            feature.name, counts.messages, counts.skipped
+        ),
+    }
+}
+
+/// Time windows of the file, as `[start, end]` inclusive.
+fn windows(collected: &Collected, config: &Config, report: &mut SyncReport) -> Vec<(i64, i64)> {
+    match config.episodes.split {
+        EpisodeSplit::File => vec![(i64::MIN, i64::MAX)],
+        EpisodeSplit::Gap => {
+            let gap = (config.episodes.gap * 1e9) as i64;
+            let mut out: Vec<(i64, i64)> = Vec::new();
+            for &t in &collected.activity {
+                match out.last_mut() {
+                    Some((_, end)) if t - *end <= gap => *end = t,
+                    _ => out.push((t, t)),
+                }
+            }
+            out
+        }
+        EpisodeSplit::Marker => {
+            let markers = &collected.markers;
+            if let Some(first) = markers.first() {
+                let before = collected.activity.partition_point(|t| t < first);
+                if before > 0 {
+                    report
+                        .skipped
+                        .push(format!("{before} messages before the first marker"));
+                }
+            } else {
+                report
+                    .skipped
+                    .push("no message on the marker topic: no episode".into());
+            }
+            markers
+                .iter()
+                .enumerate()
+                .map(|(i, &m)| (m, markers.get(i + 1).map_or(i64::MAX, |n| n - 1)))
+                .collect()
+        }
+    }
+}
+
+fn window_of(times: &[i64], (start, end): (i64, i64)) -> Range<usize> {
+    times.partition_point(|&t| t < start)..times.partition_point(|&t| t <= end)
+}
+
+fn sub_series(series: &Series, rows: Range<usize>) -> Series {
+    Series {
+        times: series.times[rows.clone()].to_vec(),
+        values: series.values[rows.start * series.width..rows.end * series.width].to_vec(),
+        width: series.width,
+        quaternions: series.quaternions.clone(),
+    }
+}
+
+/// A feature sampled on one window's ticks.
+enum Sampled {
+    Vector(Vec<Vec<f64>>),
+    Image(Vec<usize>),
+    NextState,
+}
+
+/// Cuts `collected` into episodes.
+pub fn build(
+    plan: &LogPlan,
+    collected: &Collected,
+    config: &Config,
+    fps: u32,
+    specs: &[FeatureSpec],
+) -> Result<(Vec<LogEpisode>, SyncReport), String> {
+    let mut report = SyncReport::default();
+    let mut episodes = Vec::new();
+    let mut staleness: Vec<(String, String, SyncMethod, f64, f64, usize)> = Vec::new();
+    let mut tick_base = 0;
+    for window in windows(collected, config, &mut report) {
+        report.windows += 1;
+        // Each source's samples inside the window.
+        let vectors: Vec<Series> = collected
+            .vectors
+            .iter()
+            .map(|s| sub_series(s, window_of(&s.times, window)))
+            .collect();
+        let images: Vec<(Range<usize>, &ImageSeries)> = collected
+            .images
+            .iter()
+            .map(|s| (window_of(&s.times, window), s))
+            .collect();
+        let mut firsts = Vec::new();
+        let mut lasts = Vec::new();
+        for s in &vectors {
+            firsts.push(s.times.first().copied());
+            lasts.push(s.times.last().copied());
+        }
+        for (rows, s) in &images {
+            firsts.push(s.times[rows.clone()].first().copied());
+            lasts.push(s.times[rows.clone()].last().copied());
+        }
+        let (Some(t0), Some(t_end)) = (
+            firsts
+                .iter()
+                .copied()
+                .collect::<Option<Vec<_>>>()
+                .and_then(|v| v.into_iter().max()),
+            lasts
+                .iter()
+                .copied()
+                .collect::<Option<Vec<_>>>()
+                .and_then(|v| v.into_iter().min()),
+        ) else {
+            report.skipped.push(format!(
+                "window {}: a mapped topic has no message in it",
+                report.windows - 1
+            ));
+            continue;
+        };
+        if t0 > t_end {
+            report.skipped.push(format!(
+                "window {}: the topics do not overlap in time",
+                report.windows - 1
+            ));
+            continue;
+        }
+        let ticks = grid(t0, t_end, fps);
+        report.ticks += ticks.len();
+        let mut stale = vec![false; ticks.len()];
+        let mut ages: Vec<(usize, usize, Vec<Option<i64>>)> = Vec::new();
+        let sampled: Vec<Sampled> = plan
+            .features
+            .iter()
+            .enumerate()
+            .map(|(f, feature)| match &feature.source {
+                FeatureSource::Vector(sources) => Sampled::Vector(
+                    sources
+                        .iter()
+                        .enumerate()
+                        .map(|(s, source)| {
+                            let synced = sample(&vectors[source.slot], &ticks, feature.method);
+                            ages.push((f, s, synced.staleness));
+                            synced.values
+                        })
+                        .collect(),
+                ),
+                FeatureSource::Image { slot, .. } => {
+                    let (rows, series) = &images[*slot];
+                    let picks = sample_indices(&series.times[rows.clone()], &ticks, feature.method);
+                    ages.push((f, 0, picks.iter().map(|p| p.map(|(_, a)| a)).collect()));
+                    Sampled::Image(
+                        picks
+                            .iter()
+                            .map(|p| p.map_or(0, |(i, _)| rows.start + i))
+                            .collect(),
+                    )
+                }
+                FeatureSource::NextState(_) => Sampled::NextState,
+            })
+            .collect();
+        for (f, _, tick_ages) in &ages {
+            let limit = plan.features[*f].max_staleness_ns;
+            for (flag, age) in stale.iter_mut().zip(tick_ages) {
+                match (age, limit) {
+                    (None, _) => *flag = true,
+                    (Some(a), Some(limit)) if *a > limit => *flag = true,
+                    _ => {}
+                }
+            }
+        }
+        report.stale_ticks += stale.iter().filter(|s| **s).count();
+        let runs: Vec<Vec<usize>> = match config.sync.on_stale {
+            OnStale::Drop => vec![(0..ticks.len()).filter(|&i| !stale[i]).collect()],
+            OnStale::Split => {
+                let mut runs: Vec<Vec<usize>> = vec![Vec::new()];
+                for (i, s) in stale.iter().enumerate() {
+                    match (s, runs.last_mut()) {
+                        (false, Some(run)) => run.push(i),
+                        (true, Some(run)) if !run.is_empty() => runs.push(Vec::new()),
+                        _ => {}
+                    }
+                }
+                runs
+            }
+        };
+        for (f, s, tick_ages) in &ages {
+            let kept: Vec<f64> = runs
+                .iter()
+                .flatten()
+                .filter_map(|&i| tick_ages[i])
+                .map(|a| a as f64 * 1e-9)
+                .collect();
+            let feature = &plan.features[*f];
+            let topic = match &feature.source {
+                FeatureSource::Vector(sources) => sources[*s].topic.clone(),
+                FeatureSource::Image { topic, .. } => topic.clone(),
+                FeatureSource::NextState(_) => String::new(),
+            };
+            let entry = match staleness
+                .iter_mut()
+                .find(|e| e.0 == feature.name && e.1 == topic)
+            {
+                Some(entry) => entry,
+                None => {
+                    staleness.push((feature.name.clone(), topic, feature.method, 0.0, 0.0, 0));
+                    staleness.last_mut().expect("just pushed")
+                }
+            };
+            for age in kept {
+                entry.3 = entry.3.max(age);
+                entry.4 += age;
+                entry.5 += 1;
+            }
+        }
+        for run in runs {
+            match episode_of(plan, collected, config, specs, &sampled, &run, &mut report)? {
+                Some(mut episode) => {
+                    episode.ticks = tick_base + episode.ticks.start..tick_base + episode.ticks.end;
+                    episodes.push(episode);
+                }
+                None => continue,
+            }
+        }
+        tick_base += ticks.len();
+    }
+    report.staleness = staleness
+        .into_iter()
+        .map(|(feature, topic, method, max_s, total, n)| Staleness {
+            feature,
+            topic,
+            method,
+            max_s,
+            mean_s: if n > 0 { total / n as f64 } else { 0.0 },
+        })
+        .collect();
+    Ok((episodes, report))
+}
+
+/// The rows of one run of kept ticks as an episode (or `None` if too short).
+fn episode_of(
+    plan: &LogPlan,
+    collected: &Collected,
+    config: &Config,
+    specs: &[FeatureSpec],
+    sampled: &[Sampled],
+    run: &[usize],
+    report: &mut SyncReport,
+) -> Result<Option<LogEpisode>, String> {
+    let derived = plan
+        .features
+        .iter()
+        .any(|f| matches!(f.source, FeatureSource::NextState(_)));
+    // With a next-state feature the last frame has no action.
+    let frames: &[usize] = if derived && !run.is_empty() {
+        &run[..run.len() - 1]
+    } else {
+        run
+    };
+    let mut rows: Vec<Option<Vec<f32>>> = sampled
+        .iter()
+        .zip(&plan.features)
+        .map(|(s, feature)| match (s, &feature.source) {
+            (Sampled::Vector(parts), FeatureSource::Vector(sources)) => {
+                let mut out = Vec::new();
+                for &tick in frames {
+                    for (values, source) in parts.iter().zip(sources) {
+                        let width = collected.vectors[source.slot].width;
+                        let row = &values[tick * width..(tick + 1) * width];
+                        match &source.dims {
+                            Some(dims) => out.extend(dims.iter().map(|&d| row[d] as f32)),
+                            None => out.extend(row.iter().map(|&v| v as f32)),
+                        }
+                    }
+                }
+                Some(out)
+            }
+            _ => None,
+        })
+        .collect();
+    for (f, feature) in plan.features.iter().enumerate() {
+        if let FeatureSource::NextState(state) = &feature.source {
+            let Some(s) = plan.features.iter().position(|g| g.name == *state) else {
+                return Err(format!("no feature `{state}`"));
+            };
+            let Sampled::Vector(parts) = &sampled[s] else {
+                return Err(format!("`{state}` is not a vector feature"));
+            };
+            let FeatureSource::Vector(sources) = &plan.features[s].source else {
+                return Err(format!("`{state}` is not a vector feature"));
+            };
+            let mut out = Vec::new();
+            for &tick in &run[1.min(run.len())..] {
+                for (values, source) in parts.iter().zip(sources) {
+                    let width = collected.vectors[source.slot].width;
+                    let row = &values[tick * width..(tick + 1) * width];
+                    match &source.dims {
+                        Some(dims) => out.extend(dims.iter().map(|&d| row[d] as f32)),
+                        None => out.extend(row.iter().map(|&v| v as f32)),
+                    }
+                }
+            }
+            rows[f] = Some(out);
+        }
+    }
+    let mut range = 0..frames.len();
+    if let Some(idle) = &config.episodes.trim_idle {
+        if let Some(f) = plan.features.iter().position(|g| g.name == *idle) {
+            let dim = specs[f].vector_dim().unwrap_or(0);
+            if let (Some(values), true) = (&rows[f], dim > 0) {
+                range = active_range(values, dim, config.episodes.idle_tolerance);
+                report.trimmed_frames += frames.len() - range.len();
+            }
+        }
+    }
+    if range.len() < config.episodes.min_frames.max(1) {
+        report.skipped.push(format!(
+            "a run of {} frames is shorter than episodes.min_frames = {}",
+            range.len(),
+            config.episodes.min_frames
+        ));
+        return Ok(None);
+    }
+    let frames = &frames[range.clone()];
+    let columns = plan
+        .features
+        .iter()
+        .enumerate()
+        .map(|(f, feature)| match (&sampled[f], &feature.source) {
+            (
+                Sampled::Image(picks),
+                FeatureSource::Image {
+                    height,
+                    width,
+                    slot,
+                    ..
+                },
+            ) => {
+                let series = &collected.images[*slot];
+                frames
+                    .par_iter()
+                    .map(|&tick| {
+                        let payload = &series.payloads[picks[tick]];
+                        let rgb = payload
+                            .to_rgb(*height, *width)
+                            .map_err(|e| format!("features.\"{}\": {e}", feature.name))?;
+                        encode_png(&rgb, *width, *height, 3).map_err(|e| e.to_string())
+                    })
+                    .collect::<Result<Vec<_>, String>>()
+                    .map(Column::Image)
+            }
+            _ => {
+                let dim = specs[f].vector_dim().unwrap_or(0);
+                let values = rows[f].as_ref().map_or(&[][..], |v| v.as_slice());
+                Ok(Column::Vector(
+                    values[range.start * dim..range.end * dim].to_vec(),
+                ))
+            }
+        })
+        .collect::<Result<Vec<_>, String>>()?;
+    Ok(Some(LogEpisode {
+        length: frames.len(),
+        columns,
+        ticks: frames[0]..frames[frames.len() - 1] + 1,
+    }))
+}
+
+/// The frames from the last idle one at the start to the first idle one at the end: a frame is idle
+/// while no dim moves by more than `tolerance` from the frame before.
+fn active_range(values: &[f32], dim: usize, tolerance: f64) -> Range<usize> {
+    let frames = values.len() / dim;
+    let moves = |i: usize| {
+        (0..dim)
+            .any(|d| f64::from((values[i * dim + d] - values[(i - 1) * dim + d]).abs()) > tolerance)
+    };
+    let Some(first_move) = (1..frames).find(|&i| moves(i)) else {
+        return 0..frames.min(1);
+    };
+    let last_move = (1..frames).rev().find(|&i| moves(i)).unwrap_or(first_move);
+    first_move - 1..last_move + 1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn idle_frames_are_trimmed_at_both_ends() {
+        let values = [0.0, 0.0, 0.0, 1.0, 2.0, 2.0, 2.0];
+        assert_eq!(active_range(&values, 1, 1e-6), 2..5);
+        assert_eq!(active_range(&[5.0, 5.0, 5.0], 1, 1e-6), 0..1);
+    }
+}

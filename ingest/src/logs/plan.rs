@@ -1,0 +1,169 @@
+//! The `[features]` of a config as a plan over topics: which field paths of which topic feed which
+//! feature, how each is synchronized, and which features are derived.
+
+use std::path::Path;
+
+use dpdata_schemas::config::{Config, Derived, SyncMethod};
+
+use crate::message::path::FieldPath;
+use crate::{Error, Result};
+
+/// A vector source: numbers from one topic.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VectorSource {
+    /// The topic.
+    pub topic: String,
+    /// Field paths, concatenated.
+    pub fields: Vec<FieldPath>,
+    /// Which of the concatenated numbers to keep; all when unset.
+    pub dims: Option<Vec<usize>>,
+    /// Index of this source's series in a [`super::collect::Collected`].
+    pub slot: usize,
+}
+
+/// Where a feature's values come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FeatureSource {
+    /// Numbers from topics, concatenated.
+    Vector(Vec<VectorSource>),
+    /// A camera topic, decoded to RGB `height x width`.
+    Image {
+        /// The topic.
+        topic: String,
+        /// Output rows.
+        height: u32,
+        /// Output columns.
+        width: u32,
+        /// Index of the image series in a [`super::collect::Collected`].
+        slot: usize,
+    },
+    /// The named feature one frame later.
+    NextState(String),
+}
+
+/// One feature of a log ingest.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogFeature {
+    /// Output name.
+    pub name: String,
+    /// Its source.
+    pub source: FeatureSource,
+    /// Synchronization method.
+    pub method: SyncMethod,
+    /// Oldest usable sample, ns.
+    pub max_staleness_ns: Option<i64>,
+    /// Per-dim names.
+    pub names: Option<Vec<String>>,
+}
+
+/// Every feature of a log ingest, with the number of series slots they use.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogPlan {
+    /// Features in output order.
+    pub features: Vec<LogFeature>,
+    /// Vector series slots.
+    pub vector_slots: usize,
+    /// Image series slots.
+    pub image_slots: usize,
+}
+
+impl LogPlan {
+    /// Plans the features of `config` for log input `input`.
+    pub fn new(config: &Config, input: &Path) -> Result<LogPlan> {
+        if config.features.is_empty() {
+            return Err(Error::input(
+                input,
+                "a log input needs [features] in the config mapping topics to features (see presets/sample.toml; `dpdata inspect` lists the topics)",
+            ));
+        }
+        let mut plan = LogPlan {
+            features: Vec::new(),
+            vector_slots: 0,
+            image_slots: 0,
+        };
+        for (name, feature) in &config.features {
+            let key = format!("features.\"{name}\"");
+            let sources = feature.resolved_sources(name)?;
+            let source = if let Some(Derived::NextState) = feature.from {
+                let state = feature
+                    .state
+                    .clone()
+                    .unwrap_or_else(|| config.chunks.relative_to.clone());
+                match config.features.get(&state) {
+                    Some(f) if f.from.is_none() && f.image.is_none() => {}
+                    _ => {
+                        return Err(Error::input(
+                            input,
+                            format!("{key}: `from = \"next_state\"` needs `{state}` to be a vector feature read from a topic (set `state = ...`)"),
+                        ))
+                    }
+                }
+                FeatureSource::NextState(state)
+            } else if let Some([height, width]) = feature.image {
+                plan.image_slots += 1;
+                FeatureSource::Image {
+                    topic: sources[0].topic.clone().unwrap_or_default(),
+                    height,
+                    width,
+                    slot: plan.image_slots - 1,
+                }
+            } else {
+                let mut vectors = Vec::new();
+                for source in sources {
+                    let Some(topic) = source.topic else {
+                        return Err(Error::input(
+                            input,
+                            format!(
+                                "{key} reads array `{}`, but a log has topics (map it with `topic = ...` and `fields = [...]`)",
+                                source.array.unwrap_or_default()
+                            ),
+                        ));
+                    };
+                    let fields = source
+                        .fields
+                        .iter()
+                        .map(|f| FieldPath::parse(f))
+                        .collect::<std::result::Result<Vec<_>, _>>()
+                        .map_err(|e| Error::input(input, format!("{key}: {e}")))?;
+                    vectors.push(VectorSource {
+                        topic,
+                        fields,
+                        dims: source.dims,
+                        slot: plan.vector_slots,
+                    });
+                    plan.vector_slots += 1;
+                }
+                FeatureSource::Vector(vectors)
+            };
+            plan.features.push(LogFeature {
+                name: name.clone(),
+                source,
+                method: feature.sync.unwrap_or(config.sync.method),
+                max_staleness_ns: feature
+                    .max_staleness
+                    .or(config.sync.max_staleness)
+                    .map(|s| (s * 1e9).round() as i64),
+                names: feature.names.clone(),
+            });
+        }
+        Ok(plan)
+    }
+
+    /// Every topic a feature reads.
+    pub fn topics(&self) -> Vec<&str> {
+        let mut topics: Vec<&str> = self
+            .features
+            .iter()
+            .flat_map(|f| match &f.source {
+                FeatureSource::Vector(sources) => {
+                    sources.iter().map(|s| s.topic.as_str()).collect()
+                }
+                FeatureSource::Image { topic, .. } => vec![topic.as_str()],
+                FeatureSource::NextState(_) => Vec::new(),
+            })
+            .collect();
+        topics.sort_unstable();
+        topics.dedup();
+        topics
+    }
+}

@@ -1,0 +1,211 @@
+//! Camera messages: `sensor_msgs/Image` (rgb8, bgr8, rgba8, bgra8, mono8) and
+//! `sensor_msgs/CompressedImage` (jpeg, png), kept as payloads until a frame is chosen, then decoded to
+//! RGB at the configured size.
+
+use dpdata_schemas::images::decode;
+use image::imageops::FilterType;
+use image::RgbImage;
+
+use super::definition::Registry;
+use super::value::{decode_message, Keep, Value};
+use super::wire::{Cursor, WireFormat};
+use super::Codec;
+
+/// The bytes of one camera message, not yet decoded.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ImagePayload {
+    /// `sensor_msgs/Image`.
+    Raw {
+        /// Columns.
+        width: u32,
+        /// Rows.
+        height: u32,
+        /// Pixel encoding (`rgb8`, ...).
+        encoding: String,
+        /// Bytes per row.
+        step: u32,
+        /// Pixels.
+        data: Vec<u8>,
+    },
+    /// `sensor_msgs/CompressedImage`: a JPEG or PNG file.
+    Compressed(Vec<u8>),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Raw {
+        height: usize,
+        width: usize,
+        encoding: usize,
+        step: usize,
+        data: usize,
+    },
+    Compressed {
+        data: usize,
+    },
+}
+
+/// Takes camera payloads out of one channel's messages.
+#[derive(Debug, Clone)]
+pub struct ImageReader {
+    registry: Registry,
+    format: WireFormat,
+    kind: Kind,
+    keep: Keep,
+}
+
+impl ImageReader {
+    /// A reader for a channel whose type is `sensor_msgs/Image` or `sensor_msgs/CompressedImage`.
+    pub fn new(codec: &Codec) -> Result<ImageReader, String> {
+        let Codec::Ros { registry, format } = codec else {
+            return Err(
+                "images come from sensor_msgs/Image or sensor_msgs/CompressedImage, not JSON"
+                    .into(),
+            );
+        };
+        let def = registry.root_def();
+        let index = |name: &str| {
+            def.field_index(name)
+                .ok_or_else(|| format!("{} has no field `{name}`", def.name))
+        };
+        let kind = match def.name.as_str() {
+            "sensor_msgs/Image" => Kind::Raw {
+                height: index("height")?,
+                width: index("width")?,
+                encoding: index("encoding")?,
+                step: index("step")?,
+                data: index("data")?,
+            },
+            "sensor_msgs/CompressedImage" => Kind::Compressed {
+                data: index("data")?,
+            },
+            other => {
+                return Err(format!(
+                "{other} is not an image type (sensor_msgs/Image or sensor_msgs/CompressedImage)"
+            ))
+            }
+        };
+        let used: Vec<usize> = match kind {
+            Kind::Raw {
+                height,
+                width,
+                encoding,
+                step,
+                data,
+            } => vec![height, width, encoding, step, data],
+            Kind::Compressed { data } => vec![data],
+        };
+        let mut fields = vec![None; def.fields.len()];
+        for field in used {
+            fields[field] = Some(Keep::All);
+        }
+        Ok(ImageReader {
+            registry: registry.clone(),
+            format: *format,
+            kind,
+            keep: Keep::Fields(fields),
+        })
+    }
+
+    /// The payload of one message.
+    pub fn payload(&self, data: &[u8]) -> Result<ImagePayload, String> {
+        let mut cursor = Cursor::new(data, self.format)?;
+        let Value::Struct(fields) = decode_message(&self.registry, &mut cursor, &self.keep)? else {
+            return Err("not a message".into());
+        };
+        let number = |i: usize| match fields.get(i) {
+            Some(Value::UInt(v)) => Ok(*v as u32),
+            _ => Err("a size field is not an unsigned integer".to_string()),
+        };
+        let bytes = |i: usize| match fields.get(i) {
+            Some(Value::Bytes(b)) => Ok(b.clone()),
+            _ => Err("`data` is not a byte array".to_string()),
+        };
+        Ok(match self.kind {
+            Kind::Raw {
+                height,
+                width,
+                encoding,
+                step,
+                data,
+            } => ImagePayload::Raw {
+                width: number(width)?,
+                height: number(height)?,
+                encoding: match fields.get(encoding) {
+                    Some(Value::Str(s)) => s.clone(),
+                    _ => String::new(),
+                },
+                step: number(step)?,
+                data: bytes(data)?,
+            },
+            Kind::Compressed { data } => ImagePayload::Compressed(bytes(data)?),
+        })
+    }
+}
+
+impl ImagePayload {
+    /// The frame as RGB rows of `width` x `height` pixels (resized with a triangle filter if needed).
+    pub fn to_rgb(&self, height: u32, width: u32) -> Result<Vec<u8>, String> {
+        let image = match self {
+            ImagePayload::Compressed(bytes) => {
+                let frame = decode(bytes, "compressed image").map_err(|e| e.to_string())?;
+                let pixels = expand(&frame.pixels, frame.channels as usize, false)?;
+                RgbImage::from_raw(frame.width, frame.height, pixels)
+            }
+            ImagePayload::Raw {
+                width: w,
+                height: h,
+                encoding,
+                step,
+                data,
+            } => {
+                let (channels, bgr) = match encoding.as_str() {
+                    "rgb8" => (3, false),
+                    "bgr8" => (3, true),
+                    "rgba8" => (4, false),
+                    "bgra8" => (4, true),
+                    "mono8" | "8UC1" => (1, false),
+                    other => return Err(format!("image encoding `{other}` is not supported (rgb8, bgr8, rgba8, bgra8, mono8)")),
+                };
+                let row = *w as usize * channels;
+                let step = *step as usize;
+                if step < row || data.len() < step * (*h as usize).saturating_sub(1) + row {
+                    return Err(format!(
+                        "a {w}x{h} {encoding} image needs {} bytes with step {step}, it has {}",
+                        step * *h as usize,
+                        data.len()
+                    ));
+                }
+                let mut packed = Vec::with_capacity(row * *h as usize);
+                for r in 0..*h as usize {
+                    packed.extend_from_slice(&data[r * step..r * step + row]);
+                }
+                RgbImage::from_raw(*w, *h, expand(&packed, channels, bgr)?)
+            }
+        }
+        .ok_or("image size does not match its pixels")?;
+        let image = if image.dimensions() == (width, height) {
+            image
+        } else {
+            image::imageops::resize(&image, width, height, FilterType::Triangle)
+        };
+        Ok(image.into_raw())
+    }
+}
+
+/// `channels`-channel pixels as RGB (gray replicated, alpha dropped, BGR swapped).
+fn expand(pixels: &[u8], channels: usize, bgr: bool) -> Result<Vec<u8>, String> {
+    let mut out = Vec::with_capacity(pixels.len() / channels.max(1) * 3);
+    match channels {
+        1 => pixels.iter().for_each(|g| out.extend([*g, *g, *g])),
+        3 | 4 => pixels.chunks_exact(channels).for_each(|p| {
+            if bgr {
+                out.extend([p[2], p[1], p[0]]);
+            } else {
+                out.extend([p[0], p[1], p[2]]);
+            }
+        }),
+        other => return Err(format!("{other} channels")),
+    }
+    Ok(out)
+}
