@@ -522,6 +522,7 @@ fn log_episodes(
         warnings,
         truncated: collected.truncated.is_some(),
         log: Some(LogReport {
+            reader: collected.reader,
             topics: collected.topics,
             sync,
         }),

@@ -394,6 +394,15 @@ impl Config {
         if self.chunks.state_dims.is_none() {
             out.push_str("# chunks.state_dims = <unset: the same indices as action_dims>\n");
         }
+        if self.sync.max_staleness.is_none() {
+            out.push_str("# sync.max_staleness = <unset: no limit (logs)>\n");
+        }
+        if self.episodes.marker_topic.is_none() {
+            out.push_str("# episodes.marker_topic = <unset: needed by split = \"marker\">\n");
+        }
+        if self.episodes.trim_idle.is_none() {
+            out.push_str("# episodes.trim_idle = <unset: no trimming>\n");
+        }
         out.push('\n');
         out.push_str(
             &toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot render: {e}\n")),

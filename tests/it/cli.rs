@@ -132,6 +132,12 @@ fn config_show_prints_every_default_and_check_accepts_presets() {
         "action = \"relative\"",
         "relative_to = \"observation.state\"",
         "# fps =",
+        "clock = \"log_time\"",
+        "method = \"asof\"",
+        "on_stale = \"drop\"",
+        "split = \"file\"",
+        "gap = 1.0",
+        "# sync.max_staleness",
     ] {
         assert!(shown.contains(key), "`{key}` missing from:\n{shown}");
     }

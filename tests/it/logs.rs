@@ -66,6 +66,45 @@ fn every_message_of_94_types_decodes_to_what_rosbags_decodes() {
     eprintln!("94 types: {compared} messages equal to rosbags 0.11.9, field by field");
 }
 
+#[test]
+fn the_94_types_as_ros1_decode_to_what_rosbags_decodes() {
+    let (Some(fixtures), Some(python)) = (fixtures("94 types ROS 1"), python("94 types ROS 1"))
+    else {
+        return;
+    };
+    let bag = fixtures
+        .join("rosbag2/geocamxyz-rosbags-rs/tests/test_bags/test_bag_mcap/test_bag_mcap.mcap");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (ros1, reference) = (dir.path().join("ros1.mcap"), dir.path().join("ros1.jsonl"));
+    run_python(
+        &python,
+        "make_ros1_mcap.py",
+        &[s(&bag), s(&ros1), s(&reference)],
+    );
+    let theirs = by_topic(&std::fs::read_to_string(&reference).expect("reference"));
+    let ours = by_topic(&dpdata_ok(&["cat", s(&ros1)]));
+    let empty_ros2_member = serde_json::json!({ "structure_needs_at_least_one_member": 0 });
+    let mut compared = 0;
+    for (topic, messages) in &theirs {
+        for (a, b) in ours[topic].iter().zip(messages) {
+            if b.get("error").is_some() {
+                // rosbags cannot read back its own ROS 1 conversion of TFMessage (a Header without seq).
+                assert!(topic.contains("tf_message"), "{topic}: {b}");
+                continue;
+            }
+            if b["message"] == empty_ros2_member {
+                // A ROS 1 empty message has no bytes; rosbags shows the member its ROS 2 class has.
+                assert_eq!(a["message"], serde_json::json!({}), "{topic}");
+            } else {
+                assert_eq!(a["message"], b["message"], "{topic} at {}", a["log_time"]);
+            }
+            compared += 1;
+        }
+    }
+    assert!(compared >= 186, "{compared} compared");
+    eprintln!("94 types as ROS 1: {compared} messages equal to rosbags' deserialize_ros1");
+}
+
 /// Ingests `inputs` with `config`, checks the frames against `expected.json` with
 /// check_mcap_frames.py and returns its summary line and the ingest report.
 fn ingest_and_check(python: &Path, dir: &Path, inputs: &[&str]) -> (String, Value) {
@@ -136,6 +175,29 @@ fn json_logs_split_on_gaps_with_actions_from_the_next_state() {
 }
 
 #[test]
+fn camera_topics_decode_to_the_pixels_written() {
+    let Some(python) = python("camera topics") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    run_python(&python, "make_image_log.py", &["write", s(dir.path())]);
+    let out = dir.path().join("dataset");
+    let config = dir.path().join("dpdata.toml");
+    let report = ingest_json(&dir.path().join("cameras.mcap"), Some(&config), &out);
+    assert_eq!(report["frames"], 9);
+    let checked = run_python(
+        &python,
+        "make_image_log.py",
+        &["check", s(dir.path()), s(&out)],
+    );
+    assert!(
+        checked.contains("bgr 0, rgba 0") && checked.contains("png 0"),
+        "{checked}"
+    );
+    eprintln!("cameras: {}", checked.trim());
+}
+
+#[test]
 fn sample_logs_give_the_demonstrations_back() {
     let dir = tempfile::tempdir().expect("tempdir");
     let logs = dir.path().join("logs");
@@ -197,6 +259,7 @@ fn truncated_logs_ingest_what_is_complete_and_exit_0() {
         &dir.path().join("full"),
     );
     let full_frames = full["frames"].as_u64().expect("frames");
+    assert_eq!(full["inputs"][0]["log"]["reader"], "chunk indexes");
     let messages_read = |input: &Value| -> u64 {
         let topics = input["log"]["topics"].as_object().expect("topics");
         topics
@@ -232,6 +295,18 @@ fn truncated_logs_ingest_what_is_complete_and_exit_0() {
             percent > 50 || read < all,
             "{percent}%: {read} of {all} messages"
         );
+        assert!(input["log"]["reader"]
+            .as_str()
+            .is_some_and(|r| r.starts_with("linear")));
+        if read == all {
+            // The linear stream gives the frames the chunk indexes gave.
+            let frames_file = "data/chunk-000/file-000.parquet";
+            assert_eq!(
+                std::fs::read(out.join(frames_file)).expect("cut frames"),
+                std::fs::read(dir.path().join("full").join(frames_file)).expect("full frames"),
+                "{percent}%"
+            );
+        }
         previous = (frames, read);
         let warned = input["warnings"].as_array().expect("warnings");
         assert!(warned

@@ -12,7 +12,7 @@ use super::sync::Series;
 use crate::message::image::{ImagePayload, ImageReader};
 use crate::message::path::FieldPath;
 use crate::message::{Codec, Extractor};
-use crate::source::mcap::{self, McapChannel, RawMessage};
+use crate::source::mcap::{self, IndexedRead, McapChannel, McapScan, RawMessage};
 use crate::{Error, Result};
 
 /// Distinct skip reasons kept per topic; later ones are counted under "other".
@@ -70,6 +70,8 @@ pub struct Collected {
     pub topics: BTreeMap<String, TopicCounts>,
     /// Why reading stopped early, for a truncated or damaged file.
     pub truncated: Option<String>,
+    /// How the file was read: `chunk indexes`, or `linear (why the indexes were not used)`.
+    pub reader: String,
 }
 
 /// What one channel feeds.
@@ -179,51 +181,70 @@ struct Pending {
     quaternions: Vec<usize>,
 }
 
-/// Reads `path` once and collects what `plan` maps.
-pub fn collect(
-    path: &Path,
-    plan: &LogPlan,
+/// The state of one pass over a file.
+struct Collector<'a> {
+    plan: &'a LogPlan,
     clock: Clock,
-    marker_topic: Option<&str>,
-) -> Result<Collected> {
-    let mut feeds: BTreeMap<u16, std::result::Result<Option<Feed>, String>> = BTreeMap::new();
-    let mut pending: Vec<Pending> = (0..plan.vector_slots).map(|_| Pending::default()).collect();
-    let mut images: Vec<Vec<(i64, ImagePayload)>> = vec![Vec::new(); plan.image_slots];
-    let mut collected = Collected::default();
-    let mapped = plan.topics();
-    let scan = mcap::read(path, |channel, message| {
-        let counts = collected
+    marker_topic: Option<&'a str>,
+    mapped: Vec<&'a str>,
+    feeds: BTreeMap<u16, std::result::Result<Option<Feed>, String>>,
+    pending: Vec<Pending>,
+    images: Vec<Vec<(i64, ImagePayload)>>,
+    collected: Collected,
+}
+
+impl<'a> Collector<'a> {
+    fn new(plan: &'a LogPlan, clock: Clock, marker_topic: Option<&'a str>) -> Collector<'a> {
+        Collector {
+            plan,
+            clock,
+            marker_topic,
+            mapped: plan.topics(),
+            feeds: BTreeMap::new(),
+            pending: (0..plan.vector_slots).map(|_| Pending::default()).collect(),
+            images: vec![Vec::new(); plan.image_slots],
+            collected: Collected::default(),
+        }
+    }
+
+    fn counts(&mut self, channel: &McapChannel) -> &mut TopicCounts {
+        let mapped = self.mapped.contains(&channel.topic.as_str());
+        self.collected
             .topics
             .entry(channel.topic.clone())
             .or_insert_with(|| TopicCounts {
                 topic: channel.topic.clone(),
                 schema: channel.schema.as_ref().map(|s| s.name.clone()),
-                mapped: mapped.contains(&channel.topic.as_str()),
+                mapped,
                 ..TopicCounts::default()
-            });
-        counts.messages += 1;
-        let feed = feeds
+            })
+    }
+
+    fn on_message(&mut self, channel: &McapChannel, message: RawMessage<'_>) {
+        self.counts(channel).messages += 1;
+        let (plan, clock, marker_topic) = (self.plan, self.clock, self.marker_topic);
+        let feed = self
+            .feeds
             .entry(channel.id)
             .or_insert_with(|| build_feed(plan, channel, clock, marker_topic));
+        let counts = self
+            .collected
+            .topics
+            .get_mut(&channel.topic)
+            .expect("counted above");
         let feed = match feed {
             Ok(Some(feed)) => feed,
-            Ok(None) => return Ok(()),
-            Err(reason) => {
-                counts.skip(reason.clone());
-                return Ok(());
-            }
+            Ok(None) => return,
+            Err(reason) => return counts.skip(reason.clone()),
         };
         let time = time_of(&message, clock, feed.stamp.as_ref());
         if feed.marker {
-            collected.markers.push(time);
+            self.collected.markers.push(time);
         }
         if let Some(extractor) = &feed.extractor {
             let extracted = match extractor.extract(message.data) {
                 Ok(e) => e,
-                Err(reason) => {
-                    counts.skip(reason);
-                    return Ok(());
-                }
+                Err(reason) => return counts.skip(reason),
             };
             // Check every source's width before any is appended, so a message counts once.
             let mut rows = Vec::with_capacity(feed.vectors.len());
@@ -235,12 +256,11 @@ pub fn collect(
                     .copied()
                     .unwrap_or(extracted.values.len());
                 let width = end - start;
-                if let Some(expected) = pending[slot].width {
+                if let Some(expected) = self.pending[slot].width {
                     if expected != width {
-                        counts.skip(format!(
+                        return counts.skip(format!(
                             "{width} values where earlier messages had {expected}"
                         ));
-                        return Ok(());
                     }
                 }
                 let quaternions: Vec<usize> = extracted
@@ -252,7 +272,7 @@ pub fn collect(
                 rows.push((slot, start, end, quaternions));
             }
             for (slot, start, end, quaternions) in rows {
-                let series = &mut pending[slot];
+                let series = &mut self.pending[slot];
                 if series.width.is_none() {
                     series.width = Some(end - start);
                     series.quaternions = quaternions;
@@ -265,36 +285,76 @@ pub fn collect(
         }
         for (slot, reader) in &feed.images {
             match reader.payload(message.data) {
-                Ok(payload) => images[*slot].push((time, payload)),
-                Err(reason) => {
-                    counts.skip(reason);
-                    return Ok(());
-                }
+                Ok(payload) => self.images[*slot].push((time, payload)),
+                Err(reason) => return counts.skip(reason),
             }
         }
         if !feed.vectors.is_empty() || !feed.images.is_empty() {
             counts.decoded += 1;
-            collected.activity.push(time);
+            self.collected.activity.push(time);
         }
-        Ok(())
-    })
-    .map_err(|e| match e {
+    }
+
+    fn finish(mut self, scan: McapScan, reader: String) -> Collected {
+        // Through the indexes, the channels nobody asked for are counted from the statistics.
+        for (id, declared) in scan.declared_counts.iter().flatten() {
+            if let Some(channel) = scan.channels.get(id) {
+                let counts = self.counts(channel);
+                if !counts.mapped {
+                    counts.messages += declared;
+                }
+            }
+        }
+        let mut collected = self.collected;
+        collected.reader = reader;
+        collected.truncated = scan.truncated;
+        collected.vectors = self.pending.into_iter().map(into_series).collect();
+        collected.images = self
+            .images
+            .into_iter()
+            .map(|mut samples| {
+                samples.sort_by_key(|(t, _)| *t);
+                let (times, payloads) = samples.into_iter().unzip();
+                ImageSeries { times, payloads }
+            })
+            .collect();
+        collected.markers.sort_unstable();
+        collected.activity.sort_unstable();
+        collected
+    }
+}
+
+/// Reads `path` once and collects what `plan` maps: through the chunk indexes when the summary is
+/// complete (only the chunks holding mapped topics, in log-time order), else as a linear stream.
+pub fn collect(
+    path: &Path,
+    plan: &LogPlan,
+    clock: Clock,
+    marker_topic: Option<&str>,
+) -> Result<Collected> {
+    let as_input = |e: Error| match e {
         Error::Input { .. } => e,
         other => Error::input(path, other.to_string()),
-    })?;
-    collected.truncated = scan.truncated;
-    collected.vectors = pending.into_iter().map(into_series).collect();
-    collected.images = images
-        .into_iter()
-        .map(|mut samples| {
-            samples.sort_by_key(|(t, _)| *t);
-            let (times, payloads) = samples.into_iter().unzip();
-            ImageSeries { times, payloads }
-        })
-        .collect();
-    collected.markers.sort_unstable();
-    collected.activity.sort_unstable();
-    Ok(collected)
+    };
+    let mut topics = plan.topics();
+    topics.extend(marker_topic);
+    let mut collector = Collector::new(plan, clock, marker_topic);
+    let indexed = mcap::read_indexed(path, &topics, |channel, message| {
+        collector.on_message(channel, message);
+        Ok(())
+    })
+    .map_err(as_input)?;
+    let why = match indexed {
+        IndexedRead::Read(scan) => return Ok(collector.finish(scan, "chunk indexes".into())),
+        IndexedRead::Unusable(why) => why,
+    };
+    let mut collector = Collector::new(plan, clock, marker_topic);
+    let scan = mcap::read(path, |channel, message| {
+        collector.on_message(channel, message);
+        Ok(())
+    })
+    .map_err(as_input)?;
+    Ok(collector.finish(scan, format!("linear ({why})")))
 }
 
 /// Sorts a series into time order (stable: equal times keep file order).

@@ -19,6 +19,8 @@ pub use plan::LogPlan;
 /// What ingest saw of one log file.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct LogReport {
+    /// How the file was read: `chunk indexes`, or `linear (why not through the indexes)`.
+    pub reader: String,
     /// Per topic: messages read, decoded, skipped and why.
     pub topics: BTreeMap<String, TopicCounts>,
     /// Synchronization: windows, ticks, stale ticks, staleness per source.

@@ -2,13 +2,17 @@
 //! attachments and metadata. A truncated or damaged file yields every complete record before the
 //! damage and is marked truncated; a file that is not MCAP at all is an error.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
-use std::io::Read;
+use std::io::{Read, Seek, SeekFrom};
 use std::path::Path;
 
 use mcap::records::Record;
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader};
+use mcap::sans_io::{
+    indexed_reader::ReadOrder, IndexedReadEvent, IndexedReader, IndexedReaderOptions,
+    SummaryReadEvent, SummaryReader,
+};
 
 use crate::{Error, Result};
 
@@ -84,6 +88,9 @@ pub struct McapScan {
     pub orphan_messages: u64,
     /// Why reading stopped early, when the file is truncated or damaged after its first records.
     pub truncated: Option<String>,
+    /// Messages per channel as the summary's statistics declare them, when the read went through the
+    /// chunk indexes (which skip the channels nobody asked for).
+    pub declared_counts: Option<BTreeMap<u16, u64>>,
 }
 
 /// Whether `path` starts with the MCAP magic.
@@ -208,4 +215,156 @@ pub fn summarize(path: &Path) -> Result<(McapScan, BTreeMap<u16, TopicSummary>)>
         Ok(())
     })?;
     Ok((scan, topics))
+}
+
+/// Reads the summary section through seeks (the data section is not touched); `None` when the file
+/// has no summary or it cannot be read (a truncated file has no footer).
+fn read_summary(file: &mut File) -> Option<mcap::Summary> {
+    let mut reader = SummaryReader::new();
+    while let Some(event) = reader.next_event() {
+        match event.ok()? {
+            SummaryReadEvent::ReadRequest(n) => {
+                let read = file.read(reader.insert(n)).ok()?;
+                reader.notify_read(read);
+            }
+            SummaryReadEvent::SeekRequest(to) => {
+                let position = file.seek(to).ok()?;
+                reader.notify_seeked(position);
+            }
+        }
+    }
+    reader.finish()
+}
+
+/// How an indexed read went.
+#[derive(Debug, Clone, PartialEq)]
+pub enum IndexedRead {
+    /// Every message on the topics, in log-time order.
+    Read(McapScan),
+    /// The summary cannot serve this read (why); messages may already have been passed on, so the
+    /// caller starts over with [`read`].
+    Unusable(String),
+}
+
+fn channel_of(channel: &mcap::Channel<'_>) -> McapChannel {
+    McapChannel {
+        id: channel.id,
+        topic: channel.topic.clone(),
+        message_encoding: channel.message_encoding.clone(),
+        schema: channel.schema.as_ref().map(|s| McapSchema {
+            id: s.id,
+            name: s.name.clone(),
+            encoding: s.encoding.clone(),
+            data: s.data.to_vec(),
+        }),
+        metadata: channel.metadata.clone(),
+    }
+}
+
+/// Streams the messages on `topics` in log-time order through the summary's chunk indexes, reading only
+/// the chunks that hold them (memory bounded by the chunks that overlap in time). The summary is used
+/// only when it is complete: statistics with per-channel counts, every indexed channel declared, and
+/// the count read back equal to the count declared.
+pub fn read_indexed(
+    path: &Path,
+    topics: &[&str],
+    mut on_message: impl FnMut(&McapChannel, RawMessage<'_>) -> Result<()>,
+) -> Result<IndexedRead> {
+    let mut file = File::open(path).map_err(|e| Error::input(path, format!("cannot open: {e}")))?;
+    if !is_mcap(path) {
+        return Err(Error::input(
+            path,
+            "not an MCAP file (it does not start with the MCAP magic bytes)",
+        ));
+    }
+    let unusable = |why: String| Ok(IndexedRead::Unusable(why));
+    let Some(summary) = read_summary(&mut file) else {
+        return unusable("no readable summary section".into());
+    };
+    let Some(stats) = &summary.stats else {
+        return unusable("the summary has no statistics".into());
+    };
+    if summary.chunk_indexes.is_empty() || stats.channel_message_counts.is_empty() {
+        return unusable("the summary has no chunk indexes or no per-channel counts".into());
+    }
+    let undeclared = summary
+        .chunk_indexes
+        .iter()
+        .flat_map(|c| c.message_index_offsets.keys())
+        .find(|id| !summary.channels.contains_key(id));
+    if let Some(id) = undeclared {
+        return unusable(format!(
+            "a chunk index lists channel {id}, which the summary does not declare"
+        ));
+    }
+    let channels: BTreeMap<u16, McapChannel> = summary
+        .channels
+        .iter()
+        .map(|(id, c)| (*id, channel_of(c)))
+        .collect();
+    let wanted: BTreeSet<u16> = channels
+        .values()
+        .filter(|c| topics.contains(&c.topic.as_str()))
+        .map(|c| c.id)
+        .collect();
+    let expected: u64 = wanted
+        .iter()
+        .map(|id| stats.channel_message_counts.get(id).copied().unwrap_or(0))
+        .sum();
+    let options = IndexedReaderOptions::new()
+        .with_order(ReadOrder::LogTime)
+        .include_topics(topics.iter().map(|t| t.to_string()));
+    let mut reader = match IndexedReader::new_with_options(&summary, options) {
+        Ok(reader) => reader,
+        Err(e) => return unusable(format!("chunk indexes: {e}")),
+    };
+    let mut chunk = Vec::new();
+    let mut yielded = 0u64;
+    while let Some(event) = reader.next_event() {
+        let request = match event {
+            Err(e) => return unusable(format!("indexed read: {e}")),
+            Ok(IndexedReadEvent::ReadChunkRequest { offset, length }) => (offset, length),
+            Ok(IndexedReadEvent::Message { header, data }) => {
+                let Some(channel) = channels.get(&header.channel_id) else {
+                    return unusable(format!(
+                        "a message on undeclared channel {}",
+                        header.channel_id
+                    ));
+                };
+                yielded += 1;
+                on_message(
+                    channel,
+                    RawMessage {
+                        channel_id: header.channel_id,
+                        sequence: header.sequence,
+                        log_time_ns: header.log_time,
+                        publish_time_ns: header.publish_time,
+                        data,
+                    },
+                )?;
+                continue;
+            }
+        };
+        let (offset, length) = request;
+        chunk.resize(length, 0);
+        let read = file
+            .seek(SeekFrom::Start(offset))
+            .and_then(|_| file.read_exact(&mut chunk));
+        if let Err(e) = read {
+            return unusable(format!("reading the chunk at {offset}: {e}"));
+        }
+        if let Err(e) = reader.insert_chunk_record_data(offset, &chunk) {
+            return unusable(format!("the chunk at {offset}: {e}"));
+        }
+    }
+    if yielded != expected {
+        return unusable(format!(
+            "the chunk indexes gave {yielded} messages where the statistics declare {expected}"
+        ));
+    }
+    Ok(IndexedRead::Read(McapScan {
+        channels,
+        declared_counts: Some(stats.channel_message_counts.clone()),
+        ..McapScan::default()
+    }))
 }
