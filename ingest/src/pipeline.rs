@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use dpdata_schemas::config::Config;
-use dpdata_schemas::lerobot::LeRobotDataset;
+use dpdata_schemas::lerobot::{LeRobotDataset, PreparedEpisode};
 use dpdata_schemas::manifest::{fingerprint, InputRecord};
 use dpdata_schemas::{DatasetSpec, DatasetWriter, Episode, EpisodeOrigin, Provenance};
 use rayon::prelude::*;
@@ -462,7 +462,7 @@ fn log_episodes(
     index: usize,
     config: &Config,
     collected: Option<Collected>,
-) -> Result<(Vec<Episode>, InputReport)> {
+) -> Result<(Vec<PreparedEpisode>, InputReport)> {
     let Opened::Log(plan) = &input.opened else {
         return Err(Error::input(&input.path, "not a log input"));
     };
@@ -500,7 +500,8 @@ fn log_episodes(
             },
         };
         episode.validate(&input.spec, &context)?;
-        episodes.push(episode);
+        // Its stats are computed here, on a pool thread, so the writer only writes.
+        episodes.push(PreparedEpisode::new(&input.spec, episode)?);
     }
     let mut warnings = input.warnings.clone();
     if let Some(why) = &collected.truncated {
@@ -518,7 +519,7 @@ fn log_episodes(
         path: input.path.display().to_string(),
         kind: input.kind,
         episodes: episodes.len(),
-        frames: episodes.iter().map(|e| e.length).sum(),
+        frames: episodes.iter().map(|e| e.episode().length).sum(),
         warnings,
         truncated: collected.truncated.is_some(),
         log: Some(LogReport {
@@ -555,7 +556,7 @@ fn write_inputs(
                     for batch in (start..end).collect::<Vec<_>>().chunks(LOG_BATCH) {
                         let collected: Vec<Option<Collected>> =
                             batch.iter().map(|_| first.take()).collect();
-                        let built: Vec<Result<(Vec<Episode>, InputReport)>> = batch
+                        let built: Vec<Result<(Vec<PreparedEpisode>, InputReport)>> = batch
                             .par_iter()
                             .zip(collected)
                             .map(|(&i, c)| log_episodes(&prepared[i], i, config, c))
@@ -569,7 +570,7 @@ fn write_inputs(
                 for built in batches {
                     for result in built {
                         let (episodes, report) = result?;
-                        writer.write_episodes(episodes)?;
+                        writer.write_prepared(episodes)?;
                         reports.push(report);
                     }
                 }

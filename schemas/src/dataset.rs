@@ -3,13 +3,15 @@
 
 use std::path::{Path, PathBuf};
 
+use rayon::prelude::*;
+
 use crate::atomic::StagedDir;
 use crate::chunk::table::{write_chunk_rows, ChunksFile};
 use crate::chunk::{ChunkSet, ChunkSpec, EpisodeVectors};
 use crate::config::{ChunkConfig, Config};
 use crate::episode::{DatasetSpec, Episode};
 use crate::lerobot::info::write_json_pretty;
-use crate::lerobot::LeRobotWriter;
+use crate::lerobot::{LeRobotWriter, PreparedEpisode};
 use crate::manifest::{EpisodeProvenance, InputRecord, Lineage, Manifest, MANIFEST_FORMAT};
 use crate::{Error, Result};
 
@@ -85,9 +87,20 @@ impl DatasetWriter {
 
     /// Appends episodes in order.
     pub fn write_episodes(&mut self, episodes: Vec<Episode>) -> Result<()> {
+        let spec = self.lerobot.spec();
+        let prepared = episodes
+            .into_par_iter()
+            .map(|episode| PreparedEpisode::new(spec, episode))
+            .collect::<Result<Vec<_>>>()?;
+        self.write_prepared(prepared)
+    }
+
+    /// Appends episodes prepared (validated, stats computed) elsewhere, in order.
+    pub fn write_prepared(&mut self, episodes: Vec<PreparedEpisode>) -> Result<()> {
         if let Some(chunking) = &mut self.chunking {
             let spec = self.lerobot.spec();
-            for episode in &episodes {
+            for prepared in &episodes {
+                let episode = prepared.episode();
                 chunking.episodes.push(episode_vectors(
                     spec,
                     &chunking.spec,
@@ -98,28 +111,53 @@ impl DatasetWriter {
                 self.frames += episode.length;
             }
         } else {
-            self.frames += episodes.iter().map(|e| e.length).sum::<usize>();
+            self.frames += episodes.iter().map(|e| e.episode().length).sum::<usize>();
         }
-        self.lerobot.write_episodes(episodes)
+        self.lerobot.write_prepared(episodes)
+    }
+
+    /// The spec every episode must follow.
+    pub fn spec(&self) -> &DatasetSpec {
+        self.lerobot.spec()
     }
 
     /// Writes the metadata (and chunks with their provenance) and moves the dataset into place.
     pub fn finish(self, provenance: Option<Provenance>) -> Result<WrittenDataset> {
         let root = self.staged.path().to_path_buf();
-        let written = self.lerobot.finish()?;
-        let mut chunk_rows = 0;
-        if let Some(chunking) = self.chunking {
-            let provenance = provenance.ok_or_else(|| {
-                Error::invalid(
+        let chunking = match (self.chunking, provenance) {
+            (Some(chunking), Some(provenance)) => Some((chunking, provenance)),
+            (Some(_), None) => {
+                return Err(Error::invalid(
                     "dataset",
                     "a chunked dataset needs its provenance (config, inputs)",
-                )
-            })?;
-            let set = ChunkSet::build(chunking.spec, &chunking.episodes, chunking.config.normalize);
+                ))
+            }
+            (None, _) => None,
+        };
+        // The LeRobot metadata and the training chunks are independent: write them side by side.
+        let (written, chunks) = rayon::join(
+            || self.lerobot.finish(),
+            || -> Result<Option<ChunkSet>> {
+                let Some((chunking, _)) = &chunking else {
+                    return Ok(None);
+                };
+                let set = ChunkSet::build(
+                    chunking.spec.clone(),
+                    &chunking.episodes,
+                    chunking.config.normalize,
+                );
+                let dpdata = root.join("dpdata");
+                std::fs::create_dir_all(dpdata.join("chunks"))
+                    .map_err(|e| Error::io(&dpdata, e))?;
+                write_chunk_rows(&root.join(CHUNKS_PARQUET), &set)?;
+                Ok(Some(set))
+            },
+        );
+        let written = written?;
+        let mut chunk_rows = 0;
+        if let (Some(set), Some((_, provenance))) = (chunks?, chunking) {
             chunk_rows = set.rows.len();
             let dpdata = root.join("dpdata");
-            std::fs::create_dir_all(dpdata.join("chunks")).map_err(|e| Error::io(&dpdata, e))?;
-            write_chunk_rows(&root.join(CHUNKS_PARQUET), &set)?;
             let chunks = ChunksFile::new(&set, vec![CHUNKS_PARQUET.into()]);
             let json = serde_json::to_value(&chunks)
                 .map_err(|e| Error::json(dpdata.join("chunks.json"), e))?;

@@ -103,13 +103,18 @@ pub fn channel_stats(
         } else {
             1
         };
-        let w = frame.width as usize;
-        for line in frame
-            .pixels
-            .chunks_exact(w * frame.channels as usize)
-            .step_by(step)
-        {
-            for pixel in line.chunks_exact(frame.channels as usize).step_by(step) {
+        let (w, fc) = (frame.width as usize, frame.channels as usize);
+        if step == 1 && fc == c {
+            // Every pixel: one pass, channel by channel.
+            for (channel, histogram) in histograms.iter_mut().enumerate() {
+                for v in frame.pixels.iter().skip(channel).step_by(c) {
+                    histogram[*v as usize] += 1;
+                }
+            }
+            continue;
+        }
+        for line in frame.pixels.chunks_exact(w * fc).step_by(step) {
+            for pixel in line.chunks_exact(fc).step_by(step) {
                 for (h, v) in histograms.iter_mut().zip(pixel) {
                     h[*v as usize] += 1;
                 }

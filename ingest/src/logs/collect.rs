@@ -11,7 +11,7 @@ use super::plan::{FeatureSource, LogPlan};
 use super::sync::Series;
 use crate::message::image::{ImagePayload, ImageReader};
 use crate::message::path::FieldPath;
-use crate::message::{Codec, Extractor};
+use crate::message::{Codec, Extracted, Extractor};
 use crate::source::mcap::{self, IndexedRead, McapChannel, McapScan, RawMessage};
 use crate::{Error, Result};
 
@@ -43,6 +43,15 @@ impl TopicCounts {
             "other".into()
         };
         *self.skipped.entry(key).or_default() += 1;
+    }
+
+    /// Adds the counts of another channel of the same topic.
+    fn absorb(&mut self, other: TopicCounts) {
+        self.messages += other.messages;
+        self.decoded += other.decoded;
+        for (reason, n) in other.skipped {
+            *self.skipped.entry(reason).or_default() += n;
+        }
     }
 }
 
@@ -188,6 +197,8 @@ struct Collector<'a> {
     marker_topic: Option<&'a str>,
     mapped: Vec<&'a str>,
     feeds: BTreeMap<u16, std::result::Result<Option<Feed>, String>>,
+    channel_counts: BTreeMap<u16, TopicCounts>,
+    scratch: Extracted,
     pending: Vec<Pending>,
     images: Vec<Vec<(i64, ImagePayload)>>,
     collected: Collected,
@@ -201,6 +212,8 @@ impl<'a> Collector<'a> {
             marker_topic,
             mapped: plan.topics(),
             feeds: BTreeMap::new(),
+            channel_counts: BTreeMap::new(),
+            scratch: Extracted::default(),
             pending: (0..plan.vector_slots).map(|_| Pending::default()).collect(),
             images: vec![Vec::new(); plan.image_slots],
             collected: Collected::default(),
@@ -209,9 +222,8 @@ impl<'a> Collector<'a> {
 
     fn counts(&mut self, channel: &McapChannel) -> &mut TopicCounts {
         let mapped = self.mapped.contains(&channel.topic.as_str());
-        self.collected
-            .topics
-            .entry(channel.topic.clone())
+        self.channel_counts
+            .entry(channel.id)
             .or_insert_with(|| TopicCounts {
                 topic: channel.topic.clone(),
                 schema: channel.schema.as_ref().map(|s| s.name.clone()),
@@ -228,9 +240,8 @@ impl<'a> Collector<'a> {
             .entry(channel.id)
             .or_insert_with(|| build_feed(plan, channel, clock, marker_topic));
         let counts = self
-            .collected
-            .topics
-            .get_mut(&channel.topic)
+            .channel_counts
+            .get_mut(&channel.id)
             .expect("counted above");
         let feed = match feed {
             Ok(Some(feed)) => feed,
@@ -242,45 +253,45 @@ impl<'a> Collector<'a> {
             self.collected.markers.push(time);
         }
         if let Some(extractor) = &feed.extractor {
-            let extracted = match extractor.extract(message.data) {
-                Ok(e) => e,
-                Err(reason) => return counts.skip(reason),
-            };
-            // Check every source's width before any is appended, so a message counts once.
-            let mut rows = Vec::with_capacity(feed.vectors.len());
-            for &(slot, first, count) in &feed.vectors {
+            let extracted = &mut self.scratch;
+            if let Err(reason) = extractor.extract_into(message.data, extracted) {
+                return counts.skip(reason);
+            }
+            let range = |first: usize, count: usize| {
                 let start = extracted.starts[first];
                 let end = extracted
                     .starts
                     .get(first + count)
                     .copied()
                     .unwrap_or(extracted.values.len());
-                let width = end - start;
-                if let Some(expected) = self.pending[slot].width {
-                    if expected != width {
+                start..end
+            };
+            // Check every source's width before any is appended, so a message counts once.
+            for &(slot, first, count) in &feed.vectors {
+                let width = range(first, count).len();
+                match self.pending[slot].width {
+                    Some(expected) if expected != width => {
                         return counts.skip(format!(
                             "{width} values where earlier messages had {expected}"
                         ));
                     }
+                    _ => {}
                 }
-                let quaternions: Vec<usize> = extracted
-                    .quaternions
-                    .iter()
-                    .filter(|&&q| q >= start && q + 4 <= end)
-                    .map(|q| q - start)
-                    .collect();
-                rows.push((slot, start, end, quaternions));
             }
-            for (slot, start, end, quaternions) in rows {
+            for &(slot, first, count) in &feed.vectors {
+                let rows = range(first, count);
                 let series = &mut self.pending[slot];
                 if series.width.is_none() {
-                    series.width = Some(end - start);
-                    series.quaternions = quaternions;
+                    series.width = Some(rows.len());
+                    series.quaternions = extracted
+                        .quaternions
+                        .iter()
+                        .filter(|&&q| q >= rows.start && q + 4 <= rows.end)
+                        .map(|q| q - rows.start)
+                        .collect();
                 }
                 series.times.push(time);
-                series
-                    .values
-                    .extend_from_slice(&extracted.values[start..end]);
+                series.values.extend_from_slice(&extracted.values[rows]);
             }
         }
         for (slot, reader) in &feed.images {
@@ -306,6 +317,15 @@ impl<'a> Collector<'a> {
             }
         }
         let mut collected = self.collected;
+        // A topic may have several channels (one per schema version or publisher).
+        for counts in self.channel_counts.into_values() {
+            match collected.topics.get_mut(&counts.topic) {
+                Some(topic) => topic.absorb(counts),
+                None => {
+                    collected.topics.insert(counts.topic.clone(), counts);
+                }
+            }
+        }
         collected.reader = reader;
         collected.truncated = scan.truncated;
         collected.vectors = self.pending.into_iter().map(into_series).collect();

@@ -481,6 +481,9 @@ fn episode_of(
                     .par_iter()
                     .map(|&tick| {
                         let payload = &series.payloads[picks[tick]];
+                        if let Some(png) = payload.png_as_is(*height, *width) {
+                            return Ok(png.to_vec());
+                        }
                         let rgb = payload
                             .to_rgb(*height, *width)
                             .map_err(|e| format!("features.\"{}\": {e}", feature.name))?;

@@ -144,6 +144,21 @@ impl ImageReader {
 }
 
 impl ImagePayload {
+    /// The payload itself when it already is what the dataset stores: an 8-bit RGB, non-interlaced
+    /// PNG of `width` x `height` (re-encoding it would only cost time).
+    pub fn png_as_is(&self, height: u32, width: u32) -> Option<&[u8]> {
+        let ImagePayload::Compressed(bytes) = self else {
+            return None;
+        };
+        // The signature, then the IHDR chunk: length, "IHDR", width, height, depth, color, ..., interlace.
+        let ihdr = bytes.get(8..29)?;
+        let be =
+            |at: usize| u32::from_be_bytes([ihdr[at], ihdr[at + 1], ihdr[at + 2], ihdr[at + 3]]);
+        let png = bytes.starts_with(b"\x89PNG\r\n\x1a\n") && &ihdr[4..8] == b"IHDR";
+        let rgb8 = ihdr[16] == 8 && ihdr[17] == 2 && ihdr[20] == 0;
+        (png && rgb8 && be(8) == width && be(12) == height).then_some(bytes.as_slice())
+    }
+
     /// The frame as RGB rows of `width` x `height` pixels (resized with a triangle filter if needed).
     pub fn to_rgb(&self, height: u32, width: u32) -> Result<Vec<u8>, String> {
         let image = match self {
@@ -208,4 +223,42 @@ fn expand(pixels: &[u8], channels: usize, bgr: bool) -> Result<Vec<u8>, String> 
         other => return Err(format!("{other} channels")),
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dpdata_schemas::images::encode_png;
+
+    #[test]
+    fn only_rgb8_pngs_of_the_target_size_pass_as_they_are() {
+        let rgb = encode_png(&[7u8; 4 * 3 * 3], 4, 3, 3).expect("png");
+        let payload = ImagePayload::Compressed(rgb.clone());
+        assert_eq!(payload.png_as_is(3, 4), Some(rgb.as_slice()));
+        assert_eq!(payload.png_as_is(4, 4), None);
+        let gray = ImagePayload::Compressed(encode_png(&[7u8; 12], 4, 3, 1).expect("png"));
+        assert_eq!(gray.png_as_is(3, 4), None);
+        assert_eq!(gray.to_rgb(3, 4).expect("decode"), vec![7u8; 36]);
+    }
+
+    #[test]
+    fn raw_images_honour_step_and_channel_order() {
+        // 2x1 bgr8 with a padded row of 8 bytes.
+        let raw = ImagePayload::Raw {
+            width: 2,
+            height: 1,
+            encoding: "bgr8".into(),
+            step: 8,
+            data: vec![1, 2, 3, 4, 5, 6, 0, 0],
+        };
+        assert_eq!(raw.to_rgb(1, 2).expect("rgb"), vec![3, 2, 1, 6, 5, 4]);
+        let short = ImagePayload::Raw {
+            width: 640,
+            height: 480,
+            encoding: "rgb8".into(),
+            step: 1920,
+            data: vec![0; 30],
+        };
+        assert!(short.to_rgb(4, 4).expect_err("short").contains("needs"));
+    }
 }

@@ -139,6 +139,15 @@ impl Extractor {
     /// Decodes the selected fields of one message and takes every path's numbers.
     pub fn extract(&self, data: &[u8]) -> Result<Extracted, String> {
         let mut out = Extracted::default();
+        self.extract_into(data, &mut out)?;
+        Ok(out)
+    }
+
+    /// Like [`Extractor::extract`], into `out` (cleared first), so its buffers are reused.
+    pub fn extract_into(&self, data: &[u8], out: &mut Extracted) -> Result<(), String> {
+        out.values.clear();
+        out.starts.clear();
+        out.quaternions.clear();
         match &self.codec {
             Codec::Json => {
                 let message: serde_json::Value =
@@ -157,7 +166,7 @@ impl Extractor {
                 }
             }
         }
-        Ok(out)
+        Ok(())
     }
 
     /// Decodes the fields an image needs (see [`image::ImageMessage`]).

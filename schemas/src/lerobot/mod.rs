@@ -8,4 +8,4 @@ pub mod write;
 
 pub use info::{CodebaseVersion, FeatureInfo, Info};
 pub use read::{EpisodeEntry, LeRobotDataset};
-pub use write::{EpisodeMeta, FeatureStats, LeRobotWriter};
+pub use write::{EpisodeMeta, FeatureStats, LeRobotWriter, PreparedEpisode};

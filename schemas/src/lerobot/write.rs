@@ -173,38 +173,31 @@ impl LeRobotWriter {
 
     /// Appends episodes in order; tables and stats are built in parallel, rows written in order.
     pub fn write_episodes(&mut self, episodes: Vec<Episode>) -> Result<()> {
-        let mut placed = Vec::with_capacity(episodes.len());
-        let mut from = self.total_frames;
-        for (i, episode) in episodes.iter().enumerate() {
-            let episode_index = self.episodes.len() + i;
-            let origin = &episode.origin;
-            let context = format!(
-                "episode {episode_index} (input {}, source episode {})",
-                origin.input, origin.source_episode
-            );
-            episode.validate(&self.spec, &context)?;
+        let spec = &self.spec;
+        let prepared = episodes
+            .into_par_iter()
+            .map(|episode| PreparedEpisode::new(spec, episode))
+            .collect::<Result<Vec<_>>>()?;
+        self.write_prepared(prepared)
+    }
+
+    /// Appends episodes whose statistics are already computed, in order.
+    pub fn write_prepared(&mut self, episodes: Vec<PreparedEpisode>) -> Result<()> {
+        for prepared in episodes {
+            let PreparedEpisode { episode, stats } = prepared;
+            let episode_index = self.episodes.len();
             let next_task = self.tasks.len();
             let task_index = *self.tasks.entry(episode.task.clone()).or_insert(next_task);
-            placed.push((episode_index, task_index, from));
-            from += episode.length;
-        }
-        let built: Vec<(RecordBatch, Vec<FeatureStats>)> = episodes
-            .par_iter()
-            .zip(&placed)
-            .map(|(episode, &(episode_index, task_index, from))| {
-                build_episode(
-                    &self.spec,
-                    &self.schema,
-                    episode,
-                    episode_index,
-                    task_index,
-                    from,
-                )
-            })
-            .collect::<Result<_>>()?;
-        for ((episode, (episode_index, _, from)), (batch, stats)) in
-            episodes.into_iter().zip(placed).zip(built)
-        {
+            let from = self.total_frames;
+            let (batch, stats) = build_episode(
+                &self.spec,
+                &self.schema,
+                &episode,
+                stats,
+                episode_index,
+                task_index,
+                from,
+            )?;
             let (chunk_index, file_index) = self.location;
             let open = self.open_file()?;
             open.writer
@@ -272,10 +265,69 @@ impl LeRobotWriter {
     }
 }
 
+/// An episode checked against the spec with its feature statistics computed: the costly part of
+/// writing it (images are decoded for their stats), independent of where in the dataset it lands, so
+/// it can run on any thread.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PreparedEpisode {
+    episode: Episode,
+    stats: Vec<FeatureStats>,
+}
+
+impl PreparedEpisode {
+    /// Validates `episode` against `spec` and computes its statistics.
+    pub fn new(spec: &DatasetSpec, episode: Episode) -> Result<PreparedEpisode> {
+        let origin = &episode.origin;
+        let context = format!(
+            "input {} source episode {}",
+            origin.input, origin.source_episode
+        );
+        episode.validate(spec, &context)?;
+        let mut stats = Vec::new();
+        for (feature, column) in spec.features.iter().zip(&episode.columns) {
+            let (s, image, count) = match (&feature.shape, column) {
+                (FeatureShape::Vector { dim }, Column::Vector(values)) => {
+                    let mut s = VectorStats::new(*dim);
+                    s.push_rows(values);
+                    (s, false, episode.length as u64)
+                }
+                (FeatureShape::Image { channels, .. }, Column::Image(frames)) => {
+                    let (s, count) = channel_stats(
+                        frames,
+                        *channels,
+                        &format!("{context}, feature `{}`", feature.name),
+                    )?;
+                    (s, true, count)
+                }
+                _ => {
+                    return Err(Error::invalid(
+                        &context,
+                        format!("feature `{}` has the wrong column kind", feature.name),
+                    ))
+                }
+            };
+            stats.push(FeatureStats {
+                name: feature.name.clone(),
+                stats: s,
+                image,
+                count,
+            });
+        }
+        Ok(PreparedEpisode { episode, stats })
+    }
+
+    /// The episode.
+    pub fn episode(&self) -> &Episode {
+        &self.episode
+    }
+}
+
+/// The record batch of one episode at its place in the dataset, and its stats with the default columns'.
 fn build_episode(
     spec: &DatasetSpec,
     schema: &Arc<Schema>,
     episode: &Episode,
+    mut stats: Vec<FeatureStats>,
     episode_index: usize,
     task_index: usize,
     from: usize,
@@ -283,7 +335,6 @@ fn build_episode(
     let n = episode.length;
     let context = format!("episode {episode_index}");
     let mut columns: Vec<ArrayRef> = Vec::new();
-    let mut stats = Vec::new();
     for (feature, column) in spec.features.iter().zip(&episode.columns) {
         match (&feature.shape, column) {
             (FeatureShape::Vector { dim }, Column::Vector(values)) => {
@@ -292,16 +343,8 @@ fn build_episode(
                 } else {
                     fixed_list_f32(values.clone(), *dim)?
                 });
-                let mut s = VectorStats::new(*dim);
-                s.push_rows(values);
-                stats.push(FeatureStats {
-                    name: feature.name.clone(),
-                    stats: s,
-                    image: false,
-                    count: n as u64,
-                });
             }
-            (FeatureShape::Image { channels, .. }, Column::Image(frames)) => {
+            (FeatureShape::Image { .. }, Column::Image(frames)) => {
                 let bytes = BinaryArray::from_iter_values(frames.iter());
                 let paths =
                     StringArray::from_iter_values((0..n).map(|i| format!("frame-{i:06}.png")));
@@ -312,17 +355,6 @@ fn build_episode(
                 )
                 .map_err(|e| Error::invalid(&context, e.to_string()))?;
                 columns.push(Arc::new(array));
-                let (s, count) = channel_stats(
-                    frames,
-                    *channels,
-                    &format!("{context}, feature `{}`", feature.name),
-                )?;
-                stats.push(FeatureStats {
-                    name: feature.name.clone(),
-                    stats: s,
-                    image: true,
-                    count,
-                });
             }
             _ => {
                 return Err(Error::invalid(
