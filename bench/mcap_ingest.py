@@ -137,12 +137,7 @@ def python_pipeline(files, out, images):
 
 # ---------------------------------------------------------------- synthetic logs (--synthetic)
 
-JOINT_STATE_SCHEMA = """std_msgs/Header header
-string[] name
-float64[] position
-float64[] velocity
-float64[] effort
-================================================================================
+HEADER_DEPENDENCIES = """================================================================================
 MSG: std_msgs/Header
 builtin_interfaces/Time stamp
 string frame_id
@@ -151,6 +146,12 @@ MSG: builtin_interfaces/Time
 int32 sec
 uint32 nanosec
 """
+JOINT_STATE_SCHEMA = """std_msgs/Header header
+string[] name
+float64[] position
+float64[] velocity
+float64[] effort
+""" + HEADER_DEPENDENCIES
 MULTI_ARRAY_SCHEMA = """MultiArrayLayout layout
 float64[] data
 ================================================================================
@@ -166,15 +167,7 @@ uint32 stride
 COMPRESSED_IMAGE_SCHEMA = """std_msgs/Header header
 string format
 uint8[] data
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-"""
+""" + HEADER_DEPENDENCIES
 
 
 def write_synthetic_logs(directory, episodes, seed=7):

@@ -3,8 +3,6 @@
 
 use std::path::{Path, PathBuf};
 
-use rayon::prelude::*;
-
 use crate::atomic::StagedDir;
 use crate::chunk::table::{write_chunk_rows, ChunksFile};
 use crate::chunk::{ChunkSet, ChunkSpec, EpisodeVectors};
@@ -87,11 +85,7 @@ impl DatasetWriter {
 
     /// Appends episodes in order.
     pub fn write_episodes(&mut self, episodes: Vec<Episode>) -> Result<()> {
-        let spec = self.lerobot.spec();
-        let prepared = episodes
-            .into_par_iter()
-            .map(|episode| PreparedEpisode::new(spec, episode))
-            .collect::<Result<Vec<_>>>()?;
+        let prepared = PreparedEpisode::all(self.lerobot.spec(), episodes)?;
         self.write_prepared(prepared)
     }
 

@@ -11,7 +11,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use super::collect::{Collected, ImageSeries};
-use super::plan::{FeatureSource, LogFeature, LogPlan};
+use super::plan::{FeatureSource, LogFeature, LogPlan, VectorSource};
 use super::sync::{grid, sample, sample_indices, Series};
 
 /// How far one feature source's samples were from the frames that used them.
@@ -397,51 +397,43 @@ fn episode_of(
     } else {
         run
     };
-    let mut rows: Vec<Option<Vec<f32>>> = sampled
-        .iter()
-        .zip(&plan.features)
-        .map(|(s, feature)| match (s, &feature.source) {
-            (Sampled::Vector(parts), FeatureSource::Vector(sources)) => {
-                let mut out = Vec::new();
-                for &tick in frames {
-                    for (values, source) in parts.iter().zip(sources) {
-                        let width = collected.vectors[source.slot].width;
-                        let row = &values[tick * width..(tick + 1) * width];
-                        match &source.dims {
-                            Some(dims) => out.extend(dims.iter().map(|&d| row[d] as f32)),
-                            None => out.extend(row.iter().map(|&v| v as f32)),
-                        }
-                    }
-                }
-                Some(out)
-            }
-            _ => None,
-        })
-        .collect();
-    for (f, feature) in plan.features.iter().enumerate() {
-        if let FeatureSource::NextState(state) = &feature.source {
-            let Some(s) = plan.features.iter().position(|g| g.name == *state) else {
-                return Err(format!("no feature `{state}`"));
-            };
-            let Sampled::Vector(parts) = &sampled[s] else {
-                return Err(format!("`{state}` is not a vector feature"));
-            };
-            let FeatureSource::Vector(sources) = &plan.features[s].source else {
-                return Err(format!("`{state}` is not a vector feature"));
-            };
-            let mut out = Vec::new();
-            for &tick in &run[1.min(run.len())..] {
-                for (values, source) in parts.iter().zip(sources) {
-                    let width = collected.vectors[source.slot].width;
-                    let row = &values[tick * width..(tick + 1) * width];
-                    match &source.dims {
-                        Some(dims) => out.extend(dims.iter().map(|&d| row[d] as f32)),
-                        None => out.extend(row.iter().map(|&v| v as f32)),
-                    }
+    // A vector feature's values at `ticks`: each source's row, narrowed to its dims, concatenated.
+    let vector_rows = |parts: &[Vec<f64>], sources: &[VectorSource], ticks: &[usize]| {
+        let mut out = Vec::new();
+        for &tick in ticks {
+            for (values, source) in parts.iter().zip(sources) {
+                let width = collected.vectors[source.slot].width;
+                let row = &values[tick * width..(tick + 1) * width];
+                match &source.dims {
+                    Some(dims) => out.extend(dims.iter().map(|&d| row[d] as f32)),
+                    None => out.extend(row.iter().map(|&v| v as f32)),
                 }
             }
-            rows[f] = Some(out);
         }
+        out
+    };
+    let mut rows = Vec::with_capacity(plan.features.len());
+    for feature in &plan.features {
+        let vector = |name: &str| {
+            let at = plan.features.iter().position(|g| g.name == name);
+            match at.map(|s| (&sampled[s], &plan.features[s].source)) {
+                Some((Sampled::Vector(parts), FeatureSource::Vector(sources))) => {
+                    Ok((parts, sources))
+                }
+                _ => Err(format!("`{name}` is not a vector feature")),
+            }
+        };
+        rows.push(match &feature.source {
+            FeatureSource::Vector(_) => {
+                let (parts, sources) = vector(&feature.name)?;
+                Some(vector_rows(parts, sources, frames))
+            }
+            FeatureSource::NextState(state) => {
+                let (parts, sources) = vector(state)?;
+                Some(vector_rows(parts, sources, &run[1.min(run.len())..]))
+            }
+            FeatureSource::Image { .. } => None,
+        });
     }
     let mut range = 0..frames.len();
     if let Some(idle) = &config.episodes.trim_idle {

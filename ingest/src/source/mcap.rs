@@ -62,6 +62,18 @@ pub struct RawMessage<'a> {
     pub data: &'a [u8],
 }
 
+impl<'a> RawMessage<'a> {
+    fn new(header: &mcap::records::MessageHeader, data: &'a [u8]) -> RawMessage<'a> {
+        RawMessage {
+            channel_id: header.channel_id,
+            sequence: header.sequence,
+            log_time_ns: header.log_time,
+            publish_time_ns: header.publish_time,
+            data,
+        }
+    }
+}
+
 /// An attachment, listed without its bytes.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct AttachmentInfo {
@@ -102,19 +114,25 @@ pub fn is_mcap(path: &Path) -> bool {
         && head == MAGIC
 }
 
-/// Streams every record of the file (memory bounded by one chunk); `on_message` sees each message with
-/// its channel, in file order.
-pub fn read(
-    path: &Path,
-    mut on_message: impl FnMut(&McapChannel, RawMessage<'_>) -> Result<()>,
-) -> Result<McapScan> {
-    let mut file = File::open(path).map_err(|e| Error::input(path, format!("cannot open: {e}")))?;
+/// Opens `path`, checking it is an MCAP file.
+fn open(path: &Path) -> Result<File> {
+    let file = File::open(path).map_err(|e| Error::input(path, format!("cannot open: {e}")))?;
     if !is_mcap(path) {
         return Err(Error::input(
             path,
             "not an MCAP file (it does not start with the MCAP magic bytes)",
         ));
     }
+    Ok(file)
+}
+
+/// Streams every record of the file (memory bounded by one chunk); `on_message` sees each message with
+/// its channel, in file order.
+pub fn read(
+    path: &Path,
+    mut on_message: impl FnMut(&McapChannel, RawMessage<'_>) -> Result<()>,
+) -> Result<McapScan> {
+    let mut file = open(path)?;
     let mut reader = LinearReader::new();
     let mut scan = McapScan::default();
     let mut schemas: BTreeMap<u16, McapSchema> = BTreeMap::new();
@@ -164,16 +182,7 @@ pub fn read(
                 );
             }
             Record::Message { header, data } => match scan.channels.get(&header.channel_id) {
-                Some(channel) => on_message(
-                    channel,
-                    RawMessage {
-                        channel_id: header.channel_id,
-                        sequence: header.sequence,
-                        log_time_ns: header.log_time,
-                        publish_time_ns: header.publish_time,
-                        data: &data,
-                    },
-                )?,
+                Some(channel) => on_message(channel, RawMessage::new(&header, &data))?,
                 None => scan.orphan_messages += 1,
             },
             Record::Attachment { header, data, .. } => scan.attachments.push(AttachmentInfo {
@@ -270,13 +279,7 @@ pub fn read_indexed(
     topics: &[&str],
     mut on_message: impl FnMut(&McapChannel, RawMessage<'_>) -> Result<()>,
 ) -> Result<IndexedRead> {
-    let mut file = File::open(path).map_err(|e| Error::input(path, format!("cannot open: {e}")))?;
-    if !is_mcap(path) {
-        return Err(Error::input(
-            path,
-            "not an MCAP file (it does not start with the MCAP magic bytes)",
-        ));
-    }
+    let mut file = open(path)?;
     let unusable = |why: String| Ok(IndexedRead::Unusable(why));
     let Some(summary) = read_summary(&mut file) else {
         return unusable("no readable summary section".into());
@@ -332,16 +335,7 @@ pub fn read_indexed(
                     ));
                 };
                 yielded += 1;
-                on_message(
-                    channel,
-                    RawMessage {
-                        channel_id: header.channel_id,
-                        sequence: header.sequence,
-                        log_time_ns: header.log_time,
-                        publish_time_ns: header.publish_time,
-                        data,
-                    },
-                )?;
+                on_message(channel, RawMessage::new(&header, data))?;
                 continue;
             }
         };

@@ -173,11 +173,7 @@ impl LeRobotWriter {
 
     /// Appends episodes in order; tables and stats are built in parallel, rows written in order.
     pub fn write_episodes(&mut self, episodes: Vec<Episode>) -> Result<()> {
-        let spec = &self.spec;
-        let prepared = episodes
-            .into_par_iter()
-            .map(|episode| PreparedEpisode::new(spec, episode))
-            .collect::<Result<Vec<_>>>()?;
+        let prepared = PreparedEpisode::all(&self.spec, episodes)?;
         self.write_prepared(prepared)
     }
 
@@ -314,6 +310,14 @@ impl PreparedEpisode {
             });
         }
         Ok(PreparedEpisode { episode, stats })
+    }
+
+    /// Prepares `episodes` in parallel, keeping their order.
+    pub fn all(spec: &DatasetSpec, episodes: Vec<Episode>) -> Result<Vec<PreparedEpisode>> {
+        episodes
+            .into_par_iter()
+            .map(|episode| PreparedEpisode::new(spec, episode))
+            .collect()
     }
 
     /// The episode.
