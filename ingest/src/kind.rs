@@ -14,8 +14,12 @@ pub enum SourceKind {
     Lerobot,
     /// A diffusion_policy ReplayBuffer zarr folder.
     Zarr,
-    /// An MCAP file (inspected; ingest is not built yet).
+    /// An MCAP file.
     Mcap,
+    /// A ROS 1 `.bag` file (read through rosbags).
+    Bag,
+    /// A ROS 2 bag: a folder with `metadata.yaml`, or a `.db3` file (read through rosbags).
+    Rosbag2,
 }
 
 impl SourceKind {
@@ -25,6 +29,8 @@ impl SourceKind {
             SourceKind::Lerobot => "lerobot",
             SourceKind::Zarr => "zarr",
             SourceKind::Mcap => "mcap",
+            SourceKind::Bag => "bag",
+            SourceKind::Rosbag2 => "rosbag2",
         }
     }
 
@@ -38,13 +44,26 @@ impl SourceKind {
             if crate::source::mcap::is_mcap(path) {
                 return Ok(SourceKind::Mcap);
             }
+            let mut head = [0u8; 16];
+            let read = std::fs::File::open(path)
+                .and_then(|mut f| std::io::Read::read(&mut f, &mut head))
+                .unwrap_or(0);
+            if head[..read].starts_with(b"#ROSBAG V2.0") {
+                return Ok(SourceKind::Bag);
+            }
+            if head[..read].starts_with(b"SQLite format 3\0") {
+                return Ok(SourceKind::Rosbag2);
+            }
             return Err(Error::input(
                 path,
-                "unknown file kind: not an MCAP file (no MCAP magic bytes); inputs are MCAP files, LeRobot dataset folders or zarr folders",
+                "unknown file kind: neither MCAP (magic bytes), a ROS 1 bag (`#ROSBAG V2.0`) nor a ROS 2 .db3; inputs are MCAP files, ROS bags, LeRobot dataset folders or zarr folders",
             ));
         }
         if path.join("meta/info.json").is_file() {
             return Ok(SourceKind::Lerobot);
+        }
+        if path.join("metadata.yaml").is_file() {
+            return Ok(SourceKind::Rosbag2);
         }
         let zarr_group = path.join(".zgroup").is_file() || path.join("zarr.json").is_file();
         if zarr_group || path.join("meta/episode_ends").is_dir() {

@@ -1,6 +1,8 @@
 //! dpdata ingest: reads LeRobot datasets and diffusion_policy zarr buffers, maps their arrays to
 //! features as `dpdata.toml` says, and writes a dpdata dataset with training chunks.
 
+#[cfg(feature = "rosbags")]
+pub mod bags;
 mod error;
 pub mod kind;
 pub mod logs;

@@ -109,7 +109,7 @@ fn prepare(path: &Path, kind: Option<SourceKind>, config: &Config) -> Result<Pre
             let arrays = source.source_arrays();
             (Opened::Zarr(source), arrays, None, None, Vec::new())
         }
-        SourceKind::Mcap => {
+        SourceKind::Mcap | SourceKind::Bag | SourceKind::Rosbag2 => {
             let fps = config.fps.ok_or_else(|| {
                 Error::input(path, "a log input needs `fps` in the config: the frame rate of the synchronized episodes")
             })?;
@@ -440,6 +440,7 @@ fn fill_log_specs(prepared: &mut [PreparedInput], config: &Config) -> Result<Opt
     let path = prepared[first].path.clone();
     let collected = logs::collect(
         &path,
+        prepared[first].kind,
         plan,
         config.sync.clock,
         config.episodes.marker_topic.as_deref(),
@@ -470,6 +471,7 @@ fn log_episodes(
         Some(c) => c,
         None => logs::collect(
             &input.path,
+            input.kind,
             plan,
             config.sync.clock,
             config.episodes.marker_topic.as_deref(),
@@ -504,6 +506,7 @@ fn log_episodes(
         episodes.push(PreparedEpisode::new(&input.spec, episode)?);
     }
     let mut warnings = input.warnings.clone();
+    warnings.extend(collected.warnings.iter().cloned());
     if let Some(why) = &collected.truncated {
         warnings.push(format!(
             "truncated: {why}; every complete message before it was read"

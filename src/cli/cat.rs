@@ -1,34 +1,40 @@
-//! `dpdata cat`: every message of an MCAP file decoded to JSON, one line each, in file order.
+//! `dpdata cat`: every message of an MCAP file (in file order) or a ROS bag (in time order) decoded to
+//! JSON, one line each.
 
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::Path;
 
 use dpdata_ingest::message::Codec;
-use dpdata_ingest::source::mcap;
+use dpdata_ingest::{logs, SourceKind};
 use serde_json::json;
 
 /// Prints the messages of `path` (only `topics` when given, at most `limit`) as JSON lines; a message
 /// that cannot be decoded gets an `error` instead of a `message`. Counts per topic go to stderr.
 pub fn run(path: &Path, topics: &[String], limit: Option<usize>) -> anyhow::Result<()> {
-    let mut codecs: BTreeMap<u16, Result<Codec, String>> = BTreeMap::new();
+    // Keyed by topic too: the channel ids of a split bag's files overlap.
+    let mut codecs: BTreeMap<(u16, String), Result<Codec, String>> = BTreeMap::new();
     let mut counts: BTreeMap<String, (u64, u64)> = BTreeMap::new();
-    let stdout = std::io::stdout();
-    let mut out = std::io::BufWriter::new(stdout.lock());
+    let mut out = std::io::BufWriter::new(std::io::stdout());
     let mut printed = 0usize;
-    let scan = mcap::read(path, |channel, message| {
+    let mut failed: Option<std::io::Error> = None;
+    let kind = SourceKind::detect(path)?;
+    let read = logs::read_messages(path, kind, &mut |channel, message| {
         if (!topics.is_empty() && !topics.contains(&channel.topic))
             || limit.is_some_and(|l| printed >= l)
+            || failed.is_some()
         {
-            return Ok(());
+            return;
         }
-        let codec = codecs.entry(channel.id).or_insert_with(|| {
-            let schema = channel
-                .schema
-                .as_ref()
-                .map(|s| (s.name.as_str(), s.encoding.as_str(), s.data.as_slice()));
-            Codec::for_channel(&channel.message_encoding, schema)
-        });
+        let codec = codecs
+            .entry((channel.id, channel.topic.clone()))
+            .or_insert_with(|| {
+                let schema = channel
+                    .schema
+                    .as_ref()
+                    .map(|s| (s.name.as_str(), s.encoding.as_str(), s.data.as_slice()));
+                Codec::for_channel(&channel.message_encoding, schema)
+            });
         let decoded = codec
             .as_ref()
             .map_err(Clone::clone)
@@ -50,13 +56,21 @@ pub fn run(path: &Path, topics: &[String], limit: Option<usize>) -> anyhow::Resu
             }
         }
         printed += 1;
-        writeln!(out, "{line}").map_err(|e| dpdata_ingest::Error::input(path, e.to_string()))
+        if let Err(e) = writeln!(out, "{line}") {
+            failed = Some(e);
+        }
     })?;
+    if let Some(e) = failed {
+        return Err(e.into());
+    }
     out.flush()?;
+    for warning in &read.warnings {
+        eprintln!("{warning}");
+    }
     for (topic, (ok, failed)) in &counts {
         eprintln!("{topic}: {ok} decoded, {failed} not decoded");
     }
-    if let Some(why) = scan.truncated {
+    if let Some(why) = read.truncated {
         eprintln!("truncated: {why}");
     }
     Ok(())

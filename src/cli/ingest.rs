@@ -34,6 +34,8 @@ pub enum KindArg {
     Lerobot,
     Zarr,
     Mcap,
+    Bag,
+    Rosbag2,
 }
 
 impl From<KindArg> for SourceKind {
@@ -42,6 +44,8 @@ impl From<KindArg> for SourceKind {
             KindArg::Lerobot => SourceKind::Lerobot,
             KindArg::Zarr => SourceKind::Zarr,
             KindArg::Mcap => SourceKind::Mcap,
+            KindArg::Bag => SourceKind::Bag,
+            KindArg::Rosbag2 => SourceKind::Rosbag2,
         }
     }
 }

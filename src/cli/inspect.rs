@@ -24,6 +24,7 @@ pub fn run(path: &Path, json: bool) -> anyhow::Result<()> {
             SourceKind::Lerobot => describe_dataset(path)?,
             SourceKind::Zarr => describe_zarr(path)?,
             SourceKind::Mcap => describe_mcap(path)?,
+            kind @ (SourceKind::Bag | SourceKind::Rosbag2) => describe_bag(path, kind)?,
         },
     };
     if json {
@@ -153,6 +154,43 @@ fn describe_mcap(path: &Path) -> anyhow::Result<Value> {
     }))
 }
 
+/// A ROS bag read through rosbags: per topic the messages yielded, per channel its decoder.
+fn describe_bag(path: &Path, kind: SourceKind) -> anyhow::Result<Value> {
+    let mut topics: std::collections::BTreeMap<String, u64> = Default::default();
+    let read = dpdata_ingest::logs::read_messages(path, kind, &mut |channel, _| {
+        *topics.entry(channel.topic.clone()).or_default() += 1;
+    })?;
+    let channels: Vec<Value> = read
+        .channels
+        .values()
+        .map(|c| {
+            let schema = c
+                .schema
+                .as_ref()
+                .map(|s| (s.name.as_str(), s.encoding.as_str(), s.data.as_slice()));
+            let codec = Codec::for_channel(&c.message_encoding, schema);
+            json!({
+                "topic": c.topic,
+                "message_encoding": c.message_encoding,
+                "schema": c.schema.as_ref().map(|s| s.name.clone()),
+                "messages": topics.get(&c.topic).copied().unwrap_or(0),
+                "decodable": codec.is_ok(),
+                "not_decodable": codec.err(),
+            })
+        })
+        .collect();
+    Ok(json!({
+        "ok": true,
+        "path": path.display().to_string(),
+        "kind": kind.as_str(),
+        "reader": read.reader,
+        "messages": topics.values().sum::<u64>(),
+        "topics": topics,
+        "channels": channels,
+        "warnings": read.warnings,
+    }))
+}
+
 /// A folder of MCAP files (a split bag, or one file per episode): each file, and totals per topic.
 fn describe_mcap_folder(path: &Path, files: &[std::path::PathBuf]) -> anyhow::Result<Value> {
     let described = files
@@ -249,6 +287,35 @@ fn render(value: &Value) -> String {
         );
         for (topic, count) in value["topics"].as_object().into_iter().flatten() {
             line(&mut out, format!("    {topic:<32} {count:>7} msgs"));
+        }
+        return out;
+    }
+    if value["kind"] == "bag" || value["kind"] == "rosbag2" {
+        line(
+            &mut out,
+            format!(
+                "  {} messages, read by {}",
+                value["messages"],
+                text(&value["reader"])
+            ),
+        );
+        for c in value["channels"].as_array().into_iter().flatten() {
+            line(
+                &mut out,
+                format!(
+                    "    {:<32} {:<6} {:<36} {:>7} msgs",
+                    text(&c["topic"]),
+                    text(&c["message_encoding"]),
+                    text(&c["schema"]),
+                    c["messages"],
+                ),
+            );
+            if let Some(why) = c["not_decodable"].as_str() {
+                line(&mut out, format!("      not decodable: {why}"));
+            }
+        }
+        for w in value["warnings"].as_array().into_iter().flatten() {
+            line(&mut out, format!("  {}", text(w)));
         }
         return out;
     }

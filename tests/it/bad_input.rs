@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use crate::common::{dpdata, make_input, python, zarr_input, ZARR_CONFIG};
+use crate::common::{dpdata, make_input, python, s, zarr_input, ZARR_CONFIG};
 
 /// Runs an ingest expected to fail; checks the exit code, the message and that nothing was left behind.
 fn assert_fails(args: &[&str], out: &Path, expected: &[&str]) {
@@ -25,10 +25,6 @@ fn assert_fails(args: &[&str], out: &Path, expected: &[&str]) {
         .filter(|e| e.file_name().to_string_lossy().contains(".partial-"))
         .collect();
     assert!(leftovers.is_empty(), "staging folders left: {leftovers:?}");
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf-8 path")
 }
 
 #[test]

@@ -162,3 +162,22 @@ pub fn vector_values(dataset: &dpdata_schemas::lerobot::LeRobotDataset, feature:
         .expect("read episodes");
     values
 }
+
+/// A path as the `&str` a command line takes.
+pub fn s(path: &Path) -> &str {
+    path.to_str().expect("utf-8 path")
+}
+
+/// JSON lines (`dpdata cat`, rosbags_dump.py) grouped by topic, each topic's messages in log-time order.
+pub fn by_topic(lines: &str) -> std::collections::BTreeMap<String, Vec<serde_json::Value>> {
+    let mut topics: std::collections::BTreeMap<String, Vec<serde_json::Value>> = Default::default();
+    for line in lines.lines().filter(|l| !l.trim().is_empty()) {
+        let value: serde_json::Value = serde_json::from_str(line).expect("json line");
+        let topic = value["topic"].as_str().expect("topic").to_string();
+        topics.entry(topic).or_default().push(value);
+    }
+    for messages in topics.values_mut() {
+        messages.sort_by_key(|m| m["log_time"].as_u64());
+    }
+    topics
+}

@@ -1,7 +1,6 @@
 //! Log ingest: decoders against rosbags, synchronization against independently written logs and
 //! independently computed grids, the sample task's logs, rosbag2 fixtures, truncation, bad input.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 
 use dpdata_schemas::lerobot::LeRobotDataset;
@@ -9,26 +8,8 @@ use dpdata_schemas::sample_task::SampleTask;
 use serde_json::Value;
 
 use crate::common::{
-    dpdata, dpdata_ok, fixtures, ingest_json, json, python, run_python, vector_values,
+    by_topic, dpdata, dpdata_ok, fixtures, ingest_json, json, python, run_python, s, vector_values,
 };
-
-fn s(path: &Path) -> &str {
-    path.to_str().expect("utf-8 path")
-}
-
-/// JSON lines grouped by topic, each topic's messages in log-time order.
-fn by_topic(lines: &str) -> BTreeMap<String, Vec<Value>> {
-    let mut topics: BTreeMap<String, Vec<Value>> = BTreeMap::new();
-    for line in lines.lines().filter(|l| !l.trim().is_empty()) {
-        let value: Value = serde_json::from_str(line).expect("json line");
-        let topic = value["topic"].as_str().expect("topic").to_string();
-        topics.entry(topic).or_default().push(value);
-    }
-    for messages in topics.values_mut() {
-        messages.sort_by_key(|m| m["log_time"].as_u64());
-    }
-    topics
-}
 
 #[test]
 fn every_message_of_94_types_decodes_to_what_rosbags_decodes() {
@@ -362,8 +343,18 @@ fn rosbag2_logs_count_every_topic_and_skip_service_events() {
             &[("a_empty", 100), ("b_basictypes", 50)],
         ),
     ];
-    for (folder, counts) in cases {
-        let info = json(&dpdata_ok(&["inspect", s(&root.join(folder)), "--json"]));
+    let dir = tempfile::tempdir().expect("tempdir");
+    for (i, (folder, counts)) in cases.into_iter().enumerate() {
+        // The storage files alone (no metadata.yaml): read natively, as a folder of MCAP files.
+        let files = dir.path().join(format!("files{i}"));
+        std::fs::create_dir_all(&files).expect("mkdir");
+        for entry in std::fs::read_dir(root.join(folder)).expect("read_dir") {
+            let path = entry.expect("entry").path();
+            if path.extension().is_some_and(|e| e == "mcap") {
+                std::fs::copy(&path, files.join(path.file_name().expect("name"))).expect("copy");
+            }
+        }
+        let info = json(&dpdata_ok(&["inspect", s(&files), "--json"]));
         assert_eq!(info["kind"], "mcap_folder", "{folder}");
         for (topic, count) in counts {
             assert_eq!(
@@ -396,7 +387,6 @@ fn rosbag2_logs_count_every_topic_and_skip_service_events() {
         }
     }
     // A BasicTypes topic ingests next to an unmapped one; the report counts both.
-    let dir = tempfile::tempdir().expect("tempdir");
     let config = dir.path().join("basic.toml");
     std::fs::write(
         &config,

@@ -2,6 +2,7 @@
 //! from the shared fixtures), datasets out, read back by the reference readers.
 
 mod bad_input;
+mod bags;
 mod cli;
 mod common;
 mod lerobot;

@@ -9,6 +9,7 @@ use serde::Serialize;
 
 use super::plan::{FeatureSource, LogPlan};
 use super::sync::Series;
+use crate::kind::SourceKind;
 use crate::message::image::{ImagePayload, ImageReader};
 use crate::message::path::FieldPath;
 use crate::message::{Codec, Extracted, Extractor};
@@ -79,8 +80,10 @@ pub struct Collected {
     pub topics: BTreeMap<String, TopicCounts>,
     /// Why reading stopped early, for a truncated or damaged file.
     pub truncated: Option<String>,
-    /// How the file was read: `chunk indexes`, or `linear (why the indexes were not used)`.
+    /// How the file was read: `chunk indexes`, `linear (why the indexes were not used)`, `rosbags`.
     pub reader: String,
+    /// Things the reader warns about (declared and yielded counts that differ).
+    pub warnings: Vec<String>,
 }
 
 /// What one channel feeds.
@@ -196,8 +199,10 @@ struct Collector<'a> {
     clock: Clock,
     marker_topic: Option<&'a str>,
     mapped: Vec<&'a str>,
-    feeds: BTreeMap<u16, std::result::Result<Option<Feed>, String>>,
-    channel_counts: BTreeMap<u16, TopicCounts>,
+    /// Which file of a multi-file read is being read: channel ids are per file.
+    stream: u32,
+    feeds: BTreeMap<(u32, u16), std::result::Result<Option<Feed>, String>>,
+    channel_counts: BTreeMap<(u32, u16), TopicCounts>,
     scratch: Extracted,
     pending: Vec<Pending>,
     images: Vec<Vec<(i64, ImagePayload)>>,
@@ -211,6 +216,7 @@ impl<'a> Collector<'a> {
             clock,
             marker_topic,
             mapped: plan.topics(),
+            stream: 0,
             feeds: BTreeMap::new(),
             channel_counts: BTreeMap::new(),
             scratch: Extracted::default(),
@@ -223,7 +229,7 @@ impl<'a> Collector<'a> {
     fn counts(&mut self, channel: &McapChannel) -> &mut TopicCounts {
         let mapped = self.mapped.contains(&channel.topic.as_str());
         self.channel_counts
-            .entry(channel.id)
+            .entry((self.stream, channel.id))
             .or_insert_with(|| TopicCounts {
                 topic: channel.topic.clone(),
                 schema: channel.schema.as_ref().map(|s| s.name.clone()),
@@ -237,11 +243,11 @@ impl<'a> Collector<'a> {
         let (plan, clock, marker_topic) = (self.plan, self.clock, self.marker_topic);
         let feed = self
             .feeds
-            .entry(channel.id)
+            .entry((self.stream, channel.id))
             .or_insert_with(|| build_feed(plan, channel, clock, marker_topic));
         let counts = self
             .channel_counts
-            .get_mut(&channel.id)
+            .get_mut(&(self.stream, channel.id))
             .expect("counted above");
         let feed = match feed {
             Ok(Some(feed)) => feed,
@@ -344,10 +350,12 @@ impl<'a> Collector<'a> {
     }
 }
 
-/// Reads `path` once and collects what `plan` maps: through the chunk indexes when the summary is
-/// complete (only the chunks holding mapped topics, in log-time order), else as a linear stream.
+/// Reads `path` once and collects what `plan` maps. MCAP goes through the chunk indexes when the
+/// summary is complete (only the chunks holding mapped topics, in log-time order), else as a linear
+/// stream; ROS bags go through rosbags.
 pub fn collect(
     path: &Path,
+    kind: SourceKind,
     plan: &LogPlan,
     clock: Clock,
     marker_topic: Option<&str>,
@@ -356,6 +364,9 @@ pub fn collect(
         Error::Input { .. } => e,
         other => Error::input(path, other.to_string()),
     };
+    if kind != SourceKind::Mcap {
+        return collect_bag(path, plan, clock, marker_topic);
+    }
     let mut topics = plan.topics();
     topics.extend(marker_topic);
     let mut collector = Collector::new(plan, clock, marker_topic);
@@ -375,6 +386,48 @@ pub fn collect(
     })
     .map_err(as_input)?;
     Ok(collector.finish(scan, format!("linear ({why})")))
+}
+
+#[cfg(feature = "rosbags")]
+fn collect_bag(
+    path: &Path,
+    plan: &LogPlan,
+    clock: Clock,
+    marker_topic: Option<&str>,
+) -> Result<Collected> {
+    // The bridge decodes with the GIL released, so the collector travels behind a lock.
+    let collector = std::sync::Mutex::new(Collector::new(plan, clock, marker_topic));
+    let read = crate::bags::read_with_fallback(
+        path,
+        &mut |channel, message| {
+            if let Ok(mut c) = collector.lock() {
+                c.on_message(channel, message);
+            }
+        },
+        &mut || {
+            if let Ok(mut c) = collector.lock() {
+                c.stream += 1;
+            }
+        },
+    )?;
+    let collector = collector
+        .into_inner()
+        .map_err(|_| Error::input(path, "a decoding thread failed"))?;
+    let scan = McapScan {
+        channels: read.channels,
+        ..McapScan::default()
+    };
+    let mut collected = collector.finish(scan, read.reader);
+    collected.warnings = read.warnings;
+    Ok(collected)
+}
+
+#[cfg(not(feature = "rosbags"))]
+fn collect_bag(path: &Path, _: &LogPlan, _: Clock, _: Option<&str>) -> Result<Collected> {
+    Err(Error::input(
+        path,
+        "this dpdata was built without the `rosbags` feature, so ROS bags cannot be read (MCAP can)",
+    ))
 }
 
 /// Sorts a series into time order (stable: equal times keep file order).

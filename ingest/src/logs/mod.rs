@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+use crate::source::mcap::{McapChannel, RawMessage};
 use crate::{Error, Result};
 pub use collect::{collect, Collected, TopicCounts};
 pub use episodes::{build, feature_specs, LogEpisode, SyncReport};
@@ -37,4 +38,63 @@ pub fn files_in(folder: &Path) -> Result<Option<Vec<PathBuf>>> {
         .collect();
     files.sort();
     Ok((!files.is_empty()).then_some(files))
+}
+
+/// How a log input's messages were read.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct MessagesRead {
+    /// Channels (for a multi-file read, those of the last file).
+    pub channels: BTreeMap<u16, McapChannel>,
+    /// `linear`, `rosbags`, or `storage files (...)`.
+    pub reader: String,
+    /// Count mismatches and the like.
+    pub warnings: Vec<String>,
+    /// Why an MCAP file ended early.
+    pub truncated: Option<String>,
+}
+
+/// Passes every message of a log input (MCAP in file order, a ROS bag in time order) to `on_message`.
+pub fn read_messages(
+    path: &Path,
+    kind: crate::SourceKind,
+    on_message: &mut (impl FnMut(&McapChannel, RawMessage<'_>) + Send),
+) -> Result<MessagesRead> {
+    if kind == crate::SourceKind::Mcap {
+        let scan = crate::source::mcap::read(path, |c, m| {
+            on_message(c, m);
+            Ok(())
+        })?;
+        return Ok(MessagesRead {
+            channels: scan.channels,
+            reader: "linear".into(),
+            warnings: Vec::new(),
+            truncated: scan.truncated,
+        });
+    }
+    read_bag_messages(path, on_message)
+}
+
+#[cfg(feature = "rosbags")]
+fn read_bag_messages(
+    path: &Path,
+    on_message: &mut (impl FnMut(&McapChannel, RawMessage<'_>) + Send),
+) -> Result<MessagesRead> {
+    let read = crate::bags::read_with_fallback(path, on_message, &mut || {})?;
+    Ok(MessagesRead {
+        channels: read.channels,
+        reader: read.reader,
+        warnings: read.warnings,
+        truncated: None,
+    })
+}
+
+#[cfg(not(feature = "rosbags"))]
+fn read_bag_messages(
+    path: &Path,
+    _: &mut (impl FnMut(&McapChannel, RawMessage<'_>) + Send),
+) -> Result<MessagesRead> {
+    Err(Error::input(
+        path,
+        "this dpdata was built without the `rosbags` feature, so ROS bags cannot be read (MCAP can)",
+    ))
 }
