@@ -38,6 +38,7 @@ bench: venv
 	cargo build --release --bin dpdata
 	$(PY) bench/pusht_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/mcap_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
+	$(PY) bench/bag_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 
 clean:
 	rm -rf $(DEMO)

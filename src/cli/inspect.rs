@@ -238,6 +238,32 @@ fn describe_zarr(path: &Path) -> anyhow::Result<Value> {
 }
 
 /// A JSON value as text: strings without quotes.
+/// Appends one line of text.
+fn line(out: &mut String, text: String) {
+    out.push_str(&text);
+    out.push('\n');
+}
+
+/// One channel of a log: topic, encoding, type, count (and rate when known), why it cannot be decoded.
+fn channel_lines(out: &mut String, c: &Value) {
+    let rate = c["rate_hz"]
+        .as_f64()
+        .map_or(String::new(), |hz| format!(" {hz:>8.2} Hz"));
+    line(
+        out,
+        format!(
+            "    {:<32} {:<6} {:<36} {:>7} msgs{rate}",
+            text(&c["topic"]),
+            text(&c["message_encoding"]),
+            text(&c["schema"]),
+            c["messages"],
+        ),
+    );
+    if let Some(why) = c["not_decodable"].as_str() {
+        line(out, format!("      not decodable: {why}"));
+    }
+}
+
 fn text(value: &Value) -> String {
     match value {
         Value::Null => "-".into(),
@@ -261,10 +287,6 @@ fn list(values: &Value) -> String {
 
 fn render(value: &Value) -> String {
     let mut out = String::new();
-    let line = |out: &mut String, text: String| {
-        out.push_str(&text);
-        out.push('\n');
-    };
     line(
         &mut out,
         format!(
@@ -300,19 +322,7 @@ fn render(value: &Value) -> String {
             ),
         );
         for c in value["channels"].as_array().into_iter().flatten() {
-            line(
-                &mut out,
-                format!(
-                    "    {:<32} {:<6} {:<36} {:>7} msgs",
-                    text(&c["topic"]),
-                    text(&c["message_encoding"]),
-                    text(&c["schema"]),
-                    c["messages"],
-                ),
-            );
-            if let Some(why) = c["not_decodable"].as_str() {
-                line(&mut out, format!("      not decodable: {why}"));
-            }
+            channel_lines(&mut out, c);
         }
         for w in value["warnings"].as_array().into_iter().flatten() {
             line(&mut out, format!("  {}", text(w)));
@@ -329,20 +339,7 @@ fn render(value: &Value) -> String {
             ),
         );
         for c in value["channels"].as_array().into_iter().flatten() {
-            line(
-                &mut out,
-                format!(
-                    "    {:<32} {:<6} {:<36} {:>7} msgs {:>8.2} Hz",
-                    text(&c["topic"]),
-                    text(&c["message_encoding"]),
-                    text(&c["schema"]),
-                    c["messages"],
-                    c["rate_hz"].as_f64().unwrap_or(0.0)
-                ),
-            );
-            if let Some(why) = c["not_decodable"].as_str() {
-                line(&mut out, format!("      not decodable: {why}"));
-            }
+            channel_lines(&mut out, c);
         }
         for a in value["attachments"].as_array().into_iter().flatten() {
             line(

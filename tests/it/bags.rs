@@ -233,4 +233,47 @@ fn bad_bags_are_clear_errors_without_tracebacks() {
         );
         assert!(!out.exists());
     }
+    // Without a usable Python the error names the interpreter tried and the fix.
+    let bag = fixtures.join("ros1/rosbag.js-fixtures/fixtures/example.bag");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_dpdata"))
+        .args(["inspect", s(&bag)])
+        .env("DPDATA_PYTHON", "/nonexistent/python3")
+        .output()
+        .expect("run");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1));
+    assert!(
+        stderr.contains("/nonexistent/python3") && stderr.contains("make venv"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn bags_written_by_rosbags_ingest_to_the_expected_frames() {
+    let Some(python) = python("rosbags writers") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    run_python(&python, "make_bags.py", &[s(dir.path())]);
+    let out = dir.path().join("dataset");
+    let config = dir.path().join("dpdata.toml");
+    let (ros1, ros2) = (dir.path().join("ros1.bag"), dir.path().join("ros2"));
+    let report = json(&dpdata_ok(&[
+        "ingest",
+        s(&ros1),
+        s(&ros2),
+        "--config",
+        s(&config),
+        "--out",
+        s(&out),
+        "--json",
+    ]));
+    assert_eq!(report["inputs"][0]["kind"], "bag");
+    assert_eq!(report["inputs"][1]["kind"], "rosbag2");
+    let checked = run_python(
+        &python,
+        "check_mcap_frames.py",
+        &[s(&dir.path().join("expected.json")), s(&out)],
+    );
+    assert!(checked.contains("max abs error 0 "), "{checked}");
 }

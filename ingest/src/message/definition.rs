@@ -242,6 +242,11 @@ impl Registry {
         let lookup = |owner: &str, name: &str| -> Option<String> {
             if name.contains('/') {
                 let full = normalize_type_name(name);
+                // Old ROS 1 bags define the header as `MSG: roslib/Header`.
+                if full == "std_msgs/Header" && !known.contains(&full) {
+                    let legacy = "roslib/Header".to_string();
+                    return known.contains(&legacy).then_some(legacy);
+                }
                 return known.contains(&full).then_some(full);
             }
             let local = format!("{}/{name}", package_of(owner));
@@ -387,6 +392,17 @@ mod tests {
         assert_eq!(fields[0].base, BaseType::Message("std_msgs/Header".into()));
         assert_eq!(fields[1].base, BaseType::Primitive(Primitive::Time));
         assert_eq!(fields[2].base, BaseType::Primitive(Primitive::I8));
+    }
+
+    #[test]
+    fn legacy_roslib_header_stands_for_the_header() {
+        let text = "Header header\nfloat64[] position\n===\nMSG: roslib/Header\nuint32 seq\ntime stamp\nstring frame_id\n";
+        let registry =
+            Registry::parse("sensor_msgs/JointState", text, Dialect::Ros1).expect("parse");
+        assert_eq!(
+            registry.root_def().fields[0].base,
+            BaseType::Message("roslib/Header".into())
+        );
     }
 
     #[test]
