@@ -92,7 +92,7 @@ fn rosbag2_folders_read_with_their_declared_counts() {
     let dir = tempfile::tempdir().expect("tempdir");
     // (folder, topic counts, whether rosbags 0.11.9 yields nothing from the folder itself)
     type Case<'a> = (&'a str, &'a [(&'a str, u64)], bool);
-    let cases: [Case; 6] = [
+    let cases: [Case; 7] = [
         ("mcap/talker", &[("/rosout", 10), ("/topic", 10)], true),
         (
             "mcap/convert_a",
@@ -110,6 +110,12 @@ fn rosbag2_folders_read_with_their_declared_counts() {
             "sqlite3/wbag",
             &[("AAA", 804), ("BBB", 742), ("HHH", 726)],
             false,
+        ),
+        // rosbags refuses this folder (serialization format `wrong_format`); its file still reads.
+        (
+            "../../../rosbag2_tests/resources/mcap/wrong_rmw_test",
+            &[("/array_topic", 4), ("/test_topic", 3)],
+            true,
         ),
     ];
     for (i, (folder, counts, empty)) in cases.iter().enumerate() {
@@ -129,7 +135,8 @@ fn rosbag2_folders_read_with_their_declared_counts() {
         if *empty {
             assert!(reader.starts_with("storage files"), "{folder}: {reader}");
             assert!(
-                warnings.contains("WARNING") && warnings.contains("yielded 0"),
+                warnings.contains("WARNING")
+                    && (warnings.contains("yielded 0") || warnings.contains("refused")),
                 "{folder}: {warnings}"
             );
         } else {

@@ -157,7 +157,19 @@ pub fn read_with_fallback(
     on_message: &mut (impl FnMut(&McapChannel, RawMessage<'_>) + Send),
     next_stream: &mut impl FnMut(),
 ) -> Result<BagRead> {
-    let scan = read_bag(path, false, &mut *on_message)?;
+    let scan = match read_bag(path, false, &mut *on_message) {
+        Ok(scan) => scan,
+        // rosbags refuses some folders it could read file by file (an unknown serialization format).
+        Err(refused) if path.is_dir() && !storage_files(path)?.is_empty() => {
+            let mut read = read_storage_files(path, on_message, next_stream)?;
+            read.warnings.insert(
+                0,
+                format!("WARNING: rosbags refused the folder ({refused}); read its storage files directly"),
+            );
+            return Ok(read);
+        }
+        Err(refused) => return Err(refused),
+    };
     let declared: u64 = scan.declared.values().sum();
     let yielded: u64 = scan.yielded.values().sum();
     let mut read = BagRead {
@@ -177,11 +189,24 @@ pub fn read_with_fallback(
     if !(path.is_dir() && yielded == 0 && declared > 0) {
         return Ok(read);
     }
+    let mut direct = read_storage_files(path, on_message, next_stream)?;
+    read.warnings.push(
+        "rosbags yielded no message from the folder (its metadata.yaml does not match the storage); read its storage files directly".into(),
+    );
+    read.warnings.append(&mut direct.warnings);
+    read.channels = direct.channels;
+    read.reader = direct.reader;
+    Ok(read)
+}
+
+/// Reads the storage files of a rosbag2 folder one by one: MCAP natively, `.db3` through rosbags.
+fn read_storage_files(
+    path: &Path,
+    on_message: &mut (impl FnMut(&McapChannel, RawMessage<'_>) + Send),
+    next_stream: &mut impl FnMut(),
+) -> Result<BagRead> {
     let files = storage_files(path)?;
-    read.warnings.push(format!(
-        "rosbags yielded no message from the folder (its metadata.yaml does not match the storage); read the {} storage files directly",
-        files.len()
-    ));
+    let mut read = BagRead::default();
     for file in &files {
         next_stream();
         if file.extension().is_some_and(|e| e == "mcap") {
