@@ -2,7 +2,7 @@
 mcap-ros2-support decoding, numpy as-of sync, PIL for the images, pyarrow), low-dim and with the
 camera. Prints, per variant, the input size, the times, the throughputs and the ratio.
 
-usage: mcap_ingest.py --dpdata PATH [--episodes 200] [--repeat 3] [--logs DIR] [--synthetic]
+usage: mcap_ingest.py --dpdata PATH [--episodes 200] [--repeat 5] [--logs DIR] [--synthetic]
                       [--python-only]
 
   --logs DIR     use the *.mcap files in DIR instead of generating logs
@@ -284,7 +284,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--dpdata", help="the dpdata binary")
     parser.add_argument("--episodes", type=int, default=200)
-    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--logs", help="existing directory of *.mcap logs (skips generation)")
     parser.add_argument("--synthetic", action="store_true", help="generate the logs in Python")
     parser.add_argument("--python-only", action="store_true", help="do not run dpdata ingest")
