@@ -501,9 +501,8 @@ fn log_episodes(
                 to_frame: episode.ticks.end,
             },
         };
-        episode.validate(&input.spec, &context)?;
-        // Its stats are computed here, on a pool thread, so the writer only writes.
-        episodes.push(PreparedEpisode::new(&input.spec, episode)?);
+        // Validated and its stats computed here, on a pool thread, so the writer only writes.
+        episodes.push(PreparedEpisode::new(&input.spec, episode, &context)?);
     }
     let mut warnings = input.warnings.clone();
     warnings.extend(collected.warnings.iter().cloned());

@@ -28,13 +28,7 @@ pub fn run(path: &Path, topics: &[String], limit: Option<usize>) -> anyhow::Resu
         }
         let codec = codecs
             .entry((channel.id, channel.topic.clone()))
-            .or_insert_with(|| {
-                let schema = channel
-                    .schema
-                    .as_ref()
-                    .map(|s| (s.name.as_str(), s.encoding.as_str(), s.data.as_slice()));
-                Codec::for_channel(&channel.message_encoding, schema)
-            });
+            .or_insert_with(|| Codec::of(channel));
         let decoded = codec
             .as_ref()
             .map_err(Clone::clone)

@@ -119,11 +119,7 @@ fn describe_mcap(path: &Path) -> anyhow::Result<Value> {
         .map(|c| {
             let t = topics.get(&c.id).cloned().unwrap_or_default();
             let span = seconds(t.last_ns.saturating_sub(t.first_ns));
-            let schema = c
-                .schema
-                .as_ref()
-                .map(|s| (s.name.as_str(), s.encoding.as_str(), s.data.as_slice()));
-            let codec = Codec::for_channel(&c.message_encoding, schema);
+            let codec = Codec::of(c);
             json!({
                 "topic": c.topic,
                 "channel_id": c.id,
@@ -164,11 +160,7 @@ fn describe_bag(path: &Path, kind: SourceKind) -> anyhow::Result<Value> {
         .channels
         .values()
         .map(|c| {
-            let schema = c
-                .schema
-                .as_ref()
-                .map(|s| (s.name.as_str(), s.encoding.as_str(), s.data.as_slice()));
-            let codec = Codec::for_channel(&c.message_encoding, schema);
+            let codec = Codec::of(c);
             json!({
                 "topic": c.topic,
                 "message_encoding": c.message_encoding,

@@ -137,11 +137,7 @@ fn build_feed(
     if vectors.is_empty() && image_slots.is_empty() && !marker {
         return Ok(None);
     }
-    let schema = channel
-        .schema
-        .as_ref()
-        .map(|s| (s.name.as_str(), s.encoding.as_str(), s.data.as_slice()));
-    let codec = Codec::for_channel(&channel.message_encoding, schema);
+    let codec = Codec::of(channel);
     if vectors.is_empty() && image_slots.is_empty() {
         // A marker topic only needs its times.
         return Ok(Some(Feed {
@@ -227,13 +223,13 @@ impl<'a> Collector<'a> {
     }
 
     fn counts(&mut self, channel: &McapChannel) -> &mut TopicCounts {
-        let mapped = self.mapped.contains(&channel.topic.as_str());
+        let mapped = &self.mapped;
         self.channel_counts
             .entry((self.stream, channel.id))
             .or_insert_with(|| TopicCounts {
                 topic: channel.topic.clone(),
                 schema: channel.schema.as_ref().map(|s| s.name.clone()),
-                mapped,
+                mapped: mapped.contains(&channel.topic.as_str()),
                 ..TopicCounts::default()
             })
     }

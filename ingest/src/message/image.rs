@@ -64,9 +64,14 @@ impl ImageReader {
             );
         };
         let def = registry.root_def();
-        let index = |name: &str| {
-            def.field_index(name)
-                .ok_or_else(|| format!("{} has no field `{name}`", def.name))
+        // Every field looked up is one the payload needs, so it goes into the keep mask.
+        let mut fields = vec![None; def.fields.len()];
+        let mut index = |name: &str| {
+            let at = def
+                .field_index(name)
+                .ok_or_else(|| format!("{} has no field `{name}`", def.name))?;
+            fields[at] = Some(Keep::All);
+            Ok::<usize, String>(at)
         };
         let kind = match def.name.as_str() {
             "sensor_msgs/Image" => Kind::Raw {
@@ -85,20 +90,6 @@ impl ImageReader {
             ))
             }
         };
-        let used: Vec<usize> = match kind {
-            Kind::Raw {
-                height,
-                width,
-                encoding,
-                step,
-                data,
-            } => vec![height, width, encoding, step, data],
-            Kind::Compressed { data } => vec![data],
-        };
-        let mut fields = vec![None; def.fields.len()];
-        for field in used {
-            fields[field] = Some(Keep::All);
-        }
         Ok(ImageReader {
             registry: registry.clone(),
             format: *format,
@@ -110,15 +101,20 @@ impl ImageReader {
     /// The payload of one message.
     pub fn payload(&self, data: &[u8]) -> Result<ImagePayload, String> {
         let mut cursor = Cursor::new(data, self.format)?;
-        let Value::Struct(fields) = decode_message(&self.registry, &mut cursor, &self.keep)? else {
+        let Value::Struct(mut fields) = decode_message(&self.registry, &mut cursor, &self.keep)?
+        else {
             return Err("not a message".into());
         };
-        let number = |i: usize| match fields.get(i) {
+        let number = |fields: &[Value], i: usize| match fields.get(i) {
             Some(Value::UInt(v)) => Ok(*v as u32),
             _ => Err("a size field is not an unsigned integer".to_string()),
         };
-        let bytes = |i: usize| match fields.get(i) {
-            Some(Value::Bytes(b)) => Ok(b.clone()),
+        // The pixels are moved out of the decoded message, not copied.
+        let take_bytes = |fields: &mut [Value], i: usize| match fields
+            .get_mut(i)
+            .map(|v| std::mem::replace(v, Value::Skipped))
+        {
+            Some(Value::Bytes(b)) => Ok(b),
             _ => Err("`data` is not a byte array".to_string()),
         };
         Ok(match self.kind {
@@ -129,16 +125,16 @@ impl ImageReader {
                 step,
                 data,
             } => ImagePayload::Raw {
-                width: number(width)?,
-                height: number(height)?,
+                width: number(&fields, width)?,
+                height: number(&fields, height)?,
                 encoding: match fields.get(encoding) {
                     Some(Value::Str(s)) => s.clone(),
                     _ => String::new(),
                 },
-                step: number(step)?,
-                data: bytes(data)?,
+                step: number(&fields, step)?,
+                data: take_bytes(&mut fields, data)?,
             },
-            Kind::Compressed { data } => ImagePayload::Compressed(bytes(data)?),
+            Kind::Compressed { data } => ImagePayload::Compressed(take_bytes(&mut fields, data)?),
         })
     }
 }

@@ -271,14 +271,9 @@ pub struct PreparedEpisode {
 }
 
 impl PreparedEpisode {
-    /// Validates `episode` against `spec` and computes its statistics.
-    pub fn new(spec: &DatasetSpec, episode: Episode) -> Result<PreparedEpisode> {
-        let origin = &episode.origin;
-        let context = format!(
-            "input {} source episode {}",
-            origin.input, origin.source_episode
-        );
-        episode.validate(spec, &context)?;
+    /// Validates `episode` against `spec` (errors say `context`) and computes its statistics.
+    pub fn new(spec: &DatasetSpec, episode: Episode, context: &str) -> Result<PreparedEpisode> {
+        episode.validate(spec, context)?;
         let mut stats = Vec::new();
         for (feature, column) in spec.features.iter().zip(&episode.columns) {
             let (s, image, count) = match (&feature.shape, column) {
@@ -297,7 +292,7 @@ impl PreparedEpisode {
                 }
                 _ => {
                     return Err(Error::invalid(
-                        &context,
+                        context,
                         format!("feature `{}` has the wrong column kind", feature.name),
                     ))
                 }
@@ -316,7 +311,14 @@ impl PreparedEpisode {
     pub fn all(spec: &DatasetSpec, episodes: Vec<Episode>) -> Result<Vec<PreparedEpisode>> {
         episodes
             .into_par_iter()
-            .map(|episode| PreparedEpisode::new(spec, episode))
+            .map(|episode| {
+                let origin = &episode.origin;
+                let context = format!(
+                    "input {} source episode {}",
+                    origin.input, origin.source_episode
+                );
+                PreparedEpisode::new(spec, episode, &context)
+            })
             .collect()
     }
 
