@@ -4,13 +4,14 @@
 SHELL := /bin/bash
 PYTHON ?= python3
 VENV := .venv
+TORCH_VENV := .venv-torch
 PY := $(abspath $(VENV))/bin/python
 export CARGO_TARGET_DIR ?= $(HOME)/.cache/dpdata-target
 export DPDATA_PYTHON ?= $(PY)
 BIN := $(CARGO_TARGET_DIR)/debug/dpdata
 DEMO := demo-out
 
-.PHONY: venv demo test bench clean
+.PHONY: venv torch-venv demo test bench clean
 
 $(VENV)/.installed: requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +27,9 @@ demo: venv
 	$(BIN) inspect $(DEMO)/logs/episode_000000.mcap
 	$(BIN) ingest $(DEMO)/logs --config presets/sample.toml --out $(DEMO)/dataset --overwrite
 	$(BIN) inspect $(DEMO)/dataset
+	$(BIN) train $(DEMO)/dataset --out $(DEMO)/run --preset small --steps 400 --batch-size 64 --lr 1e-3 --warmup 50 --log-every 100
+	$(BIN) sample $(DEMO)/run --dataset $(DEMO)/dataset --episode 0 --frame 0 --n 64 --sample-task
+	$(BIN) eval $(DEMO)/run --episodes 20
 
 test: venv
 	cargo fmt --all -- --check
@@ -34,8 +38,19 @@ test: venv
 	@awk '/^test result:/ { passed += $$4; failed += $$6 } END { printf "%d passed, %d failed\n", passed, failed }' \
 		$(CARGO_TARGET_DIR)/dpdata-test.log
 
-bench: venv
+# PyTorch for the trainer benchmark and the golden files only (a 5 GB CUDA build from PyPI; not
+# needed by demo or test).
+$(TORCH_VENV)/.installed:
+	$(PYTHON) -m venv $(TORCH_VENV)
+	$(TORCH_VENV)/bin/pip install --quiet torch numpy safetensors
+	touch $@
+
+torch-venv: $(TORCH_VENV)/.installed
+
+bench: venv torch-venv
 	cargo build --release --bin dpdata
+	cargo build --workspace --benches
+	$(PY) bench/train_step.py --ours "$$(ls -t $(CARGO_TARGET_DIR)/debug/deps/train_step-* | grep -v '\.d$$' | head -1)" --torch-python $(TORCH_VENV)/bin/python
 	$(PY) bench/pusht_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/mcap_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/bag_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata

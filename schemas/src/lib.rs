@@ -13,6 +13,7 @@ pub mod images;
 pub mod lerobot;
 pub mod log_config;
 pub mod manifest;
+pub mod modes;
 pub mod rng;
 pub mod sample_task;
 pub mod stats;

@@ -2,9 +2,13 @@
 
 mod cat;
 mod config;
+mod eval;
 mod ingest;
 mod inspect;
+mod sample;
 mod sample_data;
+mod serve;
+mod train;
 
 use std::path::PathBuf;
 
@@ -41,6 +45,14 @@ enum Command {
         #[arg(long)]
         limit: Option<usize>,
     },
+    /// Train a Diffusion Policy (or CIDM) U-Net on a dataset's chunks.
+    Train(train::Args),
+    /// Sample action chunks from a trained run at one observation, with their spread and modes.
+    Sample(sample::Args),
+    /// Serve a trained run as a JSON-lines policy on stdin/stdout.
+    Serve(serve::Args),
+    /// Roll a trained run out in the sample task's simulator (receding horizon).
+    Eval(eval::Args),
     /// Show or check a dpdata.toml.
     Config {
         #[command(subcommand)]
@@ -88,7 +100,11 @@ impl Cli {
     /// Whether the command asked for JSON output.
     pub fn json(&self) -> bool {
         match &self.command {
-            Command::Ingest(ingest::Args { json, .. }) | Command::Inspect { json, .. } => *json,
+            Command::Ingest(ingest::Args { json, .. })
+            | Command::Inspect { json, .. }
+            | Command::Train(train::Args { json, .. })
+            | Command::Sample(sample::Args { json, .. })
+            | Command::Eval(eval::Args { json, .. }) => *json,
             Command::Config {
                 action: ConfigAction::Check { json, .. },
             } => *json,
@@ -102,6 +118,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Ingest(args) => ingest::run(args),
         Command::Inspect { path, json } => inspect::run(&path, json),
+        Command::Train(args) => train::run(args),
+        Command::Sample(args) => sample::run(args),
+        Command::Serve(args) => serve::run(args),
+        Command::Eval(args) => eval::run(args),
         Command::Cat {
             path,
             topics,

@@ -9,4 +9,5 @@ mod lerobot;
 mod logs;
 mod mcap;
 mod pusht;
+mod train;
 mod zarr;

@@ -1,0 +1,56 @@
+"""Benchmark: one Diffusion Policy training step (batch 256, Push-T low-dim shapes: action 16 x 2,
+condition 2 x 20; noise, forward, MSE, backward, AdamW) and DDIM-16 inference for one observation,
+dpdata's candle trainer against the same network in PyTorch CPU with the same thread count.
+Prints both sides and the ratios (torch time / ours: above 1 means we are faster).
+
+usage: train_step.py --ours PATH [--torch-python PATH] [--presets small,paper] [--threads 2]
+
+  --ours          the binary of train/benches/train_step.rs, built by `cargo build --workspace --benches`
+                  (the dev profile, which compiles dpdata-train and every dependency at opt-level 3)
+  --torch-python  an interpreter with torch (default .venv-torch/bin/python; `make torch-venv`)
+"""
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def run_json(cmd, env):
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--ours", required=True)
+    ap.add_argument("--torch-python", default=os.path.join(ROOT, ".venv-torch/bin/python"))
+    ap.add_argument("--presets", default="small,paper")
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    env = dict(os.environ, RAYON_NUM_THREADS=str(args.threads), OMP_NUM_THREADS=str(args.threads))
+    have_torch = os.path.exists(args.torch_python)
+    if not have_torch:
+        print(f"torch side skipped: {args.torch_python} is missing (make torch-venv)")
+    for preset in args.presets.split(","):
+        steps = "5" if preset == "paper" else "10"
+        ours = run_json([args.ours, "--preset", preset, "--steps", steps], env)
+        line = (f"{preset}: {ours['params']:,} params, {args.threads} threads | dpdata train step "
+                f"{ours['train_step_s']:.3f} s, DDIM-16 {1000 * ours['ddim16_s']:.1f} ms")
+        if have_torch:
+            theirs = run_json([args.torch_python, os.path.join(ROOT, "bench/train_step_torch.py"),
+                               "--preset", preset, "--threads", str(args.threads), "--steps", steps,
+                               "--json"], env)
+            assert theirs["params"] == ours["params"], (theirs["params"], ours["params"])
+            line += (f" | torch {theirs['torch']} train step {theirs['train_step_s']:.3f} s, DDIM-16 "
+                     f"{1000 * theirs['ddim16_s']:.1f} ms | ratio (torch/ours): train "
+                     f"{theirs['train_step_s'] / ours['train_step_s']:.2f}x, DDIM-16 "
+                     f"{theirs['ddim16_s'] / ours['ddim16_s']:.2f}x")
+        print(line, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,170 @@
+//! `dpdata sample`: action chunks from a trained run at one observation of a dataset, with their
+//! spread and modes.
+
+use std::path::PathBuf;
+
+use dpdata_schemas::modes::{cluster, spread};
+use dpdata_schemas::sample_task::{Mode, SampleTask};
+use dpdata_train::data::ChunkData;
+use dpdata_train::{Inference, Policy};
+
+/// Largest number of modes looked for.
+const MAX_MODES: usize = 4;
+
+/// Arguments of `dpdata sample`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The run folder written by `dpdata train`.
+    pub run: PathBuf,
+    /// The dataset whose observation conditions the samples.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Episode index.
+    #[arg(long, default_value_t = 0)]
+    pub episode: i64,
+    /// Frame of the current observation.
+    #[arg(long, default_value_t = 0)]
+    pub frame: i64,
+    /// Number of chunks.
+    #[arg(long, default_value_t = 64)]
+    pub n: usize,
+    /// Inference steps: DDIM steps for DDPM runs (default 16), iterations for CIDM runs (default 50).
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Use ancestral DDPM over all 100 steps instead of DDIM (DDPM runs).
+    #[arg(long)]
+    pub ddpm: bool,
+    /// Seed of the initial noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Also say which way around the obstacle each chunk goes (datasets of `dpdata sample-data`).
+    #[arg(long)]
+    pub sample_task: bool,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The inference choice of `--ddpm` / `--steps` for a run.
+pub fn inference(policy: &Policy, ddpm: bool, steps: Option<usize>) -> Inference {
+    let cidm = matches!(
+        policy.run.objective,
+        dpdata_train::objective::Objective::Cidm { .. }
+    );
+    match (ddpm, steps) {
+        (true, _) => Inference::Ddpm,
+        (false, Some(k)) if cidm => Inference::Iterations(k),
+        (false, Some(k)) => Inference::Ddim(k),
+        (false, None) => Inference::Default,
+    }
+}
+
+/// Runs `dpdata sample`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    anyhow::ensure!(args.n > 0, "--n must be at least 1");
+    let policy = Policy::load(&args.run)?;
+    let data = ChunkData::open(&args.dataset)?;
+    anyhow::ensure!(
+        data.file.spec == policy.run.spec,
+        "{}: its chunk spec differs from the one {} was trained on",
+        args.dataset.display(),
+        args.run.display()
+    );
+    let row = data.find(args.episode, args.frame)?;
+    let inference = inference(&policy, args.ddpm, args.steps);
+    let samples = policy.sample(data.obs_row(row), args.n, inference, args.seed)?;
+    let d = policy.action_dim();
+    let modes = cluster(&samples, MAX_MODES, args.seed);
+    let spread = spread(&samples, d);
+    let mean_spread: Vec<f64> = spread
+        .iter()
+        .map(|s| s.iter().sum::<f64>() / s.len().max(1) as f64)
+        .collect();
+    let ends: Vec<Vec<f64>> = (0..modes.count)
+        .map(|m| {
+            let members: Vec<&Vec<f64>> = samples
+                .iter()
+                .zip(&modes.labels)
+                .filter(|(_, l)| **l == m)
+                .map(|(s, _)| s)
+                .collect();
+            let last = members[0].len() - d;
+            (0..d)
+                .map(|k| members.iter().map(|s| s[last + k]).sum::<f64>() / members.len() as f64)
+                .collect()
+        })
+        .collect();
+    let sides = args.sample_task.then(|| {
+        let task = SampleTask::default();
+        samples
+            .iter()
+            .map(|s| {
+                let path: Vec<[f32; 2]> = s
+                    .chunks_exact(d)
+                    .map(|a| [a[0] as f32, a.get(1).copied().unwrap_or(0.0) as f32])
+                    .collect();
+                task.mode_of(&path)
+            })
+            .collect::<Vec<_>>()
+    });
+    let left = sides
+        .as_ref()
+        .map(|s| s.iter().filter(|m| **m == Mode::Left).count());
+    if args.json {
+        let chunks: Vec<Vec<Vec<f64>>> = samples
+            .iter()
+            .map(|s| s.chunks_exact(d).map(<[f64]>::to_vec).collect())
+            .collect();
+        let json = serde_json::json!({
+            "ok": true,
+            "run": args.run.display().to_string(),
+            "episode": args.episode,
+            "frame": args.frame,
+            "n": args.n,
+            "inference": format!("{inference:?}"),
+            "executed": [policy.run.spec.obs_horizon - 1, policy.run.spec.obs_horizon - 1 + policy.run.spec.action_horizon],
+            "samples": chunks,
+            "spread": spread,
+            "mean_spread": mean_spread,
+            "modes": {
+                "count": modes.count,
+                "shares": modes.shares,
+                "labels": modes.labels,
+                "silhouette": modes.silhouette,
+                "mean_end": ends,
+            },
+            "sample_task": left.map(|l| serde_json::json!({ "left": l, "right": args.n - l })),
+        });
+        println!("{json}");
+        return Ok(());
+    }
+    println!(
+        "{} chunks of {} steps from {} at episode {} frame {} ({inference:?})",
+        args.n,
+        policy.horizon(),
+        args.run.display(),
+        args.episode,
+        args.frame
+    );
+    println!(
+        "modes: {} (silhouette {:.2})",
+        modes.count, modes.silhouette
+    );
+    for (m, share) in modes.shares.iter().enumerate() {
+        println!(
+            "  mode {m}: {:.0}% of samples, mean last action {:.4?}",
+            share * 100.0,
+            ends[m]
+        );
+    }
+    println!(
+        "spread (std per step, mean over dims): first {:.4}, last {:.4}, max {:.4}",
+        mean_spread.first().copied().unwrap_or(0.0),
+        mean_spread.last().copied().unwrap_or(0.0),
+        mean_spread.iter().copied().fold(0.0, f64::max)
+    );
+    if let Some(left) = left {
+        println!("sample task: {left} go left, {} go right", args.n - left);
+    }
+    Ok(())
+}

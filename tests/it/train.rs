@@ -1,0 +1,371 @@
+//! The trainer end to end: `dpdata train` on the sample task's logs (both objectives), sampling at
+//! the start state, closed-loop rollouts in the task's simulator, the policy server, Push-T chunks,
+//! determinism and resume.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+use dpdata_schemas::chunk::table::read_chunk_rows;
+
+use crate::common::{dpdata, dpdata_ok, fixtures, ingest_json, json, root, s};
+
+/// The sample task's logs (40 demos, 3:1 left/right) ingested with `presets/sample.toml`.
+fn sample_dataset(dir: &Path) -> PathBuf {
+    let logs = dir.join("logs");
+    dpdata_ok(&["sample-data", "--out", s(&logs)]);
+    let out = dir.join("dataset");
+    ingest_json(&logs, Some(&root().join("presets/sample.toml")), &out);
+    out
+}
+
+fn train(dataset: &Path, run: &Path, extra: &[&str]) -> serde_json::Value {
+    let mut args = vec!["train", s(dataset), "--out", s(run), "--json"];
+    args.extend_from_slice(extra);
+    json(&dpdata_ok(&args))
+}
+
+/// Runs dpdata on one thread (tests run side by side on 2 cores; candle's spinning thread pool
+/// makes two 2-thread trainings much slower than two 1-thread ones) and parses its JSON output.
+fn single_threaded(args: &[&str]) -> serde_json::Value {
+    let output = Command::new(env!("CARGO_BIN_EXE_dpdata"))
+        .args(args)
+        .env("RAYON_NUM_THREADS", "1")
+        .output()
+        .expect("run dpdata");
+    assert!(
+        output.status.success(),
+        "dpdata {args:?} failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    json(&String::from_utf8_lossy(&output.stdout))
+}
+
+/// Trains `objective` on the sample task, then checks the start-state samples cover both ways and
+/// the closed-loop success rate over 50 seeded rollouts.
+fn sample_task_policy(objective: &str) {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = sample_dataset(dir.path());
+    let run = dir.path().join("run");
+    let trained = single_threaded(&[
+        "train",
+        s(&dataset),
+        "--out",
+        s(&run),
+        "--json",
+        "--preset",
+        "small",
+        "--objective",
+        objective,
+        "--steps",
+        "2000",
+        "--batch-size",
+        "64",
+        "--lr",
+        "1e-3",
+        "--warmup",
+        "100",
+        "--log-every",
+        "500",
+    ]);
+    let history = trained["history"].as_array().expect("history");
+    let first = history[0]["loss"].as_f64().expect("loss");
+    let last = trained["loss"].as_f64().expect("loss");
+    println!(
+        "{objective}: {} params, 2000 steps in {:.0} s, loss {first:.4} -> {last:.4}, val loss {:?}",
+        trained["params"],
+        trained["seconds"].as_f64().unwrap_or(0.0),
+        trained["val_loss"]
+    );
+    assert!(last < first, "loss did not fall: {first} -> {last}");
+    let sampled = json(&dpdata_ok(&[
+        "sample",
+        s(&run),
+        "--dataset",
+        s(&dataset),
+        "--episode",
+        "0",
+        "--frame",
+        "0",
+        "--n",
+        "64",
+        "--sample-task",
+        "--json",
+    ]));
+    let left = sampled["sample_task"]["left"].as_u64().expect("left");
+    let right = sampled["sample_task"]["right"].as_u64().expect("right");
+    let shares = &sampled["modes"]["shares"];
+    println!("{objective}: 64 samples at the start state: {left} left, {right} right; k-means modes {shares}");
+    assert!(
+        left > 6 && right > 6,
+        "{objective}: {left} left, {right} right"
+    );
+    // The k-means modes agree with the task's own left/right reading.
+    assert_eq!(sampled["modes"]["count"], 2, "{sampled}");
+    let major = shares[0].as_f64().expect("share");
+    assert!(
+        (major - left.max(right) as f64 / 64.0).abs() < 0.05,
+        "{shares} vs {left}/{right}"
+    );
+    let evaluation = single_threaded(&["eval", s(&run), "--episodes", "50", "--json"]);
+    let rate = evaluation["evaluation"]["success_rate"]
+        .as_f64()
+        .expect("rate");
+    println!(
+        "{objective}: 50 rollouts: success {:.0}%, {} left, {} right",
+        rate * 100.0,
+        evaluation["evaluation"]["left"],
+        evaluation["evaluation"]["right"]
+    );
+    assert!(rate >= 0.9, "{objective}: success rate {rate}");
+}
+
+#[test]
+fn ddpm_policy_on_the_sample_task_is_bimodal_and_reaches_the_goal() {
+    sample_task_policy("ddpm");
+}
+
+#[test]
+fn cidm_policy_on_the_sample_task_is_bimodal_and_reaches_the_goal() {
+    sample_task_policy("cidm");
+}
+
+#[test]
+fn same_seed_same_weights_and_resume_continues_the_same_run() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = sample_dataset(dir.path());
+    let common = ["--preset", "tiny", "--batch-size", "32", "--log-every", "5"];
+    let run = |name: &str, steps: &str, resume: bool| {
+        let path = dir.path().join(name);
+        let mut args: Vec<&str> = common.to_vec();
+        args.extend(["--steps", steps]);
+        if resume {
+            args.push("--resume");
+        }
+        train(&dataset, &path, &args);
+        path
+    };
+    let a = run("a", "20", false);
+    let b = run("b", "20", false);
+    run("c", "10", false);
+    // Continue c from step 10 to 20.
+    let c = run("c", "20", true);
+    for file in [
+        "model.safetensors",
+        "ema.safetensors",
+        "optimizer.safetensors",
+    ] {
+        let bytes = |p: &Path| std::fs::read(p.join(file)).expect("read");
+        assert_eq!(bytes(&a), bytes(&b), "{file} differs between two runs");
+        assert_eq!(bytes(&a), bytes(&c), "{file} differs after resume");
+    }
+    let other = dir.path().join("other");
+    train(
+        &dataset,
+        &other,
+        &[
+            "--preset",
+            "tiny",
+            "--batch-size",
+            "32",
+            "--steps",
+            "20",
+            "--seed",
+            "7",
+        ],
+    );
+    assert_ne!(
+        std::fs::read(a.join("model.safetensors")).expect("a"),
+        std::fs::read(other.join("model.safetensors")).expect("other")
+    );
+    // Asking a finished run for no more steps is an error that says what to do.
+    let again = dpdata(&[
+        "train",
+        s(&dataset),
+        "--out",
+        s(&a),
+        "--steps",
+        "20",
+        "--resume",
+        "--preset",
+        "tiny",
+    ]);
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("larger --steps"));
+}
+
+#[test]
+fn serve_answers_json_lines_and_survives_bad_requests() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = sample_dataset(dir.path());
+    let run = dir.path().join("run");
+    train(
+        &dataset,
+        &run,
+        &["--preset", "tiny", "--steps", "5", "--batch-size", "16"],
+    );
+    let mut child = Command::new(env!("CARGO_BIN_EXE_dpdata"))
+        .args(["serve", s(&run)])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn serve");
+    let requests = concat!(
+        "{\"id\": 1, \"obs\": [[0.5, 0.12], [0.5, 0.13]]}\n",
+        "not json\n",
+        "{\"id\": 3, \"obs\": [[0.5]]}\n",
+        "{\"id\": 4, \"observation\": [{\"observation.state\": [0.5, 0.12]}]}\n",
+    );
+    child
+        .stdin
+        .take()
+        .expect("stdin")
+        .write_all(requests.as_bytes())
+        .expect("write");
+    let output = child.wait_with_output().expect("serve");
+    assert!(output.status.success());
+    let replies: Vec<serde_json::Value> = String::from_utf8_lossy(&output.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("reply is JSON"))
+        .collect();
+    assert_eq!(replies.len(), 4);
+    for reply in [&replies[0], &replies[3]] {
+        let actions = reply["actions"].as_array().expect("actions");
+        assert_eq!(actions.len(), 8, "Ta actions: {reply}");
+        assert!(actions
+            .iter()
+            .all(|a| a.as_array().map(Vec::len) == Some(2)));
+    }
+    assert_eq!(replies[0]["id"], 1);
+    assert!(replies[1]["error"]
+        .as_str()
+        .expect("error")
+        .contains("not JSON"));
+    assert!(
+        replies[2]["error"]
+            .as_str()
+            .expect("error")
+            .contains("has 1 values"),
+        "{}",
+        replies[2]
+    );
+    assert_eq!(replies[3]["id"], 4);
+}
+
+#[test]
+fn train_and_sample_errors_name_the_problem() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let missing = dpdata(&["train", s(dir.path()), "--out", s(&dir.path().join("run"))]);
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("no dpdata/chunks.json"));
+    let dataset = sample_dataset(dir.path());
+    let run = dir.path().join("run");
+    train(
+        &dataset,
+        &run,
+        &["--preset", "tiny", "--steps", "2", "--batch-size", "8"],
+    );
+    let frame = dpdata(&[
+        "sample",
+        s(&run),
+        "--dataset",
+        s(&dataset),
+        "--episode",
+        "0",
+        "--frame",
+        "100000",
+    ]);
+    assert!(!frame.status.success());
+    assert!(String::from_utf8_lossy(&frame.stderr).contains("episode 0 has chunk rows for frames"));
+    let episode = dpdata(&[
+        "sample",
+        s(&run),
+        "--dataset",
+        s(&dataset),
+        "--episode",
+        "999",
+    ]);
+    assert!(String::from_utf8_lossy(&episode.stderr).contains("no episode 999"));
+    let not_run = dpdata(&["sample", s(&dataset), "--dataset", s(&dataset)]);
+    assert!(String::from_utf8_lossy(&not_run.stderr).contains("run.json"));
+}
+
+#[test]
+fn pusht_losses_fall_and_samples_stay_in_the_workspace() {
+    let Some(fixtures) = fixtures("pusht_losses_fall_and_samples_stay_in_the_workspace") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = dir.path().join("pusht");
+    ingest_json(
+        &fixtures.join("pusht/pusht_cchi_v7_replay.zarr"),
+        Some(&root().join("presets/pusht.toml")),
+        &dataset,
+    );
+    let run = dir.path().join("run");
+    let trained = train(
+        &dataset,
+        &run,
+        &[
+            "--preset",
+            "small",
+            "--steps",
+            "300",
+            "--batch-size",
+            "64",
+            "--lr",
+            "1e-3",
+            "--warmup",
+            "30",
+            "--log-every",
+            "50",
+            "--val-ratio",
+            "0.05",
+        ],
+    );
+    let history = trained["history"].as_array().expect("history");
+    let loss = |i: usize, key: &str| history[i][key].as_f64().expect("loss");
+    let last = history.len() - 1;
+    println!(
+        "Push-T: loss {:.4} -> {:.4}, val loss {:.4} -> {:.4}",
+        loss(0, "loss"),
+        loss(last, "loss"),
+        loss(0, "val_loss"),
+        loss(last, "val_loss")
+    );
+    assert!(loss(last, "loss") < 0.7 * loss(0, "loss"));
+    assert!(loss(last, "val_loss") < loss(0, "val_loss"));
+    let rows = read_chunk_rows(&dataset.join("dpdata/chunks/file-000.parquet")).expect("rows");
+    let frame = rows.frame_index[rows
+        .episode_index
+        .iter()
+        .position(|e| *e == 3)
+        .expect("episode 3")];
+    let sampled = json(&dpdata_ok(&[
+        "sample",
+        s(&run),
+        "--dataset",
+        s(&dataset),
+        "--episode",
+        "3",
+        "--frame",
+        &frame.to_string(),
+        "--n",
+        "16",
+        "--json",
+    ]));
+    let samples = sampled["samples"].as_array().expect("samples");
+    assert_eq!(samples.len(), 16);
+    for chunk in samples {
+        for action in chunk.as_array().expect("chunk") {
+            for v in action.as_array().expect("action") {
+                let v = v.as_f64().expect("value");
+                assert!(
+                    (0.0..=512.0).contains(&v),
+                    "action value {v} outside the 512 px workspace"
+                );
+            }
+        }
+    }
+}

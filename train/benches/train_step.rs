@@ -1,0 +1,98 @@
+//! Times one training step (batch 256, Push-T low-dim shapes: action 16 x 2, condition 2 x 20; noise,
+//! forward, MSE, backward, AdamW + EMA) and DDIM-16 inference for one observation, and prints JSON.
+//! `bench/train_step.py` runs it beside the same network in PyTorch and prints the ratios.
+//!
+//! `cargo bench --workspace --bench train_step -- --preset small --steps 10`
+
+use std::time::Instant;
+
+use candle_core::Tensor;
+use dpdata_schemas::rng::Rng;
+use dpdata_train::objective::Objective;
+use dpdata_train::optim::{AdamW, AdamWConfig};
+use dpdata_train::policy::{denoise, Inference};
+use dpdata_train::schedule::NoiseSchedule;
+use dpdata_train::weights::Weights;
+use dpdata_train::{Preset, Unet};
+
+const BATCH: usize = 256;
+const HORIZON: usize = 16;
+const ACTION_DIM: usize = 2;
+const COND: usize = 40;
+
+fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values[values.len() / 2]
+}
+
+fn main() -> dpdata_train::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let value = |flag: &str, default: &str| {
+        args.iter()
+            .position(|a| a == flag)
+            .and_then(|i| args.get(i + 1).cloned())
+            .unwrap_or_else(|| default.to_string())
+    };
+    let preset = Preset::parse(&value("--preset", "small"))?;
+    let steps: usize = value("--steps", "10").parse().unwrap_or(10);
+    let config = preset.config(ACTION_DIM, COND);
+    let schedule = NoiseSchedule::squaredcos_cap_v2(100);
+    let weights = Weights::init(&config.param_specs(), 0)?;
+    let (bound, vars) = weights.to_vars()?;
+    let mut optimizer = AdamW::new(AdamWConfig::default(), vars)?;
+    let mut rng = Rng::new(1);
+    let actions: Vec<f32> = (0..BATCH * HORIZON * ACTION_DIM)
+        .map(|_| rng.range(-1.0, 1.0) as f32)
+        .collect();
+    let obs: Vec<f32> = (0..BATCH * COND)
+        .map(|_| rng.range(-1.0, 1.0) as f32)
+        .collect();
+    let mut times = Vec::new();
+    for step in 0..steps + 2 {
+        let start = Instant::now();
+        let unet = Unet::new(&config, &bound)?;
+        let batch = Objective::Ddpm.batch(
+            &schedule, &obs, &actions, BATCH, HORIZON, ACTION_DIM, &mut rng,
+        )?;
+        let prediction = unet.forward(&batch.sample, &batch.timesteps, &batch.cond)?;
+        let loss = Objective::Ddpm.loss(&prediction, &batch)?;
+        let grads = loss.backward()?;
+        optimizer.step(&grads, 1e-4)?;
+        if step >= 2 {
+            times.push(start.elapsed().as_secs_f64());
+        }
+    }
+    let inference_weights = Weights::from_map(
+        optimizer
+            .ema_tensors()?
+            .into_iter()
+            .collect::<std::collections::BTreeMap<String, Tensor>>(),
+    );
+    let unet = Unet::new(&config, &inference_weights)?;
+    let one_obs = &obs[..COND];
+    let mut ddim = Vec::new();
+    for i in 0..12 {
+        let start = Instant::now();
+        denoise(
+            &unet,
+            &schedule,
+            Objective::Ddpm,
+            one_obs,
+            HORIZON,
+            Inference::Ddim(16),
+            i,
+        )?;
+        if i >= 2 {
+            ddim.push(start.elapsed().as_secs_f64());
+        }
+    }
+    println!(
+        "{{\"preset\": \"{}\", \"threads\": {}, \"params\": {}, \"train_step_s\": {:.5}, \"ddim16_s\": {:.5}}}",
+        value("--preset", "small"),
+        candle_core::utils::get_num_threads(),
+        config.param_count(),
+        median(times),
+        median(ddim)
+    );
+    Ok(())
+}

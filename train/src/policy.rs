@@ -1,0 +1,246 @@
+//! A trained policy: the EMA weights of a run, sampling normalized action chunks (DDPM, DDIM or CIDM
+//! iterations) and turning them into absolute actions with the current state.
+
+use std::path::Path;
+
+use candle_core::{Device, Tensor};
+use dpdata_schemas::chunk::build::absolute_actions;
+use dpdata_schemas::rng::Rng;
+
+use crate::objective::{normal, Objective};
+use crate::run::{self, RunFile};
+use crate::schedule::{NoiseSchedule, Sampler};
+use crate::unet::Unet;
+use crate::{Error, Result};
+
+/// How to draw samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Inference {
+    /// The objective's default: DDIM 16 steps for DDPM runs, 50 iterations for CIDM runs.
+    Default,
+    /// Ancestral DDPM over every training step.
+    Ddpm,
+    /// DDIM with this many steps.
+    Ddim(usize),
+    /// CIDM fixed-point iterations `y <- y - eps(y)`.
+    Iterations(usize),
+}
+
+/// Default CIDM iterations.
+pub const CIDM_ITERATIONS: usize = 50;
+/// Default DDIM steps.
+pub const DDIM_STEPS: usize = 16;
+
+/// A run loaded for sampling.
+#[derive(Debug)]
+pub struct Policy {
+    /// The run file.
+    pub run: RunFile,
+    unet: Unet,
+    schedule: NoiseSchedule,
+}
+
+impl Policy {
+    /// Loads `RUN/run.json` and the EMA weights.
+    pub fn load(run_dir: &Path) -> Result<Policy> {
+        let run = RunFile::read(run_dir)?;
+        let weights = run::load_ema(run_dir, &run)?;
+        let unet = Unet::new(&run.model, &weights)?;
+        let schedule = NoiseSchedule::squaredcos_cap_v2(run.diffusion_steps);
+        Ok(Policy {
+            run,
+            unet,
+            schedule,
+        })
+    }
+
+    /// Tp.
+    pub fn horizon(&self) -> usize {
+        self.run.spec.pred_horizon
+    }
+
+    /// Values per action step.
+    pub fn action_dim(&self) -> usize {
+        self.run.spec.codec.action_dim
+    }
+
+    /// Width of the stacked normalized observation.
+    pub fn obs_width(&self) -> usize {
+        self.run.spec.obs_horizon * self.run.spec.obs_dim
+    }
+
+    /// `n` normalized chunks (`n x Tp x D`, row-major) for one normalized stacked observation.
+    pub fn sample_normalized(
+        &self,
+        obs: &[f32],
+        n: usize,
+        inference: Inference,
+        seed: u64,
+    ) -> Result<Vec<f32>> {
+        if obs.len() != self.obs_width() {
+            return Err(Error::Invalid(format!(
+                "observation has {} values, the policy needs {} (To {} x obs_dim {})",
+                obs.len(),
+                self.obs_width(),
+                self.run.spec.obs_horizon,
+                self.run.spec.obs_dim
+            )));
+        }
+        let cond: Vec<f32> = obs.iter().copied().cycle().take(n * obs.len()).collect();
+        self.sample_batch(&cond, inference, seed)
+    }
+
+    /// One normalized chunk per row of `cond` (rows of stacked normalized observations), drawn
+    /// together in one batch.
+    pub fn sample_batch(&self, cond: &[f32], inference: Inference, seed: u64) -> Result<Vec<f32>> {
+        denoise(
+            &self.unet,
+            &self.schedule,
+            self.run.objective,
+            cond,
+            self.horizon(),
+            inference,
+            seed,
+        )
+    }
+
+    /// `n` chunks in absolute units (`n` vectors of `Tp x D`) for a normalized stacked observation.
+    pub fn sample(
+        &self,
+        obs: &[f32],
+        n: usize,
+        inference: Inference,
+        seed: u64,
+    ) -> Result<Vec<Vec<f64>>> {
+        let normalized = self.sample_normalized(obs, n, inference, seed)?;
+        let width = self.horizon() * self.action_dim();
+        Ok(normalized
+            .chunks_exact(width)
+            .map(|chunk| self.to_absolute(obs, chunk))
+            .collect())
+    }
+
+    /// A normalized chunk in absolute units, given the normalized observation it was sampled for.
+    pub fn to_absolute(&self, obs: &[f32], chunk: &[f32]) -> Vec<f64> {
+        absolute_actions(&self.run.spec, &self.run.normalizers, obs, chunk)
+    }
+
+    /// Normalizes the last To raw observation rows (each `obs_dim` wide, oldest first; fewer rows
+    /// are padded by repeating the oldest, as diffusion_policy does at reset).
+    pub fn normalize_history(&self, rows: &[Vec<f64>]) -> Result<Vec<f32>> {
+        let spec = &self.run.spec;
+        if rows.is_empty() {
+            return Err(Error::Invalid("no observation rows".into()));
+        }
+        if let Some(bad) = rows.iter().find(|r| r.len() != spec.obs_dim) {
+            return Err(Error::Invalid(format!(
+                "an observation row has {} values, the policy needs {} ({})",
+                bad.len(),
+                spec.obs_dim,
+                spec.obs_features
+                    .iter()
+                    .map(|p| format!("{} [{}]", p.name, p.dim))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )));
+        }
+        let to = spec.obs_horizon;
+        let recent = &rows[rows.len().saturating_sub(to)..];
+        let mut stacked = Vec::with_capacity(to * spec.obs_dim);
+        for _ in recent.len()..to {
+            stacked.extend_from_slice(&recent[0]);
+        }
+        for row in recent {
+            stacked.extend_from_slice(row);
+        }
+        Ok(self
+            .run
+            .normalizers
+            .obs
+            .normalize(&stacked)
+            .into_iter()
+            .map(|v| v as f32)
+            .collect())
+    }
+
+    /// The executed part of an absolute chunk: steps `To - 1 .. To - 1 + Ta`.
+    pub fn executed<'a>(&self, chunk: &'a [f64]) -> &'a [f64] {
+        let (to, ta, d) = (
+            self.run.spec.obs_horizon,
+            self.run.spec.action_horizon,
+            self.action_dim(),
+        );
+        let start = (to - 1) * d;
+        &chunk[start..(start + ta * d).min(chunk.len())]
+    }
+}
+
+/// Draws one normalized chunk of `horizon` steps from `unet` per row of `cond` (normalized stacked
+/// observations, `global_cond_dim` wide): DDPM or DDIM steps from Gaussian noise for DDPM runs,
+/// `y <- y - eps(y)` iterations from a uniform draw over [-1, 1] for CIDM runs.
+pub fn denoise(
+    unet: &Unet,
+    schedule: &NoiseSchedule,
+    objective: Objective,
+    cond: &[f32],
+    horizon: usize,
+    inference: Inference,
+    seed: u64,
+) -> Result<Vec<f32>> {
+    let (t, d) = (horizon, unet.config().input_dim);
+    let device = Device::Cpu;
+    let width = unet.config().global_cond_dim;
+    let n = cond.len() / width.max(1);
+    let cond = Tensor::from_slice(cond, (n, width), &device)?;
+    let mut rng = Rng::new(seed);
+    let width = n * t * d;
+    let predict = |x: &[f32], step: f32| -> Result<Vec<f32>> {
+        let sample = Tensor::from_slice(x, (n, t, d), &device)?;
+        let out = unet.forward(&sample, &vec![step; n], &cond)?;
+        Ok(out.flatten_all()?.to_vec1::<f32>()?)
+    };
+    match (objective, inference) {
+        (Objective::Cidm { .. }, Inference::Default | Inference::Iterations(_)) => {
+            let iterations = match inference {
+                Inference::Iterations(k) => k,
+                _ => CIDM_ITERATIONS,
+            };
+            let mut y: Vec<f32> = (0..width).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+            for _ in 0..iterations {
+                let field = predict(&y, 0.0)?;
+                for (v, e) in y.iter_mut().zip(field) {
+                    *v = (*v - e).clamp(-1.0, 1.0);
+                }
+            }
+            Ok(y)
+        }
+        (Objective::Ddpm, Inference::Iterations(_)) | (Objective::Cidm { .. }, _) => {
+            Err(Error::Invalid(
+                "DDPM and DDIM sampling need a DDPM run; CIDM runs take --steps iterations".into(),
+            ))
+        }
+        (Objective::Ddpm, _) => {
+            let sampler = match inference {
+                Inference::Ddpm => Sampler::Ddpm,
+                Inference::Ddim(steps) => Sampler::Ddim { steps },
+                _ => Sampler::Ddim { steps: DDIM_STEPS },
+            };
+            let timesteps = schedule.timesteps(sampler);
+            let mut x: Vec<f32> = (0..width).map(|_| normal(&mut rng)).collect();
+            let mut noise = vec![0f32; width];
+            for (i, step) in timesteps.iter().enumerate() {
+                let eps = predict(&x, *step as f32)?;
+                match sampler {
+                    Sampler::Ddpm => {
+                        noise.iter_mut().for_each(|z| *z = normal(&mut rng));
+                        schedule.ddpm_step(&mut x, &eps, *step, &noise);
+                    }
+                    Sampler::Ddim { .. } => {
+                        schedule.ddim_step(&mut x, &eps, *step, timesteps.get(i + 1).copied());
+                    }
+                }
+            }
+            Ok(x)
+        }
+    }
+}

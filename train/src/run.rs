@@ -1,0 +1,163 @@
+//! A training run on disk: `run.json` (model config, objective, chunk spec, normalizer, settings, loss
+//! history) beside `model.safetensors` (raw weights), `ema.safetensors` (the weights sampling uses)
+//! and `optimizer.safetensors` (AdamW moments, for `--resume`). Each checkpoint replaces the folder
+//! atomically, so a crash leaves the previous checkpoint whole.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use candle_core::{Device, Tensor};
+use dpdata_schemas::atomic::StagedDir;
+use dpdata_schemas::chunk::build::{ChunkNormalizers, ChunkSpec};
+use serde::{Deserialize, Serialize};
+
+use crate::objective::Objective;
+use crate::optim::{AdamW, AdamWConfig, ParamState};
+use crate::unet::{Preset, UnetConfig};
+use crate::weights::Weights;
+use crate::{Error, Result};
+
+/// The format tag of `run.json`.
+pub const RUN_FORMAT: &str = "dpdata.run/1";
+
+/// Settings of a training run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainSettings {
+    /// The model size.
+    pub preset: Preset,
+    /// Total optimizer steps.
+    pub steps: usize,
+    /// Rows per batch.
+    pub batch_size: usize,
+    /// Seed of initialisation, split, shuffling and noise.
+    pub seed: u64,
+    /// AdamW settings.
+    pub optimizer: AdamWConfig,
+    /// Linear warmup steps before the cosine decay.
+    pub warmup: usize,
+    /// Fraction of episodes held out for validation.
+    pub val_ratio: f64,
+}
+
+/// One point of the loss history.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LossPoint {
+    /// Optimizer steps taken.
+    pub step: usize,
+    /// Mean training loss since the previous point.
+    pub loss: f64,
+    /// Validation loss (raw weights), when measured.
+    pub val_loss: Option<f64>,
+    /// Learning rate at this step.
+    pub lr: f64,
+}
+
+/// The content of `run.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunFile {
+    /// Always [`RUN_FORMAT`].
+    pub format: String,
+    /// The network.
+    pub model: UnetConfig,
+    /// The objective.
+    pub objective: Objective,
+    /// Diffusion training steps of the noise schedule.
+    pub diffusion_steps: usize,
+    /// The chunk spec of the training data (horizons, features, action representation).
+    pub spec: ChunkSpec,
+    /// The normalizers of the training data.
+    pub normalizers: ChunkNormalizers,
+    /// The dataset trained on, as given.
+    pub dataset: String,
+    /// Settings.
+    pub settings: TrainSettings,
+    /// Optimizer steps done.
+    pub step: usize,
+    /// Held-out episodes.
+    pub val_episodes: Vec<i64>,
+    /// Loss history.
+    pub history: Vec<LossPoint>,
+}
+
+impl RunFile {
+    /// Reads `RUN/run.json`.
+    pub fn read(run: &Path) -> Result<RunFile> {
+        let path = run.join("run.json");
+        let text = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
+        let file: RunFile = serde_json::from_slice(&text).map_err(|e| Error::json(&path, e))?;
+        if file.format != RUN_FORMAT {
+            return Err(Error::Invalid(format!(
+                "{}: format `{}` is not `{RUN_FORMAT}`",
+                path.display(),
+                file.format
+            )));
+        }
+        Ok(file)
+    }
+}
+
+/// Writes a checkpoint: the run file, raw and EMA weights, and the optimizer moments.
+pub fn save(run: &Path, file: &RunFile, optimizer: &AdamW) -> Result<()> {
+    let staged = StagedDir::create(run, true)?;
+    let dir = staged.path();
+    let json =
+        serde_json::to_vec_pretty(file).map_err(|e| Error::json(&dir.join("run.json"), e))?;
+    let path = dir.join("run.json");
+    std::fs::write(&path, json).map_err(|e| Error::io(&path, e))?;
+    let raw: BTreeMap<String, Tensor> = optimizer
+        .vars()
+        .iter()
+        .map(|(name, var)| (name.clone(), var.as_tensor().clone()))
+        .collect();
+    Weights::from_map(raw).save(&dir.join("model.safetensors"))?;
+    Weights::from_map(optimizer.ema_tensors()?.into_iter().collect())
+        .save(&dir.join("ema.safetensors"))?;
+    let mut moments = BTreeMap::new();
+    for ((name, var), state) in optimizer.vars().iter().zip(&optimizer.states) {
+        let dims = var.as_tensor().dims();
+        moments.insert(
+            format!("m.{name}"),
+            Tensor::from_slice(&state.m, dims, &Device::Cpu)?,
+        );
+        moments.insert(
+            format!("v.{name}"),
+            Tensor::from_slice(&state.v, dims, &Device::Cpu)?,
+        );
+    }
+    Weights::from_map(moments).save(&dir.join("optimizer.safetensors"))?;
+    staged.commit()?;
+    Ok(())
+}
+
+/// The EMA weights of a run, checked against its model config.
+pub fn load_ema(run: &Path, file: &RunFile) -> Result<Weights> {
+    Weights::load(&run.join("ema.safetensors"), &file.model.param_specs())
+}
+
+/// Restores an optimizer (raw weights, moments, EMA, step count) from a run folder.
+pub fn load_optimizer(run: &Path, file: &RunFile) -> Result<AdamW> {
+    let specs = file.model.param_specs();
+    let raw = Weights::load(&run.join("model.safetensors"), &specs)?;
+    let ema = Weights::load(&run.join("ema.safetensors"), &specs)?;
+    let path = run.join("optimizer.safetensors");
+    let moments = candle_core::safetensors::load(&path, &Device::Cpu)
+        .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
+    let (_, vars) = raw.to_vars()?;
+    let mut optimizer = AdamW::new(file.settings.optimizer, vars)?;
+    let vector = |key: &str| -> Result<Vec<f32>> {
+        let t = moments
+            .get(key)
+            .ok_or_else(|| Error::Invalid(format!("{}: no tensor `{key}`", path.display())))?;
+        Ok(t.flatten_all()?.to_vec1::<f32>()?)
+    };
+    let names: Vec<String> = optimizer.vars().iter().map(|(n, _)| n.clone()).collect();
+    for (name, state) in names.iter().zip(optimizer.states.iter_mut()) {
+        *state = ParamState {
+            m: vector(&format!("m.{name}"))?,
+            v: vector(&format!("v.{name}"))?,
+            ema: ema.get(name)?.flatten_all()?.to_vec1::<f32>()?,
+        };
+    }
+    optimizer.step = file.step;
+    Ok(optimizer)
+}

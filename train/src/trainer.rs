@@ -1,0 +1,281 @@
+//! The training loop: seeded batches from the chunk rows, the objective's loss through the U-Net,
+//! AdamW with warmup + cosine, EMA, validation loss on held-out episodes, periodic checkpoints and
+//! resume. The same dataset, settings and seed give the same weights.
+
+use std::io::IsTerminal;
+use std::path::Path;
+use std::time::Instant;
+
+use dpdata_schemas::rng::Rng;
+
+use crate::data::{batch_rows, ChunkData, Split};
+use crate::objective::Objective;
+use crate::optim::{lr_factor, AdamW};
+use crate::run::{self, LossPoint, RunFile, TrainSettings, RUN_FORMAT};
+use crate::schedule::NoiseSchedule;
+use crate::unet::Unet;
+use crate::weights::Weights;
+use crate::{Error, Result};
+
+/// Diffusion training steps of the cosine schedule.
+pub const DIFFUSION_STEPS: usize = 100;
+/// Validation rows evaluated at most per measurement.
+const MAX_VAL_ROWS: usize = 1024;
+
+/// How to train.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainOptions {
+    /// Model size, steps, batch, seed, optimizer, warmup, validation share.
+    pub settings: TrainSettings,
+    /// The objective.
+    pub objective: Objective,
+    /// Steps between validation measurements and log lines.
+    pub log_every: usize,
+    /// Steps between checkpoints (the last step is always saved).
+    pub checkpoint_every: usize,
+    /// Continue the run in the output folder instead of starting over.
+    pub resume: bool,
+    /// Stop (with a checkpoint) after this step, as an interruption would; `resume` continues.
+    pub stop_at: Option<usize>,
+}
+
+/// What a finished run reports.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainSummary {
+    /// The run file as saved.
+    pub run: RunFile,
+    /// Parameters of the network.
+    pub params: usize,
+    /// Seconds spent in this invocation.
+    pub seconds: f64,
+    /// Steps taken in this invocation.
+    pub steps: usize,
+}
+
+/// A noise stream for step `step` that does not depend on earlier steps (so resuming continues the
+/// same sequence).
+fn step_rng(seed: u64, step: usize, stream: u64) -> Rng {
+    Rng::new(
+        seed.wrapping_mul(0x2545_F491_4F6C_DD1D)
+            ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ stream,
+    )
+}
+
+fn gather(data: &ChunkData, rows: &[usize]) -> (Vec<f32>, Vec<f32>) {
+    let mut obs = Vec::with_capacity(rows.len() * data.obs_width());
+    let mut action = Vec::new();
+    for row in rows {
+        obs.extend_from_slice(data.obs_row(*row));
+        action.extend_from_slice(data.action_row(*row));
+    }
+    (obs, action)
+}
+
+struct Context<'a> {
+    data: &'a ChunkData,
+    objective: Objective,
+    schedule: NoiseSchedule,
+    run: RunFile,
+}
+
+impl Context<'_> {
+    fn loss(&self, unet: &Unet, rows: &[usize], rng: &mut Rng) -> Result<candle_core::Tensor> {
+        let (obs, action) = gather(self.data, rows);
+        let batch = self.objective.batch(
+            &self.schedule,
+            &obs,
+            &action,
+            rows.len(),
+            self.data.horizon(),
+            self.data.action_dim(),
+            rng,
+        )?;
+        let prediction = unet.forward(&batch.sample, &batch.timesteps, &batch.cond)?;
+        self.objective.loss(&prediction, &batch)
+    }
+
+    /// Mean loss over (at most [`MAX_VAL_ROWS`]) validation rows with fixed noise.
+    fn validation(&self, weights: &Weights, rows: &[usize]) -> Result<Option<f64>> {
+        if rows.is_empty() {
+            return Ok(None);
+        }
+        let unet = Unet::new(&self.run.model, &weights.snapshot()?)?;
+        let stride = rows.len().div_ceil(MAX_VAL_ROWS);
+        let picked: Vec<usize> = rows.iter().step_by(stride).copied().collect();
+        let mut rng = step_rng(self.run.settings.seed, 0, 0x0056_414c_4944);
+        let (mut total, mut count) = (0.0, 0);
+        for batch in picked.chunks(self.run.settings.batch_size.max(1)) {
+            let loss = self.loss(&unet, batch, &mut rng)?.to_scalar::<f32>()?;
+            total += f64::from(loss) * batch.len() as f64;
+            count += batch.len();
+        }
+        Ok(Some(total / count as f64))
+    }
+}
+
+/// Trains on `dataset` into the run folder `out`.
+pub fn train(dataset: &Path, out: &Path, options: &TrainOptions) -> Result<TrainSummary> {
+    let data = ChunkData::open(dataset)?;
+    let settings = &options.settings;
+    if settings.batch_size == 0 || settings.steps == 0 {
+        return Err(Error::Invalid(
+            "--steps and --batch-size must be at least 1".into(),
+        ));
+    }
+    let model = settings.preset.config(data.action_dim(), data.obs_width());
+    model.validate(data.horizon())?;
+    let split = Split::new(&data, settings.val_ratio, settings.seed);
+    if split.train.is_empty() {
+        return Err(Error::Invalid(format!(
+            "{}: no training rows left after holding out {} validation episodes",
+            dataset.display(),
+            split.val_episodes.len()
+        )));
+    }
+    let (run, mut optimizer) = if options.resume && out.join("run.json").is_file() {
+        let run = RunFile::read(out)?;
+        if run.model != model || run.objective != options.objective || run.spec != data.file.spec {
+            return Err(Error::Invalid(format!(
+                "{}: --resume needs the same dataset chunks, preset and objective as the run",
+                out.display()
+            )));
+        }
+        let optimizer = run::load_optimizer(out, &run)?;
+        (run, optimizer)
+    } else {
+        let weights = Weights::init(&model.param_specs(), settings.seed)?;
+        let (_, vars) = weights.to_vars()?;
+        let run = RunFile {
+            format: RUN_FORMAT.into(),
+            model: model.clone(),
+            objective: options.objective,
+            diffusion_steps: DIFFUSION_STEPS,
+            spec: data.file.spec.clone(),
+            normalizers: data.file.normalizers.clone(),
+            dataset: dataset.display().to_string(),
+            settings: settings.clone(),
+            step: 0,
+            val_episodes: split.val_episodes.clone(),
+            history: Vec::new(),
+        };
+        (run, AdamW::new(settings.optimizer, vars)?)
+    };
+    let mut context = Context {
+        data: &data,
+        objective: options.objective,
+        schedule: NoiseSchedule::squaredcos_cap_v2(DIFFUSION_STEPS),
+        run,
+    };
+    // Settings a resume may change: the total steps (to train longer).
+    context.run.settings.steps = settings.steps;
+    let start = context.run.step;
+    let end = options
+        .stop_at
+        .map_or(settings.steps, |s| s.min(settings.steps));
+    if start >= end {
+        return Err(Error::Invalid(format!(
+            "{}: the run is already at step {start}; pass a larger --steps (or --stop-at) to continue",
+            out.display()
+        )));
+    }
+    let params = model.param_count();
+    let progress = Progress::new(start, settings.steps);
+    let started = Instant::now();
+    let (mut window_loss, mut window_steps) = (0.0, 0usize);
+    for step in start..end {
+        let rows = batch_rows(&split.train, settings.batch_size, settings.seed, step);
+        let weights = Weights::from_map(
+            optimizer
+                .vars()
+                .iter()
+                .map(|(n, v)| (n.clone(), v.as_tensor().clone()))
+                .collect(),
+        );
+        let unet = Unet::new(&model, &weights)?;
+        let loss = context.loss(&unet, &rows, &mut step_rng(settings.seed, step, 1))?;
+        let value = f64::from(loss.to_scalar::<f32>()?);
+        if !value.is_finite() {
+            return Err(Error::Invalid(format!(
+                "training diverged at step {step} (loss {value}); lower --lr"
+            )));
+        }
+        let grads = loss.backward()?;
+        let lr = settings.optimizer.lr * lr_factor(step, settings.warmup, settings.steps);
+        optimizer.step(&grads, lr)?;
+        window_loss += value;
+        window_steps += 1;
+        let done = step + 1;
+        progress.tick(done, value);
+        let last = done == end;
+        if done % options.log_every.max(1) == 0 || last {
+            let val_loss = context.validation(&weights, &split.val)?;
+            context.run.history.push(LossPoint {
+                step: done,
+                loss: window_loss / window_steps as f64,
+                val_loss,
+                lr,
+            });
+            progress.log(context.run.history.last());
+            (window_loss, window_steps) = (0.0, 0);
+        }
+        if done % options.checkpoint_every.max(1) == 0 || last {
+            context.run.step = done;
+            run::save(out, &context.run, &optimizer)?;
+        }
+    }
+    progress.finish();
+    Ok(TrainSummary {
+        run: context.run,
+        params,
+        seconds: started.elapsed().as_secs_f64(),
+        steps: end.saturating_sub(start),
+    })
+}
+
+/// A progress bar on a terminal, plain log lines otherwise (both on stderr).
+struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+}
+
+impl Progress {
+    fn new(start: usize, total: usize) -> Progress {
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let bar = indicatif::ProgressBar::new(total as u64);
+            bar.set_position(start as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} eta {eta} {msg}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            bar
+        });
+        Progress { bar }
+    }
+
+    fn tick(&self, step: usize, loss: f64) {
+        if let Some(bar) = &self.bar {
+            bar.set_position(step as u64);
+            bar.set_message(format!("loss {loss:.4}"));
+        }
+    }
+
+    fn log(&self, point: Option<&LossPoint>) {
+        let Some(p) = point else { return };
+        let val = p
+            .val_loss
+            .map_or(String::new(), |v| format!(" val_loss {v:.5}"));
+        let line = format!("step {} loss {:.5}{val} lr {:.2e}", p.step, p.loss, p.lr);
+        match &self.bar {
+            Some(bar) => bar.println(line),
+            None => eprintln!("{line}"),
+        }
+    }
+
+    fn finish(&self) {
+        if let Some(bar) = &self.bar {
+            bar.finish_and_clear();
+        }
+    }
+}

@@ -1,0 +1,145 @@
+//! Named parameter tensors: torch-compatible names, seeded initialisation, safetensors files.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor, Var};
+use dpdata_schemas::rng::Rng;
+
+use crate::{Error, Result};
+
+/// How a parameter starts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Init {
+    /// Uniform in `±1/sqrt(fan_in)` (torch's default for Conv1d, ConvTranspose1d and Linear).
+    Uniform {
+        /// Inputs feeding one output.
+        fan_in: usize,
+    },
+    /// All ones (GroupNorm scale).
+    Ones,
+    /// All zeros (GroupNorm shift).
+    Zeros,
+}
+
+/// One parameter: its torch `state_dict` name, shape and initialisation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParamSpec {
+    /// The name, as in diffusion_policy's `state_dict`.
+    pub name: String,
+    /// The shape, in torch's layout.
+    pub shape: Vec<usize>,
+    /// How it starts.
+    pub init: Init,
+}
+
+/// A model's parameters by name, ordered (so every walk over them is deterministic).
+#[derive(Debug, Clone)]
+pub struct Weights {
+    tensors: BTreeMap<String, Tensor>,
+}
+
+impl Weights {
+    /// Fresh parameters for `specs`, drawn from `seed` in spec order.
+    pub fn init(specs: &[ParamSpec], seed: u64) -> Result<Weights> {
+        let mut rng = Rng::new(seed);
+        let mut tensors = BTreeMap::new();
+        for spec in specs {
+            let n: usize = spec.shape.iter().product();
+            let values: Vec<f32> = match spec.init {
+                Init::Uniform { fan_in } => {
+                    let bound = 1.0 / (fan_in as f64).sqrt();
+                    (0..n).map(|_| rng.range(-bound, bound) as f32).collect()
+                }
+                Init::Ones => vec![1.0; n],
+                Init::Zeros => vec![0.0; n],
+            };
+            let tensor = Tensor::from_vec(values, spec.shape.as_slice(), &Device::Cpu)?;
+            tensors.insert(spec.name.clone(), tensor);
+        }
+        Ok(Weights { tensors })
+    }
+
+    /// Wraps tensors read elsewhere.
+    pub fn from_map(tensors: BTreeMap<String, Tensor>) -> Weights {
+        Weights { tensors }
+    }
+
+    /// Reads a safetensors file and checks it holds exactly `specs` with their shapes.
+    pub fn load(path: &Path, specs: &[ParamSpec]) -> Result<Weights> {
+        let loaded = candle_core::safetensors::load(path, &Device::Cpu)
+            .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
+        let mut tensors = BTreeMap::new();
+        for spec in specs {
+            let tensor = loaded.get(&spec.name).ok_or_else(|| {
+                Error::Invalid(format!(
+                    "{}: no tensor `{}` (the checkpoint is for another model config)",
+                    path.display(),
+                    spec.name
+                ))
+            })?;
+            if tensor.dims() != spec.shape.as_slice() {
+                return Err(Error::Invalid(format!(
+                    "{}: `{}` has shape {:?}, the model needs {:?}",
+                    path.display(),
+                    spec.name,
+                    tensor.dims(),
+                    spec.shape
+                )));
+            }
+            tensors.insert(spec.name.clone(), tensor.to_dtype(DType::F32)?);
+        }
+        Ok(Weights { tensors })
+    }
+
+    /// Writes every tensor to a safetensors file.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let map: HashMap<String, Tensor> = self
+            .tensors
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        candle_core::safetensors::save(&map, path)
+            .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))
+    }
+
+    /// The tensor called `name`.
+    pub fn get(&self, name: &str) -> Result<Tensor> {
+        self.tensors
+            .get(name)
+            .cloned()
+            .ok_or_else(|| Error::Invalid(format!("missing parameter `{name}`")))
+    }
+
+    /// Names and tensors in name order.
+    pub fn iter(&self) -> impl Iterator<Item = (&String, &Tensor)> {
+        self.tensors.iter()
+    }
+
+    /// Total number of values.
+    pub fn count(&self) -> usize {
+        self.tensors.values().map(Tensor::elem_count).sum()
+    }
+
+    /// Trainable copies: every tensor becomes a [`Var`], returned in name order beside weights that
+    /// share their storage (so an optimizer step on the vars is what the model sees).
+    pub fn to_vars(&self) -> Result<(Weights, Vec<(String, Var)>)> {
+        let mut vars = Vec::with_capacity(self.tensors.len());
+        let mut tensors = BTreeMap::new();
+        for (name, tensor) in &self.tensors {
+            let var = Var::from_tensor(&tensor.copy()?)?;
+            tensors.insert(name.clone(), var.as_tensor().clone());
+            vars.push((name.clone(), var));
+        }
+        Ok((Weights { tensors }, vars))
+    }
+
+    /// A deep copy, detached from any graph.
+    pub fn snapshot(&self) -> Result<Weights> {
+        let mut tensors = BTreeMap::new();
+        for (name, tensor) in &self.tensors {
+            tensors.insert(name.clone(), tensor.detach().copy()?);
+        }
+        Ok(Weights { tensors })
+    }
+}
