@@ -68,9 +68,14 @@ pub struct Args {
     /// Steps between checkpoints (the last step is always saved).
     #[arg(long, default_value_t = 1000)]
     pub checkpoint_every: usize,
-    /// Continue the run in --out (same dataset, preset and objective) up to --steps.
+    /// Continue the run in --out (same dataset, preset and objective) up to --steps. The learning-rate
+    /// schedule spans --steps, so resuming with the --steps of the first invocation continues the same
+    /// run exactly; a larger --steps stretches the rest of the schedule.
     #[arg(long)]
     pub resume: bool,
+    /// Stop after this step (a checkpoint is written), as an interruption would; --resume continues.
+    #[arg(long)]
+    pub stop_at: Option<usize>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -116,6 +121,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         log_every: args.log_every,
         checkpoint_every: args.checkpoint_every,
         resume: args.resume,
+        stop_at: args.stop_at,
     };
     let summary = dpdata_train::train(&args.dataset, &args.out, &options)?;
     let last = summary.run.history.last();

@@ -135,21 +135,21 @@ fn same_seed_same_weights_and_resume_continues_the_same_run() {
     let dir = tempfile::tempdir().expect("tempdir");
     let dataset = sample_dataset(dir.path());
     let common = ["--preset", "tiny", "--batch-size", "32", "--log-every", "5"];
-    let run = |name: &str, steps: &str, resume: bool| {
+    let run = |name: &str, extra: &[&str]| {
         let path = dir.path().join(name);
         let mut args: Vec<&str> = common.to_vec();
-        args.extend(["--steps", steps]);
-        if resume {
-            args.push("--resume");
-        }
+        args.extend(["--steps", "20"]);
+        args.extend_from_slice(extra);
         train(&dataset, &path, &args);
         path
     };
-    let a = run("a", "20", false);
-    let b = run("b", "20", false);
-    run("c", "10", false);
-    // Continue c from step 10 to 20.
-    let c = run("c", "20", true);
+    let a = run("a", &[]);
+    let b = run("b", &[]);
+    // c is interrupted after step 10 (with its checkpoint), then resumed to step 20.
+    let c = run("c", &["--stop-at", "10"]);
+    let stopped = json(&std::fs::read_to_string(c.join("run.json")).expect("run.json"));
+    assert_eq!(stopped["step"], 10);
+    run("c", &["--resume"]);
     for file in [
         "model.safetensors",
         "ema.safetensors",
