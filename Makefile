@@ -27,9 +27,9 @@ demo: venv
 	$(BIN) inspect $(DEMO)/logs/episode_000000.mcap
 	$(BIN) ingest $(DEMO)/logs --config presets/sample.toml --out $(DEMO)/dataset --overwrite
 	$(BIN) inspect $(DEMO)/dataset
-	$(BIN) train $(DEMO)/dataset --out $(DEMO)/run --preset small --steps 400 --batch-size 64 --lr 1e-3 --warmup 50 --log-every 100
+	$(BIN) train $(DEMO)/dataset --out $(DEMO)/run --preset small --steps 2000 --batch-size 64 --lr 1e-3 --warmup 100 --log-every 250
 	$(BIN) sample $(DEMO)/run --dataset $(DEMO)/dataset --episode 0 --frame 0 --n 64 --sample-task
-	$(BIN) eval $(DEMO)/run --episodes 20
+	$(BIN) eval $(DEMO)/run --episodes 50
 
 test: venv
 	cargo fmt --all -- --check
