@@ -6,7 +6,7 @@
 use candle_core::{CpuStorage, CustomOp1, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
 
-use crate::mish::contiguous;
+use crate::cpu::contiguous;
 
 /// How columns are laid out in an im2col row.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

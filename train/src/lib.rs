@@ -4,6 +4,7 @@
 //! checkpoints (`trainer`, `run`), sampling and serving (`policy`), and closed-loop evaluation in
 //! the sample task (`rollout`).
 
+mod cpu;
 pub mod data;
 mod error;
 mod fused;

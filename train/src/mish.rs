@@ -5,6 +5,8 @@
 //! above x = 20, where the two agree to f32 precision.
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Shape, Tensor};
+
+use crate::cpu::contiguous;
 use rayon::prelude::*;
 
 /// Elements per parallel task.
@@ -28,21 +30,6 @@ fn mish_grad(x: f32) -> f32 {
     let w = n / (n + 2.0);
     let sigmoid = e / (1.0 + e);
     w + x * (1.0 - w * w) * sigmoid
-}
-
-/// The contiguous f32 slice a layout describes.
-pub(crate) fn contiguous<'a>(
-    storage: &'a CpuStorage,
-    layout: &Layout,
-    op: &str,
-) -> candle_core::Result<&'a [f32]> {
-    let data = storage.as_slice::<f32>()?;
-    match layout.contiguous_offsets() {
-        Some((start, end)) => Ok(&data[start..end]),
-        None => Err(candle_core::Error::Msg(format!(
-            "{op}: input is not contiguous"
-        ))),
-    }
 }
 
 struct Mish;

@@ -131,7 +131,7 @@ impl AdamW {
                 let grad = grad.contiguous()?;
                 let (storage, layout) = grad.storage_and_layout();
                 let grad = match &*storage {
-                    Storage::Cpu(cpu) => crate::mish::contiguous(cpu, layout, "adamw")?,
+                    Storage::Cpu(cpu) => crate::cpu::contiguous(cpu, layout, "adamw")?,
                     _ => return Err(Error::Invalid("AdamW runs on the CPU only".into())),
                 };
                 var.as_tensor().inplace_op1(&ParamUpdate {

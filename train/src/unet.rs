@@ -202,8 +202,7 @@ struct ResidualBlock {
 
 impl ResidualBlock {
     fn new(weights: &Weights, name: &str, groups: usize) -> Result<ResidualBlock> {
-        let residual_name = format!("{name}.residual_conv.weight");
-        let residual = if weights.iter().any(|(n, _)| *n == residual_name) {
+        let residual = if weights.contains(&format!("{name}.residual_conv.weight")) {
             Some(Conv1d::new(weights, &format!("{name}.residual_conv"), 1)?)
         } else {
             None

@@ -111,6 +111,11 @@ impl Weights {
             .ok_or_else(|| Error::Invalid(format!("missing parameter `{name}`")))
     }
 
+    /// Whether there is a tensor called `name`.
+    pub fn contains(&self, name: &str) -> bool {
+        self.tensors.contains_key(name)
+    }
+
     /// Names and tensors in name order.
     pub fn iter(&self) -> impl Iterator<Item = (&String, &Tensor)> {
         self.tensors.iter()
