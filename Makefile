@@ -10,8 +10,9 @@ export CARGO_TARGET_DIR ?= $(HOME)/.cache/dpdata-target
 export DPDATA_PYTHON ?= $(PY)
 BIN := $(CARGO_TARGET_DIR)/debug/dpdata
 DEMO := demo-out
+RERUN_VERSION := 0.36.3
 
-.PHONY: venv torch-venv demo test bench clean
+.PHONY: venv torch-venv demo screenshot test bench clean
 
 $(VENV)/.installed: requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
@@ -30,6 +31,15 @@ demo: venv
 	$(BIN) train $(DEMO)/dataset --out $(DEMO)/run --preset small --steps 2000 --batch-size 64 --lr 1e-3 --warmup 100 --log-every 250
 	$(BIN) sample $(DEMO)/run --dataset $(DEMO)/dataset --episode 0 --frame 0 --n 64 --sample-task
 	$(BIN) eval $(DEMO)/run --episodes 50
+	$(BIN) viz all $(DEMO)/dataset --run $(DEMO)/run --save $(DEMO)/demo.rrd
+	@echo "Open the recording: pip install rerun-sdk==$(RERUN_VERSION) && rerun $(DEMO)/demo.rrd"
+	@echo "(or $(VENV)/bin/rerun $(DEMO)/demo.rrd; make screenshot writes $(DEMO)/demo.png headless)"
+
+# A headless screenshot of the viewer on demo.rrd (software Vulkan: Debian's mesa-vulkan-drivers).
+screenshot: venv
+	@test -f $(DEMO)/demo.rrd || { echo "run make demo first"; exit 1; }
+	@ls /usr/share/vulkan/icd.d/lvp_icd.*.json > /dev/null 2>&1 || apt-get install -y --no-install-recommends mesa-vulkan-drivers libvulkan1
+	$(PY) viz/scripts/screenshot.py $(DEMO)/demo.rrd $(DEMO)/demo.png
 
 test: venv
 	cargo fmt --all -- --check
@@ -54,6 +64,7 @@ bench: venv torch-venv
 	$(PY) bench/pusht_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/mcap_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/bag_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
+	$(PY) bench/viz_demos.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 
 clean:
 	rm -rf $(DEMO)

@@ -81,6 +81,29 @@ pub struct Manifest {
     pub seeds: std::collections::BTreeMap<String, u64>,
 }
 
+impl Manifest {
+    /// Reads `dpdata/manifest.json`.
+    pub fn read(path: &Path) -> Result<Manifest> {
+        let text = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let manifest: Manifest = serde_json::from_slice(&text).map_err(|e| Error::json(path, e))?;
+        if manifest.format != MANIFEST_FORMAT {
+            return Err(Error::format(
+                path,
+                format!("format `{}` is not `{MANIFEST_FORMAT}`", manifest.format),
+            ));
+        }
+        Ok(manifest)
+    }
+
+    /// The lineage of episode `index`, if the manifest lists it.
+    pub fn lineage(&self, index: usize) -> Option<&Lineage> {
+        self.episodes
+            .iter()
+            .find(|e| e.episode_index == index)
+            .map(|e| &e.lineage)
+    }
+}
+
 /// Size and sha256 of a file, or of a folder's files (sorted relative paths, each path and content hashed).
 pub fn fingerprint(path: &Path) -> Result<(u64, String)> {
     let mut hasher = Sha256::new();

@@ -9,6 +9,7 @@ mod sample;
 mod sample_data;
 mod serve;
 mod train;
+mod viz;
 
 use std::path::PathBuf;
 
@@ -53,6 +54,11 @@ enum Command {
     Serve(serve::Args),
     /// Roll a trained run out in the sample task's simulator (receding horizon).
     Eval(eval::Args),
+    /// Rerun recordings: demonstrations, coverage, sampled modes (save .rrd, or stream to a viewer).
+    Viz {
+        #[command(subcommand)]
+        view: viz::Command,
+    },
     /// Show or check a dpdata.toml.
     Config {
         #[command(subcommand)]
@@ -108,6 +114,7 @@ impl Cli {
             Command::Config {
                 action: ConfigAction::Check { json, .. },
             } => *json,
+            Command::Viz { view } => view.json(),
             _ => false,
         }
     }
@@ -122,6 +129,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Sample(args) => sample::run(args),
         Command::Serve(args) => serve::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Viz { view } => viz::run(view),
         Command::Cat {
             path,
             topics,

@@ -1,9 +1,9 @@
 //! `dpdata sample`: action chunks from a trained run at one observation of a dataset, with their
 //! spread and modes.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use dpdata_schemas::modes::{cluster, spread};
+use dpdata_schemas::modes::{cluster, spread, Modes};
 use dpdata_schemas::sample_task::{Mode, SampleTask};
 use dpdata_train::data::ChunkData;
 use dpdata_train::{Inference, Policy};
@@ -59,23 +59,67 @@ pub fn inference(policy: &Policy, ddpm: bool, steps: Option<usize>) -> Inference
     }
 }
 
-/// Runs `dpdata sample`.
-pub fn run(args: Args) -> anyhow::Result<()> {
-    anyhow::ensure!(args.n > 0, "--n must be at least 1");
-    let policy = Policy::load(&args.run)?;
-    let data = ChunkData::open(&args.dataset)?;
+/// Action chunks sampled at one observation, with their modes and spread.
+pub struct Sampled {
+    /// The chunks in absolute units, step-major.
+    pub samples: Vec<Vec<f64>>,
+    /// Their clustering.
+    pub modes: Modes,
+    /// Standard deviation per step and dim.
+    pub spread: Vec<Vec<f64>>,
+}
+
+/// Samples `n` chunks at `(episode, frame)` of a dataset's chunks and clusters them.
+pub fn sample_at(
+    policy: &Policy,
+    data: &ChunkData,
+    (episode, frame): (i64, i64),
+    n: usize,
+    inference: Inference,
+    seed: u64,
+) -> anyhow::Result<Sampled> {
+    let row = data.find(episode, frame)?;
+    let samples = policy.sample(data.obs_row(row), n, inference, seed)?;
+    let modes = cluster(&samples, MAX_MODES, seed);
+    let spread = spread(&samples, policy.action_dim());
+    Ok(Sampled {
+        samples,
+        modes,
+        spread,
+    })
+}
+
+/// Opens a run's policy and the chunks of a dataset it was trained on (the chunk specs must agree).
+pub fn open_policy(run: &Path, dataset: &Path) -> anyhow::Result<(Policy, ChunkData)> {
+    let policy = Policy::load(run)?;
+    let data = ChunkData::open(dataset)?;
     anyhow::ensure!(
         data.file.spec == policy.run.spec,
         "{}: its chunk spec differs from the one {} was trained on",
-        args.dataset.display(),
-        args.run.display()
+        dataset.display(),
+        run.display()
     );
-    let row = data.find(args.episode, args.frame)?;
+    Ok((policy, data))
+}
+
+/// Runs `dpdata sample`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    anyhow::ensure!(args.n > 0, "--n must be at least 1");
+    let (policy, data) = open_policy(&args.run, &args.dataset)?;
     let inference = inference(&policy, args.ddpm, args.steps);
-    let samples = policy.sample(data.obs_row(row), args.n, inference, args.seed)?;
+    let Sampled {
+        samples,
+        modes,
+        spread,
+    } = sample_at(
+        &policy,
+        &data,
+        (args.episode, args.frame),
+        args.n,
+        inference,
+        args.seed,
+    )?;
     let d = policy.action_dim();
-    let modes = cluster(&samples, MAX_MODES, args.seed);
-    let spread = spread(&samples, d);
     let mean_spread: Vec<f64> = spread
         .iter()
         .map(|s| s.iter().sum::<f64>() / s.len().max(1) as f64)

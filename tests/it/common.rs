@@ -181,3 +181,12 @@ pub fn by_topic(lines: &str) -> std::collections::BTreeMap<String, Vec<serde_jso
     }
     topics
 }
+
+/// The sample task's logs (40 demos, 3:1 left/right) ingested with `presets/sample.toml`.
+pub fn sample_dataset(dir: &Path) -> PathBuf {
+    let logs = dir.join("logs");
+    dpdata_ok(&["sample-data", "--out", s(&logs)]);
+    let out = dir.join("dataset");
+    ingest_json(&logs, Some(&root().join("presets/sample.toml")), &out);
+    out
+}

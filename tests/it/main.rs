@@ -10,4 +10,5 @@ mod logs;
 mod mcap;
 mod pusht;
 mod train;
+mod viz;
 mod zarr;

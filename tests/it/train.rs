@@ -3,21 +3,12 @@
 //! determinism and resume.
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 
 use dpdata_schemas::chunk::table::read_chunk_rows;
 
-use crate::common::{dpdata, dpdata_ok, fixtures, ingest_json, json, root, s};
-
-/// The sample task's logs (40 demos, 3:1 left/right) ingested with `presets/sample.toml`.
-fn sample_dataset(dir: &Path) -> PathBuf {
-    let logs = dir.join("logs");
-    dpdata_ok(&["sample-data", "--out", s(&logs)]);
-    let out = dir.join("dataset");
-    ingest_json(&logs, Some(&root().join("presets/sample.toml")), &out);
-    out
-}
+use crate::common::{dpdata, dpdata_ok, fixtures, ingest_json, json, root, s, sample_dataset};
 
 fn train(dataset: &Path, run: &Path, extra: &[&str]) -> serde_json::Value {
     let mut args = vec!["train", s(dataset), "--out", s(run), "--json"];
@@ -107,6 +98,7 @@ fn sample_task_policy(objective: &str) {
         (major - left.max(right) as f64 / 64.0).abs() < 0.05,
         "{shares} vs {left}/{right}"
     );
+    crate::viz::check_modes_recording(&run, &dataset, dir.path(), &sampled);
     let evaluation = single_threaded(&["eval", s(&run), "--episodes", "50", "--json"]);
     let rate = evaluation["evaluation"]["success_rate"]
         .as_f64()

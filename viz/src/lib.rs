@@ -1,2 +1,28 @@
-//! dpdata viz: Rerun recordings of demonstrations, coverage and generated modes. Not built yet; the
-//! crate exists so the workspace keeps its layout and dependency direction.
+//! dpdata viz: Rerun recordings of demonstrations (`demos`), of how the demonstrations cover the task
+//! (`coverage`) and of the modes of a trained policy's sampled actions (`modes`), saved as `.rrd` or
+//! sent to a viewer. Entity paths follow DESIGN.md section 10; every recording carries a blueprint.
+
+pub mod coverage;
+pub mod demos;
+pub mod entity;
+mod error;
+pub mod modes;
+pub mod palette;
+pub mod path_spec;
+pub mod progress;
+pub mod selection;
+pub mod sink;
+pub mod source;
+
+pub use error::{Error, Result};
+/// A view layout: a Rerun blueprint container.
+pub use rerun::blueprint::ContainerLike as Layout;
+
+/// Layouts as the tabs of one layout.
+pub fn tabs(layouts: Vec<Layout>) -> Layout {
+    rerun::blueprint::Tabs::new(layouts).into()
+}
+pub use path_spec::{PathSpec, ResolvedPath};
+pub use selection::EpisodeSelection;
+pub use sink::{Recording, Sink};
+pub use source::VizDataset;

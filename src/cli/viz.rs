@@ -1,0 +1,506 @@
+//! `dpdata viz`: Rerun recordings of demonstrations, coverage and sampled modes (`demos`, `coverage`,
+//! `modes`, or `all` three in one recording).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use dpdata_schemas::Column;
+use dpdata_train::data::ChunkData;
+use dpdata_train::Policy;
+use dpdata_viz::coverage::{log_coverage, CoverageOptions};
+use dpdata_viz::demos::log_demos;
+use dpdata_viz::modes::{log_modes, ModesView, SampledObservation};
+use dpdata_viz::{EpisodeSelection, PathSpec, Recording, ResolvedPath, Sink, VizDataset};
+
+use super::sample::{inference, open_policy, sample_at, Sampled};
+
+/// Observations `viz modes` samples at when `--frames` is not given.
+const DEFAULT_OBSERVATIONS: usize = 5;
+
+/// The `dpdata viz` subcommands.
+#[derive(Debug, clap::Subcommand)]
+pub enum Command {
+    /// Per episode: state and action series, camera frames, the path of chosen dims, metadata.
+    Demos {
+        /// The dataset (dpdata or LeRobot v2/v3).
+        dataset: PathBuf,
+        /// Episodes to show (for example 0,3,5-9); all by default.
+        #[arg(long)]
+        episodes: Option<EpisodeSelection>,
+        #[command(flatten)]
+        path: PathArgs,
+        #[command(flatten)]
+        sink: SinkArgs,
+    },
+    /// Every episode's path colored by mode, a density image of the path dims, and mode shares.
+    Coverage {
+        /// The dataset (dpdata or LeRobot v2/v3).
+        dataset: PathBuf,
+        #[command(flatten)]
+        path: PathArgs,
+        #[command(flatten)]
+        coverage: CoverageArgs,
+        #[command(flatten)]
+        sink: SinkArgs,
+    },
+    /// Sampled action chunks of a trained run at chosen observations, colored by mode.
+    Modes {
+        /// The run folder written by `dpdata train`.
+        run: PathBuf,
+        #[command(flatten)]
+        modes: ModesArgs,
+        #[command(flatten)]
+        sink: SinkArgs,
+    },
+    /// `demos`, `coverage` and (with `--run`) `modes` in one recording, one tab each.
+    All {
+        /// The dataset (dpdata or LeRobot v2/v3).
+        dataset: PathBuf,
+        /// Episodes for the demos view (all by default).
+        #[arg(long)]
+        episodes: Option<EpisodeSelection>,
+        /// A run trained on the dataset, for the modes view.
+        #[arg(long)]
+        run: Option<PathBuf>,
+        #[command(flatten)]
+        path: PathArgs,
+        #[command(flatten)]
+        coverage: CoverageArgs,
+        /// Episode whose observations the modes view samples at.
+        #[arg(long, default_value_t = 0)]
+        episode: usize,
+        /// Frames to sample at (default: five spread over the episode).
+        #[arg(long, value_delimiter = ',')]
+        frames: Vec<usize>,
+        /// Chunks per observation.
+        #[arg(long, default_value_t = 32)]
+        n: usize,
+        #[command(flatten)]
+        sink: SinkArgs,
+    },
+}
+
+/// The path option shared by the views.
+#[derive(Debug, clap::Args)]
+pub struct PathArgs {
+    /// Dims drawn as the 2-D/3-D path, as FEATURE:DIMS (default: the state dims the actions are
+    /// relative to, else observation.state:0,1).
+    #[arg(long = "path")]
+    path: Option<PathSpec>,
+}
+
+/// Coverage options.
+#[derive(Debug, clap::Args)]
+pub struct CoverageArgs {
+    /// Largest number of modes looked for.
+    #[arg(long, default_value_t = 4)]
+    max_modes: usize,
+    /// Cells per side of the density image.
+    #[arg(long, default_value_t = 64)]
+    grid: usize,
+    /// Seed of the clustering (and of the sampled noise in modes).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+/// Options of `viz modes`.
+#[derive(Debug, clap::Args)]
+pub struct ModesArgs {
+    /// The dataset the run was trained on (its observations condition the samples).
+    #[arg(long)]
+    dataset: PathBuf,
+    /// Episode index.
+    #[arg(long, default_value_t = 0)]
+    episode: usize,
+    /// Frames to sample at (default: five spread over the episode).
+    #[arg(long, value_delimiter = ',')]
+    frames: Vec<usize>,
+    /// Chunks per observation.
+    #[arg(long, default_value_t = 32)]
+    n: usize,
+    /// Inference steps: DDIM steps for DDPM runs (default 16), iterations for CIDM runs (default 50).
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Seed of the initial noise and of the clustering.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+/// Where the recording goes, and how the outcome is printed.
+#[derive(Debug, clap::Args)]
+pub struct SinkArgs {
+    #[command(flatten)]
+    target: Target,
+    /// Print one JSON object with what was logged instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Exactly one of --save, --connect, --spawn.
+#[derive(Debug, clap::Args)]
+#[group(required = true, multiple = false)]
+pub struct Target {
+    /// Write an .rrd file (open it with `rerun FILE`).
+    #[arg(long)]
+    save: Option<PathBuf>,
+    /// Stream to a running viewer (default address rerun+http://127.0.0.1:9876/proxy).
+    #[arg(long, num_args = 0..=1, default_missing_value = dpdata_viz::sink::DEFAULT_VIEWER)]
+    connect: Option<String>,
+    /// Start a viewer (`rerun` on PATH, from `pip install rerun-sdk==0.36.3`) and stream to it.
+    #[arg(long)]
+    spawn: bool,
+}
+
+impl SinkArgs {
+    fn sink(&self) -> Sink {
+        match (&self.target.save, &self.target.connect) {
+            (Some(file), _) => Sink::Save(file.clone()),
+            (None, Some(url)) => Sink::Connect(url.clone()),
+            (None, None) => Sink::Spawn,
+        }
+    }
+
+    fn describe(&self) -> String {
+        match self.sink() {
+            Sink::Save(file) => format!(
+                "wrote {} (open it with `rerun {}`; pip install rerun-sdk==0.36.3)",
+                file.display(),
+                file.display()
+            ),
+            Sink::Connect(url) => format!("sent to {url}"),
+            Sink::Spawn => "sent to the spawned viewer".into(),
+        }
+    }
+}
+
+impl Command {
+    /// Whether the command prints JSON.
+    pub fn json(&self) -> bool {
+        match self {
+            Command::Demos { sink, .. }
+            | Command::Coverage { sink, .. }
+            | Command::Modes { sink, .. }
+            | Command::All { sink, .. } => sink.json,
+        }
+    }
+}
+
+fn resolve_path(data: &VizDataset, path: &PathArgs) -> anyhow::Result<ResolvedPath> {
+    let spec = match &path.path {
+        Some(spec) => spec.clone(),
+        None => {
+            PathSpec::default_for(&data.lerobot.spec, data.chunks.as_ref()).ok_or_else(|| {
+                anyhow::anyhow!(
+                "{}: no vector feature with two dims to draw as a path; give --path FEATURE:DIMS",
+                data.name()
+            )
+            })?
+        }
+    };
+    Ok(spec.resolve(&data.lerobot.spec, &data.name())?)
+}
+
+fn selected(data: &VizDataset, episodes: &Option<EpisodeSelection>) -> anyhow::Result<Vec<usize>> {
+    let available = data.episode_indices();
+    match episodes {
+        Some(selection) => {
+            selection.check(&available, &data.name())?;
+            Ok(selection.0.clone())
+        }
+        None => Ok(available),
+    }
+}
+
+fn recording_name(kind: &str, dataset: &Path) -> String {
+    let name = dataset.file_name().map_or_else(
+        || dataset.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    format!("{kind} of {name}")
+}
+
+/// The observations `viz modes` samples at: the given frames, else five spread over the episode.
+fn observation_frames(frames: &[usize], length: usize) -> Vec<usize> {
+    if !frames.is_empty() {
+        return frames.to_vec();
+    }
+    let last = length.saturating_sub(1);
+    let mut spread: Vec<usize> = (0..DEFAULT_OBSERVATIONS)
+        .map(|i| i * last / (DEFAULT_OBSERVATIONS - 1))
+        .collect();
+    spread.dedup();
+    spread
+}
+
+/// The action dims drawn: the ones mapped to state dims (relative actions), else the first two.
+fn drawn_dims(policy: &Policy) -> Vec<usize> {
+    let codec = &policy.run.spec.codec;
+    match codec.action_dims.len() {
+        2 | 3 => codec.action_dims.clone(),
+        _ => (0..policy.action_dim().min(2)).collect(),
+    }
+}
+
+/// Samples at each chosen observation of `episode` and pairs the chunks with the demo's own actions.
+fn sample_observations(
+    policy: &Policy,
+    chunks: &ChunkData,
+    data: &VizDataset,
+    options: &ObservationOptions,
+) -> anyhow::Result<(ModesView, Vec<SampledObservation>)> {
+    let spec = &policy.run.spec;
+    let action_feature = data
+        .lerobot
+        .spec
+        .feature_index(&spec.action_feature)
+        .ok_or_else(|| {
+            anyhow::anyhow!(
+                "{}: no action feature `{}`",
+                data.name(),
+                spec.action_feature
+            )
+        })?;
+    let mut actions = None;
+    data.read(&[options.episode], |_, episode| {
+        if let Some(Column::Vector(values)) = episode.columns.get(action_feature) {
+            actions = Some((values.clone(), episode.length));
+        }
+        Ok(())
+    })?;
+    let (actions, length) = actions
+        .ok_or_else(|| anyhow::anyhow!("{}: has no episode {}", data.name(), options.episode))?;
+    let d = policy.action_dim();
+    let first_step = 1 - spec.obs_horizon as i64;
+    let inference = inference(policy, false, options.steps);
+    let mut observations = Vec::new();
+    for frame in observation_frames(&options.frames, length) {
+        anyhow::ensure!(
+            frame < length,
+            "{}: episode {} has {length} frames, so frame {frame} does not exist",
+            data.name(),
+            options.episode
+        );
+        let Sampled {
+            samples,
+            modes,
+            spread,
+        } = sample_at(
+            policy,
+            chunks,
+            (options.episode as i64, frame as i64),
+            options.n,
+            inference,
+            options.seed,
+        )?;
+        let demo = (0..policy.horizon())
+            .map(|k| {
+                let f = (frame as i64 + first_step + k as i64).clamp(0, length as i64 - 1) as usize;
+                actions[f * d..(f + 1) * d]
+                    .iter()
+                    .map(|v| *v as f64)
+                    .collect()
+            })
+            .collect();
+        observations.push(SampledObservation {
+            episode: options.episode,
+            frame,
+            samples,
+            modes,
+            spread,
+            demo,
+        });
+    }
+    let names = data.lerobot.spec.features[action_feature].names.clone();
+    let view = ModesView {
+        action_names: (0..d)
+            .map(|i| dpdata_viz::entity::dim_name(names.as_deref(), i))
+            .collect(),
+        dims: drawn_dims(policy),
+        fps: data.lerobot.spec.fps,
+        first_step,
+    };
+    Ok((view, observations))
+}
+
+struct ObservationOptions {
+    episode: usize,
+    frames: Vec<usize>,
+    n: usize,
+    steps: Option<usize>,
+    seed: u64,
+}
+
+/// Logs the modes view; returns its layout and a JSON summary.
+fn modes_view(
+    recording: &Recording,
+    run: &Path,
+    dataset: &Path,
+    data: &VizDataset,
+    options: &ObservationOptions,
+) -> anyhow::Result<(dpdata_viz::Layout, serde_json::Value)> {
+    anyhow::ensure!(options.n > 0, "--n must be at least 1");
+    let (policy, chunks) = open_policy(run, dataset)?;
+    let (view, observations) = sample_observations(&policy, &chunks, data, options)?;
+    log_modes(recording.stream(), &view, &observations)?;
+    let json = serde_json::json!(observations
+        .iter()
+        .map(|o| serde_json::json!({
+            "episode": o.episode,
+            "frame": o.frame,
+            "n": o.samples.len(),
+            "modes": { "count": o.modes.count, "shares": o.modes.shares, "labels": o.modes.labels },
+        }))
+        .collect::<Vec<_>>());
+    Ok((dpdata_viz::modes::layout(&view, &observations), json))
+}
+
+fn report(sink: &SinkArgs, started: Instant, mut json: serde_json::Value, text: &str) {
+    if sink.json {
+        json["ok"] = true.into();
+        json["seconds"] = started.elapsed().as_secs_f64().into();
+        if let Some(file) = &sink.target.save {
+            json["rrd"] = file.display().to_string().into();
+        }
+        println!("{json}");
+    } else {
+        println!("{text}; {}", sink.describe());
+    }
+}
+
+/// Runs `dpdata viz`.
+pub fn run(command: Command) -> anyhow::Result<()> {
+    let started = Instant::now();
+    match command {
+        Command::Demos {
+            dataset,
+            episodes,
+            path,
+            sink,
+        } => {
+            let data = VizDataset::open(&dataset)?;
+            let episodes = selected(&data, &episodes)?;
+            let route = resolve_path(&data, &path)?;
+            let recording = Recording::open(&recording_name("demos", &dataset), &sink.sink())?;
+            let summary = log_demos(recording.stream(), &data, &episodes, Some(&route))?;
+            recording.finish(dpdata_viz::demos::layout(&data, &episodes, Some(&route)))?;
+            let text = format!(
+                "logged {} episodes, {} frames, {} camera frames",
+                summary.episodes, summary.frames, summary.images
+            );
+            report(
+                &sink,
+                started,
+                serde_json::json!({ "demos": summary }),
+                &text,
+            );
+        }
+        Command::Coverage {
+            dataset,
+            path,
+            coverage,
+            sink,
+        } => {
+            let data = VizDataset::open(&dataset)?;
+            let route = resolve_path(&data, &path)?;
+            let recording = Recording::open(&recording_name("coverage", &dataset), &sink.sink())?;
+            let summary = log_coverage(recording.stream(), &data, &route, &coverage.options())?;
+            recording.finish(dpdata_viz::coverage::layout(&route))?;
+            let text = coverage_text(&summary);
+            report(
+                &sink,
+                started,
+                serde_json::json!({ "coverage": summary }),
+                &text,
+            );
+        }
+        Command::Modes { run, modes, sink } => {
+            let data = VizDataset::open(&modes.dataset)?;
+            let recording = Recording::open(&recording_name("modes", &run), &sink.sink())?;
+            let options = ObservationOptions {
+                episode: modes.episode,
+                frames: modes.frames.clone(),
+                n: modes.n,
+                steps: modes.steps,
+                seed: modes.seed,
+            };
+            let (layout, json) = modes_view(&recording, &run, &modes.dataset, &data, &options)?;
+            recording.finish(layout)?;
+            let text = format!(
+                "sampled {} observations",
+                json.as_array().map_or(0, Vec::len)
+            );
+            report(&sink, started, serde_json::json!({ "modes": json }), &text);
+        }
+        Command::All {
+            dataset,
+            episodes,
+            run,
+            path,
+            coverage,
+            episode,
+            frames,
+            n,
+            sink,
+        } => {
+            let data = VizDataset::open(&dataset)?;
+            let episodes = selected(&data, &episodes)?;
+            let route = resolve_path(&data, &path)?;
+            let recording = Recording::open(&recording_name("dpdata viz", &dataset), &sink.sink())?;
+            let demos = log_demos(recording.stream(), &data, &episodes, Some(&route))?;
+            let covered = log_coverage(recording.stream(), &data, &route, &coverage.options())?;
+            let mut tabs = vec![
+                dpdata_viz::demos::layout(&data, &episodes, Some(&route)),
+                dpdata_viz::coverage::layout(&route),
+            ];
+            let mut json = serde_json::json!({ "demos": demos, "coverage": covered });
+            if let Some(run) = &run {
+                let options = ObservationOptions {
+                    episode,
+                    frames,
+                    n,
+                    steps: None,
+                    seed: coverage.seed,
+                };
+                let (layout, modes) = modes_view(&recording, run, &dataset, &data, &options)?;
+                tabs.push(layout);
+                json["modes"] = modes;
+            }
+            recording.finish(dpdata_viz::tabs(tabs))?;
+            let text = format!(
+                "logged {} episodes ({} frames); {}",
+                demos.episodes,
+                demos.frames,
+                coverage_text(&covered)
+            );
+            report(&sink, started, json, &text);
+        }
+    }
+    Ok(())
+}
+
+impl CoverageArgs {
+    fn options(&self) -> CoverageOptions {
+        CoverageOptions {
+            max_modes: self.max_modes,
+            seed: self.seed,
+            grid: self.grid,
+            ..CoverageOptions::default()
+        }
+    }
+}
+
+fn coverage_text(summary: &dpdata_viz::coverage::CoverageSummary) -> String {
+    let shares: Vec<String> = summary
+        .modes
+        .iter()
+        .map(|m| format!("{} ({:.0}%)", m.episodes.len(), m.share * 100.0))
+        .collect();
+    format!(
+        "coverage of {} episodes along {}: {} mode{} of {}",
+        summary.episodes,
+        summary.path,
+        summary.modes.len(),
+        if summary.modes.len() == 1 { "" } else { "s" },
+        shares.join(", ")
+    )
+}

@@ -1,0 +1,361 @@
+//! `viz coverage`: every episode's path in one view colored by its mode (k-means over the paths
+//! resampled to a fixed length), a density image of the path dims, and a text summary.
+
+use dpdata_schemas::modes::{cluster, Modes};
+use rerun::blueprint::{
+    ContainerLike, Horizontal, Spatial2DView, Spatial3DView, TextDocumentView, Vertical,
+};
+use rerun::RecordingStream;
+
+use crate::entity::path;
+use crate::palette::{heat, mode_color};
+use crate::path_spec::ResolvedPath;
+use crate::progress::Progress;
+use crate::source::VizDataset;
+use crate::{Error, Result};
+
+/// A mode with a smaller share of the episodes is reported as under-covered.
+pub const UNDER_COVERED_SHARE: f64 = 0.2;
+
+/// How coverage is computed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CoverageOptions {
+    /// Largest number of modes looked for.
+    pub max_modes: usize,
+    /// Seed of the k-means initialization.
+    pub seed: u64,
+    /// Cells per side of the density image.
+    pub grid: usize,
+    /// Points each path is resampled to before clustering.
+    pub resample: usize,
+}
+
+impl Default for CoverageOptions {
+    fn default() -> Self {
+        CoverageOptions {
+            max_modes: 4,
+            seed: 0,
+            grid: 64,
+            resample: 32,
+        }
+    }
+}
+
+/// One mode of the demonstrations.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct CoverageMode {
+    /// Its share of the episodes.
+    pub share: f64,
+    /// Its episodes.
+    pub episodes: Vec<usize>,
+    /// Its color in the recording.
+    pub color: [u8; 3],
+    /// Whether its share is under [`UNDER_COVERED_SHARE`].
+    pub under_covered: bool,
+}
+
+/// What `viz coverage` found and logged.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct CoverageSummary {
+    /// Episodes in the view.
+    pub episodes: usize,
+    /// Frames in the density image.
+    pub frames: usize,
+    /// The path (`FEATURE:DIMS`).
+    pub path: String,
+    /// Modes, largest first.
+    pub modes: Vec<CoverageMode>,
+    /// Mean silhouette of the clustering (0 for one mode).
+    pub silhouette: f64,
+    /// The density image's extent: `[[x_min, x_max], [y_min, y_max]]` of the first two path dims.
+    pub bounds: [[f64; 2]; 2],
+}
+
+/// A path resampled at `n` evenly spaced times (linear interpolation), flattened.
+pub fn resample(points: &[Vec<f32>], n: usize) -> Vec<f64> {
+    let Some(first) = points.first() else {
+        return Vec::new();
+    };
+    let mut out = Vec::with_capacity(n * first.len());
+    for i in 0..n {
+        let t = if n > 1 {
+            i as f64 * (points.len() - 1) as f64 / (n - 1) as f64
+        } else {
+            0.0
+        };
+        let lo = (t.floor() as usize).min(points.len() - 1);
+        let hi = (lo + 1).min(points.len() - 1);
+        let f = t - lo as f64;
+        out.extend(
+            points[lo]
+                .iter()
+                .zip(&points[hi])
+                .map(|(a, b)| *a as f64 * (1.0 - f) + *b as f64 * f),
+        );
+    }
+    out
+}
+
+/// A 2-D histogram of points over `bounds` with `grid` x `grid` cells, row-major, rows along y.
+pub fn density(points: &[[f64; 2]], bounds: [[f64; 2]; 2], grid: usize) -> Vec<u32> {
+    let mut counts = vec![0u32; grid * grid];
+    let cell = |v: f64, [lo, hi]: [f64; 2]| {
+        let span = (hi - lo).max(f64::MIN_POSITIVE);
+        (((v - lo) / span * grid as f64) as usize).min(grid - 1)
+    };
+    for p in points {
+        counts[cell(p[1], bounds[1]) * grid + cell(p[0], bounds[0])] += 1;
+    }
+    counts
+}
+
+/// The bounds of the points, padded by 2 % of each span (a flat span is widened to 1).
+fn bounds_of(points: &[[f64; 2]]) -> [[f64; 2]; 2] {
+    let mut bounds = [[f64::INFINITY, f64::NEG_INFINITY]; 2];
+    for p in points {
+        for d in 0..2 {
+            bounds[d][0] = bounds[d][0].min(p[d]);
+            bounds[d][1] = bounds[d][1].max(p[d]);
+        }
+    }
+    for b in &mut bounds {
+        if !b[0].is_finite() {
+            *b = [0.0, 1.0];
+        }
+        let span = b[1] - b[0];
+        let pad = if span > 0.0 { 0.02 * span } else { 0.5 };
+        *b = [b[0] - pad, b[1] + pad];
+    }
+    bounds
+}
+
+/// Reads every episode's path, clusters the paths and logs the coverage views.
+pub fn log_coverage(
+    stream: &RecordingStream,
+    data: &VizDataset,
+    route: &ResolvedPath,
+    options: &CoverageOptions,
+) -> Result<CoverageSummary> {
+    let all = data.episode_indices();
+    let mut episodes = Vec::new();
+    let mut paths: Vec<Vec<Vec<f32>>> = Vec::new();
+    let mut progress = Progress::new("reading paths", data.frames_of(&all));
+    data.read(&all, |index, episode| {
+        progress.add(episode.length);
+        let points = route.points(&episode);
+        if !points.is_empty() {
+            episodes.push(index);
+            paths.push(points);
+        }
+        Ok(())
+    })?;
+    progress.finish();
+    if paths.is_empty() {
+        return Err(Error::invalid(
+            data.name(),
+            "has no frames to show coverage of",
+        ));
+    }
+    let resampled: Vec<Vec<f64>> = paths
+        .iter()
+        .map(|p| resample(p, options.resample))
+        .collect();
+    let modes = cluster(&resampled, options.max_modes, options.seed);
+    let flat: Vec<[f64; 2]> = paths
+        .iter()
+        .flatten()
+        .map(|p| [p[0] as f64, p[1] as f64])
+        .collect();
+    let bounds = bounds_of(&flat);
+    let counts = density(&flat, bounds, options.grid);
+    log_paths(stream, route, &episodes, &paths, &modes)?;
+    log_density(stream, &counts, options.grid)?;
+    let summary = CoverageSummary {
+        episodes: episodes.len(),
+        frames: flat.len(),
+        path: route.spec.to_string(),
+        modes: modes
+            .shares
+            .iter()
+            .enumerate()
+            .map(|(m, share)| CoverageMode {
+                share: *share,
+                episodes: episodes
+                    .iter()
+                    .zip(&modes.labels)
+                    .filter(|(_, l)| **l == m)
+                    .map(|(e, _)| *e)
+                    .collect(),
+                color: mode_color(m),
+                under_covered: modes.count > 1 && *share < UNDER_COVERED_SHARE,
+            })
+            .collect(),
+        silhouette: modes.silhouette,
+        bounds,
+    };
+    let entity = path(&["coverage", "summary"]);
+    stream
+        .log_static(
+            entity.clone(),
+            &rerun::TextDocument::from_markdown(markdown(&summary, data)),
+        )
+        .map_err(|e| Error::rerun(&entity, e))?;
+    Ok(summary)
+}
+
+fn log_paths(
+    stream: &RecordingStream,
+    route: &ResolvedPath,
+    episodes: &[usize],
+    paths: &[Vec<Vec<f32>>],
+    modes: &Modes,
+) -> Result<()> {
+    let entity = path(&["coverage", "paths"]);
+    let colors: Vec<rerun::Color> = modes
+        .labels
+        .iter()
+        .map(|m| rerun::Color::from_rgb(mode_color(*m)[0], mode_color(*m)[1], mode_color(*m)[2]))
+        .collect();
+    let class_ids: Vec<u16> = modes.labels.iter().map(|m| *m as u16).collect();
+    let labels: Vec<String> = episodes.iter().map(|e| format!("episode {e}")).collect();
+    let result = if route.is_3d() {
+        let strips: Vec<Vec<[f32; 3]>> = paths
+            .iter()
+            .map(|p| p.iter().map(|q| [q[0], q[1], q[2]]).collect())
+            .collect();
+        stream.log_static(
+            entity.clone(),
+            &rerun::LineStrips3D::new(strips)
+                .with_colors(colors)
+                .with_class_ids(class_ids)
+                .with_labels(labels)
+                .with_show_labels(false),
+        )
+    } else {
+        let strips: Vec<Vec<[f32; 2]>> = paths
+            .iter()
+            .map(|p| p.iter().map(|q| [q[0], q[1]]).collect())
+            .collect();
+        stream.log_static(
+            entity.clone(),
+            &rerun::LineStrips2D::new(strips)
+                .with_colors(colors)
+                .with_class_ids(class_ids)
+                .with_labels(labels)
+                .with_show_labels(false),
+        )
+    };
+    result.map_err(|e| Error::rerun(&entity, e))
+}
+
+/// The density as a heat image (log scale) and its raw counts as a tensor.
+fn log_density(stream: &RecordingStream, counts: &[u32], grid: usize) -> Result<()> {
+    let max = counts.iter().copied().max().unwrap_or(0).max(1) as f64;
+    let rgb: Vec<u8> = counts
+        .iter()
+        .flat_map(|c| heat((*c as f64).ln_1p() / max.ln_1p()))
+        .collect();
+    let image = path(&["coverage", "density"]);
+    stream
+        .log_static(
+            image.clone(),
+            &rerun::Image::from_rgb24(rgb, [grid as u32, grid as u32]),
+        )
+        .map_err(|e| Error::rerun(&image, e))?;
+    let tensor = path(&["coverage", "counts"]);
+    let data = rerun::TensorData::new(
+        vec![grid as u64, grid as u64],
+        rerun::TensorBuffer::U32(counts.to_vec().into()),
+    );
+    stream
+        .log_static(
+            tensor.clone(),
+            &rerun::Tensor::new(data).with_dim_names(["y", "x"]),
+        )
+        .map_err(|e| Error::rerun(&tensor, e))
+}
+
+fn markdown(summary: &CoverageSummary, data: &VizDataset) -> String {
+    let mut text = format!(
+        "# Coverage of {}\n\n{} episodes, {} frames, path `{}`; {} mode{} (silhouette {:.2}).\n\n\
+         | mode | color | share | episodes | |\n|---|---|---|---|---|\n",
+        data.name(),
+        summary.episodes,
+        summary.frames,
+        summary.path,
+        summary.modes.len(),
+        if summary.modes.len() == 1 { "" } else { "s" },
+        summary.silhouette
+    );
+    for (m, mode) in summary.modes.iter().enumerate() {
+        let [r, g, b] = mode.color;
+        text.push_str(&format!(
+            "| {m} | #{r:02x}{g:02x}{b:02x} | {:.0}% | {} | {} |\n",
+            mode.share * 100.0,
+            mode.episodes.len(),
+            if mode.under_covered {
+                "under-covered"
+            } else {
+                ""
+            }
+        ));
+    }
+    let [[x0, x1], [y0, y1]] = summary.bounds;
+    text.push_str(&format!(
+        "\nDensity image: x {x0:.3}..{x1:.3} left to right, y {y0:.3}..{y1:.3} top to bottom \
+         (log scale; raw counts in `coverage/counts`).\n"
+    ));
+    text
+}
+
+/// The layout: paths by mode and the density side by side, the summary below.
+pub fn layout(route: &ResolvedPath) -> ContainerLike {
+    let paths: ContainerLike = if route.is_3d() {
+        Spatial3DView::new("paths by mode")
+            .with_origin("/coverage/paths")
+            .into()
+    } else {
+        Spatial2DView::new("paths by mode")
+            .with_origin("/coverage/paths")
+            .into()
+    };
+    Vertical::new([
+        Horizontal::new([
+            paths,
+            Spatial2DView::new("density")
+                .with_origin("/coverage/density")
+                .into(),
+        ])
+        .into(),
+        TextDocumentView::new("summary")
+            .with_origin("/coverage/summary")
+            .into(),
+    ])
+    .with_name("coverage")
+    .into()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resampling_interpolates_evenly_in_time() {
+        let path = vec![vec![0.0f32, 0.0], vec![1.0, 2.0], vec![2.0, 0.0]];
+        assert_eq!(
+            resample(&path, 5),
+            vec![0.0, 0.0, 0.5, 1.0, 1.0, 2.0, 1.5, 1.0, 2.0, 0.0]
+        );
+        assert_eq!(resample(&path, 1), vec![0.0, 0.0]);
+        assert!(resample(&[], 4).is_empty());
+    }
+
+    #[test]
+    fn density_counts_every_point_in_its_cell() {
+        let points = [[0.0, 0.0], [0.99, 0.0], [0.5, 0.6], [1.0, 1.0]];
+        let counts = density(&points, [[0.0, 1.0], [0.0, 1.0]], 2);
+        assert_eq!(counts, vec![1, 1, 0, 2]);
+        let bounds = bounds_of(&[[1.0, 5.0], [3.0, 5.0]]);
+        assert_eq!(bounds, [[0.96, 3.04], [4.5, 5.5]]);
+    }
+}
