@@ -219,12 +219,12 @@ fn recording_name(kind: &str, dataset: &Path) -> String {
     format!("{kind} of {name}")
 }
 
-/// The observations `viz modes` samples at: the given frames, else five spread over the episode.
-fn observation_frames(frames: &[usize], length: usize) -> Vec<usize> {
+/// The observations `viz modes` samples at: the given frames, else five spread over the frames of
+/// the episode that have chunk rows (`last` is the latest).
+fn observation_frames(frames: &[usize], last: usize) -> Vec<usize> {
     if !frames.is_empty() {
         return frames.to_vec();
     }
-    let last = length.saturating_sub(1);
     let mut spread: Vec<usize> = (0..DEFAULT_OBSERVATIONS)
         .map(|i| i * last / (DEFAULT_OBSERVATIONS - 1))
         .collect();
@@ -273,7 +273,15 @@ fn sample_observations(
     let first_step = 1 - spec.obs_horizon as i64;
     let inference = inference(policy, false, options.steps);
     let mut observations = Vec::new();
-    for frame in observation_frames(&options.frames, length) {
+    let last = chunks
+        .episode_index
+        .iter()
+        .zip(&chunks.frame_index)
+        .filter(|(e, _)| **e == options.episode as i64)
+        .map(|(_, f)| *f as usize)
+        .max()
+        .unwrap_or(0);
+    for frame in observation_frames(&options.frames, last) {
         anyhow::ensure!(
             frame < length,
             "{}: episode {} has {length} frames, so frame {frame} does not exist",

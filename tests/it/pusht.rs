@@ -7,7 +7,7 @@ use dpdata_schemas::chunk::build::absolute_actions;
 use dpdata_schemas::chunk::table::{read_chunk_rows, ChunksFile};
 use sha2::{Digest, Sha256};
 
-use crate::common::{fixtures, ingest_json, root};
+use crate::common::{dpdata_ok, fixtures, ingest_json, json, python, root, run_python, s};
 
 fn digest_prefix(values: &[f32]) -> String {
     let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
@@ -102,4 +102,31 @@ fn pusht_zarr_ingests_to_diffusion_policy_chunks() {
         worst < 1e-4,
         "to_absolute recovers the zarr actions to 1e-4 (worst {worst})"
     );
+
+    // The whole dataset as a Rerun recording: every frame's 20 state dims, 2 action dims and camera
+    // image; three episodes read back with the rerun-sdk and compared with the dataset.
+    let rrd = dir.path().join("pusht.rrd");
+    let logged = json(&dpdata_ok(&[
+        "viz",
+        "demos",
+        s(&out),
+        "--save",
+        s(&rrd),
+        "--json",
+    ]));
+    eprintln!("pusht: viz demos {logged}");
+    assert_eq!(logged["demos"]["episodes"], 206);
+    assert_eq!(logged["demos"]["frames"], 25_650);
+    assert_eq!(logged["demos"]["images"], 25_650);
+    if let Some(python) = python("pusht_viz_demos") {
+        let check = json(&run_python(
+            &python,
+            "check_rrd.py",
+            &["demos", s(&rrd), s(&out), "0,100,205"],
+        ));
+        let frames = lengths[0] + lengths[100] + lengths[205];
+        assert_eq!(check["values"], 22 * frames);
+        assert_eq!(check["images"], frames);
+        assert_eq!(check["rows"]["/episodes/100/state/kp8_y"], lengths[100] + 1);
+    }
 }

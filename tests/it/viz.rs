@@ -2,6 +2,8 @@
 //! the same version (tests/python/check_rrd.py), checked against the dataset read with pyarrow.
 
 use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
 
 use dpdata_schemas::lerobot::LeRobotDataset;
 
@@ -153,6 +155,90 @@ pub fn check_modes_recording(run: &Path, dataset: &Path, dir: &Path, sampled: &s
         check["observations"][0]["shares"],
         sampled["modes"]["shares"]
     );
+}
+
+/// A free loopback port (bound, then released for the server to take).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("free port")
+        .port()
+}
+
+#[test]
+fn demos_stream_to_a_listening_viewer_over_grpc() {
+    let Some(python) = python("demos_stream") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = sample_dataset(dir.path());
+    let streamed = dir.path().join("streamed.rrd");
+    let port = free_port();
+    // The pip package's `rerun` as a server that saves what it receives (no viewer window).
+    let rerun = python.with_file_name("rerun");
+    let mut server = Command::new(&rerun)
+        .args([
+            "--bind",
+            "127.0.0.1",
+            "--port",
+            &port.to_string(),
+            "--save",
+            s(&streamed),
+        ])
+        .env("RERUN_ANALYTICS", "0")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start the rerun server");
+    let listening = (0..100).any(|_| {
+        std::thread::sleep(Duration::from_millis(100));
+        std::net::TcpStream::connect(("127.0.0.1", port)).is_ok()
+    });
+    let url = format!("rerun+http://127.0.0.1:{port}/proxy");
+    let sent = listening.then(|| {
+        dpdata(&[
+            "viz",
+            "demos",
+            s(&dataset),
+            "--episodes",
+            "1,2",
+            "--connect",
+            &url,
+            "--json",
+        ])
+    });
+    // Ctrl-C makes the server finish the file; then it exits by itself.
+    Command::new("kill")
+        .args(["-INT", &server.id().to_string()])
+        .status()
+        .expect("kill -INT");
+    let stopped = (0..100).any(|_| {
+        std::thread::sleep(Duration::from_millis(100));
+        server.try_wait().ok().flatten().is_some()
+    });
+    if !stopped {
+        server.kill().ok();
+        server.wait().ok();
+    }
+    assert!(listening, "the rerun server did not listen on {port}");
+    let sent = sent.expect("sent");
+    assert!(
+        sent.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sent.stderr)
+    );
+    assert_eq!(
+        json(&String::from_utf8_lossy(&sent.stdout))["demos"]["episodes"],
+        2
+    );
+    let check = json(&run_python(
+        &python,
+        "check_rrd.py",
+        &["demos", s(&streamed), s(&dataset), "1,2"],
+    ));
+    let lengths = lengths(&dataset);
+    assert_eq!(check["images"], lengths[1] + lengths[2]);
+    assert_eq!(check["values"], 4 * (lengths[1] + lengths[2]));
 }
 
 #[test]
