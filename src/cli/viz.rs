@@ -185,19 +185,27 @@ impl Command {
     }
 }
 
-fn resolve_path(data: &VizDataset, path: &PathArgs) -> anyhow::Result<ResolvedPath> {
-    let spec = match &path.path {
-        Some(spec) => spec.clone(),
-        None => {
-            PathSpec::default_for(&data.lerobot.spec, data.chunks.as_ref()).ok_or_else(|| {
-                anyhow::anyhow!(
-                "{}: no vector feature with two dims to draw as a path; give --path FEATURE:DIMS",
-                data.name()
-            )
-            })?
-        }
-    };
-    Ok(spec.resolve(&data.lerobot.spec, &data.name())?)
+/// The path to draw: `--path`, else the dataset's default (`None` when it has no vector feature with
+/// two dims).
+fn chosen_path(data: &VizDataset, path: &PathArgs) -> anyhow::Result<Option<ResolvedPath>> {
+    let spec = path
+        .path
+        .clone()
+        .or_else(|| PathSpec::default_for(&data.lerobot.spec, data.chunks.as_ref()));
+    Ok(match spec {
+        Some(spec) => Some(spec.resolve(&data.lerobot.spec, &data.name())?),
+        None => None,
+    })
+}
+
+/// The path coverage is computed over, which must exist.
+fn required_path(data: &VizDataset, path: &PathArgs) -> anyhow::Result<ResolvedPath> {
+    chosen_path(data, path)?.ok_or_else(|| {
+        anyhow::anyhow!(
+            "{}: no vector feature with two dims to draw as a path; give --path FEATURE:DIMS",
+            data.name()
+        )
+    })
 }
 
 fn selected(data: &VizDataset, episodes: &Option<EpisodeSelection>) -> anyhow::Result<Vec<usize>> {
@@ -387,10 +395,10 @@ pub fn run(command: Command) -> anyhow::Result<()> {
         } => {
             let data = VizDataset::open(&dataset)?;
             let episodes = selected(&data, &episodes)?;
-            let route = resolve_path(&data, &path)?;
+            let route = chosen_path(&data, &path)?;
             let recording = Recording::open(&recording_name("demos", &dataset), &sink.sink())?;
-            let summary = log_demos(recording.stream(), &data, &episodes, Some(&route))?;
-            recording.finish(dpdata_viz::demos::layout(&data, &episodes, Some(&route)))?;
+            let summary = log_demos(recording.stream(), &data, &episodes, route.as_ref())?;
+            recording.finish(dpdata_viz::demos::layout(&data, &episodes, route.as_ref()))?;
             let text = format!(
                 "logged {} episodes, {} frames, {} camera frames",
                 summary.episodes, summary.frames, summary.images
@@ -409,7 +417,7 @@ pub fn run(command: Command) -> anyhow::Result<()> {
             sink,
         } => {
             let data = VizDataset::open(&dataset)?;
-            let route = resolve_path(&data, &path)?;
+            let route = required_path(&data, &path)?;
             let recording = Recording::open(&recording_name("coverage", &dataset), &sink.sink())?;
             let summary = log_coverage(recording.stream(), &data, &route, &coverage.options())?;
             recording.finish(dpdata_viz::coverage::layout(&route))?;
@@ -452,7 +460,7 @@ pub fn run(command: Command) -> anyhow::Result<()> {
         } => {
             let data = VizDataset::open(&dataset)?;
             let episodes = selected(&data, &episodes)?;
-            let route = resolve_path(&data, &path)?;
+            let route = required_path(&data, &path)?;
             let recording = Recording::open(&recording_name("dpdata viz", &dataset), &sink.sink())?;
             let demos = log_demos(recording.stream(), &data, &episodes, Some(&route))?;
             let covered = log_coverage(recording.stream(), &data, &route, &coverage.options())?;
