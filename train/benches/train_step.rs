@@ -13,7 +13,7 @@ use dpdata_train::optim::{AdamW, AdamWConfig};
 use dpdata_train::policy::{denoise, Inference};
 use dpdata_train::schedule::NoiseSchedule;
 use dpdata_train::weights::Weights;
-use dpdata_train::{Preset, Unet};
+use dpdata_train::{InferenceUnet, Preset, Unet};
 
 const BATCH: usize = 256;
 const HORIZON: usize = 16;
@@ -68,7 +68,7 @@ fn main() -> dpdata_train::Result<()> {
             .into_iter()
             .collect::<std::collections::BTreeMap<String, Tensor>>(),
     );
-    let unet = Unet::new(&config, &inference_weights)?;
+    let unet = InferenceUnet::new(&config, &inference_weights)?;
     let one_obs = &obs[..COND];
     let mut ddim = Vec::new();
     for i in 0..12 {

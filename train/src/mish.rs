@@ -12,7 +12,8 @@ use rayon::prelude::*;
 /// Elements per parallel task.
 const GRAIN: usize = 1 << 15;
 
-fn mish(x: f32) -> f32 {
+/// Mish of one value (`x * tanh(softplus(x))`, exact for x > 20).
+pub(crate) fn mish(x: f32) -> f32 {
     if x > 20.0 {
         return x;
     }

@@ -3,14 +3,13 @@
 
 use std::path::Path;
 
-use candle_core::{Device, Tensor};
 use dpdata_schemas::chunk::build::absolute_actions;
 use dpdata_schemas::rng::Rng;
 
+use crate::infer::InferenceUnet;
 use crate::objective::{normal, Objective};
 use crate::run::{self, RunFile};
 use crate::schedule::{NoiseSchedule, Sampler};
-use crate::unet::Unet;
 use crate::{Error, Result};
 
 /// How to draw samples.
@@ -36,7 +35,7 @@ pub const DDIM_STEPS: usize = 16;
 pub struct Policy {
     /// The run file.
     pub run: RunFile,
-    unet: Unet,
+    unet: InferenceUnet,
     schedule: NoiseSchedule,
 }
 
@@ -45,7 +44,7 @@ impl Policy {
     pub fn load(run_dir: &Path) -> Result<Policy> {
         let run = RunFile::read(run_dir)?;
         let weights = run::load_ema(run_dir, &run)?;
-        let unet = Unet::new(&run.model, &weights)?;
+        let unet = InferenceUnet::new(&run.model, &weights)?;
         let schedule = NoiseSchedule::squaredcos_cap_v2(run.diffusion_steps);
         Ok(Policy {
             run,
@@ -179,7 +178,7 @@ impl Policy {
 /// observations, `global_cond_dim` wide): DDPM or DDIM steps from Gaussian noise for DDPM runs,
 /// `y <- y - eps(y)` iterations from a uniform draw over [-1, 1] for CIDM runs.
 pub fn denoise(
-    unet: &Unet,
+    unet: &InferenceUnet,
     schedule: &NoiseSchedule,
     objective: Objective,
     cond: &[f32],
@@ -188,17 +187,10 @@ pub fn denoise(
     seed: u64,
 ) -> Result<Vec<f32>> {
     let (t, d) = (horizon, unet.config().input_dim);
-    let device = Device::Cpu;
-    let width = unet.config().global_cond_dim;
-    let n = cond.len() / width.max(1);
-    let cond = Tensor::from_slice(cond, (n, width), &device)?;
+    let n = cond.len() / unet.config().global_cond_dim.max(1);
     let mut rng = Rng::new(seed);
     let width = n * t * d;
-    let predict = |x: &[f32], step: f32| -> Result<Vec<f32>> {
-        let sample = Tensor::from_slice(x, (n, t, d), &device)?;
-        let out = unet.forward(&sample, &vec![step; n], &cond)?;
-        Ok(out.flatten_all()?.to_vec1::<f32>()?)
-    };
+    let predict = |x: &[f32], step: f32| unet.forward(x, &vec![step; n], cond, t);
     match (objective, inference) {
         (Objective::Cidm { .. }, Inference::Default | Inference::Iterations(_)) => {
             let iterations = match inference {

@@ -354,6 +354,12 @@ impl Unet {
 
 /// Sinusoidal embedding of the diffusion step, sin half first: `f_i = exp(-i ln(10000) / (half - 1))`.
 fn step_embedding(timesteps: &[f32], dim: usize, device: &Device) -> Result<Tensor> {
+    let values = step_embedding_values(timesteps, dim);
+    Ok(Tensor::from_vec(values, (timesteps.len(), dim), device)?)
+}
+
+/// The values of [`step_embedding`], `timesteps.len() x dim` row-major.
+pub(crate) fn step_embedding_values(timesteps: &[f32], dim: usize) -> Vec<f32> {
     let half = dim / 2;
     let scale = (10000f64).ln() / (half as f64 - 1.0);
     let mut values = Vec::with_capacity(timesteps.len() * dim);
@@ -364,7 +370,7 @@ fn step_embedding(timesteps: &[f32], dim: usize, device: &Device) -> Result<Tens
         values.extend(freqs.iter().map(|a| a.sin() as f32));
         values.extend(freqs.iter().map(|a| a.cos() as f32));
     }
-    Ok(Tensor::from_vec(values, (timesteps.len(), dim), device)?)
+    values
 }
 
 #[cfg(test)]

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 
 use candle_core::{Device, Tensor};
 use dpdata_train::weights::Weights;
-use dpdata_train::{Preset, Unet};
+use dpdata_train::{InferenceUnet, Preset, Unet};
 
 fn goldens() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/goldens")
@@ -107,4 +107,36 @@ fn forward_and_every_gradient_match_pytorch() {
         zero < vars.len() / 4,
         "{zero} zero gradients: the golden is degenerate"
     );
+}
+
+#[test]
+fn sampling_forward_pass_matches_pytorch() {
+    let config = Preset::Tiny.config(2, 40);
+    let weights = Weights::load(
+        &goldens().join("unet_tiny.weights.safetensors"),
+        &config.param_specs(),
+    )
+    .expect("weights");
+    let io: HashMap<String, Tensor> =
+        candle_core::safetensors::load(goldens().join("unet_tiny.io.safetensors"), &Device::Cpu)
+            .expect("io");
+    let unet = InferenceUnet::new(&config, &weights).expect("unet");
+    let values = |name: &str| {
+        io[name]
+            .flatten_all()
+            .and_then(|t| t.to_vec1::<f32>())
+            .expect(name)
+    };
+    let out = unet
+        .forward(
+            &values("sample"),
+            &values("timestep"),
+            &values("global_cond"),
+            16,
+        )
+        .expect("forward");
+    let out = Tensor::from_vec(out, (4, 16, 2), &Device::Cpu).expect("tensor");
+    let error = relative_l2(&out, &io["out"]);
+    println!("sampling forward relative L2 {error:.2e}");
+    assert!(error < 1e-5, "sampling forward relative L2 {error}");
 }
