@@ -66,15 +66,8 @@ pub enum Command {
         path: PathArgs,
         #[command(flatten)]
         coverage: CoverageArgs,
-        /// Episode whose observations the modes view samples at.
-        #[arg(long, default_value_t = 0)]
-        episode: usize,
-        /// Frames to sample at (default: five spread over the episode).
-        #[arg(long, value_delimiter = ',')]
-        frames: Vec<usize>,
-        /// Chunks per observation.
-        #[arg(long, default_value_t = 32)]
-        n: usize,
+        #[command(flatten)]
+        at: ObservationArgs,
         #[command(flatten)]
         sink: SinkArgs,
     },
@@ -103,13 +96,10 @@ pub struct CoverageArgs {
     seed: u64,
 }
 
-/// Options of `viz modes`.
-#[derive(Debug, clap::Args)]
-pub struct ModesArgs {
-    /// The dataset the run was trained on (its observations condition the samples).
-    #[arg(long)]
-    dataset: PathBuf,
-    /// Episode index.
+/// Where the modes view samples (`viz modes` and `viz all --run`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct ObservationArgs {
+    /// Episode whose observations are sampled at.
     #[arg(long, default_value_t = 0)]
     episode: usize,
     /// Frames to sample at (default: five spread over the episode).
@@ -118,6 +108,16 @@ pub struct ModesArgs {
     /// Chunks per observation.
     #[arg(long, default_value_t = 32)]
     n: usize,
+}
+
+/// Options of `viz modes`.
+#[derive(Debug, clap::Args)]
+pub struct ModesArgs {
+    /// The dataset the run was trained on (its observations condition the samples).
+    #[arg(long)]
+    dataset: PathBuf,
+    #[command(flatten)]
+    at: ObservationArgs,
     /// Inference steps: DDIM steps for DDPM runs (default 16), iterations for CIDM runs (default 50).
     #[arg(long)]
     steps: Option<usize>,
@@ -269,14 +269,14 @@ fn sample_observations(
             )
         })?;
     let mut actions = None;
-    data.read(&[options.episode], |_, episode| {
+    data.read(&[options.at.episode], |_, episode| {
         if let Some(Column::Vector(values)) = episode.columns.get(action_feature) {
             actions = Some((values.clone(), episode.length));
         }
         Ok(())
     })?;
     let (actions, length) = actions
-        .ok_or_else(|| anyhow::anyhow!("{}: has no episode {}", data.name(), options.episode))?;
+        .ok_or_else(|| anyhow::anyhow!("{}: has no episode {}", data.name(), options.at.episode))?;
     let d = policy.action_dim();
     let first_step = 1 - spec.obs_horizon as i64;
     let inference = inference(policy, false, options.steps);
@@ -285,16 +285,16 @@ fn sample_observations(
         .episode_index
         .iter()
         .zip(&chunks.frame_index)
-        .filter(|(e, _)| **e == options.episode as i64)
+        .filter(|(e, _)| **e == options.at.episode as i64)
         .map(|(_, f)| *f as usize)
         .max()
         .unwrap_or(0);
-    for frame in observation_frames(&options.frames, last) {
+    for frame in observation_frames(&options.at.frames, last) {
         anyhow::ensure!(
             frame < length,
             "{}: episode {} has {length} frames, so frame {frame} does not exist",
             data.name(),
-            options.episode
+            options.at.episode
         );
         let Sampled {
             samples,
@@ -303,8 +303,8 @@ fn sample_observations(
         } = sample_at(
             policy,
             chunks,
-            (options.episode as i64, frame as i64),
-            options.n,
+            (options.at.episode as i64, frame as i64),
+            options.at.n,
             inference,
             options.seed,
         )?;
@@ -318,7 +318,7 @@ fn sample_observations(
             })
             .collect();
         observations.push(SampledObservation {
-            episode: options.episode,
+            episode: options.at.episode,
             frame,
             samples,
             modes,
@@ -339,9 +339,7 @@ fn sample_observations(
 }
 
 struct ObservationOptions {
-    episode: usize,
-    frames: Vec<usize>,
-    n: usize,
+    at: ObservationArgs,
     steps: Option<usize>,
     seed: u64,
 }
@@ -354,7 +352,7 @@ fn modes_view(
     data: &VizDataset,
     options: &ObservationOptions,
 ) -> anyhow::Result<(dpdata_viz::Layout, serde_json::Value)> {
-    anyhow::ensure!(options.n > 0, "--n must be at least 1");
+    anyhow::ensure!(options.at.n > 0, "--n must be at least 1");
     let (policy, chunks) = open_policy(run, dataset)?;
     let (view, observations) = sample_observations(&policy, &chunks, data, options)?;
     log_modes(recording.stream(), &view, &observations)?;
@@ -433,9 +431,7 @@ pub fn run(command: Command) -> anyhow::Result<()> {
             let data = VizDataset::open(&modes.dataset)?;
             let recording = Recording::open(&recording_name("modes", &run), &sink.sink())?;
             let options = ObservationOptions {
-                episode: modes.episode,
-                frames: modes.frames.clone(),
-                n: modes.n,
+                at: modes.at.clone(),
                 steps: modes.steps,
                 seed: modes.seed,
             };
@@ -453,9 +449,7 @@ pub fn run(command: Command) -> anyhow::Result<()> {
             run,
             path,
             coverage,
-            episode,
-            frames,
-            n,
+            at,
             sink,
         } => {
             let data = VizDataset::open(&dataset)?;
@@ -471,9 +465,7 @@ pub fn run(command: Command) -> anyhow::Result<()> {
             let mut json = serde_json::json!({ "demos": demos, "coverage": covered });
             if let Some(run) = &run {
                 let options = ObservationOptions {
-                    episode,
-                    frames,
-                    n,
+                    at,
                     steps: None,
                     seed: coverage.seed,
                 };
