@@ -12,7 +12,7 @@ BIN := $(CARGO_TARGET_DIR)/debug/dpdata
 DEMO := demo-out
 RERUN_VERSION := 0.36.3
 
-.PHONY: venv torch-venv demo screenshot test bench clean
+.PHONY: venv blas torch-venv demo screenshot test bench clean
 
 $(VENV)/.installed: requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
@@ -22,7 +22,13 @@ $(VENV)/.installed: requirements-dev.txt
 
 venv: $(VENV)/.installed
 
-demo: venv
+# OpenBLAS, which the trainer opens at run time for its matrix products (train/src/blas.rs;
+# without it, gemm's slower kernels): Debian's libopenblas0-pthread when it is missing.
+blas:
+	@/sbin/ldconfig -p | grep -q 'libopenblas\.so\.0' || apt-get install -y --no-install-recommends libopenblas0-pthread \
+		|| echo "note: OpenBLAS not installed; the trainer uses gemm's kernels"
+
+demo: venv blas
 	cargo build --bin dpdata
 	$(BIN) sample-data --out $(DEMO)/logs --overwrite
 	$(BIN) inspect $(DEMO)/logs/episode_000000.mcap
@@ -41,7 +47,7 @@ screenshot: venv
 	@ls /usr/share/vulkan/icd.d/lvp_icd.*.json > /dev/null 2>&1 || apt-get install -y --no-install-recommends mesa-vulkan-drivers libvulkan1
 	$(PY) viz/scripts/screenshot.py $(DEMO)/demo.rrd $(DEMO)/demo.png
 
-test: venv
+test: venv blas
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets -- -D warnings
 	set -o pipefail; cargo test --workspace 2>&1 | tee $(CARGO_TARGET_DIR)/dpdata-test.log
@@ -57,7 +63,7 @@ $(TORCH_VENV)/.installed:
 
 torch-venv: $(TORCH_VENV)/.installed
 
-bench: venv torch-venv
+bench: venv blas torch-venv
 	cargo build --release --bin dpdata
 	cargo build --workspace --benches
 	$(PY) bench/train_step.py --ours "$$(ls -t $(CARGO_TARGET_DIR)/debug/deps/train_step-* | grep -v '\.d$$' | head -1)" --torch-python $(TORCH_VENV)/bin/python

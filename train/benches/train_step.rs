@@ -6,14 +6,14 @@
 
 use std::time::Instant;
 
-use candle_core::Tensor;
 use dpdata_schemas::rng::Rng;
+use dpdata_train::net::{NetInput, Network};
 use dpdata_train::objective::Objective;
 use dpdata_train::optim::{AdamW, AdamWConfig};
 use dpdata_train::policy::{denoise, Inference};
 use dpdata_train::schedule::NoiseSchedule;
 use dpdata_train::weights::Weights;
-use dpdata_train::{InferenceUnet, Preset, Unet};
+use dpdata_train::{InferenceUnet, Preset};
 
 const BATCH: usize = 256;
 const HORIZON: usize = 16;
@@ -37,9 +37,9 @@ fn main() -> dpdata_train::Result<()> {
     let steps: usize = value("--steps", "10").parse().unwrap_or(10);
     let config = preset.config(ACTION_DIM, COND);
     let schedule = NoiseSchedule::squaredcos_cap_v2(100);
-    let weights = Weights::init(&config.param_specs(), 0)?;
-    let (bound, vars) = weights.to_vars()?;
-    let mut optimizer = AdamW::new(AdamWConfig::default(), vars)?;
+    let network = Network::new(&config)?;
+    let weights = Weights::init(network.layout().specs(), 0)?;
+    let mut optimizer = AdamW::new(AdamWConfig::default(), weights.flatten(network.layout())?);
     let mut rng = Rng::new(1);
     let actions: Vec<f32> = (0..BATCH * HORIZON * ACTION_DIM)
         .map(|_| rng.range(-1.0, 1.0) as f32)
@@ -50,24 +50,24 @@ fn main() -> dpdata_train::Result<()> {
     let mut times = Vec::new();
     for step in 0..steps + 2 {
         let start = Instant::now();
-        let unet = Unet::new(&config, &bound)?;
         let batch = Objective::Ddpm.batch(
             &schedule, &obs, &actions, BATCH, HORIZON, ACTION_DIM, &mut rng,
         )?;
-        let prediction = unet.forward(&batch.sample, &batch.timesteps, &batch.cond)?;
-        let loss = Objective::Ddpm.loss(&prediction, &batch)?;
-        let grads = loss.backward()?;
+        let input = NetInput {
+            sample: &batch.sample,
+            timesteps: &batch.timesteps,
+            global_cond: &batch.cond,
+            horizon: HORIZON,
+        };
+        let (prediction, tape) = network.forward(&optimizer.params, &input)?;
+        let (_, dprediction) = Objective::Ddpm.loss_grad(&prediction, &batch)?;
+        let grads = network.backward(&optimizer.params, &tape, &dprediction)?;
         optimizer.step(&grads, 1e-4)?;
         if step >= 2 {
             times.push(start.elapsed().as_secs_f64());
         }
     }
-    let inference_weights = Weights::from_map(
-        optimizer
-            .ema_tensors()?
-            .into_iter()
-            .collect::<std::collections::BTreeMap<String, Tensor>>(),
-    );
+    let inference_weights = Weights::from_flat(network.layout(), &optimizer.ema, "")?;
     let unet = InferenceUnet::new(&config, &inference_weights)?;
     let one_obs = &obs[..COND];
     let mut ddim = Vec::new();
@@ -89,7 +89,7 @@ fn main() -> dpdata_train::Result<()> {
     println!(
         "{{\"preset\": \"{}\", \"threads\": {}, \"params\": {}, \"train_step_s\": {:.5}, \"ddim16_s\": {:.5}}}",
         value("--preset", "small"),
-        candle_core::utils::get_num_threads(),
+        rayon::current_num_threads(),
         config.param_count(),
         median(times),
         median(ddim)

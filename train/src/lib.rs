@@ -1,16 +1,22 @@
-//! dpdata train: a compact Diffusion Policy trainer on candle (CPU). ConditionalUnet1D with FiLM
-//! (`unet`, `layers`, `mish`), the DDPM schedule with DDPM/DDIM sampling (`schedule`), DDPM and CIDM
-//! objectives (`objective`), the sampling forward pass on plain buffers (`infer`), AdamW + EMA (`optim`), seeded chunk batches (`data`), the loop and its
-//! checkpoints (`trainer`, `run`), sampling and serving (`policy`), and closed-loop evaluation in
-//! the sample task (`rollout`).
+//! dpdata train: a compact Diffusion Policy trainer (CPU). ConditionalUnet1D with FiLM on plain
+//! buffers with a hand-written backward pass (`net`, over the gemm kernels in `kernels`), the same
+//! network as a candle graph that the hand-written gradients are checked against (`unet`,
+//! `layers`, `mish`), the DDPM schedule with DDPM/DDIM sampling (`schedule`), DDPM and CIDM
+//! objectives (`objective`), the network bound to fixed weights for sampling (`infer`), AdamW +
+//! EMA (`optim`), seeded chunk batches (`data`), the loop and its checkpoints (`trainer`, `run`),
+//! sampling and serving (`policy`), and closed-loop evaluation in the sample task (`rollout`).
+//! candle holds the tensors and reads and writes the safetensors files.
 
+mod blas;
 mod cpu;
 pub mod data;
 mod error;
 mod fused;
 pub mod infer;
+mod kernels;
 pub mod layers;
 mod mish;
+pub mod net;
 pub mod objective;
 pub mod optim;
 pub mod policy;

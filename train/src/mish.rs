@@ -7,31 +7,11 @@
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Shape, Tensor};
 
 use crate::cpu::contiguous;
+use crate::kernels::{mish, mish_grad};
 use rayon::prelude::*;
 
 /// Elements per parallel task.
 const GRAIN: usize = 1 << 15;
-
-/// Mish of one value (`x * tanh(softplus(x))`, exact for x > 20).
-pub(crate) fn mish(x: f32) -> f32 {
-    if x > 20.0 {
-        return x;
-    }
-    let e = x.exp();
-    let n = e * (e + 2.0);
-    x * n / (n + 2.0)
-}
-
-fn mish_grad(x: f32) -> f32 {
-    if x > 20.0 {
-        return 1.0;
-    }
-    let e = x.exp();
-    let n = e * (e + 2.0);
-    let w = n / (n + 2.0);
-    let sigmoid = e / (1.0 + e);
-    w + x * (1.0 - w * w) * sigmoid
-}
 
 struct Mish;
 

@@ -1,12 +1,11 @@
 //! What the network learns: DDPM noise prediction, or CIDM's time-invariant clipped denoising field
 //! with central sampling and the radial L1 loss.
 
-use candle_core::{Device, Tensor};
 use dpdata_schemas::rng::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::schedule::NoiseSchedule;
-use crate::Result;
+use crate::{Error, Result};
 
 /// The training objective.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -25,19 +24,19 @@ pub enum Objective {
 /// The largest weight of CIDM's radial loss, `min(1 / sqrt(r), 10)`.
 pub const CIDM_MAX_WEIGHT: f64 = 10.0;
 
-/// One batch of network inputs and targets.
+/// One batch of network inputs and targets, row-major.
 #[derive(Debug)]
 pub struct Batch {
     /// The noisy chunks `(B, T, D)`.
-    pub sample: Tensor,
+    pub sample: Vec<f32>,
     /// The diffusion step of each row (0 for CIDM).
     pub timesteps: Vec<f32>,
     /// The stacked observations `(B, G)`.
-    pub cond: Tensor,
+    pub cond: Vec<f32>,
     /// What the network should output `(B, T, D)`.
-    pub target: Tensor,
-    /// CIDM's per-row radial weight `(B, 1, 1)`.
-    pub weight: Option<Tensor>,
+    pub target: Vec<f32>,
+    /// CIDM's radial weight of each row.
+    pub weight: Option<Vec<f32>>,
 }
 
 /// Draws a standard normal f32.
@@ -100,29 +99,56 @@ impl Objective {
                 }
             }
         }
-        let device = Device::Cpu;
-        let shape = (rows, horizon, action_dim);
-        let weight = if weights.is_empty() {
-            None
-        } else {
-            Some(Tensor::from_vec(weights, (rows, 1, 1), &device)?)
-        };
         Ok(Batch {
-            sample: Tensor::from_vec(sample, shape, &device)?,
+            sample,
             timesteps,
-            cond: Tensor::from_slice(obs, (rows, obs.len() / rows), &device)?,
-            target: Tensor::from_vec(target, shape, &device)?,
-            weight,
+            cond: obs.to_vec(),
+            target,
+            weight: (!weights.is_empty()).then_some(weights),
         })
     }
 
-    /// The scalar loss of `prediction` against the batch: MSE for DDPM, radial-weighted L1 for CIDM.
-    pub fn loss(&self, prediction: &Tensor, batch: &Batch) -> Result<Tensor> {
-        let error = (prediction - &batch.target)?;
-        Ok(match &batch.weight {
-            None => error.sqr()?.mean_all()?,
-            Some(weight) => error.abs()?.broadcast_mul(weight)?.mean_all()?,
-        })
+    /// The loss of `prediction` against the batch (MSE for DDPM, radial-weighted L1 for CIDM, both
+    /// a mean over every value) and its gradient with respect to `prediction`.
+    pub fn loss_grad(&self, prediction: &[f32], batch: &Batch) -> Result<(f64, Vec<f32>)> {
+        if prediction.len() != batch.target.len() {
+            return Err(Error::Invalid(format!(
+                "loss: {} predictions for {} targets",
+                prediction.len(),
+                batch.target.len()
+            )));
+        }
+        let n = prediction.len().max(1) as f64;
+        let width = prediction.len() / batch.timesteps.len().max(1);
+        let mut total = 0.0f64;
+        let grad: Vec<f32> = prediction
+            .iter()
+            .zip(&batch.target)
+            .enumerate()
+            .map(|(i, (p, t))| {
+                let error = f64::from(p - t);
+                match &batch.weight {
+                    None => {
+                        total += error * error;
+                        (2.0 * error / n) as f32
+                    }
+                    Some(weights) => {
+                        let w = f64::from(weights[i / width]);
+                        total += w * error.abs();
+                        // torch's abs has gradient 0 at 0.
+                        let sign = if error > 0.0 {
+                            1.0
+                        } else if error < 0.0 {
+                            -1.0
+                        } else {
+                            0.0
+                        };
+                        (w * sign / n) as f32
+                    }
+                }
+            })
+            .collect();
+        Ok((total / n, grad))
     }
 }
 
@@ -139,25 +165,9 @@ mod tests {
         let batch = objective
             .batch(&schedule, &obs, &actions, 64, 4, 2, &mut Rng::new(3))
             .expect("batch");
-        let sample = batch
-            .sample
-            .reshape((64, ()))
-            .expect("flat")
-            .to_vec2::<f32>()
-            .expect("v");
-        let target = batch
-            .target
-            .reshape((64, ()))
-            .expect("flat")
-            .to_vec2::<f32>()
-            .expect("v");
-        let weight = batch
-            .weight
-            .expect("weights")
-            .flatten_all()
-            .expect("f")
-            .to_vec1::<f32>()
-            .expect("v");
+        let sample: Vec<&[f32]> = batch.sample.chunks(8).collect();
+        let target: Vec<&[f32]> = batch.target.chunks(8).collect();
+        let weight = batch.weight.clone().expect("weights");
         let mut inside = 0;
         for r in 0..64 {
             let offset: Vec<f64> = sample[r].iter().map(|v| f64::from(*v) - 0.25).collect();
@@ -168,7 +178,7 @@ mod tests {
                 .sum::<f64>()
                 .sqrt();
             assert!((norm - distance.min(0.5)).abs() < 1e-4, "row {r}");
-            for (o, t) in offset.iter().zip(&target[r]) {
+            for (o, t) in offset.iter().zip(target[r].iter()) {
                 assert!((o / distance - f64::from(*t) / norm).abs() < 1e-3);
             }
             let expected = (1.0 / distance.sqrt()).min(10.0);
@@ -189,18 +199,8 @@ mod tests {
         let batch = Objective::Ddpm
             .batch(&schedule, &[0.0; 4], &actions, 4, 4, 2, &mut Rng::new(1))
             .expect("batch");
-        let sample = batch
-            .sample
-            .reshape((4, ()))
-            .expect("f")
-            .to_vec2::<f32>()
-            .expect("v");
-        let noise = batch
-            .target
-            .reshape((4, ()))
-            .expect("f")
-            .to_vec2::<f32>()
-            .expect("v");
+        let sample: Vec<&[f32]> = batch.sample.chunks(8).collect();
+        let noise: Vec<&[f32]> = batch.target.chunks(8).collect();
         for r in 0..4 {
             let ab = schedule.alphas_cumprod[batch.timesteps[r] as usize];
             for k in 0..8 {
@@ -209,5 +209,34 @@ mod tests {
             }
         }
         assert!(batch.weight.is_none());
+    }
+
+    /// Both losses and their gradients against central differences.
+    #[test]
+    fn loss_gradients_match_finite_differences() {
+        let schedule = NoiseSchedule::squaredcos_cap_v2(100);
+        let actions: Vec<f32> = (0..3 * 8).map(|i| (i as f32 * 0.37).sin()).collect();
+        for objective in [Objective::Ddpm, Objective::Cidm { radius: 0.5 }] {
+            let batch = objective
+                .batch(&schedule, &[0.0; 6], &actions, 3, 4, 2, &mut Rng::new(9))
+                .expect("batch");
+            let prediction: Vec<f32> = (0..24).map(|i| (i as f32 * 0.11).cos()).collect();
+            let (loss, grad) = objective.loss_grad(&prediction, &batch).expect("loss");
+            for i in [0, 7, 13, 23] {
+                let h = 1e-3f32;
+                let (mut up, mut down) = (prediction.clone(), prediction.clone());
+                up[i] += h;
+                down[i] -= h;
+                let numeric = (objective.loss_grad(&up, &batch).expect("up").0
+                    - objective.loss_grad(&down, &batch).expect("down").0)
+                    / f64::from(2.0 * h);
+                assert!(
+                    (numeric - f64::from(grad[i])).abs() < 1e-3,
+                    "{objective:?} [{i}]: {numeric} vs {}",
+                    grad[i]
+                );
+            }
+            assert!(loss > 0.0);
+        }
     }
 }

@@ -1,10 +1,6 @@
-//! AdamW (decoupled weight decay, as torch) fused with the EMA update into one in-place pass per
-//! parameter, and diffusion_policy's learning-rate schedule (linear warmup, then cosine).
+//! AdamW (decoupled weight decay, as torch) fused with the EMA update into one in-place pass over
+//! the flat parameter vector, and diffusion_policy's learning-rate schedule (linear warmup, then cosine).
 
-use std::cell::RefCell;
-
-use candle_core::backprop::GradStore;
-use candle_core::{CpuStorage, InplaceOp1, Layout, Storage, Tensor, Var};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -57,61 +53,53 @@ pub fn ema_decay(updates: usize) -> f64 {
     (1.0 - (1.0 + s).powf(-0.75)).clamp(0.0, 0.9999)
 }
 
-/// Moments and EMA weights of one parameter.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ParamState {
-    /// First moment.
-    pub m: Vec<f32>,
-    /// Second moment.
-    pub v: Vec<f32>,
-    /// Exponential moving average of the parameter.
-    pub ema: Vec<f32>,
-}
+/// Values per parallel update task.
+const GRAIN: usize = 1 << 14;
 
-/// The optimizer over a model's vars (in name order) with their states.
-#[derive(Debug)]
+/// AdamW over a model's flat parameter vector, with its moments and EMA weights (same layout).
+#[derive(Debug, Clone)]
 pub struct AdamW {
     config: AdamWConfig,
-    vars: Vec<(String, Var)>,
-    /// Per-var state, in the order of the vars.
-    pub states: Vec<ParamState>,
+    /// The raw (trained) weights.
+    pub params: Vec<f32>,
+    /// First moments.
+    pub m: Vec<f32>,
+    /// Second moments.
+    pub v: Vec<f32>,
+    /// Exponential moving average of the weights.
+    pub ema: Vec<f32>,
     /// Optimizer steps taken.
     pub step: usize,
 }
 
 impl AdamW {
     /// Fresh moments; the EMA starts as a copy of the weights.
-    pub fn new(config: AdamWConfig, vars: Vec<(String, Var)>) -> Result<AdamW> {
-        let states = vars
-            .iter()
-            .map(|(_, var)| {
-                let ema = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
-                Ok(ParamState {
-                    m: vec![0.0; ema.len()],
-                    v: vec![0.0; ema.len()],
-                    ema,
-                })
-            })
-            .collect::<Result<Vec<_>>>()?;
-        Ok(AdamW {
+    pub fn new(config: AdamWConfig, params: Vec<f32>) -> AdamW {
+        let n = params.len();
+        AdamW {
             config,
-            vars,
-            states,
+            ema: params.clone(),
+            params,
+            m: vec![0.0; n],
+            v: vec![0.0; n],
             step: 0,
-        })
+        }
     }
 
-    /// The vars, in name order.
-    pub fn vars(&self) -> &[(String, Var)] {
-        &self.vars
-    }
-
-    /// One update with learning rate `lr`, then the EMA update, in place.
-    pub fn step(&mut self, grads: &GradStore, lr: f64) -> Result<()> {
+    /// One update with learning rate `lr` from `grads` (the parameters' layout), then the EMA
+    /// update, in place (element-wise, so the result does not depend on the thread count).
+    pub fn step(&mut self, grads: &[f32], lr: f64) -> Result<()> {
+        if grads.len() != self.params.len() {
+            return Err(Error::Invalid(format!(
+                "AdamW: {} gradients for {} parameters",
+                grads.len(),
+                self.params.len()
+            )));
+        }
         self.step += 1;
         let c = self.config;
         let t = self.step as i32;
-        let update = Update {
+        let u = Update {
             lr,
             beta1: c.beta1,
             beta2: c.beta2,
@@ -121,42 +109,14 @@ impl AdamW {
             correction2_sqrt: (1.0 - c.beta2.powi(t)).sqrt(),
             ema: ema_decay(self.step - 1),
         };
-        self.vars
-            .par_iter()
-            .zip(self.states.par_iter_mut())
-            .try_for_each(|((name, var), state)| -> Result<()> {
-                let grad = grads
-                    .get(var.as_tensor())
-                    .ok_or_else(|| Error::Invalid(format!("no gradient for parameter `{name}`")))?;
-                let grad = grad.contiguous()?;
-                let (storage, layout) = grad.storage_and_layout();
-                let grad = match &*storage {
-                    Storage::Cpu(cpu) => crate::cpu::contiguous(cpu, layout, "adamw")?,
-                    _ => return Err(Error::Invalid("AdamW runs on the CPU only".into())),
-                };
-                var.as_tensor().inplace_op1(&ParamUpdate {
-                    update,
-                    grad,
-                    state: RefCell::new(state),
-                })?;
-                Ok(())
-            })
-    }
-
-    /// The EMA weights as tensors, in var order.
-    pub fn ema_tensors(&self) -> Result<Vec<(String, Tensor)>> {
-        self.vars
-            .iter()
-            .zip(&self.states)
-            .map(|((name, var), state)| {
-                let t = Tensor::from_slice(
-                    &state.ema,
-                    var.as_tensor().dims(),
-                    &candle_core::Device::Cpu,
-                )?;
-                Ok((name.clone(), t))
-            })
-            .collect()
+        self.params
+            .par_chunks_mut(GRAIN)
+            .zip(self.m.par_chunks_mut(GRAIN))
+            .zip(self.v.par_chunks_mut(GRAIN))
+            .zip(self.ema.par_chunks_mut(GRAIN))
+            .zip(grads.par_chunks(GRAIN))
+            .for_each(|((((p, m), v), e), g)| u.apply(p, m, v, e, g));
+        Ok(())
     }
 }
 
@@ -172,57 +132,39 @@ struct Update {
     ema: f64,
 }
 
-struct ParamUpdate<'a> {
-    update: Update,
-    grad: &'a [f32],
-    state: RefCell<&'a mut ParamState>,
-}
-
-impl InplaceOp1 for ParamUpdate<'_> {
-    fn name(&self) -> &'static str {
-        "adamw-ema"
-    }
-
-    fn cpu_fwd(&self, storage: &mut CpuStorage, layout: &Layout) -> candle_core::Result<()> {
-        let CpuStorage::F32(data) = storage else {
-            return Err(candle_core::Error::Msg(
-                "adamw: parameters must be f32".into(),
-            ));
-        };
-        let Some((start, end)) = layout.contiguous_offsets() else {
-            return Err(candle_core::Error::Msg(
-                "adamw: parameter is not contiguous".into(),
-            ));
-        };
-        let u = self.update;
-        let mut state = self.state.borrow_mut();
-        let ParamState { m, v, ema } = &mut **state;
-        let step_size = u.lr / u.correction1;
-        for ((((p, g), m), v), e) in data[start..end]
+impl Update {
+    fn apply(
+        &self,
+        params: &mut [f32],
+        m: &mut [f32],
+        v: &mut [f32],
+        ema: &mut [f32],
+        grads: &[f32],
+    ) {
+        let step_size = self.lr / self.correction1;
+        for ((((p, g), m), v), e) in params
             .iter_mut()
-            .zip(self.grad)
+            .zip(grads)
             .zip(m.iter_mut())
             .zip(v.iter_mut())
             .zip(ema.iter_mut())
         {
             let g = f64::from(*g);
-            let mut pv = f64::from(*p) * u.decay;
-            let mv = u.beta1 * f64::from(*m) + (1.0 - u.beta1) * g;
-            let vv = u.beta2 * f64::from(*v) + (1.0 - u.beta2) * g * g;
-            pv -= step_size * mv / (vv.sqrt() / u.correction2_sqrt + u.eps);
+            let mut pv = f64::from(*p) * self.decay;
+            let mv = self.beta1 * f64::from(*m) + (1.0 - self.beta1) * g;
+            let vv = self.beta2 * f64::from(*v) + (1.0 - self.beta2) * g * g;
+            pv -= step_size * mv / (vv.sqrt() / self.correction2_sqrt + self.eps);
             *m = mv as f32;
             *v = vv as f32;
             *p = pv as f32;
-            *e = (u.ema * f64::from(*e) + (1.0 - u.ema) * pv) as f32;
+            *e = (self.ema * f64::from(*e) + (1.0 - self.ema) * pv) as f32;
         }
-        Ok(())
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
 
     #[test]
     fn schedule_and_decay_match_diffusion_policy() {
@@ -240,21 +182,20 @@ mod tests {
 
     #[test]
     fn one_step_matches_the_adamw_formula() {
-        let var = Var::from_vec(vec![1.0f32, -2.0], 2, &Device::Cpu).expect("var");
-        let loss = var.as_tensor().sqr().expect("sqr").sum_all().expect("sum");
-        let grads = loss.backward().expect("backward");
         let config = AdamWConfig {
             lr: 0.1,
             weight_decay: 0.01,
             ..AdamWConfig::default()
         };
-        let mut opt = AdamW::new(config, vec![("w".into(), var.clone())]).expect("opt");
-        opt.step(&grads, 0.1).expect("step");
+        let mut opt = AdamW::new(config, vec![1.0, -2.0]);
+        // The gradient of sum(p^2).
+        opt.step(&[2.0, -4.0], 0.1).expect("step");
         // First step: m_hat = g, v_hat = g^2, so p <- p (1 - lr wd) - lr * sign(g).
-        let p = var.as_tensor().to_vec1::<f32>().expect("vec");
+        let p = opt.params.clone();
         assert!((p[0] - (1.0 * (1.0 - 0.001) - 0.1)).abs() < 1e-6, "{p:?}");
         assert!((p[1] - (-2.0 * (1.0 - 0.001) + 0.1)).abs() < 1e-6, "{p:?}");
         // EMA decay is 0 at the first update: the EMA is the new weight.
-        assert_eq!(opt.states[0].ema, p);
+        assert_eq!(opt.ema, p);
+        assert!(opt.step(&[1.0], 0.1).is_err());
     }
 }

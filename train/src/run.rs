@@ -11,8 +11,9 @@ use dpdata_schemas::atomic::StagedDir;
 use dpdata_schemas::chunk::build::{ChunkNormalizers, ChunkSpec};
 use serde::{Deserialize, Serialize};
 
+use crate::net::ParamLayout;
 use crate::objective::Objective;
-use crate::optim::{AdamW, AdamWConfig, ParamState};
+use crate::optim::{AdamW, AdamWConfig};
 use crate::unet::{Preset, UnetConfig};
 use crate::weights::Weights;
 use crate::{Error, Result};
@@ -98,31 +99,19 @@ impl RunFile {
 
 /// Writes a checkpoint: the run file, raw and EMA weights, and the optimizer moments.
 pub fn save(run: &Path, file: &RunFile, optimizer: &AdamW) -> Result<()> {
+    let layout = ParamLayout::new(file.model.param_specs());
     let staged = StagedDir::create(run, true)?;
     let dir = staged.path();
     let json =
         serde_json::to_vec_pretty(file).map_err(|e| Error::json(&dir.join("run.json"), e))?;
     let path = dir.join("run.json");
     std::fs::write(&path, json).map_err(|e| Error::io(&path, e))?;
-    let raw: BTreeMap<String, Tensor> = optimizer
-        .vars()
-        .iter()
-        .map(|(name, var)| (name.clone(), var.as_tensor().clone()))
-        .collect();
-    Weights::from_map(raw).save(&dir.join("model.safetensors"))?;
-    Weights::from_map(optimizer.ema_tensors()?.into_iter().collect())
-        .save(&dir.join("ema.safetensors"))?;
-    let mut moments = BTreeMap::new();
-    for ((name, var), state) in optimizer.vars().iter().zip(&optimizer.states) {
-        let dims = var.as_tensor().dims();
-        moments.insert(
-            format!("m.{name}"),
-            Tensor::from_slice(&state.m, dims, &Device::Cpu)?,
-        );
-        moments.insert(
-            format!("v.{name}"),
-            Tensor::from_slice(&state.v, dims, &Device::Cpu)?,
-        );
+    Weights::from_flat(&layout, &optimizer.params, "")?.save(&dir.join("model.safetensors"))?;
+    Weights::from_flat(&layout, &optimizer.ema, "")?.save(&dir.join("ema.safetensors"))?;
+    let mut moments: BTreeMap<String, Tensor> = BTreeMap::new();
+    for (prefix, values) in [("m.", &optimizer.m), ("v.", &optimizer.v)] {
+        let part = Weights::from_flat(&layout, values, prefix)?;
+        moments.extend(part.iter().map(|(k, t)| (k.clone(), t.clone())));
     }
     Weights::from_map(moments).save(&dir.join("optimizer.safetensors"))?;
     staged.commit()?;
@@ -136,28 +125,35 @@ pub fn load_ema(run: &Path, file: &RunFile) -> Result<Weights> {
 
 /// Restores an optimizer (raw weights, moments, EMA, step count) from a run folder.
 pub fn load_optimizer(run: &Path, file: &RunFile) -> Result<AdamW> {
-    let specs = file.model.param_specs();
-    let raw = Weights::load(&run.join("model.safetensors"), &specs)?;
-    let ema = Weights::load(&run.join("ema.safetensors"), &specs)?;
+    let layout = ParamLayout::new(file.model.param_specs());
+    let raw = Weights::load(&run.join("model.safetensors"), layout.specs())?;
+    let ema = Weights::load(&run.join("ema.safetensors"), layout.specs())?;
     let path = run.join("optimizer.safetensors");
     let moments = candle_core::safetensors::load(&path, &Device::Cpu)
         .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
-    let (_, vars) = raw.to_vars()?;
-    let mut optimizer = AdamW::new(file.settings.optimizer, vars)?;
-    let vector = |key: &str| -> Result<Vec<f32>> {
-        let t = moments
-            .get(key)
-            .ok_or_else(|| Error::Invalid(format!("{}: no tensor `{key}`", path.display())))?;
-        Ok(t.flatten_all()?.to_vec1::<f32>()?)
+    let moment = |prefix: &str| -> Result<Vec<f32>> {
+        let mut flat = Vec::with_capacity(layout.total());
+        for spec in layout.specs() {
+            let key = format!("{prefix}{}", spec.name);
+            let t = moments
+                .get(&key)
+                .ok_or_else(|| Error::Invalid(format!("{}: no tensor `{key}`", path.display())))?;
+            if t.elem_count() != layout.slot(&spec.name)?.len {
+                return Err(Error::Invalid(format!(
+                    "{}: `{key}` has {} values, the model needs {:?}",
+                    path.display(),
+                    t.elem_count(),
+                    spec.shape
+                )));
+            }
+            flat.extend(t.flatten_all()?.to_vec1::<f32>()?);
+        }
+        Ok(flat)
     };
-    let names: Vec<String> = optimizer.vars().iter().map(|(n, _)| n.clone()).collect();
-    for (name, state) in names.iter().zip(optimizer.states.iter_mut()) {
-        *state = ParamState {
-            m: vector(&format!("m.{name}"))?,
-            v: vector(&format!("v.{name}"))?,
-            ema: ema.get(name)?.flatten_all()?.to_vec1::<f32>()?,
-        };
-    }
+    let mut optimizer = AdamW::new(file.settings.optimizer, raw.flatten(&layout)?);
+    optimizer.m = moment("m.")?;
+    optimizer.v = moment("v.")?;
+    optimizer.ema = ema.flatten(&layout)?;
     optimizer.step = file.step;
     Ok(optimizer)
 }

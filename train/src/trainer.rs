@@ -9,11 +9,11 @@ use std::time::Instant;
 use dpdata_schemas::rng::Rng;
 
 use crate::data::{batch_rows, ChunkData, Split};
+use crate::net::{NetInput, Network, Tape};
 use crate::objective::Objective;
 use crate::optim::{lr_factor, AdamW};
 use crate::run::{self, LossPoint, RunFile, TrainSettings, RUN_FORMAT};
 use crate::schedule::NoiseSchedule;
-use crate::unet::Unet;
 use crate::weights::Weights;
 use crate::{Error, Result};
 
@@ -76,11 +76,19 @@ struct Context<'a> {
     data: &'a ChunkData,
     objective: Objective,
     schedule: NoiseSchedule,
+    network: Network,
     run: RunFile,
 }
 
+/// One forward pass's loss, its gradient with respect to the prediction, and the tape.
+struct Forward {
+    loss: f64,
+    dprediction: Vec<f32>,
+    tape: Tape,
+}
+
 impl Context<'_> {
-    fn loss(&self, unet: &Unet, rows: &[usize], rng: &mut Rng) -> Result<candle_core::Tensor> {
+    fn forward(&self, params: &[f32], rows: &[usize], rng: &mut Rng) -> Result<Forward> {
         let (obs, action) = gather(self.data, rows);
         let batch = self.objective.batch(
             &self.schedule,
@@ -91,23 +99,33 @@ impl Context<'_> {
             self.data.action_dim(),
             rng,
         )?;
-        let prediction = unet.forward(&batch.sample, &batch.timesteps, &batch.cond)?;
-        self.objective.loss(&prediction, &batch)
+        let input = NetInput {
+            sample: &batch.sample,
+            timesteps: &batch.timesteps,
+            global_cond: &batch.cond,
+            horizon: self.data.horizon(),
+        };
+        let (prediction, tape) = self.network.forward(params, &input)?;
+        let (loss, dprediction) = self.objective.loss_grad(&prediction, &batch)?;
+        Ok(Forward {
+            loss,
+            dprediction,
+            tape,
+        })
     }
 
     /// Mean loss over (at most [`MAX_VAL_ROWS`]) validation rows with fixed noise.
-    fn validation(&self, weights: &Weights, rows: &[usize]) -> Result<Option<f64>> {
+    fn validation(&self, params: &[f32], rows: &[usize]) -> Result<Option<f64>> {
         if rows.is_empty() {
             return Ok(None);
         }
-        let unet = Unet::new(&self.run.model, &weights.snapshot()?)?;
         let stride = rows.len().div_ceil(MAX_VAL_ROWS);
         let picked: Vec<usize> = rows.iter().step_by(stride).copied().collect();
         let mut rng = step_rng(self.run.settings.seed, 0, 0x0056_414c_4944);
         let (mut total, mut count) = (0.0, 0);
         for batch in picked.chunks(self.run.settings.batch_size.max(1)) {
-            let loss = self.loss(&unet, batch, &mut rng)?.to_scalar::<f32>()?;
-            total += f64::from(loss) * batch.len() as f64;
+            let loss = self.forward(params, batch, &mut rng)?.loss;
+            total += loss * batch.len() as f64;
             count += batch.len();
         }
         Ok(Some(total / count as f64))
@@ -144,8 +162,9 @@ pub fn train(dataset: &Path, out: &Path, options: &TrainOptions) -> Result<Train
         let optimizer = run::load_optimizer(out, &run)?;
         (run, optimizer)
     } else {
-        let weights = Weights::init(&model.param_specs(), settings.seed)?;
-        let (_, vars) = weights.to_vars()?;
+        let network = Network::new(&model)?;
+        let weights = Weights::init(network.layout().specs(), settings.seed)?;
+        let params = weights.flatten(network.layout())?;
         let run = RunFile {
             format: RUN_FORMAT.into(),
             model: model.clone(),
@@ -159,12 +178,13 @@ pub fn train(dataset: &Path, out: &Path, options: &TrainOptions) -> Result<Train
             val_episodes: split.val_episodes.clone(),
             history: Vec::new(),
         };
-        (run, AdamW::new(settings.optimizer, vars)?)
+        (run, AdamW::new(settings.optimizer, params))
     };
     let mut context = Context {
         data: &data,
         objective: options.objective,
         schedule: NoiseSchedule::squaredcos_cap_v2(DIFFUSION_STEPS),
+        network: Network::new(&model)?,
         run,
     };
     // Settings a resume may change: the total steps (to train longer).
@@ -185,22 +205,21 @@ pub fn train(dataset: &Path, out: &Path, options: &TrainOptions) -> Result<Train
     let (mut window_loss, mut window_steps) = (0.0, 0usize);
     for step in start..end {
         let rows = batch_rows(&split.train, settings.batch_size, settings.seed, step);
-        let weights = Weights::from_map(
-            optimizer
-                .vars()
-                .iter()
-                .map(|(n, v)| (n.clone(), v.as_tensor().clone()))
-                .collect(),
-        );
-        let unet = Unet::new(&model, &weights)?;
-        let loss = context.loss(&unet, &rows, &mut step_rng(settings.seed, step, 1))?;
-        let value = f64::from(loss.to_scalar::<f32>()?);
+        let pass = context.forward(
+            &optimizer.params,
+            &rows,
+            &mut step_rng(settings.seed, step, 1),
+        )?;
+        let value = pass.loss;
         if !value.is_finite() {
             return Err(Error::Invalid(format!(
                 "training diverged at step {step} (loss {value}); lower --lr"
             )));
         }
-        let grads = loss.backward()?;
+        let grads = context
+            .network
+            .backward(&optimizer.params, &pass.tape, &pass.dprediction)?;
+        drop(pass);
         let lr = settings.optimizer.lr * lr_factor(step, settings.warmup, settings.steps);
         optimizer.step(&grads, lr)?;
         window_loss += value;
@@ -209,7 +228,7 @@ pub fn train(dataset: &Path, out: &Path, options: &TrainOptions) -> Result<Train
         progress.tick(done, value);
         let last = done == end;
         if done % options.log_every.max(1) == 0 || last {
-            let val_loss = context.validation(&weights, &split.val)?;
+            let val_loss = context.validation(&optimizer.params, &split.val)?;
             context.run.history.push(LossPoint {
                 step: done,
                 loss: window_loss / window_steps as f64,

@@ -6,6 +6,7 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor, Var};
 use dpdata_schemas::rng::Rng;
 
+use crate::net::ParamLayout;
 use crate::{Error, Result};
 
 /// How a parameter starts.
@@ -139,11 +140,41 @@ impl Weights {
         Ok((Weights { tensors }, vars))
     }
 
-    /// A deep copy, detached from any graph.
-    pub fn snapshot(&self) -> Result<Weights> {
+    /// The values of every parameter of `layout`, concatenated in its order and packed as it keeps
+    /// them (shapes checked).
+    pub fn flatten(&self, layout: &ParamLayout) -> Result<Vec<f32>> {
+        let mut flat = Vec::with_capacity(layout.total());
+        for spec in layout.specs() {
+            let tensor = self.get(&spec.name)?;
+            if tensor.dims() != spec.shape.as_slice() {
+                return Err(Error::Invalid(format!(
+                    "`{}` has shape {:?}, the model needs {:?}",
+                    spec.name,
+                    tensor.dims(),
+                    spec.shape
+                )));
+            }
+            flat.extend(layout.pack(spec, &tensor.flatten_all()?.to_vec1::<f32>()?));
+        }
+        Ok(flat)
+    }
+
+    /// Tensors named by `layout` over `flat` (the inverse of [`Weights::flatten`]), each name
+    /// prefixed with `prefix`.
+    pub fn from_flat(layout: &ParamLayout, flat: &[f32], prefix: &str) -> Result<Weights> {
+        if flat.len() != layout.total() {
+            return Err(Error::Invalid(format!(
+                "{} values for a model of {} parameters",
+                flat.len(),
+                layout.total()
+            )));
+        }
         let mut tensors = BTreeMap::new();
-        for (name, tensor) in &self.tensors {
-            tensors.insert(name.clone(), tensor.detach().copy()?);
+        for spec in layout.specs() {
+            let slot = layout.slot(&spec.name)?;
+            let values = layout.unpack(spec, &flat[slot.start..slot.start + slot.len]);
+            let tensor = Tensor::from_vec(values, spec.shape.as_slice(), &Device::Cpu)?;
+            tensors.insert(format!("{prefix}{}", spec.name), tensor);
         }
         Ok(Weights { tensors })
     }

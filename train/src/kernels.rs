@@ -1,0 +1,575 @@
+//! The numeric kernels of the plain-buffer U-Net (`net.rs`): strided matrix products through gemm,
+//! im2col and its adjoint col2im for channels-last `(B, L, C)` sequences, bias sums, and GroupNorm
+//! fused with Mish, forward and backward.
+//!
+//! Every reduction runs in a fixed order (per-sample partials summed in batch order; gemm splits
+//! only its output between threads), so results do not depend on the thread count.
+
+use rayon::prelude::*;
+
+use crate::blas::{Blas, Operand};
+
+/// GroupNorm's epsilon (torch's default).
+const EPS: f64 = 1e-5;
+
+/// A read-only matrix view: `rows x cols` at `data[r * row_stride + c * col_stride]`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Mat<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    row_stride: usize,
+    col_stride: usize,
+}
+
+impl<'a> Mat<'a> {
+    /// `data` as a row-major `rows x cols` matrix.
+    pub(crate) fn new(data: &'a [f32], rows: usize, cols: usize) -> Mat<'a> {
+        assert!(
+            data.len() >= rows * cols,
+            "a {rows}x{cols} matrix needs {} values, got {}",
+            rows * cols,
+            data.len()
+        );
+        Mat {
+            data,
+            rows,
+            cols,
+            row_stride: cols,
+            col_stride: 1,
+        }
+    }
+
+    /// The transposed view (no copy).
+    pub(crate) fn t(self) -> Mat<'a> {
+        Mat {
+            rows: self.cols,
+            cols: self.rows,
+            row_stride: self.col_stride,
+            col_stride: self.row_stride,
+            ..self
+        }
+    }
+
+    /// The view as a BLAS operand, if it is row-major or a transposed row-major matrix.
+    fn operand(&self) -> Option<Operand> {
+        let data = self.data.as_ptr();
+        if self.col_stride == 1 {
+            Some(Operand {
+                data,
+                trans: false,
+                ld: self.row_stride.max(self.cols).max(1),
+            })
+        } else if self.row_stride == 1 {
+            Some(Operand {
+                data,
+                trans: true,
+                ld: self.col_stride.max(self.rows).max(1),
+            })
+        } else {
+            None
+        }
+    }
+
+    /// Index of the last element plus one (what the view may touch).
+    fn extent(&self) -> usize {
+        if self.rows == 0 || self.cols == 0 {
+            return 0;
+        }
+        (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride + 1
+    }
+}
+
+/// Products below this many multiply-adds run on the calling thread (splitting them costs more than
+/// it saves).
+const PARALLEL_WORK: usize = 1 << 22;
+
+fn threads(work: usize) -> usize {
+    if work < PARALLEL_WORK {
+        1
+    } else {
+        rayon::current_num_threads()
+    }
+}
+
+/// `c = a b` (or `c += a b` with `accumulate`), `c` row-major `a.rows x b.cols`: through OpenBLAS
+/// when the machine has it ([`Blas`]), else gemm's runtime-dispatched SIMD kernels; large products
+/// use as many threads as the current rayon pool.
+#[allow(unsafe_code)]
+pub(crate) fn matmul(c: &mut [f32], a: Mat, b: Mat, accumulate: bool) {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    assert_eq!(b.rows, k, "matmul of {m}x{k} by {}x{n}", b.rows);
+    assert!(
+        c.len() >= m * n && a.data.len() >= a.extent() && b.data.len() >= b.extent(),
+        "matmul operands smaller than {m}x{k} * {k}x{n}"
+    );
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            c[..m * n].fill(0.0);
+        }
+        return;
+    }
+    let threads = threads(m * n * k);
+    if let (Some(blas), Some(lhs), Some(rhs)) = (Blas::get(), a.operand(), b.operand()) {
+        let beta = if accumulate { 1.0 } else { 0.0 };
+        // SAFETY: the asserts above keep both operands (their sizes and leading dimensions) inside
+        // their slices and `c` holds m * n values; `c` is a unique borrow, so it aliases neither.
+        unsafe { blas.sgemm((m, k, n), lhs, rhs, beta, c.as_mut_ptr(), threads) };
+        return;
+    }
+    let parallelism = if threads > 1 {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: the asserts above keep every index gemm forms from the given strides inside the
+    // three slices; `c` is a unique borrow, so it aliases neither `a` nor `b`; without
+    // `accumulate`, `read_dst` is false and `c`'s old contents are never read.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.data.as_ptr(),
+            a.col_stride as isize,
+            a.row_stride as isize,
+            b.data.as_ptr(),
+            b.col_stride as isize,
+            b.row_stride as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        )
+    }
+}
+
+/// Adds `bias` to every row of `y` (rows of `bias.len()` values).
+pub(crate) fn add_bias(y: &mut [f32], bias: &[f32]) {
+    for row in y.chunks_exact_mut(bias.len()) {
+        row.iter_mut().zip(bias).for_each(|(v, b)| *v += b);
+    }
+}
+
+/// Adds the column sums of `dy` (rows of `grad.len()` values) to `grad`, in row order.
+pub(crate) fn add_bias_grad(grad: &mut [f32], dy: &[f32]) {
+    for row in dy.chunks_exact(grad.len()) {
+        grad.iter_mut().zip(row).for_each(|(g, d)| *g += d);
+    }
+}
+
+/// The windows of a "same"-padded 1-D convolution over a channels-last `(B, L, C)` sequence, one
+/// row per output position with column `k * C + c` holding tap `k` of channel `c` (so a row is `K`
+/// contiguous copies of input rows).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Windows {
+    pub(crate) batch: usize,
+    pub(crate) len: usize,
+    pub(crate) channels: usize,
+    pub(crate) kernel: usize,
+    pub(crate) pad: usize,
+    pub(crate) stride: usize,
+}
+
+impl Windows {
+    /// Output positions per sequence.
+    pub(crate) fn out_len(&self) -> usize {
+        (self.len + 2 * self.pad - self.kernel) / self.stride + 1
+    }
+
+    fn width(&self) -> usize {
+        self.channels * self.kernel
+    }
+
+    /// The input position tap `k` of output `t` reads, if inside the sequence.
+    fn source(&self, t: usize, k: usize) -> Option<usize> {
+        (t * self.stride + k)
+            .checked_sub(self.pad)
+            .filter(|s| *s < self.len)
+    }
+
+    /// im2col: `(B * L_out, C * K)` rows, zeros where a window leaves the sequence.
+    pub(crate) fn gather(&self, x: &[f32]) -> Vec<f32> {
+        let (c, out_len, width) = (self.channels, self.out_len(), self.width());
+        assert_eq!(x.len(), self.batch * self.len * c, "im2col input size");
+        let mut cols = vec![0.0; self.batch * out_len * width];
+        cols.par_chunks_mut(out_len * width)
+            .enumerate()
+            .for_each(|(b, block)| {
+                let xb = &x[b * self.len * c..(b + 1) * self.len * c];
+                for (t, row) in block.chunks_exact_mut(width).enumerate() {
+                    for k in 0..self.kernel {
+                        let Some(src) = self.source(t, k) else {
+                            continue;
+                        };
+                        row[k * c..(k + 1) * c].copy_from_slice(&xb[src * c..(src + 1) * c]);
+                    }
+                }
+            });
+        cols
+    }
+
+    /// col2im, the adjoint of [`Windows::gather`]: sums each column back onto the input position it
+    /// came from, giving `(B, L, C)`.
+    pub(crate) fn scatter(&self, cols: &[f32]) -> Vec<f32> {
+        let (c, out_len, width) = (self.channels, self.out_len(), self.width());
+        assert_eq!(
+            cols.len(),
+            self.batch * out_len * width,
+            "col2im input size"
+        );
+        let mut x = vec![0.0; self.batch * self.len * c];
+        x.par_chunks_mut(self.len * c)
+            .enumerate()
+            .for_each(|(b, xb)| {
+                let block = &cols[b * out_len * width..(b + 1) * out_len * width];
+                for (t, row) in block.chunks_exact(width).enumerate() {
+                    for k in 0..self.kernel {
+                        let Some(src) = self.source(t, k) else {
+                            continue;
+                        };
+                        let target = &mut xb[src * c..(src + 1) * c];
+                        let taps = &row[k * c..(k + 1) * c];
+                        target.iter_mut().zip(taps).for_each(|(v, d)| *v += d);
+                    }
+                }
+            });
+        x
+    }
+}
+
+/// `e^x` in f32 (Cephes' `expf`: `x = n ln 2 + r`, a degree-5 polynomial in `r`; relative error
+/// about 1e-7), branch-free so that loops over it vectorize. Clamped to [-87, 88].
+fn exp(x: f32) -> f32 {
+    const ROUND: f32 = 12_582_912.0; // 1.5 * 2^23: adding and subtracting it rounds to an integer
+    let x = x.clamp(-87.0, 88.0);
+    let n = (x * std::f32::consts::LOG2_E + ROUND) - ROUND;
+    let r = x - n * 0.693_359_4 + n * 2.121_944_4e-4;
+    let poly = ((((1.987_569_1e-4 * r + 1.398_2e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 0.166_666_65)
+        * r
+        + 0.5;
+    let e = poly * r * r + r + 1.0;
+    e * f32::from_bits(((n as i32 + 127) as u32) << 23)
+}
+
+/// Mish of one value (`x * tanh(softplus(x))`, the identity above 20 where they agree in f32):
+/// `x n / (n + 2)` with `n = e^x (e^x + 2)`.
+pub(crate) fn mish(x: f32) -> f32 {
+    let e = exp(x.min(20.0));
+    let n = e * (e + 2.0);
+    let y = x * n / (n + 2.0);
+    if x > 20.0 {
+        x
+    } else {
+        y
+    }
+}
+
+/// The derivative of [`mish`] (finite everywhere, unlike the composite formula's).
+pub(crate) fn mish_grad(x: f32) -> f32 {
+    let e = exp(x.min(20.0));
+    let n = e * (e + 2.0);
+    let w = n / (n + 2.0);
+    let sigmoid = e / (1.0 + e);
+    let d = w + x * (1.0 - w * w) * sigmoid;
+    if x > 20.0 {
+        1.0
+    } else {
+        d
+    }
+}
+
+/// Mean and 1/std of one group of a `(L, C)` sequence (statistics in f64).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct GroupStats {
+    mean: f64,
+    rstd: f64,
+}
+
+/// GroupNorm (eps 1e-5) with per-channel scale and shift over channels-last sequences.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct GroupNorm<'a> {
+    pub(crate) gamma: &'a [f32],
+    pub(crate) beta: &'a [f32],
+    pub(crate) groups: usize,
+}
+
+/// Per-channel sums and sums of squares over the rows of one sequence, in f64.
+fn channel_moments(rows: &[f32], c: usize) -> (Vec<f64>, Vec<f64>) {
+    let (mut sums, mut squares) = (vec![0f64; c], vec![0f64; c]);
+    for row in rows.chunks_exact(c) {
+        for ((s, q), v) in sums.iter_mut().zip(squares.iter_mut()).zip(row) {
+            let v = f64::from(*v);
+            *s += v;
+            *q += v * v;
+        }
+    }
+    (sums, squares)
+}
+
+impl GroupNorm<'_> {
+    fn per(&self) -> usize {
+        self.gamma.len() / self.groups
+    }
+
+    fn stats(&self, y: &[f32]) -> Vec<GroupStats> {
+        let c = self.gamma.len();
+        let per = self.per();
+        let count = (y.len() / c * per) as f64;
+        let (sums, squares) = channel_moments(y, c);
+        (0..self.groups)
+            .map(|g| {
+                let sum: f64 = sums[g * per..(g + 1) * per].iter().sum();
+                let sq: f64 = squares[g * per..(g + 1) * per].iter().sum();
+                let mean = sum / count;
+                let var = (sq / count - mean * mean).max(0.0);
+                GroupStats {
+                    mean,
+                    rstd: 1.0 / (var + EPS).sqrt(),
+                }
+            })
+            .collect()
+    }
+
+    /// Per channel, `xhat = y * scale + shift`.
+    fn normalizer(&self, stats: &[GroupStats]) -> (Vec<f32>, Vec<f32>) {
+        let per = self.per();
+        (0..self.gamma.len())
+            .map(|ch| {
+                let s = stats[ch / per];
+                (s.rstd as f32, (-s.mean * s.rstd) as f32)
+            })
+            .unzip()
+    }
+
+    /// `mish(GroupNorm(y))` for `batch` sequences of `y` (`(B, L, C)`), with the statistics
+    /// (`B x groups`) the backward pass needs.
+    pub(crate) fn forward_mish(&self, y: &[f32], batch: usize) -> (Vec<f32>, Vec<GroupStats>) {
+        let c = self.gamma.len();
+        let sample = y.len() / batch.max(1);
+        let mut z = vec![0.0; y.len()];
+        let stats: Vec<Vec<GroupStats>> = z
+            .par_chunks_mut(sample)
+            .zip(y.par_chunks(sample))
+            .map(|(zb, yb)| {
+                let stats = self.stats(yb);
+                let (scale, shift) = self.normalizer(&stats);
+                // a = xhat * gamma + beta, folded into one multiply-add per value.
+                let a_scale: Vec<f32> = scale.iter().zip(self.gamma).map(|(s, g)| s * g).collect();
+                let a_shift: Vec<f32> = shift
+                    .iter()
+                    .zip(self.gamma)
+                    .zip(self.beta)
+                    .map(|((s, g), b)| s * g + b)
+                    .collect();
+                for (zr, yr) in zb.chunks_exact_mut(c).zip(yb.chunks_exact(c)) {
+                    for (((out, v), s), t) in zr.iter_mut().zip(yr).zip(&a_scale).zip(&a_shift) {
+                        *out = mish(v * s + t);
+                    }
+                }
+                stats
+            })
+            .collect();
+        (z, stats.concat())
+    }
+
+    /// Backward of [`GroupNorm::forward_mish`]: returns `dy` and adds to `dgamma`, `dbeta`.
+    pub(crate) fn backward_mish(
+        &self,
+        y: &[f32],
+        stats: &[GroupStats],
+        dz: &[f32],
+        batch: usize,
+        dgamma: &mut [f32],
+        dbeta: &mut [f32],
+    ) -> Vec<f32> {
+        let c = self.gamma.len();
+        let (groups, per) = (self.groups, self.per());
+        let sample = y.len() / batch.max(1);
+        let count = (sample / c * per) as f64;
+        let mut dy = vec![0.0; y.len()];
+        let partials: Vec<(Vec<f32>, Vec<f32>)> = dy
+            .par_chunks_mut(sample)
+            .enumerate()
+            .map(|(b, dyb)| {
+                let yb = &y[b * sample..(b + 1) * sample];
+                let dzb = &dz[b * sample..(b + 1) * sample];
+                let st = &stats[b * groups..(b + 1) * groups];
+                let (scale, shift) = self.normalizer(st);
+                // Pass 1: da = dz * mish'(a) (kept in dyb), and per channel sum(da xhat), sum(da).
+                let (mut dg, mut db) = (vec![0f32; c], vec![0f32; c]);
+                for ((dr, yr), zr) in dyb
+                    .chunks_exact_mut(c)
+                    .zip(yb.chunks_exact(c))
+                    .zip(dzb.chunks_exact(c))
+                {
+                    for ch in 0..c {
+                        let x = yr[ch] * scale[ch] + shift[ch];
+                        let da = zr[ch] * mish_grad(x * self.gamma[ch] + self.beta[ch]);
+                        dr[ch] = da;
+                        dg[ch] += da * x;
+                        db[ch] += da;
+                    }
+                }
+                // With dxhat = da gamma: dy = rstd (dxhat - mean(dxhat) - xhat mean(dxhat xhat)),
+                // per channel da * k_da + xhat * k_x + k_0.
+                let (mut k_da, mut k_x, mut k_0) = (vec![0f32; c], vec![0f32; c], vec![0f32; c]);
+                for (g, group) in st.iter().enumerate() {
+                    let channels = g * per..(g + 1) * per;
+                    let m1: f64 = channels
+                        .clone()
+                        .map(|ch| f64::from(self.gamma[ch]) * f64::from(db[ch]))
+                        .sum::<f64>()
+                        / count;
+                    let m2: f64 = channels
+                        .clone()
+                        .map(|ch| f64::from(self.gamma[ch]) * f64::from(dg[ch]))
+                        .sum::<f64>()
+                        / count;
+                    let rstd = group.rstd;
+                    for ch in channels {
+                        k_da[ch] = (rstd * f64::from(self.gamma[ch])) as f32;
+                        k_x[ch] = (-rstd * m2) as f32;
+                        k_0[ch] = (-rstd * m1) as f32;
+                    }
+                }
+                for (dr, yr) in dyb.chunks_exact_mut(c).zip(yb.chunks_exact(c)) {
+                    for ch in 0..c {
+                        let x = yr[ch] * scale[ch] + shift[ch];
+                        dr[ch] = dr[ch] * k_da[ch] + x * k_x[ch] + k_0[ch];
+                    }
+                }
+                (dg, db)
+            })
+            .collect();
+        // Summed in batch order, so the result does not depend on the thread count.
+        let (mut total_g, mut total_b) = (vec![0f64; c], vec![0f64; c]);
+        for (dg, db) in &partials {
+            total_g
+                .iter_mut()
+                .zip(dg)
+                .for_each(|(t, v)| *t += f64::from(*v));
+            total_b
+                .iter_mut()
+                .zip(db)
+                .for_each(|(t, v)| *t += f64::from(*v));
+        }
+        dgamma
+            .iter_mut()
+            .zip(&total_g)
+            .for_each(|(g, v)| *g += *v as f32);
+        dbeta
+            .iter_mut()
+            .zip(&total_b)
+            .for_each(|(g, v)| *g += *v as f32);
+        dy
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn values(n: usize, seed: u64) -> Vec<f32> {
+        let mut rng = dpdata_schemas::rng::Rng::new(seed);
+        (0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect()
+    }
+
+    #[test]
+    fn matmul_handles_transposed_views_and_accumulates() {
+        let a = values(6, 1); // 2x3
+        let b = values(12, 2); // 3x4
+        let mut c = vec![0.0; 8];
+        matmul(&mut c, Mat::new(&a, 2, 3), Mat::new(&b, 3, 4), false);
+        for i in 0..2 {
+            for j in 0..4 {
+                let expected: f32 = (0..3).map(|k| a[i * 3 + k] * b[k * 4 + j]).sum();
+                assert!((c[i * 4 + j] - expected).abs() < 1e-6);
+            }
+        }
+        // (b^T)^T a^T ... as c^T = b^T a^T, read through views of the same buffers.
+        let mut ct = vec![1.0; 8];
+        matmul(
+            &mut ct,
+            Mat::new(&b, 3, 4).t(),
+            Mat::new(&a, 2, 3).t(),
+            true,
+        );
+        for i in 0..2 {
+            for j in 0..4 {
+                assert!((ct[j * 2 + i] - 1.0 - c[i * 4 + j]).abs() < 1e-6);
+            }
+        }
+    }
+
+    /// `<gather(x), g> == <x, scatter(g)>` for both strides.
+    #[test]
+    fn col2im_is_the_adjoint_of_im2col() {
+        for (kernel, pad, stride) in [(5, 2, 1), (3, 1, 2), (3, 1, 1)] {
+            let w = Windows {
+                batch: 3,
+                len: 8,
+                channels: 4,
+                kernel,
+                pad,
+                stride,
+            };
+            let x = values(3 * 8 * 4, 3);
+            let cols = w.gather(&x);
+            let g = values(cols.len(), 4);
+            let left: f64 = cols.iter().zip(&g).map(|(a, b)| f64::from(a * b)).sum();
+            let back = w.scatter(&g);
+            let right: f64 = x.iter().zip(&back).map(|(a, b)| f64::from(a * b)).sum();
+            assert!(
+                (left - right).abs() < 1e-4,
+                "k{kernel} s{stride}: {left} vs {right}"
+            );
+            assert_eq!(w.out_len(), 8 / stride);
+        }
+    }
+
+    /// The GroupNorm + Mish backward against central differences of the forward.
+    #[test]
+    fn norm_mish_backward_matches_finite_differences() {
+        let (batch, len, c) = (2, 4, 8);
+        let gamma: Vec<f32> = values(c, 5).iter().map(|v| 1.0 + 0.5 * v).collect();
+        let beta = values(c, 6);
+        let norm = GroupNorm {
+            gamma: &gamma,
+            beta: &beta,
+            groups: 2,
+        };
+        let y: Vec<f32> = values(batch * len * c, 7).iter().map(|v| 3.0 * v).collect();
+        let weights = values(y.len(), 8);
+        let objective = |y: &[f32]| -> f64 {
+            let (z, _) = norm.forward_mish(y, batch);
+            z.iter().zip(&weights).map(|(a, b)| f64::from(a * b)).sum()
+        };
+        let (_, stats) = norm.forward_mish(&y, batch);
+        let (mut dgamma, mut dbeta) = (vec![0.0; c], vec![0.0; c]);
+        let dy = norm.backward_mish(&y, &stats, &weights, batch, &mut dgamma, &mut dbeta);
+        for i in [0, 5, 17, 40, 63] {
+            let h = 1e-2f32;
+            let (mut up, mut down) = (y.clone(), y.clone());
+            up[i] += h;
+            down[i] -= h;
+            let numeric = (objective(&up) - objective(&down)) / f64::from(2.0 * h);
+            assert!(
+                (numeric - f64::from(dy[i])).abs() < 2e-3,
+                "dy[{i}]: {numeric} vs {}",
+                dy[i]
+            );
+        }
+        assert!(dgamma.iter().any(|v| v.abs() > 1e-3) && dbeta.iter().any(|v| v.abs() > 1e-3));
+    }
+}
