@@ -1,6 +1,7 @@
 """Benchmark: one Diffusion Policy training step (batch 256, Push-T low-dim shapes: action 16 x 2,
 condition 2 x 20; noise, forward, MSE, backward, AdamW) and DDIM-16 inference for one observation,
-dpdata's candle trainer against the same network in PyTorch CPU with the same thread count.
+dpdata's trainer (plain buffers, OpenBLAS when installed) against the same network in PyTorch CPU with the
+same thread count.
 Prints both sides and the ratios (torch time / ours: above 1 means we are faster).
 
 usage: train_step.py --ours PATH [--torch-python PATH] [--presets small,paper] [--threads 2]

@@ -34,7 +34,9 @@ fn single_threaded(args: &[&str]) -> serde_json::Value {
 
 /// Trains `objective` on the sample task, then checks the start-state samples cover both ways and
 /// the closed-loop success rate over 50 seeded rollouts.
-fn sample_task_policy(objective: &str) {
+/// Trains a `small` policy on the sample task for `steps` steps, then checks its samples at the start
+/// state (both modes) and 50 closed-loop rollouts (at least 90% reach the goal).
+fn sample_task_policy(objective: &str, steps: &str) {
     let dir = tempfile::tempdir().expect("tempdir");
     let dataset = sample_dataset(dir.path());
     let run = dir.path().join("run");
@@ -49,7 +51,7 @@ fn sample_task_policy(objective: &str) {
         "--objective",
         objective,
         "--steps",
-        "2000",
+        steps,
         "--batch-size",
         "64",
         "--lr",
@@ -63,7 +65,7 @@ fn sample_task_policy(objective: &str) {
     let first = history[0]["loss"].as_f64().expect("loss");
     let last = trained["loss"].as_f64().expect("loss");
     println!(
-        "{objective}: {} params, 2000 steps in {:.0} s, loss {first:.4} -> {last:.4}, val loss {:?}",
+        "{objective}: {} params, {steps} steps in {:.0} s, loss {first:.4} -> {last:.4}, val loss {:?}",
         trained["params"],
         trained["seconds"].as_f64().unwrap_or(0.0),
         trained["val_loss"]
@@ -114,12 +116,14 @@ fn sample_task_policy(objective: &str) {
 
 #[test]
 fn ddpm_policy_on_the_sample_task_is_bimodal_and_reaches_the_goal() {
-    sample_task_policy("ddpm");
+    sample_task_policy("ddpm", "2000");
 }
 
 #[test]
 fn cidm_policy_on_the_sample_task_is_bimodal_and_reaches_the_goal() {
-    sample_task_policy("cidm");
+    // CIDM's L1 fit of the clipped field converges more slowly: after 2,000 steps its rollouts
+    // reached the goal in 88% of the 50 episodes, after 3,000 in 94%.
+    sample_task_policy("cidm", "3000");
 }
 
 #[test]
