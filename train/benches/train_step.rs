@@ -47,7 +47,8 @@ fn main() -> dpdata_train::Result<()> {
     let obs: Vec<f32> = (0..BATCH * COND)
         .map(|_| rng.range(-1.0, 1.0) as f32)
         .collect();
-    let mut times = Vec::new();
+    // Per step: the whole step, then its forward, backward and optimizer parts.
+    let mut times: [Vec<f64>; 4] = Default::default();
     for step in 0..steps + 2 {
         let start = Instant::now();
         let batch = Objective::Ddpm.batch(
@@ -59,12 +60,25 @@ fn main() -> dpdata_train::Result<()> {
             global_cond: &batch.cond,
             horizon: HORIZON,
         };
+        let forward_start = Instant::now();
         let (prediction, tape) = network.forward(&optimizer.params, &input)?;
         let (_, dprediction) = Objective::Ddpm.loss_grad(&prediction, &batch)?;
+        let backward_start = Instant::now();
         let grads = network.backward(&optimizer.params, &tape, &dprediction)?;
+        drop(tape);
+        let optimizer_start = Instant::now();
         optimizer.step(&grads, 1e-4)?;
+        let end = Instant::now();
         if step >= 2 {
-            times.push(start.elapsed().as_secs_f64());
+            let parts = [
+                end - start,
+                backward_start - forward_start,
+                optimizer_start - backward_start,
+                end - optimizer_start,
+            ];
+            for (series, part) in times.iter_mut().zip(parts) {
+                series.push(part.as_secs_f64());
+            }
         }
     }
     let inference_weights = Weights::from_flat(network.layout(), &optimizer.ema, "")?;
@@ -86,12 +100,12 @@ fn main() -> dpdata_train::Result<()> {
             ddim.push(start.elapsed().as_secs_f64());
         }
     }
+    let [step, forward, backward, optimizer] = times.map(median);
     println!(
-        "{{\"preset\": \"{}\", \"threads\": {}, \"params\": {}, \"train_step_s\": {:.5}, \"ddim16_s\": {:.5}}}",
+        "{{\"preset\": \"{}\", \"threads\": {}, \"params\": {}, \"train_step_s\": {step:.5}, \"forward_s\": {forward:.5}, \"backward_s\": {backward:.5}, \"optimizer_s\": {optimizer:.5}, \"ddim16_s\": {:.5}}}",
         value("--preset", "small"),
         rayon::current_num_threads(),
         config.param_count(),
-        median(times),
         median(ddim)
     );
     Ok(())

@@ -4,7 +4,9 @@
 //!
 //! OpenBLAS picks its kernels from the CPU model when it loads; a model newer than the library
 //! (Debian 12 ships 0.3.21) falls back to generic kernels 4x slower. So unless `OPENBLAS_CORETYPE` is
-//! set, it is set from the CPU's features before the library is opened. `DPDATA_BLAS=gemm` turns
+//! set, it is set from the CPU's features before the library is opened. OpenBLAS runs
+//! single-threaded: [`crate::kernels::matmul`] shares a product's parts between rayon's threads, so
+//! the program has one thread pool, not two competing for the cores. `DPDATA_BLAS=gemm` turns
 //! OpenBLAS off.
 
 use std::sync::OnceLock;
@@ -32,10 +34,9 @@ const ROW_MAJOR: i32 = 101;
 const NO_TRANS: i32 = 111;
 const TRANS: i32 = 112;
 
-/// The loaded library and its two functions.
+/// The loaded library and its product.
 pub(crate) struct Blas {
     sgemm: Sgemm,
-    set_threads: SetThreads,
     /// Keeps the functions' code mapped.
     _library: libloading::Library,
 }
@@ -61,13 +62,19 @@ impl Blas {
         if std::env::var("DPDATA_BLAS").is_ok_and(|v| v == "gemm") {
             return None;
         }
+        // Every call runs on the calling thread (rayon's threads share a product's parts): without
+        // this, OpenBLAS starts a thread pool of its own when it loads.
+        if std::env::var_os("OPENBLAS_NUM_THREADS").is_none() {
+            std::env::set_var("OPENBLAS_NUM_THREADS", "1");
+        }
         if std::env::var_os("OPENBLAS_CORETYPE").is_none() {
             if let Some(core) = core_type() {
                 std::env::set_var("OPENBLAS_CORETYPE", core);
             }
         }
         // SAFETY: loading OpenBLAS runs its initialisers, which only detect the CPU and set up its
-        // thread pool; the two symbols have the C signatures declared above (cblas.h).
+        // buffers; the two symbols have the C signatures declared above (cblas.h), and with one
+        // thread each call runs on its caller, so parts of a product may run concurrently.
         unsafe {
             let library = ["libopenblas.so.0", "libopenblas.so"]
                 .into_iter()
@@ -76,16 +83,16 @@ impl Blas {
             let set_threads = *library
                 .get::<SetThreads>(b"openblas_set_num_threads\0")
                 .ok()?;
+            set_threads(1);
             Some(Blas {
                 sgemm,
-                set_threads,
                 _library: library,
             })
         }
     }
 
     /// `c = a b + beta c` for `a` `m x k`, `b` `k x n`, `c` row-major `m x n` with leading
-    /// dimension `n`, on `threads` threads.
+    /// dimension `ldc`, on the calling thread.
     ///
     /// # Safety
     /// `a` and `b` must point to matrices of the given sizes and leading dimensions, `c` to `m * n`
@@ -98,10 +105,9 @@ impl Blas {
         b: Operand,
         beta: f32,
         c: *mut f32,
-        threads: usize,
+        ldc: usize,
     ) {
         let flag = |t: bool| if t { TRANS } else { NO_TRANS };
-        (self.set_threads)(threads as i32);
         (self.sgemm)(
             ROW_MAJOR,
             flag(a.trans),
@@ -116,7 +122,7 @@ impl Blas {
             b.ld as i32,
             beta,
             c,
-            n as i32,
+            ldc as i32,
         );
     }
 }

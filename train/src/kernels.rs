@@ -5,9 +5,12 @@
 //! Every reduction runs in a fixed order (per-sample partials summed in batch order; gemm splits
 //! only its output between threads), so results do not depend on the thread count.
 
+use std::mem::MaybeUninit;
+
 use rayon::prelude::*;
 
 use crate::blas::{Blas, Operand};
+use crate::simd::{vectorized, Kernel};
 
 /// GroupNorm's epsilon (torch's default).
 const EPS: f64 = 1e-5;
@@ -71,6 +74,24 @@ impl<'a> Mat<'a> {
         }
     }
 
+    /// Rows `range` of the view.
+    fn rows(self, range: std::ops::Range<usize>) -> Mat<'a> {
+        Mat {
+            data: &self.data[range.start * self.row_stride..],
+            rows: range.len(),
+            ..self
+        }
+    }
+
+    /// Columns `range` of the view.
+    fn cols(self, range: std::ops::Range<usize>) -> Mat<'a> {
+        Mat {
+            data: &self.data[range.start * self.col_stride..],
+            cols: range.len(),
+            ..self
+        }
+    }
+
     /// Index of the last element plus one (what the view may touch).
     fn extent(&self) -> usize {
         if self.rows == 0 || self.cols == 0 {
@@ -80,27 +101,58 @@ impl<'a> Mat<'a> {
     }
 }
 
-/// Products below this many multiply-adds run on the calling thread (splitting them costs more than
-/// it saves).
-const PARALLEL_WORK: usize = 1 << 22;
-
-fn threads(work: usize) -> usize {
-    if work < PARALLEL_WORK {
-        1
-    } else {
-        rayon::current_num_threads()
-    }
-}
+/// A product is cut into parts of about this many multiply-adds (at most [`MAX_PARTS`]), which
+/// rayon's threads share: large enough that packing the operands again per part costs little.
+const PART_WORK: usize = 1 << 22;
+/// The most parts a product is cut into.
+const MAX_PARTS: usize = 8;
+/// Parts are cut at multiples of this many rows or columns (the kernels' register tiles).
+const PART_ALIGN: usize = 16;
 
 /// `c = a b` (or `c += a b` with `accumulate`), `c` row-major `a.rows x b.cols`: through OpenBLAS
-/// when the machine has it ([`Blas`]), else gemm's runtime-dispatched SIMD kernels; large products
-/// use as many threads as the current rayon pool.
+/// when the machine has it ([`Blas`]), else gemm's runtime-dispatched SIMD kernels.
+///
+/// A large product is cut along the longer side of `c` into parts that rayon's threads compute,
+/// each one single-threaded library call. How it is cut depends only on the shapes, never on the
+/// thread count, so neither do the results.
 #[allow(unsafe_code)]
 pub(crate) fn matmul(c: &mut [f32], a: Mat, b: Mat, accumulate: bool) {
+    assert!(
+        c.len() >= a.rows * b.cols,
+        "matmul output smaller than {}x{}",
+        a.rows,
+        b.cols
+    );
+    // SAFETY: `c` holds the `a.rows x b.cols` values and is a unique borrow.
+    unsafe { matmul_into(c.as_mut_ptr(), a, b, accumulate) }
+}
+
+/// `a b` as a new row-major `a.rows x b.cols` matrix ([`matmul`] into memory it never zeroes
+/// first: the product writes every value).
+#[allow(unsafe_code)]
+pub(crate) fn product(a: Mat, b: Mat) -> Vec<f32> {
+    let len = a.rows * b.cols;
+    let mut c = Vec::with_capacity(len);
+    // SAFETY: `c` has room for the `len` values, which the product writes, none of them read
+    // (`accumulate` false); after that they are initialized.
+    unsafe {
+        matmul_into(c.as_mut_ptr(), a, b, false);
+        c.set_len(len);
+    }
+    c
+}
+
+/// [`matmul`] into `c`.
+///
+/// # Safety
+/// `c` must point to `a.rows x b.cols` writable values (initialized if `accumulate`) that alias
+/// neither operand and that nothing else touches meanwhile.
+#[allow(unsafe_code)]
+unsafe fn matmul_into(c: *mut f32, a: Mat, b: Mat, accumulate: bool) {
     let (m, k, n) = (a.rows, a.cols, b.cols);
     assert_eq!(b.rows, k, "matmul of {m}x{k} by {}x{n}", b.rows);
     assert!(
-        c.len() >= m * n && a.data.len() >= a.extent() && b.data.len() >= b.extent(),
+        a.data.len() >= a.extent() && b.data.len() >= b.extent(),
         "matmul operands smaller than {m}x{k} * {k}x{n}"
     );
     if m == 0 || n == 0 {
@@ -108,49 +160,96 @@ pub(crate) fn matmul(c: &mut [f32], a: Mat, b: Mat, accumulate: bool) {
     }
     if k == 0 {
         if !accumulate {
-            c[..m * n].fill(0.0);
+            c.write_bytes(0, m * n);
         }
         return;
     }
-    let threads = threads(m * n * k);
-    if let (Some(blas), Some(lhs), Some(rhs)) = (Blas::get(), a.operand(), b.operand()) {
-        let beta = if accumulate { 1.0 } else { 0.0 };
-        // SAFETY: the asserts above keep both operands (their sizes and leading dimensions) inside
-        // their slices and `c` holds m * n values; `c` is a unique borrow, so it aliases neither.
-        unsafe { blas.sgemm((m, k, n), lhs, rhs, beta, c.as_mut_ptr(), threads) };
+    let long_side = m.max(n);
+    let parts = (m * n * k / PART_WORK)
+        .clamp(1, MAX_PARTS)
+        .min(long_side.div_ceil(PART_ALIGN));
+    let out = Out { data: c, ld: n };
+    if parts == 1 {
+        part_product(out, a, b, accumulate);
         return;
     }
-    let parallelism = if threads > 1 {
-        gemm::Parallelism::Rayon(threads)
-    } else {
-        gemm::Parallelism::None
-    };
-    // SAFETY: the asserts above keep every index gemm forms from the given strides inside the
-    // three slices; `c` is a unique borrow, so it aliases neither `a` nor `b`; without
-    // `accumulate`, `read_dst` is false and `c`'s old contents are never read.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            c.as_mut_ptr(),
-            1,
-            n as isize,
-            accumulate,
-            a.data.as_ptr(),
-            a.col_stride as isize,
-            a.row_stride as isize,
-            b.data.as_ptr(),
-            b.col_stride as isize,
-            b.row_stride as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            parallelism,
-        )
+    let step = long_side.div_ceil(parts).next_multiple_of(PART_ALIGN);
+    let by_rows = m >= n;
+    (0..long_side.div_ceil(step))
+        .into_par_iter()
+        .for_each(|part| {
+            let range = part * step..((part + 1) * step).min(long_side);
+            // SAFETY: as for the whole product; the parts write disjoint rows (or columns) of `c`.
+            unsafe {
+                if by_rows {
+                    part_product(out.offset(range.start * n), a.rows(range), b, accumulate);
+                } else {
+                    part_product(out.offset(range.start), a, b.cols(range), accumulate);
+                }
+            }
+        });
+}
+
+/// Where a product writes: row-major with leading dimension `ld`.
+#[derive(Debug, Clone, Copy)]
+struct Out {
+    data: *mut f32,
+    ld: usize,
+}
+
+// SAFETY: an `Out` is only handed to parts of one product that write disjoint elements.
+#[allow(unsafe_code)]
+unsafe impl Send for Out {}
+#[allow(unsafe_code)]
+unsafe impl Sync for Out {}
+
+impl Out {
+    /// # Safety
+    /// `offset` must stay inside the matrix.
+    #[allow(unsafe_code)]
+    unsafe fn offset(self, offset: usize) -> Out {
+        Out {
+            data: self.data.add(offset),
+            ..self
+        }
     }
+}
+
+/// One single-threaded product into `c`.
+///
+/// # Safety
+/// `c` must point to `a.rows x b.cols` writable values (leading dimension `c.ld`) that alias
+/// neither operand and that no one else touches meanwhile.
+#[allow(unsafe_code)]
+unsafe fn part_product(c: Out, a: Mat, b: Mat, accumulate: bool) {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    if let (Some(blas), Some(lhs), Some(rhs)) = (Blas::get(), a.operand(), b.operand()) {
+        let beta = if accumulate { 1.0 } else { 0.0 };
+        blas.sgemm((m, k, n), lhs, rhs, beta, c.data, c.ld);
+        return;
+    }
+    // Without `accumulate`, `read_dst` is false and `c`'s old contents are never read.
+    gemm::gemm(
+        m,
+        n,
+        k,
+        c.data,
+        1,
+        c.ld as isize,
+        accumulate,
+        a.data.as_ptr(),
+        a.col_stride as isize,
+        a.row_stride as isize,
+        b.data.as_ptr(),
+        b.col_stride as isize,
+        b.row_stride as isize,
+        1.0,
+        1.0,
+        false,
+        false,
+        false,
+        gemm::Parallelism::None,
+    )
 }
 
 /// Adds `bias` to every row of `y` (rows of `bias.len()` values).
@@ -198,23 +297,35 @@ impl Windows {
     }
 
     /// im2col: `(B * L_out, C * K)` rows, zeros where a window leaves the sequence.
+    #[allow(unsafe_code)]
     pub(crate) fn gather(&self, x: &[f32]) -> Vec<f32> {
         let (c, out_len, width) = (self.channels, self.out_len(), self.width());
         assert_eq!(x.len(), self.batch * self.len * c, "im2col input size");
-        let mut cols = vec![0.0; self.batch * out_len * width];
-        cols.par_chunks_mut(out_len * width)
+        let total = self.batch * out_len * width;
+        let mut cols = Vec::with_capacity(total);
+        cols.spare_capacity_mut()[..total]
+            .par_chunks_mut(out_len * width)
             .enumerate()
             .for_each(|(b, block)| {
                 let xb = &x[b * self.len * c..(b + 1) * self.len * c];
                 for (t, row) in block.chunks_exact_mut(width).enumerate() {
-                    for k in 0..self.kernel {
-                        let Some(src) = self.source(t, k) else {
-                            continue;
-                        };
-                        row[k * c..(k + 1) * c].copy_from_slice(&xb[src * c..(src + 1) * c]);
+                    for (k, tap) in row.chunks_exact_mut(c).enumerate() {
+                        match self.source(t, k) {
+                            Some(src) => {
+                                let values = &xb[src * c..(src + 1) * c];
+                                for (slot, v) in tap.iter_mut().zip(values) {
+                                    slot.write(*v);
+                                }
+                            }
+                            None => {
+                                tap.fill(MaybeUninit::new(0.0));
+                            }
+                        }
                     }
                 }
             });
+        // SAFETY: every tap of every row was written above.
+        unsafe { cols.set_len(total) };
         cols
     }
 
@@ -249,21 +360,26 @@ impl Windows {
 
 /// `e^x` in f32 (Cephes' `expf`: `x = n ln 2 + r`, a degree-5 polynomial in `r`; relative error
 /// about 1e-7), branch-free so that loops over it vectorize. Clamped to [-87, 88].
+#[inline(always)]
 fn exp(x: f32) -> f32 {
-    const ROUND: f32 = 12_582_912.0; // 1.5 * 2^23: adding and subtracting it rounds to an integer
+    const ROUND: f32 = 12_582_912.0; // 1.5 * 2^23: adding it rounds to an integer, kept in the low bits
     let x = x.clamp(-87.0, 88.0);
-    let n = (x * std::f32::consts::LOG2_E + ROUND) - ROUND;
+    let rounded = x * std::f32::consts::LOG2_E + ROUND;
+    let n = rounded - ROUND;
     let r = x - n * 0.693_359_4 + n * 2.121_944_4e-4;
     let poly = ((((1.987_569_1e-4 * r + 1.398_2e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
         + 0.166_666_65)
         * r
         + 0.5;
     let e = poly * r * r + r + 1.0;
-    e * f32::from_bits(((n as i32 + 127) as u32) << 23)
+    // 2^n from the bits of `rounded + 127` (n + 127 in the low mantissa bits, moved to the
+    // exponent field): no float-to-int conversion, which would not vectorize as well.
+    e * f32::from_bits((rounded + 127.0).to_bits() << 23)
 }
 
 /// Mish of one value (`x * tanh(softplus(x))`, the identity above 20 where they agree in f32):
 /// `x n / (n + 2)` with `n = e^x (e^x + 2)`.
+#[inline(always)]
 pub(crate) fn mish(x: f32) -> f32 {
     let e = exp(x.min(20.0));
     let n = e * (e + 2.0);
@@ -276,6 +392,7 @@ pub(crate) fn mish(x: f32) -> f32 {
 }
 
 /// The derivative of [`mish`] (finite everywhere, unlike the composite formula's).
+#[inline(always)]
 pub(crate) fn mish_grad(x: f32) -> f32 {
     let e = exp(x.min(20.0));
     let n = e * (e + 2.0);
@@ -305,6 +422,7 @@ pub(crate) struct GroupNorm<'a> {
 }
 
 /// Per-channel sums and sums of squares over the rows of one sequence, in f64.
+#[inline(always)]
 fn channel_moments(rows: &[f32], c: usize) -> (Vec<f64>, Vec<f64>) {
     let (mut sums, mut squares) = (vec![0f64; c], vec![0f64; c]);
     for row in rows.chunks_exact(c) {
@@ -322,6 +440,7 @@ impl GroupNorm<'_> {
         self.gamma.len() / self.groups
     }
 
+    #[inline(always)]
     fn stats(&self, y: &[f32]) -> Vec<GroupStats> {
         let c = self.gamma.len();
         let per = self.per();
@@ -355,32 +474,36 @@ impl GroupNorm<'_> {
     /// `mish(GroupNorm(y))` for `batch` sequences of `y` (`(B, L, C)`), with the statistics
     /// (`B x groups`) the backward pass needs.
     pub(crate) fn forward_mish(&self, y: &[f32], batch: usize) -> (Vec<f32>, Vec<GroupStats>) {
-        let c = self.gamma.len();
         let sample = y.len() / batch.max(1);
         let mut z = vec![0.0; y.len()];
         let stats: Vec<Vec<GroupStats>> = z
             .par_chunks_mut(sample)
             .zip(y.par_chunks(sample))
-            .map(|(zb, yb)| {
-                let stats = self.stats(yb);
-                let (scale, shift) = self.normalizer(&stats);
-                // a = xhat * gamma + beta, folded into one multiply-add per value.
-                let a_scale: Vec<f32> = scale.iter().zip(self.gamma).map(|(s, g)| s * g).collect();
-                let a_shift: Vec<f32> = shift
-                    .iter()
-                    .zip(self.gamma)
-                    .zip(self.beta)
-                    .map(|((s, g), b)| s * g + b)
-                    .collect();
-                for (zr, yr) in zb.chunks_exact_mut(c).zip(yb.chunks_exact(c)) {
-                    for (((out, v), s), t) in zr.iter_mut().zip(yr).zip(&a_scale).zip(&a_shift) {
-                        *out = mish(v * s + t);
-                    }
-                }
-                stats
-            })
+            .map(|(z, y)| vectorized(NormForward { norm: self, y, z }))
             .collect();
         (z, stats.concat())
+    }
+
+    /// [`GroupNorm::forward_mish`] of one sequence into `zb`.
+    #[inline(always)]
+    fn forward_sample(&self, yb: &[f32], zb: &mut [f32]) -> Vec<GroupStats> {
+        let c = self.gamma.len();
+        let stats = self.stats(yb);
+        let (scale, shift) = self.normalizer(&stats);
+        // a = xhat * gamma + beta, folded into one multiply-add per value.
+        let a_scale: Vec<f32> = scale.iter().zip(self.gamma).map(|(s, g)| s * g).collect();
+        let a_shift: Vec<f32> = shift
+            .iter()
+            .zip(self.gamma)
+            .zip(self.beta)
+            .map(|((s, g), b)| s * g + b)
+            .collect();
+        for (zr, yr) in zb.chunks_exact_mut(c).zip(yb.chunks_exact(c)) {
+            for (((out, v), s), t) in zr.iter_mut().zip(yr).zip(&a_scale).zip(&a_shift) {
+                *out = mish(v * s + t);
+            }
+        }
+        stats
     }
 
     /// Backward of [`GroupNorm::forward_mish`]: returns `dy` and adds to `dgamma`, `dbeta`.
@@ -394,9 +517,8 @@ impl GroupNorm<'_> {
         dbeta: &mut [f32],
     ) -> Vec<f32> {
         let c = self.gamma.len();
-        let (groups, per) = (self.groups, self.per());
+        let groups = self.groups;
         let sample = y.len() / batch.max(1);
-        let count = (sample / c * per) as f64;
         let mut dy = vec![0.0; y.len()];
         let partials: Vec<(Vec<f32>, Vec<f32>)> = dy
             .par_chunks_mut(sample)
@@ -405,51 +527,13 @@ impl GroupNorm<'_> {
                 let yb = &y[b * sample..(b + 1) * sample];
                 let dzb = &dz[b * sample..(b + 1) * sample];
                 let st = &stats[b * groups..(b + 1) * groups];
-                let (scale, shift) = self.normalizer(st);
-                // Pass 1: da = dz * mish'(a) (kept in dyb), and per channel sum(da xhat), sum(da).
-                let (mut dg, mut db) = (vec![0f32; c], vec![0f32; c]);
-                for ((dr, yr), zr) in dyb
-                    .chunks_exact_mut(c)
-                    .zip(yb.chunks_exact(c))
-                    .zip(dzb.chunks_exact(c))
-                {
-                    for ch in 0..c {
-                        let x = yr[ch] * scale[ch] + shift[ch];
-                        let da = zr[ch] * mish_grad(x * self.gamma[ch] + self.beta[ch]);
-                        dr[ch] = da;
-                        dg[ch] += da * x;
-                        db[ch] += da;
-                    }
-                }
-                // With dxhat = da gamma: dy = rstd (dxhat - mean(dxhat) - xhat mean(dxhat xhat)),
-                // per channel da * k_da + xhat * k_x + k_0.
-                let (mut k_da, mut k_x, mut k_0) = (vec![0f32; c], vec![0f32; c], vec![0f32; c]);
-                for (g, group) in st.iter().enumerate() {
-                    let channels = g * per..(g + 1) * per;
-                    let m1: f64 = channels
-                        .clone()
-                        .map(|ch| f64::from(self.gamma[ch]) * f64::from(db[ch]))
-                        .sum::<f64>()
-                        / count;
-                    let m2: f64 = channels
-                        .clone()
-                        .map(|ch| f64::from(self.gamma[ch]) * f64::from(dg[ch]))
-                        .sum::<f64>()
-                        / count;
-                    let rstd = group.rstd;
-                    for ch in channels {
-                        k_da[ch] = (rstd * f64::from(self.gamma[ch])) as f32;
-                        k_x[ch] = (-rstd * m2) as f32;
-                        k_0[ch] = (-rstd * m1) as f32;
-                    }
-                }
-                for (dr, yr) in dyb.chunks_exact_mut(c).zip(yb.chunks_exact(c)) {
-                    for ch in 0..c {
-                        let x = yr[ch] * scale[ch] + shift[ch];
-                        dr[ch] = dr[ch] * k_da[ch] + x * k_x[ch] + k_0[ch];
-                    }
-                }
-                (dg, db)
+                vectorized(NormBackward {
+                    norm: self,
+                    y: yb,
+                    stats: st,
+                    dz: dzb,
+                    dy: dyb,
+                })
             })
             .collect();
         // Summed in batch order, so the result does not depend on the thread count.
@@ -473,6 +557,108 @@ impl GroupNorm<'_> {
             .zip(&total_b)
             .for_each(|(g, v)| *g += *v as f32);
         dy
+    }
+
+    /// [`GroupNorm::backward_mish`] of one sequence: writes `dy` into `dyb`, returns its
+    /// per-channel `(dgamma, dbeta)`.
+    #[inline(always)]
+    fn backward_sample(
+        &self,
+        yb: &[f32],
+        st: &[GroupStats],
+        dzb: &[f32],
+        dyb: &mut [f32],
+    ) -> (Vec<f32>, Vec<f32>) {
+        let c = self.gamma.len();
+        let per = self.per();
+        let count = (yb.len() / c * per) as f64;
+        let (scale, shift) = self.normalizer(st);
+        // Pass 1: da = dz * mish'(a) (kept in dyb), and per channel sum(da xhat), sum(da).
+        let (mut dg, mut db) = (vec![0f32; c], vec![0f32; c]);
+        // Every slice cut to `c` values, so the loops below carry no bounds checks and vectorize.
+        let (scale, shift) = (&scale[..c], &shift[..c]);
+        let (gamma, beta) = (&self.gamma[..c], &self.beta[..c]);
+        let (dg_c, db_c) = (&mut dg[..c], &mut db[..c]);
+        for ((dr, yr), zr) in dyb
+            .chunks_exact_mut(c)
+            .zip(yb.chunks_exact(c))
+            .zip(dzb.chunks_exact(c))
+        {
+            let (dr, yr, zr) = (&mut dr[..c], &yr[..c], &zr[..c]);
+            for ch in 0..c {
+                let x = yr[ch] * scale[ch] + shift[ch];
+                let da = zr[ch] * mish_grad(x * gamma[ch] + beta[ch]);
+                dr[ch] = da;
+                dg_c[ch] += da * x;
+                db_c[ch] += da;
+            }
+        }
+        // With dxhat = da gamma: dy = rstd (dxhat - mean(dxhat) - xhat mean(dxhat xhat)),
+        // per channel da * k_da + xhat * k_x + k_0.
+        let (mut k_da, mut k_x, mut k_0) = (vec![0f32; c], vec![0f32; c], vec![0f32; c]);
+        for (g, group) in st.iter().enumerate() {
+            let channels = g * per..(g + 1) * per;
+            let m1: f64 = channels
+                .clone()
+                .map(|ch| f64::from(gamma[ch]) * f64::from(db_c[ch]))
+                .sum::<f64>()
+                / count;
+            let m2: f64 = channels
+                .clone()
+                .map(|ch| f64::from(gamma[ch]) * f64::from(dg_c[ch]))
+                .sum::<f64>()
+                / count;
+            let rstd = group.rstd;
+            for ch in channels {
+                k_da[ch] = (rstd * f64::from(gamma[ch])) as f32;
+                k_x[ch] = (-rstd * m2) as f32;
+                k_0[ch] = (-rstd * m1) as f32;
+            }
+        }
+        let (k_da, k_x, k_0) = (&k_da[..c], &k_x[..c], &k_0[..c]);
+        for (dr, yr) in dyb.chunks_exact_mut(c).zip(yb.chunks_exact(c)) {
+            let (dr, yr) = (&mut dr[..c], &yr[..c]);
+            for ch in 0..c {
+                let x = yr[ch] * scale[ch] + shift[ch];
+                dr[ch] = dr[ch] * k_da[ch] + x * k_x[ch] + k_0[ch];
+            }
+        }
+        (dg, db)
+    }
+}
+
+/// [`GroupNorm::forward_mish`] of one sequence, as a [`Kernel`].
+struct NormForward<'a> {
+    norm: &'a GroupNorm<'a>,
+    y: &'a [f32],
+    z: &'a mut [f32],
+}
+
+impl Kernel for NormForward<'_> {
+    type Output = Vec<GroupStats>;
+
+    #[inline(always)]
+    fn run(self) -> Vec<GroupStats> {
+        self.norm.forward_sample(self.y, self.z)
+    }
+}
+
+/// [`GroupNorm::backward_mish`] of one sequence, as a [`Kernel`].
+struct NormBackward<'a> {
+    norm: &'a GroupNorm<'a>,
+    y: &'a [f32],
+    stats: &'a [GroupStats],
+    dz: &'a [f32],
+    dy: &'a mut [f32],
+}
+
+impl Kernel for NormBackward<'_> {
+    type Output = (Vec<f32>, Vec<f32>);
+
+    #[inline(always)]
+    fn run(self) -> (Vec<f32>, Vec<f32>) {
+        self.norm
+            .backward_sample(self.y, self.stats, self.dz, self.dy)
     }
 }
 

@@ -7,13 +7,12 @@
 //! gradient of every parameter in the same flat layout. Checked against PyTorch's autograd
 //! (`tests/unet_parity.rs`) and against candle's graph (`unet.rs`) below.
 
-use std::borrow::Cow;
 use std::collections::BTreeMap;
 
 use rayon::prelude::*;
 
 use crate::kernels::{
-    add_bias, add_bias_grad, matmul, mish, mish_grad, GroupNorm, GroupStats, Mat, Windows,
+    add_bias, add_bias_grad, matmul, mish, mish_grad, product, GroupNorm, GroupStats, Mat, Windows,
 };
 use crate::unet::{step_embedding_values, UnetConfig};
 use crate::weights::ParamSpec;
@@ -168,13 +167,7 @@ impl Dense {
 
     /// `x W^T + b` for `rows` rows of `x`.
     fn forward(&self, p: &[f32], x: &[f32], rows: usize) -> Vec<f32> {
-        let mut y = vec![0.0; rows * self.outputs];
-        matmul(
-            &mut y,
-            Mat::new(x, rows, self.inputs),
-            self.weight(p).t(),
-            false,
-        );
+        let mut y = product(Mat::new(x, rows, self.inputs), self.weight(p).t());
         add_bias(&mut y, self.bias.of(p));
         y
     }
@@ -189,14 +182,7 @@ impl Dense {
             true,
         );
         add_bias_grad(db, dy);
-        let mut dx = vec![0.0; rows * self.inputs];
-        matmul(
-            &mut dx,
-            Mat::new(dy, rows, self.outputs),
-            self.weight(p),
-            false,
-        );
-        dx
+        product(Mat::new(dy, rows, self.outputs), self.weight(p))
     }
 }
 
@@ -237,12 +223,9 @@ impl Conv {
         }
     }
 
-    fn cols<'a>(&self, x: &'a [f32], batch: usize, len: usize) -> Cow<'a, [f32]> {
-        if self.kernel == 1 {
-            Cow::Borrowed(x)
-        } else {
-            Cow::Owned(self.windows(batch, len).gather(x))
-        }
+    /// The im2col windows of `x`, or None for a 1-wide kernel (whose windows are `x` itself).
+    fn gather(&self, x: &[f32], batch: usize, len: usize) -> Option<Vec<f32>> {
+        (self.kernel > 1).then(|| self.windows(batch, len).gather(x))
     }
 
     fn out_len(&self, len: usize) -> usize {
@@ -251,23 +234,29 @@ impl Conv {
 
     /// `(B, L, C_in)` to `(B, L / stride, C_out)`.
     fn forward(&self, p: &[f32], x: &[f32], batch: usize, len: usize) -> Vec<f32> {
-        let cols = self.cols(x, batch, len);
-        self.dense.forward(p, &cols, batch * self.out_len(len))
+        let cols = self.gather(x, batch, len);
+        self.forward_cols(p, cols.as_deref().unwrap_or(x), batch, len)
     }
 
+    /// [`Conv::forward`] from the input's windows (the input itself for a 1-wide kernel).
+    fn forward_cols(&self, p: &[f32], cols: &[f32], batch: usize, len: usize) -> Vec<f32> {
+        self.dense.forward(p, cols, batch * self.out_len(len))
+    }
+
+    /// Adds the parameters' gradients; returns the input's. `cols` are the input's windows, as
+    /// [`Conv::forward_cols`] took them.
     fn backward(
         &self,
         p: &[f32],
-        x: &[f32],
+        cols: &[f32],
         batch: usize,
         len: usize,
         dy: &[f32],
         g: &mut [f32],
     ) -> Vec<f32> {
-        let cols = self.cols(x, batch, len);
         let dcols = self
             .dense
-            .backward(p, &cols, dy, batch * self.out_len(len), g);
+            .backward(p, cols, dy, batch * self.out_len(len), g);
         if self.kernel == 1 {
             dcols
         } else {
@@ -305,8 +294,16 @@ struct Block {
 #[derive(Debug)]
 struct BlockTape {
     input: Vec<f32>,
+    /// The input's im2col windows (None for a 1-wide kernel: the input itself).
+    cols: Option<Vec<f32>>,
     conv_out: Vec<f32>,
     stats: Vec<GroupStats>,
+}
+
+impl BlockTape {
+    fn cols(&self) -> &[f32] {
+        self.cols.as_deref().unwrap_or(&self.input)
+    }
 }
 
 impl Block {
@@ -334,12 +331,16 @@ impl Block {
         batch: usize,
         len: usize,
     ) -> (Vec<f32>, BlockTape) {
-        let conv_out = self.conv.forward(p, &input, batch, len);
+        let cols = self.conv.gather(&input, batch, len);
+        let conv_out = self
+            .conv
+            .forward_cols(p, cols.as_deref().unwrap_or(&input), batch, len);
         let (out, stats) = self.norm.norm(p).forward_mish(&conv_out, batch);
         (
             out,
             BlockTape {
                 input,
+                cols,
                 conv_out,
                 stats,
             },
@@ -367,7 +368,7 @@ impl Block {
         );
         add_into(self.norm.gamma.of_mut(g), &dgamma);
         add_into(self.norm.beta.of_mut(g), &dbeta);
-        self.conv.backward(p, &tape.input, batch, len, &dconv, g)
+        self.conv.backward(p, tape.cols(), batch, len, &dconv, g)
     }
 }
 
@@ -436,25 +437,27 @@ impl Residual {
         mish_cond: &[f32],
     ) -> (Vec<f32>, ResidualTape) {
         let c = self.outputs;
-        let skip = match &self.residual {
-            Some(conv) => conv.forward(p, &x, batch, len),
-            None => x.clone(),
-        };
+        let skip = self
+            .residual
+            .as_ref()
+            .map(|conv| conv.forward(p, &x, batch, len));
         let (first, tape0) = self.blocks[0].forward(p, x, batch, len);
         let film = self.film.forward(p, mish_cond, batch);
-        let mut h = first.clone();
+        let mut h = vec![0.0; first.len()];
         h.par_chunks_mut(len * c)
+            .zip(first.par_chunks(len * c))
             .zip(film.par_chunks(2 * c))
-            .for_each(|(hb, fb)| {
-                let (scale, bias) = fb.split_at(c);
-                for row in hb.chunks_exact_mut(c) {
-                    for ((v, s), b) in row.iter_mut().zip(scale).zip(bias) {
-                        *v = *v * s + b;
+            .for_each(|((hb, fb), film_b)| {
+                let (scale, bias) = film_b.split_at(c);
+                for (hr, fr) in hb.chunks_exact_mut(c).zip(fb.chunks_exact(c)) {
+                    for (((v, f), s), b) in hr.iter_mut().zip(fr).zip(scale).zip(bias) {
+                        *v = f * s + b;
                     }
                 }
             });
         let (mut out, tape1) = self.blocks[1].forward(p, h, batch, len);
-        add_into(&mut out, &skip);
+        // The skip: the 1x1 convolution's output, or the block's input itself.
+        add_into(&mut out, skip.as_deref().unwrap_or(&tape0.input));
         (
             out,
             ResidualTape {
@@ -567,25 +570,24 @@ impl Upsample {
         blocks
     }
 
-    fn forward(&self, p: &[f32], x: &[f32], batch: usize, len: usize) -> Vec<f32> {
+    /// `(B, L, C)` to `(B, 2 L, C)`, with what the backward pass needs.
+    fn forward(&self, p: &[f32], x: &[f32], batch: usize, len: usize) -> (Vec<f32>, UpsampleTape) {
         let c = self.channels;
-        let cols = self.windows(batch, len).gather(x);
-        let blocks = self.blocks(p);
-        let mut y = vec![0.0; batch * len * 2 * c];
-        matmul(
-            &mut y,
-            Mat::new(&cols, batch * len, 3 * c),
-            Mat::new(&blocks, 3 * c, 2 * c),
-            false,
+        let tape = UpsampleTape {
+            cols: self.windows(batch, len).gather(x),
+            blocks: self.blocks(p),
+        };
+        let mut y = product(
+            Mat::new(&tape.cols, batch * len, 3 * c),
+            Mat::new(&tape.blocks, 3 * c, 2 * c),
         );
         add_bias(&mut y, self.bias.of(p));
-        y
+        (y, tape)
     }
 
     fn backward(
         &self,
-        p: &[f32],
-        x: &[f32],
+        tape: &UpsampleTape,
         batch: usize,
         len: usize,
         dy: &[f32],
@@ -593,13 +595,9 @@ impl Upsample {
     ) -> Vec<f32> {
         let c = self.channels;
         let rows = batch * len;
-        let cols = self.windows(batch, len).gather(x);
-        let mut dblocks = vec![0.0; 3 * c * 2 * c];
-        matmul(
-            &mut dblocks,
-            Mat::new(&cols, rows, 3 * c).t(),
+        let dblocks = product(
+            Mat::new(&tape.cols, rows, 3 * c).t(),
             Mat::new(dy, rows, 2 * c),
-            false,
         );
         let dw = self.weight.of_mut(g);
         for tap in 0..3 {
@@ -614,15 +612,19 @@ impl Upsample {
             }
         }
         add_bias_grad(self.bias.of_mut(g), dy);
-        let mut dcols = vec![0.0; rows * 3 * c];
-        matmul(
-            &mut dcols,
+        let dcols = product(
             Mat::new(dy, rows, 2 * c),
-            Mat::new(&self.blocks(p), 3 * c, 2 * c).t(),
-            false,
+            Mat::new(&tape.blocks, 3 * c, 2 * c).t(),
         );
         self.windows(batch, len).scatter(&dcols)
     }
+}
+
+/// What [`Upsample::forward`] keeps: the input's three-tap windows and the block matrix.
+#[derive(Debug)]
+struct UpsampleTape {
+    cols: Vec<f32>,
+    blocks: Vec<f32>,
 }
 
 #[derive(Debug, Clone)]
@@ -655,14 +657,22 @@ impl Level {
         let (p, batch, mc) = (pass.p, pass.batch, pass.mish_cond);
         let (h, t0) = self.blocks[0].forward(p, x, batch, len, mc);
         let (h, t1) = self.blocks[1].forward(p, h, batch, len, mc);
-        let next = match &self.resample {
-            Resample::Keep => h.clone(),
-            Resample::Down(conv) => conv.forward(p, &h, batch, len),
-            Resample::Up(upsample) => upsample.forward(p, &h, batch, len),
+        let (next, resample) = match &self.resample {
+            Resample::Keep => (h.clone(), ResampleTape::Keep),
+            Resample::Down(conv) => {
+                let cols = conv.windows(batch, len).gather(&h);
+                let next = conv.forward_cols(p, &cols, batch, len);
+                (next, ResampleTape::Down { cols })
+            }
+            Resample::Up(upsample) => {
+                let (next, tape) = upsample.forward(p, &h, batch, len);
+                (next, ResampleTape::Up(tape))
+            }
         };
         let tape = LevelTape {
             blocks: [t0, t1],
             output: h,
+            resample,
             len,
         };
         (next, tape)
@@ -689,10 +699,15 @@ impl Level {
         g: &mut [f32],
     ) -> Vec<f32> {
         let (p, batch, mc, len) = (pass.p, pass.batch, pass.mish_cond, tape.len);
-        let mut dh = match &self.resample {
-            Resample::Keep => dnext,
-            Resample::Down(conv) => conv.backward(p, &tape.output, batch, len, &dnext, g),
-            Resample::Up(upsample) => upsample.backward(p, &tape.output, batch, len, &dnext, g),
+        let mut dh = match (&self.resample, &tape.resample) {
+            (Resample::Down(conv), ResampleTape::Down { cols }) => {
+                conv.backward(p, cols, batch, len, &dnext, g)
+            }
+            (Resample::Up(upsample), ResampleTape::Up(up)) => {
+                upsample.backward(up, batch, len, &dnext, g)
+            }
+            (Resample::Keep, ResampleTape::Keep) => dnext,
+            _ => unreachable!("a level's tape comes from the same level's forward pass"),
         };
         if let Some(dskip) = dskip {
             add_into(&mut dh, dskip);
@@ -707,7 +722,19 @@ struct LevelTape {
     blocks: [ResidualTape; 2],
     /// The level's output before down- or upsampling.
     output: Vec<f32>,
+    resample: ResampleTape,
     len: usize,
+}
+
+/// What a level's resampling keeps, as [`Resample`].
+#[derive(Debug)]
+enum ResampleTape {
+    Keep,
+    /// The windows of the stride-2 convolution.
+    Down {
+        cols: Vec<f32>,
+    },
+    Up(UpsampleTape),
 }
 
 /// The inputs of one forward pass.
@@ -753,8 +780,10 @@ pub struct Network {
 }
 
 impl Network {
-    /// The network of `config`.
+    /// The network of `config`. (Creating one also tells the allocator to keep freed memory: see
+    /// `heap.rs`.)
     pub fn new(config: &UnetConfig) -> Result<Network> {
+        crate::heap::keep_freed_memory();
         let layout = ParamLayout::new(config.param_specs());
         let (k, g) = (config.kernel_size, config.groups);
         let d = config.step_embed_dim;

@@ -1,0 +1,28 @@
+//! Keeps freed memory in the process between training steps.
+//!
+//! A training step allocates its activations afresh (hundreds of MB for `small` at batch 256,
+//! gigabytes for `paper`) and frees them at its end. With glibc's defaults, buffers over its mmap
+//! threshold are mapped and unmapped every step and freed heap tops are returned to the system, so
+//! each step pays the kernel to fault the same pages in again and zero them: 15-20 % of a `small`
+//! step on this project's machine. Raising both thresholds keeps the pages.
+
+use std::sync::Once;
+
+/// glibc's largest mmap threshold (`HEAP_MAX_SIZE / 2` on 64-bit): buffers under 32 MiB come from
+/// the heap.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+const MMAP_THRESHOLD: i32 = 32 << 20;
+
+/// Sets the allocator's thresholds once per process (glibc only; elsewhere nothing).
+pub(crate) fn keep_freed_memory() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        #[cfg(all(target_os = "linux", target_env = "gnu"))]
+        #[allow(unsafe_code)]
+        // SAFETY: mallopt only sets allocator parameters; it is safe to call at any time.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD);
+            libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+        }
+    });
+}
