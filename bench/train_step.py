@@ -4,7 +4,7 @@ dpdata's trainer (plain buffers, OpenBLAS when installed) against the same netwo
 same thread count.
 Prints both sides and the ratios (torch time / ours: above 1 means we are faster).
 
-usage: train_step.py --ours PATH [--torch-python PATH] [--presets small,paper] [--threads 2]
+usage: train_step.py --ours PATH [--torch-python PATH] [--presets small,paper] [--threads 1,2]
 
   --ours          the binary of train/benches/train_step.rs, built by `cargo build --workspace --benches`
                   (the dev profile, which compiles dpdata-train and every dependency at opt-level 3)
@@ -29,28 +29,36 @@ def main():
     ap.add_argument("--ours", required=True)
     ap.add_argument("--torch-python", default=os.path.join(ROOT, ".venv-torch/bin/python"))
     ap.add_argument("--presets", default="small,paper")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", default="1,2", help="thread counts to run, comma-separated")
     args = ap.parse_args()
-    env = dict(os.environ, RAYON_NUM_THREADS=str(args.threads), OMP_NUM_THREADS=str(args.threads))
     have_torch = os.path.exists(args.torch_python)
     if not have_torch:
         print(f"torch side skipped: {args.torch_python} is missing (make torch-venv)")
     for preset in args.presets.split(","):
-        steps = "5" if preset == "paper" else "10"
-        ours = run_json([args.ours, "--preset", preset, "--steps", steps], env)
-        line = (f"{preset}: {ours['params']:,} params, {args.threads} threads | dpdata train step "
-                f"{ours['train_step_s']:.3f} s, DDIM-16 {1000 * ours['ddim16_s']:.1f} ms")
-        if have_torch:
-            theirs = run_json([args.torch_python, os.path.join(ROOT, "bench/train_step_torch.py"),
-                               "--preset", preset, "--threads", str(args.threads), "--steps", steps,
-                               "--json"], env)
-            assert theirs["params"] == ours["params"], (theirs["params"], ours["params"])
-            line += (f" | torch {theirs['torch']} train step {theirs['train_step_s']:.3f} s, DDIM-16 "
-                     f"{1000 * theirs['ddim16_s']:.1f} ms | ratio (torch/ours): train "
-                     f"{theirs['train_step_s'] / ours['train_step_s']:.2f}x, DDIM-16 "
-                     f"{theirs['ddim16_s'] / ours['ddim16_s']:.2f}x")
-        print(line, flush=True)
+        for threads in args.threads.split(","):
+            run_preset(args, preset, int(threads), have_torch)
     return 0
+
+
+def run_preset(args, preset, threads, have_torch):
+    """Times one preset at one thread count on both sides and prints a line."""
+    env = dict(os.environ, RAYON_NUM_THREADS=str(threads), OMP_NUM_THREADS=str(threads))
+    steps = "5" if preset == "paper" else "10"
+    ours = run_json([args.ours, "--preset", preset, "--steps", steps], env)
+    line = (f"{preset}: {ours['params']:,} params, {threads} threads | dpdata train step "
+            f"{ours['train_step_s']:.3f} s (forward {ours['forward_s']:.3f}, backward "
+            f"{ours['backward_s']:.3f}, AdamW {ours['optimizer_s']:.3f}), DDIM-16 "
+            f"{1000 * ours['ddim16_s']:.1f} ms")
+    if have_torch:
+        theirs = run_json([args.torch_python, os.path.join(ROOT, "bench/train_step_torch.py"),
+                           "--preset", preset, "--threads", str(threads), "--steps", steps,
+                           "--json"], env)
+        assert theirs["params"] == ours["params"], (theirs["params"], ours["params"])
+        line += (f" | torch {theirs['torch']} train step {theirs['train_step_s']:.3f} s, DDIM-16 "
+                 f"{1000 * theirs['ddim16_s']:.1f} ms | ratio (torch/ours): train "
+                 f"{theirs['train_step_s'] / ours['train_step_s']:.2f}x, DDIM-16 "
+                 f"{theirs['ddim16_s'] / ours['ddim16_s']:.2f}x")
+    print(line, flush=True)
 
 
 if __name__ == "__main__":

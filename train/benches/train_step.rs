@@ -34,7 +34,7 @@ fn main() -> dpdata_train::Result<()> {
             .unwrap_or_else(|| default.to_string())
     };
     let preset = Preset::parse(&value("--preset", "small"))?;
-    let steps: usize = value("--steps", "10").parse().unwrap_or(10);
+    let steps: usize = value("--steps", "10").parse().unwrap_or(10).max(1);
     let config = preset.config(ACTION_DIM, COND);
     let schedule = NoiseSchedule::squaredcos_cap_v2(100);
     let network = Network::new(&config)?;

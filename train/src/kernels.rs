@@ -103,9 +103,9 @@ impl<'a> Mat<'a> {
 
 /// A product is cut into parts of about this many multiply-adds (at most [`MAX_PARTS`]), which
 /// rayon's threads share: large enough that packing the operands again per part costs little.
-const PART_WORK: usize = 1 << 22;
+const PART_WORK: usize = 1 << 23;
 /// The most parts a product is cut into.
-const MAX_PARTS: usize = 8;
+const MAX_PARTS: usize = 4;
 /// Parts are cut at multiples of this many rows or columns (the kernels' register tiles).
 const PART_ALIGN: usize = 16;
 

@@ -55,7 +55,7 @@ impl Slot {
 /// The flat layout of a model's parameters: spec order, each parameter contiguous. Three-dimensional
 /// weights (convolutions' `(C_out, C_in, K)`, the transposed convolution's `(C_in, C_out, K)`) are
 /// kept as `(A, K, B)`, so that a convolution's weight is the matrix its tap-major windows
-/// multiply; the others as torch lays them out. [`ParamLayout::pack`] and [`ParamLayout::unpack`]
+/// multiply; the others as torch lays them out. [`pack`] and [`unpack`]
 /// convert.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ParamLayout {
@@ -99,25 +99,26 @@ impl ParamLayout {
             .ok_or_else(|| Error::Invalid(format!("missing parameter `{name}`")))
     }
 
-    /// `spec`'s values in torch's layout to this layout's.
-    pub fn pack(&self, spec: &ParamSpec, torch: &[f32]) -> Vec<f32> {
-        match spec.shape[..] {
-            [a, b, k] => swap_last_two(torch, a, b, k),
-            _ => torch.to_vec(),
-        }
-    }
-
-    /// The inverse of [`ParamLayout::pack`].
-    pub fn unpack(&self, spec: &ParamSpec, packed: &[f32]) -> Vec<f32> {
-        match spec.shape[..] {
-            [a, b, k] => swap_last_two(packed, a, k, b),
-            _ => packed.to_vec(),
-        }
-    }
-
     /// Whether the layout has a parameter called `name`.
     pub fn contains(&self, name: &str) -> bool {
         self.slots.contains_key(name)
+    }
+}
+
+/// `spec`'s values in torch's layout to the flat layout's (3-D weights `(A, B, K)` become
+/// `(A, K, B)`; see [`ParamLayout`]).
+pub fn pack(spec: &ParamSpec, torch: &[f32]) -> Vec<f32> {
+    match spec.shape[..] {
+        [a, b, k] => swap_last_two(torch, a, b, k),
+        _ => torch.to_vec(),
+    }
+}
+
+/// The inverse of [`pack`].
+pub fn unpack(spec: &ParamSpec, packed: &[f32]) -> Vec<f32> {
+    match spec.shape[..] {
+        [a, b, k] => swap_last_two(packed, a, k, b),
+        _ => packed.to_vec(),
     }
 }
 
@@ -756,7 +757,9 @@ pub struct Tape {
     batch: usize,
     horizon: usize,
     embedding: Vec<f32>,
+    /// The step encoder's hidden layer, before and after Mish.
     hidden: Vec<f32>,
+    activated: Vec<f32>,
     cond: Vec<f32>,
     mish_cond: Vec<f32>,
     down: Vec<LevelTape>,
@@ -929,6 +932,7 @@ impl Network {
                 horizon: input.horizon,
                 embedding,
                 hidden,
+                activated,
                 cond,
                 mish_cond,
                 down,
@@ -997,8 +1001,7 @@ impl Network {
         {
             dstep.extend(dr[..d].iter().zip(&cr[..d]).map(|(g, c)| g * mish_grad(*c)));
         }
-        let activated: Vec<f32> = tape.hidden.iter().map(|v| mish(*v)).collect();
-        let dactivated = self.step_encoder[1].backward(p, &activated, &dstep, batch, &mut g);
+        let dactivated = self.step_encoder[1].backward(p, &tape.activated, &dstep, batch, &mut g);
         let dhidden: Vec<f32> = dactivated
             .iter()
             .zip(&tape.hidden)

@@ -146,7 +146,7 @@ pub fn load_optimizer(run: &Path, file: &RunFile) -> Result<AdamW> {
                     spec.shape
                 )));
             }
-            flat.extend(layout.pack(spec, &t.flatten_all()?.to_vec1::<f32>()?));
+            flat.extend(crate::net::pack(spec, &t.flatten_all()?.to_vec1::<f32>()?));
         }
         Ok(flat)
     };

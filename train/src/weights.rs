@@ -154,7 +154,10 @@ impl Weights {
                     spec.shape
                 )));
             }
-            flat.extend(layout.pack(spec, &tensor.flatten_all()?.to_vec1::<f32>()?));
+            flat.extend(crate::net::pack(
+                spec,
+                &tensor.flatten_all()?.to_vec1::<f32>()?,
+            ));
         }
         Ok(flat)
     }
@@ -172,7 +175,7 @@ impl Weights {
         let mut tensors = BTreeMap::new();
         for spec in layout.specs() {
             let slot = layout.slot(&spec.name)?;
-            let values = layout.unpack(spec, &flat[slot.start..slot.start + slot.len]);
+            let values = crate::net::unpack(spec, &flat[slot.start..slot.start + slot.len]);
             let tensor = Tensor::from_vec(values, spec.shape.as_slice(), &Device::Cpu)?;
             tensors.insert(format!("{prefix}{}", spec.name), tensor);
         }
