@@ -13,6 +13,7 @@ use rayon::prelude::*;
 
 use crate::kernels::{
     add_bias, add_bias_grad, matmul, mish, mish_grad, product, GroupNorm, GroupStats, Mat, Windows,
+    SAMPLES_PER_TASK,
 };
 use crate::unet::{step_embedding_values, UnetConfig};
 use crate::weights::ParamSpec;
@@ -448,6 +449,7 @@ impl Residual {
         h.par_chunks_mut(len * c)
             .zip(first.par_chunks(len * c))
             .zip(film.par_chunks(2 * c))
+            .with_min_len(SAMPLES_PER_TASK)
             .for_each(|((hb, fb), film_b)| {
                 let (scale, bias) = film_b.split_at(c);
                 for (hr, fr) in hb.chunks_exact_mut(c).zip(fb.chunks_exact(c)) {
@@ -489,6 +491,7 @@ impl Residual {
         dfirst
             .par_chunks_mut(len * c)
             .zip(dfilm.par_chunks_mut(2 * c))
+            .with_min_len(SAMPLES_PER_TASK)
             .enumerate()
             .for_each(|(b, (dfb, dfilm_b))| {
                 let (dscale, dbias) = dfilm_b.split_at_mut(c);
@@ -882,6 +885,10 @@ impl Network {
 
     /// The prediction for `input` (the sample's shape), with the tape for [`Network::backward`].
     pub fn forward(&self, params: &[f32], input: &NetInput) -> Result<(Vec<f32>, Tape)> {
+        on_worker(|| self.forward_on_worker(params, input))
+    }
+
+    fn forward_on_worker(&self, params: &[f32], input: &NetInput) -> Result<(Vec<f32>, Tape)> {
         let batch = self.check(params, input)?;
         let p = params;
         let d = self.config.step_embed_dim;
@@ -947,6 +954,10 @@ impl Network {
     /// The gradient of every parameter (flat, in layout order) given the gradient `dout` of the
     /// loss with respect to the forward pass's output.
     pub fn backward(&self, params: &[f32], tape: &Tape, dout: &[f32]) -> Result<Vec<f32>> {
+        on_worker(|| self.backward_on_worker(params, tape, dout))
+    }
+
+    fn backward_on_worker(&self, params: &[f32], tape: &Tape, dout: &[f32]) -> Result<Vec<f32>> {
         let p = params;
         let batch = tape.batch;
         let horizon = tape.horizon;
@@ -1010,6 +1021,13 @@ impl Network {
         self.step_encoder[0].backward(p, &tape.embedding, &dhidden, batch, &mut g);
         Ok(g)
     }
+}
+
+/// Runs `pass` on one of rayon's threads (at once if already on one). The passes' parallel loops
+/// then start from a thread of the pool, so with one thread they run inline instead of handing
+/// every loop to a worker and waiting for it (thousands of thread switches per step).
+fn on_worker<R: Send>(pass: impl FnOnce() -> R + Send) -> R {
+    rayon::scope(|_| pass())
 }
 
 /// `[a, b]` along the channels of `rows` rows.
