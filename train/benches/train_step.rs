@@ -49,38 +49,42 @@ fn main() -> dpdata_train::Result<()> {
         .collect();
     // Per step: the whole step, then its forward, backward and optimizer parts.
     let mut times: [Vec<f64>; 4] = Default::default();
-    for step in 0..steps + 2 {
-        let start = Instant::now();
-        let batch = Objective::Ddpm.batch(
-            &schedule, &obs, &actions, BATCH, HORIZON, ACTION_DIM, &mut rng,
-        )?;
-        let input = NetInput {
-            sample: &batch.sample,
-            timesteps: &batch.timesteps,
-            global_cond: &batch.cond,
-            horizon: HORIZON,
-        };
-        let forward_start = Instant::now();
-        let (prediction, tape) = network.forward(&optimizer.params, &input)?;
-        let (_, dprediction) = Objective::Ddpm.loss_grad(&prediction, &batch)?;
-        let backward_start = Instant::now();
-        let grads = network.backward(&optimizer.params, &tape, &dprediction)?;
-        drop(tape);
-        let optimizer_start = Instant::now();
-        optimizer.step(&grads, 1e-4)?;
-        let end = Instant::now();
-        if step >= 2 {
-            let parts = [
-                end - start,
-                backward_start - forward_start,
-                optimizer_start - backward_start,
-                end - optimizer_start,
-            ];
-            for (series, part) in times.iter_mut().zip(parts) {
-                series.push(part.as_secs_f64());
+    // As `dpdata train` does, the loop runs on one of rayon's threads.
+    rayon::scope(|_| -> dpdata_train::Result<()> {
+        for step in 0..steps + 2 {
+            let start = Instant::now();
+            let batch = Objective::Ddpm.batch(
+                &schedule, &obs, &actions, BATCH, HORIZON, ACTION_DIM, &mut rng,
+            )?;
+            let input = NetInput {
+                sample: &batch.sample,
+                timesteps: &batch.timesteps,
+                global_cond: &batch.cond,
+                horizon: HORIZON,
+            };
+            let forward_start = Instant::now();
+            let (prediction, tape) = network.forward(&optimizer.params, &input)?;
+            let (_, dprediction) = Objective::Ddpm.loss_grad(&prediction, &batch)?;
+            let backward_start = Instant::now();
+            let grads = network.backward(&optimizer.params, &tape, &dprediction)?;
+            drop(tape);
+            let optimizer_start = Instant::now();
+            optimizer.step(&grads, 1e-4)?;
+            let end = Instant::now();
+            if step >= 2 {
+                let parts = [
+                    end - start,
+                    backward_start - forward_start,
+                    optimizer_start - backward_start,
+                    end - optimizer_start,
+                ];
+                for (series, part) in times.iter_mut().zip(parts) {
+                    series.push(part.as_secs_f64());
+                }
             }
         }
-    }
+        Ok(())
+    })?;
     let inference_weights = Weights::from_flat(network.layout(), &optimizer.ema, "")?;
     let unet = InferenceUnet::new(&config, &inference_weights)?;
     let one_obs = &obs[..COND];

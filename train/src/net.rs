@@ -1025,8 +1025,10 @@ impl Network {
 
 /// Runs `pass` on one of rayon's threads (at once if already on one). The passes' parallel loops
 /// then start from a thread of the pool, so with one thread they run inline instead of handing
-/// every loop to a worker and waiting for it (thousands of thread switches per step).
-fn on_worker<R: Send>(pass: impl FnOnce() -> R + Send) -> R {
+/// every loop to a worker and waiting for it (thousands of thread switches per step). Callers that
+/// run many passes (training, sampling) run their whole loop through it, so that they too hand over
+/// once.
+pub(crate) fn on_worker<R: Send>(pass: impl FnOnce() -> R + Send) -> R {
     rayon::scope(|_| pass())
 }
 

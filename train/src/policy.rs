@@ -186,6 +186,20 @@ pub fn denoise(
     inference: Inference,
     seed: u64,
 ) -> Result<Vec<f32>> {
+    crate::net::on_worker(|| {
+        denoise_on_worker(unet, schedule, objective, cond, horizon, inference, seed)
+    })
+}
+
+fn denoise_on_worker(
+    unet: &InferenceUnet,
+    schedule: &NoiseSchedule,
+    objective: Objective,
+    cond: &[f32],
+    horizon: usize,
+    inference: Inference,
+    seed: u64,
+) -> Result<Vec<f32>> {
     let (t, d) = (horizon, unet.config().input_dim);
     let n = cond.len() / unet.config().global_cond_dim.max(1);
     let mut rng = Rng::new(seed);

@@ -134,6 +134,10 @@ impl Context<'_> {
 
 /// Trains on `dataset` into the run folder `out`.
 pub fn train(dataset: &Path, out: &Path, options: &TrainOptions) -> Result<TrainSummary> {
+    crate::net::on_worker(|| train_on_worker(dataset, out, options))
+}
+
+fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result<TrainSummary> {
     let data = ChunkData::open(dataset)?;
     let settings = &options.settings;
     if settings.batch_size == 0 || settings.steps == 0 {
