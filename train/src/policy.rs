@@ -187,66 +187,55 @@ pub fn denoise(
     seed: u64,
 ) -> Result<Vec<f32>> {
     crate::net::on_worker(|| {
-        denoise_on_worker(unet, schedule, objective, cond, horizon, inference, seed)
+        let (t, d) = (horizon, unet.config().input_dim);
+        let n = cond.len() / unet.config().global_cond_dim.max(1);
+        let mut rng = Rng::new(seed);
+        let width = n * t * d;
+        let predict = |x: &[f32], step: f32| unet.forward(x, &vec![step; n], cond, t);
+        match (objective, inference) {
+            (Objective::Cidm { .. }, Inference::Default | Inference::Iterations(_)) => {
+                let iterations = match inference {
+                    Inference::Iterations(k) => k,
+                    _ => CIDM_ITERATIONS,
+                };
+                let mut y: Vec<f32> = (0..width).map(|_| rng.range(-1.0, 1.0) as f32).collect();
+                for _ in 0..iterations {
+                    let field = predict(&y, 0.0)?;
+                    for (v, e) in y.iter_mut().zip(field) {
+                        *v = (*v - e).clamp(-1.0, 1.0);
+                    }
+                }
+                Ok(y)
+            }
+            (Objective::Ddpm, Inference::Iterations(_)) | (Objective::Cidm { .. }, _) => {
+                Err(Error::Invalid(
+                    "DDPM and DDIM sampling need a DDPM run; CIDM runs take --steps iterations"
+                        .into(),
+                ))
+            }
+            (Objective::Ddpm, _) => {
+                let sampler = match inference {
+                    Inference::Ddpm => Sampler::Ddpm,
+                    Inference::Ddim(steps) => Sampler::Ddim { steps },
+                    _ => Sampler::Ddim { steps: DDIM_STEPS },
+                };
+                let timesteps = schedule.timesteps(sampler);
+                let mut x: Vec<f32> = (0..width).map(|_| normal(&mut rng)).collect();
+                let mut noise = vec![0f32; width];
+                for (i, step) in timesteps.iter().enumerate() {
+                    let eps = predict(&x, *step as f32)?;
+                    match sampler {
+                        Sampler::Ddpm => {
+                            noise.iter_mut().for_each(|z| *z = normal(&mut rng));
+                            schedule.ddpm_step(&mut x, &eps, *step, &noise);
+                        }
+                        Sampler::Ddim { .. } => {
+                            schedule.ddim_step(&mut x, &eps, *step, timesteps.get(i + 1).copied());
+                        }
+                    }
+                }
+                Ok(x)
+            }
+        }
     })
-}
-
-fn denoise_on_worker(
-    unet: &InferenceUnet,
-    schedule: &NoiseSchedule,
-    objective: Objective,
-    cond: &[f32],
-    horizon: usize,
-    inference: Inference,
-    seed: u64,
-) -> Result<Vec<f32>> {
-    let (t, d) = (horizon, unet.config().input_dim);
-    let n = cond.len() / unet.config().global_cond_dim.max(1);
-    let mut rng = Rng::new(seed);
-    let width = n * t * d;
-    let predict = |x: &[f32], step: f32| unet.forward(x, &vec![step; n], cond, t);
-    match (objective, inference) {
-        (Objective::Cidm { .. }, Inference::Default | Inference::Iterations(_)) => {
-            let iterations = match inference {
-                Inference::Iterations(k) => k,
-                _ => CIDM_ITERATIONS,
-            };
-            let mut y: Vec<f32> = (0..width).map(|_| rng.range(-1.0, 1.0) as f32).collect();
-            for _ in 0..iterations {
-                let field = predict(&y, 0.0)?;
-                for (v, e) in y.iter_mut().zip(field) {
-                    *v = (*v - e).clamp(-1.0, 1.0);
-                }
-            }
-            Ok(y)
-        }
-        (Objective::Ddpm, Inference::Iterations(_)) | (Objective::Cidm { .. }, _) => {
-            Err(Error::Invalid(
-                "DDPM and DDIM sampling need a DDPM run; CIDM runs take --steps iterations".into(),
-            ))
-        }
-        (Objective::Ddpm, _) => {
-            let sampler = match inference {
-                Inference::Ddpm => Sampler::Ddpm,
-                Inference::Ddim(steps) => Sampler::Ddim { steps },
-                _ => Sampler::Ddim { steps: DDIM_STEPS },
-            };
-            let timesteps = schedule.timesteps(sampler);
-            let mut x: Vec<f32> = (0..width).map(|_| normal(&mut rng)).collect();
-            let mut noise = vec![0f32; width];
-            for (i, step) in timesteps.iter().enumerate() {
-                let eps = predict(&x, *step as f32)?;
-                match sampler {
-                    Sampler::Ddpm => {
-                        noise.iter_mut().for_each(|z| *z = normal(&mut rng));
-                        schedule.ddpm_step(&mut x, &eps, *step, &noise);
-                    }
-                    Sampler::Ddim { .. } => {
-                        schedule.ddim_step(&mut x, &eps, *step, timesteps.get(i + 1).copied());
-                    }
-                }
-            }
-            Ok(x)
-        }
-    }
 }
