@@ -12,9 +12,15 @@ use rayon::prelude::*;
 use crate::blas::{Blas, Operand};
 use crate::simd::{vectorized, Kernel};
 
-/// The fewest sequences one task of a per-sample parallel loop takes: fewer, larger tasks, so
-/// threads hand work to each other less often.
-pub(crate) const SAMPLES_PER_TASK: usize = 32;
+/// About the fewest values one task of a per-sample parallel loop covers: below this, handing a
+/// task to another thread costs more than it saves.
+const TASK_VALUES: usize = 1 << 16;
+
+/// How many sequences of `sample_len` values one task of a per-sample parallel loop takes (for
+/// `with_min_len`).
+pub(crate) fn samples_per_task(sample_len: usize) -> usize {
+    (TASK_VALUES / sample_len.max(1)).max(1)
+}
 
 /// GroupNorm's epsilon (torch's default).
 const EPS: f64 = 1e-5;
@@ -309,7 +315,7 @@ impl Windows {
         let mut cols = Vec::with_capacity(total);
         cols.spare_capacity_mut()[..total]
             .par_chunks_mut(out_len * width)
-            .with_min_len(SAMPLES_PER_TASK)
+            .with_min_len(samples_per_task(out_len * width))
             .enumerate()
             .for_each(|(b, block)| {
                 let xb = &x[b * self.len * c..(b + 1) * self.len * c];
@@ -345,7 +351,7 @@ impl Windows {
         );
         let mut x = vec![0.0; self.batch * self.len * c];
         x.par_chunks_mut(self.len * c)
-            .with_min_len(SAMPLES_PER_TASK)
+            .with_min_len(samples_per_task(self.len * c))
             .enumerate()
             .for_each(|(b, xb)| {
                 let block = &cols[b * out_len * width..(b + 1) * out_len * width];
@@ -485,7 +491,7 @@ impl GroupNorm<'_> {
         let stats: Vec<Vec<GroupStats>> = z
             .par_chunks_mut(sample)
             .zip(y.par_chunks(sample))
-            .with_min_len(SAMPLES_PER_TASK)
+            .with_min_len(samples_per_task(sample))
             .map(|(z, y)| vectorized(NormForward { norm: self, y, z }))
             .collect();
         (z, stats.concat())
@@ -529,7 +535,7 @@ impl GroupNorm<'_> {
         let mut dy = vec![0.0; y.len()];
         let partials: Vec<(Vec<f32>, Vec<f32>)> = dy
             .par_chunks_mut(sample)
-            .with_min_len(SAMPLES_PER_TASK)
+            .with_min_len(samples_per_task(sample))
             .enumerate()
             .map(|(b, dyb)| {
                 let yb = &y[b * sample..(b + 1) * sample];

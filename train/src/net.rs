@@ -12,8 +12,8 @@ use std::collections::BTreeMap;
 use rayon::prelude::*;
 
 use crate::kernels::{
-    add_bias, add_bias_grad, matmul, mish, mish_grad, product, GroupNorm, GroupStats, Mat, Windows,
-    SAMPLES_PER_TASK,
+    add_bias, add_bias_grad, matmul, mish, mish_grad, product, samples_per_task, GroupNorm,
+    GroupStats, Mat, Windows,
 };
 use crate::unet::{step_embedding_values, UnetConfig};
 use crate::weights::ParamSpec;
@@ -449,7 +449,7 @@ impl Residual {
         h.par_chunks_mut(len * c)
             .zip(first.par_chunks(len * c))
             .zip(film.par_chunks(2 * c))
-            .with_min_len(SAMPLES_PER_TASK)
+            .with_min_len(samples_per_task(len * c))
             .for_each(|((hb, fb), film_b)| {
                 let (scale, bias) = film_b.split_at(c);
                 for (hr, fr) in hb.chunks_exact_mut(c).zip(fb.chunks_exact(c)) {
@@ -491,7 +491,7 @@ impl Residual {
         dfirst
             .par_chunks_mut(len * c)
             .zip(dfilm.par_chunks_mut(2 * c))
-            .with_min_len(SAMPLES_PER_TASK)
+            .with_min_len(samples_per_task(len * c))
             .enumerate()
             .for_each(|(b, (dfb, dfilm_b))| {
                 let (dscale, dbias) = dfilm_b.split_at_mut(c);
