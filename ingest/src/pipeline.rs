@@ -400,6 +400,8 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
         inputs: records,
         seeds: Default::default(),
         report: serde_json::to_value(&report).unwrap_or_default(),
+        lineages: Vec::new(),
+        augment: None,
     };
     let written = writer.finish(Some(provenance))?;
     report.chunk_rows = written.chunk_rows;

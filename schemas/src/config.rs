@@ -423,8 +423,8 @@ pub fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// Adds "did you mean" to serde's unknown-field message.
-fn with_suggestion(message: &str) -> String {
+/// Adds "did you mean" to serde's unknown-field message (the closest expected key, when one is close).
+pub fn with_suggestion(message: &str) -> String {
     let Some(start) = message.find("unknown field `") else {
         return message.to_string();
     };

@@ -27,6 +27,10 @@ pub struct Provenance {
     pub seeds: std::collections::BTreeMap<String, u64>,
     /// The ingest report, written to `dpdata/report.json` (with `chunk_rows` filled in).
     pub report: serde_json::Value,
+    /// Each episode's lineage, in episode order; empty when every episode is an original.
+    pub lineages: Vec<Lineage>,
+    /// The augment record of `manifest.json` (augmented datasets only).
+    pub augment: Option<serde_json::Value>,
 }
 
 /// Counts of what was written.
@@ -152,6 +156,16 @@ impl DatasetWriter {
         if let (Some(set), Some((_, provenance))) = (chunks?, chunking) {
             chunk_rows = set.rows.len();
             let dpdata = root.join("dpdata");
+            if !provenance.lineages.is_empty() && provenance.lineages.len() != written.len() {
+                return Err(Error::invalid(
+                    "dataset",
+                    format!(
+                        "{} lineages for {} episodes",
+                        provenance.lineages.len(),
+                        written.len()
+                    ),
+                ));
+            }
             let chunks = ChunksFile::new(&set, vec![CHUNKS_PARQUET.into()]);
             let json = serde_json::to_value(&chunks)
                 .map_err(|e| Error::json(dpdata.join("chunks.json"), e))?;
@@ -164,13 +178,19 @@ impl DatasetWriter {
                 inputs: provenance.inputs,
                 episodes: written
                     .iter()
-                    .map(|e| EpisodeProvenance {
+                    .enumerate()
+                    .map(|(i, e)| EpisodeProvenance {
                         episode_index: e.episode_index,
                         origin: e.origin.clone(),
-                        lineage: Lineage::original(),
+                        lineage: provenance
+                            .lineages
+                            .get(i)
+                            .cloned()
+                            .unwrap_or_else(Lineage::original),
                     })
                     .collect(),
                 seeds: provenance.seeds,
+                augment: provenance.augment,
             };
             let json = serde_json::to_value(&manifest)
                 .map_err(|e| Error::json(dpdata.join("manifest.json"), e))?;

@@ -14,8 +14,13 @@ pub mod lerobot;
 pub mod log_config;
 pub mod manifest;
 pub mod modes;
+pub mod planar;
+pub mod pusht;
+#[cfg(feature = "python")]
+pub mod python;
 pub mod rng;
 pub mod sample_task;
+pub mod selection;
 pub mod stats;
 
 pub use config::Config;

@@ -31,12 +31,16 @@ pub struct InputRecord {
 pub struct Lineage {
     /// `original`, `mirror`, `erase` or `synthetic`.
     pub kind: String,
-    /// The episode it was derived from.
+    /// The episode it was derived from (its index in the same dataset).
     pub parent: Option<usize>,
     /// Transform parameters.
     pub params: Option<serde_json::Value>,
-    /// Whether it was validated (originals are).
-    pub validated: bool,
+    /// The seed of the transform's random draws, when it has any.
+    #[serde(default)]
+    pub seed: Option<u64>,
+    /// Whether a simulator replayed it and it reached its expected outcome: `true` (originals are
+    /// taken as valid), `false`, or `null` when no simulator checked it.
+    pub validated: Option<bool>,
 }
 
 impl Lineage {
@@ -46,7 +50,8 @@ impl Lineage {
             kind: "original".into(),
             parent: None,
             params: None,
-            validated: true,
+            seed: None,
+            validated: Some(true),
         }
     }
 }
@@ -79,6 +84,9 @@ pub struct Manifest {
     pub episodes: Vec<EpisodeProvenance>,
     /// Seeds used, by purpose.
     pub seeds: std::collections::BTreeMap<String, u64>,
+    /// For an augmented dataset: the augment config, its hash and the source dataset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub augment: Option<serde_json::Value>,
 }
 
 impl Manifest {
@@ -93,6 +101,18 @@ impl Manifest {
             ));
         }
         Ok(manifest)
+    }
+
+    /// Reads the manifest of the dpdata dataset at `root` (`dpdata/manifest.json`).
+    pub fn of_dataset(root: &Path) -> Result<Manifest> {
+        let path = root.join("dpdata/manifest.json");
+        if !path.is_file() {
+            return Err(Error::format(
+                root,
+                "not a dpdata dataset (no dpdata/manifest.json): make one with `dpdata ingest`",
+            ));
+        }
+        Manifest::read(&path)
     }
 
     /// The lineage of episode `index`, if the manifest lists it.

@@ -168,6 +168,31 @@ pub fn cluster(points: &[Vec<f64>], max_k: usize, seed: u64) -> Modes {
     }
 }
 
+/// A path resampled at `n` evenly spaced times (linear interpolation), flattened.
+pub fn resample(points: &[Vec<f32>], n: usize) -> Vec<f64> {
+    let Some(first) = points.first() else {
+        return Vec::new();
+    };
+    let mut out = Vec::with_capacity(n * first.len());
+    for i in 0..n {
+        let t = if n > 1 {
+            i as f64 * (points.len() - 1) as f64 / (n - 1) as f64
+        } else {
+            0.0
+        };
+        let lo = (t.floor() as usize).min(points.len() - 1);
+        let hi = (lo + 1).min(points.len() - 1);
+        let f = t - lo as f64;
+        out.extend(
+            points[lo]
+                .iter()
+                .zip(&points[hi])
+                .map(|(a, b)| *a as f64 * (1.0 - f) + *b as f64 * f),
+        );
+    }
+    out
+}
+
 /// Per-step, per-dim standard deviation (population) of trajectories of `steps x dim` values.
 pub fn spread(trajectories: &[Vec<f64>], dim: usize) -> Vec<Vec<f64>> {
     let Some(first) = trajectories.first() else {
@@ -195,6 +220,17 @@ pub fn spread(trajectories: &[Vec<f64>], dim: usize) -> Vec<Vec<f64>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn resampling_interpolates_evenly_in_time() {
+        let path = vec![vec![0.0f32, 0.0], vec![1.0, 2.0], vec![2.0, 0.0]];
+        assert_eq!(
+            resample(&path, 5),
+            vec![0.0, 0.0, 0.5, 1.0, 1.0, 2.0, 1.5, 1.0, 2.0, 0.0]
+        );
+        assert_eq!(resample(&path, 1), vec![0.0, 0.0]);
+        assert!(resample(&[], 4).is_empty());
+    }
 
     fn blob(center: f64, count: usize, rng: &mut Rng) -> Vec<Vec<f64>> {
         (0..count)

@@ -1,7 +1,7 @@
 //! `viz coverage`: every episode's path in one view colored by its mode (k-means over the paths
 //! resampled to a fixed length), a density image of the path dims, and a text summary.
 
-use dpdata_schemas::modes::{cluster, Modes};
+use dpdata_schemas::modes::{cluster, resample, Modes};
 use rerun::blueprint::{
     ContainerLike, Horizontal, Spatial2DView, Spatial3DView, TextDocumentView, Vertical,
 };
@@ -69,31 +69,20 @@ pub struct CoverageSummary {
     pub silhouette: f64,
     /// The density image's extent: `[[x_min, x_max], [y_min, y_max]]` of the first two path dims.
     pub bounds: [[f64; 2]; 2],
+    /// For an augmented dataset: its original and augmented episodes and the modes before augmenting.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub augmented: Option<AugmentedCoverage>,
 }
 
-/// A path resampled at `n` evenly spaced times (linear interpolation), flattened.
-pub fn resample(points: &[Vec<f32>], n: usize) -> Vec<f64> {
-    let Some(first) = points.first() else {
-        return Vec::new();
-    };
-    let mut out = Vec::with_capacity(n * first.len());
-    for i in 0..n {
-        let t = if n > 1 {
-            i as f64 * (points.len() - 1) as f64 / (n - 1) as f64
-        } else {
-            0.0
-        };
-        let lo = (t.floor() as usize).min(points.len() - 1);
-        let hi = (lo + 1).min(points.len() - 1);
-        let f = t - lo as f64;
-        out.extend(
-            points[lo]
-                .iter()
-                .zip(&points[hi])
-                .map(|(a, b)| *a as f64 * (1.0 - f) + *b as f64 * f),
-        );
-    }
-    out
+/// Original against augmented episodes (from the manifest's lineage).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct AugmentedCoverage {
+    /// Episodes read from the inputs as they were.
+    pub originals: usize,
+    /// Episodes made by `dpdata augment`, by kind (`mirror`, `erase`).
+    pub by_kind: std::collections::BTreeMap<String, usize>,
+    /// Mode shares of the original episodes alone (the same clustering settings), largest first.
+    pub shares_before: Vec<f64>,
 }
 
 /// A 2-D histogram of points over `bounds` with `grid` x `grid` cells, row-major, rows along y.
@@ -168,7 +157,41 @@ pub fn log_coverage(
         .collect();
     let bounds = bounds_of(&flat);
     let counts = density(&flat, bounds, options.grid);
-    log_paths(stream, route, &episodes, &paths, &modes)?;
+    let kinds: Vec<String> = episodes
+        .iter()
+        .map(|e| {
+            data.manifest
+                .as_ref()
+                .and_then(|m| m.lineage(*e))
+                .map_or_else(|| "original".to_string(), |l| l.kind.clone())
+        })
+        .collect();
+    let augmented = kinds.iter().any(|k| k != "original").then(|| {
+        let originals: Vec<Vec<f64>> = resampled
+            .iter()
+            .zip(&kinds)
+            .filter(|(_, k)| *k == "original")
+            .map(|(p, _)| p.clone())
+            .collect();
+        let mut by_kind = std::collections::BTreeMap::new();
+        for kind in kinds.iter().filter(|k| *k != "original") {
+            *by_kind.entry(kind.clone()).or_insert(0) += 1;
+        }
+        AugmentedCoverage {
+            originals: originals.len(),
+            by_kind,
+            shares_before: cluster(&originals, options.max_modes, options.seed).shares,
+        }
+    });
+    let labels: Vec<String> = episodes
+        .iter()
+        .zip(&kinds)
+        .map(|(e, kind)| match kind.as_str() {
+            "original" => format!("episode {e}"),
+            kind => format!("episode {e} ({kind})"),
+        })
+        .collect();
+    log_paths(stream, route, &labels, &paths, &modes)?;
     log_density(stream, &counts, options.grid)?;
     let summary = CoverageSummary {
         episodes: episodes.len(),
@@ -192,6 +215,7 @@ pub fn log_coverage(
             .collect(),
         silhouette: modes.silhouette,
         bounds,
+        augmented,
     };
     let entity = path(&["coverage", "summary"]);
     stream
@@ -206,7 +230,7 @@ pub fn log_coverage(
 fn log_paths(
     stream: &RecordingStream,
     route: &ResolvedPath,
-    episodes: &[usize],
+    labels: &[String],
     paths: &[Vec<Vec<f32>>],
     modes: &Modes,
 ) -> Result<()> {
@@ -217,7 +241,7 @@ fn log_paths(
         .map(|m| rerun::Color::from_rgb(mode_color(*m)[0], mode_color(*m)[1], mode_color(*m)[2]))
         .collect();
     let class_ids: Vec<u16> = modes.labels.iter().map(|m| *m as u16).collect();
-    let labels: Vec<String> = episodes.iter().map(|e| format!("episode {e}")).collect();
+    let labels = labels.to_vec();
     let result = if route.is_3d() {
         let strips: Vec<Vec<[f32; 3]>> = paths
             .iter()
@@ -300,6 +324,29 @@ fn markdown(summary: &CoverageSummary, data: &VizDataset) -> String {
             }
         ));
     }
+    if let Some(augmented) = &summary.augmented {
+        let kinds: Vec<String> = augmented
+            .by_kind
+            .iter()
+            .map(|(k, n)| format!("{n} {k}"))
+            .collect();
+        let shares = |s: &[f64]| {
+            s.iter()
+                .map(|v| format!("{:.0}%", v * 100.0))
+                .collect::<Vec<_>>()
+                .join(" / ")
+        };
+        let after: Vec<f64> = summary.modes.iter().map(|m| m.share).collect();
+        text.push_str(&format!(
+            "\n{} original and {} augmented episodes ({}). Mode shares before augmenting (originals \
+             alone): {}; after: {}.\n",
+            augmented.originals,
+            augmented.by_kind.values().sum::<usize>(),
+            kinds.join(", "),
+            shares(&augmented.shares_before),
+            shares(&after)
+        ));
+    }
     let [[x0, x1], [y0, y1]] = summary.bounds;
     text.push_str(&format!(
         "\nDensity image: x {x0:.3}..{x1:.3} left to right, y {y0:.3}..{y1:.3} top to bottom \
@@ -338,17 +385,6 @@ pub fn layout(route: &ResolvedPath) -> ContainerLike {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn resampling_interpolates_evenly_in_time() {
-        let path = vec![vec![0.0f32, 0.0], vec![1.0, 2.0], vec![2.0, 0.0]];
-        assert_eq!(
-            resample(&path, 5),
-            vec![0.0, 0.0, 0.5, 1.0, 1.0, 2.0, 1.5, 1.0, 2.0, 0.0]
-        );
-        assert_eq!(resample(&path, 1), vec![0.0, 0.0]);
-        assert!(resample(&[], 4).is_empty());
-    }
 
     #[test]
     fn density_counts_every_point_in_its_cell() {

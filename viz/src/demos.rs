@@ -183,10 +183,10 @@ fn episode_markdown(data: &VizDataset, index: usize, episode: &Episode) -> Strin
                 lineage
                     .parent
                     .map_or(String::new(), |p| format!(" of episode {p}")),
-                if lineage.validated {
-                    " (validated)"
-                } else {
-                    " (not validated)"
+                match lineage.validated {
+                    Some(true) => " (validated)",
+                    Some(false) => " (failed validation)",
+                    None => " (not validated)",
                 }
             ));
             if let Some(params) = &lineage.params {

@@ -10,7 +10,6 @@ pub mod modes;
 pub mod palette;
 pub mod path_spec;
 pub mod progress;
-pub mod selection;
 pub mod sink;
 pub mod source;
 
@@ -22,7 +21,7 @@ pub use rerun::blueprint::ContainerLike as Layout;
 pub fn tabs(layouts: Vec<Layout>) -> Layout {
     rerun::blueprint::Tabs::new(layouts).into()
 }
+pub use dpdata_schemas::selection::EpisodeSelection;
 pub use path_spec::{PathSpec, ResolvedPath};
-pub use selection::EpisodeSelection;
 pub use sink::{Recording, Sink};
 pub use source::VizDataset;

@@ -7,8 +7,6 @@
 //! yields no message at all from rosbag2 folders whose metadata.yaml QoS differs from the storage's;
 //! then the storage files are read directly (MCAP natively, `.db3` through rosbags one file at a time).
 
-mod python;
-
 use std::collections::BTreeMap;
 use std::ffi::CString;
 use std::path::{Path, PathBuf};
@@ -16,7 +14,14 @@ use std::path::{Path, PathBuf};
 use pyo3::prelude::*;
 use pyo3::pybacked::PyBackedBytes;
 
-pub use python::{interpreter, ROSBAGS};
+pub use dpdata_schemas::python::interpreter;
+use dpdata_schemas::python::{self, Package};
+
+/// The pinned rosbags the bridge is tested with.
+pub const ROSBAGS: Package = Package {
+    module: "rosbags",
+    requirement: "rosbags==0.11.9",
+};
 
 use crate::source::mcap::{self as mcap_source, McapChannel, McapSchema, RawMessage};
 use crate::{Error, Result};
@@ -81,7 +86,7 @@ pub fn read_bag(
 ) -> Result<BagScan> {
     let fail = |why: String| Error::input(path, format!("rosbags cannot read it: {why}"));
     Python::attach(|py| -> Result<BagScan> {
-        python::ready(py).map_err(|why| Error::input(path, why))?;
+        python::ready(py, ROSBAGS).map_err(|why| Error::input(path, why))?;
         let as_error = |e: PyErr| fail(python_error(py, &e));
         let code = CString::new(BRIDGE).map_err(|e| fail(e.to_string()))?;
         let module = PyModule::from_code(py, &code, c"dpdata_bridge.py", c"dpdata_bridge")
