@@ -1,2 +1,21 @@
-//! dpdata augment: geometric mirroring, random erasing and synthetic demos for under-covered modes.
-//! Not built yet; the crate exists so the workspace keeps its layout and dependency direction.
+//! dpdata augment: new episodes from a dataset's own, each with its lineage. Steps (`[[steps]]` in
+//! `augment.toml`) run in order behind one trait ([`Augmentor`]): a geometric mirror of states,
+//! actions, images and task text together ([`mirror`]), and torchvision's random erasing of camera
+//! images ([`erase`]). New episodes can be replayed in the task's simulator and kept only when they
+//! reach their expected outcome ([`validate`]).
+
+pub mod augmentor;
+pub mod config;
+pub mod erase;
+mod error;
+pub mod mirror;
+pub mod pipeline;
+pub mod report;
+pub mod validate;
+
+pub use augmentor::{Augmentor, Derived};
+pub use config::AugmentConfig;
+pub use error::{Error, Result};
+pub use pipeline::{augment, AugmentRequest};
+pub use report::AugmentReport;
+pub use validate::ValidatorKind;

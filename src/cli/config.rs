@@ -1,7 +1,12 @@
-//! `dpdata config show|check`.
+//! `dpdata config show|check`: a dpdata.toml (ingest) or an augment file (one with `[[steps]]`).
 
 use std::path::Path;
 
+use dpdata_augment::config::{
+    is_augment_config, EraseConfig, MirrorConfig, PlaneConfig, StepConfig,
+};
+use dpdata_augment::erase::RandomErasing;
+use dpdata_augment::AugmentConfig;
 use dpdata_schemas::Config;
 
 /// Loads a config file, or the defaults without one.
@@ -12,22 +17,70 @@ pub fn load(file: Option<&Path>) -> anyhow::Result<Config> {
     })
 }
 
+fn is_augment_file(path: &Path) -> bool {
+    std::fs::read_to_string(path).is_ok_and(|text| is_augment_config(&text))
+}
+
+/// An augment config with one step of each kind at its defaults (the mirror's plane is required:
+/// shown as the line x = 0).
+fn augment_defaults() -> AugmentConfig {
+    let erasing = RandomErasing::default();
+    AugmentConfig {
+        seed: 0,
+        steps: vec![
+            StepConfig::Mirror(MirrorConfig {
+                episodes: None,
+                plane: PlaneConfig {
+                    normal: vec![1.0, 0.0],
+                    offset: 0.0,
+                },
+                points: Vec::new(),
+                directions: Vec::new(),
+                angles: Vec::new(),
+                quaternions: Vec::new(),
+                swaps: Vec::new(),
+                negate: Vec::new(),
+                rigid_bodies: Vec::new(),
+                images: Default::default(),
+                words: Default::default(),
+            }),
+            StepConfig::Erase(EraseConfig {
+                episodes: None,
+                copies: 1,
+                cameras: Vec::new(),
+                p: erasing.p,
+                scale: erasing.scale,
+                ratio: erasing.ratio,
+                value: erasing.value,
+            }),
+        ],
+    }
+}
+
 /// Prints the resolved config.
-pub fn show(file: Option<&Path>) -> anyhow::Result<()> {
-    print!("{}", load(file)?.render());
+pub fn show(file: Option<&Path>, augment: bool) -> anyhow::Result<()> {
+    match file {
+        Some(path) if is_augment_file(path) => print!("{}", AugmentConfig::load(path)?.render()),
+        None if augment => print!("{}", augment_defaults().render()),
+        _ => print!("{}", load(file)?.render()),
+    }
     Ok(())
 }
 
 /// Validates a config file.
 pub fn check(file: &Path, json: bool) -> anyhow::Result<()> {
-    let config = Config::load(file)?;
+    let (kind, hash) = if is_augment_file(file) {
+        ("augment", AugmentConfig::load(file)?.hash())
+    } else {
+        ("ingest", Config::load(file)?.hash())
+    };
     if json {
         println!(
             "{}",
-            serde_json::json!({ "ok": true, "file": file.display().to_string(), "config_hash": config.hash() })
+            serde_json::json!({ "ok": true, "file": file.display().to_string(), "kind": kind, "config_hash": hash })
         );
     } else {
-        println!("{}: ok", file.display());
+        println!("{}: ok ({kind} config)", file.display());
     }
     Ok(())
 }

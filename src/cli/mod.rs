@@ -1,5 +1,6 @@
 //! Command-line definitions (clap) and dispatch to one module per subcommand.
 
+mod augment;
 mod cat;
 mod config;
 mod eval;
@@ -27,6 +28,8 @@ pub struct Cli {
 enum Command {
     /// Ingest LeRobot datasets or diffusion_policy zarr buffers into a dpdata dataset.
     Ingest(ingest::Args),
+    /// Augment a dpdata dataset: mirrored and randomly erased episodes, optionally validated in a simulator.
+    Augment(augment::Args),
     /// Describe a dataset (episodes, features, chunks, stats) or an input (what ingest would see).
     Inspect {
         /// A dpdata or LeRobot dataset, a zarr buffer or an MCAP file.
@@ -52,7 +55,7 @@ enum Command {
     Sample(sample::Args),
     /// Serve a trained run as a JSON-lines policy on stdin/stdout.
     Serve(serve::Args),
-    /// Roll a trained run out in the sample task's simulator (receding horizon).
+    /// Roll a trained run out in the sample task's simulator or in gym-pusht (receding horizon).
     Eval(eval::Args),
     /// Rerun recordings: demonstrations, coverage, sampled modes (save .rrd, or stream to a viewer).
     Viz {
@@ -87,10 +90,14 @@ enum Command {
 
 #[derive(Debug, Subcommand)]
 enum ConfigAction {
-    /// Print the config with every default filled in (the defaults alone without a file).
+    /// Print the config with every default filled in (the defaults alone without a file). An
+    /// augment file (one with `[[steps]]`) is shown as an augment config.
     Show {
         /// The config file.
         file: Option<PathBuf>,
+        /// Without a file: show the augment defaults (a mirror and an erase step) instead.
+        #[arg(long)]
+        augment: bool,
     },
     /// Validate a config file; a bad key is named with the fix.
     Check {
@@ -108,6 +115,7 @@ impl Cli {
         match &self.command {
             Command::Ingest(ingest::Args { json, .. })
             | Command::Inspect { json, .. }
+            | Command::Augment(augment::Args { json, .. })
             | Command::Train(train::Args { json, .. })
             | Command::Sample(sample::Args { json, .. })
             | Command::Eval(eval::Args { json, .. }) => *json,
@@ -124,6 +132,7 @@ impl Cli {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Ingest(args) => ingest::run(args),
+        Command::Augment(args) => augment::run(args),
         Command::Inspect { path, json } => inspect::run(&path, json),
         Command::Train(args) => train::run(args),
         Command::Sample(args) => sample::run(args),
@@ -136,8 +145,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             limit,
         } => cat::run(&path, &topics, limit),
         Command::Config {
-            action: ConfigAction::Show { file },
-        } => config::show(file.as_deref()),
+            action: ConfigAction::Show { file, augment },
+        } => config::show(file.as_deref(), augment),
         Command::Config {
             action: ConfigAction::Check { file, json },
         } => config::check(&file, json),

@@ -52,7 +52,7 @@ pub fn python(test: &str) -> Option<PathBuf> {
     let works = Command::new(&python)
         .args([
             "-c",
-            "import pyarrow, datasets, zarr, mcap, mcap_ros2, rosbags",
+            "import pyarrow, datasets, zarr, mcap, mcap_ros2, rosbags, gym_pusht",
         ])
         .output()
         .is_ok_and(|o| o.status.success());

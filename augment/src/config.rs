@@ -1,0 +1,458 @@
+//! The augment config (`augment.toml`): a seed and an ordered list of `[[steps]]`, each with its kind's
+//! keys and an optional selection of the episodes it applies to.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use dpdata_schemas::config::with_suggestion;
+use dpdata_schemas::selection::EpisodeSelection;
+use dpdata_schemas::Error as FormatError;
+use serde::{Deserialize, Serialize};
+
+use crate::erase::{EraseValue, RandomErasing};
+use crate::Result;
+
+/// The step kinds, as `kind = "..."` names them.
+pub const STEP_KINDS: [&str; 2] = ["mirror", "erase"];
+
+/// The whole augment config.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AugmentConfig {
+    /// Seed of every random draw (per step, episode, frame and camera).
+    pub seed: u64,
+    /// The steps, run in order; each sees the episodes the steps before it left.
+    pub steps: Vec<StepConfig>,
+}
+
+/// One step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum StepConfig {
+    /// A reflection of states, actions, images and task text.
+    Mirror(MirrorConfig),
+    /// Random erasing of camera images, in `copies` new episodes per selected episode.
+    Erase(EraseConfig),
+}
+
+impl StepConfig {
+    /// The `kind` name.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            StepConfig::Mirror(_) => "mirror",
+            StepConfig::Erase(_) => "erase",
+        }
+    }
+
+    /// The episodes it applies to (`None`: every episode present when it runs).
+    pub fn episodes(&self) -> Option<&str> {
+        match self {
+            StepConfig::Mirror(m) => m.episodes.as_deref(),
+            StepConfig::Erase(e) => e.episodes.as_deref(),
+        }
+    }
+}
+
+/// `feature` and some of its dims.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DimsRef {
+    /// A vector feature.
+    pub feature: String,
+    /// Dims of it, in order.
+    pub dims: Vec<usize>,
+}
+
+/// The mirror line (2-D) or plane (3-D): the points `x` with `normal . x = offset`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlaneConfig {
+    /// Its normal (2 or 3 numbers, any length but zero).
+    pub normal: Vec<f64>,
+    /// `normal . x` on the line or plane.
+    #[serde(default)]
+    pub offset: f64,
+}
+
+/// How an angle is kept in range after mirroring.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum AngleWrap {
+    /// As computed.
+    #[default]
+    None,
+    /// Into [0, 2 pi).
+    ZeroToTwoPi,
+    /// Into [-pi, pi).
+    MinusPiToPi,
+}
+
+/// A planar angle dim: `theta' = 2 phi - theta - 2 symmetry_axis` for a mirror line at angle `phi`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AngleConfig {
+    /// A vector feature.
+    pub feature: String,
+    /// The angle's dim (radians).
+    pub dim: usize,
+    /// The body axis (radians, body frame) the object is symmetric about; 0 = its x axis.
+    #[serde(default)]
+    pub symmetry_axis: f64,
+    /// Range kept after mirroring.
+    #[serde(default)]
+    pub wrap: AngleWrap,
+}
+
+/// The order of a quaternion's four dims.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum QuaternionOrder {
+    /// x, y, z, w (ROS `geometry_msgs/Quaternion`).
+    #[default]
+    Xyzw,
+    /// w, x, y, z.
+    Wxyz,
+}
+
+/// A unit quaternion (orientation) across four dims; needs a 3-D plane.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct QuaternionConfig {
+    /// A vector feature.
+    pub feature: String,
+    /// Its four dims in `order`.
+    pub dims: Vec<usize>,
+    /// `xyzw` or `wxyz`.
+    #[serde(default)]
+    pub order: QuaternionOrder,
+}
+
+/// Two blocks of dims that trade places (left and right arms).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SwapConfig {
+    /// A vector feature.
+    pub feature: String,
+    /// One block.
+    pub a: Vec<usize>,
+    /// The other, as long.
+    pub b: Vec<usize>,
+}
+
+/// A planar rigid body whose keypoints are recomputed from its mirrored pose.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RigidBodyConfig {
+    /// The vector feature holding the keypoints.
+    pub feature: String,
+    /// The keypoints' dims, `x0, y0, x1, y1, ...`.
+    pub keypoints: Vec<usize>,
+    /// The keypoints in the body frame, `[x, y]` each: `world = R(theta) local + position`.
+    pub local: Vec<[f64; 2]>,
+    /// The point (body frame) the simulator rotates the body about when its pose is set (pymunk:
+    /// the centre of gravity); `[0, 0]` mirrors the position as a point.
+    #[serde(default)]
+    pub pivot: [f64; 2],
+    /// The body axis (radians, body frame) the body's shape is symmetric about.
+    #[serde(default)]
+    pub symmetry_axis: f64,
+}
+
+/// An image map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ImageMap {
+    /// Columns reversed: `out[i, j] = in[i, W-1-j]`.
+    FlipH,
+    /// Rows reversed: `out[i, j] = in[H-1-i, j]`.
+    FlipV,
+    /// `out[i, j] = in[j, i]` (square images).
+    Transpose,
+    /// `out[i, j] = in[N-1-j, N-1-i]` (square images).
+    AntiTranspose,
+}
+
+/// `kind = "mirror"`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MirrorConfig {
+    /// The episodes it applies to, for example `"0-39"`; all when unset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub episodes: Option<String>,
+    /// The mirror line or plane.
+    pub plane: PlaneConfig,
+    /// Dims that form 2-D or 3-D points (positions, absolute targets).
+    #[serde(default)]
+    pub points: Vec<DimsRef>,
+    /// Dims that form 2-D or 3-D directions (velocities, delta actions): the linear part only.
+    #[serde(default)]
+    pub directions: Vec<DimsRef>,
+    /// Planar angles.
+    #[serde(default)]
+    pub angles: Vec<AngleConfig>,
+    /// Quaternions.
+    #[serde(default)]
+    pub quaternions: Vec<QuaternionConfig>,
+    /// Blocks of dims swapped after the other maps.
+    #[serde(default)]
+    pub swaps: Vec<SwapConfig>,
+    /// Dims whose sign flips (joints of a kinematically symmetric robot).
+    #[serde(default)]
+    pub negate: Vec<DimsRef>,
+    /// Rigid bodies given by keypoints.
+    #[serde(default)]
+    pub rigid_bodies: Vec<RigidBodyConfig>,
+    /// The map of every camera, by image feature.
+    #[serde(default)]
+    pub images: BTreeMap<String, ImageMap>,
+    /// Words of the task text swapped both ways (`left = "right"`).
+    #[serde(default)]
+    pub words: BTreeMap<String, String>,
+}
+
+/// `kind = "erase"`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EraseConfig {
+    /// The episodes it applies to; all when unset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub episodes: Option<String>,
+    /// Erased copies of each selected episode.
+    #[serde(default = "one")]
+    pub copies: usize,
+    /// The cameras (image features) erased; every image feature when empty.
+    #[serde(default)]
+    pub cameras: Vec<String>,
+    /// Probability that an image is erased at all.
+    #[serde(default = "RandomErasing::default_p")]
+    pub p: f64,
+    /// Range of the erased area as a fraction of the image.
+    #[serde(default = "RandomErasing::default_scale")]
+    pub scale: [f64; 2],
+    /// Range of the box's aspect ratio (height / width), drawn log-uniformly.
+    #[serde(default = "RandomErasing::default_ratio")]
+    pub ratio: [f64; 2],
+    /// The fill: a byte for every channel, a byte per channel, or `"random"` (uniform bytes).
+    #[serde(default)]
+    pub value: EraseValue,
+}
+
+fn one() -> usize {
+    1
+}
+
+impl EraseConfig {
+    /// The erasing transform the step applies.
+    pub fn transform(&self) -> RandomErasing {
+        RandomErasing {
+            p: self.p,
+            scale: self.scale,
+            ratio: self.ratio,
+            value: self.value.clone(),
+        }
+    }
+}
+
+fn config_error(key: impl Into<String>, message: impl Into<String>) -> crate::Error {
+    FormatError::config(key, message).into()
+}
+
+impl AugmentConfig {
+    /// Reads and checks an augment file; errors name the file, the step and the key.
+    pub fn load(path: &Path) -> Result<AugmentConfig> {
+        let text = std::fs::read_to_string(path).map_err(|e| FormatError::io(path, e))?;
+        AugmentConfig::parse(&text).map_err(|e| match e {
+            crate::Error::Dataset(FormatError::Config { key, message }) => {
+                FormatError::ConfigFile {
+                    path: path.to_path_buf(),
+                    message: format!("key `{key}`: {message}"),
+                }
+                .into()
+            }
+            other => other,
+        })
+    }
+
+    /// Parses and checks augment config text.
+    pub fn parse(text: &str) -> Result<AugmentConfig> {
+        let table: toml::Table = toml::from_str(text)
+            .map_err(|e| config_error("<file>", format!("not TOML: {}", e.message())))?;
+        let mut seed = 0;
+        let mut steps = Vec::new();
+        for (key, value) in table {
+            match key.as_str() {
+                "seed" => {
+                    seed = value
+                        .as_integer()
+                        .and_then(|s| u64::try_from(s).ok())
+                        .ok_or_else(|| config_error("seed", "must be a whole number >= 0"))?;
+                }
+                "steps" => {
+                    let list = value.as_array().ok_or_else(|| {
+                        config_error("steps", "must be a list of tables: write `[[steps]]`")
+                    })?;
+                    for (i, step) in list.iter().enumerate() {
+                        steps.push(parse_step(i, step)?);
+                    }
+                }
+                other => {
+                    let message = with_suggestion(&format!(
+                        "unknown field `{other}`, expected `seed` or `steps`"
+                    ));
+                    return Err(config_error(other, message));
+                }
+            }
+        }
+        let config = AugmentConfig { seed, steps };
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks what the types cannot: selections, erase ranges, word swaps.
+    pub fn validate(&self) -> Result<()> {
+        if self.steps.is_empty() {
+            return Err(config_error(
+                "steps",
+                "no steps: add a `[[steps]]` table with `kind = \"mirror\"` or `\"erase\"`",
+            ));
+        }
+        for (i, step) in self.steps.iter().enumerate() {
+            if let Some(text) = step.episodes() {
+                text.parse::<EpisodeSelection>()
+                    .map_err(|e| config_error(format!("steps[{i}].episodes"), e))?;
+            }
+            match step {
+                StepConfig::Erase(erase) => erase
+                    .transform()
+                    .check()
+                    .map_err(|(key, message)| config_error(format!("steps[{i}].{key}"), message))
+                    .and_then(|()| {
+                        if erase.copies == 0 {
+                            Err(config_error(
+                                format!("steps[{i}].copies"),
+                                "must be at least 1",
+                            ))
+                        } else {
+                            Ok(())
+                        }
+                    })?,
+                StepConfig::Mirror(mirror) => {
+                    let mut seen = std::collections::BTreeSet::new();
+                    for (a, b) in &mirror.words {
+                        if a == b || !seen.insert(a) || !seen.insert(b) {
+                            return Err(config_error(
+                                format!("steps[{i}].words"),
+                                format!("`{a}` = `{b}`: each word may appear once, swapped with another word (write `left = \"right\"` only once)"),
+                            ));
+                        }
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// A stable hash of the config (sha256 of its JSON).
+    pub fn hash(&self) -> String {
+        use sha2::Digest;
+        dpdata_schemas::config::hex(&sha2::Sha256::digest(
+            serde_json::to_vec(self).unwrap_or_default(),
+        ))
+    }
+
+    /// The config as TOML with every default filled in.
+    pub fn render(&self) -> String {
+        let mut out = String::from(
+            "# augment.toml with every default filled in (dpdata config show)\n# steps run in order; each applies to `episodes` (unset: every episode present when it runs)\n\n",
+        );
+        out.push_str(
+            &toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot render: {e}\n")),
+        );
+        out
+    }
+}
+
+/// Whether TOML text is an augment config (it has `[[steps]]`) rather than a dpdata.toml.
+pub fn is_augment_config(text: &str) -> bool {
+    toml::from_str::<toml::Table>(text).is_ok_and(|t| t.contains_key("steps"))
+}
+
+fn parse_step(index: usize, value: &toml::Value) -> Result<StepConfig> {
+    let key = format!("steps[{index}]");
+    let kind = value
+        .get("kind")
+        .and_then(toml::Value::as_str)
+        .ok_or_else(|| {
+            config_error(
+                format!("{key}.kind"),
+                format!("missing: give `kind = ` one of {}", STEP_KINDS.join(", ")),
+            )
+        })?;
+    if !STEP_KINDS.contains(&kind) {
+        let message = with_suggestion(&format!(
+            "unknown field `{kind}`, expected {}",
+            STEP_KINDS.map(|k| format!("`{k}`")).join(" or ")
+        ))
+        .replace("unknown field", "unknown step kind");
+        return Err(config_error(format!("{key}.kind"), message));
+    }
+    value.clone().try_into::<StepConfig>().map_err(|e| {
+        config_error(
+            format!("{key} (kind = \"{kind}\")"),
+            with_suggestion(e.message()),
+        )
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MIRROR: &str = r#"
+seed = 3
+[[steps]]
+kind = "mirror"
+plane = { normal = [1, 0], offset = 0.5 }
+points = [{ feature = "observation.state", dims = [0, 1] }]
+images = { "observation.image" = "flip_h" }
+words = { left = "right" }
+
+[[steps]]
+kind = "erase"
+episodes = "0-3"
+copies = 2
+"#;
+
+    #[test]
+    fn steps_parse_in_order_with_defaults() {
+        let config = AugmentConfig::parse(MIRROR).expect("parse");
+        assert_eq!(config.seed, 3);
+        assert_eq!(config.steps.len(), 2);
+        let StepConfig::Erase(erase) = &config.steps[1] else {
+            panic!("second step is erase");
+        };
+        assert_eq!((erase.copies, erase.p), (2, 0.5));
+        assert_eq!((erase.scale, erase.ratio), ([0.02, 0.33], [0.3, 3.3]));
+        let rendered = AugmentConfig::parse(&config.render()).expect("render round-trips");
+        assert_eq!(rendered, config);
+    }
+
+    #[test]
+    fn unknown_kinds_and_keys_are_named_with_the_fix() {
+        let err = AugmentConfig::parse("[[steps]]\nkind = \"mirorr\"\n").expect_err("kind");
+        let text = err.to_string();
+        assert!(text.contains("steps[0].kind"), "{text}");
+        assert!(text.contains("did you mean `mirror`?"), "{text}");
+        let err =
+            AugmentConfig::parse("[[steps]]\nkind = \"erase\"\ncopes = 2\n").expect_err("key");
+        let text = err.to_string();
+        assert!(text.contains("steps[0] (kind = \"erase\")"), "{text}");
+        assert!(text.contains("did you mean `copies`?"), "{text}");
+        let err = AugmentConfig::parse("sed = 1\n").expect_err("top level");
+        assert!(err.to_string().contains("did you mean `seed`?"), "{err}");
+        let err = AugmentConfig::parse("[[steps]]\nkind = \"erase\"\nscale = [0.5, 0.1]\n")
+            .expect_err("range");
+        assert!(err.to_string().contains("steps[0].scale"), "{err}");
+        let err = AugmentConfig::parse("seed = 1\n").expect_err("no steps");
+        assert!(err.to_string().contains("no steps"), "{err}");
+    }
+}

@@ -1,0 +1,284 @@
+//! `dpdata augment`: a dpdata dataset -> its episodes plus the new ones each step makes (validated in a
+//! simulator when asked) -> a new dpdata dataset written by the same writer as ingest, with frames,
+//! images, chunks and stats recomputed over the whole set and every new episode's lineage.
+
+use std::path::{Path, PathBuf};
+
+use dpdata_schemas::lerobot::LeRobotDataset;
+use dpdata_schemas::manifest::{Lineage, Manifest};
+use dpdata_schemas::selection::EpisodeSelection;
+use dpdata_schemas::{DatasetSpec, DatasetWriter, Episode, Provenance};
+use rayon::prelude::*;
+use serde_json::json;
+
+use crate::augmentor::{seed_of, Augmentor, Derived};
+use crate::config::{AugmentConfig, StepConfig};
+use crate::erase::Erase;
+use crate::mirror::Mirror;
+use crate::report::{normalized_entropy, AugmentReport, ModeShift, PathDims, StepHead, StepReport};
+use crate::validate::{Validator, ValidatorKind, Verdict};
+use crate::{Error, Result};
+
+/// What to augment and where to write it.
+#[derive(Debug, Clone)]
+pub struct AugmentRequest {
+    /// The source dpdata dataset (never modified).
+    pub dataset: PathBuf,
+    /// The dataset folder to create.
+    pub out: PathBuf,
+    /// The steps.
+    pub config: AugmentConfig,
+    /// The simulator new episodes are replayed in.
+    pub validate: Option<ValidatorKind>,
+    /// Keep episodes that fail validation (flagged `validated = false`) instead of dropping them.
+    pub keep_invalid: bool,
+    /// Replace an existing dataset at `out`.
+    pub overwrite: bool,
+}
+
+/// One compiled step.
+struct Step {
+    augmentor: Box<dyn Augmentor>,
+    selection: Option<EpisodeSelection>,
+    /// Erase: the upper edge of its area histogram.
+    max_area: Option<f64>,
+}
+
+fn compile(config: &AugmentConfig, spec: &DatasetSpec) -> Result<Vec<Step>> {
+    config
+        .steps
+        .iter()
+        .enumerate()
+        .map(|(i, step)| {
+            let selection = step
+                .episodes()
+                .map(|text| {
+                    text.parse::<EpisodeSelection>()
+                        .map_err(|message| Error::Step {
+                            step: i,
+                            kind: step.kind(),
+                            key: "episodes".into(),
+                            message,
+                        })
+                })
+                .transpose()?;
+            let (augmentor, max_area): (Box<dyn Augmentor>, _) = match step {
+                StepConfig::Mirror(m) => (Box::new(Mirror::compile(i, m, spec)?), None),
+                // Rounding the box's sides can take its area a little past `scale`.
+                StepConfig::Erase(e) => (
+                    Box::new(Erase::compile(i, e, spec)?),
+                    Some((e.scale[1] * 1.25).min(1.0)),
+                ),
+            };
+            Ok(Step {
+                augmentor,
+                selection,
+                max_area,
+            })
+        })
+        .collect()
+}
+
+fn same_folder(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    }
+}
+
+/// The 2-D path the mode report clusters: the state dims relative actions are taken against, else the
+/// first two dims of `observation.state`.
+fn path_dims(spec: &DatasetSpec, manifest: &Manifest) -> Option<PathDims> {
+    let chunks = &manifest.config.chunks;
+    let index = spec.feature_index(&chunks.relative_to)?;
+    let width = spec.features[index].vector_dim()?;
+    let dims = match chunks.state_dims.as_deref() {
+        Some([a, b, ..]) => [*a, *b],
+        _ => [0, 1],
+    };
+    (dims[1] < width).then(|| PathDims {
+        index,
+        name: chunks.relative_to.clone(),
+        dims,
+    })
+}
+
+/// Runs the steps over the dataset and writes the result (staged, then renamed into place).
+pub fn augment(request: &AugmentRequest) -> Result<AugmentReport> {
+    request.config.validate()?;
+    if same_folder(&request.dataset, &request.out) {
+        return Err(dpdata_schemas::Error::format(
+            &request.out,
+            "is the source dataset: augment writes a new dataset and never edits its source; give another --out",
+        )
+        .into());
+    }
+    let manifest = Manifest::of_dataset(&request.dataset)?;
+    let source = LeRobotDataset::open(&request.dataset)?;
+    let spec = source.spec.clone();
+    let steps = compile(&request.config, &spec)?;
+    let mut validator = request
+        .validate
+        .map(|kind| kind.open(&spec, &manifest.config.chunks))
+        .transpose()?;
+    let writer = DatasetWriter::create(
+        &request.out,
+        spec.clone(),
+        Some(&manifest.config.chunks),
+        request.overwrite,
+    )?;
+
+    let mut episodes = Vec::with_capacity(source.episodes.len());
+    source.read_episodes(0, |episode| {
+        episodes.push(episode);
+        Ok::<(), Error>(())
+    })?;
+    let mut lineages: Vec<Lineage> = Vec::with_capacity(episodes.len());
+    for (i, episode) in episodes.iter_mut().enumerate() {
+        let entry = manifest.episodes.iter().find(|e| e.episode_index == i);
+        if let Some(entry) = entry {
+            episode.origin = entry.origin.clone();
+        }
+        lineages.push(entry.map_or_else(Lineage::original, |e| e.lineage.clone()));
+    }
+    let path = path_dims(&spec, &manifest);
+    let before = path.as_ref().map(|p| p.shares(&spec, &episodes));
+
+    let mut reports = Vec::new();
+    for (index, step) in steps.iter().enumerate() {
+        let kind = step.augmentor.kind();
+        let available: Vec<usize> = (0..episodes.len()).collect();
+        let selected = match &step.selection {
+            Some(selection) => {
+                selection
+                    .check(&available, "the dataset")
+                    .map_err(|e| Error::Step {
+                        step: index,
+                        kind,
+                        key: "episodes".into(),
+                        message: e.to_string(),
+                    })?;
+                selection.0.clone()
+            }
+            None => available,
+        };
+        let derived: Vec<(usize, Derived)> = selected
+            .par_iter()
+            .map(|&parent| {
+                let seed = seed_of(&[request.config.seed, index as u64, parent as u64]);
+                step.augmentor
+                    .derive(&episodes[parent], parent, seed)
+                    .map(|all| all.into_iter().map(|d| (parent, d)).collect::<Vec<_>>())
+            })
+            .collect::<Result<Vec<_>>>()?
+            .into_iter()
+            .flatten()
+            .collect();
+        let checked: Vec<Option<Verdict>> = match validator.as_mut() {
+            Some(v) => check(v.as_mut(), &derived)?,
+            None => vec![None; derived.len()],
+        };
+        let verdicts: Vec<Option<bool>> = checked
+            .iter()
+            .map(|v| v.as_ref().map(|v| v.valid))
+            .collect();
+        let episodes_in = episodes.len();
+        let mut dropped = 0;
+        let mut made = Vec::with_capacity(derived.len());
+        for ((parent, d), verdict) in derived.into_iter().zip(checked) {
+            let valid = verdict.as_ref().map(|v| v.valid);
+            if valid == Some(false) && !request.keep_invalid {
+                dropped += 1;
+                made.push(d);
+                continue;
+            }
+            let mut params = d.params.clone();
+            if let (Some(verdict), Some(object)) = (verdict, params.as_object_mut()) {
+                object.insert("validation".into(), verdict.detail);
+            }
+            lineages.push(Lineage {
+                kind: kind.into(),
+                parent: Some(parent),
+                params: Some(params),
+                seed: d.seed,
+                validated: valid,
+            });
+            episodes.push(d.episode.clone());
+            made.push(d);
+        }
+        reports.push(StepReport::new(
+            StepHead {
+                step: index,
+                kind,
+                episodes_in,
+                selected: selected.len(),
+            },
+            &made,
+            &verdicts,
+            dropped,
+            step.max_area,
+        ));
+    }
+
+    let modes = match (&path, before) {
+        (Some(path), Some(before)) => {
+            let after = path.shares(&spec, &episodes);
+            Some(ModeShift {
+                path: path.label(),
+                entropy_before: normalized_entropy(&before),
+                entropy_after: normalized_entropy(&after),
+                before,
+                after,
+            })
+        }
+        _ => None,
+    };
+    let frames = episodes.iter().map(|e| e.length).sum();
+    let mut report = AugmentReport {
+        source: request.dataset.display().to_string(),
+        validator: validator.as_ref().map(|v| v.name()),
+        steps: reports,
+        episodes: episodes.len(),
+        frames,
+        chunk_rows: 0,
+        modes,
+    };
+    let mut writer = writer;
+    writer.write_episodes(episodes)?;
+    let mut seeds = manifest.seeds.clone();
+    seeds.insert("augment".into(), request.config.seed);
+    let provenance = Provenance {
+        config: manifest.config.clone(),
+        inputs: manifest.inputs.clone(),
+        seeds,
+        report: json!({ "augment": report }),
+        lineages,
+        augment: Some(json!({
+            "config": request.config,
+            "config_hash": request.config.hash(),
+            "source": {
+                "path": request.dataset.display().to_string(),
+                "config_hash": manifest.config_hash,
+                "episodes": manifest.episodes.len(),
+            },
+            "validator": request.validate.map(ValidatorKind::name),
+            "keep_invalid": request.keep_invalid,
+        })),
+    };
+    let written = writer.finish(Some(provenance))?;
+    report.chunk_rows = written.chunk_rows;
+    Ok(report)
+}
+
+/// Validates new episodes in batches (one crossing into the simulator each).
+fn check(
+    validator: &mut dyn Validator,
+    derived: &[(usize, Derived)],
+) -> Result<Vec<Option<Verdict>>> {
+    let mut verdicts = Vec::with_capacity(derived.len());
+    for batch in derived.chunks(64) {
+        let episodes: Vec<&Episode> = batch.iter().map(|(_, d)| &d.episode).collect();
+        verdicts.extend(validator.check(&episodes)?.into_iter().map(Some));
+    }
+    Ok(verdicts)
+}
