@@ -37,7 +37,13 @@ demo: venv blas
 	$(BIN) train $(DEMO)/dataset --out $(DEMO)/run --preset small --steps 2000 --batch-size 64 --lr 1e-3 --warmup 100 --log-every 250
 	$(BIN) sample $(DEMO)/run --dataset $(DEMO)/dataset --episode 0 --frame 0 --n 64 --sample-task
 	$(BIN) eval $(DEMO)/run --episodes 50
-	$(BIN) viz all $(DEMO)/dataset --run $(DEMO)/run --save $(DEMO)/demo.rrd
+	$(BIN) augment $(DEMO)/dataset --out $(DEMO)/mirrored --config presets/sample-mirror.toml --validate sample-task --overwrite
+	$(BIN) train $(DEMO)/mirrored --out $(DEMO)/run-mirrored --preset small --steps 2000 --batch-size 64 --lr 1e-3 --warmup 100 --log-every 250
+	$(BIN) eval $(DEMO)/run-mirrored --episodes 50
+	$(BIN) sample $(DEMO)/run --obs "[[0.5, 0.12]]" --n 256 --sample-task --json > $(DEMO)/sample-plain.json
+	$(BIN) sample $(DEMO)/run-mirrored --obs "[[0.5, 0.12]]" --n 256 --sample-task --json > $(DEMO)/sample-mirrored.json
+	@$(PY) bench/compare_shares.py $(DEMO)/sample-plain.json $(DEMO)/sample-mirrored.json
+	$(BIN) viz all $(DEMO)/mirrored --run $(DEMO)/run-mirrored --save $(DEMO)/demo.rrd
 	@echo "Open the recording: pip install rerun-sdk==$(RERUN_VERSION) && rerun $(DEMO)/demo.rrd"
 	@echo "(or $(VENV)/bin/rerun $(DEMO)/demo.rrd; make screenshot writes $(DEMO)/demo.png headless)"
 
@@ -71,6 +77,7 @@ bench: venv blas torch-venv
 	$(PY) bench/mcap_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/bag_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/viz_demos.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
+	$(PY) bench/augment.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 
 clean:
 	rm -rf $(DEMO)

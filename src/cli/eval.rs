@@ -1,6 +1,6 @@
-//! `dpdata eval`: closed-loop rollouts of a run in the sample task's simulator.
+//! `dpdata eval`: closed-loop rollouts of a run in the sample task's simulator or in gym-pusht.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use dpdata_schemas::sample_task::SampleTask;
 use dpdata_train::rollout::{evaluate, Outcome};
@@ -9,12 +9,21 @@ use dpdata_train::Policy;
 /// Arguments of `dpdata eval`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The run folder (trained on `dpdata sample-data` logs or datasets).
-    pub run: PathBuf,
-    /// Number of seeded rollouts.
+    /// The run folder (`--env sample-task`: trained on `dpdata sample-data`; `--env pusht`: on a
+    /// dataset ingested with presets/pusht.toml).
+    #[arg(required_unless_present = "replay")]
+    pub run: Option<PathBuf>,
+    /// The simulator.
+    #[arg(long, value_enum, default_value = "sample-task")]
+    pub env: EnvArg,
+    /// `--env pusht` without a run: replay this Push-T dataset's own actions open loop from each
+    /// episode's first state (a check of the harness against a direct replay).
+    #[arg(long, conflicts_with = "run")]
+    pub replay: Option<PathBuf>,
+    /// Number of seeded rollouts (with --replay: the first N episodes).
     #[arg(long, default_value_t = 50)]
     pub episodes: usize,
-    /// Seed of the first rollout.
+    /// Seed of the first rollout (gym-pusht: the reset seed; diffusion_policy tests on 100000..).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Inference steps: DDIM steps for DDPM runs (default 16), iterations for CIDM runs (default 50).
@@ -25,9 +34,27 @@ pub struct Args {
     pub json: bool,
 }
 
+/// `--env` values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EnvArg {
+    /// The sample task's own simulator.
+    SampleTask,
+    /// gym-pusht (pip `gym-pusht==0.1.8`).
+    Pusht,
+}
+
 /// Runs `dpdata eval`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let policy = Policy::load(&args.run)?;
+    match (args.env, &args.run, &args.replay) {
+        (EnvArg::Pusht, _, Some(dataset)) => pusht::replay(dataset, &args),
+        (EnvArg::Pusht, Some(run), None) => pusht::run(run, &args),
+        (EnvArg::SampleTask, Some(run), None) => sample_task(run, &args),
+        _ => anyhow::bail!("--replay needs --env pusht"),
+    }
+}
+
+fn sample_task(run: &Path, args: &Args) -> anyhow::Result<()> {
+    let policy = Policy::load(run)?;
     let inference = super::sample::inference(&policy, false, args.steps);
     let result = evaluate(
         &policy,
@@ -47,7 +74,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!(
         "{} rollouts of {}: {} reached the goal ({:.0}%), {} hit the obstacle, {} timed out; {} went left, {} right",
         args.episodes,
-        args.run.display(),
+        run.display(),
         count(Outcome::Success),
         100.0 * result.success_rate,
         count(Outcome::Collision),
@@ -56,4 +83,107 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         result.right
     );
     Ok(())
+}
+
+#[cfg(feature = "pusht")]
+mod pusht {
+    use std::path::Path;
+
+    use anyhow::Context;
+    use dpdata_schemas::lerobot::LeRobotDataset;
+    use dpdata_schemas::pusht::{self, OBS_DIM};
+    use dpdata_schemas::Column;
+    use dpdata_train::pusht_env::{self, PushTEvaluation, Replay, Starts};
+    use dpdata_train::Policy;
+
+    use super::Args;
+
+    fn print(evaluation: &PushTEvaluation, what: &str, json: bool) {
+        if json {
+            println!(
+                "{}",
+                serde_json::json!({ "ok": true, "env": "pusht", "evaluation": evaluation })
+            );
+            return;
+        }
+        println!(
+            "{} rollouts of {what} in gym-pusht: mean max reward {:.3}, mean max coverage {:.3}, success {:.0}% (coverage > 0.95)",
+            evaluation.rollouts.len(),
+            evaluation.mean_max_reward,
+            evaluation.mean_max_coverage,
+            100.0 * evaluation.success_rate
+        );
+    }
+
+    /// Rolls a trained run out from seeded resets.
+    pub fn run(run: &Path, args: &Args) -> anyhow::Result<()> {
+        let policy = Policy::load(run)?;
+        let inference = super::super::sample::inference(&policy, false, args.steps);
+        let evaluation = pusht_env::evaluate_policy(&policy, args.episodes, args.seed, inference)?;
+        print(&evaluation, &run.display().to_string(), args.json);
+        Ok(())
+    }
+
+    /// Replays a Push-T dataset's first episodes open loop from their first states.
+    pub fn replay(dataset: &Path, args: &Args) -> anyhow::Result<()> {
+        let data = LeRobotDataset::open(dataset)?;
+        let state = data
+            .spec
+            .feature_index("observation.state")
+            .context("no observation.state")?;
+        let action = data.spec.feature_index("action").context("no action")?;
+        if data.spec.features[state].vector_dim() != Some(OBS_DIM) {
+            anyhow::bail!("{}: observation.state is not the Push-T layout of presets/pusht.toml ({OBS_DIM} dims)", dataset.display());
+        }
+        let (mut starts, mut actions) = (Vec::new(), Vec::new());
+        let wanted = args.episodes;
+        data.read_episodes(0, |episode| -> dpdata_schemas::Result<()> {
+            if starts.len() >= wanted {
+                return Ok(());
+            }
+            if let (Column::Vector(s), Column::Vector(a)) =
+                (&episode.columns[state], &episode.columns[action])
+            {
+                let first: Vec<f64> = s[..OBS_DIM].iter().map(|v| f64::from(*v)).collect();
+                starts.push(pusht::state(&first).0);
+                let steps: Vec<[f64; 2]> = a
+                    .chunks_exact(2)
+                    .map(|p| [f64::from(p[0]), f64::from(p[1])])
+                    .collect();
+                actions.push(steps[..steps.len().saturating_sub(1)].to_vec());
+            }
+            Ok(())
+        })?;
+        let n = starts.len();
+        let mut controller = Replay {
+            actions,
+            per_decision: 8,
+            cursor: vec![0; n],
+        };
+        let evaluation =
+            pusht_env::evaluate(&mut controller, &Starts::States(starts), usize::MAX, 2)?;
+        print(
+            &evaluation,
+            &format!("the demos of {}", dataset.display()),
+            args.json,
+        );
+        Ok(())
+    }
+}
+
+#[cfg(not(feature = "pusht"))]
+mod pusht {
+    use std::path::Path;
+
+    use super::Args;
+
+    /// Without the `pusht` feature there is no gym-pusht.
+    pub fn run(_run: &Path, _args: &Args) -> anyhow::Result<()> {
+        anyhow::bail!("this dpdata was built without the `pusht` feature (no embedded Python)")
+    }
+
+    /// Without the `pusht` feature there is no gym-pusht.
+    pub fn replay(dataset: &Path, args: &Args) -> anyhow::Result<()> {
+        run(dataset, args)
+    }
 }

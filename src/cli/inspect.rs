@@ -1,6 +1,7 @@
 //! `dpdata inspect`: a dataset's episodes, features, chunk spec and stats, or what ingest would see of
 //! an input.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use dpdata_ingest::message::Codec;
@@ -9,6 +10,7 @@ use dpdata_ingest::source::zarr::ZarrSource;
 use dpdata_ingest::SourceKind;
 use dpdata_schemas::chunk::table::ChunksFile;
 use dpdata_schemas::lerobot::LeRobotDataset;
+use dpdata_schemas::manifest::Manifest;
 use dpdata_schemas::FeatureShape;
 use serde_json::{json, Value};
 
@@ -100,6 +102,20 @@ fn describe_dataset(path: &Path) -> anyhow::Result<Value> {
             "normalize": { "obs": chunks.normalizers.obs.mode, "action": chunks.normalizers.action.mode },
         });
         value["stats"] = serde_json::to_value(&chunks.stats)?;
+        if let Ok(manifest) = Manifest::of_dataset(path) {
+            let mut lineage: BTreeMap<String, BTreeMap<&str, usize>> = BTreeMap::new();
+            for episode in &manifest.episodes {
+                let counts = lineage.entry(episode.lineage.kind.clone()).or_default();
+                *counts.entry("episodes").or_default() += 1;
+                let verdict = match episode.lineage.validated {
+                    Some(true) => "validated",
+                    Some(false) => "failed_validation",
+                    None => "not_validated",
+                };
+                *counts.entry(verdict).or_default() += 1;
+            }
+            value["lineage"] = serde_json::to_value(lineage)?;
+        }
         let report_path = path.join("dpdata/report.json");
         if let Ok(bytes) = std::fs::read(&report_path) {
             value["report"] = serde_json::from_slice(&bytes).unwrap_or(Value::Null);
@@ -381,6 +397,24 @@ fn render(value: &Value) -> String {
             l["max"]
         ),
     );
+    if let Some(lineage) = value["lineage"].as_object().filter(|l| l.len() > 1) {
+        let kinds: Vec<String> = lineage
+            .iter()
+            .map(|(kind, counts)| {
+                let not_checked = counts["not_validated"].as_u64().unwrap_or(0);
+                let failed = counts["failed_validation"].as_u64().unwrap_or(0);
+                let mut text = format!("{} {kind}", counts["episodes"]);
+                if kind != "original" {
+                    text.push_str(&format!(
+                        " ({} validated, {failed} failed, {not_checked} not checked)",
+                        counts["validated"].as_u64().unwrap_or(0)
+                    ));
+                }
+                text
+            })
+            .collect();
+        line(&mut out, format!("  lineage: {}", kinds.join(", ")));
+    }
     if let Some(tasks) = value["tasks"].as_array() {
         line(
             &mut out,

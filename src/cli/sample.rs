@@ -17,8 +17,13 @@ pub struct Args {
     /// The run folder written by `dpdata train`.
     pub run: PathBuf,
     /// The dataset whose observation conditions the samples.
-    #[arg(long)]
-    pub dataset: PathBuf,
+    #[arg(long, required_unless_present = "obs")]
+    pub dataset: Option<PathBuf>,
+    /// Sample at this raw observation instead of a dataset's: JSON rows, oldest first, each the run's
+    /// observation features in order, as `dpdata serve` takes them (`[[0.5, 0.12]]`; fewer than To
+    /// rows repeat the oldest).
+    #[arg(long, conflicts_with = "dataset")]
+    pub obs: Option<String>,
     /// Episode index.
     #[arg(long, default_value_t = 0)]
     pub episode: i64,
@@ -79,7 +84,18 @@ pub fn sample_at(
     seed: u64,
 ) -> anyhow::Result<Sampled> {
     let row = data.find(episode, frame)?;
-    let samples = policy.sample(data.obs_row(row), n, inference, seed)?;
+    sample_obs(policy, data.obs_row(row), n, inference, seed)
+}
+
+/// Samples `n` chunks at a normalized stacked observation and clusters them.
+pub fn sample_obs(
+    policy: &Policy,
+    obs: &[f32],
+    n: usize,
+    inference: Inference,
+    seed: u64,
+) -> anyhow::Result<Sampled> {
+    let samples = policy.sample(obs, n, inference, seed)?;
     let modes = cluster(&samples, MAX_MODES, seed);
     let spread = spread(&samples, policy.action_dim());
     Ok(Sampled {
@@ -105,20 +121,38 @@ pub fn open_policy(run: &Path, dataset: &Path) -> anyhow::Result<(Policy, ChunkD
 /// Runs `dpdata sample`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(args.n > 0, "--n must be at least 1");
-    let (policy, data) = open_policy(&args.run, &args.dataset)?;
+    let (policy, sampled, at) = match (&args.dataset, &args.obs) {
+        (Some(dataset), _) => {
+            let (policy, data) = open_policy(&args.run, dataset)?;
+            let inference = inference(&policy, args.ddpm, args.steps);
+            let sampled = sample_at(
+                &policy,
+                &data,
+                (args.episode, args.frame),
+                args.n,
+                inference,
+                args.seed,
+            )?;
+            let at = format!("episode {} frame {}", args.episode, args.frame);
+            (policy, sampled, at)
+        }
+        (None, Some(obs)) => {
+            let policy = Policy::load(&args.run)?;
+            let rows: Vec<Vec<f64>> = serde_json::from_str(obs)
+                .map_err(|e| anyhow::anyhow!("--obs: not JSON rows of numbers ({e})"))?;
+            let cond = policy.normalize_history(&rows)?;
+            let inference = inference(&policy, args.ddpm, args.steps);
+            let sampled = sample_obs(&policy, &cond, args.n, inference, args.seed)?;
+            (policy, sampled, format!("observation {obs}"))
+        }
+        (None, None) => anyhow::bail!("give --dataset (with --episode, --frame) or --obs"),
+    };
     let inference = inference(&policy, args.ddpm, args.steps);
     let Sampled {
         samples,
         modes,
         spread,
-    } = sample_at(
-        &policy,
-        &data,
-        (args.episode, args.frame),
-        args.n,
-        inference,
-        args.seed,
-    )?;
+    } = sampled;
     let d = policy.action_dim();
     let mean_spread: Vec<f64> = spread
         .iter()
@@ -162,8 +196,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let json = serde_json::json!({
             "ok": true,
             "run": args.run.display().to_string(),
-            "episode": args.episode,
-            "frame": args.frame,
+            "at": at,
             "n": args.n,
             "inference": format!("{inference:?}"),
             "executed": [policy.run.spec.obs_horizon - 1, policy.run.spec.obs_horizon - 1 + policy.run.spec.action_horizon],
@@ -183,12 +216,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         return Ok(());
     }
     println!(
-        "{} chunks of {} steps from {} at episode {} frame {} ({inference:?})",
+        "{} chunks of {} steps from {} at {at} ({inference:?})",
         args.n,
         policy.horizon(),
         args.run.display(),
-        args.episode,
-        args.frame
     );
     println!(
         "modes: {} (silhouette {:.2})",

@@ -136,6 +136,12 @@ fn sample_task_mirror_balances_the_modes_and_every_mirror_is_validated() {
         .as_f64()
         .expect("mean");
     assert!((mean_x - 0.5).abs() < 1e-3, "mean x {mean_x}");
+    let inspected = dpdata_ok(&["inspect", s(&out)]);
+    assert!(
+        inspected
+            .contains("lineage: 40 mirror (40 validated, 0 failed, 0 not checked), 40 original"),
+        "{inspected}"
+    );
     // viz coverage tells the originals from the mirrors and shows the modes before and after.
     let rrd = dir.path().join("coverage.rrd");
     let coverage = json(&dpdata_ok(&[

@@ -32,17 +32,14 @@ fn single_threaded(args: &[&str]) -> serde_json::Value {
     json(&String::from_utf8_lossy(&output.stdout))
 }
 
-/// Trains `objective` on the sample task, then checks the start-state samples cover both ways and
-/// the closed-loop success rate over 50 seeded rollouts.
-/// Trains a `small` policy on the sample task for `steps` steps, then checks its samples at the start
-/// state (both modes) and 50 closed-loop rollouts (at least 90% reach the goal).
-fn sample_task_policy(objective: &str, steps: &str) {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let dataset = sample_dataset(dir.path());
-    let run = dir.path().join("run");
+/// Trains a `small` policy on a sample-task dataset for `steps` steps, then checks its samples at the
+/// first observation of episode 0 (both modes) and 50 closed-loop rollouts (at least 90% reach the
+/// goal); the left and right counts of 256 samples at the task's start state (0.5, 0.12).
+pub fn sample_task_policy(objective: &str, steps: &str, dataset: &Path, dir: &Path) -> (u64, u64) {
+    let run = dir.join(format!("run-{objective}"));
     let trained = single_threaded(&[
         "train",
-        s(&dataset),
+        s(dataset),
         "--out",
         s(&run),
         "--json",
@@ -75,7 +72,7 @@ fn sample_task_policy(objective: &str, steps: &str) {
         "sample",
         s(&run),
         "--dataset",
-        s(&dataset),
+        s(dataset),
         "--episode",
         "0",
         "--frame",
@@ -100,7 +97,21 @@ fn sample_task_policy(objective: &str, steps: &str) {
         (major - left.max(right) as f64 / 64.0).abs() < 0.05,
         "{shares} vs {left}/{right}"
     );
-    crate::viz::check_modes_recording(&run, &dataset, dir.path(), &sampled);
+    crate::viz::check_modes_recording(&run, dataset, dir, &sampled);
+    // At the task's own start state (x = 0.5, on the mirror line), not one demo's jittered start.
+    let at_start = json(&dpdata_ok(&[
+        "sample",
+        s(&run),
+        "--obs",
+        "[[0.5, 0.12]]",
+        "--n",
+        "256",
+        "--sample-task",
+        "--json",
+    ]));
+    let start_left = at_start["sample_task"]["left"].as_u64().expect("left");
+    let start_right = at_start["sample_task"]["right"].as_u64().expect("right");
+    println!("{objective}: 256 samples at the task's start (0.5, 0.12): {start_left} left, {start_right} right");
     let evaluation = single_threaded(&["eval", s(&run), "--episodes", "50", "--json"]);
     let rate = evaluation["evaluation"]["success_rate"]
         .as_f64()
@@ -112,18 +123,50 @@ fn sample_task_policy(objective: &str, steps: &str) {
         evaluation["evaluation"]["right"]
     );
     assert!(rate >= 0.9, "{objective}: success rate {rate}");
+    (start_left, start_right)
 }
 
 #[test]
-fn ddpm_policy_on_the_sample_task_is_bimodal_and_reaches_the_goal() {
-    sample_task_policy("ddpm", "2000");
+fn ddpm_policy_on_the_sample_task_is_bimodal_and_reaches_the_goal_and_its_mirror_is_even() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = sample_dataset(dir.path());
+    let (left, right) = sample_task_policy("ddpm", "2000", &dataset, dir.path());
+    // The same training on the mirrored set (the 40 demos plus their 40 validated mirrors, 50/50).
+    let mirrored = dir.path().join("mirrored");
+    let preset = root().join("presets/sample-mirror.toml");
+    dpdata_ok(&[
+        "augment",
+        s(&dataset),
+        "--out",
+        s(&mirrored),
+        "--config",
+        s(&preset),
+        "--validate",
+        "sample-task",
+    ]);
+    let other = dir.path().join("mirror-run");
+    std::fs::create_dir_all(&other).expect("dir");
+    let (mirror_left, mirror_right) = sample_task_policy("ddpm", "2000", &mirrored, &other);
+    let share = |a: u64, b: u64| 100.0 * a as f64 / (a + b) as f64;
+    println!(
+        "samples at the task's start state, left/right: plain run {left}/{right} ({:.0}% left), mirrored run {mirror_left}/{mirror_right} ({:.0}% left)",
+        share(left, right),
+        share(mirror_left, mirror_right)
+    );
+    let mirror_share = share(mirror_left, mirror_right);
+    assert!(
+        (35.0..=65.0).contains(&mirror_share),
+        "mirrored run: {mirror_share}% left"
+    );
 }
 
 #[test]
 fn cidm_policy_on_the_sample_task_is_bimodal_and_reaches_the_goal() {
     // CIDM's L1 fit of the clipped field converges more slowly: after 2,000 steps its rollouts
     // reached the goal in 88% of the 50 episodes, after 3,000 in 94%.
-    sample_task_policy("cidm", "3000");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = sample_dataset(dir.path());
+    sample_task_policy("cidm", "3000", &dataset, dir.path());
 }
 
 #[test]
@@ -318,15 +361,15 @@ fn pusht_losses_fall_and_samples_stay_in_the_workspace() {
             "--preset",
             "small",
             "--steps",
-            "300",
+            "2000",
             "--batch-size",
             "64",
             "--lr",
             "1e-3",
             "--warmup",
-            "30",
+            "100",
             "--log-every",
-            "50",
+            "250",
             "--val-ratio",
             "0.05",
         ],
@@ -375,4 +418,66 @@ fn pusht_losses_fall_and_samples_stay_in_the_workspace() {
             }
         }
     }
+    pusht_eval_matches_gym_pusht(&fixtures, &dataset, &run);
+}
+
+/// `dpdata eval --env pusht`: its harness replays the demos as gym-pusht does driven directly, and
+/// the trained run scores above random targets.
+fn pusht_eval_matches_gym_pusht(fixtures: &Path, dataset: &Path, run: &Path) {
+    let Some(python) = crate::common::python("pusht_eval_matches_gym_pusht") else {
+        return;
+    };
+    let zarr = fixtures.join("pusht/pusht_cchi_v7_replay.zarr");
+    let ours = json(&dpdata_ok(&[
+        "eval",
+        "--env",
+        "pusht",
+        "--replay",
+        s(dataset),
+        "--episodes",
+        "10",
+        "--json",
+    ]));
+    let direct = json(&crate::common::run_python(
+        &python,
+        "pusht_direct.py",
+        &["replay", s(&zarr), "10"],
+    ));
+    let ours_coverage: Vec<f64> = ours["evaluation"]["rollouts"]
+        .as_array()
+        .expect("rollouts")
+        .iter()
+        .map(|r| r["max_coverage"].as_f64().expect("coverage"))
+        .collect();
+    let direct_coverage: Vec<f64> =
+        serde_json::from_value(direct["max_coverage"].clone()).expect("coverages");
+    println!("Push-T demo replay, max coverage of episodes 0-9: dpdata eval {ours_coverage:.3?}, gym-pusht directly {direct_coverage:.3?}");
+    for (a, b) in ours_coverage.iter().zip(&direct_coverage) {
+        assert!((a - b).abs() < 0.01, "{a} vs {b}");
+    }
+    let evaluation = single_threaded(&[
+        "eval",
+        s(run),
+        "--env",
+        "pusht",
+        "--episodes",
+        "20",
+        "--seed",
+        "100000",
+        "--json",
+    ]);
+    let score = evaluation["evaluation"]["mean_max_reward"]
+        .as_f64()
+        .expect("score");
+    let floor = json(&crate::common::run_python(
+        &python,
+        "pusht_direct.py",
+        &["random", "20", "100000"],
+    ));
+    let floor = floor["mean_max_reward"].as_f64().expect("floor");
+    println!("Push-T, 20 rollouts from seeds 100000..: trained run mean max reward {score:.3} (success {}), random targets {floor:.3}", evaluation["evaluation"]["success_rate"]);
+    assert!(
+        score > 2.0 * floor && score > floor + 0.05,
+        "{score} vs the random floor {floor}"
+    );
 }

@@ -21,6 +21,8 @@ pub mod net;
 pub mod objective;
 pub mod optim;
 pub mod policy;
+#[cfg(feature = "pusht")]
+pub mod pusht_env;
 pub mod rollout;
 pub mod run;
 pub mod schedule;

@@ -1,0 +1,271 @@
+//! Closed-loop evaluation in gym-pusht (pinned `gym-pusht==0.1.8`, through an embedded Python):
+//! receding horizon with the run's To and Ta, at most 300 steps, observations built as
+//! `presets/pusht.toml` builds them (the 9 block keypoints of the state's pose, then the agent).
+//! An episode's score is its largest `clip(coverage / 0.95, 0, 1)` (diffusion_policy's max reward);
+//! it succeeds when the coverage passes 0.95, where gym-pusht ends the episode.
+
+use std::ffi::CString;
+
+use dpdata_schemas::pusht::{self, OBS_DIM};
+use dpdata_schemas::python::{self, Package};
+use pyo3::prelude::*;
+use serde::Serialize;
+
+use crate::policy::{Inference, Policy};
+use crate::rollout::MAX_STEPS;
+use crate::{Error, Result};
+
+/// The pinned gym-pusht.
+pub const GYM_PUSHT: Package = Package {
+    module: "gym_pusht",
+    requirement: "gym-pusht==0.1.8",
+};
+
+/// gym-pusht's success threshold on coverage.
+pub const SUCCESS_COVERAGE: f64 = 0.95;
+
+const BRIDGE: &str = include_str!("../python/pusht_env.py");
+
+/// Where the episodes start.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Starts {
+    /// gym-pusht's random reset with each seed.
+    Seeds(Vec<u64>),
+    /// These states (`[agent_x, agent_y, block_x, block_y, block_angle]`), restored exactly.
+    States(Vec<Vec<f64>>),
+}
+
+/// What chooses the actions.
+pub trait Controller {
+    /// The next absolute actions (each `[x, y]`) of every listed episode, given each one's last To
+    /// observation rows; an empty list ends that episode.
+    fn next(
+        &mut self,
+        episodes: &[usize],
+        histories: &[&[Vec<f64>]],
+        decision: u64,
+    ) -> Result<Vec<Vec<[f64; 2]>>>;
+}
+
+/// A trained run: the first Ta actions of each sampled chunk.
+pub struct PolicyController<'a> {
+    /// The run.
+    pub policy: &'a Policy,
+    /// DDIM/DDPM/CIDM steps.
+    pub inference: Inference,
+    /// Seed of the sampling noise.
+    pub seed: u64,
+}
+
+impl Controller for PolicyController<'_> {
+    fn next(
+        &mut self,
+        _episodes: &[usize],
+        histories: &[&[Vec<f64>]],
+        decision: u64,
+    ) -> Result<Vec<Vec<[f64; 2]>>> {
+        let mut cond = Vec::with_capacity(histories.len() * self.policy.obs_width());
+        for history in histories {
+            cond.extend(self.policy.normalize_history(history)?);
+        }
+        let chunks =
+            self.policy
+                .sample_batch(&cond, self.inference, self.seed ^ (decision << 32))?;
+        let width = self.policy.horizon() * self.policy.action_dim();
+        Ok((0..histories.len())
+            .map(|k| {
+                let obs = &cond[k * self.policy.obs_width()..(k + 1) * self.policy.obs_width()];
+                let chunk = self
+                    .policy
+                    .to_absolute(obs, &chunks[k * width..(k + 1) * width]);
+                self.policy
+                    .executed(&chunk)
+                    .chunks_exact(2)
+                    .map(|a| [a[0], a[1]])
+                    .collect()
+            })
+            .collect())
+    }
+}
+
+/// Recorded actions replayed open loop, `per_decision` at a time (a scripted policy that checks the
+/// harness: from a demo's first state it must reach what a direct replay reaches).
+pub struct Replay {
+    /// Each episode's actions.
+    pub actions: Vec<Vec<[f64; 2]>>,
+    /// Actions handed out per decision.
+    pub per_decision: usize,
+    /// How far each episode has got.
+    pub cursor: Vec<usize>,
+}
+
+impl Controller for Replay {
+    fn next(
+        &mut self,
+        episodes: &[usize],
+        _histories: &[&[Vec<f64>]],
+        _decision: u64,
+    ) -> Result<Vec<Vec<[f64; 2]>>> {
+        Ok(episodes
+            .iter()
+            .map(|e| {
+                let (actions, at) = (&self.actions[*e], self.cursor[*e]);
+                let end = (at + self.per_decision).min(actions.len());
+                self.cursor[*e] = end;
+                actions[at..end].to_vec()
+            })
+            .collect())
+    }
+}
+
+/// One rollout.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PushTRollout {
+    /// The reset seed, for seeded starts.
+    pub seed: Option<u64>,
+    /// The largest `clip(coverage / 0.95, 0, 1)`.
+    pub max_reward: f64,
+    /// The largest coverage of the goal.
+    pub max_coverage: f64,
+    /// Whether the coverage passed 0.95.
+    pub success: bool,
+    /// Steps taken.
+    pub steps: usize,
+}
+
+/// Results over several rollouts.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PushTEvaluation {
+    /// Every rollout.
+    pub rollouts: Vec<PushTRollout>,
+    /// Mean of the max rewards (diffusion_policy's `mean_score`).
+    pub mean_max_reward: f64,
+    /// Mean of the max coverages.
+    pub mean_max_coverage: f64,
+    /// Share of successes.
+    pub success_rate: f64,
+}
+
+/// Checks the run observes the Push-T layout (`presets/pusht.toml`) and takes `[x, y]` targets.
+pub fn check_run(policy: &Policy) -> Result<()> {
+    let spec = &policy.run.spec;
+    if spec.obs_dim != OBS_DIM || policy.action_dim() != 2 {
+        return Err(Error::Invalid(format!(
+            "gym-pusht gives the 9 block keypoints and the agent ({OBS_DIM} dims, presets/pusht.toml) and takes [x, y] targets; this run has obs_dim {} and action_dim {}",
+            spec.obs_dim,
+            policy.action_dim()
+        )));
+    }
+    Ok(())
+}
+
+fn python_error(py: Python<'_>, error: &PyErr) -> Error {
+    Error::Invalid(format!("gym-pusht failed: {}", error.value(py)))
+}
+
+/// Rolls every start out with `controller` for at most `max_steps` steps (all episodes advanced
+/// together: one controller call per decision for all running episodes).
+pub fn evaluate(
+    controller: &mut dyn Controller,
+    starts: &Starts,
+    max_steps: usize,
+    to: usize,
+) -> Result<PushTEvaluation> {
+    let max_steps = max_steps.min(MAX_STEPS);
+    Python::attach(|py| -> Result<PushTEvaluation> {
+        python::ready(py, GYM_PUSHT).map_err(Error::Invalid)?;
+        let code = CString::new(BRIDGE).map_err(|e| Error::Invalid(e.to_string()))?;
+        let module = PyModule::from_code(py, &code, c"pusht_env.py", c"pusht_env")
+            .map_err(|e| python_error(py, &e))?;
+        let (seeds, states): (Vec<u64>, Vec<Vec<f64>>) = match starts {
+            Starts::Seeds(s) => (s.clone(), Vec::new()),
+            Starts::States(s) => (Vec::new(), s.clone()),
+        };
+        let batch = module
+            .getattr("Batch")
+            .and_then(|b| b.call1((seeds.clone(), states)))
+            .map_err(|e| python_error(py, &e))?;
+        let first: Vec<Vec<f64>> = batch
+            .call_method0("states")
+            .and_then(|s| s.extract())
+            .map_err(|e| python_error(py, &e))?;
+        let coverages: Vec<f64> = batch
+            .call_method0("coverages")
+            .and_then(|s| s.extract())
+            .map_err(|e| python_error(py, &e))?;
+        let n = first.len();
+        let mut histories: Vec<Vec<Vec<f64>>> =
+            first.iter().map(|s| vec![pusht::observation(s)]).collect();
+        let mut max_coverage = coverages;
+        let mut steps = vec![0usize; n];
+        let mut done: Vec<bool> = max_coverage.iter().map(|c| *c > SUCCESS_COVERAGE).collect();
+        for decision in 0u64.. {
+            let active: Vec<usize> = (0..n).filter(|i| !done[*i]).collect();
+            if active.is_empty() {
+                break;
+            }
+            let views: Vec<&[Vec<f64>]> = active.iter().map(|i| histories[*i].as_slice()).collect();
+            let actions = controller.next(&active, &views, decision)?;
+            for (i, chunk) in active.iter().zip(actions) {
+                if chunk.is_empty() {
+                    done[*i] = true;
+                }
+                for action in chunk {
+                    let (state, coverage): (Vec<f64>, f64) = batch
+                        .call_method1("step", (*i, action.to_vec()))
+                        .and_then(|r| r.extract())
+                        .map_err(|e| python_error(py, &e))?;
+                    steps[*i] += 1;
+                    max_coverage[*i] = max_coverage[*i].max(coverage);
+                    histories[*i].push(pusht::observation(&state));
+                    if coverage > SUCCESS_COVERAGE || steps[*i] >= max_steps {
+                        done[*i] = true;
+                        break;
+                    }
+                }
+                let keep = histories[*i].len().saturating_sub(to);
+                histories[*i].drain(..keep);
+            }
+        }
+        let rollouts: Vec<PushTRollout> = (0..n)
+            .map(|i| PushTRollout {
+                seed: seeds.get(i).copied(),
+                max_reward: (max_coverage[i] / SUCCESS_COVERAGE).clamp(0.0, 1.0),
+                max_coverage: max_coverage[i],
+                success: max_coverage[i] > SUCCESS_COVERAGE,
+                steps: steps[i],
+            })
+            .collect();
+        let mean =
+            |f: fn(&PushTRollout) -> f64| rollouts.iter().map(f).sum::<f64>() / n.max(1) as f64;
+        Ok(PushTEvaluation {
+            mean_max_reward: mean(|r| r.max_reward),
+            mean_max_coverage: mean(|r| r.max_coverage),
+            success_rate: mean(|r| f64::from(u8::from(r.success))),
+            rollouts,
+        })
+    })
+}
+
+/// Rolls a run out from `episodes` seeded resets (`seed`, `seed + 1`, ...; diffusion_policy's test
+/// seeds start at 100000).
+pub fn evaluate_policy(
+    policy: &Policy,
+    episodes: usize,
+    seed: u64,
+    inference: Inference,
+) -> Result<PushTEvaluation> {
+    check_run(policy)?;
+    let seeds = (0..episodes as u64).map(|i| seed + i).collect();
+    let mut controller = PolicyController {
+        policy,
+        inference,
+        seed,
+    };
+    evaluate(
+        &mut controller,
+        &Starts::Seeds(seeds),
+        MAX_STEPS,
+        policy.run.spec.obs_horizon,
+    )
+}
