@@ -11,6 +11,7 @@ export DPDATA_PYTHON ?= $(PY)
 BIN := $(CARGO_TARGET_DIR)/debug/dpdata
 DEMO := demo-out
 RERUN_VERSION := 0.36.3
+SKIPS := $(CARGO_TARGET_DIR)/dpdata-skips.log
 
 .PHONY: venv blas torch-venv demo screenshot test bench clean
 
@@ -56,9 +57,15 @@ screenshot: venv
 test: venv blas
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets -- -D warnings
-	set -o pipefail; cargo test --workspace 2>&1 | tee $(CARGO_TARGET_DIR)/dpdata-test.log
-	@awk '/^test result:/ { passed += $$4; failed += $$6 } END { printf "%d passed, %d failed\n", passed, failed }' \
-		$(CARGO_TARGET_DIR)/dpdata-test.log
+	@rm -f $(SKIPS) $(CARGO_TARGET_DIR)/dpdata-test.sid; status=0; \
+	set -o pipefail; DPDATA_SKIP_LOG=$(SKIPS) setsid -w bash -c 'echo $$$$ > $(CARGO_TARGET_DIR)/dpdata-test.sid; exec cargo test --workspace' 2>&1 \
+		| tee $(CARGO_TARGET_DIR)/dpdata-test.log || status=$$?; \
+	bash tests/leftovers.sh "$$(cat $(CARGO_TARGET_DIR)/dpdata-test.sid)" || status=1; \
+	skipped=$$(cut -d: -f1 $(SKIPS) 2>/dev/null | sort -u | wc -l); \
+	awk -v skipped=$$skipped '/^test result:/ { passed += $$4; failed += $$6 } END { printf "%d passed, %d failed, %d skipped\n", passed - skipped, failed, skipped }' \
+		$(CARGO_TARGET_DIR)/dpdata-test.log; \
+	if [ "$$skipped" -gt 0 ]; then echo "skipped (returned early, counted as passed by cargo):"; sort -u $(SKIPS) | sed 's/^/  /'; fi; \
+	exit $$status
 
 # PyTorch for the trainer benchmark and the golden files only (a 5 GB CUDA build from PyPI; not
 # needed by demo or test).

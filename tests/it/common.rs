@@ -27,20 +27,38 @@ pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// The shared fixtures (`DPDATA_FIXTURES`, else `../shared/fixtures`), or `None` after printing a skip.
+/// Records that `test` could not run and why: a line in `DPDATA_SKIP_LOG` (set by `make test`, which
+/// counts and lists the skips in its summary), and on stderr.
+pub fn skip(test: &str, why: &str) {
+    eprintln!("skipped {test}: {why}");
+    if let Some(log) = std::env::var_os("DPDATA_SKIP_LOG") {
+        use std::io::Write;
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log);
+        if let Ok(mut file) = file {
+            let _ = writeln!(file, "{test}: {why}");
+        }
+    }
+}
+
+/// The shared fixtures (`DPDATA_FIXTURES`, else `../shared/fixtures`), or `None` after recording a
+/// skip. Under CI, which always has them, their absence fails the test.
 pub fn fixtures(test: &str) -> Option<PathBuf> {
     let dir = std::env::var_os("DPDATA_FIXTURES")
         .map(PathBuf::from)
         .unwrap_or_else(|| root().join("../shared/fixtures"));
     if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!(
-            "skipped {test}: no fixtures at {} (set DPDATA_FIXTURES)",
-            dir.display()
-        );
-        None
+        return Some(dir);
     }
+    let why = format!("no fixtures at {} (set DPDATA_FIXTURES)", dir.display());
+    assert!(
+        std::env::var_os("CI").is_none(),
+        "{test}: {why}: CI must have the shared fixtures"
+    );
+    skip(test, &why);
+    None
 }
 
 /// The project venv's Python with pyarrow (`DPDATA_PYTHON`, else `.venv/bin/python`). Without one the
@@ -64,11 +82,43 @@ pub fn python(test: &str) -> Option<PathBuf> {
         "{test}: no project venv at {} (run `make venv`)",
         python.display()
     );
-    eprintln!(
-        "skipped {test}: no project venv at {} (run `make venv`)",
-        python.display()
+    skip(
+        test,
+        &format!("no project venv at {} (run `make venv`)", python.display()),
     );
     None
+}
+
+/// A child process started in a process group of its own, ended with its whole group (SIGKILL, then
+/// waited for) when the guard is dropped: also when the test fails or panics.
+pub struct ChildGuard(pub std::process::Child);
+
+impl ChildGuard {
+    /// Starts `command` in a new process group.
+    pub fn spawn(command: &mut Command) -> ChildGuard {
+        use std::os::unix::process::CommandExt;
+        ChildGuard(
+            command
+                .process_group(0)
+                .spawn()
+                .expect("spawn a child process"),
+        )
+    }
+
+    /// Sends `signal` (`-INT`, `-TERM`, ...) to the child's whole process group.
+    pub fn signal(&self, signal: &str) {
+        let _ = Command::new("kill")
+            .args([signal, "--", &format!("-{}", self.0.id())])
+            .status();
+    }
+}
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        // The child and anything it started in its group, whether or not the child is still running.
+        self.signal("-KILL");
+        let _ = self.0.wait();
+    }
 }
 
 /// Runs a script from `tests/python` and returns its stdout, failing the test with its output otherwise.

@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use dpdata_schemas::lerobot::LeRobotDataset;
 
-use crate::common::{dpdata, dpdata_ok, json, python, run_python, s, sample_dataset};
+use crate::common::{dpdata, dpdata_ok, json, python, run_python, s, sample_dataset, ChildGuard};
 
 fn lengths(dataset: &Path) -> Vec<usize> {
     LeRobotDataset::open(dataset)
@@ -176,20 +176,20 @@ fn demos_stream_to_a_listening_viewer_over_grpc() {
     let port = free_port();
     // The pip package's `rerun` as a server that saves what it receives (no viewer window).
     let rerun = python.with_file_name("rerun");
-    let mut server = Command::new(&rerun)
-        .args([
-            "--bind",
-            "127.0.0.1",
-            "--port",
-            &port.to_string(),
-            "--save",
-            s(&streamed),
-        ])
-        .env("RERUN_ANALYTICS", "0")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start the rerun server");
+    let mut server = ChildGuard::spawn(
+        Command::new(&rerun)
+            .args([
+                "--bind",
+                "127.0.0.1",
+                "--port",
+                &port.to_string(),
+                "--save",
+                s(&streamed),
+            ])
+            .env("RERUN_ANALYTICS", "0")
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
     let listening = (0..100).any(|_| {
         std::thread::sleep(Duration::from_millis(100));
         std::net::TcpStream::connect(("127.0.0.1", port)).is_ok()
@@ -207,19 +207,15 @@ fn demos_stream_to_a_listening_viewer_over_grpc() {
             "--json",
         ])
     });
-    // Ctrl-C makes the server finish the file; then it exits by itself.
-    Command::new("kill")
-        .args(["-INT", &server.id().to_string()])
-        .status()
-        .expect("kill -INT");
+    // Ctrl-C (to the server's whole group: the pip `rerun` launcher and the viewer binary) makes the
+    // server finish the file; then it exits by itself. The guard ends whatever is left.
+    server.signal("-INT");
     let stopped = (0..100).any(|_| {
         std::thread::sleep(Duration::from_millis(100));
-        server.try_wait().ok().flatten().is_some()
+        server.0.try_wait().ok().flatten().is_some()
     });
-    if !stopped {
-        server.kill().ok();
-        server.wait().ok();
-    }
+    drop(server);
+    eprintln!("rerun server stopped on SIGINT: {stopped}");
     assert!(listening, "the rerun server did not listen on {port}");
     let sent = sent.expect("sent");
     assert!(
