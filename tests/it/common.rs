@@ -107,8 +107,10 @@ impl ChildGuard {
 
     /// Sends `signal` (`-INT`, `-TERM`, ...) to the child's whole process group.
     pub fn signal(&self, signal: &str) {
+        // A group that has already gone is fine: kill's complaint is not shown.
         let _ = Command::new("kill")
             .args([signal, "--", &format!("-{}", self.0.id())])
+            .stderr(std::process::Stdio::null())
             .status();
     }
 }

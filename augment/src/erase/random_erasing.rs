@@ -201,21 +201,45 @@ mod tests {
         let mut rng = Rng::new(11);
         let draws = 10_000;
         let mut erased = 0;
+        let mut areas = Vec::new();
         for _ in 0..draws {
             let Some(b) = erasing.draw(h, w, &mut rng) else {
                 continue;
             };
             erased += 1;
             assert!(b.top + b.height <= h && b.left + b.width <= w);
-            // Rounding h and w moves the area and aspect a little past the drawn ranges.
-            let fraction = b.area_fraction(h, w);
-            assert!((0.02 * 0.8..=0.33 * 1.2).contains(&fraction), "{fraction}");
-            let aspect = b.height as f64 / b.width as f64;
-            assert!((0.3 * 0.75..=3.3 / 0.75).contains(&aspect), "{aspect}");
+            // h and w are rounded: the box must come from some unrounded h', w' within 0.5 of them
+            // whose area share lies in `scale` and whose aspect h' / w' lies in `ratio`.
+            let (bh, bw) = (b.height as f64, b.width as f64);
+            let area = (h * w) as f64;
+            let (low, high) = (
+                ((bh - 0.5) * (bw - 0.5)) / area,
+                ((bh + 0.5) * (bw + 0.5)) / area,
+            );
+            assert!(
+                high >= 0.02 && low <= 0.33,
+                "area share {} of {}x{}",
+                b.area_fraction(h, w),
+                b.height,
+                b.width
+            );
+            let (lowest, highest) = ((bh - 0.5) / (bw + 0.5), (bh + 0.5) / (bw - 0.5));
+            assert!(
+                highest >= 0.3 && lowest <= 3.3,
+                "aspect {}x{}",
+                b.height,
+                b.width
+            );
+            areas.push(b.area_fraction(h, w));
         }
         let share = erased as f64 / draws as f64;
         let se = (0.5f64 * 0.5 / draws as f64).sqrt();
-        assert!((share - 0.5).abs() < 2.0 * se + 0.002, "share {share}");
+        let mean = areas.iter().sum::<f64>() / areas.len() as f64;
+        println!("erased share {share} (p 0.5, standard error {se:.4}); mean area {mean:.4}");
+        assert!((share - 0.5).abs() < 2.0 * se, "share {share}");
+        // Drawn uniformly in `scale` (boxes too long for the image drawn again): the mean area lies
+        // well inside the range.
+        assert!((0.12..0.2).contains(&mean), "mean area {mean}");
     }
 
     #[test]
