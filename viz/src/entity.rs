@@ -1,4 +1,4 @@
-//! Entity paths (DESIGN.md section 10) built from parts, so feature and dim names with `/`, spaces or
+//! Entity paths (ARCHITECTURE.md, "Rerun entity paths") built from parts, so feature and dim names with `/`, spaces or
 //! dots stay one part each.
 
 use rerun::{EntityPath, EntityPathPart};

@@ -1,6 +1,6 @@
 //! dpdata viz: Rerun recordings of demonstrations (`demos`), of how the demonstrations cover the task
 //! (`coverage`) and of the modes of a trained policy's sampled actions (`modes`), saved as `.rrd` or
-//! sent to a viewer. Entity paths follow DESIGN.md section 10; every recording carries a blueprint.
+//! sent to a viewer. Entity paths follow ARCHITECTURE.md; every recording carries a blueprint.
 
 pub mod coverage;
 pub mod demos;
