@@ -184,15 +184,15 @@ pub fn augment(request: &AugmentRequest) -> Result<AugmentReport> {
             .collect();
         let episodes_in = episodes.len();
         let mut dropped = 0;
-        let mut made = Vec::with_capacity(derived.len());
+        let mut measures = Vec::with_capacity(derived.len());
         for ((parent, d), verdict) in derived.into_iter().zip(checked) {
+            measures.push(d.measures);
             let valid = verdict.as_ref().map(|v| v.valid);
             if valid == Some(false) && !request.keep_invalid {
                 dropped += 1;
-                made.push(d);
                 continue;
             }
-            let mut params = d.params.clone();
+            let mut params = d.params;
             if let (Some(verdict), Some(object)) = (verdict, params.as_object_mut()) {
                 object.insert("validation".into(), verdict.detail);
             }
@@ -203,8 +203,7 @@ pub fn augment(request: &AugmentRequest) -> Result<AugmentReport> {
                 seed: d.seed,
                 validated: valid,
             });
-            episodes.push(d.episode.clone());
-            made.push(d);
+            episodes.push(d.episode);
         }
         reports.push(StepReport::new(
             StepHead {
@@ -213,7 +212,7 @@ pub fn augment(request: &AugmentRequest) -> Result<AugmentReport> {
                 episodes_in,
                 selected: selected.len(),
             },
-            &made,
+            &measures,
             &verdicts,
             dropped,
             step.max_area,

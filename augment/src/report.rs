@@ -6,7 +6,7 @@ use dpdata_schemas::modes::{cluster, resample};
 use dpdata_schemas::{DatasetSpec, Episode};
 use serde::Serialize;
 
-use crate::augmentor::Derived;
+use crate::augmentor::Measures;
 
 /// Bins of the erased-area histogram.
 pub const AREA_BINS: usize = 10;
@@ -106,19 +106,19 @@ pub struct ModeShift {
 }
 
 impl StepReport {
-    /// A step's record from what it made and what was kept.
+    /// A step's record from the measures of every episode it made and what was kept.
     pub fn new(
         head: StepHead,
-        derived: &[Derived],
+        derived: &[Measures],
         verdicts: &[Option<bool>],
         dropped: usize,
         max_area: Option<f64>,
     ) -> StepReport {
-        let max = |f: fn(&Derived) -> Option<f64>| derived.iter().filter_map(f).reduce(f64::max);
+        let max = |f: fn(&Measures) -> Option<f64>| derived.iter().filter_map(f).reduce(f64::max);
         let erase = max_area.map(|max_area| {
             let areas: Vec<f64> = derived
                 .iter()
-                .flat_map(|d| d.measures.erased.iter().flatten().copied())
+                .flat_map(|d| d.erased.iter().flatten().copied())
                 .collect();
             let mut histogram = vec![0; AREA_BINS];
             for a in &areas {
@@ -126,7 +126,7 @@ impl StepReport {
                 histogram[bin.min(AREA_BINS - 1)] += 1;
             }
             EraseSummary {
-                images: derived.iter().map(|d| d.measures.erased.len()).sum(),
+                images: derived.iter().map(|d| d.erased.len()).sum(),
                 erased: areas.len(),
                 mean_area: if areas.is_empty() {
                     0.0
@@ -153,8 +153,8 @@ impl StepReport {
             failed: verdicts.iter().filter(|v| **v == Some(false)).count(),
             dropped,
             episodes_out: episodes_in + derived.len() - dropped,
-            involution_error: max(|d| d.measures.involution_error),
-            rigid_fit_residual: max(|d| d.measures.rigid_fit_residual),
+            involution_error: max(|d| d.involution_error),
+            rigid_fit_residual: max(|d| d.rigid_fit_residual),
             erase,
         }
     }

@@ -121,7 +121,7 @@ pub fn open_policy(run: &Path, dataset: &Path) -> anyhow::Result<(Policy, ChunkD
 /// Runs `dpdata sample`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(args.n > 0, "--n must be at least 1");
-    let (policy, sampled, at) = match (&args.dataset, &args.obs) {
+    let (policy, sampled, at, inference) = match (&args.dataset, &args.obs) {
         (Some(dataset), _) => {
             let (policy, data) = open_policy(&args.run, dataset)?;
             let inference = inference(&policy, args.ddpm, args.steps);
@@ -134,7 +134,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 args.seed,
             )?;
             let at = format!("episode {} frame {}", args.episode, args.frame);
-            (policy, sampled, at)
+            (policy, sampled, at, inference)
         }
         (None, Some(obs)) => {
             let policy = Policy::load(&args.run)?;
@@ -143,11 +143,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let cond = policy.normalize_history(&rows)?;
             let inference = inference(&policy, args.ddpm, args.steps);
             let sampled = sample_obs(&policy, &cond, args.n, inference, args.seed)?;
-            (policy, sampled, format!("observation {obs}"))
+            (policy, sampled, format!("observation {obs}"), inference)
         }
         (None, None) => anyhow::bail!("give --dataset (with --episode, --frame) or --obs"),
     };
-    let inference = inference(&policy, args.ddpm, args.steps);
     let Sampled {
         samples,
         modes,
