@@ -13,7 +13,7 @@ use crate::erase::{EraseValue, RandomErasing};
 use crate::Result;
 
 /// The step kinds, as `kind = "..."` names them.
-pub const STEP_KINDS: [&str; 2] = ["mirror", "erase"];
+pub const STEP_KINDS: [&str; 4] = ["mirror", "erase", "perturb", "balance"];
 
 /// The whole augment config.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -32,6 +32,10 @@ pub enum StepConfig {
     Mirror(MirrorConfig),
     /// Random erasing of camera images, in `copies` new episodes per selected episode.
     Erase(EraseConfig),
+    /// Time-warped, smoothly jittered copies (validate them in a simulator).
+    Perturb(PerturbConfig),
+    /// New episodes for under-covered behaviour modes (mirror, perturb, duplicate) and sampling weights.
+    Balance(Box<BalanceConfig>),
 }
 
 impl StepConfig {
@@ -40,6 +44,8 @@ impl StepConfig {
         match self {
             StepConfig::Mirror(_) => "mirror",
             StepConfig::Erase(_) => "erase",
+            StepConfig::Perturb(_) => "perturb",
+            StepConfig::Balance(_) => "balance",
         }
     }
 
@@ -48,6 +54,8 @@ impl StepConfig {
         match self {
             StepConfig::Mirror(m) => m.episodes.as_deref(),
             StepConfig::Erase(e) => e.episodes.as_deref(),
+            StepConfig::Perturb(p) => p.episodes.as_deref(),
+            StepConfig::Balance(_) => None,
         }
     }
 }
@@ -240,6 +248,222 @@ fn one() -> usize {
     1
 }
 
+/// `kind = "perturb"`: each copy replays the episode at a speed drawn from `speed` (resampled on the
+/// frame grid: vectors interpolated linearly, images from the nearest frame) with a smooth bump of
+/// at most `jitter` (data units) added to the `points` dims, zero at the first and last frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PerturbConfig {
+    /// The episodes it applies to; all when unset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub episodes: Option<String>,
+    /// Perturbed copies of each selected episode.
+    #[serde(default = "one")]
+    pub copies: usize,
+    /// Range of the replay speed (1 = as recorded; 1.2 is 20 % faster, fewer frames).
+    #[serde(default = "default_speed")]
+    pub speed: [f64; 2],
+    /// Largest offset of the bump per dim, in the data's units (0: time-warp only).
+    #[serde(default = "default_jitter")]
+    pub jitter: f64,
+    /// Dims moved by the bump, the same offset for each group (a state and its absolute target);
+    /// default: the state dims the actions are relative to and the action dims.
+    #[serde(default)]
+    pub points: Vec<DimsRef>,
+}
+
+fn default_speed() -> [f64; 2] {
+    [0.8, 1.2]
+}
+
+fn default_jitter() -> f64 {
+    0.01
+}
+
+impl Default for PerturbConfig {
+    fn default() -> Self {
+        PerturbConfig {
+            episodes: None,
+            copies: 1,
+            speed: default_speed(),
+            jitter: default_jitter(),
+            points: Vec::new(),
+        }
+    }
+}
+
+/// A generator of the balance step, in the order they are trusted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Generator {
+    /// The configured mirror of episodes from other modes, kept when the mirrored episode is labelled
+    /// into an under-covered mode (and validates).
+    Mirror,
+    /// Perturbed copies of an under-covered mode's own episodes, kept when they validate.
+    Perturb,
+    /// Copies of an under-covered mode's episodes (adds no information; for trainers without weights).
+    Duplicate,
+    /// Mode-balanced sampling weights in the chunk table's `weight` column (no new episodes).
+    Reweight,
+}
+
+impl Generator {
+    /// Its name in the config and in lineages.
+    pub fn name(self) -> &'static str {
+        match self {
+            Generator::Mirror => "mirror",
+            Generator::Perturb => "perturb",
+            Generator::Duplicate => "duplicate",
+            Generator::Reweight => "reweight",
+        }
+    }
+}
+
+/// `kind = "balance"`: label every episode's mode, then fill the modes up to `target` shares with the
+/// generators in order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BalanceConfig {
+    /// The path modes are found on (`FEATURE:DIMS`); default: the modes saved by `dpdata modes`,
+    /// else the state dims the actions are relative to.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path: Option<String>,
+    /// k-means modes: `"auto"` or a count.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub k: Option<String>,
+    /// Label by this rule instead of k-means (the keys of a `dpdata modes --rule` file).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rule: Option<dpdata_schemas::episode_modes::ModeRule>,
+    /// Target share of each mode (summing to 1); uniform when empty.
+    #[serde(default)]
+    pub target: Vec<f64>,
+    /// The generators, most trusted first.
+    #[serde(default = "default_generators")]
+    pub generators: Vec<Generator>,
+    /// The mirror the `mirror` generator applies (the keys of a mirror step, without `episodes`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mirror: Option<MirrorConfig>,
+    /// The perturbation of the `perturb` generator (`episodes` and `copies` unused).
+    #[serde(default)]
+    pub perturb: PerturbConfig,
+    /// Perturbations tried per episode needed before giving up.
+    #[serde(default = "default_tries")]
+    pub tries: usize,
+    /// Without a simulator: keep perturbed episodes anyway, flagged `validated = false`.
+    #[serde(default)]
+    pub keep_unvalidated: bool,
+}
+
+fn default_generators() -> Vec<Generator> {
+    vec![Generator::Mirror, Generator::Perturb, Generator::Reweight]
+}
+
+fn default_tries() -> usize {
+    4
+}
+
+impl PerturbConfig {
+    /// Checks the ranges; the error names the key.
+    pub fn check(&self) -> std::result::Result<(), (&'static str, String)> {
+        let [lo, hi] = self.speed;
+        if !(lo > 0.0 && lo <= hi && hi.is_finite()) {
+            return Err((
+                "speed",
+                format!("{:?} must be [low, high] with 0 < low <= high", self.speed),
+            ));
+        }
+        if !(self.jitter >= 0.0 && self.jitter.is_finite()) {
+            return Err((
+                "jitter",
+                format!("{} must be a finite number >= 0", self.jitter),
+            ));
+        }
+        if self.copies == 0 {
+            return Err(("copies", "must be at least 1".into()));
+        }
+        Ok(())
+    }
+}
+
+impl BalanceConfig {
+    /// Checks what the types cannot; the error names the key.
+    pub fn check(&self) -> std::result::Result<(), (&'static str, String)> {
+        if let Some(k) = &self.k {
+            k.parse::<dpdata_schemas::episode_modes::ModeCount>()
+                .map_err(|e| ("k", e))?;
+        }
+        if let Some(path) = &self.path {
+            path.parse::<dpdata_schemas::path_spec::PathSpec>()
+                .map_err(|e| ("path", e))?;
+        }
+        if self.rule.is_some() && self.k.is_some() {
+            return Err(("k", "give `k` (k-means) or `rule`, not both".into()));
+        }
+        if !self.target.is_empty() {
+            let sum: f64 = self.target.iter().sum();
+            if self.target.iter().any(|t| t.is_nan() || *t < 0.0) || (sum - 1.0).abs() > 1e-6 {
+                return Err((
+                    "target",
+                    format!("{:?} must be shares >= 0 summing to 1", self.target),
+                ));
+            }
+        }
+        if self.generators.is_empty() {
+            return Err((
+                "generators",
+                "give at least one of mirror, perturb, duplicate, reweight".into(),
+            ));
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        for g in &self.generators {
+            if !seen.insert(*g as u8) {
+                return Err(("generators", format!("{g:?} is listed twice")));
+            }
+        }
+        if self.generators.contains(&Generator::Mirror) && self.mirror.is_none() {
+            return Err((
+                "mirror",
+                "the `mirror` generator needs a `mirror` table (the keys of a mirror step)".into(),
+            ));
+        }
+        if self.mirror.as_ref().is_some_and(|m| m.episodes.is_some()) {
+            return Err((
+                "mirror.episodes",
+                "the balance step chooses the episodes it mirrors".into(),
+            ));
+        }
+        if self.generators.last() != Some(&Generator::Reweight)
+            && self.generators.contains(&Generator::Reweight)
+        {
+            return Err((
+                "generators",
+                "`reweight` adds no episodes and comes last".into(),
+            ));
+        }
+        if self.tries == 0 {
+            return Err(("tries", "must be at least 1".into()));
+        }
+        self.perturb.check().map_err(|(key, message)| match key {
+            "speed" => ("perturb.speed", message),
+            "jitter" => ("perturb.jitter", message),
+            _ => ("perturb.copies", message),
+        })
+    }
+}
+
+impl MirrorConfig {
+    /// Checks the word swaps: each word once, swapped with another.
+    pub fn check_words(&self) -> std::result::Result<(), String> {
+        let mut seen = std::collections::BTreeSet::new();
+        for (a, b) in &self.words {
+            if a == b || !seen.insert(a) || !seen.insert(b) {
+                return Err(format!("`{a}` = `{b}`: each word may appear once, swapped with another word (write `left = \"right\"` only once)"));
+            }
+        }
+        Ok(())
+    }
+}
+
 impl EraseConfig {
     /// The erasing transform the step applies.
     pub fn transform(&self) -> RandomErasing {
@@ -312,7 +536,7 @@ impl AugmentConfig {
         if self.steps.is_empty() {
             return Err(config_error(
                 "steps",
-                "no steps: add a `[[steps]]` table with `kind = \"mirror\"` or `\"erase\"`",
+                "no steps: add a `[[steps]]` table with `kind = ` mirror, erase, perturb or balance",
             ));
         }
         for (i, step) in self.steps.iter().enumerate() {
@@ -335,17 +559,22 @@ impl AugmentConfig {
                             Ok(())
                         }
                     })?,
-                StepConfig::Mirror(mirror) => {
-                    let mut seen = std::collections::BTreeSet::new();
-                    for (a, b) in &mirror.words {
-                        if a == b || !seen.insert(a) || !seen.insert(b) {
-                            return Err(config_error(
-                                format!("steps[{i}].words"),
-                                format!("`{a}` = `{b}`: each word may appear once, swapped with another word (write `left = \"right\"` only once)"),
-                            ));
-                        }
+                StepConfig::Perturb(perturb) => perturb
+                    .check()
+                    .map_err(|(key, message)| config_error(format!("steps[{i}].{key}"), message))?,
+                StepConfig::Balance(balance) => {
+                    balance.check().map_err(|(key, message)| {
+                        config_error(format!("steps[{i}].{key}"), message)
+                    })?;
+                    if let Some(mirror) = &balance.mirror {
+                        mirror.check_words().map_err(|message| {
+                            config_error(format!("steps[{i}].mirror.words"), message)
+                        })?;
                     }
                 }
+                StepConfig::Mirror(mirror) => mirror
+                    .check_words()
+                    .map_err(|message| config_error(format!("steps[{i}].words"), message))?,
             }
         }
         Ok(())

@@ -1,14 +1,18 @@
 //! dpdata augment: new episodes from a dataset's own, each with its lineage. Steps (`[[steps]]` in
 //! `augment.toml`) run in order behind one trait ([`Augmentor`]): a geometric mirror of states,
 //! actions, images and task text together ([`mirror`]), and torchvision's random erasing of camera
-//! images ([`erase`]). New episodes can be replayed in the task's simulator and kept only when they
-//! reach their expected outcome ([`validate`]).
+//! images ([`erase`]), time-warped and jittered copies ([`perturb`]); a [`balance`] step fills the
+//! behaviour modes a dataset lacks (mirror, perturb, duplicate) and weighs its chunk rows. New
+//! episodes can be replayed in the task's simulator and kept only when they reach their expected
+//! outcome ([`validate`]).
 
 pub mod augmentor;
+pub mod balance;
 pub mod config;
 pub mod erase;
 mod error;
 pub mod mirror;
+pub mod perturb;
 pub mod pipeline;
 pub mod report;
 pub mod validate;

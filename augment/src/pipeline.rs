@@ -4,18 +4,24 @@
 
 use std::path::{Path, PathBuf};
 
+use dpdata_schemas::config::ChunkConfig;
+use dpdata_schemas::episode_modes::{EpisodeModes, ModeModel};
 use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::manifest::{Lineage, Manifest};
+use dpdata_schemas::modes::normalized_entropy;
+use dpdata_schemas::path_spec::PathSpec;
 use dpdata_schemas::selection::EpisodeSelection;
 use dpdata_schemas::{DatasetSpec, DatasetWriter, Episode, Provenance};
 use rayon::prelude::*;
 use serde_json::json;
 
 use crate::augmentor::{seed_of, Augmentor, Derived};
+use crate::balance::Balance;
 use crate::config::{AugmentConfig, StepConfig};
 use crate::erase::Erase;
 use crate::mirror::Mirror;
-use crate::report::{normalized_entropy, AugmentReport, ModeShift, PathDims, StepHead, StepReport};
+use crate::perturb::Perturb;
+use crate::report::{AugmentReport, ModeShift, PathDims, StepHead, StepReport};
 use crate::validate::{Validator, ValidatorKind, Verdict};
 use crate::{Error, Result};
 
@@ -37,14 +43,19 @@ pub struct AugmentRequest {
 }
 
 /// One compiled step.
-struct Step {
-    augmentor: Box<dyn Augmentor>,
-    selection: Option<EpisodeSelection>,
-    /// Erase: the upper edge of its area histogram.
-    max_area: Option<f64>,
+enum Step {
+    /// New episodes from each selected episode.
+    Transform {
+        augmentor: Box<dyn Augmentor>,
+        selection: Option<EpisodeSelection>,
+        /// Erase: the upper edge of its area histogram.
+        max_area: Option<f64>,
+    },
+    /// New episodes and weights for the modes the set lacks.
+    Balance(Box<Balance>),
 }
 
-fn compile(config: &AugmentConfig, spec: &DatasetSpec) -> Result<Vec<Step>> {
+fn compile(config: &AugmentConfig, spec: &DatasetSpec, chunks: &ChunkConfig) -> Result<Vec<Step>> {
     config
         .steps
         .iter()
@@ -69,8 +80,14 @@ fn compile(config: &AugmentConfig, spec: &DatasetSpec) -> Result<Vec<Step>> {
                     Box::new(Erase::compile(i, e, spec)?),
                     Some((e.scale[1] * 1.25).min(1.0)),
                 ),
+                StepConfig::Perturb(p) => (Box::new(Perturb::compile(i, p, spec, chunks)?), None),
+                StepConfig::Balance(b) => {
+                    return Ok(Step::Balance(Box::new(Balance::compile(
+                        i, b, spec, chunks,
+                    )?)))
+                }
             };
-            Ok(Step {
+            Ok(Step::Transform {
                 augmentor,
                 selection,
                 max_area,
@@ -116,7 +133,8 @@ pub fn augment(request: &AugmentRequest) -> Result<AugmentReport> {
     let manifest = Manifest::of_dataset(&request.dataset)?;
     let source = LeRobotDataset::open(&request.dataset)?;
     let spec = source.spec.clone();
-    let steps = compile(&request.config, &spec)?;
+    let steps = compile(&request.config, &spec, &manifest.config.chunks)?;
+    let saved_modes = EpisodeModes::read(&request.dataset)?;
     let mut validator = request
         .validate
         .map(|kind| kind.open(&spec, &manifest.config.chunks))
@@ -145,10 +163,54 @@ pub fn augment(request: &AugmentRequest) -> Result<AugmentReport> {
     let before = path.as_ref().map(|p| p.shares(&spec, &episodes));
 
     let mut reports = Vec::new();
+    let mut weights: Option<Vec<f64>> = None;
+    let mut balanced: Option<ModeModel> = None;
     for (index, step) in steps.iter().enumerate() {
-        let kind = step.augmentor.kind();
+        let (augmentor, selection, max_area) = match step {
+            Step::Transform {
+                augmentor,
+                selection,
+                max_area,
+            } => (augmentor, selection, *max_area),
+            Step::Balance(balance) => {
+                let refs: Vec<&Episode> = episodes.iter().collect();
+                let default_path = path.as_ref().map(|p| PathSpec {
+                    feature: p.name.clone(),
+                    dims: p.dims.to_vec(),
+                });
+                let modes = balance.modes(&spec, &refs, saved_modes.as_ref(), default_path)?;
+                let episodes_in = episodes.len();
+                let outcome = balance.run(
+                    &spec,
+                    &episodes,
+                    &modes,
+                    validator.as_deref_mut(),
+                    request.config.seed,
+                )?;
+                reports.push(StepReport::of_balance(index, episodes_in, &outcome));
+                for generated in outcome.generated {
+                    lineages.push(Lineage {
+                        kind: generated.kind.into(),
+                        parent: Some(generated.parent),
+                        params: Some(generated.derived.params),
+                        seed: generated.derived.seed,
+                        validated: generated.validated,
+                    });
+                    if let (Some(w), None) = (weights.as_mut(), outcome.weights.as_ref()) {
+                        w.push(w[generated.parent]);
+                    }
+                    episodes.push(generated.derived.episode);
+                }
+                if let Some(new) = outcome.weights {
+                    weights = Some(new);
+                }
+                balanced = Some(modes.model);
+                continue;
+            }
+        };
+        let kind = augmentor.kind();
         let available: Vec<usize> = (0..episodes.len()).collect();
-        let selected = match &step.selection {
+        let selected = match selection {
             Some(selection) => {
                 selection
                     .check(&available, "the dataset")
@@ -166,7 +228,7 @@ pub fn augment(request: &AugmentRequest) -> Result<AugmentReport> {
             .par_iter()
             .map(|&parent| {
                 let seed = seed_of(&[request.config.seed, index as u64, parent as u64]);
-                step.augmentor
+                augmentor
                     .derive(&episodes[parent], parent, seed)
                     .map(|all| all.into_iter().map(|d| (parent, d)).collect::<Vec<_>>())
             })
@@ -196,6 +258,9 @@ pub fn augment(request: &AugmentRequest) -> Result<AugmentReport> {
             if let (Some(verdict), Some(object)) = (verdict, params.as_object_mut()) {
                 object.insert("validation".into(), verdict.detail);
             }
+            if let Some(w) = weights.as_mut() {
+                w.push(w[parent]);
+            }
             lineages.push(Lineage {
                 kind: kind.into(),
                 parent: Some(parent),
@@ -215,7 +280,7 @@ pub fn augment(request: &AugmentRequest) -> Result<AugmentReport> {
             &measures,
             &verdicts,
             dropped,
-            step.max_area,
+            max_area,
         ));
     }
 
@@ -242,7 +307,16 @@ pub fn augment(request: &AugmentRequest) -> Result<AugmentReport> {
         chunk_rows: 0,
         modes,
     };
+    let final_modes = balanced
+        .map(|model| {
+            let refs: Vec<&Episode> = episodes.iter().collect();
+            model.label_all(&spec, &refs)
+        })
+        .transpose()?;
     let mut writer = writer;
+    if let Some(weights) = weights {
+        writer.weigh_episodes(weights)?;
+    }
     writer.write_episodes(episodes)?;
     let mut seeds = manifest.seeds.clone();
     seeds.insert("augment".into(), request.config.seed);
@@ -266,6 +340,9 @@ pub fn augment(request: &AugmentRequest) -> Result<AugmentReport> {
     };
     let written = writer.finish(Some(provenance))?;
     report.chunk_rows = written.chunk_rows;
+    if let Some(modes) = final_modes {
+        modes.write(&written.path)?;
+    }
     Ok(report)
 }
 

@@ -7,6 +7,7 @@ use dpdata_schemas::{DatasetSpec, Episode};
 use serde::Serialize;
 
 use crate::augmentor::Measures;
+use crate::balance::{BalanceOutcome, BalanceReport, GeneratorReport};
 
 /// Bins of the erased-area histogram.
 pub const AREA_BINS: usize = 10;
@@ -60,6 +61,9 @@ pub struct StepReport {
     /// Erase: images seen and erased, and the erased areas.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub erase: Option<EraseSummary>,
+    /// Balance: the modes before and after and what each generator did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub balance: Option<BalanceReport>,
 }
 
 /// Which step ran on how many episodes.
@@ -156,6 +160,33 @@ impl StepReport {
             involution_error: max(|d| d.involution_error),
             rigid_fit_residual: max(|d| d.rigid_fit_residual),
             erase,
+            balance: None,
+        }
+    }
+
+    /// A balance step's record: every episode its generators made counts as produced.
+    pub fn of_balance(step: usize, episodes_in: usize, outcome: &BalanceOutcome) -> StepReport {
+        let report = &outcome.report;
+        let sum = |f: fn(&GeneratorReport) -> usize| report.generators.iter().map(f).sum::<usize>();
+        let kept = outcome.generated.len();
+        StepReport {
+            step,
+            kind: "balance",
+            episodes_in,
+            selected: episodes_in,
+            produced: sum(|g| g.tried),
+            validated: outcome
+                .generated
+                .iter()
+                .filter(|g| g.validated == Some(true))
+                .count(),
+            failed: sum(|g| g.failed),
+            dropped: sum(|g| g.tried) - kept,
+            episodes_out: episodes_in + kept,
+            involution_error: None,
+            rigid_fit_residual: None,
+            erase: None,
+            balance: Some(report.clone()),
         }
     }
 }
@@ -192,30 +223,5 @@ impl PathDims {
     /// `feature:d0,d1`.
     pub fn label(&self) -> String {
         format!("{}:{},{}", self.name, self.dims[0], self.dims[1])
-    }
-}
-
-/// `H / log K` of mode shares (0 for a single mode).
-pub fn normalized_entropy(shares: &[f64]) -> f64 {
-    if shares.len() < 2 {
-        return 0.0;
-    }
-    let h: f64 = shares
-        .iter()
-        .filter(|s| **s > 0.0)
-        .map(|s| -s * s.ln())
-        .sum();
-    h / (shares.len() as f64).ln()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn entropy_is_one_for_even_shares() {
-        assert!((normalized_entropy(&[0.5, 0.5]) - 1.0).abs() < 1e-12);
-        assert!(normalized_entropy(&[0.75, 0.25]) < 0.82);
-        assert_eq!(normalized_entropy(&[1.0]), 0.0);
     }
 }

@@ -1,5 +1,6 @@
-//! Crash-safe output folders: everything is written into a hidden sibling folder that is renamed into
-//! place only when complete, so the target path never holds half a dataset.
+//! Crash-safe outputs: a folder is written into a hidden sibling folder that is renamed into place only
+//! when complete, so the target path never holds half a dataset; a single file beside existing ones is
+//! written to a temporary sibling, synced and renamed over its target.
 
 use std::path::{Path, PathBuf};
 
@@ -74,6 +75,35 @@ impl Drop for StagedDir {
     }
 }
 
+/// Writes the file at `target` through `write` (which gets a temporary path beside it), syncs it and
+/// renames it into place: `target` holds the old file or the whole new one, never a part.
+pub fn replace_file(target: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let name = target
+        .file_name()
+        .ok_or_else(|| Error::format(target, "output path has no file name"))?;
+    let temporary = target.with_file_name(format!(
+        ".{}.partial-{}",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    let written = write(&temporary).and_then(|()| {
+        std::fs::File::open(&temporary)
+            .and_then(|f| f.sync_all())
+            .map_err(|e| Error::io(&temporary, e))?;
+        std::fs::rename(&temporary, target).map_err(|e| Error::io(target, e))
+    });
+    if written.is_err() {
+        let _ = std::fs::remove_file(&temporary);
+    }
+    written?;
+    if let Some(parent) = target.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::File::open(parent)
+            .and_then(|d| d.sync_all())
+            .map_err(|e| Error::io(parent, e))?;
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -98,5 +128,27 @@ mod tests {
         std::fs::write(staged.path().join("b"), b"3").expect("write");
         staged.commit().expect("commit");
         assert!(!target.join("a").exists() && target.join("b").exists());
+    }
+
+    #[test]
+    fn a_replaced_file_is_whole_and_a_failed_write_keeps_the_old_one() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let target = dir.path().join("f.bin");
+        replace_file(&target, |p| {
+            std::fs::write(p, b"old").map_err(|e| Error::io(p, e))
+        })
+        .expect("first");
+        let failed = replace_file(&target, |p| {
+            std::fs::write(p, b"half").map_err(|e| Error::io(p, e))?;
+            Err(Error::invalid("writer", "stopped"))
+        });
+        assert!(failed.is_err());
+        assert_eq!(std::fs::read(&target).expect("read"), b"old");
+        assert_eq!(std::fs::read_dir(dir.path()).expect("ls").count(), 1);
+        replace_file(&target, |p| {
+            std::fs::write(p, b"new").map_err(|e| Error::io(p, e))
+        })
+        .expect("second");
+        assert_eq!(std::fs::read(&target).expect("read"), b"new");
     }
 }

@@ -50,6 +50,8 @@ struct Chunking {
     spec: ChunkSpec,
     config: ChunkConfig,
     episodes: Vec<EpisodeVectors>,
+    /// A sampling weight per episode, given to each of its chunk rows.
+    weights: Option<Vec<f64>>,
 }
 
 /// Streams episodes into a new dataset at a target path.
@@ -74,6 +76,7 @@ impl DatasetWriter {
                     spec,
                     config: config.clone(),
                     episodes: Vec::new(),
+                    weights: None,
                 })
             })
             .transpose()?;
@@ -114,6 +117,27 @@ impl DatasetWriter {
         self.lerobot.write_prepared(episodes)
     }
 
+    /// Gives every chunk row of episode `i` the sampling weight `weights[i]` (a `weight` column the
+    /// trainer draws batches by); one weight per episode written, checked at [`DatasetWriter::finish`].
+    pub fn weigh_episodes(&mut self, weights: Vec<f64>) -> Result<()> {
+        if let Some(bad) = weights.iter().find(|w| !w.is_finite() || **w < 0.0) {
+            return Err(Error::invalid(
+                "episode weights",
+                format!("{bad} is not a finite weight >= 0"),
+            ));
+        }
+        match &mut self.chunking {
+            Some(chunking) => {
+                chunking.weights = Some(weights);
+                Ok(())
+            }
+            None => Err(Error::invalid(
+                "episode weights",
+                "the dataset has no chunk rows to weigh",
+            )),
+        }
+    }
+
     /// The spec every episode must follow.
     pub fn spec(&self) -> &DatasetSpec {
         self.lerobot.spec()
@@ -139,11 +163,29 @@ impl DatasetWriter {
                 let Some((chunking, _)) = &chunking else {
                     return Ok(None);
                 };
-                let set = ChunkSet::build(
+                let mut set = ChunkSet::build(
                     chunking.spec.clone(),
                     &chunking.episodes,
                     chunking.config.normalize,
                 );
+                if let Some(weights) = &chunking.weights {
+                    if weights.len() != chunking.episodes.len() {
+                        return Err(Error::invalid(
+                            "episode weights",
+                            format!(
+                                "{} weights for {} episodes",
+                                weights.len(),
+                                chunking.episodes.len()
+                            ),
+                        ));
+                    }
+                    set.rows.weight = set
+                        .rows
+                        .episode_index
+                        .iter()
+                        .map(|e| weights[*e as usize] as f32)
+                        .collect();
+                }
                 let dpdata = root.join("dpdata");
                 std::fs::create_dir_all(dpdata.join("chunks"))
                     .map_err(|e| Error::io(&dpdata, e))?;

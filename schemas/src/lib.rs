@@ -8,12 +8,14 @@ pub mod chunk;
 pub mod config;
 pub mod dataset;
 pub mod episode;
+pub mod episode_modes;
 mod error;
 pub mod images;
 pub mod lerobot;
 pub mod log_config;
 pub mod manifest;
 pub mod modes;
+pub mod path_spec;
 pub mod planar;
 pub mod pusht;
 #[cfg(feature = "python")]

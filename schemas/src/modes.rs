@@ -123,32 +123,59 @@ fn silhouette(points: &[Vec<f64>], labels: &[usize], k: usize) -> f64 {
     total / n as f64
 }
 
+/// The best of [`RESTARTS`] k-means runs with `k` clusters and its mean silhouette.
+fn best_of(points: &[Vec<f64>], k: usize, seed: u64) -> (Vec<usize>, f64) {
+    let mut rng = Rng::new(seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    let (labels, _) = (0..RESTARTS)
+        .map(|_| kmeans(points, k, &mut rng))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap_or_default();
+    let score = silhouette(points, &labels, k);
+    (labels, score)
+}
+
 /// Clusters `points` (equal-length vectors) into 1..=`max_k` modes, seeded by `seed`: the k with the
 /// best mean silhouette wins if it reaches [`MIN_SILHOUETTE`], otherwise everything is one mode.
 pub fn cluster(points: &[Vec<f64>], max_k: usize, seed: u64) -> Modes {
     let n = points.len();
-    let single = Modes {
+    let best = (2..=max_k.min(n.saturating_sub(1)))
+        .map(|k| (k, best_of(points, k, seed)))
+        .fold(
+            None::<(usize, (Vec<usize>, f64))>,
+            |best, next| match best {
+                Some(b) if b.1 .1 >= next.1 .1 => Some(b),
+                _ => Some(next),
+            },
+        );
+    match best.filter(|b| b.1 .1 >= MIN_SILHOUETTE) {
+        Some((k, (labels, score))) => ranked(&labels, k, score),
+        None => single(n),
+    }
+}
+
+/// Clusters `points` into exactly `k` modes (fewer when there are fewer distinct points), seeded by
+/// `seed`, whatever the silhouette.
+pub fn cluster_into(points: &[Vec<f64>], k: usize, seed: u64) -> Modes {
+    let n = points.len();
+    if k < 2 || n < 2 {
+        return single(n);
+    }
+    let (labels, score) = best_of(points, k.min(n), seed);
+    ranked(&labels, k.min(n), score)
+}
+
+fn single(n: usize) -> Modes {
+    Modes {
         count: usize::from(n > 0),
         shares: if n > 0 { vec![1.0] } else { Vec::new() },
         labels: vec![0; n],
         silhouette: 0.0,
-    };
-    let mut best: Option<(f64, usize, Vec<usize>)> = None;
-    for k in 2..=max_k.min(n.saturating_sub(1)) {
-        let mut rng = Rng::new(seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        let (labels, _) = (0..RESTARTS)
-            .map(|_| kmeans(points, k, &mut rng))
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-            .unwrap_or_default();
-        let score = silhouette(points, &labels, k);
-        if best.as_ref().is_none_or(|b| score > b.0) {
-            best = Some((score, k, labels));
-        }
     }
-    let Some((score, k, labels)) = best.filter(|b| b.0 >= MIN_SILHOUETTE) else {
-        return single;
-    };
-    // Relabel by size, largest first (ties by first appearance), so labels are stable.
+}
+
+/// Relabels clusters by size, largest first (ties by first appearance), so labels are stable.
+fn ranked(labels: &[usize], k: usize, score: f64) -> Modes {
+    let n = labels.len();
     let mut sizes: Vec<(usize, usize)> = (0..k)
         .map(|c| (c, labels.iter().filter(|l| **l == c).count()))
         .filter(|(_, size)| *size > 0)
@@ -166,6 +193,54 @@ pub fn cluster(points: &[Vec<f64>], max_k: usize, seed: u64) -> Modes {
         labels: labels.iter().map(|l| rank(*l)).collect(),
         silhouette: score,
     }
+}
+
+/// The mean of each mode's points (`count` modes; an empty mode's centre is empty).
+pub fn centres(points: &[Vec<f64>], labels: &[usize], count: usize) -> Vec<Vec<f64>> {
+    (0..count)
+        .map(|mode| {
+            let members: Vec<&Vec<f64>> = points
+                .iter()
+                .zip(labels)
+                .filter(|(_, l)| **l == mode)
+                .map(|(p, _)| p)
+                .collect();
+            let Some(first) = members.first() else {
+                return Vec::new();
+            };
+            (0..first.len())
+                .map(|d| members.iter().map(|m| m[d]).sum::<f64>() / members.len() as f64)
+                .collect()
+        })
+        .collect()
+}
+
+/// Euclidean distance between two points of the same length.
+pub fn distance(a: &[f64], b: &[f64]) -> f64 {
+    squared_distance(a, b).sqrt()
+}
+
+/// The centre nearest to `point` and its distance (`None` without a non-empty centre of its length).
+pub fn nearest(point: &[f64], centres: &[Vec<f64>]) -> Option<(usize, f64)> {
+    centres
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| c.len() == point.len())
+        .map(|(i, c)| (i, distance(point, c)))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+}
+
+/// `H / log K` of mode shares over `K = shares.len()` modes (0 for a single mode).
+pub fn normalized_entropy(shares: &[f64]) -> f64 {
+    if shares.len() < 2 {
+        return 0.0;
+    }
+    let h: f64 = shares
+        .iter()
+        .filter(|s| **s > 0.0)
+        .map(|s| -s * s.ln())
+        .sum();
+    h / (shares.len() as f64).ln()
 }
 
 /// A path resampled at `n` evenly spaced times (linear interpolation), flattened.
@@ -250,6 +325,27 @@ mod tests {
         assert!(modes.labels[30..].iter().all(|l| *l == 1));
         assert!(modes.silhouette > 0.9);
         assert_eq!(cluster(&points, 4, 0), modes);
+    }
+
+    #[test]
+    fn a_fixed_count_splits_one_blob_and_centres_are_member_means() {
+        let mut rng = Rng::new(9);
+        let mut points = blob(-1.0, 20, &mut rng);
+        points.extend(blob(1.0, 20, &mut rng));
+        let modes = cluster_into(&points, 2, 3);
+        assert_eq!(modes.count, 2);
+        let centres = centres(&points, &modes.labels, 2);
+        for (mode, centre) in centres.iter().enumerate() {
+            let side = if modes.labels[0] == mode { -1.0 } else { 1.0 };
+            assert!(centre.iter().all(|v| (v - side).abs() < 0.05), "{centre:?}");
+        }
+        let (mode, d) = nearest(&[1.0; 6], &centres).expect("a centre");
+        assert_eq!(mode, modes.labels[39]);
+        assert!(d < 0.1);
+        assert!((normalized_entropy(&[0.5, 0.5]) - 1.0).abs() < 1e-12);
+        assert!((normalized_entropy(&[0.75, 0.25]) - 0.811_278).abs() < 1e-6);
+        assert_eq!(normalized_entropy(&[1.0]), 0.0);
+        assert_eq!(normalized_entropy(&[1.0, 0.0]), 0.0);
     }
 
     #[test]

@@ -10,6 +10,8 @@ use crate::rng::Rng;
 pub const FPS: u32 = 10;
 /// Side of the rendered top-down image, in pixels.
 pub const IMAGE_SIZE: u32 = 64;
+/// The share of demonstrations going left unless asked otherwise.
+pub const DEFAULT_LEFT_SHARE: f64 = 0.75;
 /// The task string of every episode.
 pub const TASK: &str = "go around the obstacle to the goal";
 
@@ -154,9 +156,22 @@ impl SampleTask {
 
     /// `count` demonstrations from `seed`; every fourth goes right (a 75/25 split).
     pub fn demos(&self, count: usize, seed: u64) -> Vec<Demo> {
+        self.demos_with_share(count, seed, DEFAULT_LEFT_SHARE)
+    }
+
+    /// `count` demonstrations from `seed`, a share `left_share` of them going left: demo `i` goes
+    /// right when `floor((i + 1) r)` passes `floor(i r)` for `r = 1 - left_share`, so the rights are
+    /// spread evenly and `round`ed down in number (0.75 sends every fourth right).
+    pub fn demos_with_share(&self, count: usize, seed: u64, left_share: f64) -> Vec<Demo> {
+        let right = (1.0 - left_share).clamp(0.0, 1.0);
+        let rights_before = |i: usize| (i as f64 * right + 1e-9).floor();
         (0..count)
             .map(|i| {
-                let mode = if i % 4 == 3 { Mode::Right } else { Mode::Left };
+                let mode = if rights_before(i + 1) > rights_before(i) {
+                    Mode::Right
+                } else {
+                    Mode::Left
+                };
                 self.demo(
                     mode,
                     &mut Rng::new(seed.wrapping_mul(0x1000_0001).wrapping_add(i as u64)),
@@ -200,6 +215,17 @@ mod tests {
         let task = SampleTask::default();
         let demos = task.demos(40, 0);
         assert_eq!(demos.iter().filter(|d| d.mode == Mode::Right).count(), 10);
+        assert!((0..40).all(|i| (demos[i].mode == Mode::Right) == (i % 4 == 3)));
+        let rights = |share| {
+            task.demos_with_share(40, 0, share)
+                .iter()
+                .filter(|d| d.mode == Mode::Right)
+                .count()
+        };
+        assert_eq!(
+            (rights(0.9), rights(0.5), rights(1.0), rights(0.0)),
+            (4, 20, 0, 40)
+        );
         for demo in &demos {
             assert!(
                 demo.states.len() > 20 && demo.states.len() < 400,

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
+use dpdata_augment::balance::BalanceReport;
 use dpdata_augment::{AugmentConfig, AugmentReport, AugmentRequest, ValidatorKind};
 
 /// Arguments of `dpdata augment`.
@@ -88,6 +89,36 @@ fn shares(shares: &[f64]) -> String {
         .join("/")
 }
 
+fn print_balance(balance: &BalanceReport) {
+    println!(
+        "  modes ({}; {}): {} before (entropy {:.2}), target {}, {} after (entropy {:.2}), {} of the rows drawn (entropy {:.2})",
+        balance.model,
+        balance.names.join("/"),
+        shares(&balance.before),
+        balance.entropy_before,
+        shares(&balance.target),
+        shares(&balance.after),
+        balance.entropy_after,
+        shares(&balance.sampled),
+        balance.entropy_sampled
+    );
+    for g in &balance.generators {
+        let mut line = format!(
+            "  {}: {} tried, {} kept, {} failed validation, {} in another mode, {} not needed",
+            g.generator.name(),
+            g.tried,
+            g.kept,
+            g.failed,
+            g.mislabelled,
+            g.unused
+        );
+        if let Some(note) = &g.note {
+            line.push_str(&format!(" ({note})"));
+        }
+        println!("{line}");
+    }
+}
+
 fn print_report(report: &AugmentReport) {
     for step in &report.steps {
         let mut line = format!(
@@ -115,6 +146,9 @@ fn print_report(report: &AugmentReport) {
             ));
         }
         println!("{line}");
+        if let Some(balance) = &step.balance {
+            print_balance(balance);
+        }
     }
     if let Some(modes) = &report.modes {
         println!(

@@ -6,6 +6,7 @@ mod config;
 mod eval;
 mod ingest;
 mod inspect;
+mod modes;
 mod sample;
 mod sample_data;
 mod serve;
@@ -15,6 +16,7 @@ mod viz;
 use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
+use dpdata_schemas::sample_task::DEFAULT_LEFT_SHARE;
 
 /// Robot teleoperation logs to diffusion-policy training data.
 #[derive(Debug, Parser)]
@@ -30,6 +32,8 @@ enum Command {
     Ingest(ingest::Args),
     /// Augment a dpdata dataset: mirrored and randomly erased episodes, optionally validated in a simulator.
     Augment(augment::Args),
+    /// Label every episode's behaviour mode (k-means over its path, or a rule): dpdata/modes.parquet.
+    Modes(modes::Args),
     /// Describe a dataset (episodes, features, chunks, stats) or an input (what ingest would see).
     Inspect {
         /// A dpdata or LeRobot dataset, a zarr buffer or an MCAP file.
@@ -76,9 +80,12 @@ enum Command {
         /// What to write.
         #[arg(long, value_enum, default_value = "mcap")]
         format: sample_data::Format,
-        /// Number of demonstrations (every fourth goes right).
+        /// Number of demonstrations.
         #[arg(long, default_value_t = 40)]
         episodes: usize,
+        /// The share going left, spread evenly (0.75: every fourth goes right).
+        #[arg(long, default_value_t = DEFAULT_LEFT_SHARE)]
+        left_share: f64,
         /// Seed of the scripted teleoperator's jitter.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -116,6 +123,7 @@ impl Cli {
             Command::Ingest(ingest::Args { json, .. })
             | Command::Inspect { json, .. }
             | Command::Augment(augment::Args { json, .. })
+            | Command::Modes(modes::Args { json, .. })
             | Command::Train(train::Args { json, .. })
             | Command::Sample(sample::Args { json, .. })
             | Command::Eval(eval::Args { json, .. }) => *json,
@@ -133,6 +141,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Ingest(args) => ingest::run(args),
         Command::Augment(args) => augment::run(args),
+        Command::Modes(args) => modes::run(args),
         Command::Inspect { path, json } => inspect::run(&path, json),
         Command::Train(args) => train::run(args),
         Command::Sample(args) => sample::run(args),
@@ -154,8 +163,18 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             format,
             episodes,
+            left_share,
             seed,
             overwrite,
-        } => sample_data::run(&out, episodes, seed, format, overwrite),
+        } => sample_data::run(
+            &out,
+            sample_data::Demos {
+                count: episodes,
+                left_share,
+                seed,
+            },
+            format,
+            overwrite,
+        ),
     }
 }

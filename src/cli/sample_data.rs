@@ -18,17 +18,31 @@ pub enum Format {
     Lerobot,
 }
 
-/// Writes `episodes` demonstrations to `out`.
-pub fn run(
-    out: &Path,
-    episodes: usize,
-    seed: u64,
-    format: Format,
-    overwrite: bool,
-) -> anyhow::Result<()> {
+/// Which demonstrations to write.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Demos {
+    /// How many.
+    pub count: usize,
+    /// The share going left.
+    pub left_share: f64,
+    /// The seed of the teleoperator's jitter.
+    pub seed: u64,
+}
+
+/// Writes the demonstrations to `out`.
+pub fn run(out: &Path, demos: Demos, format: Format, overwrite: bool) -> anyhow::Result<()> {
+    let Demos {
+        count: episodes,
+        left_share,
+        seed,
+    } = demos;
     anyhow::ensure!(episodes > 0, "--episodes must be at least 1");
+    anyhow::ensure!(
+        (0.0..=1.0).contains(&left_share),
+        "--left-share must be in [0, 1], not {left_share}"
+    );
     let task = SampleTask::default();
-    let demos = task.demos(episodes, seed);
+    let demos = task.demos_with_share(episodes, seed, left_share);
     let rights = demos.iter().filter(|d| d.mode == Mode::Right).count();
     let modes = format!("({} left, {rights} right)", episodes - rights);
     match format {

@@ -192,6 +192,13 @@ fn chosen_path(data: &VizDataset, path: &PathArgs) -> anyhow::Result<Option<Reso
         .path
         .clone()
         .or_else(|| PathSpec::default_for(&data.lerobot.spec, data.chunks.as_ref()));
+    if let Some(spec) = spec.as_ref().filter(|s| !(2..=3).contains(&s.dims.len())) {
+        anyhow::bail!(
+            "{}: path `{spec}`: a drawn path takes 2 or 3 dims, not {}",
+            data.name(),
+            spec.dims.len()
+        );
+    }
     Ok(match spec {
         Some(spec) => Some(spec.resolve(&data.lerobot.spec, &data.name())?),
         None => None,

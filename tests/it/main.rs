@@ -9,6 +9,7 @@ mod common;
 mod lerobot;
 mod logs;
 mod mcap;
+mod modes;
 mod pusht;
 mod train;
 mod viz;

@@ -18,7 +18,7 @@ fn train(dataset: &Path, run: &Path, extra: &[&str]) -> serde_json::Value {
 
 /// Runs dpdata on one thread (tests run side by side on 2 cores; candle's spinning thread pool
 /// makes two 2-thread trainings much slower than two 1-thread ones) and parses its JSON output.
-fn single_threaded(args: &[&str]) -> serde_json::Value {
+pub fn single_threaded(args: &[&str]) -> serde_json::Value {
     let output = Command::new(env!("CARGO_BIN_EXE_dpdata"))
         .args(args)
         .env("RAYON_NUM_THREADS", "1")

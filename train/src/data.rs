@@ -21,6 +21,8 @@ pub struct ChunkData {
     pub obs: Vec<f32>,
     /// `rows x (Tp * action_dim)`, normalized encoded actions.
     pub action: Vec<f32>,
+    /// Sampling weight per row (`dpdata augment`'s balance step), empty when rows weigh the same.
+    pub weight: Vec<f32>,
 }
 
 impl ChunkData {
@@ -40,6 +42,7 @@ impl ChunkData {
             frame_index: Vec::new(),
             obs: Vec::new(),
             action: Vec::new(),
+            weight: Vec::new(),
         };
         for name in data.file.files.clone() {
             let rows = read_chunk_rows(&dataset.join(&name))?;
@@ -47,6 +50,21 @@ impl ChunkData {
             data.frame_index.extend(rows.frame_index);
             data.obs.extend(rows.obs);
             data.action.extend(rows.action);
+            data.weight.extend(rows.weight);
+        }
+        if let Some(bad) = data.weight.iter().find(|w| !w.is_finite() || **w < 0.0) {
+            return Err(Error::Invalid(format!(
+                "{}: chunk weight {bad} is not a finite number >= 0",
+                dataset.display()
+            )));
+        }
+        if !data.weight.is_empty() && data.weight.len() != data.episode_index.len() {
+            return Err(Error::Invalid(format!(
+                "{}: {} chunk weights for {} rows (a weight column in some files only?)",
+                dataset.display(),
+                data.weight.len(),
+                data.episode_index.len()
+            )));
         }
         if data.episode_index.is_empty() {
             return Err(Error::Invalid(format!(
@@ -134,18 +152,10 @@ pub fn validation_episodes(episodes: &[i64], ratio: f64, seed: u64) -> Vec<i64> 
     }
     let count = ((n as f64 * ratio).round() as usize).max(1).min(n - 1);
     let mut order: Vec<i64> = episodes.to_vec();
-    shuffle(&mut order, &mut Rng::new(seed));
+    Rng::new(seed).shuffle(&mut order);
     let mut chosen = order[..count].to_vec();
     chosen.sort_unstable();
     chosen
-}
-
-/// Fisher-Yates shuffle with our seeded generator.
-pub fn shuffle<T>(items: &mut [T], rng: &mut Rng) {
-    for i in (1..items.len()).rev() {
-        let j = (rng.next_u64() % (i as u64 + 1)) as usize;
-        items.swap(i, j);
-    }
 }
 
 /// Row indices of the train and validation splits.
@@ -180,15 +190,44 @@ impl Split {
 }
 
 /// The rows of optimizer step `step`: epochs of `rows` reshuffled by `(seed, epoch)`, cut into batches
-/// of `batch` (the last batch of an epoch may be short, as `drop_last = False`).
-pub fn batch_rows(rows: &[usize], batch: usize, seed: u64, step: usize) -> Vec<usize> {
+/// of `batch` (the last batch of an epoch may be short, as `drop_last = False`). With `weights` (one
+/// per row of the whole table, not all zero over `rows`), an epoch is instead `rows.len()` draws with
+/// replacement, each row with probability proportional to its weight (PyTorch's
+/// `WeightedRandomSampler`), seeded the same way.
+pub fn batch_rows(
+    rows: &[usize],
+    weights: Option<&[f32]>,
+    batch: usize,
+    seed: u64,
+    step: usize,
+) -> Vec<usize> {
     let per_epoch = rows.len().div_ceil(batch);
     let (epoch, index) = (step / per_epoch, step % per_epoch);
-    let mut order = rows.to_vec();
-    shuffle(
-        &mut order,
-        &mut Rng::new(seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)),
-    );
+    let mut rng = Rng::new(seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    let order = match weights {
+        Some(weights) => {
+            let cumulative: Vec<f64> = rows
+                .iter()
+                .scan(0.0, |total, r| {
+                    *total += f64::from(weights[*r]);
+                    Some(*total)
+                })
+                .collect();
+            let total = cumulative.last().copied().unwrap_or(0.0);
+            (0..rows.len())
+                .map(|_| {
+                    let target = rng.uniform() * total;
+                    let i = cumulative.partition_point(|c| *c <= target);
+                    rows[i.min(rows.len() - 1)]
+                })
+                .collect()
+        }
+        None => {
+            let mut order = rows.to_vec();
+            rng.shuffle(&mut order);
+            order
+        }
+    };
     let start = index * batch;
     order[start..(start + batch).min(order.len())].to_vec()
 }
@@ -217,10 +256,53 @@ mod tests {
     #[test]
     fn batches_cover_every_row_once_per_epoch() {
         let rows: Vec<usize> = (0..10).collect();
-        let mut seen: Vec<usize> = (0..4).flat_map(|s| batch_rows(&rows, 3, 7, s)).collect();
-        assert_eq!(batch_rows(&rows, 3, 7, 3).len(), 1);
+        let mut seen: Vec<usize> = (0..4)
+            .flat_map(|s| batch_rows(&rows, None, 3, 7, s))
+            .collect();
+        assert_eq!(batch_rows(&rows, None, 3, 7, 3).len(), 1);
         seen.sort_unstable();
         assert_eq!(seen, rows);
-        assert_ne!(batch_rows(&rows, 3, 7, 0), batch_rows(&rows, 3, 7, 4));
+        assert_ne!(
+            batch_rows(&rows, None, 3, 7, 0),
+            batch_rows(&rows, None, 3, 7, 4)
+        );
+    }
+
+    #[test]
+    fn weighted_batches_draw_rows_per_mode_by_weight_within_two_standard_errors() {
+        // 900 rows of mode 0 and 100 of mode 1, weighted so each mode gets half the draws; every
+        // row of the table is weighted, the training rows are a subset.
+        let weights: Vec<f32> = (0..1000)
+            .map(|r| if r < 900 { 0.5 / 900.0 } else { 0.5 / 100.0 })
+            .collect();
+        let rows: Vec<usize> = (0..1000).filter(|r| r % 10 != 9).collect();
+        let expected = {
+            let w = |r: &&usize| f64::from(weights[**r]);
+            let rare: f64 = rows.iter().filter(|r| **r >= 900).map(|r| w(&r)).sum();
+            rare / rows.iter().map(|r| w(&r)).sum::<f64>()
+        };
+        let batch = 64;
+        let per_epoch = rows.len().div_ceil(batch);
+        let epoch: Vec<usize> = (0..per_epoch)
+            .flat_map(|s| batch_rows(&rows, Some(&weights), batch, 3, s))
+            .collect();
+        assert_eq!(epoch.len(), rows.len());
+        assert!(epoch.iter().all(|r| rows.contains(r)));
+        let rare = epoch.iter().filter(|r| **r >= 900).count() as f64 / epoch.len() as f64;
+        let se = (expected * (1.0 - expected) / epoch.len() as f64).sqrt();
+        assert!(
+            (rare - expected).abs() < 2.0 * se,
+            "rare-mode share {rare:.4}, expected {expected:.4} +- {:.4}",
+            2.0 * se
+        );
+        assert!((expected - 0.5).abs() < 0.01, "{expected}");
+        assert_eq!(
+            batch_rows(&rows, Some(&weights), batch, 3, 5),
+            batch_rows(&rows, Some(&weights), batch, 3, 5)
+        );
+        assert_ne!(
+            batch_rows(&rows, Some(&weights), batch, 3, 5),
+            batch_rows(&rows, Some(&weights), batch, 4, 5)
+        );
     }
 }

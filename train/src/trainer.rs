@@ -155,6 +155,12 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
             split.val_episodes.len()
         )));
     }
+    if !data.weight.is_empty() && split.train.iter().all(|r| data.weight[*r] == 0.0) {
+        return Err(Error::Invalid(format!(
+            "{}: every training row has weight 0 in the chunk table's `weight` column",
+            dataset.display()
+        )));
+    }
     let (run, mut optimizer) = if options.resume && out.join("run.json").is_file() {
         let run = RunFile::read(out)?;
         if run.model != model || run.objective != options.objective || run.spec != data.file.spec {
@@ -207,8 +213,15 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
     let progress = Progress::new(start, settings.steps);
     let started = Instant::now();
     let (mut window_loss, mut window_steps) = (0.0, 0usize);
+    let weights = (!data.weight.is_empty()).then_some(data.weight.as_slice());
     for step in start..end {
-        let rows = batch_rows(&split.train, settings.batch_size, settings.seed, step);
+        let rows = batch_rows(
+            &split.train,
+            weights,
+            settings.batch_size,
+            settings.seed,
+            step,
+        );
         let pass = context.forward(
             &optimizer.params,
             &rows,

@@ -1,6 +1,7 @@
 //! `viz coverage`: every episode's path in one view colored by its mode (k-means over the paths
 //! resampled to a fixed length), a density image of the path dims, and a text summary.
 
+use dpdata_schemas::episode_modes::{shares_of, EpisodeModes, MODES_PARQUET};
 use dpdata_schemas::modes::{cluster, resample, Modes};
 use rerun::blueprint::{
     ContainerLike, Horizontal, Spatial2DView, Spatial3DView, TextDocumentView, Vertical,
@@ -9,10 +10,10 @@ use rerun::RecordingStream;
 
 use crate::entity::path;
 use crate::palette::{heat, mode_color};
-use crate::path_spec::ResolvedPath;
 use crate::progress::Progress;
 use crate::source::VizDataset;
 use crate::{Error, Result};
+use dpdata_schemas::path_spec::ResolvedPath;
 
 /// A mode with a smaller share of the episodes is reported as under-covered.
 pub const UNDER_COVERED_SHARE: f64 = 0.2;
@@ -67,6 +68,9 @@ pub struct CoverageSummary {
     pub modes: Vec<CoverageMode>,
     /// Mean silhouette of the clustering (0 for one mode).
     pub silhouette: f64,
+    /// Where the modes come from: the dataset's `dpdata/modes.parquet` (`dpdata modes`), or
+    /// `k-means` over the path here.
+    pub labelled_by: String,
     /// The density image's extent: `[[x_min, x_max], [y_min, y_max]]` of the first two path dims.
     pub bounds: [[f64; 2]; 2],
     /// For an augmented dataset: its original and augmented episodes and the modes before augmenting.
@@ -149,7 +153,29 @@ pub fn log_coverage(
         .iter()
         .map(|p| resample(p, options.resample))
         .collect();
-    let modes = cluster(&resampled, options.max_modes, options.seed);
+    let saved = EpisodeModes::read(&data.root)?;
+    let saved_labels = saved.as_ref().and_then(|s| {
+        episodes
+            .iter()
+            .map(|e| s.mode_of(*e))
+            .collect::<Option<Vec<usize>>>()
+            .map(|labels| (s, labels))
+    });
+    let (modes, labelled_by) = match &saved_labels {
+        Some((saved, labels)) => (
+            Modes {
+                count: saved.model.count(),
+                shares: shares_of(labels.iter().copied(), saved.model.count()),
+                labels: labels.clone(),
+                silhouette: saved.model.silhouette,
+            },
+            MODES_PARQUET.to_string(),
+        ),
+        None => (
+            cluster(&resampled, options.max_modes, options.seed),
+            "k-means".to_string(),
+        ),
+    };
     let flat: Vec<[f64; 2]> = paths
         .iter()
         .flatten()
@@ -177,10 +203,21 @@ pub fn log_coverage(
         for kind in kinds.iter().filter(|k| *k != "original") {
             *by_kind.entry(kind.clone()).or_insert(0) += 1;
         }
+        let shares_before = match &saved_labels {
+            Some((saved, labels)) => shares_of(
+                labels
+                    .iter()
+                    .zip(&kinds)
+                    .filter(|(_, k)| *k == "original")
+                    .map(|(l, _)| *l),
+                saved.model.count(),
+            ),
+            None => cluster(&originals, options.max_modes, options.seed).shares,
+        };
         AugmentedCoverage {
             originals: originals.len(),
             by_kind,
-            shares_before: cluster(&originals, options.max_modes, options.seed).shares,
+            shares_before,
         }
     });
     let labels: Vec<String> = episodes
@@ -214,6 +251,7 @@ pub fn log_coverage(
             })
             .collect(),
         silhouette: modes.silhouette,
+        labelled_by,
         bounds,
         augmented,
     };
@@ -301,7 +339,7 @@ fn log_density(stream: &RecordingStream, counts: &[u32], grid: usize) -> Result<
 
 fn markdown(summary: &CoverageSummary, data: &VizDataset) -> String {
     let mut text = format!(
-        "# Coverage of {}\n\n{} episodes, {} frames, path `{}`; {} mode{} (silhouette {:.2}).\n\n\
+        "# Coverage of {}\n\n{} episodes, {} frames, path `{}`; {} mode{} by {} (silhouette {:.2}).\n\n\
          | mode | color | share | episodes | |\n|---|---|---|---|---|\n",
         data.name(),
         summary.episodes,
@@ -309,6 +347,7 @@ fn markdown(summary: &CoverageSummary, data: &VizDataset) -> String {
         summary.path,
         summary.modes.len(),
         if summary.modes.len() == 1 { "" } else { "s" },
+        summary.labelled_by,
         summary.silhouette
     );
     for (m, mode) in summary.modes.iter().enumerate() {

@@ -9,10 +9,10 @@ use rerun::blueprint::{
 use rerun::{RecordingStream, TimeColumn};
 
 use crate::entity::{dim_name, path, short_name};
-use crate::path_spec::ResolvedPath;
 use crate::progress::Progress;
 use crate::source::VizDataset;
 use crate::{Error, Result};
+use dpdata_schemas::path_spec::ResolvedPath;
 
 /// Episodes that get their own tab in the layout; the rest are in the recording, one entity tree each.
 pub const MAX_TABS: usize = 8;

@@ -8,7 +8,6 @@ pub mod entity;
 mod error;
 pub mod modes;
 pub mod palette;
-pub mod path_spec;
 pub mod progress;
 pub mod sink;
 pub mod source;
@@ -21,7 +20,7 @@ pub use rerun::blueprint::ContainerLike as Layout;
 pub fn tabs(layouts: Vec<Layout>) -> Layout {
     rerun::blueprint::Tabs::new(layouts).into()
 }
+pub use dpdata_schemas::path_spec::{PathSpec, ResolvedPath};
 pub use dpdata_schemas::selection::EpisodeSelection;
-pub use path_spec::{PathSpec, ResolvedPath};
 pub use sink::{Recording, Sink};
 pub use source::VizDataset;

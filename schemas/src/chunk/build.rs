@@ -217,6 +217,8 @@ pub struct ChunkRows {
     pub action_is_pad: Vec<bool>,
     /// Global frame index of each of the `To` observation rows (for images).
     pub obs_index: Vec<i64>,
+    /// Sampling weight of each row (mode balancing), empty when every row weighs the same.
+    pub weight: Vec<f32>,
 }
 
 impl ChunkRows {
@@ -239,6 +241,7 @@ impl ChunkRows {
         self.obs_is_pad.extend(other.obs_is_pad);
         self.action_is_pad.extend(other.action_is_pad);
         self.obs_index.extend(other.obs_index);
+        self.weight.extend(other.weight);
     }
 }
 

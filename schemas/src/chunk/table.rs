@@ -3,7 +3,7 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use arrow::array::{ArrayRef, Int64Array, RecordBatch};
+use arrow::array::{ArrayRef, Float32Array, Int64Array, RecordBatch};
 use arrow::datatypes::{DataType, Field, Schema};
 use serde::{Deserialize, Serialize};
 
@@ -79,6 +79,9 @@ pub struct ChunksFile {
     pub rows: usize,
     /// The chunk parquet files, relative to the dataset root.
     pub files: Vec<String>,
+    /// Whether the rows carry a sampling `weight` column (mode balancing).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub weighted: bool,
 }
 
 impl ChunksFile {
@@ -95,6 +98,7 @@ impl ChunksFile {
             mergeable_stats: set.stats.clone(),
             rows: set.rows.len(),
             files,
+            weighted: !set.rows.weight.is_empty(),
         }
     }
 
@@ -112,37 +116,54 @@ impl ChunksFile {
     }
 }
 
-fn chunk_schema(spec: &ChunkSpec) -> Arc<Schema> {
+fn chunk_schema(spec: &ChunkSpec, weighted: bool) -> Arc<Schema> {
     let (to, tp) = (spec.obs_horizon, spec.pred_horizon);
-    Arc::new(Schema::new(vec![
-        Field::new("episode_index", DataType::Int64, false),
-        Field::new("frame_index", DataType::Int64, false),
-        Field::new("index", DataType::Int64, false),
-        Field::new(
-            "obs",
-            fixed_list_type(DataType::Float32, to * spec.obs_dim),
-            false,
-        ),
-        Field::new(
-            "action",
-            fixed_list_type(DataType::Float32, tp * spec.codec.action_dim),
-            false,
-        ),
-        Field::new("obs_is_pad", fixed_list_type(DataType::Boolean, to), false),
-        Field::new(
-            "action_is_pad",
-            fixed_list_type(DataType::Boolean, tp),
-            false,
-        ),
-        Field::new("obs_index", fixed_list_type(DataType::Int64, to), false),
-    ]))
+    let weight = weighted.then(|| Field::new("weight", DataType::Float32, false));
+    Arc::new(Schema::new(
+        [
+            Field::new("episode_index", DataType::Int64, false),
+            Field::new("frame_index", DataType::Int64, false),
+            Field::new("index", DataType::Int64, false),
+            Field::new(
+                "obs",
+                fixed_list_type(DataType::Float32, to * spec.obs_dim),
+                false,
+            ),
+            Field::new(
+                "action",
+                fixed_list_type(DataType::Float32, tp * spec.codec.action_dim),
+                false,
+            ),
+            Field::new("obs_is_pad", fixed_list_type(DataType::Boolean, to), false),
+            Field::new(
+                "action_is_pad",
+                fixed_list_type(DataType::Boolean, tp),
+                false,
+            ),
+            Field::new("obs_index", fixed_list_type(DataType::Int64, to), false),
+        ]
+        .into_iter()
+        .chain(weight)
+        .collect::<Vec<_>>(),
+    ))
 }
 
 /// Writes the rows to one parquet file, one row group per episode.
 pub fn write_chunk_rows(path: &Path, set: &ChunkSet) -> Result<()> {
     let spec = &set.spec;
     let rows = &set.rows;
-    let schema = chunk_schema(spec);
+    let weighted = !rows.weight.is_empty();
+    if weighted && rows.weight.len() != rows.len() {
+        return Err(Error::invalid(
+            path.display().to_string(),
+            format!(
+                "{} weights for {} chunk rows",
+                rows.weight.len(),
+                rows.len()
+            ),
+        ));
+    }
+    let schema = chunk_schema(spec, weighted);
     let (to, tp) = (spec.obs_horizon, spec.pred_horizon);
     let (w_obs, w_act) = (to * spec.obs_dim, tp * spec.codec.action_dim);
     let mut groups = Vec::new();
@@ -154,7 +175,7 @@ pub fn write_chunk_rows(path: &Path, set: &ChunkSet) -> Result<()> {
                 .iter()
                 .take_while(|e| **e == episode)
                 .count();
-        let columns: Vec<ArrayRef> = vec![
+        let mut columns: Vec<ArrayRef> = vec![
             Arc::new(Int64Array::from(rows.episode_index[start..end].to_vec())),
             Arc::new(Int64Array::from(rows.frame_index[start..end].to_vec())),
             Arc::new(Int64Array::from(rows.index[start..end].to_vec())),
@@ -164,6 +185,11 @@ pub fn write_chunk_rows(path: &Path, set: &ChunkSet) -> Result<()> {
             fixed_list_bool(rows.action_is_pad[start * tp..end * tp].to_vec(), tp)?,
             fixed_list_i64(rows.obs_index[start * to..end * to].to_vec(), to)?,
         ];
+        if weighted {
+            columns.push(Arc::new(Float32Array::from(
+                rows.weight[start..end].to_vec(),
+            )));
+        }
         groups.push(
             RecordBatch::try_new(schema.clone(), columns).map_err(|e| Error::arrow(path, e))?,
         );
@@ -206,6 +232,10 @@ pub fn read_chunk_rows(path: &Path) -> Result<ChunkRows> {
             "action_is_pad",
             path,
         )?);
+        if let Some(weight) = batch.column_by_name("weight") {
+            rows.weight
+                .extend(to_f32_values(weight.as_ref(), "weight", path)?);
+        }
         let obs_index = column(batch, "obs_index", path)?;
         let list = arrow::array::AsArray::as_fixed_size_list(obs_index.as_ref());
         rows.obs_index

@@ -1,18 +1,17 @@
-//! Which dims of which feature form an episode's 2-D or 3-D path (`observation.state:0,1`).
+//! Which dims of which feature form an episode's path (`observation.state:0,1`): drawn by `viz`
+//! (two or three dims), clustered into behaviour modes by `modes` (any number).
 
 use std::str::FromStr;
 
-use dpdata_schemas::chunk::table::ChunksFile;
-use dpdata_schemas::{DatasetSpec, Episode};
+use crate::chunk::table::ChunksFile;
+use crate::{DatasetSpec, Episode, Error, Result};
 
-use crate::{Error, Result};
-
-/// Two or three dims of a vector feature, drawn as a path.
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// Some dims of a vector feature, in order.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct PathSpec {
     /// The vector feature, for example `observation.state`.
     pub feature: String,
-    /// Its dims, two (2-D) or three (3-D).
+    /// Its dims (one at least; a drawn path takes two or three).
     pub dims: Vec<usize>,
 }
 
@@ -31,12 +30,6 @@ impl FromStr for PathSpec {
                     .map_err(|_| format!("`{text}`: `{d}` is not a dim index"))
             })
             .collect::<std::result::Result<Vec<_>, _>>()?;
-        if !(2..=3).contains(&dims.len()) {
-            return Err(format!(
-                "`{text}`: a path takes 2 or 3 dims, not {}",
-                dims.len()
-            ));
-        }
         Ok(PathSpec {
             feature: feature.to_string(),
             dims,
@@ -73,7 +66,7 @@ impl PathSpec {
                 dims: dims.clone(),
             })
         });
-        let wide = |f: &&dpdata_schemas::FeatureSpec| f.vector_dim().is_some_and(|d| d >= 2);
+        let wide = |f: &&crate::FeatureSpec| f.vector_dim().is_some_and(|d| d >= 2);
         from_chunks.or_else(|| {
             spec.features
                 .iter()
@@ -147,7 +140,7 @@ impl ResolvedPath {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dpdata_schemas::FeatureSpec;
+    use crate::FeatureSpec;
 
     fn spec() -> DatasetSpec {
         DatasetSpec {
@@ -167,7 +160,11 @@ mod tests {
         assert_eq!(p.to_string(), "observation.state:0,2");
         let r = p.resolve(&spec(), "d").expect("resolve");
         assert_eq!((r.column, r.width, r.is_3d()), (1, 3, false));
-        assert!("observation.state:0".parse::<PathSpec>().is_err());
+        assert_eq!(
+            "observation.state:0".parse::<PathSpec>().map(|p| p.dims),
+            Ok(vec![0])
+        );
+        assert!("observation.state:".parse::<PathSpec>().is_err());
         assert!("observation.state".parse::<PathSpec>().is_err());
         let far: PathSpec = "observation.state:0,3".parse().expect("parse");
         let err = far.resolve(&spec(), "d").expect_err("dim 3");

@@ -1,0 +1,399 @@
+//! Behaviour modes end to end: `dpdata modes` (k-means and a rule) on a 90/10 sample task, the
+//! `balance` augment step (mirror, perturb, reweight) with every synthetic episode validated, the
+//! chunk table's weights, policies trained on the balanced sets, and Push-T perturbations replayed in
+//! gym-pusht.
+
+use std::path::{Path, PathBuf};
+
+use dpdata_schemas::chunk::table::read_chunk_rows;
+use dpdata_schemas::manifest::Manifest;
+
+use crate::common::{dpdata, dpdata_ok, fixtures, ingest_json, json, python, root, s};
+use crate::train::single_threaded;
+
+/// 40 sample-task demos, 90 % left (`--left-share 0.9`), ingested with `presets/sample.toml`.
+fn imbalanced_dataset(dir: &Path) -> PathBuf {
+    let logs = dir.join("logs-90");
+    dpdata_ok(&["sample-data", "--out", s(&logs), "--left-share", "0.9"]);
+    let out = dir.join("dataset-90");
+    ingest_json(&logs, Some(&root().join("presets/sample.toml")), &out);
+    out
+}
+
+/// The demos `sample-data --left-share 0.9` sends right: where `floor(0.1 (i + 1))` steps up.
+fn rights() -> Vec<usize> {
+    vec![9, 19, 29, 39]
+}
+
+/// A balance config with these generators (the sample task's mirror for `mirror`).
+fn balance_config(dir: &Path, name: &str, generators: &str) -> PathBuf {
+    let text = format!(
+        r#"seed = 0
+[[steps]]
+kind = "balance"
+generators = [{generators}]
+rule = {{ feature = "observation.state", dim = 0, at = {{ dim = 1, nearest = 0.5 }}, thresholds = [0.5], names = ["left", "right"] }}
+perturb = {{ speed = [0.85, 1.15], jitter = 0.02 }}
+
+[steps.mirror]
+plane = {{ normal = [1, 0], offset = 0.5 }}
+points = [
+  {{ feature = "observation.state", dims = [0, 1] }},
+  {{ feature = "action", dims = [0, 1] }},
+]
+images = {{ "observation.image" = "flip_h" }}
+"#
+    );
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).expect("write config");
+    path
+}
+
+fn balance(dataset: &Path, out: &Path, config: &Path) -> serde_json::Value {
+    json(&dpdata_ok(&[
+        "augment",
+        s(dataset),
+        "--out",
+        s(out),
+        "--config",
+        s(config),
+        "--validate",
+        "sample-task",
+        "--json",
+    ]))
+}
+
+fn floats(value: &serde_json::Value) -> Vec<f64> {
+    value
+        .as_array()
+        .expect("array")
+        .iter()
+        .map(|v| v.as_f64().expect("number"))
+        .collect()
+}
+
+#[test]
+fn modes_find_both_ways_of_a_90_10_sample_task_by_kmeans_and_by_rule() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = imbalanced_dataset(dir.path());
+    let kmeans = json(&dpdata_ok(&["modes", s(&dataset), "--json"]));
+    assert_eq!(kmeans["modes"], 2, "{kmeans}");
+    let labels = |report: &serde_json::Value| -> Vec<usize> {
+        report["episodes"]
+            .as_array()
+            .expect("episodes")
+            .iter()
+            .map(|e| e["mode"].as_u64().expect("mode") as usize)
+            .collect()
+    };
+    let truth: Vec<usize> = (0..40)
+        .map(|i| usize::from(rights().contains(&i)))
+        .collect();
+    assert_eq!(
+        labels(&kmeans),
+        truth,
+        "k-means: mode 0 is the larger, left"
+    );
+    assert_eq!(floats(&kmeans["shares"]), vec![0.9, 0.1]);
+    let entropy = kmeans["entropy"].as_f64().expect("entropy");
+    assert!(
+        (entropy - 0.468_996).abs() < 1e-5,
+        "H / log 2 of 0.9/0.1: {entropy}"
+    );
+    // The labels are in the dataset, read back with the reference reader.
+    let modes_file = dataset.join("dpdata/modes.parquet");
+    assert!(modes_file.is_file());
+    let rule = root().join("presets/sample-modes.toml");
+    let text = dpdata_ok(&["modes", s(&dataset), "--rule", s(&rule)]);
+    println!("{text}");
+    assert!(
+        text.contains("mode 1 (right): 4 episodes, 10.0 %"),
+        "{text}"
+    );
+    let by_rule = json(&dpdata_ok(&[
+        "modes",
+        s(&dataset),
+        "--rule",
+        s(&rule),
+        "--json",
+    ]));
+    assert_eq!(labels(&by_rule), truth);
+    assert_eq!(by_rule["names"], serde_json::json!(["left", "right"]));
+    // A bad rule names the file and the key.
+    let bad = dir.path().join("bad-rule.toml");
+    std::fs::write(
+        &bad,
+        "feature = \"observation.state\"\ndim = 0\nat = { fraction = 2.0 }\nthresholds = [0.5]\n",
+    )
+    .expect("write");
+    let out = dpdata(&["modes", s(&dataset), "--rule", s(&bad)]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("bad-rule.toml") && err.contains("`at` takes"),
+        "{err}"
+    );
+    // Any dims and a fixed count: three modes of x alone.
+    let kept = json(&dpdata_ok(&[
+        "modes",
+        s(&dataset),
+        "--dims",
+        "observation.state:0",
+        "--k",
+        "3",
+        "--json",
+    ]));
+    assert_eq!(kept["modes"], 3, "{kept}");
+}
+
+#[test]
+fn balance_brings_a_90_10_set_to_50_50_by_validated_mirrors_or_within_40_60_by_perturb_and_weights()
+{
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = imbalanced_dataset(dir.path());
+    let mirrored = dir.path().join("balanced-mirror");
+    let config = balance_config(
+        dir.path(),
+        "mirror",
+        "\"mirror\", \"perturb\", \"reweight\"",
+    );
+    let report = balance(&dataset, &mirrored, &config);
+    let step = &report["steps"][0]["balance"];
+    println!("balance with mirror: {step}");
+    assert_eq!(floats(&step["before"]), vec![0.9, 0.1]);
+    assert_eq!(floats(&step["after"]), vec![0.5, 0.5], "{step}");
+    assert_eq!(step["generators"][0]["kept"], 32);
+    assert_eq!(step["generators"][1]["kept"], 0, "mirrors filled the mode");
+    assert!((step["entropy_after"].as_f64().expect("entropy") - 1.0).abs() < 1e-12);
+    let manifest = Manifest::of_dataset(&mirrored).expect("manifest");
+    let synthetic: Vec<_> = manifest
+        .episodes
+        .iter()
+        .filter(|e| e.lineage.kind != "original")
+        .collect();
+    assert_eq!(synthetic.len(), 32);
+    for e in &synthetic {
+        assert_eq!(e.lineage.kind, "mirror");
+        assert_eq!(
+            e.lineage.validated,
+            Some(true),
+            "episode {}",
+            e.episode_index
+        );
+        let parent = e.lineage.parent.expect("parent");
+        assert!(
+            !rights().contains(&parent),
+            "a left demo mirrored into the right mode"
+        );
+        assert_eq!(
+            e.lineage.params.as_ref().expect("params")["balance"]["mode_name"],
+            "right"
+        );
+    }
+    // The output carries its modes: 36 + 36.
+    let modes = json(&dpdata_ok(&[
+        "viz",
+        "coverage",
+        s(&mirrored),
+        "--save",
+        s(&dir.path().join("c.rrd")),
+        "--json",
+    ]));
+    println!(
+        "coverage of the balanced set: {}",
+        modes["coverage"]["labelled_by"]
+    );
+    assert_eq!(
+        modes["coverage"]["labelled_by"], "dpdata/modes.parquet",
+        "{modes}"
+    );
+
+    let perturbed = dir.path().join("balanced-perturb");
+    let config = balance_config(dir.path(), "perturb", "\"perturb\", \"reweight\"");
+    let report = balance(&dataset, &perturbed, &config);
+    let step = &report["steps"][0]["balance"];
+    println!("balance by perturb + reweight: {step}");
+    let generator = &step["generators"][0];
+    let tried = generator["tried"].as_u64().expect("tried");
+    let kept = generator["kept"].as_u64().expect("kept");
+    println!(
+        "perturb: {kept} of {tried} perturbed right demos kept ({} failed validation, {} left the mode)",
+        generator["failed"], generator["mislabelled"]
+    );
+    let sampled = floats(&step["sampled"]);
+    assert!((0.4..=0.6).contains(&sampled[1]), "rows drawn {sampled:?}");
+    let manifest = Manifest::of_dataset(&perturbed).expect("manifest");
+    for e in manifest
+        .episodes
+        .iter()
+        .filter(|e| e.lineage.kind != "original")
+    {
+        assert_eq!(e.lineage.kind, "perturb");
+        assert_eq!(e.lineage.validated, Some(true));
+        assert!(rights().contains(&e.lineage.parent.expect("parent")));
+    }
+    // The weights in the chunk table give each mode its drawn share.
+    let rows = read_chunk_rows(&perturbed.join("dpdata/chunks/file-000.parquet")).expect("rows");
+    assert_eq!(rows.weight.len(), rows.len(), "a weight per row");
+    let modes = json(&dpdata_ok(&[
+        "modes",
+        s(&perturbed),
+        "--rule",
+        s(&root().join("presets/sample-modes.toml")),
+        "--json",
+    ]));
+    let mode_of: Vec<u64> = modes["episodes"]
+        .as_array()
+        .expect("episodes")
+        .iter()
+        .map(|e| e["mode"].as_u64().expect("mode"))
+        .collect();
+    let mut per_mode = [0.0f64; 2];
+    for (e, w) in rows.episode_index.iter().zip(&rows.weight) {
+        per_mode[mode_of[*e as usize] as usize] += f64::from(*w);
+    }
+    let right = per_mode[1] / (per_mode[0] + per_mode[1]);
+    assert!(
+        (right - sampled[1]).abs() < 1e-4,
+        "weights give {right}, report {sampled:?}"
+    );
+}
+
+fn train_small(dataset: &Path, run: &Path) {
+    single_threaded(&[
+        "train",
+        s(dataset),
+        "--out",
+        s(run),
+        "--json",
+        "--preset",
+        "small",
+        "--steps",
+        "2000",
+        "--batch-size",
+        "64",
+        "--lr",
+        "1e-3",
+        "--warmup",
+        "100",
+        "--log-every",
+        "500",
+    ]);
+}
+
+/// Right samples of 64 at the task's start state, and the goal rate of 50 rollouts.
+fn closed_loop(run: &Path) -> (u64, f64) {
+    let at_start = json(&dpdata_ok(&[
+        "sample",
+        s(run),
+        "--obs",
+        "[[0.5, 0.12]]",
+        "--n",
+        "64",
+        "--sample-task",
+        "--json",
+    ]));
+    let right = at_start["sample_task"]["right"].as_u64().expect("right");
+    let evaluation = single_threaded(&["eval", s(run), "--episodes", "50", "--json"]);
+    let rate = evaluation["evaluation"]["success_rate"]
+        .as_f64()
+        .expect("rate");
+    (right, rate)
+}
+
+#[test]
+fn policies_trained_on_balanced_sets_sample_the_rare_mode_and_reach_the_goal() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = imbalanced_dataset(dir.path());
+    let mut results = Vec::new();
+    for (name, generators) in [
+        ("plain", ""),
+        ("mirror", "\"mirror\", \"perturb\", \"reweight\""),
+        ("perturb", "\"perturb\", \"reweight\""),
+    ] {
+        let data = if generators.is_empty() {
+            dataset.clone()
+        } else {
+            let out = dir.path().join(format!("balanced-{name}"));
+            balance(
+                &dataset,
+                &out,
+                &balance_config(dir.path(), name, generators),
+            );
+            out
+        };
+        let run = dir.path().join(format!("run-{name}"));
+        train_small(&data, &run);
+        let (right, rate) = closed_loop(&run);
+        println!("{name}: {right}/64 samples at the start state go right (the rare mode), {:.0}% of 50 rollouts reach the goal", rate * 100.0);
+        results.push((name, right, rate));
+    }
+    for (name, right, rate) in &results[1..] {
+        assert!(
+            *right >= 20,
+            "{name}: {right}/64 right (plain run: {})",
+            results[0].1
+        );
+        assert!(*rate >= 0.9, "{name}: success {rate}");
+    }
+}
+
+#[test]
+fn pusht_perturbations_are_kept_only_when_gym_pusht_validates_them() {
+    let (Some(fixtures), Some(_python)) = (
+        fixtures("pusht_perturbations_validate_in_gym_pusht"),
+        python("pusht_perturbations_validate_in_gym_pusht"),
+    ) else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = dir.path().join("pusht");
+    ingest_json(
+        &fixtures.join("pusht/pusht_cchi_v7_replay.zarr"),
+        Some(&root().join("presets/pusht.toml")),
+        &dataset,
+    );
+    let config = dir.path().join("perturb.toml");
+    std::fs::write(
+        &config,
+        "seed = 0\n[[steps]]\nkind = \"perturb\"\nepisodes = \"0-19\"\ncopies = 2\nspeed = [0.9, 1.1]\njitter = 2.0\n",
+    )
+    .expect("write");
+    let out = dir.path().join("perturbed");
+    let report = json(&dpdata_ok(&[
+        "augment",
+        s(&dataset),
+        "--out",
+        s(&out),
+        "--config",
+        s(&config),
+        "--validate",
+        "pusht",
+        "--json",
+    ]));
+    let step = &report["steps"][0];
+    let (produced, validated) = (
+        step["produced"].as_u64().expect("produced"),
+        step["validated"].as_u64().expect("validated"),
+    );
+    println!(
+        "Push-T perturb (speed 0.9-1.1, jitter 2 px) of episodes 0-19, 2 copies: {validated}/{produced} validated in gym-pusht ({:.0}%)",
+        100.0 * validated as f64 / produced as f64
+    );
+    assert_eq!(produced, 40);
+    assert_eq!(step["dropped"].as_u64(), Some(produced - validated));
+    let manifest = Manifest::of_dataset(&out).expect("manifest");
+    let new: Vec<_> = manifest
+        .episodes
+        .iter()
+        .filter(|e| e.lineage.kind != "original")
+        .collect();
+    assert_eq!(
+        new.len() as u64,
+        validated,
+        "no unvalidated episode written"
+    );
+    assert!(new
+        .iter()
+        .all(|e| e.lineage.kind == "perturb" && e.lineage.validated == Some(true)));
+}
