@@ -85,6 +85,7 @@ bench: venv blas torch-venv
 	$(PY) bench/bag_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/viz_demos.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/augment.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
+	$(PY) bench/modes.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 
 clean:
 	rm -rf $(DEMO)

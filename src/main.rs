@@ -1,6 +1,7 @@
 //! The `dpdata` command: parse, run, map the outcome to an exit code (0 ok, 1 failure, 2 usage).
 
 mod cli;
+mod episode_table;
 
 use std::process::ExitCode;
 

@@ -49,6 +49,16 @@ impl StepConfig {
         }
     }
 
+    /// Its `where` predicate over the source dataset's episode table.
+    pub fn filter(&self) -> Option<&str> {
+        match self {
+            StepConfig::Mirror(m) => m.filter.as_deref(),
+            StepConfig::Erase(e) => e.filter.as_deref(),
+            StepConfig::Perturb(p) => p.filter.as_deref(),
+            StepConfig::Balance(_) => None,
+        }
+    }
+
     /// The episodes it applies to (`None`: every episode present when it runs).
     pub fn episodes(&self) -> Option<&str> {
         match self {
@@ -186,6 +196,10 @@ pub struct MirrorConfig {
     /// The episodes it applies to, for example `"0-39"`; all when unset.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub episodes: Option<String>,
+    /// A SQL predicate over the source dataset's episode table (`dpdata episodes` lists its
+    /// columns), instead of `episodes`: the source episodes it matches, e.g. `"mode = 1"`.
+    #[serde(default, rename = "where", skip_serializing_if = "Option::is_none")]
+    pub filter: Option<String>,
     /// The mirror line or plane.
     pub plane: PlaneConfig,
     /// Dims that form 2-D or 3-D points (positions, absolute targets).
@@ -224,6 +238,10 @@ pub struct EraseConfig {
     /// The episodes it applies to; all when unset.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub episodes: Option<String>,
+    /// A SQL predicate over the source dataset's episode table (`dpdata episodes` lists its
+    /// columns), instead of `episodes`: the source episodes it matches, e.g. `"mode = 1"`.
+    #[serde(default, rename = "where", skip_serializing_if = "Option::is_none")]
+    pub filter: Option<String>,
     /// Erased copies of each selected episode.
     #[serde(default = "one")]
     pub copies: usize,
@@ -249,24 +267,29 @@ fn one() -> usize {
 }
 
 /// `kind = "perturb"`: each copy replays the episode at a speed drawn from `speed` (resampled on the
-/// frame grid: vectors interpolated linearly, images from the nearest frame) with a smooth bump of
-/// at most `jitter` (data units) added to the `points` dims, zero at the first and last frame.
+/// frame grid: vectors interpolated linearly, images from the nearest frame) with an offset of at
+/// most `jitter` (data units) added to the `points` dims at the first frame, tapering smoothly to zero
+/// at the last.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PerturbConfig {
     /// The episodes it applies to; all when unset.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub episodes: Option<String>,
+    /// A SQL predicate over the source dataset's episode table (`dpdata episodes` lists its
+    /// columns), instead of `episodes`: the source episodes it matches, e.g. `"mode = 1"`.
+    #[serde(default, rename = "where", skip_serializing_if = "Option::is_none")]
+    pub filter: Option<String>,
     /// Perturbed copies of each selected episode.
     #[serde(default = "one")]
     pub copies: usize,
     /// Range of the replay speed (1 = as recorded; 1.2 is 20 % faster, fewer frames).
     #[serde(default = "default_speed")]
     pub speed: [f64; 2],
-    /// Largest offset of the bump per dim, in the data's units (0: time-warp only).
+    /// Largest offset of the start per dim, in the data's units (0: time-warp only).
     #[serde(default = "default_jitter")]
     pub jitter: f64,
-    /// Dims moved by the bump, the same offset for each group (a state and its absolute target);
+    /// Dims moved by the offset, the same offset for each group (a state and its absolute target);
     /// default: the state dims the actions are relative to and the action dims.
     #[serde(default)]
     pub points: Vec<DimsRef>,
@@ -284,6 +307,7 @@ impl Default for PerturbConfig {
     fn default() -> Self {
         PerturbConfig {
             episodes: None,
+            filter: None,
             copies: 1,
             speed: default_speed(),
             jitter: default_jitter(),
@@ -426,7 +450,11 @@ impl BalanceConfig {
                 "the `mirror` generator needs a `mirror` table (the keys of a mirror step)".into(),
             ));
         }
-        if self.mirror.as_ref().is_some_and(|m| m.episodes.is_some()) {
+        if self
+            .mirror
+            .as_ref()
+            .is_some_and(|m| m.episodes.is_some() || m.filter.is_some())
+        {
             return Err((
                 "mirror.episodes",
                 "the balance step chooses the episodes it mirrors".into(),
@@ -540,6 +568,12 @@ impl AugmentConfig {
             ));
         }
         for (i, step) in self.steps.iter().enumerate() {
+            if step.episodes().is_some() && step.filter().is_some() {
+                return Err(config_error(
+                    format!("steps[{i}].where"),
+                    "give `episodes` or `where`, not both",
+                ));
+            }
             if let Some(text) = step.episodes() {
                 text.parse::<EpisodeSelection>()
                     .map_err(|e| config_error(format!("steps[{i}].episodes"), e))?;

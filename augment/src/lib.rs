@@ -15,11 +15,12 @@ pub mod mirror;
 pub mod perturb;
 pub mod pipeline;
 pub mod report;
+pub mod subset;
 pub mod validate;
 
 pub use augmentor::{Augmentor, Derived};
 pub use config::AugmentConfig;
 pub use error::{Error, Result};
-pub use pipeline::{augment, AugmentRequest};
+pub use pipeline::{augment, AugmentRequest, EpisodeQuery};
 pub use report::AugmentReport;
 pub use validate::ValidatorKind;

@@ -1,10 +1,11 @@
-//! `kind = "perturb"`: copies of an episode replayed at another speed and bent by a smooth bump.
+//! `kind = "perturb"`: copies of an episode replayed at another speed from a moved start.
 //!
 //! Time-warp: at speed `s` the copy has `round((L - 1) / s) + 1` frames and frame `j` is the source at
 //! time `j s` (vectors interpolated linearly between the two frames around it, images and the task
-//! from the nearest frame). Jitter: the same offset `a sin(pi t)` (`t` from 0 at the first frame to 1
-//! at the last, `a` drawn uniformly in `[-jitter, jitter]` per dim) is added to every `points` group,
-//! so a state and its absolute target move together and the start and end stay where they were.
+//! from the nearest frame). Jitter: the same offset `a (1 + cos(pi t)) / 2` (`t` from 0 at the first
+//! frame to 1 at the last, `a` drawn uniformly in `[-jitter, jitter]` per dim) is added to every
+//! `points` group, so a state and its absolute target move together: the episode starts up to
+//! `jitter` away and converges smoothly on its own last frame (the goal stays where it was).
 //! Neither is physics: the simulator decides whether a perturbed episode is kept.
 
 use dpdata_schemas::config::ChunkConfig;
@@ -22,7 +23,7 @@ pub struct Perturb {
     copies: usize,
     speed: [f64; 2],
     jitter: f64,
-    /// Feature index and dims of each group the bump moves.
+    /// Feature index and dims of each group the offset moves.
     groups: Vec<(usize, Vec<usize>)>,
 }
 
@@ -117,7 +118,7 @@ impl Perturb {
         })
     }
 
-    /// One perturbed copy of `parent` drawn from `seed`, with its speed and bump amplitudes.
+    /// One perturbed copy of `parent` drawn from `seed`, with its speed and start offsets.
     pub fn perturb(&self, parent: &Episode, seed: u64) -> (Episode, f64, Vec<f64>) {
         let mut rng = Rng::new(seed);
         let speed = rng.range(self.speed[0], self.speed[1]);
@@ -156,9 +157,10 @@ impl Perturb {
             };
             let dim = values.len() / length.max(1);
             for (j, row) in values.chunks_exact_mut(dim.max(1)).enumerate() {
-                let bump = (std::f64::consts::PI * j as f64 / (length - 1).max(1) as f64).sin();
+                let t = j as f64 / (length - 1).max(1) as f64;
+                let taper = 0.5 * (1.0 + (std::f64::consts::PI * t).cos());
                 for (d, a) in dims.iter().zip(&amplitude) {
-                    row[*d] = (f64::from(row[*d]) + a * bump) as f32;
+                    row[*d] = (f64::from(row[*d]) + a * taper) as f32;
                 }
             }
         }
@@ -253,7 +255,7 @@ mod tests {
     }
 
     #[test]
-    fn time_warp_resamples_the_grid_and_the_bump_keeps_both_ends() {
+    fn time_warp_resamples_the_grid_and_the_offset_moves_the_start_only() {
         let config = PerturbConfig {
             speed: [1.25, 1.25],
             jitter: 0.5,
@@ -270,11 +272,12 @@ mod tests {
             panic!("vector");
         };
         assert_eq!(states, actions, "state and target move together");
-        assert_eq!(&states[..2], &[0.0, 0.0]);
+        assert!((f64::from(states[0]) - amplitude[0]).abs() < 1e-6);
+        assert!((f64::from(states[1]) - amplitude[1]).abs() < 1e-6);
         assert!((states[32] - 20.0).abs() < 1e-5 && states[33].abs() < 1e-5);
-        // Frame 8 samples time 10, the bump's peak.
-        assert!((f64::from(states[16]) - (10.0 + amplitude[0])).abs() < 1e-5);
-        assert!((f64::from(states[17]) - amplitude[1]).abs() < 1e-5);
+        // Frame 8 samples time 10, halfway: half the offset.
+        assert!((f64::from(states[16]) - (10.0 + amplitude[0] / 2.0)).abs() < 1e-5);
+        assert!((f64::from(states[17]) - amplitude[1] / 2.0).abs() < 1e-5);
         assert!(amplitude.iter().all(|a| a.abs() <= 0.5));
         let Column::Image(frames) = &episode.columns[2] else {
             panic!("image");

@@ -3,6 +3,7 @@
 //! images, chunks and stats recomputed over the whole set and every new episode's lineage.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use dpdata_schemas::config::ChunkConfig;
 use dpdata_schemas::episode_modes::{EpisodeModes, ModeModel};
@@ -40,6 +41,14 @@ pub struct AugmentRequest {
     pub keep_invalid: bool,
     /// Replace an existing dataset at `out`.
     pub overwrite: bool,
+    /// What evaluates the steps' `where` predicates over the source dataset's episodes.
+    pub query: Option<Arc<dyn EpisodeQuery>>,
+}
+
+/// Chooses the source dataset's episodes by a predicate (the CLI's polars episode table).
+pub trait EpisodeQuery: Send + Sync + std::fmt::Debug {
+    /// The indices of the episodes matching `predicate`, ascending; the error names the problem.
+    fn episodes(&self, predicate: &str) -> std::result::Result<Vec<usize>, String>;
 }
 
 /// One compiled step.
@@ -55,7 +64,12 @@ enum Step {
     Balance(Box<Balance>),
 }
 
-fn compile(config: &AugmentConfig, spec: &DatasetSpec, chunks: &ChunkConfig) -> Result<Vec<Step>> {
+fn compile(
+    config: &AugmentConfig,
+    spec: &DatasetSpec,
+    chunks: &ChunkConfig,
+    query: Option<&dyn EpisodeQuery>,
+) -> Result<Vec<Step>> {
     config
         .steps
         .iter()
@@ -73,6 +87,25 @@ fn compile(config: &AugmentConfig, spec: &DatasetSpec, chunks: &ChunkConfig) -> 
                         })
                 })
                 .transpose()?;
+            let selection = match (selection, step.filter()) {
+                (selection, None) => selection,
+                (_, Some(predicate)) => {
+                    let error = |message: String| Error::Step {
+                        step: i,
+                        kind: step.kind(),
+                        key: "where".into(),
+                        message,
+                    };
+                    let query = query.ok_or_else(|| {
+                        error("`where` needs the episode table: run the step through `dpdata augment`".into())
+                    })?;
+                    let chosen = query.episodes(predicate).map_err(error)?;
+                    if chosen.is_empty() {
+                        return Err(error(format!("no episode matches `{predicate}`")));
+                    }
+                    Some(EpisodeSelection(chosen))
+                }
+            };
             let (augmentor, max_area): (Box<dyn Augmentor>, _) = match step {
                 StepConfig::Mirror(m) => (Box::new(Mirror::compile(i, m, spec)?), None),
                 // Rounding the box's sides can take its area a little past `scale`.
@@ -133,7 +166,12 @@ pub fn augment(request: &AugmentRequest) -> Result<AugmentReport> {
     let manifest = Manifest::of_dataset(&request.dataset)?;
     let source = LeRobotDataset::open(&request.dataset)?;
     let spec = source.spec.clone();
-    let steps = compile(&request.config, &spec, &manifest.config.chunks)?;
+    let steps = compile(
+        &request.config,
+        &spec,
+        &manifest.config.chunks,
+        request.query.as_deref(),
+    )?;
     let saved_modes = EpisodeModes::read(&request.dataset)?;
     let mut validator = request
         .validate

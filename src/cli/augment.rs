@@ -1,10 +1,30 @@
 //! `dpdata augment`.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Instant;
 
 use dpdata_augment::balance::BalanceReport;
-use dpdata_augment::{AugmentConfig, AugmentReport, AugmentRequest, ValidatorKind};
+use dpdata_augment::{AugmentConfig, AugmentReport, AugmentRequest, EpisodeQuery, ValidatorKind};
+
+use crate::episode_table::EpisodeTable;
+
+/// The steps' `where` predicates, answered by the source dataset's episode table.
+struct TableQuery(EpisodeTable);
+
+impl std::fmt::Debug for TableQuery {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "the episode table of {}", self.0.dataset().display())
+    }
+}
+
+impl EpisodeQuery for TableQuery {
+    fn episodes(&self, predicate: &str) -> Result<Vec<usize>, String> {
+        self.0
+            .episodes(Some(predicate))
+            .map_err(|e| format!("{e:#}"))
+    }
+}
 
 /// Arguments of `dpdata augment`.
 #[derive(Debug, clap::Args)]
@@ -53,6 +73,12 @@ impl From<ValidateArg> for ValidatorKind {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let config = AugmentConfig::load(&args.config)?;
     let started = Instant::now();
+    let query: Option<Arc<dyn EpisodeQuery>> = if config.steps.iter().any(|s| s.filter().is_some())
+    {
+        Some(Arc::new(TableQuery(EpisodeTable::open(&args.dataset)?)))
+    } else {
+        None
+    };
     let report = dpdata_augment::augment(&AugmentRequest {
         dataset: args.dataset.clone(),
         out: args.out.clone(),
@@ -60,6 +86,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         validate: args.validate.map(ValidatorKind::from),
         keep_invalid: args.keep_invalid,
         overwrite: args.overwrite,
+        query,
     })?;
     let seconds = started.elapsed().as_secs_f64();
     if args.json {

@@ -3,7 +3,8 @@
 use std::path::Path;
 
 use dpdata_augment::config::{
-    is_augment_config, EraseConfig, MirrorConfig, PlaneConfig, StepConfig,
+    is_augment_config, BalanceConfig, EraseConfig, Generator, MirrorConfig, PerturbConfig,
+    PlaneConfig, StepConfig,
 };
 use dpdata_augment::erase::RandomErasing;
 use dpdata_augment::AugmentConfig;
@@ -30,6 +31,7 @@ fn augment_defaults() -> AugmentConfig {
         steps: vec![
             StepConfig::Mirror(MirrorConfig {
                 episodes: None,
+                filter: None,
                 plane: PlaneConfig {
                     normal: vec![1.0, 0.0],
                     offset: 0.0,
@@ -46,6 +48,7 @@ fn augment_defaults() -> AugmentConfig {
             }),
             StepConfig::Erase(EraseConfig {
                 episodes: None,
+                filter: None,
                 copies: 1,
                 cameras: Vec::new(),
                 p: erasing.p,
@@ -53,6 +56,18 @@ fn augment_defaults() -> AugmentConfig {
                 ratio: erasing.ratio,
                 value: erasing.value,
             }),
+            StepConfig::Perturb(PerturbConfig::default()),
+            StepConfig::Balance(Box::new(BalanceConfig {
+                path: None,
+                k: Some("auto".into()),
+                rule: None,
+                target: Vec::new(),
+                generators: vec![Generator::Perturb, Generator::Reweight],
+                mirror: None,
+                perturb: PerturbConfig::default(),
+                tries: 4,
+                keep_unvalidated: false,
+            })),
         ],
     }
 }

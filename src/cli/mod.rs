@@ -3,6 +3,7 @@
 mod augment;
 mod cat;
 mod config;
+mod episodes;
 mod eval;
 mod ingest;
 mod inspect;
@@ -34,6 +35,10 @@ enum Command {
     Augment(augment::Args),
     /// Label every episode's behaviour mode (k-means over its path, or a rule): dpdata/modes.parquet.
     Modes(modes::Args),
+    /// The episode table (length, task, source, lineage, mode, ranges), filtered by a SQL predicate.
+    Episodes(episodes::EpisodesArgs),
+    /// Write the episodes matching a SQL predicate as a new dataset (chunks and stats recomputed).
+    Select(episodes::SelectArgs),
     /// Describe a dataset (episodes, features, chunks, stats) or an input (what ingest would see).
     Inspect {
         /// A dpdata or LeRobot dataset, a zarr buffer or an MCAP file.
@@ -124,6 +129,8 @@ impl Cli {
             | Command::Inspect { json, .. }
             | Command::Augment(augment::Args { json, .. })
             | Command::Modes(modes::Args { json, .. })
+            | Command::Episodes(episodes::EpisodesArgs { json, .. })
+            | Command::Select(episodes::SelectArgs { json, .. })
             | Command::Train(train::Args { json, .. })
             | Command::Sample(sample::Args { json, .. })
             | Command::Eval(eval::Args { json, .. }) => *json,
@@ -142,6 +149,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Ingest(args) => ingest::run(args),
         Command::Augment(args) => augment::run(args),
         Command::Modes(args) => modes::run(args),
+        Command::Episodes(args) => episodes::episodes(args),
+        Command::Select(args) => episodes::select(args),
         Command::Inspect { path, json } => inspect::run(&path, json),
         Command::Train(args) => train::run(args),
         Command::Sample(args) => sample::run(args),

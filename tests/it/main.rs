@@ -6,6 +6,7 @@ mod bad_input;
 mod bags;
 mod cli;
 mod common;
+mod episodes;
 mod lerobot;
 mod logs;
 mod mcap;

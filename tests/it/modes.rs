@@ -33,7 +33,7 @@ fn balance_config(dir: &Path, name: &str, generators: &str) -> PathBuf {
 kind = "balance"
 generators = [{generators}]
 rule = {{ feature = "observation.state", dim = 0, at = {{ dim = 1, nearest = 0.5 }}, thresholds = [0.5], names = ["left", "right"] }}
-perturb = {{ speed = [0.85, 1.15], jitter = 0.02 }}
+perturb = {{ speed = [0.9, 1.1], jitter = 0.04 }}
 
 [steps.mirror]
 plane = {{ normal = [1, 0], offset = 0.5 }}

@@ -181,6 +181,7 @@ mod tests {
         let (spec, episode) = dataset();
         let config = EraseConfig {
             episodes: None,
+            filter: None,
             copies: 2,
             cameras: Vec::new(),
             p: 1.0,
@@ -205,6 +206,7 @@ mod tests {
         let (mut spec, _) = dataset();
         let mut config = EraseConfig {
             episodes: None,
+            filter: None,
             copies: 1,
             cameras: vec!["observation.wrist".into()],
             p: 0.5,
