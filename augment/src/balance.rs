@@ -139,6 +139,39 @@ impl Fill<'_> {
         self.labels.push(mode);
         self.generated.push(generated);
     }
+
+    /// Keeps the made episodes the simulator did not reject while their mode needs episodes;
+    /// `unchecked` is the `validated` flag of an episode no simulator replayed.
+    fn keep_valid(
+        &mut self,
+        report: &mut GeneratorReport,
+        made: Vec<(usize, Derived, usize)>,
+        verdicts: Vec<Option<bool>>,
+        model: &ModeModel,
+        unchecked: Option<bool>,
+    ) {
+        let kind = report.generator.name();
+        for ((parent, derived, mode), valid) in made.into_iter().zip(verdicts) {
+            if valid == Some(false) {
+                report.failed += 1;
+                continue;
+            }
+            if self.need[mode] == 0 {
+                report.unused += 1;
+                continue;
+            }
+            report.kept += 1;
+            self.keep(
+                mode,
+                Generated {
+                    parent,
+                    kind,
+                    derived: tag(derived, kind, model, mode),
+                    validated: valid.or(unchecked),
+                },
+            );
+        }
+    }
 }
 
 impl Balance {
@@ -388,22 +421,7 @@ impl Balance {
             landing.push((parent, derived, mode));
         }
         let verdicts = verdicts(validator, &landing)?;
-        for ((parent, derived, mode), valid) in landing.into_iter().zip(verdicts) {
-            if valid == Some(false) {
-                report.failed += 1;
-                continue;
-            }
-            report.kept += 1;
-            fill.keep(
-                mode,
-                Generated {
-                    parent,
-                    kind: "mirror",
-                    derived: tag(derived, "mirror", model, mode),
-                    validated: valid,
-                },
-            );
-        }
+        fill.keep_valid(&mut report, landing, verdicts, model, None);
         Ok(report)
     }
 
@@ -463,27 +481,8 @@ impl Balance {
                     .collect();
                 report.mislabelled += round.len() - staying.len();
                 let verdicts = verdicts(validator.as_deref_mut(), &staying)?;
-                for ((parent, derived, _), valid) in staying.into_iter().zip(verdicts) {
-                    if valid == Some(false) {
-                        report.failed += 1;
-                        continue;
-                    }
-                    if fill.need[mode] == 0 {
-                        report.unused += 1;
-                        continue;
-                    }
-                    report.kept += 1;
-                    fill.keep(
-                        mode,
-                        Generated {
-                            parent,
-                            kind: "perturb",
-                            derived: tag(derived, "perturb", model, mode),
-                            // Without a simulator nothing vouches for a perturbation.
-                            validated: Some(valid.unwrap_or(false)),
-                        },
-                    );
-                }
+                // Without a simulator nothing vouches for a perturbation.
+                fill.keep_valid(&mut report, staying, verdicts, model, Some(false));
             }
             if fill.need[mode] > 0 {
                 report.note = Some(format!(

@@ -10,12 +10,17 @@ use dpdata_schemas::manifest::Manifest;
 use dpdata_schemas::{Column, Episode};
 
 use crate::common::{
-    dpdata, dpdata_ok, fixtures, ingest_json, json, python, root, run_python, s, sample_dataset,
-    tree_bytes,
+    dpdata, dpdata_ok, fixtures, ingest_json, json, pusht_dataset, python, root, run_python, s,
+    sample_dataset, tree_bytes,
 };
 
 /// `dpdata augment DATASET --out OUT --config CONFIG [extra...] --json`, insisting on success.
-fn augment_json(dataset: &Path, out: &Path, config: &Path, extra: &[&str]) -> serde_json::Value {
+pub fn augment_json(
+    dataset: &Path,
+    out: &Path,
+    config: &Path,
+    extra: &[&str],
+) -> serde_json::Value {
     let mut args = vec![
         "augment",
         s(dataset),
@@ -451,12 +456,7 @@ fn pusht_mirrors_replay_in_gym_pusht_and_match_its_render() {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
-    let dataset = dir.path().join("pusht");
-    ingest_json(
-        &fixtures.join("pusht/pusht_cchi_v7_replay.zarr"),
-        Some(&root().join("presets/pusht.toml")),
-        &dataset,
-    );
+    let dataset = pusht_dataset(&fixtures, dir.path());
     let preset = std::fs::read_to_string(root().join("presets/pusht-mirror.toml")).expect("preset");
     let first_40 = preset.replace(
         "kind = \"mirror\"\n",

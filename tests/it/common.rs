@@ -234,6 +234,17 @@ pub fn by_topic(lines: &str) -> std::collections::BTreeMap<String, Vec<serde_jso
     topics
 }
 
+/// diffusion_policy's Push-T demonstrations (the shared fixture) ingested with `presets/pusht.toml`.
+pub fn pusht_dataset(fixtures: &Path, dir: &Path) -> PathBuf {
+    let out = dir.join("pusht");
+    ingest_json(
+        &fixtures.join("pusht/pusht_cchi_v7_replay.zarr"),
+        Some(&root().join("presets/pusht.toml")),
+        &out,
+    );
+    out
+}
+
 /// The sample task's logs (40 demos, 3:1 left/right) ingested with `presets/sample.toml`.
 pub fn sample_dataset(dir: &Path) -> PathBuf {
     let logs = dir.join("logs");

@@ -6,6 +6,7 @@ use std::path::Path;
 
 use dpdata_schemas::manifest::Manifest;
 
+use crate::augment::augment_json;
 use crate::common::{dpdata, dpdata_ok, ingest_json, json, python, root, run_python, s};
 
 /// 40 sample-task demos 75/25 with their modes (`presets/sample-modes.toml`) and 40 validated mirrors.
@@ -163,15 +164,7 @@ fn an_augment_step_takes_its_episodes_from_a_where_predicate() {
     )
     .expect("write");
     let out = dir.path().join("erased");
-    let report = json(&dpdata_ok(&[
-        "augment",
-        s(&dataset),
-        "--out",
-        s(&out),
-        "--config",
-        s(&config),
-        "--json",
-    ]));
+    let report = augment_json(&dataset, &out, &config, &[]);
     assert_eq!(
         report["steps"][0]["selected"], 10,
         "the 10 original right demos: {report}"

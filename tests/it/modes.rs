@@ -8,8 +8,11 @@ use std::path::{Path, PathBuf};
 use dpdata_schemas::chunk::table::read_chunk_rows;
 use dpdata_schemas::manifest::Manifest;
 
-use crate::common::{dpdata, dpdata_ok, fixtures, ingest_json, json, python, root, s};
-use crate::train::single_threaded;
+use crate::augment::augment_json;
+use crate::common::{
+    dpdata, dpdata_ok, fixtures, ingest_json, json, pusht_dataset, python, root, run_python, s,
+};
+use crate::train::{single_threaded, SMALL_2000};
 
 /// 40 sample-task demos, 90 % left (`--left-share 0.9`), ingested with `presets/sample.toml`.
 fn imbalanced_dataset(dir: &Path) -> PathBuf {
@@ -50,17 +53,7 @@ images = {{ "observation.image" = "flip_h" }}
 }
 
 fn balance(dataset: &Path, out: &Path, config: &Path) -> serde_json::Value {
-    json(&dpdata_ok(&[
-        "augment",
-        s(dataset),
-        "--out",
-        s(out),
-        "--config",
-        s(config),
-        "--validate",
-        "sample-task",
-        "--json",
-    ]))
+    augment_json(dataset, out, config, &["--validate", "sample-task"])
 }
 
 fn floats(value: &serde_json::Value) -> Vec<f64> {
@@ -190,23 +183,35 @@ fn balance_brings_a_90_10_set_to_50_50_by_validated_mirrors_or_within_40_60_by_p
             "right"
         );
     }
-    // The output carries its modes: 36 + 36.
-    let modes = json(&dpdata_ok(&[
+    // The output carries its modes (36 + 36), which `viz coverage` shows, the new episodes apart.
+    let rrd = dir.path().join("coverage.rrd");
+    let coverage = json(&dpdata_ok(&[
         "viz",
         "coverage",
         s(&mirrored),
         "--save",
-        s(&dir.path().join("c.rrd")),
+        s(&rrd),
         "--json",
     ]));
-    println!(
-        "coverage of the balanced set: {}",
-        modes["coverage"]["labelled_by"]
+    let coverage = &coverage["coverage"];
+    assert_eq!(
+        coverage["labelled_by"], "dpdata/modes.parquet",
+        "{coverage}"
     );
     assert_eq!(
-        modes["coverage"]["labelled_by"], "dpdata/modes.parquet",
-        "{modes}"
+        floats(&coverage["augmented"]["shares_before"]),
+        vec![0.9, 0.1]
     );
+    if let Some(python) = python("balanced_coverage_recording") {
+        let view = json(&run_python(&python, "check_rrd.py", &["lineage", s(&rrd)]));
+        assert_eq!(
+            (view["grey"].as_u64(), view["colored"].as_u64()),
+            (Some(40), Some(32)),
+            "{view}"
+        );
+        assert_eq!(floats(&view["before"]), vec![0.9, 0.1]);
+        assert_eq!(floats(&view["after"]), vec![0.5, 0.5]);
+    }
 
     let perturbed = dir.path().join("balanced-perturb");
     let config = balance_config(dir.path(), "perturb", "\"perturb\", \"reweight\"");
@@ -260,25 +265,9 @@ fn balance_brings_a_90_10_set_to_50_50_by_validated_mirrors_or_within_40_60_by_p
 }
 
 fn train_small(dataset: &Path, run: &Path) {
-    single_threaded(&[
-        "train",
-        s(dataset),
-        "--out",
-        s(run),
-        "--json",
-        "--preset",
-        "small",
-        "--steps",
-        "2000",
-        "--batch-size",
-        "64",
-        "--lr",
-        "1e-3",
-        "--warmup",
-        "100",
-        "--log-every",
-        "500",
-    ]);
+    let mut args = vec!["train", s(dataset), "--out", s(run), "--json"];
+    args.extend(SMALL_2000);
+    single_threaded(&args);
 }
 
 /// Right samples of 64 at the task's start state, and the goal rate of 50 rollouts.
@@ -347,12 +336,7 @@ fn pusht_perturbations_are_kept_only_when_gym_pusht_validates_them() {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
-    let dataset = dir.path().join("pusht");
-    ingest_json(
-        &fixtures.join("pusht/pusht_cchi_v7_replay.zarr"),
-        Some(&root().join("presets/pusht.toml")),
-        &dataset,
-    );
+    let dataset = pusht_dataset(&fixtures, dir.path());
     let config = dir.path().join("perturb.toml");
     std::fs::write(
         &config,
@@ -360,17 +344,7 @@ fn pusht_perturbations_are_kept_only_when_gym_pusht_validates_them() {
     )
     .expect("write");
     let out = dir.path().join("perturbed");
-    let report = json(&dpdata_ok(&[
-        "augment",
-        s(&dataset),
-        "--out",
-        s(&out),
-        "--config",
-        s(&config),
-        "--validate",
-        "pusht",
-        "--json",
-    ]));
+    let report = augment_json(&dataset, &out, &config, &["--validate", "pusht"]);
     let step = &report["steps"][0];
     let (produced, validated) = (
         step["produced"].as_u64().expect("produced"),

@@ -16,6 +16,22 @@ fn train(dataset: &Path, run: &Path, extra: &[&str]) -> serde_json::Value {
     json(&dpdata_ok(&args))
 }
 
+/// The sample task's `small` training: 2,000 steps of 64 at lr 1e-3 after 100 warmup steps.
+pub const SMALL_2000: [&str; 12] = [
+    "--preset",
+    "small",
+    "--steps",
+    "2000",
+    "--batch-size",
+    "64",
+    "--lr",
+    "1e-3",
+    "--warmup",
+    "100",
+    "--log-every",
+    "500",
+];
+
 /// Runs dpdata on one thread (tests run side by side on 2 cores; candle's spinning thread pool
 /// makes two 2-thread trainings much slower than two 1-thread ones) and parses its JSON output.
 pub fn single_threaded(args: &[&str]) -> serde_json::Value {

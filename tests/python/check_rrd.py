@@ -221,6 +221,24 @@ def check_modes(rrd, summary_path):
     print(json.dumps({"observations": out, "entities": len(rows)}))
 
 
+def check_lineage(rrd):
+    """The lineage view's colors (originals grey) and the share bars before and after."""
+    store, _ = load_store(rrd)
+    t = table(store, None, "/coverage/**")
+    colors = [rgb(c) for c in column(t, "/coverage/lineage:LineStrips2D:colors")[0]]
+    labels = column(t, "/coverage/lineage:LineStrips2D:labels")[0]
+    for color, label in zip(colors, labels):
+        original = "(" not in label
+        if original != (color == (150, 150, 150)):
+            fail(f"{label}: color {color}")
+    bars = {}
+    for name in ("before", "after"):
+        values = column(t, f"/coverage/shares/{name}:BarChart:values")[0][0]
+        bars[name] = [round(float(v), 6) for v in values["buffer"]]
+    print(json.dumps({"grey": sum(1 for c in colors if c == (150, 150, 150)),
+                      "colored": sum(1 for c in colors if c != (150, 150, 150)), **bars}))
+
+
 def main():
     mode = sys.argv[1]
     if mode == "demos":
@@ -229,6 +247,8 @@ def main():
         check_coverage(sys.argv[2], sys.argv[3], sys.argv[4])
     elif mode == "modes":
         check_modes(sys.argv[2], sys.argv[3])
+    elif mode == "lineage":
+        check_lineage(sys.argv[2])
     else:
         fail(f"unknown mode {mode}")
 

@@ -4,7 +4,8 @@
 use dpdata_schemas::episode_modes::{shares_of, EpisodeModes, MODES_PARQUET};
 use dpdata_schemas::modes::{cluster, resample, Modes};
 use rerun::blueprint::{
-    ContainerLike, Horizontal, Spatial2DView, Spatial3DView, TextDocumentView, Vertical,
+    BarChartView, ContainerLike, Horizontal, Spatial2DView, Spatial3DView, TextDocumentView,
+    Vertical,
 };
 use rerun::RecordingStream;
 
@@ -228,7 +229,19 @@ pub fn log_coverage(
             kind => format!("episode {e} ({kind})"),
         })
         .collect();
-    log_paths(stream, route, &labels, &paths, &modes)?;
+    let by_mode: Vec<(u16, [u8; 3])> = modes
+        .labels
+        .iter()
+        .map(|m| (*m as u16, mode_color(*m)))
+        .collect();
+    log_strips(stream, "paths", route, &labels, &paths, &by_mode)?;
+    if let Some(augmented) = &augmented {
+        let mut names: Vec<String> = vec!["original".into()];
+        names.extend(augmented.by_kind.keys().cloned());
+        let by_kind: Vec<(u16, [u8; 3])> = kinds.iter().map(|k| lineage_color(k, &names)).collect();
+        log_strips(stream, "lineage", route, &labels, &paths, &by_kind)?;
+        log_shares(stream, &augmented.shares_before, &modes.shares)?;
+    }
     log_density(stream, &counts, options.grid)?;
     let summary = CoverageSummary {
         episodes: episodes.len(),
@@ -265,20 +278,21 @@ pub fn log_coverage(
     Ok(summary)
 }
 
-fn log_paths(
+/// Line strips of the paths at `coverage/{name}`, one color and class per path.
+fn log_strips(
     stream: &RecordingStream,
+    name: &str,
     route: &ResolvedPath,
     labels: &[String],
     paths: &[Vec<Vec<f32>>],
-    modes: &Modes,
+    classes: &[(u16, [u8; 3])],
 ) -> Result<()> {
-    let entity = path(&["coverage", "paths"]);
-    let colors: Vec<rerun::Color> = modes
-        .labels
+    let entity = path(&["coverage", name]);
+    let colors: Vec<rerun::Color> = classes
         .iter()
-        .map(|m| rerun::Color::from_rgb(mode_color(*m)[0], mode_color(*m)[1], mode_color(*m)[2]))
+        .map(|(_, [r, g, b])| rerun::Color::from_rgb(*r, *g, *b))
         .collect();
-    let class_ids: Vec<u16> = modes.labels.iter().map(|m| *m as u16).collect();
+    let class_ids: Vec<u16> = classes.iter().map(|(c, _)| *c).collect();
     let labels = labels.to_vec();
     let result = if route.is_3d() {
         let strips: Vec<Vec<[f32; 3]>> = paths
@@ -308,6 +322,30 @@ fn log_paths(
         )
     };
     result.map_err(|e| Error::rerun(&entity, e))
+}
+
+/// The color of a lineage kind: originals grey, each other kind a mode color by its rank.
+pub fn lineage_color(kind: &str, kinds: &[String]) -> (u16, [u8; 3]) {
+    let rank = kinds.iter().position(|k| k == kind).unwrap_or(0);
+    if kind == "original" {
+        (rank as u16, LINEAGE_ORIGINAL)
+    } else {
+        (rank as u16, mode_color(rank))
+    }
+}
+
+/// Originals in the lineage view.
+pub const LINEAGE_ORIGINAL: [u8; 3] = [150, 150, 150];
+
+/// Mode shares before (the originals) and after (every episode) as bar charts.
+fn log_shares(stream: &RecordingStream, before: &[f64], after: &[f64]) -> Result<()> {
+    for (name, shares) in [("before", before), ("after", after)] {
+        let entity = path(&["coverage", "shares", name]);
+        stream
+            .log_static(entity.clone(), &rerun::BarChart::new(shares))
+            .map_err(|e| Error::rerun(&entity, e))?;
+    }
+    Ok(())
 }
 
 /// The density as a heat image (log scale) and its raw counts as a tensor.
@@ -394,22 +432,37 @@ fn markdown(summary: &CoverageSummary, data: &VizDataset) -> String {
     text
 }
 
-/// The layout: paths by mode and the density side by side, the summary below.
-pub fn layout(route: &ResolvedPath) -> ContainerLike {
-    let paths: ContainerLike = if route.is_3d() {
-        Spatial3DView::new("paths by mode")
-            .with_origin("/coverage/paths")
-            .into()
+fn paths_view(route: &ResolvedPath, name: &str, origin: &str) -> ContainerLike {
+    if route.is_3d() {
+        Spatial3DView::new(name).with_origin(origin).into()
     } else {
-        Spatial2DView::new("paths by mode")
-            .with_origin("/coverage/paths")
-            .into()
-    };
+        Spatial2DView::new(name).with_origin(origin).into()
+    }
+}
+
+/// The layout: paths by mode and the density side by side; paths by lineage and the mode shares before
+/// and after augmenting (empty for a dataset without new episodes); the summary below.
+pub fn layout(route: &ResolvedPath) -> ContainerLike {
+    let paths = paths_view(route, "paths by mode", "/coverage/paths");
     Vertical::new([
         Horizontal::new([
             paths,
             Spatial2DView::new("density")
                 .with_origin("/coverage/density")
+                .into(),
+        ])
+        .into(),
+        Horizontal::new([
+            paths_view(
+                route,
+                "paths by lineage (originals grey)",
+                "/coverage/lineage",
+            ),
+            BarChartView::new("mode shares of the originals")
+                .with_origin("/coverage/shares/before")
+                .into(),
+            BarChartView::new("mode shares of every episode")
+                .with_origin("/coverage/shares/after")
                 .into(),
         ])
         .into(),
