@@ -8,6 +8,7 @@ use dpdata_augment::config::{
 };
 use dpdata_augment::erase::RandomErasing;
 use dpdata_augment::AugmentConfig;
+use dpdata_schemas::episode_modes::ModeRule;
 use dpdata_schemas::Config;
 
 /// Loads a config file, or the defaults without one.
@@ -20,6 +21,13 @@ pub fn load(file: Option<&Path>) -> anyhow::Result<Config> {
 
 fn is_augment_file(path: &Path) -> bool {
     std::fs::read_to_string(path).is_ok_and(|text| is_augment_config(&text))
+}
+
+/// Whether the file is a `dpdata modes --rule` file (it has `thresholds`).
+fn is_mode_rule_file(path: &Path) -> bool {
+    std::fs::read_to_string(path).is_ok_and(|text| {
+        toml::from_str::<toml::Table>(&text).is_ok_and(|t| t.contains_key("thresholds"))
+    })
 }
 
 /// An augment config with one step of each kind at its defaults (the mirror's plane is required:
@@ -84,6 +92,18 @@ pub fn show(file: Option<&Path>, augment: bool) -> anyhow::Result<()> {
 
 /// Validates a config file.
 pub fn check(file: &Path, json: bool) -> anyhow::Result<()> {
+    if is_mode_rule_file(file) {
+        let rule = ModeRule::read(file)?;
+        if json {
+            println!(
+                "{}",
+                serde_json::json!({ "ok": true, "file": file.display().to_string(), "kind": "modes", "modes": rule.count() })
+            );
+        } else {
+            println!("{}: ok (mode rule, {} modes)", file.display(), rule.count());
+        }
+        return Ok(());
+    }
     let (kind, hash) = if is_augment_file(file) {
         ("augment", AugmentConfig::load(file)?.hash())
     } else {

@@ -28,7 +28,10 @@ fn rights() -> Vec<usize> {
     vec![9, 19, 29, 39]
 }
 
-/// A balance config with these generators (the sample task's mirror for `mirror`).
+/// A balance config with these generators (the sample task's mirror for `mirror`). The perturbations
+/// move the start by up to 0.06 without time-warp: policies trained on 4 right demos time-warped
+/// 0.85-1.15 (with a mid-path bump of 0.02) reached the goal in 86 % of the rollouts, warped 0.9-1.1
+/// from starts moved 0.04 in 80 %, unwarped from starts moved 0.04 in 90 %, 0.06 in 92 %.
 fn balance_config(dir: &Path, name: &str, generators: &str) -> PathBuf {
     let text = format!(
         r#"seed = 0
@@ -36,7 +39,7 @@ fn balance_config(dir: &Path, name: &str, generators: &str) -> PathBuf {
 kind = "balance"
 generators = [{generators}]
 rule = {{ feature = "observation.state", dim = 0, at = {{ dim = 1, nearest = 0.5 }}, thresholds = [0.5], names = ["left", "right"] }}
-perturb = {{ speed = [0.9, 1.1], jitter = 0.04 }}
+perturb = {{ speed = [1.0, 1.0], jitter = 0.06 }}
 
 [steps.mirror]
 plane = {{ normal = [1, 0], offset = 0.5 }}
