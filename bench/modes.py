@@ -86,7 +86,7 @@ def numpy_modes(dataset):
 
 def pyarrow_episodes(dataset, length):
     files = sorted(glob.glob(f"{dataset}/meta/episodes/*/*.parquet"))
-    meta = pa.concat_tables([pq.read_table(f) for f in files])
+    meta = pa.concat_tables([pq.read_table(f, columns=["episode_index", "length", "dataset_from_index"]) for f in files])
     modes = pq.read_table(f"{dataset}/dpdata/modes.parquet")
     joined = meta.join(modes, "episode_index", join_type="left outer")
     return joined.filter(pc.greater(joined["length"], length)).num_rows
@@ -108,11 +108,12 @@ def main():
         run = lambda *a: json.loads(subprocess.run([args.dpdata, *a, "--json"], check=True, capture_output=True, text=True).stdout)
         t_ours, report = best_of(args.repeat, lambda: run("modes", dataset))
         t_np, count = best_of(args.repeat, lambda: numpy_modes(dataset))
-        print(f"modes of {count} Push-T paths: dpdata {t_ours:.3f} s, numpy {t_np:.3f} s ({t_np / t_ours:.1f}x); {report['modes']} modes, shares {report['shares']}")
+        print(f"modes of {count} Push-T paths: dpdata {t_ours:.3f} s (a process), numpy {t_np:.3f} s (in this process) ({t_np / t_ours:.1f}x); {report['modes']} modes, shares {report['shares']}")
         t_ours, table = best_of(args.repeat, lambda: run("episodes", dataset, "--where", "length > 100"))
         t_pa, rows = best_of(args.repeat, lambda: pyarrow_episodes(dataset, 100))
         assert rows == len(table["rows"]), (rows, len(table["rows"]))
-        print(f"episodes --where 'length > 100' ({rows} rows): dpdata {t_ours:.3f} s, pyarrow {t_pa:.3f} s ({t_pa / t_ours:.1f}x)")
+        print(f"episodes --where 'length > 100' ({rows} rows): dpdata {t_ours:.3f} s (a process: start, manifest, stats, modes, "
+              f"polars SQL), pyarrow {t_pa:.3f} s (in this process: the episode list joined with the modes) ({t_pa / t_ours:.2f}x)")
     finally:
         shutil.rmtree(work, ignore_errors=True)
     if not args.skip_compile:
