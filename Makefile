@@ -86,6 +86,7 @@ bench: venv blas torch-venv
 	$(PY) bench/viz_demos.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/augment.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/modes.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
+	$(PY) bench/hostile.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 
 clean:
 	rm -rf $(DEMO)

@@ -4,6 +4,7 @@
 #[cfg(feature = "rosbags")]
 pub mod bags;
 mod error;
+pub mod hostile;
 pub mod kind;
 pub mod logs;
 pub mod mapping;
@@ -14,4 +15,4 @@ pub mod source;
 
 pub use error::{Error, Result};
 pub use kind::SourceKind;
-pub use pipeline::{ingest, IngestReport, IngestRequest, InputReport};
+pub use pipeline::{ingest, IngestReport, IngestRequest, InputReport, SkippedInput};

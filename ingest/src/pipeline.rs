@@ -31,6 +31,17 @@ pub struct IngestRequest {
     pub out: PathBuf,
     /// Replace an existing dataset at `out`.
     pub overwrite: bool,
+    /// Skip an input that cannot be read (named in the report with its error) instead of failing.
+    pub keep_going: bool,
+}
+
+/// An input `--keep-going` left out, and why.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SkippedInput {
+    /// The path as given.
+    pub path: String,
+    /// The error that stopped it.
+    pub error: String,
 }
 
 /// What ingest saw of one input.
@@ -64,6 +75,9 @@ pub struct IngestReport {
     pub frames: usize,
     /// Training chunk rows.
     pub chunk_rows: usize,
+    /// Inputs left out by `--keep-going`.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub skipped: Vec<SkippedInput>,
 }
 
 enum Opened {
@@ -333,11 +347,27 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
     }
     request.config.validate()?;
     let inputs = expand_inputs(&request.inputs, request.kind)?;
-    let mut prepared = inputs
-        .iter()
-        .map(|p| prepare(p, request.kind, &request.config))
-        .collect::<Result<Vec<_>>>()?;
-    let first_log = fill_log_specs(&mut prepared, &request.config)?;
+    let mut skipped = Vec::new();
+    let mut prepared = Vec::with_capacity(inputs.len());
+    for path in &inputs {
+        match prepare(path, request.kind, &request.config) {
+            Ok(input) => prepared.push(input),
+            Err(e) if request.keep_going => skipped.push(SkippedInput::new(path, &e)),
+            Err(e) => return Err(e),
+        }
+    }
+    let first_log = fill_log_specs(
+        &mut prepared,
+        &request.config,
+        request.keep_going,
+        &mut skipped,
+    )?;
+    if prepared.is_empty() {
+        return Err(Error::input(
+            &inputs[0],
+            format!("no input could be read: {}", describe_skipped(&skipped)),
+        ));
+    }
     let spec = prepared[0].spec.clone();
     if let Some(other) = prepared
         .iter()
@@ -365,10 +395,17 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
                 .map(|p| fingerprint(&p.path))
                 .collect::<dpdata_schemas::Result<Vec<_>>>()
         });
-        let written = write_inputs(&prepared, &request.config, writer, first_log);
+        let written = write_inputs(
+            &prepared,
+            &request.config,
+            writer,
+            first_log,
+            request.keep_going,
+        );
         (hashing.join(), written)
     });
-    let (writer, reports) = written?;
+    let (writer, reports, failed) = written?;
+    skipped.extend(failed);
     let fingerprints =
         fingerprints.map_err(|_| Error::input(&request.out, "hashing the inputs failed"))??;
     let records = prepared
@@ -383,9 +420,14 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
         .collect();
     let episodes = reports.iter().map(|r| r.episodes).sum();
     if episodes == 0 {
+        let why = if skipped.is_empty() {
+            String::new()
+        } else {
+            format!(" (skipped: {})", describe_skipped(&skipped))
+        };
         return Err(Error::input(
             &prepared[0].path,
-            "no episode with frames in any input",
+            format!("no episode with frames in any input{why}"),
         ));
     }
     let frames = reports.iter().map(|r| r.frames).sum();
@@ -394,6 +436,7 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
         episodes,
         frames,
         chunk_rows: 0,
+        skipped,
     };
     let provenance = Provenance {
         config: request.config.clone(),
@@ -427,33 +470,72 @@ fn expand_inputs(inputs: &[PathBuf], kind: Option<SourceKind>) -> Result<Vec<Pat
     Ok(out)
 }
 
-/// Reads the first log input and gives every log input the feature specs its messages show; the
-/// first log's collection is kept so it is not read twice.
-fn fill_log_specs(prepared: &mut [PreparedInput], config: &Config) -> Result<Option<Collected>> {
-    let Some(first) = prepared
-        .iter()
-        .position(|p| matches!(p.opened, Opened::Log(_)))
-    else {
-        return Ok(None);
-    };
-    let Opened::Log(plan) = &prepared[first].opened else {
-        return Ok(None);
-    };
-    let path = prepared[first].path.clone();
-    let collected = logs::collect(
-        &path,
-        prepared[first].kind,
-        plan,
-        config.sync.clock,
-        config.episodes.marker_topic.as_deref(),
-    )?;
-    let features = logs::feature_specs(plan, &collected).map_err(|e| Error::input(&path, e))?;
-    for input in prepared.iter_mut() {
-        if matches!(input.opened, Opened::Log(_)) {
-            input.spec.features = features.clone();
+impl SkippedInput {
+    fn new(path: &Path, error: &Error) -> SkippedInput {
+        SkippedInput {
+            path: path.display().to_string(),
+            error: error.to_string(),
         }
     }
-    Ok(Some(collected))
+}
+
+/// The skipped inputs in one line, for an error that has nothing left to ingest.
+fn describe_skipped(skipped: &[SkippedInput]) -> String {
+    skipped
+        .iter()
+        .map(|s| s.error.as_str())
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+/// Reads the first log input and gives every log input the feature specs its messages show; the
+/// first log's collection is kept so it is not read twice. With `keep_going`, a first log that cannot
+/// be read is skipped (and the next one tried).
+fn fill_log_specs(
+    prepared: &mut Vec<PreparedInput>,
+    config: &Config,
+    keep_going: bool,
+    skipped: &mut Vec<SkippedInput>,
+) -> Result<Option<Collected>> {
+    loop {
+        let Some(first) = prepared
+            .iter()
+            .position(|p| matches!(p.opened, Opened::Log(_)))
+        else {
+            return Ok(None);
+        };
+        let Opened::Log(plan) = &prepared[first].opened else {
+            return Ok(None);
+        };
+        let path = prepared[first].path.clone();
+        let features = logs::collect(
+            &path,
+            prepared[first].kind,
+            plan,
+            config.sync.clock,
+            config.episodes.marker_topic.as_deref(),
+        )
+        .and_then(|collected| {
+            let features =
+                logs::feature_specs(plan, &collected).map_err(|e| Error::input(&path, e))?;
+            Ok((collected, features))
+        });
+        match features {
+            Ok((collected, features)) => {
+                for input in prepared.iter_mut() {
+                    if matches!(input.opened, Opened::Log(_)) {
+                        input.spec.features = features.clone();
+                    }
+                }
+                return Ok(Some(collected));
+            }
+            Err(e) if keep_going => {
+                skipped.push(SkippedInput::new(&path, &e));
+                prepared.remove(first);
+            }
+            Err(e) => return Err(e),
+        }
+    }
 }
 
 /// Log files read and cut into episodes in parallel, this many at a time.
@@ -535,14 +617,19 @@ fn log_episodes(
     Ok((episodes, report))
 }
 
-/// Streams every input's episodes into the writer, in input order.
+/// Streams every input's episodes into the writer, in input order. With `keep_going`, a log that
+/// cannot be read or cut into episodes is left out (its episodes are built before any is written) and
+/// returned with its error; a LeRobot or zarr input fails the ingest either way, since its episodes are
+/// written as they are read.
 fn write_inputs(
     prepared: &[PreparedInput],
     config: &Config,
     mut writer: DatasetWriter,
     mut first_log: Option<Collected>,
-) -> Result<(DatasetWriter, Vec<InputReport>)> {
+    keep_going: bool,
+) -> Result<(DatasetWriter, Vec<InputReport>, Vec<SkippedInput>)> {
     let mut reports = Vec::new();
+    let mut skipped = Vec::new();
     let mut index = 0;
     while index < prepared.len() {
         let input = &prepared[index];
@@ -565,17 +652,24 @@ fn write_inputs(
                             .zip(collected)
                             .map(|(&i, c)| log_episodes(&prepared[i], i, config, c))
                             .collect();
-                        let failed = built.iter().any(|b| b.is_err());
-                        if sender.send(built).is_err() || failed {
+                        let failed = !keep_going && built.iter().any(|b| b.is_err());
+                        if sender.send((batch.to_vec(), built)).is_err() || failed {
                             break;
                         }
                     }
                 });
-                for built in batches {
-                    for result in built {
-                        let (episodes, report) = result?;
-                        writer.write_prepared(episodes)?;
-                        reports.push(report);
+                for (batch, built) in batches {
+                    for (i, result) in batch.into_iter().zip(built) {
+                        match result {
+                            Ok((episodes, report)) => {
+                                writer.write_prepared(episodes)?;
+                                reports.push(report);
+                            }
+                            Err(e) if keep_going => {
+                                skipped.push(SkippedInput::new(&prepared[i].path, &e))
+                            }
+                            Err(e) => return Err(e),
+                        }
                     }
                 }
                 Ok(())
@@ -604,5 +698,5 @@ fn write_inputs(
         reports.push(report);
         index += 1;
     }
-    Ok((writer, reports))
+    Ok((writer, reports, skipped))
 }

@@ -10,7 +10,8 @@ use dpdata_ingest::{logs, SourceKind};
 use serde_json::json;
 
 /// Prints the messages of `path` (only `topics` when given, at most `limit`) as JSON lines; a message
-/// that cannot be decoded gets an `error` instead of a `message`. Counts per topic go to stderr.
+/// that cannot be decoded gets an `error` instead of a `message`. Counts per topic go to stderr; when
+/// no message at all could be decoded, that is an error naming the file.
 pub fn run(path: &Path, topics: &[String], limit: Option<usize>) -> anyhow::Result<()> {
     // Keyed by topic too: the channel ids of a split bag's files overlap.
     let mut codecs: BTreeMap<(u16, String), Result<Codec, String>> = BTreeMap::new();
@@ -67,5 +68,13 @@ pub fn run(path: &Path, topics: &[String], limit: Option<usize>) -> anyhow::Resu
     if let Some(why) = read.truncated {
         eprintln!("truncated: {why}");
     }
+    let (decoded, undecoded) = counts
+        .values()
+        .fold((0, 0), |(ok, bad), (o, b)| (ok + o, bad + b));
+    anyhow::ensure!(
+        decoded > 0 || undecoded == 0,
+        "{}: none of its {undecoded} messages could be decoded (each line above says why)",
+        path.display()
+    );
     Ok(())
 }

@@ -23,6 +23,10 @@ pub struct Args {
     /// Replace an existing dataset at --out.
     #[arg(long)]
     pub overwrite: bool,
+    /// Build the dataset from the inputs that can be read; the report names each one left out and
+    /// why. Without it, one bad input fails the ingest and nothing is written.
+    #[arg(long)]
+    pub keep_going: bool,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -60,6 +64,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         config,
         out: args.out.clone(),
         overwrite: args.overwrite,
+        keep_going: args.keep_going,
     };
     let report = dpdata_ingest::ingest(&request)?;
     let seconds = started.elapsed().as_secs_f64();
@@ -108,6 +113,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             println!("  warning: {warning}");
         }
     }
+    for skipped in &report.skipped {
+        println!("skipped {}: {}", skipped.path, skipped.error);
+    }
     println!(
         "wrote {}: {} episodes, {} frames, {} chunk rows in {seconds:.2} s",
         args.out.display(),
@@ -115,5 +123,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         report.frames,
         report.chunk_rows
     );
+    if !report.skipped.is_empty() {
+        println!("{} inputs skipped (--keep-going)", report.skipped.len());
+    }
     Ok(())
 }

@@ -87,10 +87,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.cidm_radius > 0.0,
         "--cidm-radius must be positive (it is in normalized action units)"
     );
-    if args.out.exists() && !args.resume && !args.out.join("run.json").is_file() {
+    if args.out.exists() && !args.out.join("run.json").is_file() {
         anyhow::bail!(
-            "{} exists and is not a run folder; choose another --out",
-            args.out.display()
+            "{} exists and is not a run folder (no run.json){}; choose another --out",
+            args.out.display(),
+            if args.resume {
+                ", so there is nothing to resume"
+            } else {
+                ""
+            }
         );
     }
     let objective = match args.objective {

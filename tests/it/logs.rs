@@ -297,6 +297,64 @@ fn truncated_logs_ingest_what_is_complete_and_exit_0() {
 }
 
 #[test]
+fn a_log_cut_inside_its_one_chunk_keeps_the_prefix_that_decompresses() {
+    let Some(python) = python("a log cut inside its one chunk") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    run_python(&python, "make_mcap_logs.py", &[s(dir.path())]);
+    for compression in ["zstd", "lz4"] {
+        let whole_path = dir.path().join(format!("one-{compression}.mcap"));
+        run_python(
+            &python,
+            "rechunk_mcap.py",
+            &[
+                s(&dir.path().join("ep0.mcap")),
+                s(&whole_path),
+                compression,
+                "60",
+            ],
+        );
+        let whole = std::fs::read(&whole_path).expect("read");
+        let all: Vec<String> = dpdata_ok(&["cat", s(&whole_path)])
+            .lines()
+            .map(String::from)
+            .collect();
+        let mut previous = 0;
+        for percent in [30, 60, 90] {
+            let cut = dir.path().join(format!("cut-{compression}-{percent}.mcap"));
+            std::fs::write(&cut, &whole[..whole.len() * percent / 100]).expect("write");
+            let report = json(&dpdata_ok(&["inspect", s(&cut), "--json"]));
+            assert_eq!(report["truncated"], true, "{compression} {percent}%");
+            let why = report["truncation"].as_str().unwrap_or_default();
+            assert!(
+                why.contains("cut inside the chunk"),
+                "{compression} {percent}%: {why}"
+            );
+            let kept = report["messages"].as_u64().expect("messages") as usize;
+            eprintln!(
+                "{compression}, cut at {percent}%: {kept} of {} messages kept",
+                all.len()
+            );
+            assert!(
+                kept > previous && kept < all.len(),
+                "{compression} {percent}%: {kept}"
+            );
+            let lines: Vec<String> = dpdata_ok(&["cat", s(&cut)])
+                .lines()
+                .map(String::from)
+                .collect();
+            assert_eq!(
+                lines[..],
+                all[..kept],
+                "{compression} {percent}%: a prefix of the messages"
+            );
+            previous = kept;
+        }
+    }
+}
+
+#[test]
 fn rosbag2_logs_count_every_topic_and_skip_service_events() {
     let Some(fixtures) = fixtures("rosbag2 counts") else {
         return;

@@ -7,6 +7,7 @@ mod bags;
 mod cli;
 mod common;
 mod episodes;
+mod hostile;
 mod lerobot;
 mod logs;
 mod mcap;

@@ -132,6 +132,44 @@ impl Context<'_> {
     }
 }
 
+/// The first setting a resume asks to change that the run's weights, split or schedule depend on,
+/// named by its flag (only `--steps` may change, to train longer).
+fn resume_conflict(run: &TrainSettings, asked: &TrainSettings) -> Option<String> {
+    let differs = |flag: &str, was: String, now: String| {
+        (was != now).then(|| format!("{flag} {now} differs from the run's {was}"))
+    };
+    differs("--seed", run.seed.to_string(), asked.seed.to_string())
+        .or_else(|| {
+            differs(
+                "--batch-size",
+                run.batch_size.to_string(),
+                asked.batch_size.to_string(),
+            )
+        })
+        .or_else(|| {
+            differs(
+                "--val-ratio",
+                run.val_ratio.to_string(),
+                asked.val_ratio.to_string(),
+            )
+        })
+        .or_else(|| {
+            differs(
+                "--lr",
+                run.optimizer.lr.to_string(),
+                asked.optimizer.lr.to_string(),
+            )
+        })
+        .or_else(|| differs("--warmup", run.warmup.to_string(), asked.warmup.to_string()))
+        .or_else(|| {
+            differs(
+                "the optimizer",
+                format!("{:?}", run.optimizer),
+                format!("{:?}", asked.optimizer),
+            )
+        })
+}
+
 /// Trains on `dataset` into the run folder `out`.
 pub fn train(dataset: &Path, out: &Path, options: &TrainOptions) -> Result<TrainSummary> {
     crate::net::on_worker(|| train_on_worker(dataset, out, options))
@@ -166,6 +204,12 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
         if run.model != model || run.objective != options.objective || run.spec != data.file.spec {
             return Err(Error::Invalid(format!(
                 "{}: --resume needs the same dataset chunks, preset and objective as the run",
+                out.display()
+            )));
+        }
+        if let Some(conflict) = resume_conflict(&run.settings, settings) {
+            return Err(Error::Invalid(format!(
+                "{}: --resume continues the run with its own settings, but {conflict}",
                 out.display()
             )));
         }

@@ -57,12 +57,12 @@ fn channel_of(connection: &Connection) -> McapChannel {
         id: *id as u16,
         topic: topic.clone(),
         message_encoding: serialization.clone(),
-        schema: Some(McapSchema {
+        schema: Some(std::sync::Arc::new(McapSchema {
             id: *id as u16,
             name: msgtype.clone(),
             encoding: schema_encoding.into(),
             data: text.as_bytes().to_vec(),
-        }),
+        })),
         metadata: BTreeMap::new(),
     }
 }

@@ -102,12 +102,14 @@ fn time_of(message: &RawMessage<'_>, clock: Clock, stamp: Option<&Extractor>) ->
         Clock::PublishTime => message.publish_time_ns,
         _ => message.log_time_ns,
     } as i64;
-    match stamp.map(|s| s.extract(message.data)) {
-        Some(Ok(e)) if e.values.len() == 2 => {
-            (e.values[0] as i64) * 1_000_000_000 + e.values[1] as i64
-        }
-        _ => fallback,
-    }
+    // A stamp past what i64 nanoseconds hold (only a hostile schema's float seconds can be) is not used.
+    let stamped = match stamp.map(|s| s.extract(message.data)) {
+        Some(Ok(e)) if e.values.len() == 2 => (e.values[0] as i64)
+            .checked_mul(1_000_000_000)
+            .and_then(|ns| ns.checked_add(e.values[1] as i64)),
+        _ => None,
+    };
+    stamped.unwrap_or(fallback)
 }
 
 fn build_feed(

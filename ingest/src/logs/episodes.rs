@@ -12,7 +12,7 @@ use serde::Serialize;
 
 use super::collect::{Collected, ImageSeries};
 use super::plan::{FeatureSource, LogFeature, LogPlan, VectorSource};
-use super::sync::{grid, sample, sample_indices, Series};
+use super::sync::{grid, sample, sample_indices, Series, MAX_FRAMES};
 
 /// How far one feature source's samples were from the frames that used them.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -156,7 +156,7 @@ fn windows(collected: &Collected, config: &Config, report: &mut SyncReport) -> V
             let mut out: Vec<(i64, i64)> = Vec::new();
             for &t in &collected.activity {
                 match out.last_mut() {
-                    Some((_, end)) if t - *end <= gap => *end = t,
+                    Some((_, end)) if t.saturating_sub(*end) <= gap => *end = t,
                     _ => out.push((t, t)),
                 }
             }
@@ -265,7 +265,18 @@ pub fn build(
             ));
             continue;
         }
-        let ticks = grid(t0, t_end, fps);
+        let ticks = match grid(t0, t_end, fps) {
+            Ok(ticks) => ticks,
+            Err(frames) => {
+                report.skipped.push(format!(
+                    "window {}: {frames} frames at {fps} fps ({:.0} s), more than the {} one episode may have (a damaged time stamp?)",
+                    report.windows - 1,
+                    (i128::from(t_end) - i128::from(t0)) as f64 * 1e-9,
+                    MAX_FRAMES
+                ));
+                continue;
+            }
+        };
         report.ticks += ticks.len();
         let mut stale = vec![false; ticks.len()];
         let mut ages: Vec<(usize, usize, Vec<Option<i64>>)> = Vec::new();

@@ -16,18 +16,28 @@ pub struct Series {
     pub quaternions: Vec<usize>,
 }
 
-/// The frame times `t0 + k * 1e9 / fps` (integer ns) for every `k` with a time at or before `end`.
-pub fn grid(t0: i64, end: i64, fps: u32) -> Vec<i64> {
-    let mut ticks = Vec::new();
-    let mut k: i64 = 0;
-    loop {
-        let tick = t0 + k * 1_000_000_000 / i64::from(fps);
-        if tick > end {
-            return ticks;
-        }
-        ticks.push(tick);
-        k += 1;
+/// The most frames one episode may have (46 hours at 30 fps): a longer window comes from a damaged
+/// or hostile time stamp, not a demonstration, and is skipped (named in the report) before its grid
+/// is allocated.
+pub const MAX_FRAMES: u64 = 5_000_000;
+
+/// The frame times `t0 + k * 1e9 / fps` (integer ns) for every `k` with a time at or before `end`, or
+/// the number of frames when that is more than [`MAX_FRAMES`].
+pub fn grid(t0: i64, end: i64, fps: u32) -> Result<Vec<i64>, u128> {
+    let span = (i128::from(end) - i128::from(t0)).max(0) as u128;
+    let frames = span * u128::from(fps) / 1_000_000_000 + 1;
+    if frames > u128::from(MAX_FRAMES) {
+        return Err(frames);
     }
+    let mut ticks = Vec::with_capacity(frames as usize);
+    for k in 0..=frames as i128 {
+        let tick = i128::from(t0) + k * 1_000_000_000 / i128::from(fps);
+        if tick > i128::from(end) {
+            break;
+        }
+        ticks.push(tick as i64);
+    }
+    Ok(ticks)
 }
 
 /// The index of the latest sample at or before `tick` (the last of equal times).
@@ -179,10 +189,15 @@ mod tests {
     #[test]
     fn grid_is_integer_ns_and_inclusive() {
         assert_eq!(
-            grid(5, 305_000_005, 10),
+            grid(5, 305_000_005, 10).expect("grid"),
             vec![5, 100_000_005, 200_000_005, 300_000_005]
         );
-        assert_eq!(grid(0, 2, 3).len(), 1);
+        assert_eq!(grid(0, 2, 3).expect("grid").len(), 1);
+        assert_eq!(grid(0, i64::MAX, 30), Err(276_701_161_106));
+        assert_eq!(
+            grid(i64::MIN, i64::MAX, 1_000_000_000).expect_err("huge"),
+            u128::from(u64::MAX) + 1
+        );
     }
 
     #[test]

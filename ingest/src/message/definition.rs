@@ -137,6 +137,21 @@ pub enum Dialect {
     Ros1,
 }
 
+/// How deep message types may nest (`std_msgs/Header` in `geometry_msgs/PoseStamped` is depth 3);
+/// deeper definitions are refused, so no walk over a type recurses further than this.
+pub const MAX_DEPTH: usize = 64;
+
+/// What a registry knows about each type it reaches from the root, computed once at parse time so no
+/// later walk is exponential in the definition (a type used twice by each of 40 nested types).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TypeFacts {
+    /// The fewest bytes a value of this type takes on the wire (saturating; alignment not counted).
+    /// Zero only for types with no bytes at all (ROS 1 empty messages).
+    pub min_size: usize,
+    /// Whether every leaf is a number (or a boolean, time, duration).
+    pub numeric: bool,
+}
+
 /// All message types of one schema, the root first.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Registry {
@@ -144,6 +159,8 @@ pub struct Registry {
     pub root: String,
     /// Every type by normalized name.
     pub types: BTreeMap<String, MessageDef>,
+    /// Facts about every type reachable from the root.
+    facts: BTreeMap<String, TypeFacts>,
 }
 
 /// `pkg/msg/Type` and `pkg/Type` both become `pkg/Type`.
@@ -221,8 +238,14 @@ impl Registry {
                 fields,
             });
         }
-        let mut registry = Registry { root, types };
+        let mut registry = Registry {
+            root,
+            types,
+            facts: BTreeMap::new(),
+        };
         registry.resolve(dialect)?;
+        let root = registry.root.clone();
+        registry.analyze(&root, &mut Vec::new())?;
         Ok(registry)
     }
 
@@ -234,6 +257,27 @@ impl Registry {
     /// A type by normalized name.
     pub fn get(&self, name: &str) -> Option<&MessageDef> {
         self.types.get(name)
+    }
+
+    /// The facts about a type reachable from the root.
+    pub fn facts(&self, name: &str) -> Option<TypeFacts> {
+        self.facts.get(name).copied()
+    }
+
+    /// The fewest bytes one element of `base` takes on the wire.
+    pub fn min_size(&self, base: &BaseType) -> usize {
+        match base {
+            BaseType::Primitive(p) => p.size().unwrap_or(4),
+            BaseType::Message(name) => self.facts(name).map_or(0, |f| f.min_size),
+        }
+    }
+
+    /// Whether every leaf under `base` is a number.
+    pub fn is_numeric(&self, base: &BaseType) -> bool {
+        match base {
+            BaseType::Primitive(p) => p.is_numeric(),
+            BaseType::Message(name) => self.facts(name).is_some_and(|f| f.numeric),
+        }
     }
 
     /// Rewrites every message field type to the full name of a type in the registry.
@@ -280,24 +324,71 @@ impl Registry {
             resolved.insert(owner.clone(), def);
         }
         self.types = resolved;
-        self.check_no_cycles(&self.root, &mut Vec::new())
+        Ok(())
     }
 
-    fn check_no_cycles(&self, name: &str, stack: &mut Vec<String>) -> Result<(), DefinitionError> {
-        if stack.iter().any(|s| s == name) {
+    /// Computes the facts of `name` and every type under it, each type once (memoized), refusing
+    /// cycles, nesting deeper than [`MAX_DEPTH`] and arrays of types with no bytes (whose counts
+    /// no message size could bound). `chain` is
+    /// the path of types from the root; the recursion is never deeper than [`MAX_DEPTH`].
+    fn analyze(
+        &mut self,
+        name: &str,
+        chain: &mut Vec<String>,
+    ) -> Result<TypeFacts, DefinitionError> {
+        if let Some(facts) = self.facts(name) {
+            return Ok(facts);
+        }
+        if chain.iter().any(|s| s == name) {
             return Err(DefinitionError(format!(
-                "type {name} contains itself ({})",
-                stack.join(" -> ")
+                "type {name} contains itself ({} -> {name})",
+                chain.join(" -> ")
             )));
         }
-        stack.push(name.to_string());
-        for field in &self.types[name].fields {
-            if let BaseType::Message(child) = &field.base {
-                self.check_no_cycles(child, stack)?;
-            }
+        if chain.len() >= MAX_DEPTH {
+            return Err(DefinitionError(format!(
+                "types nest more than {MAX_DEPTH} deep: {} -> ... -> {} -> {name}",
+                chain[..3].join(" -> "),
+                chain[chain.len() - 3..].join(" -> ")
+            )));
         }
-        stack.pop();
-        Ok(())
+        chain.push(name.to_string());
+        let fields = self.types[name].fields.clone();
+        let mut facts = TypeFacts {
+            min_size: 0,
+            numeric: true,
+        };
+        for field in &fields {
+            let element = match &field.base {
+                BaseType::Primitive(p) => TypeFacts {
+                    min_size: p.size().unwrap_or(4),
+                    numeric: p.is_numeric(),
+                },
+                BaseType::Message(child) => self.analyze(child, chain)?,
+            };
+            let size = match field.arity {
+                Arity::Single => element.min_size,
+                Arity::Fixed(n) if n > 0 && element.min_size == 0 => {
+                    return Err(DefinitionError(format!(
+                        "type {name}: field `{}` is an array of a type with no bytes",
+                        field.name
+                    )))
+                }
+                Arity::Sequence if element.min_size == 0 => {
+                    return Err(DefinitionError(format!(
+                        "type {name}: field `{}` is an array of a type with no bytes",
+                        field.name
+                    )))
+                }
+                Arity::Fixed(n) => n.saturating_mul(element.min_size),
+                Arity::Sequence => 4,
+            };
+            facts.min_size = facts.min_size.saturating_add(size);
+            facts.numeric &= element.numeric;
+        }
+        chain.pop();
+        self.facts.insert(name.to_string(), facts);
+        Ok(facts)
     }
 }
 

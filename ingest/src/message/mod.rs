@@ -13,6 +13,10 @@ use path::{CompiledPath, FieldPath};
 use value::{Keep, Value};
 use wire::{Cursor, WireFormat};
 
+/// The longest definition text accepted (a message with all its dependencies is a few KiB; parsed,
+/// a definition takes several times its size).
+pub const MAX_DEFINITION_BYTES: usize = 4 << 20;
+
 /// How the messages of one channel are decoded.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Codec {
@@ -65,6 +69,12 @@ impl Codec {
         if encoding != expected {
             return Err(format!(
                 "schema encoding `{encoding}` is not supported for `{message_encoding}` messages (use {expected})"
+            ));
+        }
+        if data.len() > MAX_DEFINITION_BYTES {
+            return Err(format!(
+                "the definition of {name} is {} bytes, more than the {MAX_DEFINITION_BYTES} a message definition may have",
+                data.len()
             ));
         }
         let text = std::str::from_utf8(data)

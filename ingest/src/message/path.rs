@@ -137,17 +137,15 @@ fn field_names(def: &MessageDef) -> String {
         .join(", ")
 }
 
-/// Checks that every leaf under `base` is a number; names the first string otherwise.
+/// Checks that every leaf under `base` is a number; names the path otherwise.
 fn numeric_leaves(registry: &Registry, base: &BaseType, at: &str) -> Result<(), String> {
-    match base {
-        BaseType::Primitive(p) if p.is_numeric() => Ok(()),
-        BaseType::Primitive(_) => Err(format!("`{at}` is a string, not a number")),
-        BaseType::Message(name) => registry.get(name).map_or(Ok(()), |def| {
-            def.fields
-                .iter()
-                .try_for_each(|f| numeric_leaves(registry, &f.base, &format!("{at}.{}", f.name)))
-        }),
+    if registry.is_numeric(base) {
+        return Ok(());
     }
+    Err(match base {
+        BaseType::Primitive(_) => format!("`{at}` is a string, not a number"),
+        BaseType::Message(name) => format!("`{at}` ({name}) holds strings, not only numbers"),
+    })
 }
 
 impl CompiledPath {

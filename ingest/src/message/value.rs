@@ -92,37 +92,30 @@ fn decode_struct(
     Ok(Value::Struct(values))
 }
 
-/// The fewest bytes one element of `base` takes, so a count can be checked before it is trusted.
-fn min_size(registry: &Registry, base: &BaseType) -> usize {
-    match base {
-        BaseType::Primitive(p) => p.size().unwrap_or(4),
-        BaseType::Message(name) => registry
-            .get(name)
-            .map(|def| {
-                def.fields
-                    .iter()
-                    .map(|f| match f.arity {
-                        Arity::Single => min_size(registry, &f.base),
-                        Arity::Fixed(n) => n * min_size(registry, &f.base),
-                        Arity::Sequence => 4,
-                    })
-                    .sum()
-            })
-            .unwrap_or(0),
-    }
-    .max(1)
-}
-
+/// The number of elements of an array field, checked against the bytes left (every element takes at
+/// least one byte: the registry refuses arrays of types with no bytes), so no count read from a
+/// message or declared by a schema can allocate more than the message holds.
 fn element_count(
     registry: &Registry,
     field: &Field,
     cursor: &mut Cursor<'_>,
 ) -> Result<Option<usize>, WireError> {
+    let min_size = registry.min_size(&field.base).max(1);
     match field.arity {
         Arity::Single => Ok(None),
+        Arity::Fixed(n) if n.saturating_mul(min_size) > cursor.remaining() => Err(format!(
+            "a fixed array of {n} elements needs at least {} bytes but only {} are left",
+            n.saturating_mul(min_size),
+            cursor.remaining()
+        )),
         Arity::Fixed(n) => Ok(Some(n)),
-        Arity::Sequence => cursor.read_count(min_size(registry, &field.base)).map(Some),
+        Arity::Sequence => cursor.read_count(min_size).map(Some),
     }
+}
+
+/// Whether values of `base` take no bytes at all (ROS 1 empty messages): they are not walked.
+fn is_empty_type(registry: &Registry, base: &BaseType) -> bool {
+    matches!(base, BaseType::Message(_)) && registry.min_size(base) == 0
 }
 
 fn decode_field(
@@ -184,6 +177,9 @@ fn decode_one(
     keep: &Keep,
 ) -> Result<Value, WireError> {
     let primitive = match base {
+        BaseType::Message(_) if is_empty_type(registry, base) => {
+            return Ok(Value::Struct(Vec::new()))
+        }
         BaseType::Message(name) => {
             let def = registry
                 .get(name)
@@ -222,6 +218,9 @@ fn skip_field(
     field: &Field,
     cursor: &mut Cursor<'_>,
 ) -> Result<(), WireError> {
+    if is_empty_type(registry, &field.base) {
+        return Ok(());
+    }
     let count = element_count(registry, field, cursor)?.unwrap_or(1);
     match &field.base {
         BaseType::Primitive(p) => match p.size() {

@@ -186,7 +186,10 @@ impl<'a> Cursor<'a> {
             return Ok(&[]);
         }
         self.align(size);
-        self.take(count * size)
+        let bytes = count
+            .checked_mul(size)
+            .ok_or_else(|| format!("an array of {count} elements of {size} bytes"))?;
+        self.take(bytes)
     }
 
     /// Whether numbers are big-endian.

@@ -6,14 +6,16 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::Path;
+use std::sync::Arc;
 
 use mcap::records::Record;
-use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader};
+use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use mcap::sans_io::{
     indexed_reader::ReadOrder, IndexedReadEvent, IndexedReader, IndexedReaderOptions,
-    SummaryReadEvent, SummaryReader,
+    SummaryReadEvent, SummaryReader, SummaryReaderOptions,
 };
 
+use super::{mcap_chunk, mcap_lengths};
 use crate::{Error, Result};
 
 /// The magic bytes an MCAP file starts with.
@@ -41,8 +43,8 @@ pub struct McapChannel {
     pub topic: String,
     /// `cdr`, `ros1`, `json`, ...
     pub message_encoding: String,
-    /// The schema, when the channel has one (id 0 means none).
-    pub schema: Option<McapSchema>,
+    /// The schema, when the channel has one (id 0 means none); shared by the channels that use it.
+    pub schema: Option<Arc<McapSchema>>,
     /// Channel metadata.
     pub metadata: BTreeMap<String, String>,
 }
@@ -114,8 +116,30 @@ pub fn is_mcap(path: &Path) -> bool {
         && head == MAGIC
 }
 
+/// How much larger than the file a record may be once decompressed: zstd and lz4 reach a few
+/// hundred on images and point clouds; a length beyond this is damage, refused before it is allocated.
+const DECOMPRESSION_RATIO_LIMIT: u64 = 1024;
+
+/// Records of at most this size are allowed in any file, however small (a short log of one large
+/// image compressed from zeros).
+const SMALL_FILE_RECORD_ALLOWANCE: u64 = 64 << 20;
+
+/// The largest record (or decompressed chunk) a file of `file_len` bytes can honestly hold.
+pub fn record_length_limit(file_len: u64) -> usize {
+    let limit = file_len
+        .saturating_mul(DECOMPRESSION_RATIO_LIMIT)
+        .max(SMALL_FILE_RECORD_ALLOWANCE);
+    usize::try_from(limit).unwrap_or(usize::MAX)
+}
+
+/// An open MCAP file and its size.
+struct Opened {
+    file: File,
+    len: u64,
+}
+
 /// Opens `path`, checking it is an MCAP file.
-fn open(path: &Path) -> Result<File> {
+fn open(path: &Path) -> Result<Opened> {
     let file = File::open(path).map_err(|e| Error::input(path, format!("cannot open: {e}")))?;
     if !is_mcap(path) {
         return Err(Error::input(
@@ -123,19 +147,44 @@ fn open(path: &Path) -> Result<File> {
             "not an MCAP file (it does not start with the MCAP magic bytes)",
         ));
     }
-    Ok(file)
+    let len = file
+        .metadata()
+        .map_err(|e| Error::input(path, format!("cannot stat: {e}")))?
+        .len();
+    Ok(Opened { file, len })
 }
 
 /// Streams every record of the file (memory bounded by one chunk); `on_message` sees each message with
 /// its channel, in file order.
 pub fn read(
     path: &Path,
-    mut on_message: impl FnMut(&McapChannel, RawMessage<'_>) -> Result<()>,
+    on_message: impl FnMut(&McapChannel, RawMessage<'_>) -> Result<()>,
 ) -> Result<McapScan> {
-    let mut file = open(path)?;
-    let mut reader = LinearReader::new();
-    let mut scan = McapScan::default();
-    let mut schemas: BTreeMap<u16, McapSchema> = BTreeMap::new();
+    let Opened { file, len } = open(path)?;
+    read_stream(std::io::BufReader::new(file), len, path, on_message)
+}
+
+/// Like [`read`], from any byte source of `len` bytes (`path` is the file errors name).
+pub fn read_stream(
+    mut file: impl Read + Seek,
+    len: u64,
+    path: &Path,
+    on_message: impl FnMut(&McapChannel, RawMessage<'_>) -> Result<()>,
+) -> Result<McapScan> {
+    let limit = record_length_limit(len);
+    // Chunks come out whole and are decompressed here (see `mcap_chunk`).
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_record_length_limit(limit)
+            .with_emit_chunks(true),
+    );
+    let mut records = Records {
+        scan: McapScan::default(),
+        schemas: BTreeMap::new(),
+        on_message,
+    };
+    // Where the next record starts: after the magic, then after each record (opcode, length, data).
+    let mut offset = MAGIC.len() as u64;
     while let Some(event) = reader.next_event() {
         let (opcode, data) = match event {
             Ok(LinearReadEvent::ReadRequest(need)) => {
@@ -147,16 +196,49 @@ pub fn read(
             }
             Ok(LinearReadEvent::Record { opcode, data }) => (opcode, data),
             Err(e) => {
-                scan.truncated = Some(e.to_string());
+                records.scan.truncated = Some(e.to_string());
+                records.salvage_cut_chunk(&mut file, offset, len, limit, path)?;
                 break;
             }
         };
+        offset += 9 + data.len() as u64;
+        if let Err(why) = records.record(opcode, data, limit)? {
+            records.scan.truncated = Some(why);
+            break;
+        }
+    }
+    Ok(records.scan)
+}
+
+/// The state of one pass over a file's records.
+struct Records<F> {
+    scan: McapScan,
+    schemas: BTreeMap<u16, Arc<McapSchema>>,
+    on_message: F,
+}
+
+impl<F: FnMut(&McapChannel, RawMessage<'_>) -> Result<()>> Records<F> {
+    /// Takes one record (a chunk: every record inside it); `Ok(Err(why))` when the file is damaged
+    /// there, so reading stops.
+    fn record(
+        &mut self,
+        opcode: u8,
+        data: &[u8],
+        limit: usize,
+    ) -> Result<std::result::Result<(), String>> {
+        if opcode == CHUNK {
+            let chunk = match mcap_chunk::decompress(data, limit) {
+                Ok(chunk) => chunk,
+                Err(why) => return Ok(Err(why)),
+            };
+            return self.chunk(&chunk);
+        }
+        if let Err(why) = mcap_lengths::check(opcode, data) {
+            return Ok(Err(why));
+        }
         let record = match mcap::parse_record(opcode, data) {
             Ok(record) => record,
-            Err(e) => {
-                scan.truncated = Some(format!("record with opcode {opcode:#04x}: {e}"));
-                break;
-            }
+            Err(e) => return Ok(Err(format!("record with opcode {opcode:#04x}: {e}"))),
         };
         match record {
             Record::Schema { header, data } => {
@@ -166,11 +248,11 @@ pub fn read(
                     encoding: header.encoding,
                     data: data.into_owned(),
                 };
-                schemas.insert(schema.id, schema);
+                self.schemas.insert(schema.id, Arc::new(schema));
             }
             Record::Channel(channel) => {
-                let schema = schemas.get(&channel.schema_id).cloned();
-                scan.channels.insert(
+                let schema = self.schemas.get(&channel.schema_id).cloned();
+                self.scan.channels.insert(
                     channel.id,
                     McapChannel {
                         id: channel.id,
@@ -181,23 +263,82 @@ pub fn read(
                     },
                 );
             }
-            Record::Message { header, data } => match scan.channels.get(&header.channel_id) {
-                Some(channel) => on_message(channel, RawMessage::new(&header, &data))?,
-                None => scan.orphan_messages += 1,
+            Record::Message { header, data } => match self.scan.channels.get(&header.channel_id) {
+                Some(channel) => (self.on_message)(channel, RawMessage::new(&header, &data))?,
+                None => self.scan.orphan_messages += 1,
             },
-            Record::Attachment { header, data, .. } => scan.attachments.push(AttachmentInfo {
+            Record::Attachment { header, data, .. } => self.scan.attachments.push(AttachmentInfo {
                 name: header.name,
                 media_type: header.media_type,
                 log_time_ns: header.log_time,
                 size: data.len(),
             }),
-            Record::Metadata(m) => scan.metadata.push((m.name, m.metadata)),
+            Record::Metadata(m) => self.scan.metadata.push((m.name, m.metadata)),
             // The summary section is read on to the end magic, so damage there is reported too.
             _ => {}
         }
+        Ok(Ok(()))
     }
-    Ok(scan)
+
+    /// Takes every complete record of a decompressed chunk; a cut chunk's last partial record ends it.
+    fn chunk(
+        &mut self,
+        chunk: &mcap_chunk::ChunkRecords,
+    ) -> Result<std::result::Result<(), String>> {
+        for record in mcap_lengths::records(&chunk.records) {
+            let why = match record {
+                // The spec allows no chunk in a chunk; refusing one keeps this recursion one deep.
+                Ok((CHUNK, _)) => "a chunk record inside a chunk".to_string(),
+                Ok((opcode, data)) => match self.record(opcode, data, usize::MAX)? {
+                    Ok(()) => continue,
+                    Err(why) => why,
+                },
+                Err(_) if chunk.cut.is_some() => break,
+                Err(why) => why,
+            };
+            return Ok(Err(format!("inside a chunk: {why}")));
+        }
+        Ok(chunk.cut.clone().map_or(Ok(()), Err))
+    }
+
+    /// After the reader stopped at `offset`: when a chunk starts there, cut short, its records that
+    /// still decompress are taken, and the truncation says so.
+    fn salvage_cut_chunk(
+        &mut self,
+        file: &mut (impl Read + Seek),
+        offset: u64,
+        len: u64,
+        limit: usize,
+        path: &Path,
+    ) -> Result<()> {
+        if len.saturating_sub(offset) <= 9 {
+            return Ok(());
+        }
+        let mut tail = Vec::new();
+        file.seek(SeekFrom::Start(offset))
+            .and_then(|_| file.by_ref().take(len - offset).read_to_end(&mut tail))
+            .map_err(|e| Error::input(path, format!("read failed: {e}")))?;
+        if tail[0] != CHUNK {
+            return Ok(());
+        }
+        let before = self.scan.channels.len();
+        let chunk = match mcap_chunk::decompress(&tail[9..], limit) {
+            Ok(chunk) => chunk,
+            Err(_) => return Ok(()),
+        };
+        let outcome = self.chunk(&chunk)?;
+        let why = outcome.err().unwrap_or_default();
+        self.scan.truncated = Some(format!(
+            "the file is cut inside the chunk at byte {offset}: the messages its first {} decompressed bytes hold were read{} ({why})",
+            chunk.records.len(),
+            if self.scan.channels.len() > before { ", with the channels declared there" } else { "" }
+        ));
+        Ok(())
+    }
 }
+
+/// The opcode of a chunk record.
+const CHUNK: u8 = 0x06;
 
 /// Per-topic counts and times, for `dpdata inspect`.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -228,8 +369,13 @@ pub fn summarize(path: &Path) -> Result<(McapScan, BTreeMap<u16, TopicSummary>)>
 
 /// Reads the summary section through seeks (the data section is not touched); `None` when the file
 /// has no summary or it cannot be read (a truncated file has no footer).
-fn read_summary(file: &mut File) -> Option<mcap::Summary> {
-    let mut reader = SummaryReader::new();
+fn read_summary(file: &mut File, len: u64) -> Option<mcap::Summary> {
+    summary_lengths_fit(file, len)?;
+    let mut reader = SummaryReader::new_with_options(
+        SummaryReaderOptions::default()
+            .with_file_size(len)
+            .with_record_length_limit(record_length_limit(len)),
+    );
     while let Some(event) = reader.next_event() {
         match event.ok()? {
             SummaryReadEvent::ReadRequest(n) => {
@@ -243,6 +389,31 @@ fn read_summary(file: &mut File) -> Option<mcap::Summary> {
         }
     }
     reader.finish()
+}
+
+/// The footer record and the end magic: the last bytes of a complete file.
+const FOOTER_AND_MAGIC: u64 = 1 + 8 + 20 + 8;
+
+/// Checks every length inside the summary section's records (see [`mcap_lengths`]) before the
+/// summary reader parses them; `None` when the file has no summary or one lies.
+fn summary_lengths_fit(file: &mut File, len: u64) -> Option<()> {
+    let footer = len.checked_sub(FOOTER_AND_MAGIC)?;
+    let mut start = [0u8; 8];
+    file.seek(SeekFrom::Start(footer + 9)).ok()?;
+    file.read_exact(&mut start).ok()?;
+    let start = u64::from_le_bytes(start);
+    if start == 0 || start > footer {
+        return None;
+    }
+    let mut section = vec![0u8; usize::try_from(footer - start).ok()?];
+    file.seek(SeekFrom::Start(start)).ok()?;
+    file.read_exact(&mut section).ok()?;
+    for record in mcap_lengths::records(&section) {
+        let (opcode, data) = record.ok()?;
+        mcap_lengths::check(opcode, data).ok()?;
+    }
+    file.seek(SeekFrom::Start(0)).ok()?;
+    Some(())
 }
 
 /// How an indexed read went.
@@ -260,11 +431,13 @@ fn channel_of(channel: &mcap::Channel<'_>) -> McapChannel {
         id: channel.id,
         topic: channel.topic.clone(),
         message_encoding: channel.message_encoding.clone(),
-        schema: channel.schema.as_ref().map(|s| McapSchema {
-            id: s.id,
-            name: s.name.clone(),
-            encoding: s.encoding.clone(),
-            data: s.data.to_vec(),
+        schema: channel.schema.as_ref().map(|s| {
+            Arc::new(McapSchema {
+                id: s.id,
+                name: s.name.clone(),
+                encoding: s.encoding.clone(),
+                data: s.data.to_vec(),
+            })
         }),
         metadata: channel.metadata.clone(),
     }
@@ -279,9 +452,9 @@ pub fn read_indexed(
     topics: &[&str],
     mut on_message: impl FnMut(&McapChannel, RawMessage<'_>) -> Result<()>,
 ) -> Result<IndexedRead> {
-    let mut file = open(path)?;
+    let Opened { mut file, len } = open(path)?;
     let unusable = |why: String| Ok(IndexedRead::Unusable(why));
-    let Some(summary) = read_summary(&mut file) else {
+    let Some(summary) = read_summary(&mut file, len) else {
         return unusable("no readable summary section".into());
     };
     let Some(stats) = &summary.stats else {
@@ -316,7 +489,8 @@ pub fn read_indexed(
         .sum();
     let options = IndexedReaderOptions::new()
         .with_order(ReadOrder::LogTime)
-        .include_topics(topics.iter().map(|t| t.to_string()));
+        .include_topics(topics.iter().map(|t| t.to_string()))
+        .with_record_length_limit(record_length_limit(len));
     let mut reader = match IndexedReader::new_with_options(&summary, options) {
         Ok(reader) => reader,
         Err(e) => return unusable(format!("chunk indexes: {e}")),
@@ -340,6 +514,11 @@ pub fn read_indexed(
             }
         };
         let (offset, length) = request;
+        if offset.saturating_add(length as u64) > len {
+            return unusable(format!(
+                "a chunk index points at {length} bytes from offset {offset}, past the end of the file ({len} bytes)"
+            ));
+        }
         chunk.resize(length, 0);
         let read = file
             .seek(SeekFrom::Start(offset))

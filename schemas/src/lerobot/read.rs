@@ -293,24 +293,46 @@ fn read_jsonl(path: &Path) -> Result<Vec<Value>> {
         .collect()
 }
 
+/// Puts `task` at `index` of a table of `count` tasks; an index outside the table is an error (LeRobot
+/// numbers its tasks 0..count), so no index read from a file sizes a vector.
+fn place_task(
+    tasks: &mut Vec<String>,
+    index: i64,
+    count: usize,
+    task: String,
+    path: &Path,
+) -> Result<()> {
+    let slot = usize::try_from(index)
+        .ok()
+        .filter(|&i| i < count)
+        .ok_or_else(|| {
+            Error::format(
+                path,
+                format!("task_index {index} is outside 0..{count} (the file lists {count} tasks)"),
+            )
+        })?;
+    if tasks.len() <= slot {
+        tasks.resize(slot + 1, String::new());
+    }
+    tasks[slot] = task;
+    Ok(())
+}
+
 fn read_tasks_jsonl(root: &Path) -> Result<Vec<String>> {
     let path = root.join("meta/tasks.jsonl");
     let mut tasks = Vec::new();
-    for line in read_jsonl(&path)? {
+    let lines = read_jsonl(&path)?;
+    for line in &lines {
         let index = line
             .get("task_index")
-            .and_then(Value::as_u64)
+            .and_then(Value::as_i64)
             .ok_or_else(|| Error::format(&path, "a line has no task_index"))?;
         let task = line
             .get("task")
             .and_then(Value::as_str)
             .unwrap_or_default()
             .to_string();
-        let index = index as usize;
-        if tasks.len() <= index {
-            tasks.resize(index + 1, String::new());
-        }
-        tasks[index] = task;
+        place_task(&mut tasks, index, lines.len(), task, &path)?;
     }
     Ok(tasks)
 }
@@ -377,6 +399,7 @@ fn parquet_files_under(dir: &Path) -> Result<Vec<PathBuf>> {
 fn read_tasks_parquet(root: &Path) -> Result<Vec<String>> {
     let path = root.join("meta/tasks.parquet");
     let (_, batches) = read_parquet(&path)?;
+    let count = batches.iter().map(|b| b.num_rows()).sum();
     let mut tasks = Vec::new();
     for batch in &batches {
         let indices = to_i64_values(column(batch, "task_index", &path)?, "task_index", &path)?;
@@ -390,11 +413,13 @@ fn read_tasks_parquet(root: &Path) -> Result<Vec<String>> {
             .map_err(|e| Error::arrow(&path, e))?;
         let names = names.as_string::<i32>();
         for (row, index) in indices.iter().enumerate() {
-            let index = *index as usize;
-            if tasks.len() <= index {
-                tasks.resize(index + 1, String::new());
-            }
-            tasks[index] = names.value(row).to_string();
+            place_task(
+                &mut tasks,
+                *index,
+                count,
+                names.value(row).to_string(),
+                &path,
+            )?;
         }
     }
     Ok(tasks)

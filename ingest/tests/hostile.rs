@@ -1,0 +1,373 @@
+//! The smoke run of the fuzz targets on stable (`make test`; the long runs are `cargo fuzz`, see the
+//! README): every seed (the sample task's log, the hostile definitions, handmade ROS 1 and JSON
+//! messages, the regression inputs under `ingest/tests/hostile/`, and the shared fixtures' MCAP files
+//! when present) and 3,000 seeded mutations of them per target, through the readers in
+//! `dpdata_ingest::hostile`. No input may panic, and none may make the process hold more than
+//! [`ALLOCATION_BOUND`] at once. With `DPDATA_FUZZ_CORPUS=DIR`, each target's seeds are written to
+//! `DIR/TARGET/` (the `cargo fuzz` corpora).
+// A global allocator that counts is the one way to measure what an input makes the process allocate.
+#![allow(unsafe_code)]
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+use dpdata_ingest::hostile::{self, Outcome};
+use dpdata_schemas::rng::Rng;
+use dpdata_schemas::sample_task::SampleTask;
+
+/// The most one input may make the process hold at once (the readers' own bound is 64 MiB per
+/// record for small files).
+const ALLOCATION_BOUND: usize = 256 << 20;
+
+/// Mutations per target.
+const MUTATIONS: usize = 3000;
+
+/// Counts the bytes allocated and the most held at once.
+struct Counting;
+
+static LIVE: AtomicUsize = AtomicUsize::new(0);
+static PEAK: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: every call is passed to the system allocator unchanged; only counters are updated.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let ptr = unsafe { System.alloc(layout) };
+        if !ptr.is_null() {
+            let live = LIVE.fetch_add(layout.size(), Ordering::Relaxed) + layout.size();
+            PEAK.fetch_max(live, Ordering::Relaxed);
+        }
+        ptr
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) };
+        LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        let new = unsafe { System.realloc(ptr, layout, new_size) };
+        if !new.is_null() {
+            LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
+            let live = LIVE.fetch_add(new_size, Ordering::Relaxed) + new_size;
+            PEAK.fetch_max(live, Ordering::Relaxed);
+        }
+        new
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+/// One target at a time, so the peak belongs to one input.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+type Reader = fn(&[u8]) -> Result<Outcome, String>;
+
+/// What a run over one target saw.
+#[derive(Debug, Default)]
+struct Tally {
+    inputs: usize,
+    refused: usize,
+    decoded: u64,
+    peak: usize,
+}
+
+/// Runs `reader` on every seed and on [`MUTATIONS`] mutations of them; a panic or an allocation over
+/// the bound fails the test after the input is written where the message says.
+fn smoke(target: &str, reader: Reader, seeds: &[Vec<u8>]) -> Tally {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    assert!(!seeds.is_empty(), "{target}: no seeds");
+    if let Some(corpus) = std::env::var_os("DPDATA_FUZZ_CORPUS") {
+        let folder = Path::new(&corpus).join(target);
+        std::fs::create_dir_all(&folder).expect("corpus folder");
+        for (i, seed) in seeds.iter().enumerate() {
+            std::fs::write(folder.join(format!("seed-{i:04}")), seed).expect("write a seed");
+        }
+    }
+    let mut rng = Rng::new(0x5eed ^ target.len() as u64);
+    let mut tally = Tally::default();
+    let mutations = (0..MUTATIONS).map(|_| {
+        let seed = &seeds[(rng.next_u64() % seeds.len() as u64) as usize];
+        let donor = &seeds[(rng.next_u64() % seeds.len() as u64) as usize];
+        hostile::mutate(seed, donor, &mut rng)
+    });
+    let inputs: Vec<Vec<u8>> = seeds.iter().cloned().chain(mutations).collect();
+    for (index, input) in inputs.iter().enumerate() {
+        let base = LIVE.load(Ordering::Relaxed);
+        PEAK.store(base, Ordering::Relaxed);
+        let result = std::panic::catch_unwind(|| reader(input));
+        let held = PEAK.load(Ordering::Relaxed).saturating_sub(base);
+        let keep = |why: &str| -> ! {
+            let path = std::env::temp_dir().join(format!("dpdata-hostile-{target}-{index}.bin"));
+            let _ = std::fs::write(&path, input);
+            panic!(
+                "{target}: input {index} {why}; saved to {} (add it under ingest/tests/hostile/{target}/)",
+                path.display()
+            )
+        };
+        match result {
+            Err(_) => keep("panicked"),
+            Ok(_) if held > ALLOCATION_BOUND => keep(&format!(
+                "held {held} bytes at once (bound {ALLOCATION_BOUND})"
+            )),
+            Ok(Ok(outcome)) => tally.decoded += outcome.decoded,
+            Ok(Err(_)) => tally.refused += 1,
+        }
+        tally.inputs += 1;
+        tally.peak = tally.peak.max(held);
+    }
+    eprintln!(
+        "{target}: {} inputs, {} refused, {} decoded, peak {} KiB",
+        tally.inputs,
+        tally.refused,
+        tally.decoded,
+        tally.peak >> 10
+    );
+    tally
+}
+
+fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("workspace root")
+        .to_path_buf()
+}
+
+fn fixtures() -> Option<PathBuf> {
+    let path = std::env::var_os("DPDATA_FIXTURES")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| workspace().join("../shared/fixtures"));
+    path.is_dir().then_some(path)
+}
+
+/// Every file under `folder` (sorted), when it exists.
+fn files_under(folder: &Path) -> Vec<PathBuf> {
+    let mut files = Vec::new();
+    let mut pending = vec![folder.to_path_buf()];
+    while let Some(dir) = pending.pop() {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for entry in entries.flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                pending.push(path);
+            } else {
+                files.push(path);
+            }
+        }
+    }
+    files.sort();
+    files
+}
+
+/// The crash inputs found so far for `target`, kept as regression files.
+fn regressions(target: &str) -> Vec<Vec<u8>> {
+    files_under(&workspace().join("ingest/tests/hostile").join(target))
+        .iter()
+        .map(|p| std::fs::read(p).expect("read a regression file"))
+        .collect()
+}
+
+/// The sample task's first demonstration as an MCAP log.
+fn sample_log() -> Vec<u8> {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("episode_000000.mcap");
+    let task = SampleTask::default();
+    let demo = task.demos(1, 7).remove(0);
+    dpdata_ingest::sample_logs::write_demo(&path, &task, &demo, 0, 7).expect("sample log");
+    std::fs::read(&path).expect("read the sample log")
+}
+
+/// The messages of an MCAP log with their definitions, as [`hostile::ros_message`] inputs.
+fn ros_messages_of(log: &[u8]) -> Vec<Vec<u8>> {
+    let mut seeds = Vec::new();
+    let mut seen = std::collections::BTreeSet::new();
+    dpdata_ingest::source::mcap::read_stream(
+        std::io::Cursor::new(log),
+        log.len() as u64,
+        Path::new("log"),
+        |c, m| {
+            if let Some(schema) = &c.schema {
+                if seen.insert(c.id) {
+                    let text = String::from_utf8_lossy(&schema.data);
+                    seeds.push(hostile::with_definition(0, &text, m.data));
+                }
+            }
+            Ok(())
+        },
+    )
+    .expect("read the sample log");
+    seeds
+}
+
+/// A ROS 1 `Header header, float64[] position` message and its definition.
+fn ros1_joint_state() -> (String, Vec<u8>) {
+    let definition = "Header header\nstring[] name\nfloat64[] position\n===\nMSG: std_msgs/Header\nuint32 seq\ntime stamp\nstring frame_id\n";
+    let mut payload = Vec::new();
+    payload.extend(7u32.to_le_bytes());
+    payload.extend(1_700_000_000u32.to_le_bytes());
+    payload.extend(500u32.to_le_bytes());
+    payload.extend(4u32.to_le_bytes());
+    payload.extend(b"base");
+    payload.extend(2u32.to_le_bytes());
+    for name in [&b"j1"[..], b"j2"] {
+        payload.extend((name.len() as u32).to_le_bytes());
+        payload.extend(name);
+    }
+    payload.extend(2u32.to_le_bytes());
+    payload.extend(0.5f64.to_le_bytes());
+    payload.extend((-1.25f64).to_le_bytes());
+    (definition.into(), payload)
+}
+
+/// Payloads every hostile definition is tried with: empty, zeros, a lying count, random bytes.
+fn hostile_payloads() -> Vec<Vec<u8>> {
+    let mut rng = Rng::new(11);
+    vec![
+        vec![0, 1, 0, 0],
+        vec![0; 256],
+        [&[0u8, 1, 0, 0][..], &[0xff; 8]].concat(),
+        (0..512).map(|_| rng.next_u64() as u8).collect(),
+    ]
+}
+
+fn ros_seeds() -> Vec<Vec<u8>> {
+    let mut seeds = ros_messages_of(&sample_log());
+    let (definition, payload) = ros1_joint_state();
+    seeds.push(hostile::with_definition(1, &definition, &payload));
+    for (_, definition) in hostile::hostile_definitions() {
+        for payload in hostile_payloads() {
+            seeds.push(hostile::with_definition(0, &definition, &payload));
+            seeds.push(hostile::with_definition(1, &definition, &payload));
+        }
+    }
+    seeds.extend(regressions("ros_message"));
+    seeds
+}
+
+#[test]
+fn mcap_reader_survives_hostile_files() {
+    let mut seeds = vec![sample_log()];
+    if let Some(fixtures) = fixtures() {
+        let conformance = files_under(&fixtures.join("mcap-conformance"));
+        seeds.extend(
+            conformance
+                .iter()
+                .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+                .step_by(8)
+                .map(|p| std::fs::read(p).expect("read a fixture")),
+        );
+    }
+    seeds.extend(regressions("mcap"));
+    let tally = smoke("mcap", hostile::mcap, &seeds);
+    assert!(
+        tally.decoded > 0,
+        "no message of any seed decoded: {tally:?}"
+    );
+    assert!(tally.refused > 0, "no mutation was refused: {tally:?}");
+}
+
+#[test]
+fn ros_decoders_survive_hostile_definitions_and_payloads() {
+    let seeds = ros_seeds();
+    let tally = smoke("ros_message", hostile::ros_message, &seeds);
+    assert!(tally.decoded > 0, "{tally:?}");
+    assert!(tally.refused > 0, "{tally:?}");
+}
+
+#[test]
+fn hostile_definitions_are_refused_or_decoded_within_bounds() {
+    // Each hostile class on its own: refused with a reason, or decoded, never exponential.
+    for (name, definition) in hostile::hostile_definitions() {
+        for payload in hostile_payloads() {
+            for tag in [0u8, 1] {
+                let input = hostile::with_definition(tag, &definition, &payload);
+                let outcome = hostile::ros_message(&input);
+                if let Err(why) = &outcome {
+                    assert!(!why.is_empty(), "{name}: an empty reason");
+                }
+            }
+        }
+    }
+    let deep = &hostile::hostile_definitions()[1].1;
+    let error = hostile::ros_message(&hostile::with_definition(0, deep, &[0, 1, 0, 0]))
+        .expect_err("a chain of 20,000 types is refused");
+    assert!(
+        error.contains("nest more than 64 deep") && error.contains("fuzz_msgs/C0"),
+        "{error}"
+    );
+    let empty = &hostile::hostile_definitions()[5].1;
+    let error = hostile::ros_message(&hostile::with_definition(1, empty, &[]))
+        .expect_err("an array of a ROS 1 empty type is refused");
+    assert!(error.contains("no bytes"), "{error}");
+}
+
+#[test]
+fn definition_parser_survives_hostile_text() {
+    let mut seeds: Vec<Vec<u8>> = hostile::hostile_definitions()
+        .into_iter()
+        .map(|(_, d)| d.into_bytes())
+        .collect();
+    seeds.push(ros1_joint_state().0.into_bytes());
+    seeds.extend(regressions("definition"));
+    let tally = smoke("definition", hostile::definition, &seeds);
+    assert!(tally.decoded > 0, "{tally:?}");
+}
+
+#[test]
+fn json_decoder_survives_hostile_messages() {
+    let deep = format!("{}1{}", "[".repeat(200), "]".repeat(200));
+    let mut seeds: Vec<Vec<u8>> = [
+        (
+            "position",
+            r#"{"position": [0.5, 1.5], "name": ["a", "b"]}"#,
+        ),
+        (
+            "pose.position{x,y}",
+            r#"{"pose": {"position": {"x": 1, "y": 2}}}"#,
+        ),
+        ("a[1]", r#"{"a": [1, 2, 3]}"#),
+        ("deep", deep.as_str()),
+    ]
+    .iter()
+    .map(|(path, message)| {
+        [
+            hostile::prefixed(path.as_bytes()),
+            message.as_bytes().to_vec(),
+        ]
+        .concat()
+    })
+    .collect();
+    seeds.extend(regressions("json_message"));
+    let tally = smoke("json_message", hostile::json_message, &seeds);
+    assert!(tally.decoded > 0, "{tally:?}");
+}
+
+#[test]
+fn bag_batch_decoder_survives_hostile_batches() {
+    let (definition, payload) = ros1_joint_state();
+    let messages: Vec<u8> = [
+        hostile::prefixed(&payload),
+        hostile::prefixed(&payload[..20]),
+    ]
+    .concat();
+    let mut seeds = vec![hostile::with_definition(1, &definition, &messages)];
+    seeds.extend(ros_seeds().iter().map(|ros| {
+        // A ROS message input becomes a one-message batch of the same connection.
+        let (tag, rest) = ros.split_first().expect("tag");
+        let length = u32::from_le_bytes(rest[..4].try_into().expect("length")) as usize;
+        let (definition, payload) = rest[4..].split_at(length.min(rest.len() - 4));
+        [
+            &[*tag][..],
+            &hostile::prefixed(definition),
+            &hostile::prefixed(payload),
+        ]
+        .concat()
+    }));
+    seeds.extend(regressions("bag_batch"));
+    let tally = smoke("bag_batch", hostile::bag_batch, &seeds);
+    assert!(tally.decoded > 0, "{tally:?}");
+}

@@ -1,0 +1,382 @@
+//! Hostile input through the CLI: crafted schemas (written by the Python `mcap` writer) and seeded
+//! mutations of real logs and bags end in a result or a clean error naming the file (never a panic,
+//! an abort or a hang, and under 1 GiB); `--keep-going` skips bad inputs; a kill -9 at any moment
+//! of an ingest or a training leaves the previous version readable and the next run completes.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use dpdata_schemas::rng::Rng;
+
+use crate::common::{dpdata_ok, fixtures, json, python, root, run_python, s, ChildGuard};
+
+/// The most memory (resident) one command may use on a hostile input.
+const MEMORY_BOUND_KIB: u64 = 1 << 20;
+
+/// Longer than any command here takes: a command still running then is hung.
+const HANG: Duration = Duration::from_secs(120);
+
+/// How a guarded command ended.
+struct Ended {
+    code: Option<i32>,
+    stderr: String,
+    max_rss_kib: u64,
+}
+
+/// Runs `dpdata args` under `/usr/bin/time` (for its peak resident memory), killing it as hung after
+/// [`HANG`].
+fn run_guarded(args: &[&str], scratch: &Path) -> Ended {
+    let rss = scratch.join("rss");
+    let stderr = scratch.join("stderr");
+    let mut command = Command::new("/usr/bin/time");
+    command
+        .args(["-f", "%M", "-o", s(&rss), env!("CARGO_BIN_EXE_dpdata")])
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&stderr).expect("stderr file"));
+    let mut child = ChildGuard::spawn(&mut command);
+    let started = Instant::now();
+    let status = loop {
+        if let Some(status) = child.0.try_wait().expect("wait") {
+            break status;
+        }
+        assert!(started.elapsed() < HANG, "dpdata {args:?} hung");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let rss = std::fs::read_to_string(&rss).unwrap_or_default();
+    let max_rss_kib = rss
+        .lines()
+        .filter_map(|l| l.trim().parse::<u64>().ok())
+        .next_back()
+        .unwrap_or(0);
+    let stderr = std::fs::read_to_string(&stderr).unwrap_or_default();
+    // time reports a child killed by a signal as "Command terminated by signal N".
+    let code = if stderr.contains("terminated by signal") {
+        None
+    } else {
+        status.code()
+    };
+    Ended {
+        code,
+        stderr,
+        max_rss_kib,
+    }
+}
+
+/// Checks a command on a hostile input ended cleanly: exit 0, or exit 1 with the file named; no
+/// panic, no signal, under the memory bound.
+fn assert_clean(args: &[&str], file: &Path, ended: &Ended) {
+    let what = format!("dpdata {}", args.join(" "));
+    assert!(
+        matches!(ended.code, Some(0 | 1)),
+        "{what} ended with {:?}: {}",
+        ended.code,
+        ended.stderr
+    );
+    assert!(
+        !ended.stderr.contains("panicked"),
+        "{what}: {}",
+        ended.stderr
+    );
+    assert!(
+        !ended.stderr.contains("memory allocation of"),
+        "{what}: {}",
+        ended.stderr
+    );
+    if ended.code == Some(1) {
+        let name = file.file_name().expect("name").to_string_lossy();
+        assert!(
+            ended.stderr.contains(name.as_ref()),
+            "{what}: the error does not name the file: {}",
+            ended.stderr
+        );
+    }
+    assert!(
+        ended.max_rss_kib < MEMORY_BOUND_KIB,
+        "{what} held {} KiB",
+        ended.max_rss_kib
+    );
+}
+
+/// `inspect`, `ingest` (with `config`) and `cat` on `file`, each checked by [`assert_clean`]; returns
+/// the ingest's exit code.
+fn inspect_ingest_cat(file: &Path, config: &Path, scratch: &Path) -> Option<i32> {
+    let out = scratch.join("dataset");
+    let runs = [
+        vec!["inspect", s(file)],
+        vec![
+            "ingest",
+            s(file),
+            "--config",
+            s(config),
+            "--out",
+            s(&out),
+            "--overwrite",
+        ],
+        vec!["cat", s(file)],
+    ];
+    let mut ingest = None;
+    for args in &runs {
+        let ended = run_guarded(args, scratch);
+        assert_clean(args, file, &ended);
+        if args[0] == "ingest" {
+            ingest = ended.code;
+        }
+    }
+    ingest
+}
+
+#[test]
+fn hostile_schemas_end_in_an_error_naming_the_file() {
+    let Some(python) = python("hostile_schemas_end_in_an_error_naming_the_file") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let logs = dir.path().join("hostile");
+    run_python(&python, "make_hostile_mcaps.py", &[s(&logs)]);
+    let config = dir.path().join("no-image.toml");
+    let preset = std::fs::read_to_string(root().join("presets/sample.toml")).expect("preset");
+    let without_image = preset
+        .split("[features.\"observation.image\"]")
+        .next()
+        .expect("preset head")
+        .to_string()
+        + &preset[preset.find("[chunks]").expect("chunks")..];
+    std::fs::write(&config, without_image).expect("config");
+    for name in [
+        "diamond",
+        "deep_chain",
+        "huge_array",
+        "lying_counts",
+        "huge_stamp",
+    ] {
+        let file = logs.join(format!("{name}.mcap"));
+        let scratch = dir.path().join(name);
+        std::fs::create_dir_all(&scratch).expect("scratch");
+        let ingest = inspect_ingest_cat(&file, &config, &scratch);
+        assert_eq!(ingest, Some(1), "{name}: ingest must refuse it");
+    }
+    let inspect = json(&dpdata_ok(&[
+        "inspect",
+        s(&logs.join("deep_chain.mcap")),
+        "--json",
+    ]));
+    let reason = inspect["channels"][0]["not_decodable"]
+        .as_str()
+        .unwrap_or_default();
+    assert!(reason.contains("nest more than 64 deep"), "{inspect}");
+}
+
+/// The files mutated: the sample task's first log and, when the fixtures are there, two ROS 1 bags.
+fn mutation_seeds(dir: &Path) -> Vec<PathBuf> {
+    let logs = dir.join("logs");
+    dpdata_ok(&["sample-data", "--out", s(&logs), "--episodes", "1"]);
+    let mut seeds = vec![logs.join("episode_000000.mcap")];
+    if let Some(fixtures) = fixtures("mutated_logs_and_bags_end_cleanly") {
+        let bags = fixtures.join("ros1/rosbag.js-fixtures");
+        seeds.extend(
+            ["example-lz4.bag", "example.bag"]
+                .iter()
+                .map(|b| bags.join(b))
+                .filter(|b| b.is_file()),
+        );
+    }
+    seeds
+}
+
+#[test]
+fn mutated_logs_and_bags_end_cleanly() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let seeds = mutation_seeds(dir.path());
+    let config = root().join("presets/sample.toml");
+    let mut rng = Rng::new(16);
+    let mut refused = 0;
+    let mutants = 36;
+    for k in 0..mutants {
+        let seed = &seeds[k % seeds.len()];
+        let bytes = std::fs::read(seed).expect("read seed");
+        let donor = std::fs::read(&seeds[(k + 1) % seeds.len()]).expect("read donor");
+        let mutated = dpdata_ingest::hostile::mutate(&bytes, &donor, &mut rng);
+        let extension = seed.extension().expect("extension").to_string_lossy();
+        let file = dir.path().join(format!("mutant_{k:02}.{extension}"));
+        std::fs::write(&file, &mutated).expect("write mutant");
+        let scratch = dir.path().join(format!("run_{k:02}"));
+        std::fs::create_dir_all(&scratch).expect("scratch");
+        if inspect_ingest_cat(&file, &config, &scratch) == Some(1) {
+            refused += 1;
+        }
+    }
+    eprintln!(
+        "{mutants} mutants of {} seeds: {refused} refused by ingest",
+        seeds.len()
+    );
+}
+
+#[test]
+fn keep_going_builds_from_the_good_logs_and_reports_the_bad() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let logs = dir.path().join("logs");
+    dpdata_ok(&["sample-data", "--out", s(&logs)]);
+    let good = std::fs::read(logs.join("episode_000000.mcap")).expect("read");
+    // Not MCAP at all, the magic then noise, and a log cut after its header.
+    let bad = [
+        ("episode_000005.mcap", b"not a log at all".to_vec()),
+        (
+            "episode_000017.mcap",
+            [&good[..8], &[0xA5; 4096][..]].concat(),
+        ),
+        ("episode_000033.mcap", good[..40].to_vec()),
+    ];
+    for (name, bytes) in &bad {
+        std::fs::write(logs.join(name), bytes).expect("corrupt");
+    }
+    let config = root().join("presets/sample.toml");
+    let out = dir.path().join("dataset");
+    let failed =
+        crate::common::dpdata(&["ingest", s(&logs), "--config", s(&config), "--out", s(&out)]);
+    assert_eq!(failed.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&failed.stderr);
+    assert!(stderr.contains("episode_000005.mcap"), "{stderr}");
+    assert!(!out.exists(), "nothing is written without --keep-going");
+    let report = json(&dpdata_ok(&[
+        "ingest",
+        s(&logs),
+        "--config",
+        s(&config),
+        "--out",
+        s(&out),
+        "--keep-going",
+        "--json",
+    ]));
+    assert_eq!(report["episodes"], 37, "{report}");
+    let skipped = report["skipped"].as_array().expect("skipped");
+    let names: Vec<&str> = skipped
+        .iter()
+        .map(|s| s["path"].as_str().expect("path"))
+        .collect();
+    assert_eq!(names.len(), 3, "{report}");
+    for ((name, _), path) in bad.iter().zip(&names) {
+        assert!(path.ends_with(name), "{path} vs {name}");
+    }
+    for entry in skipped {
+        assert!(
+            !entry["error"].as_str().unwrap_or_default().is_empty(),
+            "{entry}"
+        );
+    }
+}
+
+/// Kills `args` with SIGKILL after a seeded random delay in `0..window`, 20 times, checking after each
+/// kill that `check` accepts what is at the path.
+fn kill_at_random_moments(args: &[&str], window: Duration, seed: u64, check: impl Fn(usize)) {
+    let mut rng = Rng::new(seed);
+    for kill in 0..20 {
+        let delay = window.mul_f64(rng.uniform());
+        let mut command = Command::new(env!("CARGO_BIN_EXE_dpdata"));
+        command
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null());
+        let child = ChildGuard::spawn(&mut command);
+        std::thread::sleep(delay);
+        drop(child); // SIGKILL to its group, then waited for.
+        check(kill);
+    }
+}
+
+/// Files under `folder` whose names hold `part`.
+fn entries_with(folder: &Path, part: &str) -> Vec<String> {
+    std::fs::read_dir(folder)
+        .expect("ls")
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(part))
+        .collect()
+}
+
+#[test]
+fn a_killed_ingest_or_training_leaves_the_previous_version_readable() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let logs = dir.path().join("logs");
+    dpdata_ok(&["sample-data", "--out", s(&logs)]);
+    let config = root().join("presets/sample.toml");
+    let dataset = dir.path().join("dataset");
+    let ingest = [
+        "ingest",
+        s(&logs),
+        "--config",
+        s(&config),
+        "--out",
+        s(&dataset),
+        "--overwrite",
+    ];
+    dpdata_ok(&ingest);
+    let expected = std::fs::read(dataset.join("dpdata/chunks.json")).expect("chunks");
+    kill_at_random_moments(&ingest, Duration::from_millis(2500), 1, |kill| {
+        let info = dpdata_schemas::lerobot::LeRobotDataset::open(&dataset)
+            .unwrap_or_else(|e| panic!("kill {kill}: the dataset is unreadable: {e}"));
+        assert_eq!(info.info.total_episodes, 40, "kill {kill}");
+        let chunks = std::fs::read(dataset.join("dpdata/chunks.json")).expect("chunks");
+        assert_eq!(chunks, expected, "kill {kill}: the chunk spec changed");
+    });
+    dpdata_ok(&ingest);
+    assert!(
+        entries_with(dir.path(), ".partial-").is_empty(),
+        "staging folders left"
+    );
+
+    let run = dir.path().join("run");
+    let train = [
+        "train",
+        s(&dataset),
+        "--out",
+        s(&run),
+        "--preset",
+        "tiny",
+        "--steps",
+        "1000",
+        "--batch-size",
+        "16",
+        "--checkpoint-every",
+        "20",
+        "--log-every",
+        "100",
+        "--resume",
+    ];
+    kill_at_random_moments(&train, Duration::from_millis(3000), 2, |kill| {
+        if !run.exists() {
+            return; // Killed before the first checkpoint.
+        }
+        let file = dpdata_train::run::RunFile::read(&run)
+            .unwrap_or_else(|e| panic!("kill {kill}: run.json is unreadable: {e}"));
+        dpdata_train::run::load_optimizer(&run, &file)
+            .unwrap_or_else(|e| panic!("kill {kill}: the checkpoint is unreadable: {e}"));
+    });
+    // The kills' resumes add up; the next run finishes what is left (or the run is already done).
+    if dpdata_train::run::RunFile::read(&run).map_or(true, |f| f.step < 1000) {
+        dpdata_ok(&train);
+    }
+    let file = dpdata_train::run::RunFile::read(&run).expect("run");
+    assert_eq!(file.step, 1000);
+    assert!(
+        entries_with(dir.path(), ".partial-").is_empty(),
+        "staging folders left"
+    );
+    let changed = crate::common::dpdata(&[
+        "train",
+        s(&dataset),
+        "--out",
+        s(&run),
+        "--preset",
+        "tiny",
+        "--steps",
+        "1200",
+        "--batch-size",
+        "32",
+        "--resume",
+    ]);
+    let stderr = String::from_utf8_lossy(&changed.stderr);
+    assert_eq!(changed.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("--batch-size 32"), "{stderr}");
+}
