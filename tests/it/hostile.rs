@@ -285,6 +285,14 @@ fn kill_at_random_moments(args: &[&str], window: Duration, seed: u64, check: imp
     }
 }
 
+/// `args` with the value after `flag` replaced by `value`.
+fn with_value<'a>(args: &[&'a str], flag: &str, value: &'a str) -> Vec<&'a str> {
+    let mut args = args.to_vec();
+    let at = args.iter().position(|a| *a == flag).expect("flag") + 1;
+    args[at] = value;
+    args
+}
+
 /// Files under `folder` whose names hold `part`.
 fn entries_with(folder: &Path, part: &str) -> Vec<String> {
     std::fs::read_dir(folder)
@@ -363,19 +371,9 @@ fn a_killed_ingest_or_training_leaves_the_previous_version_readable() {
         entries_with(dir.path(), ".partial-").is_empty(),
         "staging folders left"
     );
-    let changed = crate::common::dpdata(&[
-        "train",
-        s(&dataset),
-        "--out",
-        s(&run),
-        "--preset",
-        "tiny",
-        "--steps",
-        "1200",
-        "--batch-size",
-        "32",
-        "--resume",
-    ]);
+    // A resume that changes the batch size is refused, naming the flag.
+    let changed = with_value(&with_value(&train, "--steps", "1200"), "--batch-size", "32");
+    let changed = crate::common::dpdata(&changed);
     let stderr = String::from_utf8_lossy(&changed.stderr);
     assert_eq!(changed.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("--batch-size 32"), "{stderr}");

@@ -233,8 +233,9 @@ fn same_seed_same_weights_and_resume_continues_the_same_run() {
         std::fs::read(a.join("model.safetensors")).expect("a"),
         std::fs::read(other.join("model.safetensors")).expect("other")
     );
-    // Asking a finished run for no more steps is an error that says what to do.
-    let again = dpdata(&[
+    // Asking a finished run for no more steps is an error that says what to do; so is a resume with
+    // another batch size (the run's weights depend on it).
+    let mut again = vec![
         "train",
         s(&dataset),
         "--out",
@@ -242,11 +243,18 @@ fn same_seed_same_weights_and_resume_continues_the_same_run() {
         "--steps",
         "20",
         "--resume",
-        "--preset",
-        "tiny",
-    ]);
-    assert!(!again.status.success());
-    assert!(String::from_utf8_lossy(&again.stderr).contains("larger --steps"));
+    ];
+    again.extend(common);
+    let finished = dpdata(&again);
+    assert!(!finished.status.success());
+    assert!(String::from_utf8_lossy(&finished.stderr).contains("larger --steps"));
+    let other_batch = dpdata(&again[..again.len() - 4]);
+    assert!(!other_batch.status.success());
+    let stderr = String::from_utf8_lossy(&other_batch.stderr);
+    assert!(
+        stderr.contains("--batch-size 256 differs from the run's 32"),
+        "{stderr}"
+    );
 }
 
 #[test]
