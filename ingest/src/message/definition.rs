@@ -282,7 +282,15 @@ impl Registry {
 
     /// Rewrites every message field type to the full name of a type in the registry.
     fn resolve(&mut self, dialect: Dialect) -> Result<(), DefinitionError> {
-        let known: Vec<String> = self.types.keys().cloned().collect();
+        // Sets and an index by short name, so resolving n types is n log n, not n^2.
+        let known: std::collections::BTreeSet<String> = self.types.keys().cloned().collect();
+        let mut by_short: BTreeMap<&str, Vec<&String>> = BTreeMap::new();
+        for full in &known {
+            by_short
+                .entry(full.rsplit('/').next().unwrap_or(full))
+                .or_default()
+                .push(full);
+        }
         let lookup = |owner: &str, name: &str| -> Option<String> {
             if name.contains('/') {
                 let full = normalize_type_name(name);
@@ -297,12 +305,11 @@ impl Registry {
             if known.contains(&local) {
                 return Some(local);
             }
-            if name == "Header" && known.iter().any(|k| k == "std_msgs/Header") {
+            if name == "Header" && known.contains("std_msgs/Header") {
                 return Some("std_msgs/Header".into());
             }
-            let mut matches = known.iter().filter(|k| k.rsplit('/').next() == Some(name));
-            match (matches.next(), matches.next()) {
-                (Some(only), None) => Some(only.clone()),
+            match by_short.get(name).map(Vec::as_slice) {
+                Some([only]) => Some((*only).clone()),
                 _ => None,
             }
         };
