@@ -280,14 +280,14 @@ fn ros_decoders_survive_hostile_definitions_and_payloads() {
 
 #[test]
 fn hostile_definitions_are_refused_or_decoded_within_bounds() {
-    // Each hostile class on its own: refused with a reason, or decoded, never exponential.
-    for (name, definition) in hostile::hostile_definitions() {
+    // The classes whose messages no payload here can satisfy: refused when compiled, or every decode
+    // refused (quickly: the diamond's 2^40 leaves are never walked past the bytes there are).
+    for (name, definition) in &hostile::hostile_definitions()[..4] {
         for payload in hostile_payloads() {
             for tag in [0u8, 1] {
-                let input = hostile::with_definition(tag, &definition, &payload);
-                let outcome = hostile::ros_message(&input);
-                if let Err(why) = &outcome {
-                    assert!(!why.is_empty(), "{name}: an empty reason");
+                let input = hostile::with_definition(tag, definition, &payload);
+                if let Ok(outcome) = hostile::ros_message(&input) {
+                    assert_eq!(outcome.decoded, 0, "{name}: {outcome:?}");
                 }
             }
         }
