@@ -3,7 +3,9 @@
 
 use std::path::Path;
 
-use crate::common::{dpdata, make_input, python, s, zarr_input, ZARR_CONFIG};
+use crate::common::{
+    assert_no_staging_folders, dpdata, make_input, python, s, zarr_input, ZARR_CONFIG,
+};
 
 /// Runs an ingest expected to fail; checks the exit code, the message and that nothing was left behind.
 fn assert_fails(args: &[&str], out: &Path, expected: &[&str]) {
@@ -18,13 +20,7 @@ fn assert_fails(args: &[&str], out: &Path, expected: &[&str]) {
         );
     }
     assert!(!out.exists(), "no output at {}", out.display());
-    let parent = out.parent().expect("parent");
-    let leftovers: Vec<_> = std::fs::read_dir(parent)
-        .expect("ls")
-        .filter_map(|e| e.ok())
-        .filter(|e| e.file_name().to_string_lossy().contains(".partial-"))
-        .collect();
-    assert!(leftovers.is_empty(), "staging folders left: {leftovers:?}");
+    assert_no_staging_folders(out.parent().expect("parent"));
 }
 
 #[test]

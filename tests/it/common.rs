@@ -253,3 +253,14 @@ pub fn sample_dataset(dir: &Path) -> PathBuf {
     ingest_json(&logs, Some(&root().join("presets/sample.toml")), &out);
     out
 }
+
+/// Checks no staging folder (`.NAME.partial-PID`) is left in `folder`.
+pub fn assert_no_staging_folders(folder: &Path) {
+    let left: Vec<String> = std::fs::read_dir(folder)
+        .expect("ls")
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".partial-"))
+        .collect();
+    assert!(left.is_empty(), "staging folders left: {left:?}");
+}

@@ -9,7 +9,9 @@ use std::time::{Duration, Instant};
 
 use dpdata_schemas::rng::Rng;
 
-use crate::common::{dpdata_ok, fixtures, json, python, root, run_python, s, ChildGuard};
+use crate::common::{
+    assert_no_staging_folders, dpdata_ok, fixtures, json, python, root, run_python, s, ChildGuard,
+};
 
 /// The most memory (resident) one command may use on a hostile input.
 const MEMORY_BOUND_KIB: u64 = 1 << 20;
@@ -293,16 +295,6 @@ fn with_value<'a>(args: &[&'a str], flag: &str, value: &'a str) -> Vec<&'a str> 
     args
 }
 
-/// Files under `folder` whose names hold `part`.
-fn entries_with(folder: &Path, part: &str) -> Vec<String> {
-    std::fs::read_dir(folder)
-        .expect("ls")
-        .filter_map(|e| e.ok())
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.contains(part))
-        .collect()
-}
-
 #[test]
 fn a_killed_ingest_or_training_leaves_the_previous_version_readable() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -329,10 +321,7 @@ fn a_killed_ingest_or_training_leaves_the_previous_version_readable() {
         assert_eq!(chunks, expected, "kill {kill}: the chunk spec changed");
     });
     dpdata_ok(&ingest);
-    assert!(
-        entries_with(dir.path(), ".partial-").is_empty(),
-        "staging folders left"
-    );
+    assert_no_staging_folders(dir.path());
 
     let run = dir.path().join("run");
     let train = [
@@ -367,10 +356,7 @@ fn a_killed_ingest_or_training_leaves_the_previous_version_readable() {
     }
     let file = dpdata_train::run::RunFile::read(&run).expect("run");
     assert_eq!(file.step, 1000);
-    assert!(
-        entries_with(dir.path(), ".partial-").is_empty(),
-        "staging folders left"
-    );
+    assert_no_staging_folders(dir.path());
     // A resume that changes the batch size is refused, naming the flag.
     let changed = with_value(&with_value(&train, "--steps", "1200"), "--batch-size", "32");
     let changed = crate::common::dpdata(&changed);

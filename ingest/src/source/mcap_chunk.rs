@@ -4,8 +4,7 @@
 
 use std::io::Read;
 
-/// The bytes before a chunk's compression name: start and end time, uncompressed size and CRC.
-const FIXED_HEADER: usize = 8 + 8 + 8 + 4;
+use super::mcap_lengths::{length, skip};
 
 /// A chunk's records, decompressed.
 #[derive(Debug, Clone, PartialEq)]
@@ -16,39 +15,30 @@ pub struct ChunkRecords {
     pub cut: Option<String>,
 }
 
-fn u64_at(data: &[u8], at: usize) -> Option<u64> {
-    Some(u64::from_le_bytes(data.get(at..at + 8)?.try_into().ok()?))
-}
-
 /// Decompresses the body of a chunk record (`data`, which may stop short of the length it declares),
 /// refusing a declared uncompressed size over `limit`.
 pub fn decompress(data: &[u8], limit: usize) -> Result<ChunkRecords, String> {
-    let short = || "the chunk record ends inside its header".to_string();
-    let uncompressed = u64_at(data, 16).ok_or_else(short)?;
-    let name_length = data
-        .get(FIXED_HEADER..FIXED_HEADER + 4)
-        .and_then(|b| b.try_into().ok())
-        .map(u32::from_le_bytes)
-        .ok_or_else(short)? as usize;
-    let name_end = (FIXED_HEADER + 4)
-        .checked_add(name_length)
-        .filter(|&end| end <= data.len())
-        .ok_or_else(short)?;
-    let compression = std::str::from_utf8(&data[FIXED_HEADER + 4..name_end])
+    let short = |_| "the chunk record ends inside its header".to_string();
+    let what = "chunk header";
+    let mut header = data;
+    skip(&mut header, 16, what).map_err(short)?; // start and end time
+    let uncompressed = length(&mut header, 8, what).map_err(short)?;
+    skip(&mut header, 4, what).map_err(short)?; // uncompressed CRC
+    let name_length = length(&mut header, 4, what).map_err(short)?;
+    let name = skip(&mut header, name_length, what).map_err(short)?;
+    let compression = std::str::from_utf8(name)
         .map_err(|_| "the chunk's compression name is not UTF-8".to_string())?;
-    let declared = u64_at(data, name_end).ok_or_else(short)?;
-    let body = &data[name_end + 8..];
-    let size = usize::try_from(uncompressed)
-        .ok()
-        .filter(|&s| s <= limit)
-        .ok_or_else(|| {
-            format!("a chunk declares {uncompressed} bytes uncompressed, more than the {limit} this file can hold")
-        })?;
-    let available = body
-        .len()
-        .min(usize::try_from(declared).unwrap_or(usize::MAX));
+    let declared = length(&mut header, 8, what).map_err(short)?;
+    let body = header;
+    if uncompressed > limit {
+        return Err(format!(
+            "a chunk declares {uncompressed} bytes uncompressed, more than the {limit} this file can hold"
+        ));
+    }
+    let size = uncompressed;
+    let available = body.len().min(declared);
     let compressed = &body[..available];
-    let mut cut = (declared > available as u64)
+    let mut cut = (declared > available)
         .then(|| format!("the chunk is cut after {available} of its {declared} compressed bytes"));
     let mut records = Vec::new();
     let decoded = match compression {

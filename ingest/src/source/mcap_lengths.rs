@@ -40,7 +40,7 @@ fn layout(opcode: u8) -> &'static [Field] {
 }
 
 /// Takes a little-endian length of `width` bytes off `data`.
-fn length(data: &mut &[u8], width: usize, what: &str) -> Result<usize, String> {
+pub(super) fn length(data: &mut &[u8], width: usize, what: &str) -> Result<usize, String> {
     if data.len() < width {
         return Err(format!("{what}: the record ends inside a length"));
     }
@@ -52,7 +52,7 @@ fn length(data: &mut &[u8], width: usize, what: &str) -> Result<usize, String> {
 }
 
 /// Takes `n` bytes off `data`, or says the length lies.
-fn skip<'a>(data: &mut &'a [u8], n: usize, what: &str) -> Result<&'a [u8], String> {
+pub(super) fn skip<'a>(data: &mut &'a [u8], n: usize, what: &str) -> Result<&'a [u8], String> {
     if n > data.len() {
         return Err(format!(
             "{what}: a length of {n} bytes where the record has {} left",
