@@ -596,6 +596,7 @@ fn log_episodes(
         ));
     }
     warnings.extend(sync.skipped.iter().cloned());
+    warnings.extend(sync.warnings.iter().cloned());
     for counts in collected.topics.values().filter(|c| c.mapped) {
         for (reason, n) in &counts.skipped {
             warnings.push(format!("{}: {n} messages skipped: {reason}", counts.topic));

@@ -6,7 +6,9 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::log_config::check_seconds;
-pub use crate::log_config::{Clock, EpisodeConfig, EpisodeSplit, OnStale, SyncConfig, SyncMethod};
+pub use crate::log_config::{
+    Clock, EpisodeConfig, EpisodeSplit, GridPhase, OnStale, SyncConfig, SyncMethod,
+};
 use crate::{Error, Result};
 
 /// The whole configuration of an ingest.
@@ -362,6 +364,32 @@ impl Config {
             }
         }
         self.sync.validate()?;
+        if let Some(reference) = &self.sync.reference {
+            match self.features.get(reference) {
+                Some(f) if f.from.is_none() => {}
+                Some(_) => {
+                    return Err(Error::config(
+                        "sync.reference",
+                        format!("`{reference}` is derived from another feature: name a feature read from a topic"),
+                    ))
+                }
+                None => {
+                    return Err(Error::config(
+                        "sync.reference",
+                        format!(
+                            "no feature `{reference}` is configured (features: {:?})",
+                            self.features.keys().collect::<Vec<_>>()
+                        ),
+                    ))
+                }
+            }
+            if self.sync.phase != GridPhase::Start {
+                return Err(Error::config(
+                    "sync.phase",
+                    "applies to the fixed grid; with sync.reference the frames are at the reference's messages",
+                ));
+            }
+        }
         self.episodes.validate()
     }
 
@@ -396,6 +424,14 @@ impl Config {
         }
         if self.sync.max_staleness.is_none() {
             out.push_str("# sync.max_staleness = <unset: no limit (logs)>\n");
+        }
+        if self.sync.reference.is_none() {
+            out.push_str("# sync.reference = <unset: a fixed grid at the fps (logs)>\n");
+        }
+        if self.sync.phase == GridPhase::Start {
+            out.push_str(
+                "# sync.phase = \"start\" <default: the grid starts at the latest first message>\n",
+            );
         }
         if self.episodes.marker_topic.is_none() {
             out.push_str("# episodes.marker_topic = <unset: needed by split = \"marker\">\n");
@@ -536,5 +572,35 @@ mod tests {
         let rendered = config.render();
         assert!(rendered.contains("obs_horizon = 2"), "{rendered}");
         assert_eq!(Config::parse(&rendered).expect("rendered parses"), config);
+    }
+
+    #[test]
+    fn the_sync_reference_names_a_feature_read_from_a_topic() {
+        let features = "[features.state]\ntopic = \"/s\"\nfields = [\"x\"]\n[features.action]\nfrom = \"next_state\"\nstate = \"state\"\n";
+        let ok = Config::parse(&format!("{features}[sync]\nreference = \"state\"\n")).expect("ok");
+        assert_eq!(ok.sync.reference.as_deref(), Some("state"));
+        assert_ne!(ok.hash(), Config::parse(features).expect("plain").hash());
+        for (sync, key, says) in [
+            (
+                "reference = \"stat\"",
+                "sync.reference",
+                "no feature `stat`",
+            ),
+            ("reference = \"action\"", "sync.reference", "derived"),
+            (
+                "reference = \"state\"\nphase = \"least_stale\"",
+                "sync.phase",
+                "fixed grid",
+            ),
+            ("phase = \"late\"", "phase", "start"),
+        ] {
+            let err = Config::parse(&format!("{features}[sync]\n{sync}\n")).expect_err(sync);
+            let text = err.to_string();
+            assert!(text.contains(key) && text.contains(says), "{sync}: {text}");
+        }
+        // Unset, the new keys leave the config's hash (and so every existing dataset) as it was.
+        let phase =
+            Config::parse(&format!("{features}[sync]\nphase = \"start\"\n")).expect("start");
+        assert_eq!(phase.hash(), Config::parse(features).expect("plain").hash());
     }
 }

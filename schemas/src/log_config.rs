@@ -42,8 +42,25 @@ pub enum OnStale {
     Split,
 }
 
+/// Where a fixed frame grid puts its ticks within one frame period.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum GridPhase {
+    /// The first tick at the window's start (the latest first message of the mapped topics).
+    #[default]
+    Start,
+    /// The offset within one period that gives the least staleness summed over every source.
+    LeastStale,
+}
+
+impl GridPhase {
+    fn is_start(&self) -> bool {
+        *self == GridPhase::Start
+    }
+}
+
 /// `[sync]`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SyncConfig {
     /// The timestamp used for every message.
@@ -55,6 +72,13 @@ pub struct SyncConfig {
     pub max_staleness: Option<f64>,
     /// What a stale frame does.
     pub on_stale: OnStale,
+    /// The feature whose messages set the frame times (one frame per message, resampled to the
+    /// fps); unset = a fixed grid at the fps.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reference: Option<String>,
+    /// Where the fixed grid's ticks fall within a frame period (without `reference`).
+    #[serde(skip_serializing_if = "GridPhase::is_start")]
+    pub phase: GridPhase,
 }
 
 impl Default for SyncConfig {
@@ -64,6 +88,8 @@ impl Default for SyncConfig {
             method: SyncMethod::Asof,
             max_staleness: None,
             on_stale: OnStale::Drop,
+            reference: None,
+            phase: GridPhase::Start,
         }
     }
 }

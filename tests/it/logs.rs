@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use dpdata_schemas::images::decode;
 use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::sample_task::SampleTask;
 use serde_json::Value;
@@ -222,6 +223,101 @@ fn sample_logs_give_the_demonstrations_back() {
     }
     assert!(worst_state < 0.01, "state off by {worst_state}");
     eprintln!("sample logs: actions exact, state within {worst_state:.4} of the 10 fps steps");
+}
+
+/// Frames of a frame-rate-logs dataset (make_frame_rate_logs.py) whose state, command and camera
+/// hold the same step, and the number of frames.
+fn frames_paired_right(dataset: &Path) -> (usize, usize) {
+    let dataset = LeRobotDataset::open(dataset).expect("open");
+    let states = vector_values(&dataset, "observation.state");
+    let actions = vector_values(&dataset, "action");
+    let camera = dataset
+        .spec
+        .feature_index("observation.images.camera")
+        .expect("camera");
+    let mut pixels = Vec::new();
+    dataset
+        .read_episodes(0, |episode| -> dpdata_schemas::Result<()> {
+            if let dpdata_schemas::Column::Image(frames) = &episode.columns[camera] {
+                for png in frames {
+                    pixels.push(f32::from(decode(png, "camera")?.pixels[0]));
+                }
+            }
+            Ok(())
+        })
+        .expect("read episodes");
+    assert_eq!((states.len(), actions.len()), (pixels.len(), pixels.len()));
+    let right = (0..states.len())
+        .filter(|&i| states[i] == actions[i] && states[i] == pixels[i])
+        .count();
+    (right, states.len())
+}
+
+#[test]
+fn frame_rate_logs_pair_right_with_a_reference_and_the_default_warns() {
+    let Some(python) = python("frame-rate logs") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let logs = dir.path().join("logs");
+    run_python(&python, "make_frame_rate_logs.py", &[s(&logs)]);
+    let base = std::fs::read_to_string(logs.join("dpdata.toml")).expect("config");
+    let ingest = |name: &str, sync: &str| {
+        let config = dir.path().join(format!("{name}.toml"));
+        std::fs::write(&config, format!("{base}[sync]\n{sync}\n")).expect("write config");
+        let out = dir.path().join(name);
+        let report = ingest_json(&logs, Some(&config), &out);
+        let warned: Vec<String> = report["inputs"]
+            .as_array()
+            .expect("inputs")
+            .iter()
+            .flat_map(|i| {
+                i["log"]["sync"]["warnings"]
+                    .as_array()
+                    .expect("warnings")
+                    .clone()
+            })
+            .map(|w| w.as_str().expect("text").to_string())
+            .collect();
+        let (right, frames) = frames_paired_right(&out);
+        eprintln!("frame-rate logs, [sync] {sync:?}: {right} of {frames} frames paired right, {} staleness warnings", warned.len());
+        (right, frames, warned)
+    };
+    // The fixed grid from the latest first message: frames take the step before's command (and in
+    // some files every topic's), and the report says so.
+    let (right, frames, warned) = ingest("default", "");
+    assert!(
+        frames >= 880 && right < frames * 3 / 4,
+        "{right} of {frames}"
+    );
+    assert!(
+        warned
+            .iter()
+            .any(|w| w.starts_with("features.\"action\" from /command: ")
+                && w.contains("more than half a frame period (50.0 ms) old")
+                && w.contains("reference")),
+        "{warned:?}"
+    );
+    // Frames at the command's messages (the last of each step): every frame right, no warning.
+    let (right, frames, warned) = ingest("reference", "reference = \"action\"");
+    assert_eq!((right, frames), (900, 900));
+    assert!(warned.is_empty(), "{warned:?}");
+    // At the camera's messages the command comes 2 ms later: asof takes the step before, and warns;
+    // nearest pairs every frame.
+    let (right, _, warned) = ingest("camera", "reference = \"observation.images.camera\"");
+    assert_eq!(right, 0);
+    assert_eq!(warned.len(), 10, "{warned:?}");
+    let (right, frames, warned) = ingest(
+        "camera_nearest",
+        "reference = \"observation.images.camera\"\nmethod = \"nearest\"",
+    );
+    assert_eq!((right, frames, warned.len()), (900, 900, 0));
+    // The fixed grid at its least stale phase: all but the frames the loop's wander moves past it.
+    let (right, frames, warned) = ingest("phase", "phase = \"least_stale\"");
+    assert!(
+        right + 5 >= frames && warned.is_empty(),
+        "{right} of {frames}: {warned:?}"
+    );
 }
 
 #[test]
@@ -513,6 +609,16 @@ fn bad_logs_and_mappings_are_clear_errors() {
         &log,
     );
     assert!(err.contains("not an image type"), "{err}");
+    let err = attempt(
+        "fps = 10\n[sync]\nreference = \"a\"\n[features.a]\nsources = [{ topic = \"/robot/joint_states\", fields = [\"position\"] }, { topic = \"/robot/command\", fields = [\"data\"] }]\n",
+        &log,
+    );
+    assert!(
+        err.contains("sync.reference")
+            && err.contains("one topic")
+            && err.contains("episode_000000.mcap"),
+        "{err}"
+    );
     for (name, bytes) in [
         ("empty.mcap", Vec::new()),
         (

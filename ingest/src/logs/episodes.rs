@@ -4,7 +4,7 @@
 
 use std::ops::Range;
 
-use dpdata_schemas::config::{Config, EpisodeSplit, OnStale, SyncMethod};
+use dpdata_schemas::config::{Config, EpisodeSplit, GridPhase, OnStale, SyncMethod};
 use dpdata_schemas::images::encode_png;
 use dpdata_schemas::{Column, FeatureSpec};
 use rayon::prelude::*;
@@ -12,7 +12,10 @@ use serde::Serialize;
 
 use super::collect::{Collected, ImageSeries};
 use super::plan::{FeatureSource, LogFeature, LogPlan, VectorSource};
-use super::sync::{grid, sample, sample_indices, Series, MAX_FRAMES};
+use super::sync::{
+    grid, least_stale_phase, median, period_ns, reference_ticks, sample, sample_indices, Series,
+    MAX_FRAMES,
+};
 
 /// How far one feature source's samples were from the frames that used them.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -27,6 +30,60 @@ pub struct Staleness {
     pub max_s: f64,
     /// Mean staleness over the kept frames, seconds.
     pub mean_s: f64,
+    /// Median staleness over the kept frames, seconds.
+    pub median_s: f64,
+    /// Kept frames whose sample is more than half a frame period old.
+    pub late_frames: usize,
+    /// `late_frames` over the kept frames.
+    pub late_share: f64,
+}
+
+/// The staleness of one feature source over the kept frames, gathered across windows.
+struct StalenessTally {
+    feature: String,
+    topic: String,
+    method: SyncMethod,
+    /// Per kept frame, ns.
+    ages: Vec<i64>,
+}
+
+impl StalenessTally {
+    /// Max, mean, median and the share of frames older than `half_period` (ns).
+    fn summary(mut self, half_period: i64) -> Staleness {
+        let n = self.ages.len();
+        let total: f64 = self.ages.iter().map(|&a| a as f64).sum();
+        let max = self.ages.iter().copied().max().unwrap_or(0);
+        let late = self.ages.iter().filter(|&&a| a > half_period).count();
+        Staleness {
+            max_s: max as f64 * 1e-9,
+            mean_s: if n > 0 { total * 1e-9 / n as f64 } else { 0.0 },
+            median_s: median(&mut self.ages).unwrap_or(0.0) * 1e-9,
+            late_frames: late,
+            late_share: if n > 0 { late as f64 / n as f64 } else { 0.0 },
+            feature: self.feature,
+            topic: self.topic,
+            method: self.method,
+        }
+    }
+}
+
+/// The share of a file's frames taking a sample more than half a frame period old at which the
+/// report warns (a median staleness over half a period is always past it).
+const LATE_SHARE_WARNING: f64 = 0.1;
+
+impl Staleness {
+    /// The report's warning that this source pairs badly with the frames.
+    fn late_warning(&self, half_period: i64) -> String {
+        format!(
+            "features.\"{}\" from {}: {} frames ({:.0} %) use a sample more than half a frame period ({:.1} ms) old, median staleness {:.1} ms (at the frame rate, the message of the step before): set [sync] reference = \"<the feature whose messages come last in each step>\", [sync] phase = \"least_stale\", or sync = \"nearest\" on the feature",
+            self.feature,
+            self.topic,
+            self.late_frames,
+            self.late_share * 100.0,
+            half_period as f64 * 1e-6,
+            self.median_s * 1e3,
+        )
+    }
 }
 
 /// What synchronization did to one file.
@@ -38,12 +95,17 @@ pub struct SyncReport {
     pub ticks: usize,
     /// Ticks dropped (or split at) because a sample was missing or too old.
     pub stale_ticks: usize,
+    /// Frames with `sync.reference` where the reference had no message (counted in `stale_ticks` too).
+    pub missing_reference_ticks: usize,
     /// Frames trimmed as idle.
     pub trimmed_frames: usize,
     /// Per feature source.
     pub staleness: Vec<Staleness>,
     /// Windows or runs that gave no episode, and why.
     pub skipped: Vec<String>,
+    /// Features that pair badly with the frames: at least a tenth of the frames use a sample more than
+    /// half a frame period old (always so when the median staleness is past half a period).
+    pub warnings: Vec<String>,
 }
 
 /// One episode cut from a file: its frames' columns in plan order.
@@ -205,6 +267,64 @@ enum Sampled {
     NextState,
 }
 
+/// One window's frame times.
+struct FrameTimes {
+    ticks: Vec<i64>,
+    /// Per tick: `sync.reference` had no message near it.
+    missing: Vec<bool>,
+}
+
+/// The frame times of the window whose mapped topics overlap in `[t0, t_end]`: at the reference
+/// feature's messages with `sync.reference`, else a fixed grid at `fps` starting at `t0` or at the
+/// least stale phase. Err: the number of frames, when more than one episode may have.
+fn frame_times(
+    plan: &LogPlan,
+    config: &Config,
+    vectors: &[Series],
+    images: &[(Range<usize>, &ImageSeries)],
+    (t0, t_end): (i64, i64),
+    fps: u32,
+) -> Result<FrameTimes, u128> {
+    // Each feature's sample times in the window, with its method.
+    let times_of = |feature: &LogFeature| -> Vec<&[i64]> {
+        match &feature.source {
+            FeatureSource::Vector(sources) => sources
+                .iter()
+                .map(|s| vectors[s.slot].times.as_slice())
+                .collect(),
+            FeatureSource::Image { slot, .. } => {
+                let (rows, series) = &images[*slot];
+                vec![&series.times[rows.clone()]]
+            }
+            FeatureSource::NextState(_) => Vec::new(),
+        }
+    };
+    if let Some(reference) = plan.reference {
+        let times = times_of(&plan.features[reference]);
+        let frames = reference_ticks(times.first().copied().unwrap_or(&[]), t0, t_end, fps)?;
+        return Ok(FrameTimes {
+            ticks: frames.ticks,
+            missing: frames.missing,
+        });
+    }
+    let start = match config.sync.phase {
+        GridPhase::Start => t0,
+        GridPhase::LeastStale => {
+            let sources: Vec<(&[i64], SyncMethod)> = plan
+                .features
+                .iter()
+                .flat_map(|f| times_of(f).into_iter().map(|t| (t, f.method)))
+                .collect();
+            t0.saturating_add(least_stale_phase(&sources, t0, t_end, fps))
+        }
+    };
+    let ticks = grid(start, t_end, fps)?;
+    Ok(FrameTimes {
+        missing: vec![false; ticks.len()],
+        ticks,
+    })
+}
+
 /// Cuts `collected` into episodes.
 pub fn build(
     plan: &LogPlan,
@@ -215,7 +335,7 @@ pub fn build(
 ) -> Result<(Vec<LogEpisode>, SyncReport), String> {
     let mut report = SyncReport::default();
     let mut episodes = Vec::new();
-    let mut staleness: Vec<(String, String, SyncMethod, f64, f64, usize)> = Vec::new();
+    let mut tallies: Vec<StalenessTally> = Vec::new();
     let mut tick_base = 0;
     for window in windows(collected, config, &mut report) {
         report.windows += 1;
@@ -265,8 +385,8 @@ pub fn build(
             ));
             continue;
         }
-        let ticks = match grid(t0, t_end, fps) {
-            Ok(ticks) => ticks,
+        let frames = match frame_times(plan, config, &vectors, &images, (t0, t_end), fps) {
+            Ok(frames) => frames,
             Err(frames) => {
                 report.skipped.push(format!(
                     "window {}: {frames} frames at {fps} fps ({:.0} s), more than the {} one episode may have (a damaged time stamp?)",
@@ -277,8 +397,10 @@ pub fn build(
                 continue;
             }
         };
+        let FrameTimes { ticks, missing } = frames;
         report.ticks += ticks.len();
-        let mut stale = vec![false; ticks.len()];
+        report.missing_reference_ticks += missing.iter().filter(|m| **m).count();
+        let mut stale = missing;
         let mut ages: Vec<(usize, usize, Vec<Option<i64>>)> = Vec::new();
         let sampled: Vec<Sampled> = plan
             .features
@@ -336,33 +458,30 @@ pub fn build(
             }
         };
         for (f, s, tick_ages) in &ages {
-            let kept: Vec<f64> = runs
-                .iter()
-                .flatten()
-                .filter_map(|&i| tick_ages[i])
-                .map(|a| a as f64 * 1e-9)
-                .collect();
             let feature = &plan.features[*f];
             let topic = match &feature.source {
-                FeatureSource::Vector(sources) => sources[*s].topic.clone(),
-                FeatureSource::Image { topic, .. } => topic.clone(),
-                FeatureSource::NextState(_) => String::new(),
+                FeatureSource::Vector(sources) => sources[*s].topic.as_str(),
+                FeatureSource::Image { topic, .. } => topic.as_str(),
+                FeatureSource::NextState(_) => "",
             };
-            let entry = match staleness
-                .iter_mut()
-                .find(|e| e.0 == feature.name && e.1 == topic)
+            let at = match tallies
+                .iter()
+                .position(|t| t.feature == feature.name && t.topic == topic)
             {
-                Some(entry) => entry,
+                Some(at) => at,
                 None => {
-                    staleness.push((feature.name.clone(), topic, feature.method, 0.0, 0.0, 0));
-                    staleness.last_mut().expect("just pushed")
+                    tallies.push(StalenessTally {
+                        feature: feature.name.clone(),
+                        topic: topic.to_string(),
+                        method: feature.method,
+                        ages: Vec::new(),
+                    });
+                    tallies.len() - 1
                 }
             };
-            for age in kept {
-                entry.3 = entry.3.max(age);
-                entry.4 += age;
-                entry.5 += 1;
-            }
+            tallies[at]
+                .ages
+                .extend(runs.iter().flatten().filter_map(|&i| tick_ages[i]));
         }
         for run in runs {
             match episode_of(plan, collected, config, specs, &sampled, &run, &mut report)? {
@@ -375,16 +494,14 @@ pub fn build(
         }
         tick_base += ticks.len();
     }
-    report.staleness = staleness
-        .into_iter()
-        .map(|(feature, topic, method, max_s, total, n)| Staleness {
-            feature,
-            topic,
-            method,
-            max_s,
-            mean_s: if n > 0 { total / n as f64 } else { 0.0 },
-        })
-        .collect();
+    let half_period = period_ns(fps) / 2;
+    for tally in tallies {
+        let staleness = tally.summary(half_period);
+        if staleness.late_share >= LATE_SHARE_WARNING {
+            report.warnings.push(staleness.late_warning(half_period));
+        }
+        report.staleness.push(staleness);
+    }
     Ok((episodes, report))
 }
 

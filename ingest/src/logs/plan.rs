@@ -65,6 +65,8 @@ pub struct LogPlan {
     pub vector_slots: usize,
     /// Image series slots.
     pub image_slots: usize,
+    /// The feature whose messages set the frame times (`sync.reference`), by index.
+    pub reference: Option<usize>,
 }
 
 impl LogPlan {
@@ -80,6 +82,7 @@ impl LogPlan {
             features: Vec::new(),
             vector_slots: 0,
             image_slots: 0,
+            reference: None,
         };
         for (name, feature) in &config.features {
             let key = format!("features.\"{name}\"");
@@ -145,6 +148,19 @@ impl LogPlan {
                     .map(|s| (s * 1e9).round() as i64),
                 names: feature.names.clone(),
             });
+        }
+        if let Some(name) = &config.sync.reference {
+            let at = plan.features.iter().position(|f| f.name == *name);
+            plan.reference = match at.map(|at| (at, &plan.features[at].source)) {
+                Some((at, FeatureSource::Vector(sources))) if sources.len() == 1 => Some(at),
+                Some((at, FeatureSource::Image { .. })) => Some(at),
+                _ => {
+                    return Err(Error::input(
+                        input,
+                        format!("sync.reference: `{name}` must be a feature read from one topic, so its messages can set the frame times"),
+                    ))
+                }
+            };
         }
         Ok(plan)
     }

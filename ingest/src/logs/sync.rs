@@ -40,6 +40,152 @@ pub fn grid(t0: i64, end: i64, fps: u32) -> Result<Vec<i64>, u128> {
     Ok(ticks)
 }
 
+/// The frame period at `fps`, ns.
+pub fn period_ns(fps: u32) -> i64 {
+    1_000_000_000 / i64::from(fps.max(1))
+}
+
+/// Frame times that follow a reference feature's messages.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ReferenceTicks {
+    /// One time per frame, ascending: a reference message's time, or the expected time where none was near.
+    pub ticks: Vec<i64>,
+    /// Per frame: no reference message was within half a period of the expected time.
+    pub missing: Vec<bool>,
+}
+
+/// The frames of `[start, end]` at the messages of a reference feature (times ascending), resampled to
+/// `fps`. The first frame is the first message at or after `start - period / 2`; each next frame is the
+/// message nearest to the expected time, one period on, within half a period of it (none there: a
+/// missing frame at the expected time). The expected time then moves a tenth of the way toward the
+/// message taken, so the frames follow a reference clock that wanders or runs up to 5 % off the fps,
+/// while a faster topic (a 30 Hz camera at 10 fps) gives every third message. Err: the number of
+/// frames, when more than [`MAX_FRAMES`].
+pub fn reference_ticks(
+    times: &[i64],
+    start: i64,
+    end: i64,
+    fps: u32,
+) -> Result<ReferenceTicks, u128> {
+    let period = i128::from(period_ns(fps));
+    let half = period / 2;
+    let (start, end) = (i128::from(start), i128::from(end));
+    let mut cursor = times.partition_point(|&t| i128::from(t) < start - half);
+    let mut out = ReferenceTicks::default();
+    let Some(&first) = times.get(cursor) else {
+        return Ok(out);
+    };
+    let last = i128::from(times[times.len() - 1]).min(end + half);
+    let span = (last - i128::from(first)).max(0) as u128;
+    let frames = span / period as u128 + 2;
+    if frames > u128::from(MAX_FRAMES) {
+        return Err(frames);
+    }
+    let mut expected = i128::from(first);
+    while expected - half <= last {
+        while cursor < times.len() && i128::from(times[cursor]) < expected - half {
+            cursor += 1;
+        }
+        let mut best: Option<usize> = None;
+        let mut at = cursor;
+        while at < times.len() && i128::from(times[at]) < expected + half {
+            let distance = (i128::from(times[at]) - expected).abs();
+            if best.is_none_or(|b| distance < (i128::from(times[b]) - expected).abs()) {
+                best = Some(at);
+            }
+            at += 1;
+        }
+        match best {
+            Some(b) => {
+                let error = i128::from(times[b]) - expected;
+                out.ticks.push(times[b]);
+                out.missing.push(false);
+                cursor = times.partition_point(|&t| t <= times[b]);
+                expected += period + error / 10;
+            }
+            None => {
+                out.ticks.push(expected as i64);
+                out.missing.push(true);
+                expected += period;
+            }
+        }
+        if out.ticks.len() as u64 > MAX_FRAMES {
+            return Err(out.ticks.len() as u128);
+        }
+    }
+    Ok(out)
+}
+
+/// The most candidate phases and ticks [`least_stale_phase`] weighs (evenly chosen beyond that).
+const PHASE_CANDIDATES: usize = 256;
+const PHASE_TICKS: usize = 2048;
+
+/// The offset in `[0, period)` from `t0` at which a fixed grid over `[t0, end]` gives the least
+/// staleness summed over `sources` (sample times, ascending, and method); a tick without a sample
+/// counts a full period. The candidates are the offsets of the sources' sample times within a period
+/// (where each source's staleness is least), at most [`PHASE_CANDIDATES`] of them, weighed on at most
+/// [`PHASE_TICKS`] ticks; ties go to the earliest.
+pub fn least_stale_phase(sources: &[(&[i64], SyncMethod)], t0: i64, end: i64, fps: u32) -> i64 {
+    let period = period_ns(fps);
+    let mut offsets: Vec<i64> = sources
+        .iter()
+        .flat_map(|(times, _)| times.iter())
+        .filter(|&&t| t >= t0 && t <= end)
+        .map(|&t| ((i128::from(t) - i128::from(t0)).rem_euclid(i128::from(period))) as i64)
+        .chain([0])
+        .collect();
+    offsets.sort_unstable();
+    offsets.dedup();
+    let candidates: Vec<i64> = if offsets.len() > PHASE_CANDIDATES {
+        (0..PHASE_CANDIDATES)
+            .map(|i| offsets[i * offsets.len() / PHASE_CANDIDATES])
+            .collect()
+    } else {
+        offsets
+    };
+    let cost = |offset: i64| -> i128 {
+        let Ok(ticks) = grid(t0.saturating_add(offset), end, fps) else {
+            return i128::MAX;
+        };
+        let stride = ticks.len().div_ceil(PHASE_TICKS).max(1);
+        let mut total = 0i128;
+        for &tick in ticks.iter().step_by(stride) {
+            for (times, method) in sources {
+                let method = match method {
+                    SyncMethod::Linear => SyncMethod::Nearest,
+                    other => *other,
+                };
+                total += pick(times, tick, method)
+                    .map_or(i128::from(period), |(_, age)| i128::from(age));
+            }
+        }
+        // Per tick weighed, so a later phase that loses the last tick is not favoured for it.
+        total * 1_000_000 / (ticks.len().div_ceil(stride).max(1) as i128)
+    };
+    let mut best = (i128::MAX, 0);
+    for offset in candidates {
+        let c = cost(offset);
+        if c < best.0 {
+            best = (c, offset);
+        }
+    }
+    best.1
+}
+
+/// The median of `values` (the mean of the middle two for an even count); `None` when empty.
+pub fn median(values: &mut [i64]) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    values.sort_unstable();
+    let mid = values.len() / 2;
+    Some(if values.len() % 2 == 1 {
+        values[mid] as f64
+    } else {
+        (values[mid - 1] as f64 + values[mid] as f64) / 2.0
+    })
+}
+
 /// The index of the latest sample at or before `tick` (the last of equal times).
 fn at_or_before(times: &[i64], tick: i64) -> Option<usize> {
     times.partition_point(|&t| t <= tick).checked_sub(1)
@@ -236,6 +382,79 @@ mod tests {
         for (got, want) in s.values.iter().zip(expected) {
             assert!((got - want).abs() < 1e-12, "{:?}", s.values);
         }
+    }
+
+    const MS: i64 = 1_000_000;
+
+    #[test]
+    fn reference_frames_resample_a_faster_topic_and_follow_a_wandering_clock() {
+        // A 30 Hz camera at 10 fps: every third message.
+        let camera: Vec<i64> = (0..=90).map(|k| k * 33_333_333).collect();
+        let frames = reference_ticks(&camera, 0, camera[90], 10).expect("frames");
+        assert_eq!(
+            frames.ticks,
+            (0..=30).map(|k| camera[3 * k]).collect::<Vec<_>>()
+        );
+        assert!(frames.missing.iter().all(|m| !m));
+        // A 10 Hz loop running 3 % slow with +-2 ms jitter: every message, none missing.
+        let slow: Vec<i64> = (0..200)
+            .map(|k| k * 103 * MS + [-2, 1, 2, -1, 0][k as usize % 5] * MS)
+            .collect();
+        let frames = reference_ticks(&slow, 0, slow[199], 10).expect("frames");
+        assert_eq!(frames.ticks, slow);
+        // 15 Hz at 10 fps keeps the fps: 3 s give 31 frames.
+        let fifteen: Vec<i64> = (0..46).map(|k| k * 66_666_667).collect();
+        let frames = reference_ticks(&fifteen, 0, fifteen[45], 10).expect("frames");
+        assert_eq!(frames.ticks.len(), 31, "{:?}", frames.ticks);
+        // A dropout: a missing frame at the expected time, then the messages again.
+        let mut dropout: Vec<i64> = (0..10).map(|k| k * 100 * MS).collect();
+        dropout.remove(5);
+        let frames = reference_ticks(&dropout, 0, 900 * MS, 10).expect("frames");
+        assert_eq!(frames.ticks[4..7], [400 * MS, 500 * MS, 600 * MS]);
+        assert_eq!(frames.missing, (0..10).map(|k| k == 5).collect::<Vec<_>>());
+        // Messages before start - period / 2 are not frames; a damaged stamp is refused by size.
+        let frames = reference_ticks(&camera, 60 * MS, camera[90], 10).expect("frames");
+        assert_eq!(frames.ticks[0], camera[1]);
+        assert!(reference_ticks(&[0, i64::MAX], 0, i64::MAX, 30).is_err());
+        assert_eq!(
+            reference_ticks(&[], 0, 10, 30),
+            Ok(ReferenceTicks::default())
+        );
+    }
+
+    #[test]
+    fn the_least_stale_phase_puts_ticks_after_each_steps_messages() {
+        // `a` is stamped 3 ms after `b` in each step, its first message 3 ms early (jitter): a grid
+        // from the latest first message (3 ms) puts every later tick just before `a`'s message.
+        let a: Vec<i64> = (0..20)
+            .map(|k| k * 100 * MS + if k == 0 { 3 } else { 6 } * MS)
+            .collect();
+        let b: Vec<i64> = (0..20).map(|k| k * 100 * MS + 2 * MS).collect();
+        let sources = [(&a[..], SyncMethod::Asof), (&b[..], SyncMethod::Asof)];
+        let phase = least_stale_phase(&sources, 3 * MS, 1_902 * MS, 10);
+        assert_eq!(phase, 3 * MS);
+        let ticks = grid(3 * MS + phase, 1_902 * MS, 10).expect("grid");
+        let picks = sample_indices(&a, &ticks, SyncMethod::Asof);
+        assert_eq!(picks[0], Some((0, 3 * MS)));
+        assert!(picks
+            .iter()
+            .enumerate()
+            .skip(1)
+            .all(|(k, p)| *p == Some((k, 0))));
+        // The start phase pairs `a` with the step before from the second tick on.
+        let start = sample_indices(
+            &a,
+            &grid(3 * MS, 1_902 * MS, 10).expect("grid"),
+            SyncMethod::Asof,
+        );
+        assert_eq!(start[1], Some((0, 100 * MS)));
+    }
+
+    #[test]
+    fn median_of_odd_and_even_counts() {
+        assert_eq!(median(&mut [5, 1, 3]), Some(3.0));
+        assert_eq!(median(&mut [4, 1, 3, 2]), Some(2.5));
+        assert_eq!(median(&mut []), None);
     }
 
     #[test]
