@@ -371,3 +371,63 @@ fn bag_batch_decoder_survives_hostile_batches() {
     let tally = smoke("bag_batch", hostile::bag_batch, &seeds);
     assert!(tally.decoded > 0, "{tally:?}");
 }
+
+#[test]
+fn lerobot_reader_survives_hostile_files() {
+    let template = hostile::lerobot_template();
+    let mut seeds = template.seeds();
+    assert!(seeds.len() >= 5, "{} template files", seeds.len());
+    for seed in &seeds {
+        let outcome = hostile::lerobot(seed).expect("the template reads");
+        assert_eq!((outcome.read, outcome.decoded), (2, 10));
+    }
+    if let Some(fixtures) = fixtures() {
+        // Real LeRobot metadata in place of the template's.
+        for info in files_under(&fixtures.join("lerobot"))
+            .iter()
+            .filter(|p| p.ends_with("meta/info.json"))
+        {
+            let bytes = std::fs::read(info).expect("read a fixture");
+            seeds.extend(template.seed_at("meta/info.json", &bytes));
+        }
+    }
+    for regression in regressions("lerobot") {
+        let error = hostile::lerobot(&regression).expect_err("a damaged info.json is refused");
+        assert!(error.contains("meta/info.json: "), "{error}");
+        seeds.push(regression);
+    }
+    let tally = smoke("lerobot", hostile::lerobot, &seeds);
+    assert!(tally.refused > 0, "no mutation was refused: {tally:?}");
+}
+
+#[test]
+fn zarr_reader_survives_hostile_files() {
+    let template = hostile::zarr_template();
+    let mut seeds = template.seeds();
+    assert!(seeds.len() >= 10, "{} template files", seeds.len());
+    for seed in &seeds {
+        let outcome = hostile::zarr(seed).expect("the template reads");
+        assert_eq!((outcome.read, outcome.decoded), (2, 30));
+    }
+    if let Some(fixtures) = fixtures() {
+        // Push-T's array metadata and a blosc chunk in place of the template's.
+        let pusht = fixtures.join("pusht/pusht_cchi_v7_replay.zarr");
+        for (theirs, ours) in [
+            ("data/state/.zarray", "data/state/.zarray"),
+            ("meta/episode_ends/.zarray", "meta/episode_ends/.zarray"),
+            ("data/action/0.0", "data/state/0.0"),
+        ] {
+            if let Ok(bytes) = std::fs::read(pusht.join(theirs)) {
+                seeds.extend(template.seed_at(ours, &bytes));
+            }
+        }
+    }
+    for regression in regressions("zarr") {
+        let error =
+            hostile::zarr(&regression).expect_err("terabytes of missing chunks are refused");
+        assert!(error.contains("more than its files can hold"), "{error}");
+        seeds.push(regression);
+    }
+    let tally = smoke("zarr", hostile::zarr, &seeds);
+    assert!(tally.refused > 0, "no mutation was refused: {tally:?}");
+}

@@ -31,11 +31,19 @@ pub struct ZarrSource {
     pub episode_ends: Vec<u64>,
 }
 
-fn array_metadata(dir: &Path) -> Option<(Vec<u64>, String)> {
-    let (file, shape_key, dtype_key) = if dir.join(".zarray").is_file() {
-        (dir.join(".zarray"), "shape", "dtype")
+/// What an array's metadata file declares.
+struct ArrayMetadata {
+    shape: Vec<u64>,
+    /// The regular chunk grid's chunk shape (`None`: another grid).
+    chunks: Option<Vec<u64>>,
+    dtype: String,
+}
+
+fn array_metadata(dir: &Path) -> Option<ArrayMetadata> {
+    let (file, v3) = if dir.join(".zarray").is_file() {
+        (dir.join(".zarray"), false)
     } else if dir.join("zarr.json").is_file() {
-        (dir.join("zarr.json"), "shape", "data_type")
+        (dir.join("zarr.json"), true)
     } else {
         return None;
     };
@@ -47,17 +55,84 @@ fn array_metadata(dir: &Path) -> Option<(Vec<u64>, String)> {
     {
         return None;
     }
-    let shape = value
-        .get(shape_key)?
-        .as_array()?
-        .iter()
-        .map(Value::as_u64)
-        .collect::<Option<Vec<_>>>()?;
-    let dtype = match value.get(dtype_key)? {
+    let numbers = |v: Option<&Value>| -> Option<Vec<u64>> {
+        v?.as_array()?.iter().map(Value::as_u64).collect()
+    };
+    let shape = numbers(value.get("shape"))?;
+    let chunks = if v3 {
+        numbers(value.pointer("/chunk_grid/configuration/chunk_shape"))
+            .filter(|_| value.pointer("/chunk_grid/name") == Some(&Value::from("regular")))
+    } else {
+        numbers(value.get("chunks"))
+    };
+    let dtype = match value.get(if v3 { "data_type" } else { "dtype" })? {
         Value::String(s) => s.clone(),
         other => other.to_string(),
     };
-    Some((shape, dtype))
+    Some(ArrayMetadata {
+        shape,
+        chunks,
+        dtype,
+    })
+}
+
+/// Bytes per element of the dtypes dpdata reads (8, the widest of them, for any other).
+fn element_size(dtype: &str) -> u64 {
+    match dtype.trim_start_matches(['<', '>', '|', '=']) {
+        "u1" | "uint8" | "b1" | "bool" => 1,
+        "f4" | "float32" | "i4" | "int32" => 4,
+        _ => 8,
+    }
+}
+
+/// The most bytes an array may decode to (whole, or one chunk): 1024 times the bytes of its files
+/// (Push-T's images decode to 24 times theirs), and at least 64 MiB, so that a few bytes of metadata
+/// cannot declare terabytes of missing chunks.
+fn decoded_limit(dir: &Path) -> u64 {
+    const FLOOR: u64 = 64 << 20;
+    let mut bytes = 0u64;
+    let mut pending = vec![dir.to_path_buf()];
+    while let Some(folder) = pending.pop() {
+        for entry in std::fs::read_dir(&folder).into_iter().flatten().flatten() {
+            match entry.metadata() {
+                Ok(m) if m.is_dir() => pending.push(entry.path()),
+                Ok(m) => bytes = bytes.saturating_add(m.len()),
+                Err(_) => {}
+            }
+        }
+    }
+    bytes.saturating_mul(1024).max(FLOOR)
+}
+
+/// Checks that the array at `dir` (whole, and each chunk) decodes to no more than its files justify.
+fn check_decoded_size(dir: &Path, metadata: &ArrayMetadata) -> Result<()> {
+    let size = element_size(&metadata.dtype);
+    let bytes = |shape: &[u64]| {
+        shape
+            .iter()
+            .try_fold(size, |acc, &d| acc.checked_mul(d))
+            .unwrap_or(u64::MAX)
+    };
+    let Some(chunks) = &metadata.chunks else {
+        return Err(Error::input(
+            dir,
+            "only regular chunk grids are read (the metadata names no regular chunk shape)",
+        ));
+    };
+    let limit = decoded_limit(dir);
+    for (what, shape) in [("the array", &metadata.shape), ("one chunk", chunks)] {
+        let decoded = bytes(shape);
+        if decoded > limit {
+            return Err(Error::input(
+                dir,
+                format!(
+                    "{what} of shape {shape:?} and dtype {} decodes to {decoded} bytes, more than its files can hold (limit {limit}: 1024 times their size, at least 64 MiB)",
+                    metadata.dtype
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 impl ZarrSource {
@@ -68,12 +143,13 @@ impl ZarrSource {
                 .map_err(|e| Error::input(path, format!("cannot open as zarr: {e}")))?,
         );
         let ends_dir = path.join("meta/episode_ends");
-        if array_metadata(&ends_dir).is_none() {
+        let Some(ends_metadata) = array_metadata(&ends_dir) else {
             return Err(Error::input(
                 path,
                 "no meta/episode_ends array: not a diffusion_policy ReplayBuffer",
             ));
-        }
+        };
+        check_decoded_size(&ends_dir, &ends_metadata)?;
         let ends_array = Array::open(store.clone(), "/meta/episode_ends")
             .map_err(|e| Error::input(&ends_dir, format!("cannot open: {e}")))?;
         let n = ends_array.shape().first().copied().unwrap_or(0);
@@ -93,11 +169,12 @@ impl ZarrSource {
             .map_err(|e| Error::input(&data, format!("cannot list the data arrays: {e}")))?;
         for entry in entries {
             let entry = entry.map_err(|e| Error::input(&data, e.to_string()))?;
-            if let Some((shape, dtype)) = array_metadata(&entry.path()) {
+            if let Some(metadata) = array_metadata(&entry.path()) {
+                check_decoded_size(&entry.path(), &metadata)?;
                 arrays.push(ZarrArrayInfo {
                     name: entry.file_name().to_string_lossy().into_owned(),
-                    shape,
-                    dtype,
+                    shape: metadata.shape,
+                    dtype: metadata.dtype,
                 });
             }
         }

@@ -101,6 +101,11 @@ pub fn flatten_names(names: &Value) -> Option<Vec<String>> {
     (!names.is_null() && collect(names, &mut out) && !out.is_empty()).then_some(out)
 }
 
+/// The most numbers one feature may declare per frame (2^32; a 4K RGB frame has 25 million): a larger
+/// shape comes from a damaged or hostile info.json, and every size computed from it fits a `u32` per
+/// dim and a `usize` per episode.
+pub const MAX_FRAME_ELEMENTS: u64 = 1 << 32;
+
 impl Info {
     /// Reads `meta/info.json` under `root`.
     pub fn read(root: &Path) -> Result<Info> {
@@ -131,8 +136,8 @@ impl Info {
         let fps = value
             .get("fps")
             .and_then(Value::as_f64)
-            .filter(|f| *f > 0.0)
-            .ok_or("missing or non-positive `fps`")?;
+            .filter(|f| f.round() >= 1.0)
+            .ok_or("missing `fps`, or one under 0.5 frames per second")?;
         let features_json = value
             .get("features")
             .and_then(Value::as_object)
@@ -153,6 +158,15 @@ impl Info {
                 .ok_or(format!(
                     "feature `{name}` has a shape that is not a list of integers"
                 ))?;
+            if shape
+                .iter()
+                .try_fold(1u64, |n, &d| n.checked_mul(d as u64))
+                .is_none_or(|n| n > MAX_FRAME_ELEMENTS)
+            {
+                return Err(format!(
+                    "feature `{name}` has shape {shape:?}: more than {MAX_FRAME_ELEMENTS} numbers in one frame"
+                ));
+            }
             let names = f.get("names").and_then(flatten_names);
             features.push(FeatureInfo {
                 name: name.clone(),

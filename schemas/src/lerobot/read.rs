@@ -208,7 +208,7 @@ impl LeRobotDataset {
             columns.push(match feature.shape {
                 FeatureShape::Vector { dim } => {
                     let values = to_f32_values(array.as_ref(), &feature.name, path)?;
-                    if values.len() != n * dim {
+                    if Some(values.len()) != n.checked_mul(dim) {
                         return Err(Error::format(
                             path,
                             format!(

@@ -3,6 +3,10 @@
 //! (`ingest/tests/hostile.rs`) call these. A reader may refuse any input; it must never panic, hang,
 //! or allocate more than the input can justify.
 
+mod folders;
+
+pub use folders::{lerobot, lerobot_template, zarr, zarr_template, Template};
+
 use std::collections::BTreeMap;
 use std::path::Path;
 
