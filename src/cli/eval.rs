@@ -55,7 +55,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
 fn sample_task(run: &Path, args: &Args) -> anyhow::Result<()> {
     let policy = Policy::load(run)?;
-    let inference = super::sample::inference(&policy, false, args.steps);
+    let inference = policy.inference(false, args.steps);
     let result = evaluate(
         &policy,
         &SampleTask::default(),
@@ -118,7 +118,7 @@ mod pusht {
     /// Rolls a trained run out from seeded resets.
     pub fn run(run: &Path, args: &Args) -> anyhow::Result<()> {
         let policy = Policy::load(run)?;
-        let inference = super::super::sample::inference(&policy, false, args.steps);
+        let inference = policy.inference(false, args.steps);
         let evaluation = pusht_env::evaluate_policy(&policy, args.episodes, args.seed, inference)?;
         print(&evaluation, &run.display().to_string(), args.json);
         Ok(())

@@ -1,15 +1,11 @@
 //! `dpdata sample`: action chunks from a trained run at one observation of a dataset, with their
 //! spread and modes.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use dpdata_schemas::modes::{cluster, spread, Modes};
 use dpdata_schemas::sample_task::{Mode, SampleTask};
-use dpdata_train::data::ChunkData;
-use dpdata_train::{Inference, Policy};
-
-/// Largest number of modes looked for.
-const MAX_MODES: usize = 4;
+use dpdata_train::policy::Sampled;
+use dpdata_train::Policy;
 
 /// Arguments of `dpdata sample`.
 #[derive(Debug, clap::Args)]
@@ -50,83 +46,14 @@ pub struct Args {
     pub json: bool,
 }
 
-/// The inference choice of `--ddpm` / `--steps` for a run.
-pub fn inference(policy: &Policy, ddpm: bool, steps: Option<usize>) -> Inference {
-    let cidm = matches!(
-        policy.run.objective,
-        dpdata_train::objective::Objective::Cidm { .. }
-    );
-    match (ddpm, steps) {
-        (true, _) => Inference::Ddpm,
-        (false, Some(k)) if cidm => Inference::Iterations(k),
-        (false, Some(k)) => Inference::Ddim(k),
-        (false, None) => Inference::Default,
-    }
-}
-
-/// Action chunks sampled at one observation, with their modes and spread.
-pub struct Sampled {
-    /// The chunks in absolute units, step-major.
-    pub samples: Vec<Vec<f64>>,
-    /// Their clustering.
-    pub modes: Modes,
-    /// Standard deviation per step and dim.
-    pub spread: Vec<Vec<f64>>,
-}
-
-/// Samples `n` chunks at `(episode, frame)` of a dataset's chunks and clusters them.
-pub fn sample_at(
-    policy: &Policy,
-    data: &ChunkData,
-    (episode, frame): (i64, i64),
-    n: usize,
-    inference: Inference,
-    seed: u64,
-) -> anyhow::Result<Sampled> {
-    let row = data.find(episode, frame)?;
-    sample_obs(policy, data.obs_row(row), n, inference, seed)
-}
-
-/// Samples `n` chunks at a normalized stacked observation and clusters them.
-pub fn sample_obs(
-    policy: &Policy,
-    obs: &[f32],
-    n: usize,
-    inference: Inference,
-    seed: u64,
-) -> anyhow::Result<Sampled> {
-    let samples = policy.sample(obs, n, inference, seed)?;
-    let modes = cluster(&samples, MAX_MODES, seed);
-    let spread = spread(&samples, policy.action_dim());
-    Ok(Sampled {
-        samples,
-        modes,
-        spread,
-    })
-}
-
-/// Opens a run's policy and the chunks of a dataset it was trained on (the chunk specs must agree).
-pub fn open_policy(run: &Path, dataset: &Path) -> anyhow::Result<(Policy, ChunkData)> {
-    let policy = Policy::load(run)?;
-    let data = ChunkData::open(dataset)?;
-    anyhow::ensure!(
-        data.file.spec == policy.run.spec,
-        "{}: its chunk spec differs from the one {} was trained on",
-        dataset.display(),
-        run.display()
-    );
-    Ok((policy, data))
-}
-
 /// Runs `dpdata sample`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(args.n > 0, "--n must be at least 1");
     let (policy, sampled, at, inference) = match (&args.dataset, &args.obs) {
         (Some(dataset), _) => {
-            let (policy, data) = open_policy(&args.run, dataset)?;
-            let inference = inference(&policy, args.ddpm, args.steps);
-            let sampled = sample_at(
-                &policy,
+            let (policy, data) = Policy::load_with_data(&args.run, dataset)?;
+            let inference = policy.inference(args.ddpm, args.steps);
+            let sampled = policy.sample_modes_at(
                 &data,
                 (args.episode, args.frame),
                 args.n,
@@ -141,8 +68,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let rows: Vec<Vec<f64>> = serde_json::from_str(obs)
                 .map_err(|e| anyhow::anyhow!("--obs: not JSON rows of numbers ({e})"))?;
             let cond = policy.normalize_history(&rows)?;
-            let inference = inference(&policy, args.ddpm, args.steps);
-            let sampled = sample_obs(&policy, &cond, args.n, inference, args.seed)?;
+            let inference = policy.inference(args.ddpm, args.steps);
+            let sampled = policy.sample_modes(&cond, args.n, inference, args.seed)?;
             (policy, sampled, format!("observation {obs}"), inference)
         }
         (None, None) => anyhow::bail!("give --dataset (with --episode, --frame) or --obs"),

@@ -75,7 +75,7 @@ fn answer(policy: &Policy, args: &Args, line: &str, index: u64) -> Value {
         .get("seed")
         .and_then(Value::as_u64)
         .unwrap_or(args.seed.wrapping_add(index));
-    let inference = super::sample::inference(policy, false, args.steps);
+    let inference = policy.inference(false, args.steps);
     let result = observation_rows(policy, &request).and_then(|rows| {
         let obs = policy.normalize_history(&rows).map_err(|e| e.to_string())?;
         let chunk = policy

@@ -12,7 +12,7 @@ use dpdata_viz::demos::log_demos;
 use dpdata_viz::modes::{log_modes, ModesView, SampledObservation};
 use dpdata_viz::{EpisodeSelection, PathSpec, Recording, ResolvedPath, Sink, VizDataset};
 
-use super::sample::{inference, open_policy, sample_at, Sampled};
+use dpdata_train::policy::Sampled;
 
 /// Observations `viz modes` samples at when `--frames` is not given.
 const DEFAULT_OBSERVATIONS: usize = 5;
@@ -286,7 +286,7 @@ fn sample_observations(
         .ok_or_else(|| anyhow::anyhow!("{}: has no episode {}", data.name(), options.at.episode))?;
     let d = policy.action_dim();
     let first_step = 1 - spec.obs_horizon as i64;
-    let inference = inference(policy, false, options.steps);
+    let inference = policy.inference(false, options.steps);
     let mut observations = Vec::new();
     let last = chunks
         .episode_index
@@ -307,8 +307,7 @@ fn sample_observations(
             samples,
             modes,
             spread,
-        } = sample_at(
-            policy,
+        } = policy.sample_modes_at(
             chunks,
             (options.at.episode as i64, frame as i64),
             options.at.n,
@@ -360,7 +359,7 @@ fn modes_view(
     options: &ObservationOptions,
 ) -> anyhow::Result<(dpdata_viz::Layout, serde_json::Value)> {
     anyhow::ensure!(options.at.n > 0, "--n must be at least 1");
-    let (policy, chunks) = open_policy(run, dataset)?;
+    let (policy, chunks) = Policy::load_with_data(run, dataset)?;
     let (view, observations) = sample_observations(&policy, &chunks, data, options)?;
     log_modes(recording.stream(), &view, &observations)?;
     let json = serde_json::json!(observations

@@ -4,8 +4,10 @@
 use std::path::Path;
 
 use dpdata_schemas::chunk::build::absolute_actions;
+use dpdata_schemas::modes::{cluster, spread, Modes};
 use dpdata_schemas::rng::Rng;
 
+use crate::data::ChunkData;
 use crate::infer::InferenceUnet;
 use crate::objective::{normal, Objective};
 use crate::run::{self, RunFile};
@@ -29,6 +31,20 @@ pub enum Inference {
 pub const CIDM_ITERATIONS: usize = 50;
 /// Default DDIM steps.
 pub const DDIM_STEPS: usize = 16;
+
+/// The most modes [`Policy::sample_modes`] looks for.
+pub const MAX_MODES: usize = 4;
+
+/// Action chunks sampled at one observation, with their modes and spread.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sampled {
+    /// The chunks in absolute units, step-major.
+    pub samples: Vec<Vec<f64>>,
+    /// Their clustering.
+    pub modes: Modes,
+    /// Standard deviation per step and dim.
+    pub spread: Vec<Vec<f64>>,
+}
 
 /// A run loaded for sampling.
 #[derive(Debug)]
@@ -171,6 +187,64 @@ impl Policy {
         );
         let start = (to - 1) * d;
         &chunk[start..(start + ta * d).min(chunk.len())]
+    }
+
+    /// The inference a command's `--ddpm` / `--steps` choose for this run: `steps` are DDIM steps
+    /// for a DDPM run and iterations for a CIDM run.
+    pub fn inference(&self, ddpm: bool, steps: Option<usize>) -> Inference {
+        let cidm = matches!(self.run.objective, Objective::Cidm { .. });
+        match (ddpm, steps) {
+            (true, _) => Inference::Ddpm,
+            (false, Some(k)) if cidm => Inference::Iterations(k),
+            (false, Some(k)) => Inference::Ddim(k),
+            (false, None) => Inference::Default,
+        }
+    }
+
+    /// Loads a run and the chunks of a dataset it can sample at (their chunk specs must agree).
+    pub fn load_with_data(run_dir: &Path, dataset: &Path) -> Result<(Policy, ChunkData)> {
+        let policy = Policy::load(run_dir)?;
+        let data = ChunkData::open(dataset)?;
+        if data.file.spec != policy.run.spec {
+            return Err(Error::Invalid(format!(
+                "{}: its chunk spec differs from the one {} was trained on",
+                dataset.display(),
+                run_dir.display()
+            )));
+        }
+        Ok((policy, data))
+    }
+
+    /// `n` chunks sampled at a normalized stacked observation, clustered into at most
+    /// [`MAX_MODES`] modes.
+    pub fn sample_modes(
+        &self,
+        obs: &[f32],
+        n: usize,
+        inference: Inference,
+        seed: u64,
+    ) -> Result<Sampled> {
+        let samples = self.sample(obs, n, inference, seed)?;
+        let modes = cluster(&samples, MAX_MODES, seed);
+        let spread = spread(&samples, self.action_dim());
+        Ok(Sampled {
+            samples,
+            modes,
+            spread,
+        })
+    }
+
+    /// [`Policy::sample_modes`] at the observation of `(episode, frame)` in a dataset's chunks.
+    pub fn sample_modes_at(
+        &self,
+        data: &ChunkData,
+        (episode, frame): (i64, i64),
+        n: usize,
+        inference: Inference,
+        seed: u64,
+    ) -> Result<Sampled> {
+        let row = data.find(episode, frame)?;
+        self.sample_modes(data.obs_row(row), n, inference, seed)
     }
 }
 
