@@ -8,6 +8,8 @@ use std::process::ExitCode;
 use clap::Parser;
 
 fn main() -> ExitCode {
+    // First, while this is the only thread: the environment and allocator settings training wants.
+    dpdata_train::prepare_process();
     let args = cli::Cli::parse();
     let json = args.json();
     match cli::run(args) {

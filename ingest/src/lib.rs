@@ -1,5 +1,7 @@
-//! dpdata ingest: reads LeRobot datasets and diffusion_policy zarr buffers, maps their arrays to
-//! features as `dpdata.toml` says, and writes a dpdata dataset with training chunks.
+//! dpdata ingest: reads robot logs (MCAP with ROS 2 CDR, ROS 1 or JSON messages; ROS 1 and ROS 2 bags
+//! through rosbags), LeRobot datasets and diffusion_policy zarr buffers, maps their topics or arrays to
+//! features as `dpdata.toml` says, and writes a dpdata dataset with training chunks. The layers and
+//! where each kind of change goes: `ARCHITECTURE.md` at the repository root.
 
 #[cfg(feature = "rosbags")]
 pub mod bags;

@@ -29,7 +29,7 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Ingest LeRobot datasets or diffusion_policy zarr buffers into a dpdata dataset.
+    /// Ingest MCAP logs, ROS bags, LeRobot datasets or diffusion_policy zarr buffers into a dpdata dataset.
     Ingest(ingest::Args),
     /// Augment a dpdata dataset: mirrored and randomly erased episodes, optionally validated in a simulator.
     Augment(augment::Args),

@@ -1,9 +1,9 @@
 //! OpenBLAS's `cblas_sgemm`, loaded at run time when the machine has it (Debian's
-//! `libopenblas0`): 2-4x faster than gemm's kernels for the U-Net's products on this project's
-//! machine. Without it, [`crate::kernels::matmul`] uses gemm.
+//! `libopenblas0`): faster than gemm's kernels for the U-Net's products (measured in
+//! `train/NOTES.md`). Without it, [`crate::kernels::matmul`] uses gemm.
 //!
 //! OpenBLAS picks its kernels from the CPU model when it loads; a model newer than the library
-//! (Debian 12 ships 0.3.21) falls back to generic kernels 4x slower. So unless `OPENBLAS_CORETYPE` is
+//! (Debian 12 ships 0.3.21) falls back to generic kernels, several times slower. So unless `OPENBLAS_CORETYPE` is
 //! set, it is set from the CPU's features before the library is opened. OpenBLAS runs
 //! single-threaded: [`crate::kernels::matmul`] shares a product's parts between rayon's threads, so
 //! the program has one thread pool, not two competing for the cores. `DPDATA_BLAS=gemm` turns
@@ -34,6 +34,23 @@ const ROW_MAJOR: i32 = 101;
 const NO_TRANS: i32 = 111;
 const TRANS: i32 = 112;
 
+/// Sets OpenBLAS's environment before it loads, unless the user set it: one thread
+/// (`OPENBLAS_NUM_THREADS=1`: every call runs on its caller and rayon's threads share a product's
+/// parts; otherwise OpenBLAS starts a pool of its own when it loads) and the core type from the CPU's
+/// features. It changes the process environment, so it runs only from [`crate::prepare_process`]
+/// before any thread starts; without it (a library user, an in-process test) OpenBLAS still runs
+/// correctly, with the kernels its own CPU detection picks and one thread set after it loads.
+pub(crate) fn set_environment() {
+    if std::env::var_os("OPENBLAS_NUM_THREADS").is_none() {
+        std::env::set_var("OPENBLAS_NUM_THREADS", "1");
+    }
+    if std::env::var_os("OPENBLAS_CORETYPE").is_none() {
+        if let Some(core) = core_type() {
+            std::env::set_var("OPENBLAS_CORETYPE", core);
+        }
+    }
+}
+
 /// The loaded library and its product.
 pub(crate) struct Blas {
     sgemm: Sgemm,
@@ -61,16 +78,6 @@ impl Blas {
     fn open() -> Option<Blas> {
         if std::env::var("DPDATA_BLAS").is_ok_and(|v| v == "gemm") {
             return None;
-        }
-        // Every call runs on the calling thread (rayon's threads share a product's parts): without
-        // this, OpenBLAS starts a thread pool of its own when it loads.
-        if std::env::var_os("OPENBLAS_NUM_THREADS").is_none() {
-            std::env::set_var("OPENBLAS_NUM_THREADS", "1");
-        }
-        if std::env::var_os("OPENBLAS_CORETYPE").is_none() {
-            if let Some(core) = core_type() {
-                std::env::set_var("OPENBLAS_CORETYPE", core);
-            }
         }
         // SAFETY: loading OpenBLAS runs its initialisers, which only detect the CPU and set up its
         // buffers; the two symbols have the C signatures declared above (cblas.h), and with one

@@ -3,8 +3,8 @@
 //! A training step allocates its activations afresh (hundreds of MB for `small` at batch 256,
 //! gigabytes for `paper`) and frees them at its end. With glibc's defaults, buffers over its mmap
 //! threshold are mapped and unmapped every step and freed heap tops are returned to the system, so
-//! each step pays the kernel to fault the same pages in again and zero them: 15-20 % of a `small`
-//! step on this project's machine. Raising both thresholds keeps the pages.
+//! each step pays the kernel to fault the same pages in again and zero them (measured in
+//! `train/NOTES.md`). Raising both thresholds keeps the pages.
 
 use std::sync::Once;
 

@@ -6,6 +6,9 @@
 //! EMA (`optim`), seeded chunk batches (`data`), the loop and its checkpoints (`trainer`, `run`),
 //! sampling and serving (`policy`), and closed-loop evaluation in the sample task (`rollout`).
 //! candle holds the tensors and reads and writes the safetensors files.
+//!
+//! How the crates depend on each other and where each kind of change goes: `ARCHITECTURE.md` at
+//! the repository root.
 
 mod blas;
 mod cpu;
@@ -32,6 +35,21 @@ pub mod unet;
 pub mod weights;
 
 pub use error::{Error, Result};
+
+/// The process-wide settings the trainer wants, made once from `main` before any thread starts (they
+/// change the environment and the allocator, which is sound only while one thread runs):
+/// - OpenBLAS's environment (one thread, the CPU's core type: `blas.rs`), and the library opened;
+/// - glibc's mmap and trim thresholds raised, so the buffers a training step frees stay mapped for
+///   the next step instead of being faulted in and zeroed again (`heap.rs`; 15-20 % of a `small`
+///   step on the 2-core machine of `train/NOTES.md`, step 8).
+///
+/// Without it everything still works: OpenBLAS with its own kernel choice, the allocator as glibc
+/// sets it.
+pub fn prepare_process() {
+    blas::set_environment();
+    blas::Blas::get();
+    heap::keep_freed_memory();
+}
 pub use infer::InferenceUnet;
 pub use policy::{Inference, Policy};
 pub use trainer::{train, TrainOptions, TrainSummary};
