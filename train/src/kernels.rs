@@ -113,7 +113,7 @@ impl<'a> Mat<'a> {
 
 /// A product is cut into parts of about this many multiply-adds (at most [`MAX_PARTS`]), which
 /// rayon's threads share: large enough that packing the operands again per part costs little.
-const PART_WORK: usize = 1 << 23;
+pub(crate) const PART_WORK: usize = 1 << 23;
 /// The most parts a product is cut into.
 const MAX_PARTS: usize = 4;
 /// Parts are cut at multiples of this many rows or columns (the kernels' register tiles).
@@ -125,8 +125,33 @@ const PART_ALIGN: usize = 16;
 /// A large product is cut along the longer side of `c` into parts that rayon's threads compute,
 /// each one single-threaded library call. How it is cut depends only on the shapes, never on the
 /// thread count, so neither do the results.
-#[allow(unsafe_code)]
 pub(crate) fn matmul(c: &mut [f32], a: Mat, b: Mat, accumulate: bool) {
+    matmul_on(Backend::preferred(), c, a, b, accumulate);
+}
+
+/// Which library computes the parts of a product.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Backend {
+    /// OpenBLAS when it is installed and both operands have a unit stride (else gemm).
+    OpenBlas,
+    /// gemm's kernels.
+    Gemm,
+}
+
+impl Backend {
+    /// OpenBLAS when the machine has it, else gemm.
+    fn preferred() -> Backend {
+        if Blas::get().is_some() {
+            Backend::OpenBlas
+        } else {
+            Backend::Gemm
+        }
+    }
+}
+
+/// [`matmul`] through `backend`.
+#[allow(unsafe_code)]
+pub(crate) fn matmul_on(backend: Backend, c: &mut [f32], a: Mat, b: Mat, accumulate: bool) {
     assert!(
         c.len() >= a.rows * b.cols,
         "matmul output smaller than {}x{}",
@@ -134,7 +159,7 @@ pub(crate) fn matmul(c: &mut [f32], a: Mat, b: Mat, accumulate: bool) {
         b.cols
     );
     // SAFETY: `c` holds the `a.rows x b.cols` values and is a unique borrow.
-    unsafe { matmul_into(c.as_mut_ptr(), a, b, accumulate) }
+    unsafe { matmul_into(backend, c.as_mut_ptr(), a, b, accumulate) }
 }
 
 /// `a b` as a new row-major `a.rows x b.cols` matrix ([`matmul`] into memory it never zeroes
@@ -146,7 +171,7 @@ pub(crate) fn product(a: Mat, b: Mat) -> Vec<f32> {
     // SAFETY: `c` has room for the `len` values, which the product writes, none of them read
     // (`accumulate` false); after that they are initialized.
     unsafe {
-        matmul_into(c.as_mut_ptr(), a, b, false);
+        matmul_into(Backend::preferred(), c.as_mut_ptr(), a, b, false);
         c.set_len(len);
     }
     c
@@ -158,7 +183,7 @@ pub(crate) fn product(a: Mat, b: Mat) -> Vec<f32> {
 /// `c` must point to `a.rows x b.cols` writable values (initialized if `accumulate`) that alias
 /// neither operand and that nothing else touches meanwhile.
 #[allow(unsafe_code)]
-unsafe fn matmul_into(c: *mut f32, a: Mat, b: Mat, accumulate: bool) {
+unsafe fn matmul_into(backend: Backend, c: *mut f32, a: Mat, b: Mat, accumulate: bool) {
     let (m, k, n) = (a.rows, a.cols, b.cols);
     assert_eq!(b.rows, k, "matmul of {m}x{k} by {}x{n}", b.rows);
     assert!(
@@ -180,7 +205,7 @@ unsafe fn matmul_into(c: *mut f32, a: Mat, b: Mat, accumulate: bool) {
         .min(long_side.div_ceil(PART_ALIGN));
     let out = Out { data: c, ld: n };
     if parts == 1 {
-        part_product(out, a, b, accumulate);
+        part_product(backend, out, a, b, accumulate);
         return;
     }
     let step = long_side.div_ceil(parts).next_multiple_of(PART_ALIGN);
@@ -192,9 +217,16 @@ unsafe fn matmul_into(c: *mut f32, a: Mat, b: Mat, accumulate: bool) {
             // SAFETY: as for the whole product; the parts write disjoint rows (or columns) of `c`.
             unsafe {
                 if by_rows {
-                    part_product(out.offset(range.start * n), a.rows(range), b, accumulate);
+                    let c = out.offset(range.start * n);
+                    part_product(backend, c, a.rows(range), b, accumulate);
                 } else {
-                    part_product(out.offset(range.start), a, b.cols(range), accumulate);
+                    part_product(
+                        backend,
+                        out.offset(range.start),
+                        a,
+                        b.cols(range),
+                        accumulate,
+                    );
                 }
             }
         });
@@ -231,9 +263,10 @@ impl Out {
 /// `c` must point to `a.rows x b.cols` writable values (leading dimension `c.ld`) that alias
 /// neither operand and that no one else touches meanwhile.
 #[allow(unsafe_code)]
-unsafe fn part_product(c: Out, a: Mat, b: Mat, accumulate: bool) {
+unsafe fn part_product(backend: Backend, c: Out, a: Mat, b: Mat, accumulate: bool) {
     let (m, k, n) = (a.rows, a.cols, b.cols);
-    if let (Some(blas), Some(lhs), Some(rhs)) = (Blas::get(), a.operand(), b.operand()) {
+    let blas = Blas::get().filter(|_| backend == Backend::OpenBlas);
+    if let (Some(blas), Some(lhs), Some(rhs)) = (blas, a.operand(), b.operand()) {
         let beta = if accumulate { 1.0 } else { 0.0 };
         blas.sgemm((m, k, n), lhs, rhs, beta, c.data, c.ld);
         return;
@@ -710,6 +743,83 @@ mod tests {
                 assert!((ct[j * 2 + i] - 1.0 - c[i * 4 + j]).abs() < 1e-6);
             }
         }
+    }
+
+    /// A product large enough to be cut into parts, through each library: close to an f64 product,
+    /// and bit-identical on one thread and on two.
+    #[test]
+    fn split_products_match_and_do_not_depend_on_the_thread_count() {
+        let (m, k, n) = (520, 130, 256); // 17.3 M multiply-adds: 2 parts, the second ragged
+        let a = values(m * k, 5);
+        let b = values(k * n, 6);
+        let parts = (m * n * k / PART_WORK).clamp(1, MAX_PARTS);
+        assert_eq!(parts, 2, "the shape must split");
+        let expected: Vec<f64> = (0..m * n)
+            .map(|ij| {
+                let (i, j) = (ij / n, ij % n);
+                (0..k)
+                    .map(|p| f64::from(a[i * k + p]) * f64::from(b[p * n + j]))
+                    .sum()
+            })
+            .collect();
+        let mut backends = vec![Backend::Gemm];
+        if Blas::get().is_some() {
+            backends.push(Backend::OpenBlas);
+        } else {
+            eprintln!("OpenBLAS is not installed: its product path is not tested here");
+        }
+        for backend in backends {
+            let run = |threads: usize| {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .expect("pool");
+                let mut c = vec![0.0; m * n];
+                pool.install(|| {
+                    matmul_on(
+                        backend,
+                        &mut c,
+                        Mat::new(&a, m, k),
+                        Mat::new(&b, k, n),
+                        false,
+                    )
+                });
+                c
+            };
+            let (one, two) = (run(1), run(2));
+            assert_eq!(one, two, "{backend:?}: 1 vs 2 threads");
+            let worst = one
+                .iter()
+                .zip(&expected)
+                .map(|(got, want)| (f64::from(*got) - want).abs())
+                .fold(0.0, f64::max);
+            assert!(worst < 1e-4, "{backend:?}: off by {worst}");
+        }
+        // A wide product (more columns than rows) is cut along its columns.
+        let (m, n) = (130, 520);
+        let a = values(m * k, 7);
+        let b = values(k * n, 8);
+        let mut gemm_c = vec![0.0; m * n];
+        matmul_on(
+            Backend::Gemm,
+            &mut gemm_c,
+            Mat::new(&a, m, k),
+            Mat::new(&b, k, n),
+            false,
+        );
+        let mut preferred = vec![0.0; m * n];
+        matmul(
+            &mut preferred,
+            Mat::new(&a, m, k),
+            Mat::new(&b, k, n),
+            false,
+        );
+        let worst = gemm_c
+            .iter()
+            .zip(&preferred)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max);
+        assert!(worst < 1e-4, "gemm vs the preferred library: {worst}");
     }
 
     /// `<gather(x), g> == <x, scatter(g)>` for both strides.

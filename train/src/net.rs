@@ -397,17 +397,26 @@ struct ResidualTape {
     film: Vec<f32>,
 }
 
+/// The sizes of one residual block.
+#[derive(Debug, Clone, Copy)]
+struct ResidualDims {
+    inputs: usize,
+    outputs: usize,
+    /// Width of the global condition (step embedding + observation).
+    cond: usize,
+    kernel: usize,
+    groups: usize,
+}
+
 impl Residual {
-    #[allow(clippy::too_many_arguments)]
-    fn new(
-        layout: &ParamLayout,
-        name: &str,
-        inputs: usize,
-        outputs: usize,
-        cond: usize,
-        kernel: usize,
-        groups: usize,
-    ) -> Result<Residual> {
+    fn new(layout: &ParamLayout, name: &str, dims: ResidualDims) -> Result<Residual> {
+        let ResidualDims {
+            inputs,
+            outputs,
+            cond,
+            kernel,
+            groups,
+        } = dims;
         let residual = if layout.contains(&format!("{name}.residual_conv.weight")) {
             Some(Conv::new(
                 layout,
@@ -430,14 +439,8 @@ impl Residual {
         })
     }
 
-    fn forward(
-        &self,
-        p: &[f32],
-        x: Vec<f32>,
-        batch: usize,
-        len: usize,
-        mish_cond: &[f32],
-    ) -> (Vec<f32>, ResidualTape) {
+    fn forward(&self, pass: &Pass, x: Vec<f32>, len: usize) -> (Vec<f32>, ResidualTape) {
+        let (p, batch, mish_cond) = (pass.p, pass.batch, pass.mish_cond);
         let c = self.outputs;
         let skip = self
             .residual
@@ -472,18 +475,16 @@ impl Residual {
     }
 
     /// Returns `dx`; adds the condition's gradient to `dmish_cond`.
-    #[allow(clippy::too_many_arguments)]
     fn backward(
         &self,
-        p: &[f32],
+        pass: &Pass,
         tape: &ResidualTape,
         dout: &[f32],
-        batch: usize,
         len: usize,
-        mish_cond: &[f32],
         dmish_cond: &mut [f32],
         g: &mut [f32],
     ) -> Vec<f32> {
+        let (p, batch, mish_cond) = (pass.p, pass.batch, pass.mish_cond);
         let c = self.outputs;
         let dh = self.blocks[1].backward(p, &tape.blocks[1], dout, batch, len, g);
         let mut dfilm = vec![0.0; batch * 2 * c];
@@ -658,9 +659,9 @@ struct Pass<'a> {
 impl Level {
     /// The two residual blocks, then the resampling: the next input and the tape.
     fn forward(&self, pass: &Pass, x: Vec<f32>, len: usize) -> (Vec<f32>, LevelTape) {
-        let (p, batch, mc) = (pass.p, pass.batch, pass.mish_cond);
-        let (h, t0) = self.blocks[0].forward(p, x, batch, len, mc);
-        let (h, t1) = self.blocks[1].forward(p, h, batch, len, mc);
+        let (p, batch) = (pass.p, pass.batch);
+        let (h, t0) = self.blocks[0].forward(pass, x, len);
+        let (h, t1) = self.blocks[1].forward(pass, h, len);
         let (next, resample) = match &self.resample {
             Resample::Keep => (h.clone(), ResampleTape::Keep),
             Resample::Down(conv) => {
@@ -702,7 +703,7 @@ impl Level {
         dmish_cond: &mut [f32],
         g: &mut [f32],
     ) -> Vec<f32> {
-        let (p, batch, mc, len) = (pass.p, pass.batch, pass.mish_cond, tape.len);
+        let (p, batch, len) = (pass.p, pass.batch, tape.len);
         let mut dh = match (&self.resample, &tape.resample) {
             (Resample::Down(conv), ResampleTape::Down { cols }) => {
                 conv.backward(p, cols, batch, len, &dnext, g)
@@ -716,8 +717,8 @@ impl Level {
         if let Some(dskip) = dskip {
             add_into(&mut dh, dskip);
         }
-        let dh = self.blocks[1].backward(p, &tape.blocks[1], &dh, batch, len, mc, dmish_cond, g);
-        self.blocks[0].backward(p, &tape.blocks[0], &dh, batch, len, mc, dmish_cond, g)
+        let dh = self.blocks[1].backward(pass, &tape.blocks[1], &dh, len, dmish_cond, g);
+        self.blocks[0].backward(pass, &tape.blocks[0], &dh, len, dmish_cond, g)
     }
 }
 
@@ -786,10 +787,8 @@ pub struct Network {
 }
 
 impl Network {
-    /// The network of `config`. (Creating one also tells the allocator to keep freed memory: see
-    /// `heap.rs`.)
+    /// The network of `config`.
     pub fn new(config: &UnetConfig) -> Result<Network> {
-        crate::heap::keep_freed_memory();
         let layout = ParamLayout::new(config.param_specs());
         let (k, g) = (config.kernel_size, config.groups);
         let d = config.step_embed_dim;
@@ -799,7 +798,16 @@ impl Network {
             .collect();
         let levels = config.down_dims.len();
         let l = &layout;
-        let residual = |name: String, i: usize, o: usize| Residual::new(l, &name, i, o, cond, k, g);
+        let residual = |name: String, inputs: usize, outputs: usize| {
+            let dims = ResidualDims {
+                inputs,
+                outputs,
+                cond,
+                kernel: k,
+                groups: g,
+            };
+            Residual::new(l, &name, dims)
+        };
         let mut down = Vec::with_capacity(levels);
         for (i, pair) in dims.windows(2).enumerate() {
             let name = format!("down_modules.{i}");
@@ -918,7 +926,7 @@ impl Network {
         }
         let mut mid = Vec::with_capacity(2);
         for block in &self.mid {
-            let (h, tape) = block.forward(p, x, batch, len, &mish_cond);
+            let (h, tape) = block.forward(&pass, x, len);
             x = h;
             mid.push(tape);
         }
@@ -996,7 +1004,7 @@ impl Network {
         }
         let mid_len = tape.down.last().map_or(horizon, |l| l.len);
         for (block, bt) in self.mid.iter().zip(&tape.mid).rev() {
-            dx = block.backward(p, bt, &dx, batch, mid_len, mc, &mut dmc, &mut g);
+            dx = block.backward(&pass, bt, &dx, mid_len, &mut dmc, &mut g);
         }
         for ((level, lt), dskip) in self.down.iter().zip(&tape.down).zip(&dskips).rev() {
             dx = level.backward(&pass, lt, dx, dskip.as_deref(), &mut dmc, &mut g);
@@ -1167,10 +1175,24 @@ mod tests {
         );
     }
 
-    /// The same pass on one thread and on two gives bit-identical outputs and gradients.
+    /// The same pass on one thread and on two gives bit-identical outputs and gradients, at a batch
+    /// where both kinds of parallel work split: the per-sample loops run in several tasks, and the
+    /// large products are cut into parts.
     #[test]
     fn results_do_not_depend_on_the_thread_count() {
-        let (config, weights, sample, steps, cond) = case(Preset::Small, 8);
+        let batch = 256;
+        let (config, weights, sample, steps, cond) = case(Preset::Small, batch);
+        // The first level: 16 steps of `c` channels per sample, its second conv a product of
+        // (batch * 16) x (c * kernel) by (c * kernel) x c.
+        let c = config.down_dims[0];
+        assert!(
+            batch > crate::kernels::samples_per_task(16 * c),
+            "the first level's per-sample loops fit one task"
+        );
+        assert!(
+            batch * 16 * c * config.kernel_size * c >= 2 * crate::kernels::PART_WORK,
+            "the first level's products are not cut"
+        );
         let network = Network::new(&config).expect("network");
         let params = weights.flatten(network.layout()).expect("flat");
         let run = |threads: usize| {

@@ -45,17 +45,13 @@ pub fn normal(rng: &mut Rng) -> f32 {
 }
 
 impl Objective {
-    /// Builds the batch for clean chunks `actions` (`rows x T*D`, normalized) under `obs`
-    /// (`rows x G`), drawing noise from `rng`.
-    #[allow(clippy::too_many_arguments)]
+    /// Builds the batch for clean chunks `actions` (`rows x T*D`, normalized, with `(rows, T, D)`
+    /// as `shape`) under `obs` (`rows x G`), drawing noise from `rng`.
     pub fn batch(
         &self,
         schedule: &NoiseSchedule,
-        obs: &[f32],
-        actions: &[f32],
-        rows: usize,
-        horizon: usize,
-        action_dim: usize,
+        (obs, actions): (&[f32], &[f32]),
+        (rows, horizon, action_dim): (usize, usize, usize),
         rng: &mut Rng,
     ) -> Result<Batch> {
         let width = horizon * action_dim;
@@ -163,7 +159,7 @@ mod tests {
         let obs = vec![0f32; 64 * 3];
         let objective = Objective::Cidm { radius: 0.5 };
         let batch = objective
-            .batch(&schedule, &obs, &actions, 64, 4, 2, &mut Rng::new(3))
+            .batch(&schedule, (&obs, &actions), (64, 4, 2), &mut Rng::new(3))
             .expect("batch");
         let sample: Vec<&[f32]> = batch.sample.chunks(8).collect();
         let target: Vec<&[f32]> = batch.target.chunks(8).collect();
@@ -197,7 +193,12 @@ mod tests {
         let schedule = NoiseSchedule::squaredcos_cap_v2(100);
         let actions = vec![0.5f32; 4 * 8];
         let batch = Objective::Ddpm
-            .batch(&schedule, &[0.0; 4], &actions, 4, 4, 2, &mut Rng::new(1))
+            .batch(
+                &schedule,
+                (&[0.0; 4], &actions),
+                (4, 4, 2),
+                &mut Rng::new(1),
+            )
             .expect("batch");
         let sample: Vec<&[f32]> = batch.sample.chunks(8).collect();
         let noise: Vec<&[f32]> = batch.target.chunks(8).collect();
@@ -218,7 +219,12 @@ mod tests {
         let actions: Vec<f32> = (0..3 * 8).map(|i| (i as f32 * 0.37).sin()).collect();
         for objective in [Objective::Ddpm, Objective::Cidm { radius: 0.5 }] {
             let batch = objective
-                .batch(&schedule, &[0.0; 6], &actions, 3, 4, 2, &mut Rng::new(9))
+                .batch(
+                    &schedule,
+                    (&[0.0; 6], &actions),
+                    (3, 4, 2),
+                    &mut Rng::new(9),
+                )
                 .expect("batch");
             let prediction: Vec<f32> = (0..24).map(|i| (i as f32 * 0.11).cos()).collect();
             let (loss, grad) = objective.loss_grad(&prediction, &batch).expect("loss");

@@ -90,15 +90,10 @@ struct Forward {
 impl Context<'_> {
     fn forward(&self, params: &[f32], rows: &[usize], rng: &mut Rng) -> Result<Forward> {
         let (obs, action) = gather(self.data, rows);
-        let batch = self.objective.batch(
-            &self.schedule,
-            &obs,
-            &action,
-            rows.len(),
-            self.data.horizon(),
-            self.data.action_dim(),
-            rng,
-        )?;
+        let shape = (rows.len(), self.data.horizon(), self.data.action_dim());
+        let batch = self
+            .objective
+            .batch(&self.schedule, (&obs, &action), shape, rng)?;
         let input = NetInput {
             sample: &batch.sample,
             timesteps: &batch.timesteps,
