@@ -34,13 +34,14 @@ def _definition(connection, ros2):
 
 
 def connections(reader):
-    """(id, topic, msgtype, definition format, definition text, serialization, declared count)."""
+    """One dict per connection: id, topic, msgtype, format (of the definition), text, serialization, count."""
     out = []
     for c in reader.connections:
         ros2 = hasattr(c.ext, "serialization_format")
         kind, text = _definition(c, ros2)
         serialization = c.ext.serialization_format if ros2 else "ros1"
-        out.append((c.id, c.topic, c.msgtype, kind, text, serialization, int(c.msgcount)))
+        out.append({"id": c.id, "topic": c.topic, "msgtype": c.msgtype, "format": kind, "text": text,
+                    "serialization": serialization, "count": int(c.msgcount)})
     return out
 
 

@@ -42,29 +42,52 @@ pub struct BagScan {
     pub yielded: BTreeMap<u16, u64>,
 }
 
-type Connection = (u32, String, String, String, String, String, u64);
+/// One connection as the bridge lists it (`connections` in `dpdata_bridge.py`).
+#[derive(Debug, Clone, FromPyObject)]
+#[pyo3(from_item_all)]
+struct Connection {
+    id: u32,
+    topic: String,
+    msgtype: String,
+    /// `MSG` or `IDL`.
+    format: String,
+    /// The definition text.
+    text: String,
+    /// `cdr` or `ros1`.
+    serialization: String,
+    /// Messages the bag declares for it.
+    count: u64,
+}
 
-fn channel_of(connection: &Connection) -> McapChannel {
-    let (id, topic, msgtype, format, text, serialization, _) = connection;
-    let ros1 = serialization == "ros1";
-    let schema_encoding = match (format.as_str(), ros1) {
+fn channel_of(connection: &Connection, path: &Path) -> Result<McapChannel> {
+    let ros1 = connection.serialization == "ros1";
+    let schema_encoding = match (connection.format.as_str(), ros1) {
         ("MSG", true) => "ros1msg",
         ("MSG", false) => "ros2msg",
         ("IDL", _) => "ros2idl",
         _ => "",
     };
-    McapChannel {
-        id: *id as u16,
-        topic: topic.clone(),
-        message_encoding: serialization.clone(),
+    let id = u16::try_from(connection.id).map_err(|_| {
+        Error::input(
+            path,
+            format!(
+                "connection id {} (topic {}) is past 65,535, the most channels dpdata reads from one bag",
+                connection.id, connection.topic
+            ),
+        )
+    })?;
+    Ok(McapChannel {
+        id,
+        topic: connection.topic.clone(),
+        message_encoding: connection.serialization.clone(),
         schema: Some(std::sync::Arc::new(McapSchema {
-            id: *id as u16,
-            name: msgtype.clone(),
+            id,
+            name: connection.msgtype.clone(),
             encoding: schema_encoding.into(),
-            data: text.as_bytes().to_vec(),
+            data: connection.text.as_bytes().to_vec(),
         })),
         metadata: BTreeMap::new(),
-    }
+    })
 }
 
 /// The first line of a Python exception, as a message.
@@ -102,8 +125,8 @@ pub fn read_bag(
             .map_err(as_error)?;
         let mut scan = BagScan::default();
         for connection in &connections {
-            let channel = channel_of(connection);
-            scan.declared.insert(channel.id, connection.6);
+            let channel = channel_of(connection, path)?;
+            scan.declared.insert(channel.id, connection.count);
             scan.yielded.insert(channel.id, 0);
             scan.channels.insert(channel.id, channel);
         }
