@@ -5,6 +5,9 @@
 //! behaviour modes a dataset lacks (mirror, perturb, duplicate) and weighs its chunk rows. New
 //! episodes can be replayed in the task's simulator and kept only when they reach their expected
 //! outcome ([`validate`]).
+//!
+//! How the crates depend on each other and where each kind of change goes: `ARCHITECTURE.md` at
+//! the repository root.
 
 pub mod augmentor;
 pub mod balance;

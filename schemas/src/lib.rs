@@ -1,6 +1,9 @@
 //! The dpdata dataset format and everything shared by the pipeline's crates: the config
 //! (`dpdata.toml`), the LeRobot v2/v3 reader and v3 writer, training chunks with their action
 //! representations, stats and normalizers, the manifest, crash-safe output folders and the sample task.
+//!
+//! How the crates depend on each other and where each kind of change goes: `ARCHITECTURE.md` at
+//! the repository root.
 
 pub mod arrow_util;
 pub mod atomic;

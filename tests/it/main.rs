@@ -1,6 +1,7 @@
 //! End-to-end tests of the `dpdata` CLI: real files in (written by independent Python writers or read
 //! from the shared fixtures), datasets out, read back by the reference readers.
 
+mod architecture;
 mod augment;
 mod bad_input;
 mod bags;
