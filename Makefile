@@ -56,9 +56,9 @@ screenshot: venv
 
 test: venv blas
 	cargo fmt --all -- --check
-	cargo clippy --workspace --all-targets -- -D warnings
+	cargo clippy --workspace --all-targets --features dpdata-train/reference -- -D warnings
 	@rm -f $(SKIPS) $(CARGO_TARGET_DIR)/dpdata-test.sid; status=0; \
-	set -o pipefail; DPDATA_SKIP_LOG=$(SKIPS) setsid -w bash -c 'echo $$$$ > $(CARGO_TARGET_DIR)/dpdata-test.sid; exec cargo test --workspace' 2>&1 \
+	set -o pipefail; DPDATA_SKIP_LOG=$(SKIPS) setsid -w bash -c 'echo $$$$ > $(CARGO_TARGET_DIR)/dpdata-test.sid; exec cargo test --workspace --features dpdata-train/reference' 2>&1 \
 		| tee $(CARGO_TARGET_DIR)/dpdata-test.log || status=$$?; \
 	bash tests/leftovers.sh "$$(cat $(CARGO_TARGET_DIR)/dpdata-test.sid)" || status=1; \
 	skipped=$$(cut -d: -f1 $(SKIPS) 2>/dev/null | sort -u | wc -l); \

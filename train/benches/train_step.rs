@@ -53,9 +53,8 @@ fn main() -> dpdata_train::Result<()> {
     rayon::scope(|_| -> dpdata_train::Result<()> {
         for step in 0..steps + 2 {
             let start = Instant::now();
-            let batch = Objective::Ddpm.batch(
-                &schedule, &obs, &actions, BATCH, HORIZON, ACTION_DIM, &mut rng,
-            )?;
+            let shape = (BATCH, HORIZON, ACTION_DIM);
+            let batch = Objective::Ddpm.batch(&schedule, (&obs, &actions), shape, &mut rng)?;
             let input = NetInput {
                 sample: &batch.sample,
                 timesteps: &batch.timesteps,

@@ -4,7 +4,7 @@
 //! the candle forward and the PyTorch goldens.
 
 use crate::net::{NetInput, Network};
-use crate::unet::UnetConfig;
+use crate::spec::UnetConfig;
 use crate::weights::Weights;
 use crate::Result;
 

@@ -7,7 +7,7 @@ use candle_core::Tensor;
 
 use crate::fused::{group_norm, ColumnOrder, Im2Col};
 
-use crate::weights::{Init, ParamSpec, Weights};
+use crate::weights::Weights;
 use crate::Result;
 
 /// A Linear layer: `x W^T + b` on `(B, in)` rows.
@@ -18,23 +18,6 @@ pub struct Linear {
 }
 
 impl Linear {
-    /// The parameters of `Linear(inputs, outputs)` called `name`.
-    pub fn specs(name: &str, inputs: usize, outputs: usize) -> Vec<ParamSpec> {
-        let init = Init::Uniform { fan_in: inputs };
-        vec![
-            ParamSpec {
-                name: format!("{name}.weight"),
-                shape: vec![outputs, inputs],
-                init,
-            },
-            ParamSpec {
-                name: format!("{name}.bias"),
-                shape: vec![outputs],
-                init,
-            },
-        ]
-    }
-
     /// The layer `name` from `weights`.
     pub fn new(weights: &Weights, name: &str) -> Result<Linear> {
         Ok(Linear {
@@ -59,25 +42,6 @@ pub struct Conv1d {
 }
 
 impl Conv1d {
-    /// The parameters of `Conv1d(inputs, outputs, kernel)` called `name`.
-    pub fn specs(name: &str, inputs: usize, outputs: usize, kernel: usize) -> Vec<ParamSpec> {
-        let init = Init::Uniform {
-            fan_in: inputs * kernel,
-        };
-        vec![
-            ParamSpec {
-                name: format!("{name}.weight"),
-                shape: vec![outputs, inputs, kernel],
-                init,
-            },
-            ParamSpec {
-                name: format!("{name}.bias"),
-                shape: vec![outputs],
-                init,
-            },
-        ]
-    }
-
     /// The layer `name` from `weights`, with `stride` 1 or 2.
     pub fn new(weights: &Weights, name: &str, stride: usize) -> Result<Conv1d> {
         let weight = weights.get(&format!("{name}.weight"))?;
@@ -120,26 +84,6 @@ pub struct Upsample1d {
 }
 
 impl Upsample1d {
-    /// The parameters of `ConvTranspose1d(channels, channels, 4)` called `name`.
-    pub fn specs(name: &str, channels: usize) -> Vec<ParamSpec> {
-        // torch computes fan_in from weight.size(1) * kernel for transposed convolutions.
-        let init = Init::Uniform {
-            fan_in: channels * 4,
-        };
-        vec![
-            ParamSpec {
-                name: format!("{name}.weight"),
-                shape: vec![channels, channels, 4],
-                init,
-            },
-            ParamSpec {
-                name: format!("{name}.bias"),
-                shape: vec![channels],
-                init,
-            },
-        ]
-    }
-
     /// The layer `name` from `weights`.
     pub fn new(weights: &Weights, name: &str) -> Result<Upsample1d> {
         let weight = weights.get(&format!("{name}.weight"))?;
@@ -184,22 +128,6 @@ pub struct GroupNorm {
 }
 
 impl GroupNorm {
-    /// The parameters of `GroupNorm(groups, channels)` called `name`.
-    pub fn specs(name: &str, channels: usize) -> Vec<ParamSpec> {
-        vec![
-            ParamSpec {
-                name: format!("{name}.weight"),
-                shape: vec![channels],
-                init: Init::Ones,
-            },
-            ParamSpec {
-                name: format!("{name}.bias"),
-                shape: vec![channels],
-                init: Init::Zeros,
-            },
-        ]
-    }
-
     /// The layer `name` from `weights`.
     pub fn new(weights: &Weights, name: &str, groups: usize) -> Result<GroupNorm> {
         Ok(GroupNorm {
@@ -223,13 +151,6 @@ pub struct ConvBlock {
 }
 
 impl ConvBlock {
-    /// The parameters of a block called `name` (`name.block.0` conv, `name.block.1` norm).
-    pub fn specs(name: &str, inputs: usize, outputs: usize, kernel: usize) -> Vec<ParamSpec> {
-        let mut specs = Conv1d::specs(&format!("{name}.block.0"), inputs, outputs, kernel);
-        specs.extend(GroupNorm::specs(&format!("{name}.block.1"), outputs));
-        specs
-    }
-
     /// The block `name` from `weights`.
     pub fn new(weights: &Weights, name: &str, groups: usize) -> Result<ConvBlock> {
         Ok(ConvBlock {

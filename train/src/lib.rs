@@ -1,24 +1,31 @@
-//! dpdata train: a compact Diffusion Policy trainer (CPU). ConditionalUnet1D with FiLM on plain
-//! buffers with a hand-written backward pass (`net`, over the gemm kernels in `kernels`), the same
-//! network as a candle graph that the hand-written gradients are checked against (`unet`,
-//! `layers`, `mish`), the DDPM schedule with DDPM/DDIM sampling (`schedule`), DDPM and CIDM
+//! dpdata train: a compact Diffusion Policy trainer (CPU). ConditionalUnet1D with FiLM, defined once
+//! (`spec`: shape, presets, parameter names, shapes and flat layout), on plain buffers with a
+//! hand-written backward pass (`net`, over the gemm or OpenBLAS products in `kernels`); the same
+//! network as a candle graph that the hand-written gradients are checked against (`unet`, `layers`,
+//! `fused`, `mish`: in tests and with the `reference` feature only, never in the shipped binary);
+//! the DDPM schedule with DDPM/DDIM sampling (`schedule`), DDPM and CIDM
 //! objectives (`objective`), the network bound to fixed weights for sampling (`infer`), AdamW +
 //! EMA (`optim`), seeded chunk batches (`data`), the loop and its checkpoints (`trainer`, `run`),
 //! sampling and serving (`policy`), and closed-loop evaluation in the sample task (`rollout`).
-//! candle holds the tensors and reads and writes the safetensors files.
+//! candle is the checkpoint and tensor layer (safetensors load and save in `weights`, `run`); no
+//! candle op runs in train, sample or serve.
 //!
 //! How the crates depend on each other and where each kind of change goes: `ARCHITECTURE.md` at
 //! the repository root.
 
 mod blas;
+#[cfg(any(test, feature = "reference"))]
 mod cpu;
 pub mod data;
 mod error;
+#[cfg(any(test, feature = "reference"))]
 mod fused;
 mod heap;
 pub mod infer;
 mod kernels;
+#[cfg(any(test, feature = "reference"))]
 pub mod layers;
+#[cfg(any(test, feature = "reference"))]
 mod mish;
 pub mod net;
 pub mod objective;
@@ -30,11 +37,20 @@ pub mod rollout;
 pub mod run;
 pub mod schedule;
 mod simd;
+pub mod spec;
 pub mod trainer;
+#[cfg(any(test, feature = "reference"))]
 pub mod unet;
 pub mod weights;
 
 pub use error::{Error, Result};
+
+pub use infer::InferenceUnet;
+pub use policy::{Inference, Policy};
+pub use spec::{Preset, UnetConfig};
+pub use trainer::{train, TrainOptions, TrainSummary};
+#[cfg(any(test, feature = "reference"))]
+pub use unet::Unet;
 
 /// The process-wide settings the trainer wants, made once from `main` before any thread starts (they
 /// change the environment and the allocator, which is sound only while one thread runs):
@@ -50,7 +66,3 @@ pub fn prepare_process() {
     blas::Blas::get();
     heap::keep_freed_memory();
 }
-pub use infer::InferenceUnet;
-pub use policy::{Inference, Policy};
-pub use trainer::{train, TrainOptions, TrainSummary};
-pub use unet::{Preset, Unet, UnetConfig};

@@ -1,4 +1,4 @@
-//! The U-Net (ConditionalUnet1D, the same network as [`crate::unet::Unet`]) on plain `f32`
+//! The U-Net (ConditionalUnet1D, defined in [`crate::spec`]; the candle graph `unet` is the same network) on plain `f32`
 //! buffers, with a hand-written backward pass: what training and sampling run. The parameters are
 //! one flat vector in [`UnetConfig::param_specs`] order (torch layouts), activations are
 //! channels-last `(B, L, C)` with the batch folded into the rows of every matrix product.
@@ -7,134 +7,14 @@
 //! gradient of every parameter in the same flat layout. Checked against PyTorch's autograd
 //! (`tests/unet_parity.rs`) and against candle's graph (`unet.rs`) below.
 
-use std::collections::BTreeMap;
-
 use rayon::prelude::*;
 
 use crate::kernels::{
     add_bias, add_bias_grad, matmul, mish, mish_grad, product, samples_per_task, GroupNorm,
     GroupStats, Mat, Windows,
 };
-use crate::unet::{step_embedding_values, UnetConfig};
-use crate::weights::ParamSpec;
+use crate::spec::{step_embedding_values, ParamLayout, Slot, UnetConfig};
 use crate::{Error, Result};
-
-/// Where one parameter lives in the flat vector.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Slot {
-    /// First index.
-    pub start: usize,
-    /// Number of values.
-    pub len: usize,
-}
-
-impl Slot {
-    fn of<'a>(&self, values: &'a [f32]) -> &'a [f32] {
-        &values[self.start..self.start + self.len]
-    }
-
-    fn of_mut<'a>(&self, values: &'a mut [f32]) -> &'a mut [f32] {
-        &mut values[self.start..self.start + self.len]
-    }
-
-    /// Two disjoint slots of `values`, mutably.
-    fn pair_mut(values: &mut [f32], a: Slot, b: Slot) -> (&mut [f32], &mut [f32]) {
-        assert!(
-            a.start + a.len <= b.start || b.start + b.len <= a.start,
-            "slots overlap"
-        );
-        if a.start < b.start {
-            let (low, high) = values.split_at_mut(b.start);
-            (a.of_mut(low), &mut high[..b.len])
-        } else {
-            let (low, high) = values.split_at_mut(a.start);
-            (&mut high[..a.len], b.of_mut(low))
-        }
-    }
-}
-
-/// The flat layout of a model's parameters: spec order, each parameter contiguous. Three-dimensional
-/// weights (convolutions' `(C_out, C_in, K)`, the transposed convolution's `(C_in, C_out, K)`) are
-/// kept as `(A, K, B)`, so that a convolution's weight is the matrix its tap-major windows
-/// multiply; the others as torch lays them out. [`pack`] and [`unpack`]
-/// convert.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ParamLayout {
-    specs: Vec<ParamSpec>,
-    slots: BTreeMap<String, Slot>,
-    total: usize,
-}
-
-impl ParamLayout {
-    /// The layout of `specs`, in their order.
-    pub fn new(specs: Vec<ParamSpec>) -> ParamLayout {
-        let mut slots = BTreeMap::new();
-        let mut start = 0;
-        for spec in &specs {
-            let len = spec.shape.iter().product();
-            slots.insert(spec.name.clone(), Slot { start, len });
-            start += len;
-        }
-        ParamLayout {
-            specs,
-            slots,
-            total: start,
-        }
-    }
-
-    /// Total number of values.
-    pub fn total(&self) -> usize {
-        self.total
-    }
-
-    /// The parameters, in layout order.
-    pub fn specs(&self) -> &[ParamSpec] {
-        &self.specs
-    }
-
-    /// The slot of parameter `name`.
-    pub fn slot(&self, name: &str) -> Result<Slot> {
-        self.slots
-            .get(name)
-            .copied()
-            .ok_or_else(|| Error::Invalid(format!("missing parameter `{name}`")))
-    }
-
-    /// Whether the layout has a parameter called `name`.
-    pub fn contains(&self, name: &str) -> bool {
-        self.slots.contains_key(name)
-    }
-}
-
-/// `spec`'s values in torch's layout to the flat layout's (3-D weights `(A, B, K)` become
-/// `(A, K, B)`; see [`ParamLayout`]).
-pub fn pack(spec: &ParamSpec, torch: &[f32]) -> Vec<f32> {
-    match spec.shape[..] {
-        [a, b, k] => swap_last_two(torch, a, b, k),
-        _ => torch.to_vec(),
-    }
-}
-
-/// The inverse of [`pack`].
-pub fn unpack(spec: &ParamSpec, packed: &[f32]) -> Vec<f32> {
-    match spec.shape[..] {
-        [a, b, k] => swap_last_two(packed, a, k, b),
-        _ => packed.to_vec(),
-    }
-}
-
-/// `(A, B, C)` row-major to `(A, C, B)`.
-fn swap_last_two(values: &[f32], a: usize, b: usize, c: usize) -> Vec<f32> {
-    let mut out = vec![0.0; values.len()];
-    for i in 0..a {
-        for j in 0..b {
-            for k in 0..c {
-                out[(i * c + k) * b + j] = values[(i * b + j) * c + k];
-            }
-        }
-    }
-    out
-}
 
 /// A Linear layer with torch's `(outputs, inputs)` weight.
 #[derive(Debug, Clone)]
@@ -1070,7 +950,8 @@ mod tests {
     use dpdata_schemas::rng::Rng;
 
     use super::*;
-    use crate::unet::{Preset, Unet};
+    use crate::spec::Preset;
+    use crate::unet::Unet;
     use crate::weights::Weights;
 
     /// Random weights (GroupNorm affines jittered away from 1 and 0) and inputs for `n` samples.

@@ -11,10 +11,10 @@ use dpdata_schemas::atomic::StagedDir;
 use dpdata_schemas::chunk::build::{ChunkNormalizers, ChunkSpec};
 use serde::{Deserialize, Serialize};
 
-use crate::net::ParamLayout;
 use crate::objective::Objective;
 use crate::optim::{AdamW, AdamWConfig};
-use crate::unet::{Preset, UnetConfig};
+use crate::spec::ParamLayout;
+use crate::spec::{Preset, UnetConfig};
 use crate::weights::Weights;
 use crate::{Error, Result};
 
@@ -146,7 +146,7 @@ pub fn load_optimizer(run: &Path, file: &RunFile) -> Result<AdamW> {
                     spec.shape
                 )));
             }
-            flat.extend(crate::net::pack(spec, &t.flatten_all()?.to_vec1::<f32>()?));
+            flat.extend(crate::spec::pack(spec, &t.flatten_all()?.to_vec1::<f32>()?));
         }
         Ok(flat)
     };

@@ -6,33 +6,8 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor, Var};
 use dpdata_schemas::rng::Rng;
 
-use crate::net::ParamLayout;
+use crate::spec::{Init, ParamLayout, ParamSpec};
 use crate::{Error, Result};
-
-/// How a parameter starts.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Init {
-    /// Uniform in `±1/sqrt(fan_in)` (torch's default for Conv1d, ConvTranspose1d and Linear).
-    Uniform {
-        /// Inputs feeding one output.
-        fan_in: usize,
-    },
-    /// All ones (GroupNorm scale).
-    Ones,
-    /// All zeros (GroupNorm shift).
-    Zeros,
-}
-
-/// One parameter: its torch `state_dict` name, shape and initialisation.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ParamSpec {
-    /// The name, as in diffusion_policy's `state_dict`.
-    pub name: String,
-    /// The shape, in torch's layout.
-    pub shape: Vec<usize>,
-    /// How it starts.
-    pub init: Init,
-}
 
 /// A model's parameters by name, ordered (so every walk over them is deterministic).
 #[derive(Debug, Clone)]
@@ -154,7 +129,7 @@ impl Weights {
                     spec.shape
                 )));
             }
-            flat.extend(crate::net::pack(
+            flat.extend(crate::spec::pack(
                 spec,
                 &tensor.flatten_all()?.to_vec1::<f32>()?,
             ));
@@ -175,7 +150,7 @@ impl Weights {
         let mut tensors = BTreeMap::new();
         for spec in layout.specs() {
             let slot = layout.slot(&spec.name)?;
-            let values = crate::net::unpack(spec, &flat[slot.start..slot.start + slot.len]);
+            let values = crate::spec::unpack(spec, &flat[slot.start..slot.start + slot.len]);
             let tensor = Tensor::from_vec(values, spec.shape.as_slice(), &Device::Cpu)?;
             tensors.insert(format!("{prefix}{}", spec.name), tensor);
         }
