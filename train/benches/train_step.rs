@@ -26,6 +26,8 @@ fn median(mut values: Vec<f64>) -> f64 {
 }
 
 fn main() -> dpdata_train::Result<()> {
+    // As the dpdata binary does, while this is the only thread.
+    dpdata_train::prepare_process();
     let args: Vec<String> = std::env::args().collect();
     let value = |flag: &str, default: &str| {
         args.iter()
