@@ -10,7 +10,7 @@ pub mod wire;
 
 use definition::{Dialect, Registry};
 use path::{CompiledPath, FieldPath};
-use value::{Keep, Value};
+use value::Keep;
 use wire::{Cursor, WireFormat};
 
 /// The longest definition text accepted (a message with all its dependencies is a few KiB; parsed,
@@ -192,10 +192,4 @@ impl Extractor {
     pub fn codec(&self) -> &Codec {
         &self.codec
     }
-}
-
-/// Decodes a whole ROS message into a [`Value`] (used for images, which keep their bytes).
-pub fn decode_value(registry: &Registry, format: WireFormat, data: &[u8]) -> Result<Value, String> {
-    let mut cursor = Cursor::new(data, format)?;
-    value::decode_message(registry, &mut cursor, &Keep::All)
 }

@@ -86,7 +86,10 @@ fn decode_struct(
             Some(keep) => decode_field(registry, field, cursor, keep),
             None => skip_field(registry, field, cursor).map(|()| Value::Skipped),
         }
-        .map_err(|e| format!("{}.{}: {e}", def.name, field.name))?;
+        .map_err(|e| WireError::InField {
+            field: format!("{}.{}", def.name, field.name),
+            source: Box::new(e),
+        })?;
         values.push(value);
     }
     Ok(Value::Struct(values))
@@ -103,11 +106,13 @@ fn element_count(
     let min_size = registry.min_size(&field.base).max(1);
     match field.arity {
         Arity::Single => Ok(None),
-        Arity::Fixed(n) if n.saturating_mul(min_size) > cursor.remaining() => Err(format!(
-            "a fixed array of {n} elements needs at least {} bytes but only {} are left",
-            n.saturating_mul(min_size),
-            cursor.remaining()
-        )),
+        Arity::Fixed(n) if n.saturating_mul(min_size) > cursor.remaining() => {
+            Err(WireError::FixedArray {
+                count: n,
+                needed: n.saturating_mul(min_size),
+                left: cursor.remaining(),
+            })
+        }
         Arity::Fixed(n) => Ok(Some(n)),
         Arity::Sequence => cursor.read_count(min_size).map(Some),
     }
@@ -183,7 +188,7 @@ fn decode_one(
         BaseType::Message(name) => {
             let def = registry
                 .get(name)
-                .ok_or_else(|| format!("unknown type {name}"))?;
+                .ok_or_else(|| WireError::UnknownType(name.clone()))?;
             return decode_struct(registry, def, cursor, keep);
         }
         BaseType::Primitive(p) => *p,
@@ -233,7 +238,7 @@ fn skip_field(
         BaseType::Message(name) => {
             let def = registry
                 .get(name)
-                .ok_or_else(|| format!("unknown type {name}"))?;
+                .ok_or_else(|| WireError::UnknownType(name.clone()))?;
             (0..count).try_for_each(|_| {
                 def.fields
                     .iter()

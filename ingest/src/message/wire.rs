@@ -24,8 +24,81 @@ pub struct Cursor<'a> {
     nul_terminated: bool,
 }
 
-/// Decoding failed; the message says where.
-pub type WireError = String;
+/// Why a message's bytes do not decode; a field's error says which field (`Type.field: ...`, outermost
+/// first).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum WireError {
+    /// Fewer than the 4 bytes of a CDR header.
+    #[error("{len} bytes is too short for a CDR header")]
+    ShortHeader {
+        /// The message's size.
+        len: usize,
+    },
+    /// A CDR representation other than plain CDR (XCDR1, XCDR2, ...).
+    #[error("unsupported CDR encapsulation {0:02x} {1:02x} (only plain CDR, 00 00 or 00 01, is supported)")]
+    Encapsulation(u8, u8),
+    /// Bytes after the last field, more than CDR's final padding.
+    #[error("{left} bytes left after the last field (message size mismatch)")]
+    TrailingBytes {
+        /// Bytes left.
+        left: usize,
+    },
+    /// A read past the end.
+    #[error("needs {needed} bytes at offset {offset} but {left} are left")]
+    Short {
+        /// Bytes the read needs.
+        needed: usize,
+        /// Where it starts.
+        offset: usize,
+        /// Bytes left.
+        left: usize,
+    },
+    /// A sequence count that the bytes left cannot hold.
+    #[error("a sequence claims {count} elements but only {left} bytes are left")]
+    SequenceCount {
+        /// The count read.
+        count: usize,
+        /// Bytes left.
+        left: usize,
+    },
+    /// A fixed array (declared by the schema) that the bytes left cannot hold.
+    #[error(
+        "a fixed array of {count} elements needs at least {needed} bytes but only {left} are left"
+    )]
+    FixedArray {
+        /// Elements declared.
+        count: usize,
+        /// Bytes they need at least.
+        needed: usize,
+        /// Bytes left.
+        left: usize,
+    },
+    /// An array whose byte size overflows.
+    #[error("an array of {count} elements of {size} bytes")]
+    ArrayTooLarge {
+        /// Elements.
+        count: usize,
+        /// Bytes per element.
+        size: usize,
+    },
+    /// A field of a type the definition does not define.
+    #[error("unknown type {0}")]
+    UnknownType(String),
+    /// The error inside one field (`Type.field`).
+    #[error("{field}: {source}")]
+    InField {
+        /// `Type.field`.
+        field: String,
+        /// What went wrong inside it.
+        source: Box<WireError>,
+    },
+}
+
+impl From<WireError> for String {
+    fn from(error: WireError) -> String {
+        error.to_string()
+    }
+}
 
 macro_rules! read_number {
     ($name:ident, $ty:ty) => {
@@ -33,7 +106,8 @@ macro_rules! read_number {
         pub fn $name(&mut self) -> Result<$ty, WireError> {
             const SIZE: usize = std::mem::size_of::<$ty>();
             self.align(SIZE);
-            let bytes: [u8; SIZE] = self.take(SIZE)?.try_into().map_err(|_| "short read")?;
+            let mut bytes = [0u8; SIZE];
+            bytes.copy_from_slice(self.take(SIZE)?);
             Ok(if self.big_endian {
                 <$ty>::from_be_bytes(bytes)
             } else {
@@ -58,15 +132,11 @@ impl<'a> Cursor<'a> {
             WireFormat::Cdr => {
                 let header = data
                     .get(..4)
-                    .ok_or_else(|| format!("{} bytes is too short for a CDR header", data.len()))?;
+                    .ok_or(WireError::ShortHeader { len: data.len() })?;
                 let big_endian = match (header[0], header[1]) {
                     (0, 0) => true,
                     (0, 1) => false,
-                    (a, b) => {
-                        return Err(format!(
-                            "unsupported CDR encapsulation {a:02x} {b:02x} (only plain CDR, 00 00 or 00 01, is supported)"
-                        ))
-                    }
+                    (a, b) => return Err(WireError::Encapsulation(a, b)),
                 };
                 Ok(Cursor {
                     data,
@@ -89,10 +159,9 @@ impl<'a> Cursor<'a> {
     pub fn finish(&self) -> Result<(), WireError> {
         let slack = if self.aligned { 3 } else { 0 };
         if self.remaining() > slack {
-            return Err(format!(
-                "{} bytes left after the last field (message size mismatch)",
-                self.remaining()
-            ));
+            return Err(WireError::TrailingBytes {
+                left: self.remaining(),
+            });
         }
         Ok(())
     }
@@ -109,11 +178,11 @@ impl<'a> Cursor<'a> {
     /// The next `n` bytes.
     pub fn take(&mut self, n: usize) -> Result<&'a [u8], WireError> {
         if n > self.remaining() {
-            return Err(format!(
-                "needs {n} bytes at offset {} but {} are left",
-                self.pos,
-                self.remaining()
-            ));
+            return Err(WireError::Short {
+                needed: n,
+                offset: self.pos,
+                left: self.remaining(),
+            });
         }
         let bytes = &self.data[self.pos..self.pos + n];
         self.pos += n;
@@ -138,10 +207,10 @@ impl<'a> Cursor<'a> {
     pub fn read_count(&mut self, min_size: usize) -> Result<usize, WireError> {
         let count = self.read_u32()? as usize;
         if count.saturating_mul(min_size) > self.remaining() {
-            return Err(format!(
-                "a sequence claims {count} elements but only {} bytes are left",
-                self.remaining()
-            ));
+            return Err(WireError::SequenceCount {
+                count,
+                left: self.remaining(),
+            });
         }
         Ok(count)
     }
@@ -188,7 +257,7 @@ impl<'a> Cursor<'a> {
         self.align(size);
         let bytes = count
             .checked_mul(size)
-            .ok_or_else(|| format!("an array of {count} elements of {size} bytes"))?;
+            .ok_or(WireError::ArrayTooLarge { count, size })?;
         self.take(bytes)
     }
 
@@ -221,8 +290,15 @@ mod tests {
         assert_eq!(c.read_string().as_deref(), Ok("hi"));
         data = vec![0, 1, 0, 0, 0xff, 0xff, 0xff, 0x7f];
         let mut c = Cursor::new(&data, WireFormat::Cdr).expect("header");
-        assert!(c.read_count(8).expect_err("hostile").contains("claims"));
+        assert_eq!(
+            c.read_count(8),
+            Err(WireError::SequenceCount {
+                count: 0x7fff_ffff,
+                left: 0
+            })
+        );
         let err = Cursor::new(&[0, 7, 0, 0], WireFormat::Cdr).expect_err("xcdr2");
-        assert!(err.contains("00 07"), "{err}");
+        assert_eq!(err, WireError::Encapsulation(0, 7));
+        assert!(err.to_string().contains("00 07"), "{err}");
     }
 }
