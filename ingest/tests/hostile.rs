@@ -372,15 +372,35 @@ fn bag_batch_decoder_survives_hostile_batches() {
     assert!(tally.decoded > 0, "{tally:?}");
 }
 
+/// A folder reader's smoke run: the first `template_seeds` seeds (the template's own files) read
+/// back as `(read, decoded)`, every regression file is refused with an error containing `refusal`,
+/// then the mutations of them all.
+fn folder_smoke(
+    target: &str,
+    reader: Reader,
+    mut seeds: Vec<Vec<u8>>,
+    (template_seeds, template_reads): (usize, (u64, u64)),
+    refusal: &str,
+) {
+    for seed in &seeds[..template_seeds] {
+        let outcome = reader(seed).expect("the template reads");
+        assert_eq!((outcome.read, outcome.decoded), template_reads);
+    }
+    for regression in regressions(target) {
+        let error = reader(&regression).expect_err("a regression file is refused");
+        assert!(error.contains(refusal), "{error}");
+        seeds.push(regression);
+    }
+    let tally = smoke(target, reader, &seeds);
+    assert!(tally.refused > 0, "no mutation was refused: {tally:?}");
+}
+
 #[test]
 fn lerobot_reader_survives_hostile_files() {
     let template = hostile::lerobot_template();
     let mut seeds = template.seeds();
     assert!(seeds.len() >= 5, "{} template files", seeds.len());
-    for seed in &seeds {
-        let outcome = hostile::lerobot(seed).expect("the template reads");
-        assert_eq!((outcome.read, outcome.decoded), (2, 10));
-    }
+    let template_seeds = seeds.len();
     if let Some(fixtures) = fixtures() {
         // Real LeRobot metadata in place of the template's.
         for info in files_under(&fixtures.join("lerobot"))
@@ -391,13 +411,14 @@ fn lerobot_reader_survives_hostile_files() {
             seeds.extend(template.seed_at("meta/info.json", &bytes));
         }
     }
-    for regression in regressions("lerobot") {
-        let error = hostile::lerobot(&regression).expect_err("a damaged info.json is refused");
-        assert!(error.contains("meta/info.json: "), "{error}");
-        seeds.push(regression);
-    }
-    let tally = smoke("lerobot", hostile::lerobot, &seeds);
-    assert!(tally.refused > 0, "no mutation was refused: {tally:?}");
+    let reads = (template_seeds, (2, 10));
+    folder_smoke(
+        "lerobot",
+        hostile::lerobot,
+        seeds,
+        reads,
+        "meta/info.json: ",
+    );
 }
 
 #[test]
@@ -405,10 +426,7 @@ fn zarr_reader_survives_hostile_files() {
     let template = hostile::zarr_template();
     let mut seeds = template.seeds();
     assert!(seeds.len() >= 10, "{} template files", seeds.len());
-    for seed in &seeds {
-        let outcome = hostile::zarr(seed).expect("the template reads");
-        assert_eq!((outcome.read, outcome.decoded), (2, 30));
-    }
+    let template_seeds = seeds.len();
     if let Some(fixtures) = fixtures() {
         // Push-T's array metadata and a blosc chunk in place of the template's.
         let pusht = fixtures.join("pusht/pusht_cchi_v7_replay.zarr");
@@ -422,12 +440,12 @@ fn zarr_reader_survives_hostile_files() {
             }
         }
     }
-    for regression in regressions("zarr") {
-        let error =
-            hostile::zarr(&regression).expect_err("terabytes of missing chunks are refused");
-        assert!(error.contains("more than its files can hold"), "{error}");
-        seeds.push(regression);
-    }
-    let tally = smoke("zarr", hostile::zarr, &seeds);
-    assert!(tally.refused > 0, "no mutation was refused: {tally:?}");
+    let reads = (template_seeds, (2, 30));
+    folder_smoke(
+        "zarr",
+        hostile::zarr,
+        seeds,
+        reads,
+        "more than its files can hold",
+    );
 }

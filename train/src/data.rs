@@ -30,10 +30,12 @@ impl ChunkData {
     pub fn open(dataset: &Path) -> Result<ChunkData> {
         let json = dataset.join("dpdata/chunks.json");
         if !json.is_file() {
-            return Err(Error::Invalid(format!(
-                "{}: no dpdata/chunks.json; `dpdata ingest` writes it (is this a dpdata dataset?)",
-                dataset.display()
-            )));
+            return Err(Error::Dataset {
+                path: dataset.to_path_buf(),
+                reason:
+                    "no dpdata/chunks.json; `dpdata ingest` writes it (is this a dpdata dataset?)"
+                        .into(),
+            });
         }
         let file = ChunksFile::read(&json)?;
         let mut data = ChunkData {
@@ -53,24 +55,27 @@ impl ChunkData {
             data.weight.extend(rows.weight);
         }
         if let Some(bad) = data.weight.iter().find(|w| !w.is_finite() || **w < 0.0) {
-            return Err(Error::Invalid(format!(
-                "{}: chunk weight {bad} is not a finite number >= 0",
-                dataset.display()
-            )));
+            return Err(Error::Dataset {
+                path: dataset.to_path_buf(),
+                reason: format!("chunk weight {bad} is not a finite number >= 0"),
+            });
         }
         if !data.weight.is_empty() && data.weight.len() != data.episode_index.len() {
-            return Err(Error::Invalid(format!(
-                "{}: {} chunk weights for {} rows (a weight column in some files only?)",
-                dataset.display(),
-                data.weight.len(),
-                data.episode_index.len()
-            )));
+            return Err(Error::Dataset {
+                path: dataset.to_path_buf(),
+                reason: format!(
+                    "{} chunk weights for {} rows (a weight column in some files only?)",
+                    data.weight.len(),
+                    data.episode_index.len()
+                ),
+            });
         }
         if data.episode_index.is_empty() {
-            return Err(Error::Invalid(format!(
-                "{}: the dataset has no chunk rows (episodes shorter than the action horizon?)",
-                dataset.display()
-            )));
+            return Err(Error::Dataset {
+                path: dataset.to_path_buf(),
+                reason: "the dataset has no chunk rows (episodes shorter than the action horizon?)"
+                    .into(),
+            });
         }
         Ok(data)
     }

@@ -27,12 +27,52 @@ pub enum Error {
         /// The cause.
         source: serde_json::Error,
     },
+    /// A checkpoint or run file that cannot be used (another model's, damaged, unreadable).
+    #[error("{}: {reason}", path.display())]
+    Checkpoint {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A dataset the run cannot train on as asked.
+    #[error("{}: {reason}", path.display())]
+    Dataset {
+        /// The dataset folder.
+        path: PathBuf,
+        /// Why, and what to change.
+        reason: String,
+    },
+    /// `--resume` of a run folder that the request does not continue.
+    #[error("{}: {reason}", run.display())]
+    Resume {
+        /// The run folder.
+        run: PathBuf,
+        /// Why, naming the flag.
+        reason: String,
+    },
+    /// The loss stopped being a number.
+    #[error("training diverged at step {step} (loss {loss}); lower --lr")]
+    Diverged {
+        /// The step.
+        step: usize,
+        /// Its loss.
+        loss: f64,
+    },
     /// A setting or an input is not usable; the message says which and how to fix it.
     #[error("{0}")]
     Invalid(String),
 }
 
 impl Error {
+    /// A checkpoint error on `path`.
+    pub fn checkpoint(path: &Path, reason: impl Into<String>) -> Error {
+        Error::Checkpoint {
+            path: path.to_path_buf(),
+            reason: reason.into(),
+        }
+    }
+
     /// An I/O error on `path`.
     pub fn io(path: &Path, source: std::io::Error) -> Error {
         Error::Io {

@@ -206,11 +206,13 @@ impl Policy {
         let policy = Policy::load(run_dir)?;
         let data = ChunkData::open(dataset)?;
         if data.file.spec != policy.run.spec {
-            return Err(Error::Invalid(format!(
-                "{}: its chunk spec differs from the one {} was trained on",
-                dataset.display(),
-                run_dir.display()
-            )));
+            return Err(Error::Dataset {
+                path: dataset.to_path_buf(),
+                reason: format!(
+                    "its chunk spec differs from the one {} was trained on",
+                    run_dir.display()
+                ),
+            });
         }
         Ok((policy, data))
     }

@@ -87,11 +87,10 @@ impl RunFile {
         let text = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
         let file: RunFile = serde_json::from_slice(&text).map_err(|e| Error::json(&path, e))?;
         if file.format != RUN_FORMAT {
-            return Err(Error::Invalid(format!(
-                "{}: format `{}` is not `{RUN_FORMAT}`",
-                path.display(),
-                file.format
-            )));
+            return Err(Error::checkpoint(
+                &path,
+                format!("format `{}` is not `{RUN_FORMAT}`", file.format),
+            ));
         }
         Ok(file)
     }
@@ -130,21 +129,23 @@ pub fn load_optimizer(run: &Path, file: &RunFile) -> Result<AdamW> {
     let ema = Weights::load(&run.join("ema.safetensors"), layout.specs())?;
     let path = run.join("optimizer.safetensors");
     let moments = candle_core::safetensors::load(&path, &Device::Cpu)
-        .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
+        .map_err(|e| Error::checkpoint(&path, e.to_string()))?;
     let moment = |prefix: &str| -> Result<Vec<f32>> {
         let mut flat = Vec::with_capacity(layout.total());
         for spec in layout.specs() {
             let key = format!("{prefix}{}", spec.name);
             let t = moments
                 .get(&key)
-                .ok_or_else(|| Error::Invalid(format!("{}: no tensor `{key}`", path.display())))?;
+                .ok_or_else(|| Error::checkpoint(&path, format!("no tensor `{key}`")))?;
             if t.elem_count() != layout.slot(&spec.name)?.len {
-                return Err(Error::Invalid(format!(
-                    "{}: `{key}` has {} values, the model needs {:?}",
-                    path.display(),
-                    t.elem_count(),
-                    spec.shape
-                )));
+                return Err(Error::checkpoint(
+                    &path,
+                    format!(
+                        "`{key}` has {} values, the model needs {:?}",
+                        t.elem_count(),
+                        spec.shape
+                    ),
+                ));
             }
             flat.extend(crate::spec::pack(spec, &t.flatten_all()?.to_vec1::<f32>()?));
         }

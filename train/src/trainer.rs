@@ -182,31 +182,34 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
     model.validate(data.horizon())?;
     let split = Split::new(&data, settings.val_ratio, settings.seed);
     if split.train.is_empty() {
-        return Err(Error::Invalid(format!(
-            "{}: no training rows left after holding out {} validation episodes",
-            dataset.display(),
-            split.val_episodes.len()
-        )));
+        return Err(Error::Dataset {
+            path: dataset.to_path_buf(),
+            reason: format!(
+                "no training rows left after holding out {} validation episodes",
+                split.val_episodes.len()
+            ),
+        });
     }
     if !data.weight.is_empty() && split.train.iter().all(|r| data.weight[*r] == 0.0) {
-        return Err(Error::Invalid(format!(
-            "{}: every training row has weight 0 in the chunk table's `weight` column",
-            dataset.display()
-        )));
+        return Err(Error::Dataset {
+            path: dataset.to_path_buf(),
+            reason: "every training row has weight 0 in the chunk table's `weight` column".into(),
+        });
     }
     let (run, mut optimizer) = if options.resume && out.join("run.json").is_file() {
         let run = RunFile::read(out)?;
         if run.model != model || run.objective != options.objective || run.spec != data.file.spec {
-            return Err(Error::Invalid(format!(
-                "{}: --resume needs the same dataset chunks, preset and objective as the run",
-                out.display()
-            )));
+            return Err(Error::Resume {
+                run: out.to_path_buf(),
+                reason: "--resume needs the same dataset chunks, preset and objective as the run"
+                    .into(),
+            });
         }
         if let Some(conflict) = resume_conflict(&run.settings, settings) {
-            return Err(Error::Invalid(format!(
-                "{}: --resume continues the run with its own settings, but {conflict}",
-                out.display()
-            )));
+            return Err(Error::Resume {
+                run: out.to_path_buf(),
+                reason: format!("--resume continues the run with its own settings, but {conflict}"),
+            });
         }
         let optimizer = run::load_optimizer(out, &run)?;
         (run, optimizer)
@@ -243,10 +246,12 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
         .stop_at
         .map_or(settings.steps, |s| s.min(settings.steps));
     if start >= end {
-        return Err(Error::Invalid(format!(
-            "{}: the run is already at step {start}; pass a larger --steps (or --stop-at) to continue",
-            out.display()
-        )));
+        return Err(Error::Resume {
+            run: out.to_path_buf(),
+            reason: format!(
+                "the run is already at step {start}; pass a larger --steps (or --stop-at) to continue"
+            ),
+        });
     }
     let params = model.param_count();
     let progress = Progress::new(start, settings.steps);
@@ -268,9 +273,7 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
         )?;
         let value = pass.loss;
         if !value.is_finite() {
-            return Err(Error::Invalid(format!(
-                "training diverged at step {step} (loss {value}); lower --lr"
-            )));
+            return Err(Error::Diverged { step, loss: value });
         }
         let grads = context
             .network

@@ -44,24 +44,28 @@ impl Weights {
     /// Reads a safetensors file and checks it holds exactly `specs` with their shapes.
     pub fn load(path: &Path, specs: &[ParamSpec]) -> Result<Weights> {
         let loaded = candle_core::safetensors::load(path, &Device::Cpu)
-            .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
+            .map_err(|e| Error::checkpoint(path, e.to_string()))?;
         let mut tensors = BTreeMap::new();
         for spec in specs {
             let tensor = loaded.get(&spec.name).ok_or_else(|| {
-                Error::Invalid(format!(
-                    "{}: no tensor `{}` (the checkpoint is for another model config)",
-                    path.display(),
-                    spec.name
-                ))
+                Error::checkpoint(
+                    path,
+                    format!(
+                        "no tensor `{}` (the checkpoint is for another model config)",
+                        spec.name
+                    ),
+                )
             })?;
             if tensor.dims() != spec.shape.as_slice() {
-                return Err(Error::Invalid(format!(
-                    "{}: `{}` has shape {:?}, the model needs {:?}",
-                    path.display(),
-                    spec.name,
-                    tensor.dims(),
-                    spec.shape
-                )));
+                return Err(Error::checkpoint(
+                    path,
+                    format!(
+                        "`{}` has shape {:?}, the model needs {:?}",
+                        spec.name,
+                        tensor.dims(),
+                        spec.shape
+                    ),
+                ));
             }
             tensors.insert(spec.name.clone(), tensor.to_dtype(DType::F32)?);
         }
@@ -76,7 +80,7 @@ impl Weights {
             .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
         candle_core::safetensors::save(&map, path)
-            .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))
+            .map_err(|e| Error::checkpoint(path, e.to_string()))
     }
 
     /// The tensor called `name`.
