@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use dpdata_schemas::config::Config;
-use dpdata_schemas::lerobot::{LeRobotDataset, PreparedEpisode};
+use dpdata_schemas::lerobot::PreparedEpisode;
 use dpdata_schemas::manifest::{fingerprint, InputRecord};
 use dpdata_schemas::{DatasetSpec, DatasetWriter, Episode, EpisodeOrigin, Provenance};
 use rayon::prelude::*;
@@ -12,11 +12,8 @@ use serde::Serialize;
 use crate::kind::SourceKind;
 use crate::logs::{self, Collected, LogPlan, LogReport};
 use crate::mapping::{plan, PlannedFeature, SourceColumn};
-use crate::source::{lerobot, zarr::ZarrSource};
+use crate::source::{self, ArraySource, RawEpisode};
 use crate::{Error, Result};
-
-/// Episodes built in parallel and handed to the writer together.
-const EPISODE_BATCH: usize = 16;
 
 /// What to ingest, and where.
 #[derive(Debug, Clone)]
@@ -81,8 +78,9 @@ pub struct IngestReport {
 }
 
 enum Opened {
-    Lerobot(LeRobotDataset),
-    Zarr(ZarrSource),
+    /// A source of named arrays (LeRobot, zarr).
+    Arrays(Box<dyn ArraySource>),
+    /// A log (MCAP, bag): topics mapped to features.
     Log(LogPlan),
 }
 
@@ -100,50 +98,29 @@ fn prepare(path: &Path, kind: Option<SourceKind>, config: &Config) -> Result<Pre
         Some(kind) => kind,
         None => SourceKind::detect(path)?,
     };
-    let (opened, arrays, source_fps, robot_type, warnings) = match kind {
-        SourceKind::Lerobot => {
-            let dataset = lerobot::open(path)?;
-            let arrays = lerobot::source_arrays(&dataset);
-            let (fps, robot, skipped) = (
-                dataset.info.fps,
-                dataset.info.robot_type.clone(),
-                dataset.skipped.clone(),
-            );
-            (Opened::Lerobot(dataset), arrays, Some(fps), robot, skipped)
-        }
-        SourceKind::Zarr => {
-            let source = ZarrSource::open(path)?;
-            if config.features.is_empty() {
-                let names: Vec<String> = source.arrays.iter().map(|a| a.name.clone()).collect();
-                return Err(Error::input(
-                    path,
-                    format!("a zarr input needs [features] in the config mapping its arrays {names:?} (see presets/pusht.toml)"),
-                ));
-            }
-            let arrays = source.source_arrays();
-            (Opened::Zarr(source), arrays, None, None, Vec::new())
-        }
-        SourceKind::Mcap | SourceKind::Bag | SourceKind::Rosbag2 => {
-            let fps = config.fps.ok_or_else(|| {
-                Error::input(path, "a log input needs `fps` in the config: the frame rate of the synchronized episodes")
-            })?;
-            let plan = LogPlan::new(config, path)?;
-            let spec = DatasetSpec {
-                fps,
-                robot_type: config.robot_type.clone(),
-                // Filled in from the first log's messages.
-                features: Vec::new(),
-            };
-            return Ok(PreparedInput {
-                path: path.to_path_buf(),
-                kind,
-                opened: Opened::Log(plan),
-                plan: Vec::new(),
-                spec,
-                warnings: Vec::new(),
-            });
-        }
+    let Some(source) = source::open_arrays(path, kind, config)? else {
+        let fps = config.fps.ok_or_else(|| {
+            Error::input(path, "a log input needs `fps` in the config: the frame rate of the synchronized episodes")
+        })?;
+        let plan = LogPlan::new(config, path)?;
+        let spec = DatasetSpec {
+            fps,
+            robot_type: config.robot_type.clone(),
+            // Filled in from the first log's messages.
+            features: Vec::new(),
+        };
+        return Ok(PreparedInput {
+            path: path.to_path_buf(),
+            kind,
+            opened: Opened::Log(plan),
+            plan: Vec::new(),
+            spec,
+            warnings: Vec::new(),
+        });
     };
+    let (arrays, source_fps) = (source.arrays(), source.fps());
+    let (robot_type, warnings) = (source.robot_type(), source.warnings());
+    let opened = Opened::Arrays(source);
     let fps = match (config.fps, source_fps) {
         (Some(fps), Some(source)) if fps != source => {
             return Err(Error::input(
@@ -208,136 +185,39 @@ fn build_episode(
     Ok(episode)
 }
 
-fn zarr_episodes(
-    source: &ZarrSource,
+/// An array source's episodes, built from its columns by the input's mapping and written in order.
+fn array_episodes(
+    source: &dyn ArraySource,
     input: &PreparedInput,
     index: usize,
     config: &Config,
     writer: &mut DatasetWriter,
     report: &mut InputReport,
 ) -> Result<()> {
-    let needed: Vec<String> = {
-        let mut names: Vec<String> = input
-            .plan
-            .iter()
-            .flat_map(|p| p.parts.iter().map(|(a, _)| a.clone()))
-            .collect();
-        names.sort();
-        names.dedup();
-        names
-    };
-    let task = config.task.clone().unwrap_or_else(|| "default".into());
-    let ranges: Vec<(usize, (u64, u64))> = source
-        .episode_ranges()
-        .into_iter()
-        .enumerate()
-        .filter(|(_, (s, e))| e > s)
+    let mut needed: Vec<String> = input
+        .plan
+        .iter()
+        .flat_map(|p| p.parts.iter().map(|(a, _)| a.clone()))
         .collect();
-    let empty = source.episode_ends.len() - ranges.len();
-    if empty > 0 {
-        report
-            .warnings
-            .push(format!("{empty} empty episodes skipped"));
-    }
-    let build_batch = |batch: &[(usize, (u64, u64))]| -> Result<Vec<Episode>> {
-        // One read per array for the whole batch, so a chunk shared by two episodes is decoded once.
-        let (first, last) = (batch[0].1 .0, batch[batch.len() - 1].1 .1);
-        let block = needed
-            .iter()
-            .map(|name| source.read_rows(name, first, last).map(|c| (name, c)))
-            .collect::<Result<Vec<_>>>()?;
-        batch
-            .par_iter()
-            .map(|&(episode, (start, end))| {
-                let context = format!("{} episode {episode}", input.path.display());
-                let rows = (start - first) as usize..(end - first) as usize;
-                let columns = block
-                    .iter()
-                    .map(|(name, column)| {
-                        (
-                            (*name).clone(),
-                            column.rows(rows.clone(), (last - first) as usize),
-                        )
-                    })
-                    .collect::<Vec<_>>();
-                let origin = EpisodeOrigin {
-                    input: index,
-                    source_episode: episode,
-                    from_frame: start as usize,
-                    to_frame: end as usize,
-                };
-                build_episode(
-                    input,
-                    &columns,
-                    (end - start) as usize,
-                    task.clone(),
-                    origin,
-                    &context,
-                )
-            })
-            .collect::<Result<Vec<_>>>()
+    needed.sort();
+    needed.dedup();
+    let default_task = config.task.clone().unwrap_or_else(|| "default".into());
+    let build = |raw: RawEpisode| -> Result<Episode> {
+        let context = format!(
+            "{} episode {}",
+            input.path.display(),
+            raw.origin.source_episode
+        );
+        let task = raw.task.unwrap_or_else(|| default_task.clone());
+        build_episode(input, &raw.columns, raw.length, task, raw.origin, &context)
     };
-    // Reading and encoding the next batch overlaps with writing the current one.
-    std::thread::scope(|scope| {
-        let (sender, batches) = std::sync::mpsc::sync_channel::<Result<Vec<Episode>>>(1);
-        scope.spawn(move || {
-            for batch in ranges.chunks(EPISODE_BATCH) {
-                let built = build_batch(batch);
-                let failed = built.is_err();
-                if sender.send(built).is_err() || failed {
-                    break;
-                }
-            }
-        });
-        for built in batches {
-            let episodes = built?;
-            report.episodes += episodes.len();
-            report.frames += episodes.iter().map(|e| e.length).sum::<usize>();
-            writer.write_episodes(episodes)?;
-        }
-        Ok(())
-    })
-}
-
-fn lerobot_episodes(
-    dataset: &LeRobotDataset,
-    input: &PreparedInput,
-    index: usize,
-    writer: &mut DatasetWriter,
-    report: &mut InputReport,
-) -> Result<()> {
-    let mut pending: Vec<Episode> = Vec::new();
-    let mut flush = |pending: &mut Vec<Episode>, writer: &mut DatasetWriter| -> Result<()> {
-        let batch = std::mem::take(pending);
-        let built = batch
-            .into_par_iter()
-            .map(|episode| {
-                let context = format!(
-                    "{} episode {}",
-                    input.path.display(),
-                    episode.origin.source_episode
-                );
-                let (length, task, origin) =
-                    (episode.length, episode.task.clone(), episode.origin.clone());
-                let columns = lerobot::source_columns(dataset, episode);
-                build_episode(input, &columns, length, task, origin, &context)
-            })
-            .collect::<Result<Vec<_>>>()?;
-        report.episodes += built.len();
-        report.frames += built.iter().map(|e| e.length).sum::<usize>();
-        writer.write_episodes(built)?;
-        Ok(())
-    };
-    dataset.read_episodes(index, |episode: Episode| -> Result<()> {
-        if episode.length > 0 {
-            pending.push(episode);
-        }
-        if pending.len() == EPISODE_BATCH {
-            flush(&mut pending, writer)?;
-        }
-        Ok(())
+    let left_out = source.episodes(index, &needed, &build, &mut |episodes| {
+        report.episodes += episodes.len();
+        report.frames += episodes.iter().map(|e| e.length).sum::<usize>();
+        writer.write_episodes(episodes).map_err(Error::from)
     })?;
-    flush(&mut pending, writer)
+    report.warnings.extend(left_out);
+    Ok(())
 }
 
 /// Ingests every input into one dataset at `request.out` (written aside, then renamed into place).
@@ -688,12 +568,14 @@ fn write_inputs(
             log: None,
         };
         match &input.opened {
-            Opened::Zarr(source) => {
-                zarr_episodes(source, input, index, config, &mut writer, &mut report)?
-            }
-            Opened::Lerobot(dataset) => {
-                lerobot_episodes(dataset, input, index, &mut writer, &mut report)?
-            }
+            Opened::Arrays(source) => array_episodes(
+                source.as_ref(),
+                input,
+                index,
+                config,
+                &mut writer,
+                &mut report,
+            )?,
             Opened::Log(_) => unreachable!("log inputs are handled above"),
         }
         reports.push(report);

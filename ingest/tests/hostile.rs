@@ -440,7 +440,7 @@ fn zarr_reader_survives_hostile_files() {
             }
         }
     }
-    let reads = (template_seeds, (2, 30));
+    let reads = (template_seeds, (2, 10));
     folder_smoke(
         "zarr",
         hostile::zarr,

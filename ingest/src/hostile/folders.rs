@@ -5,14 +5,16 @@
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
-use dpdata_schemas::lerobot::{LeRobotDataset, LeRobotWriter};
+use dpdata_schemas::lerobot::LeRobotWriter;
 use dpdata_schemas::{Column, DatasetSpec, Episode, EpisodeOrigin, FeatureSpec};
 use zarrs::array::{data_type, ArrayBuilder, ArraySubset};
 use zarrs::storage::store::MemoryStore;
 use zarrs::storage::{ListableStorageTraits, ReadableStorageTraits};
 
 use super::Outcome;
-use crate::source::{lerobot, zarr::ZarrSource};
+use crate::source::lerobot::LeRobotSource;
+use crate::source::zarr::ZarrSource;
+use crate::source::{ArraySource, RawEpisode};
 
 /// A folder as its files: paths relative to the root (sorted) and their bytes.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -153,22 +155,35 @@ fn build_lerobot() -> Result<Template, String> {
     template
 }
 
-/// A LeRobot dataset (the template with one file replaced): opened, and every episode read and
-/// turned into the columns a mapping selects from, as ingest does.
+/// A LeRobot dataset (the template with one file replaced): opened, and every episode read through
+/// the source ingest uses.
 pub fn lerobot(data: &[u8]) -> Result<Outcome, String> {
     lerobot_template().with_input(data, |root| {
-        let dataset: LeRobotDataset = lerobot::open(root).map_err(|e| e.to_string())?;
-        let mut outcome = Outcome::default();
-        dataset
-            .read_episodes(0, |episode| -> dpdata_schemas::Result<()> {
-                outcome.read += 1;
-                outcome.decoded += episode.length as u64;
-                lerobot::source_columns(&dataset, episode);
-                Ok(())
-            })
-            .map_err(|e| e.to_string())?;
-        Ok(outcome)
+        let source = LeRobotSource::open(root).map_err(|e| e.to_string())?;
+        read_all(&source)
     })
+}
+
+/// Every episode of `source`, with all its arrays: episodes read and frames built.
+fn read_all(source: &dyn ArraySource) -> Result<Outcome, String> {
+    let needed: Vec<String> = source.arrays().into_iter().map(|a| a.name).collect();
+    let build = |raw: RawEpisode| -> crate::Result<Episode> {
+        Ok(Episode {
+            task: raw.task.unwrap_or_default(),
+            length: raw.length,
+            columns: Vec::new(),
+            origin: raw.origin,
+        })
+    };
+    let mut outcome = Outcome::default();
+    source
+        .episodes(0, &needed, &build, &mut |episodes| {
+            outcome.read += episodes.len() as u64;
+            outcome.decoded += episodes.iter().map(|e| e.length as u64).sum::<u64>();
+            Ok(())
+        })
+        .map_err(|e| e.to_string())?;
+    Ok(outcome)
 }
 
 /// The zarr template: a diffusion_policy ReplayBuffer of two episodes (3 and 7 rows) with
@@ -249,20 +264,11 @@ fn build_zarr() -> Result<Template, String> {
     Ok(Template { files })
 }
 
-/// A zarr ReplayBuffer (the template with one file replaced): opened, and every array read episode
-/// by episode, as ingest does.
+/// A zarr ReplayBuffer (the template with one file replaced): opened, and every episode read with
+/// every array, through the source ingest uses.
 pub fn zarr(data: &[u8]) -> Result<Outcome, String> {
     zarr_template().with_input(data, |root| {
         let source = ZarrSource::open(root).map_err(|e| e.to_string())?;
-        let mut outcome = Outcome::default();
-        for (start, end) in source.episode_ranges() {
-            outcome.read += 1;
-            for array in &source.arrays {
-                if source.read_rows(&array.name, start, end).is_ok() {
-                    outcome.decoded += end.saturating_sub(start);
-                }
-            }
-        }
-        Ok(outcome)
+        read_all(&source)
     })
 }

@@ -1,8 +1,72 @@
 //! Ingest sources, one module per kind: LeRobot datasets, diffusion_policy zarr buffers and MCAP files
-//! (ROS bags are in `bags`).
+//! (ROS bags are in `bags`). The array sources (LeRobot, zarr) sit behind [`ArraySource`], so the
+//! pipeline orchestrates them without knowing their kind; logs map topics instead and go through
+//! `logs`.
+
+use std::path::Path;
+
+use dpdata_schemas::config::Config;
+use dpdata_schemas::{Episode, EpisodeOrigin};
+
+use crate::kind::SourceKind;
+use crate::mapping::{SourceArray, SourceColumn};
+use crate::Result;
 
 pub mod lerobot;
 pub mod mcap;
 mod mcap_chunk;
 mod mcap_lengths;
 pub mod zarr;
+
+/// Episodes built in parallel and handed to the writer together.
+pub(crate) const EPISODE_BATCH: usize = 16;
+
+/// One episode as a source reads it: its columns by array name, before the mapping builds features.
+pub struct RawEpisode {
+    /// Columns by array name.
+    pub columns: Vec<(String, SourceColumn)>,
+    /// Frames.
+    pub length: usize,
+    /// Its task, when the source names one.
+    pub task: Option<String>,
+    /// Where it came from.
+    pub origin: EpisodeOrigin,
+}
+
+/// Builds a dataset episode from a raw one (the mapping, then the checks against the spec).
+pub type BuildEpisode<'a> = dyn Fn(RawEpisode) -> Result<Episode> + Sync + 'a;
+
+/// An input read as named arrays: what it holds, and its episodes in order.
+pub trait ArraySource: Send + Sync {
+    /// The arrays a mapping selects from.
+    fn arrays(&self) -> Vec<SourceArray>;
+    /// The frame rate it was recorded at, when it says.
+    fn fps(&self) -> Option<u32>;
+    /// The robot type it names.
+    fn robot_type(&self) -> Option<String>;
+    /// What opening it left out, and why.
+    fn warnings(&self) -> Vec<String>;
+    /// Every episode with frames, its `needed` arrays read, built by `build` in parallel batches and
+    /// handed to `sink` in order (input `index` goes into each origin); returns what was left out
+    /// (empty episodes).
+    fn episodes(
+        &self,
+        index: usize,
+        needed: &[String],
+        build: &BuildEpisode<'_>,
+        sink: &mut dyn FnMut(Vec<Episode>) -> Result<()>,
+    ) -> Result<Vec<String>>;
+}
+
+/// Opens an array source of `kind` (LeRobot or zarr); `None` for log kinds.
+pub fn open_arrays(
+    path: &Path,
+    kind: SourceKind,
+    config: &Config,
+) -> Result<Option<Box<dyn ArraySource>>> {
+    Ok(match kind {
+        SourceKind::Lerobot => Some(Box::new(lerobot::LeRobotSource::open(path)?)),
+        SourceKind::Zarr => Some(Box::new(zarr::ZarrSource::open_mapped(path, config)?)),
+        SourceKind::Mcap | SourceKind::Bag | SourceKind::Rosbag2 => None,
+    })
+}

@@ -3,10 +3,14 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use dpdata_schemas::config::Config;
+use dpdata_schemas::{Episode, EpisodeOrigin};
+use rayon::prelude::*;
 use serde_json::Value;
 use zarrs::array::{Array, ArraySubset};
 use zarrs::filesystem::FilesystemStore;
 
+use super::{ArraySource, BuildEpisode, RawEpisode, EPISODE_BATCH};
 use crate::mapping::{SourceArray, SourceColumn};
 use crate::{Error, Result};
 
@@ -215,15 +219,17 @@ impl ZarrSource {
         })
     }
 
-    /// The arrays as mapping sources (row shapes after axis 0).
-    pub fn source_arrays(&self) -> Vec<SourceArray> {
-        self.arrays
-            .iter()
-            .map(|a| SourceArray {
-                name: a.name.clone(),
-                row_shape: a.shape[1..].iter().map(|d| *d as usize).collect(),
-            })
-            .collect()
+    /// Opens the buffer for an ingest with `config`, which must map its arrays to features.
+    pub fn open_mapped(path: &Path, config: &Config) -> Result<ZarrSource> {
+        let source = ZarrSource::open(path)?;
+        if config.features.is_empty() {
+            let names: Vec<&str> = source.arrays.iter().map(|a| a.name.as_str()).collect();
+            return Err(Error::input(
+                path,
+                format!("a zarr input needs [features] in the config mapping its arrays {names:?} (see presets/pusht.toml)"),
+            ));
+        }
+        Ok(source)
     }
 
     /// Row ranges of every episode.
@@ -288,4 +294,100 @@ where
         .into_iter()
         .map(convert)
         .collect())
+}
+
+impl ArraySource for ZarrSource {
+    /// The arrays, with their row shapes after axis 0.
+    fn arrays(&self) -> Vec<SourceArray> {
+        self.arrays
+            .iter()
+            .map(|a| SourceArray {
+                name: a.name.clone(),
+                row_shape: a.shape[1..].iter().map(|d| *d as usize).collect(),
+            })
+            .collect()
+    }
+
+    fn fps(&self) -> Option<u32> {
+        None
+    }
+
+    fn robot_type(&self) -> Option<String> {
+        None
+    }
+
+    fn warnings(&self) -> Vec<String> {
+        Vec::new()
+    }
+
+    /// Batches of episodes: one read per needed array for the whole batch (so a chunk shared by two
+    /// episodes is decoded once), the episodes built in parallel, and the next batch read and built
+    /// while `sink` writes the current one.
+    fn episodes(
+        &self,
+        index: usize,
+        needed: &[String],
+        build: &BuildEpisode<'_>,
+        sink: &mut dyn FnMut(Vec<Episode>) -> Result<()>,
+    ) -> Result<Vec<String>> {
+        let ranges: Vec<(usize, (u64, u64))> = self
+            .episode_ranges()
+            .into_iter()
+            .enumerate()
+            .filter(|(_, (s, e))| e > s)
+            .collect();
+        let empty = self.episode_ends.len() - ranges.len();
+        let build_batch = |batch: &[(usize, (u64, u64))]| -> Result<Vec<Episode>> {
+            let (first, last) = (batch[0].1 .0, batch[batch.len() - 1].1 .1);
+            let block = needed
+                .iter()
+                .map(|name| self.read_rows(name, first, last).map(|c| (name, c)))
+                .collect::<Result<Vec<_>>>()?;
+            batch
+                .par_iter()
+                .map(|&(episode, (start, end))| {
+                    let rows = (start - first) as usize..(end - first) as usize;
+                    let columns = block
+                        .iter()
+                        .map(|(name, column)| {
+                            let rows = column.rows(rows.clone(), (last - first) as usize);
+                            ((*name).clone(), rows)
+                        })
+                        .collect();
+                    build(RawEpisode {
+                        columns,
+                        length: (end - start) as usize,
+                        task: None,
+                        origin: EpisodeOrigin {
+                            input: index,
+                            source_episode: episode,
+                            from_frame: start as usize,
+                            to_frame: end as usize,
+                        },
+                    })
+                })
+                .collect()
+        };
+        std::thread::scope(|scope| -> Result<()> {
+            let (sender, batches) = std::sync::mpsc::sync_channel::<Result<Vec<Episode>>>(1);
+            scope.spawn(move || {
+                for batch in ranges.chunks(EPISODE_BATCH) {
+                    let built = build_batch(batch);
+                    let failed = built.is_err();
+                    if sender.send(built).is_err() || failed {
+                        break;
+                    }
+                }
+            });
+            for built in batches {
+                sink(built?)?;
+            }
+            Ok(())
+        })?;
+        Ok(if empty > 0 {
+            vec![format!("{empty} empty episodes skipped")]
+        } else {
+            Vec::new()
+        })
+    }
 }
