@@ -40,9 +40,9 @@ pub fn grid(t0: i64, end: i64, fps: u32) -> Result<Vec<i64>, u128> {
     Ok(ticks)
 }
 
-/// The frame period at `fps`, ns.
+/// The frame period at `fps`, ns (at least 1: a config may ask for more than 1e9 frames per second).
 pub fn period_ns(fps: u32) -> i64 {
-    1_000_000_000 / i64::from(fps.max(1))
+    (1_000_000_000 / i64::from(fps.max(1))).max(1)
 }
 
 /// Frame times that follow a reference feature's messages.
@@ -416,6 +416,11 @@ mod tests {
         let frames = reference_ticks(&camera, 60 * MS, camera[90], 10).expect("frames");
         assert_eq!(frames.ticks[0], camera[1]);
         assert!(reference_ticks(&[0, i64::MAX], 0, i64::MAX, 30).is_err());
+        // Past 1e9 fps the period is 1 ns, not 0: no division by zero, no endless loop.
+        assert!(reference_ticks(&camera, 0, camera[90], u32::MAX).is_err());
+        let short = [0, 10, 20];
+        let frames = reference_ticks(&short, 0, 20, u32::MAX).expect("21 frames of 1 ns");
+        assert_eq!(frames.ticks.len(), 21);
         assert_eq!(
             reference_ticks(&[], 0, 10, 30),
             Ok(ReferenceTicks::default())
@@ -448,6 +453,10 @@ mod tests {
             SyncMethod::Asof,
         );
         assert_eq!(start[1], Some((0, 100 * MS)));
+        assert_eq!(
+            least_stale_phase(&sources, 3 * MS, 3 * MS + 10, u32::MAX),
+            0
+        );
     }
 
     #[test]
