@@ -150,12 +150,8 @@ pub fn least_stale_phase(sources: &[(&[i64], SyncMethod)], t0: i64, end: i64, fp
         let stride = ticks.len().div_ceil(PHASE_TICKS).max(1);
         let mut total = 0i128;
         for &tick in ticks.iter().step_by(stride) {
-            for (times, method) in sources {
-                let method = match method {
-                    SyncMethod::Linear => SyncMethod::Nearest,
-                    other => *other,
-                };
-                total += pick(times, tick, method)
+            for &(times, method) in sources {
+                total += pick(times, tick, one_sample(method))
                     .map_or(i128::from(period), |(_, age)| i128::from(age));
             }
         }
@@ -184,6 +180,14 @@ pub fn median(values: &mut [i64]) -> Option<f64> {
     } else {
         (values[mid - 1] as f64 + values[mid] as f64) / 2.0
     })
+}
+
+/// `method` where a tick takes one sample: `linear` falls back to `nearest`.
+fn one_sample(method: SyncMethod) -> SyncMethod {
+    match method {
+        SyncMethod::Linear => SyncMethod::Nearest,
+        other => other,
+    }
 }
 
 /// The index of the latest sample at or before `tick` (the last of equal times).
@@ -278,10 +282,7 @@ pub fn sample_indices(
     ticks: &[i64],
     method: SyncMethod,
 ) -> Vec<Option<(usize, i64)>> {
-    let method = match method {
-        SyncMethod::Linear => SyncMethod::Nearest,
-        other => other,
-    };
+    let method = one_sample(method);
     ticks
         .iter()
         .map(|&tick| match pick(times, tick, method) {
