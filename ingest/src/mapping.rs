@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use dpdata_schemas::config::{Config, SourceConfig};
+use dpdata_schemas::config::{ArraySlice, Config, FeatureSource};
 use dpdata_schemas::images::encode_png;
 use dpdata_schemas::{Column, FeatureShape, FeatureSpec};
 
@@ -68,14 +68,21 @@ pub fn plan(config: &Config, arrays: &[SourceArray], input: &Path) -> Result<Vec
     config
         .features
         .iter()
-        .map(|(name, feature)| {
-            plan_feature(
-                name,
-                &feature.resolved_sources(name)?,
-                feature.names.clone(),
-                arrays,
+        .map(|(name, feature)| match &feature.source {
+            FeatureSource::Arrays(slices) => {
+                plan_feature(name, slices, feature.names.clone(), arrays, input)
+            }
+            FeatureSource::Topics(_) | FeatureSource::Camera { .. } => Err(Error::input(
                 input,
-            )
+                format!(
+                    "features.\"{name}\" reads topic `{}`, but this input has arrays, not topics (map it with `array = ...`)",
+                    feature.source.topics().join("`, `")
+                ),
+            )),
+            FeatureSource::Derived { .. } => Err(Error::input(
+                input,
+                format!("features.\"{name}\" is derived (`from`), which only log inputs support; this input has arrays (map it with `array = ...`)"),
+            )),
         })
         .collect()
 }
@@ -95,7 +102,7 @@ fn pass_through(array: &SourceArray) -> PlannedFeature {
 
 fn plan_feature(
     name: &str,
-    sources: &[SourceConfig],
+    sources: &[ArraySlice],
     names: Option<Vec<String>>,
     arrays: &[SourceArray],
     input: &Path,
@@ -103,15 +110,7 @@ fn plan_feature(
     let key = format!("features.\"{name}\"");
     let mut parts = Vec::new();
     for source in sources {
-        let Some(wanted) = &source.array else {
-            return Err(Error::input(
-                input,
-                format!(
-                    "{key} reads topic `{}`, but this input has arrays, not topics (map it with `array = ...`)",
-                    source.topic.as_deref().unwrap_or_default()
-                ),
-            ));
-        };
+        let wanted = &source.array;
         let array = arrays.iter().find(|a| &a.name == wanted).ok_or_else(|| {
             let known: Vec<&str> = arrays.iter().map(|a| a.name.as_str()).collect();
             Error::input(

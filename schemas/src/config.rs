@@ -5,6 +5,8 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::feature_config::deserialize_features;
+pub use crate::feature_config::{ArraySlice, Derived, FeatureConfig, FeatureSource, TopicFields};
 use crate::log_config::check_seconds;
 pub use crate::log_config::{
     Clock, EpisodeConfig, EpisodeSplit, GridPhase, OnStale, SyncConfig, SyncMethod,
@@ -26,7 +28,7 @@ pub struct Config {
     pub robot_type: Option<String>,
     /// Output features by name (`observation.state`, `action`, `observation.image`, ...). Empty means
     /// every feature of a LeRobot source passes through unchanged.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "deserialize_features")]
     pub features: BTreeMap<String, FeatureConfig>,
     /// Logs: how topics are sampled onto the frame grid.
     #[serde(default)]
@@ -37,143 +39,6 @@ pub struct Config {
     /// How training chunks are cut, represented and normalized.
     #[serde(default)]
     pub chunks: ChunkConfig,
-}
-
-/// Where one output feature comes from.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
-#[serde(deny_unknown_fields)]
-pub struct FeatureConfig {
-    /// The source array (zarr `data/<array>`) or column (LeRobot) the feature is read from.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub array: Option<String>,
-    /// Which dims of that array (after flattening each row) to keep, in order; all when unset.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub dims: Option<Vec<usize>>,
-    /// Logs (MCAP): the topic the feature is read from.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub topic: Option<String>,
-    /// Logs: field paths into the topic's messages (`position{j1,j2}`, `pose.orientation`, `data[0:7]`),
-    /// concatenated in order.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub fields: Vec<String>,
-    /// Several sources concatenated in order, instead of `array`/`dims` or `topic`/`fields`.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub sources: Vec<SourceConfig>,
-    /// Logs: a camera topic (`sensor_msgs/Image` or `CompressedImage`) becomes an RGB image feature of
-    /// `[height, width]`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub image: Option<[u32; 2]>,
-    /// Logs: how this feature is sampled onto the frame grid (overrides `sync.method`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub sync: Option<SyncMethod>,
-    /// Logs: the oldest sample a frame may use, in seconds (overrides `sync.max_staleness`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub max_staleness: Option<f64>,
-    /// Logs: derive the feature instead of reading it (`from = "next_state"`: the state of the next
-    /// frame, the last frame of each episode dropped).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub from: Option<Derived>,
-    /// With `from = "next_state"`: the state feature; unset = `chunks.relative_to`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub state: Option<String>,
-    /// Per-dim names written to `meta/info.json`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub names: Option<Vec<String>>,
-}
-
-/// A feature computed from another.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Derived {
-    /// The state one frame later.
-    NextState,
-}
-
-/// One source of a concatenated feature: an array (zarr, LeRobot) or a topic (logs).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
-#[serde(deny_unknown_fields)]
-pub struct SourceConfig {
-    /// The source array or column.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub array: Option<String>,
-    /// Which dims of it (of the topic's fields, flattened) to keep; all when unset.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub dims: Option<Vec<usize>>,
-    /// The topic.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub topic: Option<String>,
-    /// Field paths into the topic's messages.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub fields: Vec<String>,
-}
-
-impl FeatureConfig {
-    /// The sources of this feature in concatenation order (`array`/`dims`, `topic`/`fields` or
-    /// `sources`); empty for a derived feature.
-    pub fn resolved_sources(&self, feature: &str) -> Result<Vec<SourceConfig>> {
-        let key = format!("features.\"{feature}\"");
-        let inline = SourceConfig {
-            array: self.array.clone(),
-            dims: self.dims.clone(),
-            topic: self.topic.clone(),
-            fields: self.fields.clone(),
-        };
-        let has_inline = inline != SourceConfig::default();
-        let sources = match (has_inline, self.sources.is_empty(), self.from) {
-            (_, _, Some(_)) if has_inline || !self.sources.is_empty() => {
-                return Err(Error::config(
-                    key,
-                    "a derived feature (`from`) has no `array`, `topic` or `sources`",
-                ))
-            }
-            (_, _, Some(_)) => return Ok(Vec::new()),
-            (true, false, _) => return Err(Error::config(
-                key,
-                "set either `array`/`topic` (with `dims`/`fields`) or `sources = [...]`, not both",
-            )),
-            (false, true, _) => return Err(Error::config(
-                key,
-                "no source: add `array = \"<name>\"`, `topic = \"/<topic>\"` or `sources = [...]`",
-            )),
-            (true, true, _) => vec![inline],
-            (false, false, _) => self.sources.clone(),
-        };
-        for (i, source) in sources.iter().enumerate() {
-            let at = if self.sources.is_empty() {
-                key.clone()
-            } else {
-                format!("{key}.sources[{i}]")
-            };
-            match (&source.array, &source.topic) {
-                (Some(_), Some(_)) => {
-                    return Err(Error::config(at, "set `array` or `topic`, not both"))
-                }
-                (None, None) => {
-                    return Err(Error::config(at, "needs `array = ...` or `topic = ...`"))
-                }
-                (Some(_), None) if !source.fields.is_empty() => {
-                    return Err(Error::config(
-                        at,
-                        "`fields` select message fields of a `topic`; an `array` takes `dims`",
-                    ))
-                }
-                (None, Some(_)) if source.fields.is_empty() && self.image.is_none() => {
-                    return Err(Error::config(
-                        at,
-                        "a topic needs `fields = [...]` (for example [\"position\"]), or `image = [H, W]` for a camera",
-                    ))
-                }
-                _ => {}
-            }
-        }
-        if self.image.is_some() && (sources.len() != 1 || sources[0].topic.is_none()) {
-            return Err(Error::config(
-                format!("{key}.image"),
-                "an image feature reads exactly one camera `topic`",
-            ));
-        }
-        Ok(sources)
-    }
 }
 
 /// The action representation the model is trained on.
@@ -350,11 +215,13 @@ impl Config {
             if name.trim().is_empty() {
                 return Err(Error::config("features", "a feature name is empty"));
             }
-            feature.resolved_sources(name)?;
             if let Some(seconds) = feature.max_staleness {
                 check_seconds(&format!("features.\"{name}\".max_staleness"), seconds)?;
             }
-            if let Some(state) = &feature.state {
+            if let FeatureSource::Derived {
+                state: Some(state), ..
+            } = &feature.source
+            {
                 if !self.features.contains_key(state) {
                     return Err(Error::config(
                         format!("features.\"{name}\".state"),
@@ -366,7 +233,7 @@ impl Config {
         self.sync.validate()?;
         if let Some(reference) = &self.sync.reference {
             match self.features.get(reference) {
-                Some(f) if f.from.is_none() => {}
+                Some(f) if !matches!(f.source, FeatureSource::Derived { .. }) => {}
                 Some(_) => {
                     return Err(Error::config(
                         "sync.reference",
@@ -556,13 +423,7 @@ mod tests {
             "[features.a]\nsources = [{ array = \"y\", dims = [1] }, { array = \"z\" }]\n",
         )
         .expect("sources");
-        assert_eq!(
-            ok.features["a"]
-                .resolved_sources("a")
-                .expect("resolved")
-                .len(),
-            2
-        );
+        assert_eq!(ok.features["a"].source.arrays(), ["y", "z"]);
     }
 
     #[test]

@@ -13,6 +13,7 @@ pub mod dataset;
 pub mod episode;
 pub mod episode_modes;
 mod error;
+pub mod feature_config;
 pub mod images;
 pub mod lerobot;
 pub mod log_config;

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use dpdata_schemas::config::{Config, Derived, SyncMethod};
+use dpdata_schemas::config::{Config, Derived, FeatureSource as ConfigSource, SyncMethod};
 
 use crate::message::path::FieldPath;
 use crate::{Error, Result};
@@ -86,57 +86,66 @@ impl LogPlan {
         };
         for (name, feature) in &config.features {
             let key = format!("features.\"{name}\"");
-            let sources = feature.resolved_sources(name)?;
-            let source = if let Some(Derived::NextState) = feature.from {
-                let state = feature
-                    .state
-                    .clone()
-                    .unwrap_or_else(|| config.chunks.relative_to.clone());
-                match config.features.get(&state) {
-                    Some(f) if f.from.is_none() && f.image.is_none() => {}
-                    _ => {
-                        return Err(Error::input(
-                            input,
-                            format!("{key}: `from = \"next_state\"` needs `{state}` to be a vector feature read from a topic (set `state = ...`)"),
-                        ))
+            let source = match &feature.source {
+                ConfigSource::Derived {
+                    from: Derived::NextState,
+                    state,
+                } => {
+                    let state = state
+                        .clone()
+                        .unwrap_or_else(|| config.chunks.relative_to.clone());
+                    match config.features.get(&state).map(|f| &f.source) {
+                        Some(ConfigSource::Topics(_)) => {}
+                        _ => {
+                            return Err(Error::input(
+                                input,
+                                format!("{key}: `from = \"next_state\"` needs `{state}` to be a vector feature read from a topic (set `state = ...`)"),
+                            ))
+                        }
                     }
+                    FeatureSource::NextState(state)
                 }
-                FeatureSource::NextState(state)
-            } else if let Some([height, width]) = feature.image {
-                plan.image_slots += 1;
-                FeatureSource::Image {
-                    topic: sources[0].topic.clone().unwrap_or_default(),
+                ConfigSource::Camera {
+                    topic,
                     height,
                     width,
-                    slot: plan.image_slots - 1,
+                } => {
+                    plan.image_slots += 1;
+                    FeatureSource::Image {
+                        topic: topic.clone(),
+                        height: *height,
+                        width: *width,
+                        slot: plan.image_slots - 1,
+                    }
                 }
-            } else {
-                let mut vectors = Vec::new();
-                for source in sources {
-                    let Some(topic) = source.topic else {
-                        return Err(Error::input(
-                            input,
-                            format!(
-                                "{key} reads array `{}`, but a log has topics (map it with `topic = ...` and `fields = [...]`)",
-                                source.array.unwrap_or_default()
-                            ),
-                        ));
-                    };
-                    let fields = source
-                        .fields
-                        .iter()
-                        .map(|f| FieldPath::parse(f))
-                        .collect::<std::result::Result<Vec<_>, _>>()
-                        .map_err(|e| Error::input(input, format!("{key}: {e}")))?;
-                    vectors.push(VectorSource {
-                        topic,
-                        fields,
-                        dims: source.dims,
-                        slot: plan.vector_slots,
-                    });
-                    plan.vector_slots += 1;
+                ConfigSource::Arrays(_) => {
+                    return Err(Error::input(
+                        input,
+                        format!(
+                            "{key} reads array `{}`, but a log has topics (map it with `topic = ...` and `fields = [...]`)",
+                            feature.source.arrays().join("`, `")
+                        ),
+                    ));
                 }
-                FeatureSource::Vector(vectors)
+                ConfigSource::Topics(topics) => {
+                    let mut vectors = Vec::new();
+                    for source in topics {
+                        let fields = source
+                            .fields
+                            .iter()
+                            .map(|f| FieldPath::parse(f))
+                            .collect::<std::result::Result<Vec<_>, _>>()
+                            .map_err(|e| Error::input(input, format!("{key}: {e}")))?;
+                        vectors.push(VectorSource {
+                            topic: source.topic.clone(),
+                            fields,
+                            dims: source.dims.clone(),
+                            slot: plan.vector_slots,
+                        });
+                        plan.vector_slots += 1;
+                    }
+                    FeatureSource::Vector(vectors)
+                }
             };
             plan.features.push(LogFeature {
                 name: name.clone(),

@@ -1,0 +1,438 @@
+//! `[features."<name>"]`: where one output feature comes from. The TOML keys (`array`, `topic`,
+//! `sources`, `image`, `from`) cover four exclusive kinds of source; they are resolved into one
+//! [`FeatureSource`] when the config is read, so every reader of the config matches on the kind.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::log_config::SyncMethod;
+use crate::{Error, Result};
+
+/// Where one output feature comes from, and how a log samples it onto the frame grid.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(into = "FeatureToml")]
+pub struct FeatureConfig {
+    /// The kind of source and what it names.
+    pub source: FeatureSource,
+    /// Logs: how this feature is sampled onto the frame grid (overrides `sync.method`).
+    pub sync: Option<SyncMethod>,
+    /// Logs: the oldest sample a frame may use, in seconds (overrides `sync.max_staleness`).
+    pub max_staleness: Option<f64>,
+    /// Per-dim names written to `meta/info.json`.
+    pub names: Option<Vec<String>>,
+}
+
+/// The four exclusive kinds of feature source.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FeatureSource {
+    /// Arrays of a zarr store or columns of a LeRobot dataset, concatenated in order.
+    Arrays(Vec<ArraySlice>),
+    /// Message fields of log topics, concatenated in order.
+    Topics(Vec<TopicFields>),
+    /// A log's camera topic (`sensor_msgs/Image` or `CompressedImage`) as an RGB image.
+    Camera {
+        /// The camera topic.
+        topic: String,
+        /// Output height in pixels.
+        height: u32,
+        /// Output width in pixels.
+        width: u32,
+    },
+    /// A log feature computed from another instead of read.
+    Derived {
+        /// What is computed.
+        from: Derived,
+        /// The state feature it is computed from; unset = `chunks.relative_to`.
+        state: Option<String>,
+    },
+}
+
+/// A feature computed from another.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Derived {
+    /// The state one frame later (the last frame of each episode is dropped).
+    NextState,
+}
+
+/// One array (zarr `data/<array>`) or column (LeRobot) of a concatenated feature.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArraySlice {
+    /// The array or column name.
+    pub array: String,
+    /// Which dims of it (after flattening each row) to keep, in order; all when unset.
+    pub dims: Option<Vec<usize>>,
+}
+
+/// One topic of a concatenated log feature.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TopicFields {
+    /// The topic.
+    pub topic: String,
+    /// Field paths into its messages (`position{j1,j2}`, `pose.orientation`, `data[0:7]`),
+    /// concatenated in order.
+    pub fields: Vec<String>,
+    /// Which dims of the fields, flattened, to keep; all when unset.
+    pub dims: Option<Vec<usize>>,
+}
+
+impl FeatureSource {
+    /// Whether the feature is read from log topics (fields or a camera), not derived or from arrays.
+    pub fn reads_topics(&self) -> bool {
+        matches!(
+            self,
+            FeatureSource::Topics(_) | FeatureSource::Camera { .. }
+        )
+    }
+
+    /// The topics the feature reads, in order.
+    pub fn topics(&self) -> Vec<&str> {
+        match self {
+            FeatureSource::Topics(topics) => topics.iter().map(|t| t.topic.as_str()).collect(),
+            FeatureSource::Camera { topic, .. } => vec![topic.as_str()],
+            FeatureSource::Arrays(_) | FeatureSource::Derived { .. } => Vec::new(),
+        }
+    }
+
+    /// The arrays the feature reads, in order.
+    pub fn arrays(&self) -> Vec<&str> {
+        match self {
+            FeatureSource::Arrays(arrays) => arrays.iter().map(|a| a.array.as_str()).collect(),
+            _ => Vec::new(),
+        }
+    }
+}
+
+/// The TOML form of a feature, as written in `dpdata.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct FeatureToml {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    array: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    dims: Option<Vec<usize>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    topic: Option<String>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    fields: Vec<String>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    sources: Vec<SourceToml>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    image: Option<[u32; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    sync: Option<SyncMethod>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    max_staleness: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    from: Option<Derived>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    state: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    names: Option<Vec<String>>,
+}
+
+/// The TOML form of one entry of `sources = [...]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct SourceToml {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    array: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    dims: Option<Vec<usize>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    topic: Option<String>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    fields: Vec<String>,
+}
+
+/// Deserializes `[features]`, resolving each feature's kind with errors that name its key.
+pub(crate) fn deserialize_features<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> std::result::Result<BTreeMap<String, FeatureConfig>, D::Error> {
+    BTreeMap::<String, FeatureToml>::deserialize(d)?
+        .into_iter()
+        .map(|(name, toml)| {
+            let feature = FeatureConfig::resolve(&name, toml).map_err(serde::de::Error::custom)?;
+            Ok((name, feature))
+        })
+        .collect()
+}
+
+impl FeatureConfig {
+    fn resolve(name: &str, toml: FeatureToml) -> Result<FeatureConfig> {
+        let key = format!("features.\"{name}\"");
+        let inline = SourceToml {
+            array: toml.array,
+            dims: toml.dims,
+            topic: toml.topic,
+            fields: toml.fields,
+        };
+        let has_inline = inline != SourceToml::default();
+        let listed = !toml.sources.is_empty();
+        if let Some(from) = toml.from {
+            if has_inline || listed || toml.image.is_some() {
+                return Err(Error::config(
+                    key,
+                    "a derived feature (`from`) has no `array`, `topic`, `image` or `sources`",
+                ));
+            }
+            return Ok(FeatureConfig {
+                source: FeatureSource::Derived {
+                    from,
+                    state: toml.state,
+                },
+                sync: toml.sync,
+                max_staleness: toml.max_staleness,
+                names: toml.names,
+            });
+        }
+        if toml.state.is_some() {
+            return Err(Error::config(
+                format!("{key}.state"),
+                "names the state of a derived feature: it goes with `from = \"next_state\"`",
+            ));
+        }
+        let sources = match (has_inline, listed) {
+            (true, true) => return Err(Error::config(
+                key,
+                "set either `array`/`topic` (with `dims`/`fields`) or `sources = [...]`, not both",
+            )),
+            (false, false) => return Err(Error::config(
+                key,
+                "no source: add `array = \"<name>\"`, `topic = \"/<topic>\"` or `sources = [...]`",
+            )),
+            (true, false) => vec![inline],
+            (false, true) => toml.sources,
+        };
+        let at = |i: usize| match listed {
+            true => format!("{key}.sources[{i}]"),
+            false => key.clone(),
+        };
+        let mut arrays = Vec::new();
+        let mut topics = Vec::new();
+        for (i, source) in sources.into_iter().enumerate() {
+            match (source.array, source.topic) {
+                (Some(_), Some(_)) => {
+                    return Err(Error::config(at(i), "set `array` or `topic`, not both"))
+                }
+                (None, None) => {
+                    return Err(Error::config(at(i), "needs `array = ...` or `topic = ...`"))
+                }
+                (Some(_), None) if !source.fields.is_empty() => {
+                    return Err(Error::config(
+                        at(i),
+                        "`fields` select message fields of a `topic`; an `array` takes `dims`",
+                    ))
+                }
+                (Some(array), None) => arrays.push(ArraySlice {
+                    array,
+                    dims: source.dims,
+                }),
+                (None, Some(_)) if source.fields.is_empty() && toml.image.is_none() => {
+                    return Err(Error::config(
+                        at(i),
+                        "a topic needs `fields = [...]` (for example [\"position\"]), or `image = [H, W]` for a camera",
+                    ))
+                }
+                (None, Some(topic)) => topics.push(TopicFields {
+                    topic,
+                    fields: source.fields,
+                    dims: source.dims,
+                }),
+            }
+        }
+        let source = match (toml.image, arrays.is_empty(), topics.len()) {
+            (Some([height, width]), true, 1) if topics[0].fields.is_empty() => {
+                FeatureSource::Camera {
+                    topic: topics.remove(0).topic,
+                    height,
+                    width,
+                }
+            }
+            (Some(_), _, _) => {
+                return Err(Error::config(
+                    format!("{key}.image"),
+                    "an image feature reads exactly one camera `topic`, without `fields`",
+                ))
+            }
+            (None, false, 0) => FeatureSource::Arrays(arrays),
+            (None, true, _) => FeatureSource::Topics(topics),
+            (None, false, _) => {
+                return Err(Error::config(
+                    key,
+                    "mixes arrays and topics: an input has one or the other, so a feature reads arrays only or topics only",
+                ))
+            }
+        };
+        Ok(FeatureConfig {
+            source,
+            sync: toml.sync,
+            max_staleness: toml.max_staleness,
+            names: toml.names,
+        })
+    }
+}
+
+impl From<FeatureConfig> for FeatureToml {
+    fn from(feature: FeatureConfig) -> FeatureToml {
+        let mut toml = FeatureToml {
+            sync: feature.sync,
+            max_staleness: feature.max_staleness,
+            names: feature.names,
+            ..FeatureToml::default()
+        };
+        match feature.source {
+            FeatureSource::Arrays(mut arrays) if arrays.len() == 1 => {
+                let slice = arrays.remove(0);
+                toml.array = Some(slice.array);
+                toml.dims = slice.dims;
+            }
+            FeatureSource::Arrays(arrays) => {
+                toml.sources = arrays
+                    .into_iter()
+                    .map(|a| SourceToml {
+                        array: Some(a.array),
+                        dims: a.dims,
+                        ..SourceToml::default()
+                    })
+                    .collect();
+            }
+            FeatureSource::Topics(mut topics) if topics.len() == 1 => {
+                let topic = topics.remove(0);
+                toml.topic = Some(topic.topic);
+                toml.fields = topic.fields;
+                toml.dims = topic.dims;
+            }
+            FeatureSource::Topics(topics) => {
+                toml.sources = topics
+                    .into_iter()
+                    .map(|t| SourceToml {
+                        topic: Some(t.topic),
+                        fields: t.fields,
+                        dims: t.dims,
+                        ..SourceToml::default()
+                    })
+                    .collect();
+            }
+            FeatureSource::Camera {
+                topic,
+                height,
+                width,
+            } => {
+                toml.topic = Some(topic);
+                toml.image = Some([height, width]);
+            }
+            FeatureSource::Derived { from, state } => {
+                toml.from = Some(from);
+                toml.state = state;
+            }
+        }
+        toml
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::Config;
+
+    use super::*;
+
+    fn feature(body: &str) -> Result<FeatureConfig> {
+        let mut config = Config::parse(&format!("[features.f]\n{body}\n"))?;
+        Ok(config.features.remove("f").expect("feature f"))
+    }
+
+    #[test]
+    fn each_kind_resolves_from_its_keys() {
+        let arrays = feature("sources = [{ array = \"y\", dims = [1] }, { array = \"z\" }]")
+            .expect("arrays");
+        assert_eq!(
+            arrays.source,
+            FeatureSource::Arrays(vec![
+                ArraySlice {
+                    array: "y".into(),
+                    dims: Some(vec![1])
+                },
+                ArraySlice {
+                    array: "z".into(),
+                    dims: None
+                },
+            ])
+        );
+        let topics = feature("topic = \"/joint\"\nfields = [\"position\"]\nsync = \"linear\"")
+            .expect("topics");
+        assert_eq!(topics.source.topics(), ["/joint"]);
+        assert_eq!(topics.sync, Some(SyncMethod::Linear));
+        let camera = feature("topic = \"/cam\"\nimage = [48, 64]").expect("camera");
+        assert_eq!(
+            camera.source,
+            FeatureSource::Camera {
+                topic: "/cam".into(),
+                height: 48,
+                width: 64
+            }
+        );
+        let derived = feature("from = \"next_state\"\nstate = \"s\"");
+        // `state` must name a configured feature: the config's own check, after resolving.
+        assert!(derived
+            .expect_err("no s")
+            .to_string()
+            .contains("no feature `s`"));
+    }
+
+    #[test]
+    fn mixed_or_misplaced_keys_are_refused_with_their_key() {
+        for (body, key, says) in [
+            (
+                "array = \"x\"\nsources = [{ array = \"y\" }]",
+                "features.\"f\"",
+                "not both",
+            ),
+            ("dims = [0]", "features.\"f\"", "needs `array"),
+            (
+                "sources = [{ array = \"a\" }, { topic = \"/t\", fields = [\"x\"] }]",
+                "features.\"f\"",
+                "mixes arrays and topics",
+            ),
+            (
+                "sources = [{ topic = \"/t\" }]",
+                "sources[0]",
+                "a topic needs `fields",
+            ),
+            (
+                "array = \"img\"\nimage = [4, 4]",
+                "features.\"f\".image",
+                "one camera `topic`",
+            ),
+            (
+                "array = \"a\"\nstate = \"s\"",
+                "features.\"f\".state",
+                "next_state",
+            ),
+            (
+                "from = \"next_state\"\ntopic = \"/t\"",
+                "features.\"f\"",
+                "derived feature",
+            ),
+        ] {
+            let text = feature(body).expect_err(body).to_string();
+            assert!(text.contains(key) && text.contains(says), "{body}: {text}");
+        }
+    }
+
+    #[test]
+    fn every_kind_renders_back_to_the_same_feature() {
+        for body in [
+            "array = \"x\"\ndims = [0, 2]\nnames = [\"a\", \"b\"]",
+            "sources = [{ array = \"y\", dims = [1] }, { array = \"z\" }]",
+            "topic = \"/j\"\nfields = [\"position{j1}\"]\nmax_staleness = 0.2",
+            "sources = [{ topic = \"/a\", fields = [\"x\"] }, { topic = \"/b\", fields = [\"y\"], dims = [0] }]",
+            "topic = \"/cam\"\nimage = [8, 8]\nsync = \"nearest\"",
+        ] {
+            let config = Config::parse(&format!("[features.f]\n{body}\n")).expect(body);
+            let rendered = Config::parse(&config.render()).expect("rendered parses");
+            assert_eq!(rendered, config, "{body}");
+        }
+    }
+}
