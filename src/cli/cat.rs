@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::Path;
 
-use dpdata_ingest::message::Codec;
+use dpdata_ingest::message::{Codec, MessageError};
 use dpdata_ingest::{logs, SourceKind};
 use serde_json::json;
 
@@ -14,7 +14,7 @@ use serde_json::json;
 /// no message at all could be decoded, that is an error naming the file.
 pub fn run(path: &Path, topics: &[String], limit: Option<usize>) -> anyhow::Result<()> {
     // Keyed by topic too: the channel ids of a split bag's files overlap.
-    let mut codecs: BTreeMap<(u16, String), Result<Codec, String>> = BTreeMap::new();
+    let mut codecs: BTreeMap<(u16, String), Result<Codec, MessageError>> = BTreeMap::new();
     let mut counts: BTreeMap<String, (u64, u64)> = BTreeMap::new();
     let mut out = std::io::BufWriter::new(std::io::stdout());
     let mut printed = 0usize;
@@ -47,7 +47,7 @@ pub fn run(path: &Path, topics: &[String], limit: Option<usize>) -> anyhow::Resu
             }
             Err(error) => {
                 count.1 += 1;
-                line["error"] = error.into();
+                line["error"] = error.to_string().into();
             }
         }
         printed += 1;

@@ -79,7 +79,8 @@ pub fn ros_message(data: &[u8]) -> Result<Outcome, String> {
     let codec = Codec::for_channel(
         encoding,
         Some(("fuzz_msgs/msg/Root", schema_encoding, definition)),
-    )?;
+    )
+    .map_err(|e| e.to_string())?;
     decode_with_paths(codec, payload)
 }
 
@@ -111,8 +112,8 @@ pub fn json_message(data: &[u8]) -> Result<Outcome, String> {
     let whole = Codec::Json.decode_json(message);
     let mut decoded = u64::from(whole.is_ok());
     let path = std::str::from_utf8(path).map_err(|e| e.to_string())?;
-    let path = FieldPath::parse(path)?;
-    let extractor = Extractor::new(Codec::Json, vec![path])?;
+    let path = FieldPath::parse(path).map_err(|e| e.to_string())?;
+    let extractor = Extractor::new(Codec::Json, vec![path]).map_err(|e| e.to_string())?;
     decoded += u64::from(extractor.extract(message).is_ok());
     Ok(Outcome { read: 1, decoded })
 }
@@ -149,7 +150,7 @@ pub fn bag_batch(data: &[u8]) -> Result<Outcome, String> {
         })),
         metadata: BTreeMap::new(),
     };
-    let codec = Codec::of(&channel)?;
+    let codec = Codec::of(&channel).map_err(|e| e.to_string())?;
     let mut outcome = Outcome::default();
     while let Some((length, rest)) = messages.split_first_chunk::<4>() {
         let length = (u32::from_le_bytes(*length) as usize).min(rest.len());

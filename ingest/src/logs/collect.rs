@@ -150,7 +150,7 @@ fn build_feed(
             marker,
         }));
     }
-    let codec = codec?;
+    let codec = codec.map_err(|e| e.to_string())?;
     let stamp = match (clock, &codec) {
         (Clock::HeaderStamp, Codec::Ros { registry, .. })
             if registry.root_def().field_index("header").is_some() =>
@@ -259,7 +259,7 @@ impl<'a> Collector<'a> {
         if let Some(extractor) = &feed.extractor {
             let extracted = &mut self.scratch;
             if let Err(reason) = extractor.extract_into(message.data, extracted) {
-                return counts.skip(reason);
+                return counts.skip(reason.to_string());
             }
             let range = |first: usize, count: usize| {
                 let start = extracted.starts[first];
@@ -301,7 +301,7 @@ impl<'a> Collector<'a> {
         for (slot, reader) in &feed.images {
             match reader.payload(message.data) {
                 Ok(payload) => self.images[*slot].push((time, payload)),
-                Err(reason) => return counts.skip(reason),
+                Err(reason) => return counts.skip(reason.to_string()),
             }
         }
         if !feed.vectors.is_empty() || !feed.images.is_empty() {

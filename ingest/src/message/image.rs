@@ -9,7 +9,7 @@ use image::RgbImage;
 use super::definition::Registry;
 use super::value::{decode_message, Keep, Value};
 use super::wire::{Cursor, WireFormat};
-use super::Codec;
+use super::{Codec, MessageError};
 
 /// The bytes of one camera message, not yet decoded.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -56,22 +56,22 @@ pub struct ImageReader {
 
 impl ImageReader {
     /// A reader for a channel whose type is `sensor_msgs/Image` or `sensor_msgs/CompressedImage`.
-    pub fn new(codec: &Codec) -> Result<ImageReader, String> {
+    pub fn new(codec: &Codec) -> Result<ImageReader, MessageError> {
         let Codec::Ros { registry, format } = codec else {
-            return Err(
+            return Err(MessageError::Unsupported(
                 "images come from sensor_msgs/Image or sensor_msgs/CompressedImage, not JSON"
                     .into(),
-            );
+            ));
         };
         let def = registry.root_def();
         // Every field looked up is one the payload needs, so it goes into the keep mask.
         let mut fields = vec![None; def.fields.len()];
         let mut index = |name: &str| {
-            let at = def
-                .field_index(name)
-                .ok_or_else(|| format!("{} has no field `{name}`", def.name))?;
+            let at = def.field_index(name).ok_or_else(|| {
+                MessageError::Unsupported(format!("{} has no field `{name}`", def.name))
+            })?;
             fields[at] = Some(Keep::All);
-            Ok::<usize, String>(at)
+            Ok::<usize, MessageError>(at)
         };
         let kind = match def.name.as_str() {
             "sensor_msgs/Image" => Kind::Raw {
@@ -85,9 +85,9 @@ impl ImageReader {
                 data: index("data")?,
             },
             other => {
-                return Err(format!(
+                return Err(MessageError::Unsupported(format!(
                 "{other} is not an image type (sensor_msgs/Image or sensor_msgs/CompressedImage)"
-            ))
+            )))
             }
         };
         Ok(ImageReader {
@@ -99,15 +99,17 @@ impl ImageReader {
     }
 
     /// The payload of one message.
-    pub fn payload(&self, data: &[u8]) -> Result<ImagePayload, String> {
+    pub fn payload(&self, data: &[u8]) -> Result<ImagePayload, MessageError> {
         let mut cursor = Cursor::new(data, self.format)?;
         let Value::Struct(mut fields) = decode_message(&self.registry, &mut cursor, &self.keep)?
         else {
-            return Err("not a message".into());
+            return Err(MessageError::Image("not a message".into()));
         };
         let number = |fields: &[Value], i: usize| match fields.get(i) {
             Some(Value::UInt(v)) => Ok(*v as u32),
-            _ => Err("a size field is not an unsigned integer".to_string()),
+            _ => Err(MessageError::Image(
+                "a size field is not an unsigned integer".into(),
+            )),
         };
         // The pixels are moved out of the decoded message, not copied.
         let take_bytes = |fields: &mut [Value], i: usize| match fields
@@ -115,7 +117,7 @@ impl ImageReader {
             .map(|v| std::mem::replace(v, Value::Skipped))
         {
             Some(Value::Bytes(b)) => Ok(b),
-            _ => Err("`data` is not a byte array".to_string()),
+            _ => Err(MessageError::Image("`data` is not a byte array".into())),
         };
         Ok(match self.kind {
             Kind::Raw {
@@ -156,10 +158,11 @@ impl ImagePayload {
     }
 
     /// The frame as RGB rows of `width` x `height` pixels (resized with a triangle filter if needed).
-    pub fn to_rgb(&self, height: u32, width: u32) -> Result<Vec<u8>, String> {
+    pub fn to_rgb(&self, height: u32, width: u32) -> Result<Vec<u8>, MessageError> {
+        let bad = |reason: String| MessageError::Image(reason);
         let image = match self {
             ImagePayload::Compressed(bytes) => {
-                let frame = decode(bytes, "compressed image").map_err(|e| e.to_string())?;
+                let frame = decode(bytes, "compressed image").map_err(|e| bad(e.to_string()))?;
                 let pixels = expand(&frame.pixels, frame.channels as usize, false)?;
                 RgbImage::from_raw(frame.width, frame.height, pixels)
             }
@@ -176,16 +179,16 @@ impl ImagePayload {
                     "rgba8" => (4, false),
                     "bgra8" => (4, true),
                     "mono8" | "8UC1" => (1, false),
-                    other => return Err(format!("image encoding `{other}` is not supported (rgb8, bgr8, rgba8, bgra8, mono8)")),
+                    other => return Err(bad(format!("image encoding `{other}` is not supported (rgb8, bgr8, rgba8, bgra8, mono8)"))),
                 };
                 let row = *w as usize * channels;
                 let step = *step as usize;
                 if step < row || data.len() < step * (*h as usize).saturating_sub(1) + row {
-                    return Err(format!(
+                    return Err(bad(format!(
                         "a {w}x{h} {encoding} image needs {} bytes with step {step}, it has {}",
                         step * *h as usize,
                         data.len()
-                    ));
+                    )));
                 }
                 let mut packed = Vec::with_capacity(row * *h as usize);
                 for r in 0..*h as usize {
@@ -194,7 +197,7 @@ impl ImagePayload {
                 RgbImage::from_raw(*w, *h, expand(&packed, channels, bgr)?)
             }
         }
-        .ok_or("image size does not match its pixels")?;
+        .ok_or_else(|| bad("image size does not match its pixels".into()))?;
         let image = if image.dimensions() == (width, height) {
             image
         } else {
@@ -205,7 +208,7 @@ impl ImagePayload {
 }
 
 /// `channels`-channel pixels as RGB (gray replicated, alpha dropped, BGR swapped).
-fn expand(pixels: &[u8], channels: usize, bgr: bool) -> Result<Vec<u8>, String> {
+fn expand(pixels: &[u8], channels: usize, bgr: bool) -> Result<Vec<u8>, MessageError> {
     let mut out = Vec::with_capacity(pixels.len() / channels.max(1) * 3);
     match channels {
         1 => pixels.iter().for_each(|g| out.extend([*g, *g, *g])),
@@ -216,7 +219,7 @@ fn expand(pixels: &[u8], channels: usize, bgr: bool) -> Result<Vec<u8>, String> 
                 out.extend([p[0], p[1], p[2]]);
             }
         }),
-        other => return Err(format!("{other} channels")),
+        other => return Err(MessageError::Image(format!("{other} channels"))),
     }
     Ok(out)
 }
@@ -255,6 +258,10 @@ mod tests {
             step: 1920,
             data: vec![0; 30],
         };
-        assert!(short.to_rgb(4, 4).expect_err("short").contains("needs"));
+        assert!(short
+            .to_rgb(4, 4)
+            .expect_err("short")
+            .to_string()
+            .contains("needs"));
     }
 }

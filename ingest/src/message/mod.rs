@@ -2,11 +2,14 @@
 //! and JSON (`jsonschema` or schemaless), compiled once per channel.
 
 pub mod definition;
+mod error;
 pub mod image;
 pub mod path;
 pub mod to_json;
 pub mod value;
 pub mod wire;
+
+pub use error::MessageError;
 
 use definition::{Dialect, Registry};
 use path::{CompiledPath, FieldPath};
@@ -42,24 +45,25 @@ impl Codec {
     pub fn for_channel(
         message_encoding: &str,
         schema: Option<(&str, &str, &[u8])>,
-    ) -> Result<Codec, String> {
+    ) -> Result<Codec, MessageError> {
+        let unsupported = |why: String| Err(MessageError::Unsupported(why));
         let (format, dialect) = match message_encoding {
             "json" => return Ok(Codec::Json),
             "cdr" => (WireFormat::Cdr, Dialect::Ros2),
             "ros1" => (WireFormat::Ros1, Dialect::Ros1),
             other => {
-                return Err(format!(
+                return unsupported(format!(
                     "message encoding `{other}` is not supported (cdr, ros1 and json are)"
                 ))
             }
         };
         let Some((name, encoding, data)) = schema else {
-            return Err(format!(
+            return unsupported(format!(
                 "`{message_encoding}` messages without a schema cannot be decoded"
             ));
         };
         if is_service_event(name) {
-            return Err(format!("service event schema {name}, skipped"));
+            return unsupported(format!("service event schema {name}, skipped"));
         }
         let expected = if dialect == Dialect::Ros2 {
             "ros2msg"
@@ -67,25 +71,28 @@ impl Codec {
             "ros1msg"
         };
         if encoding != expected {
-            return Err(format!(
+            return unsupported(format!(
                 "schema encoding `{encoding}` is not supported for `{message_encoding}` messages (use {expected})"
             ));
         }
         if data.len() > MAX_DEFINITION_BYTES {
-            return Err(format!(
+            return unsupported(format!(
                 "the definition of {name} is {} bytes, more than the {MAX_DEFINITION_BYTES} a message definition may have",
                 data.len()
             ));
         }
-        let text = std::str::from_utf8(data)
-            .map_err(|_| format!("the definition of {name} is not UTF-8"))?;
-        let registry = Registry::parse(name, text, dialect)
-            .map_err(|e| format!("definition of {name}: {e}"))?;
+        let Ok(text) = std::str::from_utf8(data) else {
+            return unsupported(format!("the definition of {name} is not UTF-8"));
+        };
+        let registry = match Registry::parse(name, text, dialect) {
+            Ok(registry) => registry,
+            Err(e) => return unsupported(format!("definition of {name}: {e}")),
+        };
         Ok(Codec::Ros { registry, format })
     }
 
     /// The codec for an MCAP channel (or a bag connection shown as one), or why it has none.
-    pub fn of(channel: &crate::source::mcap::McapChannel) -> Result<Codec, String> {
+    pub fn of(channel: &crate::source::mcap::McapChannel) -> Result<Codec, MessageError> {
         let schema = channel
             .schema
             .as_ref()
@@ -94,9 +101,11 @@ impl Codec {
     }
 
     /// Decodes one whole message as JSON (field names and values), for `dpdata cat`.
-    pub fn decode_json(&self, data: &[u8]) -> Result<serde_json::Value, String> {
+    pub fn decode_json(&self, data: &[u8]) -> Result<serde_json::Value, MessageError> {
         match self {
-            Codec::Json => serde_json::from_slice(data).map_err(|e| format!("invalid JSON: {e}")),
+            Codec::Json => {
+                serde_json::from_slice(data).map_err(|e| MessageError::Json(e.to_string()))
+            }
             Codec::Ros { registry, format } => {
                 let mut cursor = Cursor::new(data, *format)?;
                 let value = value::decode_message(registry, &mut cursor, &Keep::All)?;
@@ -132,7 +141,7 @@ pub struct Extracted {
 
 impl Extractor {
     /// Checks `paths` against the channel's definition (JSON paths are checked per message).
-    pub fn new(codec: Codec, paths: Vec<FieldPath>) -> Result<Extractor, String> {
+    pub fn new(codec: Codec, paths: Vec<FieldPath>) -> Result<Extractor, MessageError> {
         let (compiled, keep) = match &codec {
             Codec::Json => (Vec::new(), Keep::All),
             Codec::Ros { registry, .. } => {
@@ -156,21 +165,21 @@ impl Extractor {
     }
 
     /// Decodes the selected fields of one message and takes every path's numbers.
-    pub fn extract(&self, data: &[u8]) -> Result<Extracted, String> {
+    pub fn extract(&self, data: &[u8]) -> Result<Extracted, MessageError> {
         let mut out = Extracted::default();
         self.extract_into(data, &mut out)?;
         Ok(out)
     }
 
     /// Like [`Extractor::extract`], into `out` (cleared first), so its buffers are reused.
-    pub fn extract_into(&self, data: &[u8], out: &mut Extracted) -> Result<(), String> {
+    pub fn extract_into(&self, data: &[u8], out: &mut Extracted) -> Result<(), MessageError> {
         out.values.clear();
         out.starts.clear();
         out.quaternions.clear();
         match &self.codec {
             Codec::Json => {
                 let message: serde_json::Value =
-                    serde_json::from_slice(data).map_err(|e| format!("invalid JSON: {e}"))?;
+                    serde_json::from_slice(data).map_err(|e| MessageError::Json(e.to_string()))?;
                 for path in &self.paths {
                     out.starts.push(out.values.len());
                     path::extract_json(path, &message, &mut out.values)?;

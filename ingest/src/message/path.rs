@@ -7,6 +7,7 @@
 
 use super::definition::{Arity, BaseType, MessageDef, Primitive, Registry};
 use super::value::{Keep, Value};
+use super::MessageError;
 
 /// How an array field is narrowed.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -47,8 +48,11 @@ impl std::fmt::Display for FieldPath {
 
 impl FieldPath {
     /// Parses `a.b[0:3]`, `position{j1,j2}` and the like.
-    pub fn parse(text: &str) -> Result<FieldPath, String> {
-        let bad = |why: &str| format!("field path `{text}`: {why}");
+    pub fn parse(text: &str) -> Result<FieldPath, MessageError> {
+        let bad = |why: &str| MessageError::PathSyntax {
+            path: text.to_string(),
+            reason: why.to_string(),
+        };
         let mut segments = Vec::new();
         let mut rest = text.trim();
         if rest.is_empty() {
@@ -65,7 +69,7 @@ impl FieldPath {
                 let close = inner.find(']').ok_or_else(|| bad("unclosed `[`"))?;
                 let body = &inner[..close];
                 rest = &inner[close + 1..];
-                let number = |s: &str| -> Result<Option<usize>, String> {
+                let number = |s: &str| -> Result<Option<usize>, MessageError> {
                     let s = s.trim();
                     if s.is_empty() {
                         return Ok(None);
@@ -138,38 +142,46 @@ fn field_names(def: &MessageDef) -> String {
 }
 
 /// Checks that every leaf under `base` is a number; names the path otherwise.
-fn numeric_leaves(registry: &Registry, base: &BaseType, at: &str) -> Result<(), String> {
+fn numeric_leaves(registry: &Registry, base: &BaseType, at: &str) -> Result<(), MessageError> {
     if registry.is_numeric(base) {
         return Ok(());
     }
-    Err(match base {
-        BaseType::Primitive(_) => format!("`{at}` is a string, not a number"),
-        BaseType::Message(name) => format!("`{at}` ({name}) holds strings, not only numbers"),
+    let reason = match base {
+        BaseType::Primitive(_) => "is a string, not a number".to_string(),
+        BaseType::Message(name) => format!("({name}) holds strings, not only numbers"),
+    };
+    Err(MessageError::PathNotInType {
+        path: at.to_string(),
+        reason,
     })
 }
 
 impl CompiledPath {
     /// Resolves `path` against the root type of `registry`.
-    pub fn compile(registry: &Registry, path: &FieldPath) -> Result<CompiledPath, String> {
+    pub fn compile(registry: &Registry, path: &FieldPath) -> Result<CompiledPath, MessageError> {
+        let in_type = |reason: String| MessageError::PathNotInType {
+            path: path.text.clone(),
+            reason,
+        };
         let mut def = registry.root_def();
         let mut steps = Vec::new();
         let last = path.segments.len() - 1;
         for (i, segment) in path.segments.iter().enumerate() {
             let field_index = def.field_index(&segment.field).ok_or_else(|| {
-                format!(
-                    "`{path}`: {} has no field `{}` (it has {})",
+                in_type(format!(
+                    "{} has no field `{}` (it has {})",
                     def.name,
                     segment.field,
                     field_names(def)
-                )
+                ))
             })?;
             let field = &def.fields[field_index];
             let is_array = field.arity != Arity::Single;
             if segment.select != Select::Whole && !is_array {
-                return Err(format!(
-                    "`{path}`: `{}` is not an array, so it cannot be indexed",
+                return Err(in_type(format!(
+                    "`{}` is not an array, so it cannot be indexed",
                     segment.field
-                ));
+                )));
             }
             let name_field = match &segment.select {
                 Select::Names(_) => {
@@ -178,10 +190,10 @@ impl CompiledPath {
                             && def.fields[n].arity != Arity::Single
                     });
                     Some(index.ok_or_else(|| {
-                        format!(
-                            "`{path}`: selecting by name needs a `string[] name` field next to `{}` in {}",
+                        in_type(format!(
+                            "selecting by name needs a `string[] name` field next to `{}` in {}",
                             segment.field, def.name
-                        )
+                        ))
                     })?)
                 }
                 _ => None,
@@ -190,25 +202,25 @@ impl CompiledPath {
             match &field.base {
                 BaseType::Message(name) if i < last => {
                     if is_array && !element_selected {
-                        return Err(format!(
-                            "`{path}`: `{}` is an array; pick one element with `[i]` before `.`",
+                        return Err(in_type(format!(
+                            "`{}` is an array; pick one element with `[i]` before `.`",
                             segment.field
-                        ));
+                        )));
                     }
                     def = registry
                         .get(name)
-                        .ok_or_else(|| format!("`{path}`: unknown type {name}"))?;
+                        .ok_or_else(|| in_type(format!("unknown type {name}")))?;
                 }
                 BaseType::Primitive(_) if i < last => {
-                    return Err(format!(
-                        "`{path}`: `{}` is a {} value and has no fields",
+                    return Err(in_type(format!(
+                        "`{}` is a {} value and has no fields",
                         segment.field,
                         if is_array {
                             "primitive array"
                         } else {
                             "primitive"
                         }
-                    ))
+                    )))
                 }
                 base => numeric_leaves(registry, base, &path.text)?,
             }
@@ -264,15 +276,19 @@ impl CompiledPath {
         message: &Value,
         out: &mut Vec<f64>,
         quaternions: &mut Vec<usize>,
-    ) -> Result<(), String> {
+    ) -> Result<(), MessageError> {
+        let in_message = |reason: String| MessageError::PathNotInMessage {
+            path: self.path.text.clone(),
+            reason,
+        };
         let mut node = message;
         for (i, step) in self.steps.iter().enumerate() {
             let Value::Struct(fields) = node else {
-                return Err(format!("`{}`: not a message at step {i}", self.path));
+                return Err(in_message(format!("not a message at step {i}")));
             };
             let value = fields
                 .get(step.field)
-                .ok_or_else(|| format!("`{}`: field missing", self.path))?;
+                .ok_or_else(|| in_message("field missing".into()))?;
             if !step.is_array || step.select == Select::Whole {
                 node = value;
                 continue;
@@ -281,10 +297,9 @@ impl CompiledPath {
             let indices: Vec<usize> = match &step.select {
                 Select::Index(index) if *index < len => vec![*index],
                 Select::Index(index) => {
-                    return Err(format!(
-                        "`{}`: index {index} is out of range (the array has {len} elements)",
-                        self.path
-                    ))
+                    return Err(in_message(format!(
+                        "index {index} is out of range (the array has {len} elements)"
+                    )))
                 }
                 Select::Slice(a, b) => {
                     let (a, b) = (a.unwrap_or(0).min(len), b.unwrap_or(len).min(len));
@@ -293,7 +308,7 @@ impl CompiledPath {
                 Select::Names(names) => {
                     let list = step.name_field.and_then(|n| fields.get(n));
                     let Some(Value::List(known)) = list else {
-                        return Err(format!("`{}`: no name list", self.path));
+                        return Err(in_message("no name list".into()));
                     };
                     names
                         .iter()
@@ -310,10 +325,9 @@ impl CompiledPath {
                                             _ => None,
                                         })
                                         .collect();
-                                    format!(
-                                        "`{}`: no `{name}` among the names {all:?} (or no value for it)",
-                                        self.path
-                                    )
+                                    in_message(format!(
+                                        "no `{name}` among the names {all:?} (or no value for it)"
+                                    ))
                                 })
                         })
                         .collect::<Result<_, _>>()?
@@ -323,18 +337,19 @@ impl CompiledPath {
             if i + 1 < self.steps.len() {
                 // Only `[i]` of a message array continues with `.field` (checked when compiling).
                 let Value::List(items) = value else {
-                    return Err(format!("`{}`: not a message array", self.path));
+                    return Err(in_message("not a message array".into()));
                 };
                 node = &items[indices[0]];
                 continue;
             }
             for index in indices {
-                flatten_element(registry, &step.base, value, index, out, quaternions)?;
+                flatten_element(registry, &step.base, value, index, out, quaternions)
+                    .map_err(|reason| in_message(reason.into()))?;
             }
             return Ok(());
         }
         let base = &self.steps[self.steps.len() - 1].base;
-        flatten(registry, base, node, out, quaternions)
+        flatten(registry, base, node, out, quaternions).map_err(|reason| in_message(reason.into()))
     }
 }
 
@@ -354,12 +369,12 @@ fn flatten_element(
     index: usize,
     out: &mut Vec<f64>,
     quaternions: &mut Vec<usize>,
-) -> Result<(), String> {
+) -> Result<(), &'static str> {
     match array {
         Value::Floats(values) => out.push(values[index]),
         Value::Bytes(bytes) => out.push(f64::from(bytes[index])),
         Value::List(items) => flatten(registry, base, &items[index], out, quaternions)?,
-        _ => return Err("not an array".into()),
+        _ => return Err("not an array"),
     }
     Ok(())
 }
@@ -371,7 +386,7 @@ fn flatten(
     value: &Value,
     out: &mut Vec<f64>,
     quaternions: &mut Vec<usize>,
-) -> Result<(), String> {
+) -> Result<(), &'static str> {
     match value {
         Value::Bool(b) => out.push(f64::from(u8::from(*b))),
         Value::Int(i) => out.push(*i as f64),
@@ -403,8 +418,8 @@ fn flatten(
                 }
             }
         }
-        Value::Str(_) => return Err("a string is not a number".into()),
-        Value::Skipped => return Err("a skipped field".into()),
+        Value::Str(_) => return Err("a string is not a number"),
+        Value::Skipped => return Err("a skipped field"),
     }
     Ok(())
 }
@@ -414,20 +429,24 @@ pub fn extract_json(
     path: &FieldPath,
     message: &serde_json::Value,
     out: &mut Vec<f64>,
-) -> Result<(), String> {
+) -> Result<(), MessageError> {
     use serde_json::Value as Json;
+    let in_message = |reason: String| MessageError::PathNotInMessage {
+        path: path.text.clone(),
+        reason,
+    };
     let mut node = message;
     for (i, segment) in path.segments.iter().enumerate() {
         let parent = node;
         node = parent
             .get(&segment.field)
-            .ok_or_else(|| format!("`{path}`: no key `{}`", segment.field))?;
+            .ok_or_else(|| in_message(format!("no key `{}`", segment.field)))?;
         if segment.select == Select::Whole {
             continue;
         }
         let items = node
             .as_array()
-            .ok_or_else(|| format!("`{path}`: `{}` is not an array", segment.field))?;
+            .ok_or_else(|| in_message(format!("`{}` is not an array", segment.field)))?;
         let indices: Vec<usize> = match &segment.select {
             Select::Index(index) => vec![*index],
             Select::Slice(a, b) => {
@@ -439,7 +458,7 @@ pub fn extract_json(
             }
             Select::Names(names) => {
                 let known = parent.get("name").and_then(Json::as_array).ok_or_else(|| {
-                    format!("`{path}`: no `name` list next to `{}`", segment.field)
+                    in_message(format!("no `name` list next to `{}`", segment.field))
                 })?;
                 names
                     .iter()
@@ -447,7 +466,7 @@ pub fn extract_json(
                         known
                             .iter()
                             .position(|k| k.as_str() == Some(name))
-                            .ok_or_else(|| format!("`{path}`: no `{name}` in `name`"))
+                            .ok_or_else(|| in_message(format!("no `{name}` in `name`")))
                     })
                     .collect::<Result<_, _>>()?
             }
@@ -455,10 +474,10 @@ pub fn extract_json(
         };
         let picked = |index: usize| {
             items.get(index).ok_or_else(|| {
-                format!(
-                    "`{path}`: index {index} is out of range ({} elements)",
+                in_message(format!(
+                    "index {index} is out of range ({} elements)",
                     items.len()
-                )
+                ))
             })
         };
         if i + 1 < path.segments.len() {
@@ -466,24 +485,34 @@ pub fn extract_json(
             continue;
         }
         for index in indices {
-            flatten_json(picked(index)?, out).map_err(|e| format!("`{path}`: {e}"))?;
+            flatten_json(picked(index)?, out).map_err(|bad| in_message(not_a_number(bad)))?;
         }
         return Ok(());
     }
-    flatten_json(node, out).map_err(|e| format!("`{path}`: {e}"))
+    flatten_json(node, out).map_err(|bad| in_message(not_a_number(bad)))
 }
 
-fn flatten_json(value: &serde_json::Value, out: &mut Vec<f64>) -> Result<(), String> {
+/// Every number under `value`, or the first value that is not one.
+fn flatten_json<'a>(
+    value: &'a serde_json::Value,
+    out: &mut Vec<f64>,
+) -> Result<(), &'a serde_json::Value> {
     use serde_json::Value as Json;
     match value {
         Json::Bool(b) => out.push(f64::from(u8::from(*b))),
         Json::Number(n) => out.push(n.as_f64().unwrap_or(f64::NAN)),
         Json::Array(items) => items.iter().try_for_each(|v| flatten_json(v, out))?,
         Json::Object(map) => map.values().try_for_each(|v| flatten_json(v, out))?,
-        Json::String(s) => return Err(format!("the string {s:?} is not a number")),
-        Json::Null => return Err("null is not a number".into()),
+        Json::String(_) | Json::Null => return Err(value),
     }
     Ok(())
+}
+
+fn not_a_number(value: &serde_json::Value) -> String {
+    match value {
+        serde_json::Value::String(s) => format!("the string {s:?} is not a number"),
+        other => format!("{other} is not a number"),
+    }
 }
 
 #[cfg(test)]
@@ -527,6 +556,6 @@ mod tests {
             &mut out,
         )
         .expect_err("missing");
-        assert!(err.contains("`c`"), "{err}");
+        assert!(err.to_string().contains("`c`"), "{err}");
     }
 }

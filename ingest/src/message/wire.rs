@@ -94,12 +94,6 @@ pub enum WireError {
     },
 }
 
-impl From<WireError> for String {
-    fn from(error: WireError) -> String {
-        error.to_string()
-    }
-}
-
 macro_rules! read_number {
     ($name:ident, $ty:ty) => {
         #[doc = concat!("Reads an aligned `", stringify!($ty), "`.")]

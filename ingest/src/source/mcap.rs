@@ -15,6 +15,7 @@ use mcap::sans_io::{
     SummaryReadEvent, SummaryReader, SummaryReaderOptions,
 };
 
+use super::mcap_lengths::Damage;
 use super::{mcap_chunk, mcap_lengths};
 use crate::{Error, Result};
 
@@ -203,7 +204,7 @@ pub fn read_stream(
         };
         offset += 9 + data.len() as u64;
         if let Err(why) = records.record(opcode, data, limit)? {
-            records.scan.truncated = Some(why);
+            records.scan.truncated = Some(why.to_string());
             break;
         }
     }
@@ -225,7 +226,7 @@ impl<F: FnMut(&McapChannel, RawMessage<'_>) -> Result<()>> Records<F> {
         opcode: u8,
         data: &[u8],
         limit: usize,
-    ) -> Result<std::result::Result<(), String>> {
+    ) -> Result<std::result::Result<(), Damage>> {
         if opcode == CHUNK {
             let chunk = match mcap_chunk::decompress(data, limit) {
                 Ok(chunk) => chunk,
@@ -238,7 +239,12 @@ impl<F: FnMut(&McapChannel, RawMessage<'_>) -> Result<()>> Records<F> {
         }
         let record = match mcap::parse_record(opcode, data) {
             Ok(record) => record,
-            Err(e) => return Ok(Err(format!("record with opcode {opcode:#04x}: {e}"))),
+            Err(e) => {
+                return Ok(Err(Damage::Unparsed {
+                    opcode,
+                    reason: e.to_string(),
+                }))
+            }
         };
         match record {
             Record::Schema { header, data } => {
@@ -284,11 +290,11 @@ impl<F: FnMut(&McapChannel, RawMessage<'_>) -> Result<()>> Records<F> {
     fn chunk(
         &mut self,
         chunk: &mcap_chunk::ChunkRecords,
-    ) -> Result<std::result::Result<(), String>> {
+    ) -> Result<std::result::Result<(), Damage>> {
         for record in mcap_lengths::records(&chunk.records) {
             let why = match record {
                 // The spec allows no chunk in a chunk; refusing one keeps this recursion one deep.
-                Ok((CHUNK, _)) => "a chunk record inside a chunk".to_string(),
+                Ok((CHUNK, _)) => Damage::NestedChunk,
                 Ok((opcode, data)) => match self.record(opcode, data, usize::MAX)? {
                     Ok(()) => continue,
                     Err(why) => why,
@@ -296,9 +302,12 @@ impl<F: FnMut(&McapChannel, RawMessage<'_>) -> Result<()>> Records<F> {
                 Err(_) if chunk.cut.is_some() => break,
                 Err(why) => why,
             };
-            return Ok(Err(format!("inside a chunk: {why}")));
+            return Ok(Err(Damage::InChunk(Box::new(why))));
         }
-        Ok(chunk.cut.clone().map_or(Ok(()), Err))
+        Ok(chunk
+            .cut
+            .clone()
+            .map_or(Ok(()), |cut| Err(Damage::ChunkCut(cut))))
     }
 
     /// After the reader stopped at `offset`: when a chunk starts there, cut short, its records that
@@ -327,7 +336,7 @@ impl<F: FnMut(&McapChannel, RawMessage<'_>) -> Result<()>> Records<F> {
             Err(_) => return Ok(()),
         };
         let outcome = self.chunk(&chunk)?;
-        let why = outcome.err().unwrap_or_default();
+        let why = outcome.err().map(|e| e.to_string()).unwrap_or_default();
         self.scan.truncated = Some(format!(
             "the file is cut inside the chunk at byte {offset}: the messages its first {} decompressed bytes hold were read{} ({why})",
             chunk.records.len(),

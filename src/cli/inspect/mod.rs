@@ -160,7 +160,7 @@ fn describe_mcap(path: &Path) -> anyhow::Result<McapReport> {
                     0.0
                 }),
                 decodable: codec.is_ok(),
-                not_decodable: codec.err(),
+                not_decodable: codec.err().map(|e| e.to_string()),
             }
         })
         .collect();
@@ -220,7 +220,7 @@ fn describe_bag(path: &Path, kind: SourceKind) -> anyhow::Result<BagReport> {
                 messages: topics.get(&c.topic).copied().unwrap_or(0),
                 rate_hz: None,
                 decodable: codec.is_ok(),
-                not_decodable: codec.err(),
+                not_decodable: codec.err().map(|e| e.to_string()),
             }
         })
         .collect();
