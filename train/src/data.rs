@@ -119,10 +119,13 @@ impl ChunkData {
                     .filter(|(e, _)| **e == episode)
                     .map(|(_, f)| *f);
                 match (frames.clone().min(), frames.max()) {
-                    (Some(lo), Some(hi)) => Error::Invalid(format!(
-                        "episode {episode} has chunk rows for frames {lo}..={hi}, not {frame}"
-                    )),
-                    _ => Error::Invalid(format!("the dataset has no episode {episode}")),
+                    (Some(first), Some(last)) => Error::Frame {
+                        episode,
+                        frame,
+                        first,
+                        last,
+                    },
+                    _ => Error::Episode { episode },
                 }
             })
     }

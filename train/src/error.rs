@@ -59,9 +59,92 @@ pub enum Error {
         /// Its loss.
         loss: f64,
     },
-    /// A setting or an input is not usable; the message says which and how to fix it.
-    #[error("{0}")]
-    Invalid(String),
+    /// A setting, flag or model shape that cannot be used.
+    #[error("{name} {value} {reason}")]
+    Setting {
+        /// The setting, as the user knows it (`down_dims`, `--steps`).
+        name: &'static str,
+        /// Its value.
+        value: String,
+        /// What it must be instead, naming the fix where known.
+        reason: String,
+    },
+    /// A buffer with the wrong number of values for the model or the batch (a caller's bug).
+    #[error("{what}: {got} {unit} values, expected {expected}")]
+    Shape {
+        /// What was given the values (`U-Net`, `AdamW`), with the shape it works on.
+        what: String,
+        /// What the values are (`parameter`, `sample`, `gradient`).
+        unit: &'static str,
+        /// How many there were.
+        got: usize,
+        /// How many it needs.
+        expected: usize,
+    },
+    /// A parameter the model needs is not among the weights.
+    #[error("missing parameter `{name}`")]
+    MissingParameter {
+        /// Its `state_dict` name.
+        name: String,
+    },
+    /// A parameter whose shape is not the one the model needs.
+    #[error("`{name}` has shape {got:?}, the model needs {expected:?}")]
+    ParameterShape {
+        /// Its `state_dict` name.
+        name: String,
+        /// Its shape.
+        got: Vec<usize>,
+        /// The model's.
+        expected: Vec<usize>,
+    },
+    /// An observation the policy cannot sample at (a request's or a caller's).
+    #[error("{what} has {got} values, the policy needs {needs} ({layout})")]
+    Observation {
+        /// Which observation (`observation`, `an observation row`).
+        what: &'static str,
+        /// Its values.
+        got: usize,
+        /// The policy's.
+        needs: usize,
+        /// How the policy's values are made up (the features or `To x obs_dim`).
+        layout: String,
+    },
+    /// A request without any observation rows.
+    #[error("no observation rows")]
+    NoObservation,
+    /// An episode the dataset's chunks do not have.
+    #[error("the dataset has no episode {episode}")]
+    Episode {
+        /// The episode index asked for.
+        episode: i64,
+    },
+    /// A frame of an episode that has no chunk row.
+    #[error("episode {episode} has chunk rows for frames {first}..={last}, not {frame}")]
+    Frame {
+        /// The episode.
+        episode: i64,
+        /// The frame asked for.
+        frame: i64,
+        /// The episode's first frame with a chunk row.
+        first: i64,
+        /// Its last.
+        last: i64,
+    },
+    /// A run whose observations or actions do not fit the simulator it is evaluated in.
+    #[error("{simulator} {needs}; this run has obs_dim {obs_dim} and action_dim {action_dim}")]
+    Environment {
+        /// The simulator.
+        simulator: &'static str,
+        /// What it gives and takes.
+        needs: String,
+        /// The run's observation width.
+        obs_dim: usize,
+        /// The run's action width.
+        action_dim: usize,
+    },
+    /// gym-pusht (embedded Python) could not be loaded or raised an error.
+    #[error("gym-pusht failed: {0}")]
+    Simulator(String),
 }
 
 impl Error {

@@ -108,11 +108,12 @@ impl Objective {
     /// a mean over every value) and its gradient with respect to `prediction`.
     pub fn loss_grad(&self, prediction: &[f32], batch: &Batch) -> Result<(f64, Vec<f32>)> {
         if prediction.len() != batch.target.len() {
-            return Err(Error::Invalid(format!(
-                "loss: {} predictions for {} targets",
-                prediction.len(),
-                batch.target.len()
-            )));
+            return Err(Error::Shape {
+                what: "loss".into(),
+                unit: "prediction",
+                got: prediction.len(),
+                expected: batch.target.len(),
+            });
         }
         let n = prediction.len().max(1) as f64;
         let width = prediction.len() / batch.timesteps.len().max(1);

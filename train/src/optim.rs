@@ -90,11 +90,12 @@ impl AdamW {
     /// update, in place (element-wise, so the result does not depend on the thread count).
     pub fn step(&mut self, grads: &[f32], lr: f64) -> Result<()> {
         if grads.len() != self.params.len() {
-            return Err(Error::Invalid(format!(
-                "AdamW: {} gradients for {} parameters",
-                grads.len(),
-                self.params.len()
-            )));
+            return Err(Error::Shape {
+                what: "AdamW".into(),
+                unit: "gradient",
+                got: grads.len(),
+                expected: self.params.len(),
+            });
         }
         self.step += 1;
         let c = self.config;

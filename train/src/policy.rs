@@ -93,13 +93,15 @@ impl Policy {
         seed: u64,
     ) -> Result<Vec<f32>> {
         if obs.len() != self.obs_width() {
-            return Err(Error::Invalid(format!(
-                "observation has {} values, the policy needs {} (To {} x obs_dim {})",
-                obs.len(),
-                self.obs_width(),
-                self.run.spec.obs_horizon,
-                self.run.spec.obs_dim
-            )));
+            return Err(Error::Observation {
+                what: "observation",
+                got: obs.len(),
+                needs: self.obs_width(),
+                layout: format!(
+                    "To {} x obs_dim {}",
+                    self.run.spec.obs_horizon, self.run.spec.obs_dim
+                ),
+            });
         }
         let cond: Vec<f32> = obs.iter().copied().cycle().take(n * obs.len()).collect();
         self.sample_batch(&cond, inference, seed)
@@ -145,19 +147,20 @@ impl Policy {
     pub fn normalize_history(&self, rows: &[Vec<f64>]) -> Result<Vec<f32>> {
         let spec = &self.run.spec;
         if rows.is_empty() {
-            return Err(Error::Invalid("no observation rows".into()));
+            return Err(Error::NoObservation);
         }
         if let Some(bad) = rows.iter().find(|r| r.len() != spec.obs_dim) {
-            return Err(Error::Invalid(format!(
-                "an observation row has {} values, the policy needs {} ({})",
-                bad.len(),
-                spec.obs_dim,
-                spec.obs_features
+            return Err(Error::Observation {
+                what: "an observation row",
+                got: bad.len(),
+                needs: spec.obs_dim,
+                layout: spec
+                    .obs_features
                     .iter()
                     .map(|p| format!("{} [{}]", p.name, p.dim))
                     .collect::<Vec<_>>()
-                    .join(", ")
-            )));
+                    .join(", "),
+            });
         }
         let to = spec.obs_horizon;
         let recent = &rows[rows.len().saturating_sub(to)..];
@@ -283,12 +286,16 @@ pub fn denoise(
                 }
                 Ok(y)
             }
-            (Objective::Ddpm, Inference::Iterations(_)) | (Objective::Cidm { .. }, _) => {
-                Err(Error::Invalid(
-                    "DDPM and DDIM sampling need a DDPM run; CIDM runs take --steps iterations"
-                        .into(),
-                ))
-            }
+            (Objective::Ddpm, Inference::Iterations(_)) => Err(Error::Setting {
+                name: "sampling",
+                value: "by CIDM iterations".into(),
+                reason: "needs a CIDM run; DDPM runs take --ddpm or --steps DDIM steps".into(),
+            }),
+            (Objective::Cidm { .. }, _) => Err(Error::Setting {
+                name: "sampling",
+                value: "by DDPM or DDIM".into(),
+                reason: "needs a DDPM run; CIDM runs take --steps iterations".into(),
+            }),
             (Objective::Ddpm, _) => {
                 let sampler = match inference {
                     Inference::Ddpm => Sampler::Ddpm,

@@ -150,17 +150,20 @@ pub struct PushTEvaluation {
 pub fn check_run(policy: &Policy) -> Result<()> {
     let spec = &policy.run.spec;
     if spec.obs_dim != OBS_DIM || policy.action_dim() != 2 {
-        return Err(Error::Invalid(format!(
-            "gym-pusht gives the 9 block keypoints and the agent ({OBS_DIM} dims, presets/pusht.toml) and takes [x, y] targets; this run has obs_dim {} and action_dim {}",
-            spec.obs_dim,
-            policy.action_dim()
-        )));
+        return Err(Error::Environment {
+            simulator: "gym-pusht",
+            needs: format!(
+                "gives the 9 block keypoints and the agent ({OBS_DIM} dims, presets/pusht.toml) and takes [x, y] targets"
+            ),
+            obs_dim: spec.obs_dim,
+            action_dim: policy.action_dim(),
+        });
     }
     Ok(())
 }
 
 fn python_error(py: Python<'_>, error: &PyErr) -> Error {
-    Error::Invalid(format!("gym-pusht failed: {}", error.value(py)))
+    Error::Simulator(error.value(py).to_string())
 }
 
 /// Rolls every start out with `controller` for at most `max_steps` steps (all episodes advanced
@@ -173,8 +176,8 @@ pub fn evaluate(
 ) -> Result<PushTEvaluation> {
     let max_steps = max_steps.min(MAX_STEPS);
     Python::attach(|py| -> Result<PushTEvaluation> {
-        python::ready(py, GYM_PUSHT).map_err(Error::Invalid)?;
-        let code = CString::new(BRIDGE).map_err(|e| Error::Invalid(e.to_string()))?;
+        python::ready(py, GYM_PUSHT).map_err(Error::Simulator)?;
+        let code = CString::new(BRIDGE).map_err(|e| Error::Simulator(e.to_string()))?;
         let module = PyModule::from_code(py, &code, c"pusht_env.py", c"pusht_env")
             .map_err(|e| python_error(py, &e))?;
         let (seeds, states): (Vec<u64>, Vec<Vec<f64>>) = match starts {

@@ -53,11 +53,12 @@ pub struct Evaluation {
 fn check_observation(policy: &Policy) -> Result<()> {
     let spec = &policy.run.spec;
     if spec.obs_dim != 2 || policy.action_dim() != 2 {
-        return Err(Error::Invalid(format!(
-            "the sample-task simulator observes [x, y] and takes [x, y] targets; this run has obs_dim {} and action_dim {}",
-            spec.obs_dim,
-            policy.action_dim()
-        )));
+        return Err(Error::Environment {
+            simulator: "the sample-task simulator",
+            needs: "observes [x, y] and takes [x, y] targets".into(),
+            obs_dim: spec.obs_dim,
+            action_dim: policy.action_dim(),
+        });
     }
     Ok(())
 }

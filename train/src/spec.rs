@@ -132,9 +132,11 @@ impl Preset {
             "tiny" => Ok(Preset::Tiny),
             "small" => Ok(Preset::Small),
             "paper" => Ok(Preset::Paper),
-            other => Err(Error::Invalid(format!(
-                "unknown preset `{other}`: use tiny, small or paper"
-            ))),
+            other => Err(Error::Setting {
+                name: "preset",
+                value: format!("`{other}`"),
+                reason: "is unknown: use tiny, small or paper".into(),
+            }),
         }
     }
 
@@ -161,22 +163,31 @@ impl UnetConfig {
     pub fn validate(&self, horizon: usize) -> Result<()> {
         let levels = self.down_dims.len();
         if levels == 0 || self.down_dims.iter().any(|d| d % self.groups != 0) {
-            return Err(Error::Invalid(format!(
-                "down_dims {:?} must be non-empty multiples of the {} GroupNorm groups",
-                self.down_dims, self.groups
-            )));
+            return Err(Error::Setting {
+                name: "down_dims",
+                value: format!("{:?}", self.down_dims),
+                reason: format!(
+                    "must be non-empty multiples of the {} GroupNorm groups",
+                    self.groups
+                ),
+            });
         }
         let factor = 1 << (levels - 1);
         if !horizon.is_multiple_of(factor) {
-            return Err(Error::Invalid(format!(
-                "the prediction horizon {horizon} must be a multiple of {factor} for {levels} U-Net levels (chunks.pred_horizon)"
-            )));
+            return Err(Error::Setting {
+                name: "the prediction horizon",
+                value: horizon.to_string(),
+                reason: format!(
+                    "must be a multiple of {factor} for {levels} U-Net levels (chunks.pred_horizon)"
+                ),
+            });
         }
         if self.step_embed_dim < 4 || !self.step_embed_dim.is_multiple_of(2) {
-            return Err(Error::Invalid(format!(
-                "step_embed_dim {} must be even and at least 4",
-                self.step_embed_dim
-            )));
+            return Err(Error::Setting {
+                name: "step_embed_dim",
+                value: self.step_embed_dim.to_string(),
+                reason: "must be even and at least 4".into(),
+            });
         }
         Ok(())
     }
@@ -344,7 +355,7 @@ impl ParamLayout {
         self.slots
             .get(name)
             .copied()
-            .ok_or_else(|| Error::Invalid(format!("missing parameter `{name}`")))
+            .ok_or_else(|| Error::MissingParameter { name: name.into() })
     }
 
     /// Whether the layout has a parameter called `name`.

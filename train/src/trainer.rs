@@ -173,10 +173,17 @@ pub fn train(dataset: &Path, out: &Path, options: &TrainOptions) -> Result<Train
 fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result<TrainSummary> {
     let data = ChunkData::open(dataset)?;
     let settings = &options.settings;
-    if settings.batch_size == 0 || settings.steps == 0 {
-        return Err(Error::Invalid(
-            "--steps and --batch-size must be at least 1".into(),
-        ));
+    for (name, value) in [
+        ("--steps", settings.steps),
+        ("--batch-size", settings.batch_size),
+    ] {
+        if value == 0 {
+            return Err(Error::Setting {
+                name,
+                value: value.to_string(),
+                reason: "must be at least 1".into(),
+            });
+        }
     }
     let model = settings.preset.config(data.action_dim(), data.obs_width());
     model.validate(data.horizon())?;

@@ -7,7 +7,7 @@ use candle_core::{Device, Tensor};
 use crate::layers::{Conv1d, ConvBlock, Linear, Upsample1d};
 use crate::spec::{step_embedding_values, UnetConfig};
 use crate::weights::Weights;
-use crate::{Error, Result};
+use crate::Result;
 
 /// ConditionalResidualBlock1D with FiLM: `h = scale * block0(x) + bias`, `out = block1(h) + res(x)`.
 #[derive(Debug, Clone)]
@@ -152,12 +152,9 @@ impl Unet {
         for block in &self.mid {
             x = block.forward(&x, &mish_cond)?;
         }
-        // The up path pops the deepest skip first; the first level's output is never used (as upstream).
-        for level in &self.up {
-            let skip = skips
-                .pop()
-                .ok_or_else(|| Error::Invalid("U-Net skip stack is empty".into()))?;
-            x = Tensor::cat(&[&x, &skip], 2)?;
+        // The up path takes the deepest skip first; the first level's output is never used (as upstream).
+        for (level, skip) in self.up.iter().zip(skips.iter().rev()) {
+            x = Tensor::cat(&[&x, skip], 2)?;
             x = level.blocks[0].forward(&x, &mish_cond)?;
             x = level.blocks[1].forward(&x, &mish_cond)?;
             if let Some(up) = &level.upsample {

@@ -88,7 +88,7 @@ impl Weights {
         self.tensors
             .get(name)
             .cloned()
-            .ok_or_else(|| Error::Invalid(format!("missing parameter `{name}`")))
+            .ok_or_else(|| Error::MissingParameter { name: name.into() })
     }
 
     /// Whether there is a tensor called `name`.
@@ -126,12 +126,11 @@ impl Weights {
         for spec in layout.specs() {
             let tensor = self.get(&spec.name)?;
             if tensor.dims() != spec.shape.as_slice() {
-                return Err(Error::Invalid(format!(
-                    "`{}` has shape {:?}, the model needs {:?}",
-                    spec.name,
-                    tensor.dims(),
-                    spec.shape
-                )));
+                return Err(Error::ParameterShape {
+                    name: spec.name.clone(),
+                    got: tensor.dims().to_vec(),
+                    expected: spec.shape.clone(),
+                });
             }
             flat.extend(crate::spec::pack(
                 spec,
@@ -145,11 +144,12 @@ impl Weights {
     /// prefixed with `prefix`.
     pub fn from_flat(layout: &ParamLayout, flat: &[f32], prefix: &str) -> Result<Weights> {
         if flat.len() != layout.total() {
-            return Err(Error::Invalid(format!(
-                "{} values for a model of {} parameters",
-                flat.len(),
-                layout.total()
-            )));
+            return Err(Error::Shape {
+                what: "weights".into(),
+                unit: "parameter",
+                got: flat.len(),
+                expected: layout.total(),
+            });
         }
         let mut tensors = BTreeMap::new();
         for spec in layout.specs() {

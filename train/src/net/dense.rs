@@ -18,10 +18,12 @@ impl Dense {
         let bias = layout.slot(&format!("{name}.bias"))?;
         let weight = layout.slot(&format!("{name}.weight"))?;
         if weight.len != inputs * bias.len {
-            return Err(Error::Invalid(format!(
-                "`{name}.weight` has {} values, expected {} x {inputs}",
-                weight.len, bias.len
-            )));
+            return Err(Error::Shape {
+                what: format!("`{name}.weight` ({} x {inputs})", bias.len),
+                unit: "weight",
+                got: weight.len,
+                expected: inputs * bias.len,
+            });
         }
         Ok(Dense {
             weight,

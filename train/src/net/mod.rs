@@ -151,23 +151,38 @@ impl Network {
         &self.layout
     }
 
+    fn check_params(&self, params: &[f32]) -> Result<()> {
+        if params.len() != self.layout.total() {
+            return Err(Error::Shape {
+                what: "U-Net".into(),
+                unit: "parameter",
+                got: params.len(),
+                expected: self.layout.total(),
+            });
+        }
+        Ok(())
+    }
+
     fn check(&self, params: &[f32], input: &NetInput) -> Result<usize> {
         let (d, width) = (self.config.input_dim, self.config.global_cond_dim);
         let n = input.timesteps.len();
-        if params.len() != self.layout.total() {
-            return Err(Error::Invalid(format!(
-                "U-Net: {} parameter values, the model has {}",
-                params.len(),
-                self.layout.total()
-            )));
+        self.check_params(params)?;
+        let h = input.horizon;
+        if input.sample.len() != n * h * d {
+            return Err(Error::Shape {
+                what: format!("U-Net input ({n} samples of {h} x {d})"),
+                unit: "sample",
+                got: input.sample.len(),
+                expected: n * h * d,
+            });
         }
-        if input.sample.len() != n * input.horizon * d || input.global_cond.len() != n * width {
-            return Err(Error::Invalid(format!(
-                "U-Net input: {} sample values and {} condition values for {n} samples of {} x {d} with {width} condition values",
-                input.sample.len(),
-                input.global_cond.len(),
-                input.horizon
-            )));
+        if input.global_cond.len() != n * width {
+            return Err(Error::Shape {
+                what: format!("U-Net input ({n} samples)"),
+                unit: "condition",
+                got: input.global_cond.len(),
+                expected: n * width,
+            });
         }
         self.config.validate(input.horizon)?;
         Ok(n)
@@ -251,12 +266,15 @@ impl Network {
         let p = params;
         let batch = tape.batch;
         let horizon = tape.horizon;
-        if dout.len() != batch * horizon * self.config.input_dim || p.len() != self.layout.total() {
-            return Err(Error::Invalid(format!(
-                "U-Net backward: {} output gradients for {batch} samples of {horizon} x {}",
-                dout.len(),
-                self.config.input_dim
-            )));
+        self.check_params(p)?;
+        let dim = self.config.input_dim;
+        if dout.len() != batch * horizon * dim {
+            return Err(Error::Shape {
+                what: format!("U-Net backward ({batch} samples of {horizon} x {dim})"),
+                unit: "output gradient",
+                got: dout.len(),
+                expected: batch * horizon * dim,
+            });
         }
         let mut g = vec![0.0; self.layout.total()];
         let mc = &tape.mish_cond;
