@@ -1,0 +1,123 @@
+//! The network's shape ([`UnetConfig`]) and the named sizes ([`Preset`]).
+
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Result};
+
+/// The network's shape.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct UnetConfig {
+    /// Values per action step (the trajectory's channels).
+    pub input_dim: usize,
+    /// Width of the global condition (To stacked observation rows).
+    pub global_cond_dim: usize,
+    /// Width of the diffusion-step embedding.
+    pub step_embed_dim: usize,
+    /// Channels per level of the down path.
+    pub down_dims: Vec<usize>,
+    /// Convolution kernel size.
+    pub kernel_size: usize,
+    /// GroupNorm groups.
+    pub groups: usize,
+}
+
+/// The named model sizes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    /// `[8, 16, 32]`, embedding 16: tests and golden files.
+    Tiny,
+    /// `[32, 64, 128]`, embedding 64: CPU training in minutes.
+    Small,
+    /// `[256, 512, 1024]`, embedding 256: the paper's Push-T network.
+    Paper,
+}
+
+impl Preset {
+    /// Parses `tiny`, `small` or `paper`.
+    pub fn parse(name: &str) -> Result<Preset> {
+        match name {
+            "tiny" => Ok(Preset::Tiny),
+            "small" => Ok(Preset::Small),
+            "paper" => Ok(Preset::Paper),
+            other => Err(Error::Setting {
+                name: "preset",
+                value: format!("`{other}`"),
+                reason: "is unknown: use tiny, small or paper".into(),
+            }),
+        }
+    }
+
+    /// The network of this size for the given action and condition widths.
+    pub fn config(self, input_dim: usize, global_cond_dim: usize) -> UnetConfig {
+        let (down_dims, step_embed_dim) = match self {
+            Preset::Tiny => (vec![8, 16, 32], 16),
+            Preset::Small => (vec![32, 64, 128], 64),
+            Preset::Paper => (vec![256, 512, 1024], 256),
+        };
+        UnetConfig {
+            input_dim,
+            global_cond_dim,
+            step_embed_dim,
+            down_dims,
+            kernel_size: 5,
+            groups: 8,
+        }
+    }
+}
+
+impl UnetConfig {
+    /// Checks the shape can be built and trained on `horizon` steps.
+    pub fn validate(&self, horizon: usize) -> Result<()> {
+        let levels = self.down_dims.len();
+        if levels == 0 || self.down_dims.iter().any(|d| d % self.groups != 0) {
+            return Err(Error::Setting {
+                name: "down_dims",
+                value: format!("{:?}", self.down_dims),
+                reason: format!(
+                    "must be non-empty multiples of the {} GroupNorm groups",
+                    self.groups
+                ),
+            });
+        }
+        let factor = 1 << (levels - 1);
+        if !horizon.is_multiple_of(factor) {
+            return Err(Error::Setting {
+                name: "the prediction horizon",
+                value: horizon.to_string(),
+                reason: format!(
+                    "must be a multiple of {factor} for {levels} U-Net levels (chunks.pred_horizon)"
+                ),
+            });
+        }
+        if self.step_embed_dim < 4 || !self.step_embed_dim.is_multiple_of(2) {
+            return Err(Error::Setting {
+                name: "step_embed_dim",
+                value: self.step_embed_dim.to_string(),
+                reason: "must be even and at least 4".into(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Width of the FiLM condition: the step embedding and the global condition.
+    pub fn cond_dim(&self) -> usize {
+        self.step_embed_dim + self.global_cond_dim
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_preset_has_the_reference_parameter_count() {
+        assert_eq!(Preset::Paper.config(2, 40).param_count(), 65_783_298);
+        let mut reference_small = Preset::Paper.config(2, 40);
+        reference_small.down_dims = vec![64, 128, 256];
+        assert_eq!(reference_small.param_count(), 5_412_162);
+        // The counts train/python/unet_torch.py prints for its presets.
+        assert_eq!(Preset::Tiny.config(2, 40).param_count(), 88_794);
+        assert_eq!(Preset::Small.config(2, 40).param_count(), 1_180_002);
+    }
+}
