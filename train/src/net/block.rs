@@ -3,7 +3,7 @@
 
 use super::dense::Dense;
 use crate::kernels::{GroupNorm, GroupStats, Windows};
-use crate::spec::{ParamLayout, Slot};
+use crate::spec::{ConvBlockSpec, ConvSpec, ParamLayout, Slot};
 use crate::Result;
 
 /// A "same"-padded convolution, stride 1 or 2: im2col (tap-major), then one product with the
@@ -17,18 +17,13 @@ pub(super) struct Conv {
 }
 
 impl Conv {
-    pub(super) fn new(
-        layout: &ParamLayout,
-        name: &str,
-        channels: usize,
-        kernel: usize,
-        stride: usize,
-    ) -> Result<Conv> {
+    pub(super) fn new(layout: &ParamLayout, spec: &ConvSpec) -> Result<Conv> {
+        let params = [&spec.weight, &spec.bias];
         Ok(Conv {
-            dense: Dense::new(layout, name, channels * kernel)?,
-            channels,
-            kernel,
-            stride,
+            dense: Dense::of(layout, params, spec.inputs * spec.kernel, spec.outputs)?,
+            channels: spec.inputs,
+            kernel: spec.kernel,
+            stride: spec.stride,
         })
     }
 
@@ -133,19 +128,13 @@ impl BlockTape {
 }
 
 impl Block {
-    pub(super) fn new(
-        layout: &ParamLayout,
-        name: &str,
-        channels: usize,
-        kernel: usize,
-        groups: usize,
-    ) -> Result<Block> {
+    pub(super) fn new(layout: &ParamLayout, spec: &ConvBlockSpec) -> Result<Block> {
         Ok(Block {
-            conv: Conv::new(layout, &format!("{name}.block.0"), channels, kernel, 1)?,
+            conv: Conv::new(layout, &spec.conv)?,
             norm: NormMish {
-                gamma: layout.slot(&format!("{name}.block.1.weight"))?,
-                beta: layout.slot(&format!("{name}.block.1.bias"))?,
-                groups,
+                gamma: layout.slot(&spec.norm.weight.name)?,
+                beta: layout.slot(&spec.norm.bias.name)?,
+                groups: spec.norm.groups,
             },
         })
     }

@@ -1,8 +1,8 @@
 //! The Linear layer with torch's `(outputs, inputs)` weight.
 
 use crate::kernels::{add_bias, add_bias_grad, matmul, product, Mat};
-use crate::spec::{ParamLayout, Slot};
-use crate::{Error, Result};
+use crate::spec::{LinearSpec, ParamLayout, ParamSpec, Slot};
+use crate::Result;
 
 /// A Linear layer with torch's `(outputs, inputs)` weight.
 #[derive(Debug, Clone)]
@@ -14,22 +14,28 @@ pub(super) struct Dense {
 }
 
 impl Dense {
-    pub(super) fn new(layout: &ParamLayout, name: &str, inputs: usize) -> Result<Dense> {
-        let bias = layout.slot(&format!("{name}.bias"))?;
-        let weight = layout.slot(&format!("{name}.weight"))?;
-        if weight.len != inputs * bias.len {
-            return Err(Error::Shape {
-                what: format!("`{name}.weight` ({} x {inputs})", bias.len),
-                unit: "weight",
-                got: weight.len,
-                expected: inputs * bias.len,
-            });
-        }
+    pub(super) fn new(layout: &ParamLayout, spec: &LinearSpec) -> Result<Dense> {
+        Dense::of(
+            layout,
+            [&spec.weight, &spec.bias],
+            spec.inputs,
+            spec.outputs,
+        )
+    }
+
+    /// The product of `inputs` values with the weight `(outputs, inputs)`, then the bias: a Linear
+    /// layer, or a convolution on its windows.
+    pub(super) fn of(
+        layout: &ParamLayout,
+        [weight, bias]: [&ParamSpec; 2],
+        inputs: usize,
+        outputs: usize,
+    ) -> Result<Dense> {
         Ok(Dense {
-            weight,
-            bias,
+            weight: layout.slot(&weight.name)?,
+            bias: layout.slot(&bias.name)?,
             inputs,
-            outputs: bias.len,
+            outputs,
         })
     }
 

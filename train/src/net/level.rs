@@ -3,6 +3,8 @@
 use super::block::{add_into, Conv};
 use super::residual::{Pass, Residual, ResidualTape};
 use super::upsample::{Upsample, UpsampleTape};
+use crate::spec::{LevelSpec, ParamLayout, ResampleSpec};
+use crate::Result;
 
 /// A level's two residual blocks and what follows them.
 #[derive(Debug, Clone)]
@@ -23,6 +25,20 @@ pub(super) enum Resample {
 }
 
 impl Level {
+    pub(super) fn new(layout: &ParamLayout, spec: &LevelSpec) -> Result<Level> {
+        Ok(Level {
+            blocks: [
+                Residual::new(layout, &spec.blocks[0])?,
+                Residual::new(layout, &spec.blocks[1])?,
+            ],
+            resample: match &spec.resample {
+                ResampleSpec::Keep => Resample::Keep,
+                ResampleSpec::Down(conv) => Resample::Down(Conv::new(layout, conv)?),
+                ResampleSpec::Up(upsample) => Resample::Up(Upsample::new(layout, upsample)?),
+            },
+        })
+    }
+
     /// The two residual blocks, then the resampling: the next input and the tape.
     pub(super) fn forward(&self, pass: &Pass, x: Vec<f32>, len: usize) -> (Vec<f32>, LevelTape) {
         let (p, batch) = (pass.p, pass.batch);

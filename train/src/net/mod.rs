@@ -9,7 +9,7 @@
 //! (`tests/unet_parity.rs`) and against candle's graph (`unet.rs`) in `net/tests.rs`.
 
 use crate::kernels::{mish, mish_grad};
-use crate::spec::{step_embedding_values, ParamLayout, UnetConfig};
+use crate::spec::{step_embedding_values, LevelSpec, ParamLayout, UnetConfig};
 use crate::{Error, Result};
 
 mod block;
@@ -20,9 +20,8 @@ mod upsample;
 
 use block::{Block, BlockTape, Conv};
 use dense::Dense;
-use level::{Level, LevelTape, Resample};
-use residual::{Pass, Residual, ResidualDims, ResidualTape};
-use upsample::Upsample;
+use level::{Level, LevelTape};
+use residual::{Pass, Residual, ResidualTape};
 
 /// The inputs of one forward pass.
 #[derive(Debug, Clone, Copy)]
@@ -69,74 +68,28 @@ pub struct Network {
 }
 
 impl Network {
-    /// The network of `config`.
+    /// The network of `config`, its parameters found once in the layout of [`UnetConfig::spec`].
     pub fn new(config: &UnetConfig) -> Result<Network> {
-        let layout = ParamLayout::new(config.param_specs());
-        let (k, g) = (config.kernel_size, config.groups);
-        let d = config.step_embed_dim;
-        let cond = d + config.global_cond_dim;
-        let dims: Vec<usize> = std::iter::once(config.input_dim)
-            .chain(config.down_dims.iter().copied())
-            .collect();
-        let levels = config.down_dims.len();
+        let spec = config.spec();
+        let layout = ParamLayout::new(spec.params());
         let l = &layout;
-        let residual = |name: String, inputs: usize, outputs: usize| {
-            let dims = ResidualDims {
-                inputs,
-                outputs,
-                cond,
-                kernel: k,
-                groups: g,
-            };
-            Residual::new(l, &name, dims)
+        let levels = |specs: &[LevelSpec]| -> Result<Vec<Level>> {
+            specs.iter().map(|level| Level::new(l, level)).collect()
         };
-        let mut down = Vec::with_capacity(levels);
-        for (i, pair) in dims.windows(2).enumerate() {
-            let name = format!("down_modules.{i}");
-            down.push(Level {
-                blocks: [
-                    residual(format!("{name}.0"), pair[0], pair[1])?,
-                    residual(format!("{name}.1"), pair[1], pair[1])?,
-                ],
-                resample: if i + 1 < levels {
-                    Resample::Down(Conv::new(l, &format!("{name}.2.conv"), pair[1], 3, 2)?)
-                } else {
-                    Resample::Keep
-                },
-            });
-        }
-        let mid_dim = config.down_dims[levels - 1];
-        let mut up = Vec::with_capacity(levels - 1);
-        for (i, pair) in dims[1..].windows(2).rev().enumerate() {
-            let (inner, outer) = (pair[0], pair[1]);
-            let name = format!("up_modules.{i}");
-            up.push(Level {
-                blocks: [
-                    residual(format!("{name}.0"), 2 * outer, inner)?,
-                    residual(format!("{name}.1"), inner, inner)?,
-                ],
-                resample: Resample::Up(Upsample {
-                    weight: l.slot(&format!("{name}.2.conv.weight"))?,
-                    bias: l.slot(&format!("{name}.2.conv.bias"))?,
-                    channels: inner,
-                }),
-            });
-        }
-        let start = config.down_dims[0];
         Ok(Network {
             config: config.clone(),
             step_encoder: [
-                Dense::new(l, "diffusion_step_encoder.1", d)?,
-                Dense::new(l, "diffusion_step_encoder.3", 4 * d)?,
+                Dense::new(l, &spec.step_encoder[0])?,
+                Dense::new(l, &spec.step_encoder[1])?,
             ],
-            down,
+            down: levels(&spec.down)?,
             mid: [
-                residual("mid_modules.0".into(), mid_dim, mid_dim)?,
-                residual("mid_modules.1".into(), mid_dim, mid_dim)?,
+                Residual::new(l, &spec.mid[0])?,
+                Residual::new(l, &spec.mid[1])?,
             ],
-            up,
-            final_block: Block::new(l, "final_conv.0", start, k, g)?,
-            final_conv: Conv::new(l, "final_conv.1", start, 1, 1)?,
+            up: levels(&spec.up)?,
+            final_block: Block::new(l, &spec.final_block)?,
+            final_conv: Conv::new(l, &spec.final_conv)?,
             layout,
         })
     }

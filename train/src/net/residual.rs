@@ -5,7 +5,7 @@ use rayon::prelude::*;
 use super::block::{add_into, Block, BlockTape, Conv};
 use super::dense::Dense;
 use crate::kernels::samples_per_task;
-use crate::spec::ParamLayout;
+use crate::spec::{ParamLayout, ResidualSpec};
 use crate::Result;
 
 /// ConditionalResidualBlock1D: `block1(scale * block0(x) + bias) + residual(x)`, FiLM terms from
@@ -27,45 +27,20 @@ pub(super) struct ResidualTape {
     pub(super) film: Vec<f32>,
 }
 
-/// The sizes of one residual block.
-#[derive(Debug, Clone, Copy)]
-pub(super) struct ResidualDims {
-    pub(super) inputs: usize,
-    pub(super) outputs: usize,
-    /// Width of the global condition (step embedding + observation).
-    pub(super) cond: usize,
-    pub(super) kernel: usize,
-    pub(super) groups: usize,
-}
-
 impl Residual {
-    pub(super) fn new(layout: &ParamLayout, name: &str, dims: ResidualDims) -> Result<Residual> {
-        let ResidualDims {
-            inputs,
-            outputs,
-            cond,
-            kernel,
-            groups,
-        } = dims;
-        let residual = if layout.contains(&format!("{name}.residual_conv.weight")) {
-            Some(Conv::new(
-                layout,
-                &format!("{name}.residual_conv"),
-                inputs,
-                1,
-                1,
-            )?)
-        } else {
-            None
-        };
+    pub(super) fn new(layout: &ParamLayout, spec: &ResidualSpec) -> Result<Residual> {
         Ok(Residual {
             blocks: [
-                Block::new(layout, &format!("{name}.blocks.0"), inputs, kernel, groups)?,
-                Block::new(layout, &format!("{name}.blocks.1"), outputs, kernel, groups)?,
+                Block::new(layout, &spec.blocks[0])?,
+                Block::new(layout, &spec.blocks[1])?,
             ],
-            film: Dense::new(layout, &format!("{name}.cond_encoder.1"), cond)?,
-            residual,
-            outputs,
+            film: Dense::new(layout, &spec.cond_encoder)?,
+            residual: spec
+                .residual_conv
+                .as_ref()
+                .map(|conv| Conv::new(layout, conv))
+                .transpose()?,
+            outputs: spec.blocks[1].conv.outputs,
         })
     }
 

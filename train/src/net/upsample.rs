@@ -2,7 +2,8 @@
 
 use super::block::add_into;
 use crate::kernels::{add_bias, add_bias_grad, product, Mat, Windows};
-use crate::spec::Slot;
+use crate::spec::{ParamLayout, Slot, UpsampleSpec};
+use crate::Result;
 
 /// diffusion_policy's Upsample1d, `ConvTranspose1d(C, C, 4, 2, 1)` (weight kept as `(C_in, 4, C_out)`), as its polyphase rewrite:
 /// `y[2m] = x[m-1] W3 + x[m] W1`, `y[2m+1] = x[m] W2 + x[m+1] W0`, one product of the three-tap
@@ -26,6 +27,14 @@ pub(super) fn upsample_tap(tap: usize, phase: usize) -> Option<usize> {
 }
 
 impl Upsample {
+    pub(super) fn new(layout: &ParamLayout, spec: &UpsampleSpec) -> Result<Upsample> {
+        Ok(Upsample {
+            weight: layout.slot(&spec.weight.name)?,
+            bias: layout.slot(&spec.bias.name)?,
+            channels: spec.channels,
+        })
+    }
+
     pub(super) fn windows(&self, batch: usize, len: usize) -> Windows {
         Windows {
             batch,

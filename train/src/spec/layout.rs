@@ -111,11 +111,6 @@ impl ParamLayout {
             .copied()
             .ok_or_else(|| Error::MissingParameter { name: name.into() })
     }
-
-    /// Whether the layout has a parameter called `name`.
-    pub fn contains(&self, name: &str) -> bool {
-        self.slots.contains_key(name)
-    }
 }
 
 /// `spec`'s values in torch's layout to the flat layout's (3-D weights `(A, B, K)` become
