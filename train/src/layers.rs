@@ -6,7 +6,7 @@
 use candle_core::Tensor;
 
 use crate::fused::{group_norm, ColumnOrder, Im2Col};
-
+use crate::spec::{ConvBlockSpec, ConvSpec, LinearSpec, NormSpec, UpsampleSpec};
 use crate::weights::Weights;
 use crate::Result;
 
@@ -18,11 +18,11 @@ pub struct Linear {
 }
 
 impl Linear {
-    /// The layer `name` from `weights`.
-    pub fn new(weights: &Weights, name: &str) -> Result<Linear> {
+    /// The layer `spec` from `weights`.
+    pub fn new(weights: &Weights, spec: &LinearSpec) -> Result<Linear> {
         Ok(Linear {
-            weight: weights.get(&format!("{name}.weight"))?,
-            bias: weights.get(&format!("{name}.bias"))?,
+            weight: weights.get(&spec.weight.name)?,
+            bias: weights.get(&spec.bias.name)?,
         })
     }
 
@@ -42,15 +42,15 @@ pub struct Conv1d {
 }
 
 impl Conv1d {
-    /// The layer `name` from `weights`, with `stride` 1 or 2.
-    pub fn new(weights: &Weights, name: &str, stride: usize) -> Result<Conv1d> {
-        let weight = weights.get(&format!("{name}.weight"))?;
+    /// The layer `spec` from `weights`.
+    pub fn new(weights: &Weights, spec: &ConvSpec) -> Result<Conv1d> {
+        let weight = weights.get(&spec.weight.name)?;
         let (outputs, inputs, kernel) = weight.dims3()?;
         Ok(Conv1d {
             weight: weight.reshape((outputs, inputs * kernel))?,
-            bias: weights.get(&format!("{name}.bias"))?,
+            bias: weights.get(&spec.bias.name)?,
             kernel,
-            stride,
+            stride: spec.stride,
         })
     }
 
@@ -84,9 +84,9 @@ pub struct Upsample1d {
 }
 
 impl Upsample1d {
-    /// The layer `name` from `weights`.
-    pub fn new(weights: &Weights, name: &str) -> Result<Upsample1d> {
-        let weight = weights.get(&format!("{name}.weight"))?;
+    /// The layer `spec` from `weights`.
+    pub fn new(weights: &Weights, spec: &UpsampleSpec) -> Result<Upsample1d> {
+        let weight = weights.get(&spec.weight.name)?;
         let (inputs, outputs, _) = weight.dims3()?;
         let tap = |k: usize| weight.narrow(2, k, 1)?.squeeze(2);
         let zeros = Tensor::zeros((inputs, outputs), weight.dtype(), weight.device())?;
@@ -100,7 +100,7 @@ impl Upsample1d {
         )?;
         Ok(Upsample1d {
             blocks,
-            bias: weights.get(&format!("{name}.bias"))?,
+            bias: weights.get(&spec.bias.name)?,
         })
     }
 
@@ -128,12 +128,12 @@ pub struct GroupNorm {
 }
 
 impl GroupNorm {
-    /// The layer `name` from `weights`.
-    pub fn new(weights: &Weights, name: &str, groups: usize) -> Result<GroupNorm> {
+    /// The layer `spec` from `weights`.
+    pub fn new(weights: &Weights, spec: &NormSpec) -> Result<GroupNorm> {
         Ok(GroupNorm {
-            weight: weights.get(&format!("{name}.weight"))?,
-            bias: weights.get(&format!("{name}.bias"))?,
-            groups,
+            weight: weights.get(&spec.weight.name)?,
+            bias: weights.get(&spec.bias.name)?,
+            groups: spec.groups,
         })
     }
 
@@ -151,11 +151,11 @@ pub struct ConvBlock {
 }
 
 impl ConvBlock {
-    /// The block `name` from `weights`.
-    pub fn new(weights: &Weights, name: &str, groups: usize) -> Result<ConvBlock> {
+    /// The block `spec` from `weights`.
+    pub fn new(weights: &Weights, spec: &ConvBlockSpec) -> Result<ConvBlock> {
         Ok(ConvBlock {
-            conv: Conv1d::new(weights, &format!("{name}.block.0"), 1)?,
-            norm: GroupNorm::new(weights, &format!("{name}.block.1"), groups)?,
+            conv: Conv1d::new(weights, &spec.conv)?,
+            norm: GroupNorm::new(weights, &spec.norm)?,
         })
     }
 

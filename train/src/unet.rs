@@ -5,7 +5,7 @@
 use candle_core::{Device, Tensor};
 
 use crate::layers::{Conv1d, ConvBlock, Linear, Upsample1d};
-use crate::spec::{step_embedding_values, UnetConfig};
+use crate::spec::{step_embedding_values, LevelSpec, ResampleSpec, ResidualSpec, UnetConfig};
 use crate::weights::Weights;
 use crate::Result;
 
@@ -18,19 +18,18 @@ struct ResidualBlock {
 }
 
 impl ResidualBlock {
-    fn new(weights: &Weights, name: &str, groups: usize) -> Result<ResidualBlock> {
-        let residual = if weights.contains(&format!("{name}.residual_conv.weight")) {
-            Some(Conv1d::new(weights, &format!("{name}.residual_conv"), 1)?)
-        } else {
-            None
-        };
+    fn new(weights: &Weights, spec: &ResidualSpec) -> Result<ResidualBlock> {
         Ok(ResidualBlock {
             blocks: [
-                ConvBlock::new(weights, &format!("{name}.blocks.0"), groups)?,
-                ConvBlock::new(weights, &format!("{name}.blocks.1"), groups)?,
+                ConvBlock::new(weights, &spec.blocks[0])?,
+                ConvBlock::new(weights, &spec.blocks[1])?,
             ],
-            cond_encoder: Linear::new(weights, &format!("{name}.cond_encoder.1"))?,
-            residual,
+            cond_encoder: Linear::new(weights, &spec.cond_encoder)?,
+            residual: spec
+                .residual_conv
+                .as_ref()
+                .map(|conv| Conv1d::new(weights, conv))
+                .transpose()?,
         })
     }
 
@@ -59,6 +58,25 @@ struct Level {
     upsample: Option<Upsample1d>,
 }
 
+impl Level {
+    fn new(weights: &Weights, spec: &LevelSpec) -> Result<Level> {
+        let (mut downsample, mut upsample) = (None, None);
+        match &spec.resample {
+            ResampleSpec::Keep => {}
+            ResampleSpec::Down(conv) => downsample = Some(Conv1d::new(weights, conv)?),
+            ResampleSpec::Up(up) => upsample = Some(Upsample1d::new(weights, up)?),
+        }
+        Ok(Level {
+            blocks: [
+                ResidualBlock::new(weights, &spec.blocks[0])?,
+                ResidualBlock::new(weights, &spec.blocks[1])?,
+            ],
+            downsample,
+            upsample,
+        })
+    }
+}
+
 /// The network, bound to a set of weights (trainable vars or plain tensors).
 #[derive(Debug, Clone)]
 pub struct Unet {
@@ -72,52 +90,29 @@ pub struct Unet {
 }
 
 impl Unet {
-    /// Binds `config` to `weights` (every parameter of [`UnetConfig::param_specs`] must be there).
+    /// Binds `config` to `weights` (every parameter of [`UnetConfig::spec`] must be there).
     pub fn new(config: &UnetConfig, weights: &Weights) -> Result<Unet> {
-        let g = config.groups;
-        let levels = config.down_dims.len();
-        let mut down = Vec::new();
-        for i in 0..levels {
-            let name = format!("down_modules.{i}");
-            down.push(Level {
-                blocks: [
-                    ResidualBlock::new(weights, &format!("{name}.0"), g)?,
-                    ResidualBlock::new(weights, &format!("{name}.1"), g)?,
-                ],
-                downsample: if i + 1 < levels {
-                    Some(Conv1d::new(weights, &format!("{name}.2.conv"), 2)?)
-                } else {
-                    None
-                },
-                upsample: None,
-            });
-        }
-        let mut up = Vec::new();
-        for i in 0..levels - 1 {
-            let name = format!("up_modules.{i}");
-            up.push(Level {
-                blocks: [
-                    ResidualBlock::new(weights, &format!("{name}.0"), g)?,
-                    ResidualBlock::new(weights, &format!("{name}.1"), g)?,
-                ],
-                downsample: None,
-                upsample: Some(Upsample1d::new(weights, &format!("{name}.2.conv"))?),
-            });
-        }
+        let spec = config.spec();
+        let levels = |specs: &[LevelSpec]| -> Result<Vec<Level>> {
+            specs
+                .iter()
+                .map(|level| Level::new(weights, level))
+                .collect()
+        };
         Ok(Unet {
             config: config.clone(),
             step_encoder: [
-                Linear::new(weights, "diffusion_step_encoder.1")?,
-                Linear::new(weights, "diffusion_step_encoder.3")?,
+                Linear::new(weights, &spec.step_encoder[0])?,
+                Linear::new(weights, &spec.step_encoder[1])?,
             ],
-            down,
+            down: levels(&spec.down)?,
             mid: [
-                ResidualBlock::new(weights, "mid_modules.0", g)?,
-                ResidualBlock::new(weights, "mid_modules.1", g)?,
+                ResidualBlock::new(weights, &spec.mid[0])?,
+                ResidualBlock::new(weights, &spec.mid[1])?,
             ],
-            up,
-            final_block: ConvBlock::new(weights, "final_conv.0", g)?,
-            final_conv: Conv1d::new(weights, "final_conv.1", 1)?,
+            up: levels(&spec.up)?,
+            final_block: ConvBlock::new(weights, &spec.final_block)?,
+            final_conv: Conv1d::new(weights, &spec.final_conv)?,
         })
     }
 

@@ -91,11 +91,6 @@ impl Weights {
             .ok_or_else(|| Error::MissingParameter { name: name.into() })
     }
 
-    /// Whether there is a tensor called `name`.
-    pub fn contains(&self, name: &str) -> bool {
-        self.tensors.contains_key(name)
-    }
-
     /// Names and tensors in name order.
     pub fn iter(&self) -> impl Iterator<Item = (&String, &Tensor)> {
         self.tensors.iter()
