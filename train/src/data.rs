@@ -6,7 +6,7 @@ use std::path::Path;
 use dpdata_schemas::chunk::table::{read_chunk_rows, ChunksFile};
 use dpdata_schemas::rng::Rng;
 
-use crate::{Error, Result};
+use crate::error::{Error, Result};
 
 /// The normalized chunk rows of a dataset with their spec and normalizers.
 #[derive(Debug, Clone)]

@@ -3,10 +3,10 @@
 //! split between threads by gemm, so results do not depend on the thread count). Tested against
 //! the candle forward and the PyTorch goldens.
 
+use crate::error::Result;
 use crate::net::{NetInput, Network};
 use crate::spec::UnetConfig;
 use crate::weights::Weights;
-use crate::Result;
 
 /// The U-Net bound to fixed weights for sampling.
 #[derive(Debug, Clone)]

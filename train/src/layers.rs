@@ -5,10 +5,10 @@
 
 use candle_core::Tensor;
 
+use crate::error::Result;
 use crate::fused::{group_norm, ColumnOrder, Im2Col};
 use crate::spec::{ConvBlockSpec, ConvSpec, LinearSpec, NormSpec, UpsampleSpec};
 use crate::weights::Weights;
-use crate::Result;
 
 /// A Linear layer: `x W^T + b` on `(B, in)` rows.
 #[derive(Debug, Clone)]

@@ -4,8 +4,8 @@
 use dpdata_schemas::rng::Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::error::{Error, Result};
 use crate::schedule::NoiseSchedule;
-use crate::{Error, Result};
 
 /// The training objective.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

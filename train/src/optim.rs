@@ -4,7 +4,7 @@
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::{Error, Result};
+use crate::error::{Error, Result};
 
 /// AdamW settings (diffusion_policy's CNN defaults).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

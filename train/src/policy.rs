@@ -8,11 +8,11 @@ use dpdata_schemas::modes::{cluster, spread, Modes};
 use dpdata_schemas::rng::Rng;
 
 use crate::data::ChunkData;
+use crate::error::{Error, Result};
 use crate::infer::InferenceUnet;
 use crate::objective::{normal, Objective};
 use crate::run::{self, RunFile};
 use crate::schedule::{NoiseSchedule, Sampler};
-use crate::{Error, Result};
 
 /// How to draw samples.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -11,9 +11,9 @@ use dpdata_schemas::python::{self, Package};
 use pyo3::prelude::*;
 use serde::Serialize;
 
+use crate::error::{Error, Result};
 use crate::policy::{Inference, Policy};
 use crate::rollout::MAX_STEPS;
-use crate::{Error, Result};
 
 /// The pinned gym-pusht.
 pub const GYM_PUSHT: Package = Package {

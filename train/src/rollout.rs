@@ -5,8 +5,8 @@ use dpdata_schemas::rng::Rng;
 use dpdata_schemas::sample_task::{Mode, SampleTask};
 use serde::Serialize;
 
+use crate::error::{Error, Result};
 use crate::policy::{Inference, Policy};
-use crate::{Error, Result};
 
 /// Steps after which an episode counts as timed out (diffusion_policy's `max_episode_steps` is 300).
 pub const MAX_STEPS: usize = 300;

@@ -11,12 +11,12 @@ use dpdata_schemas::atomic::StagedDir;
 use dpdata_schemas::chunk::build::{ChunkNormalizers, ChunkSpec};
 use serde::{Deserialize, Serialize};
 
+use crate::error::{Error, Result};
 use crate::objective::Objective;
 use crate::optim::{AdamW, AdamWConfig};
 use crate::spec::ParamLayout;
 use crate::spec::{Preset, UnetConfig};
 use crate::weights::Weights;
-use crate::{Error, Result};
 
 /// The format tag of `run.json`.
 pub const RUN_FORMAT: &str = "dpdata.run/1";

@@ -9,13 +9,13 @@ use std::time::Instant;
 use dpdata_schemas::rng::Rng;
 
 use crate::data::{batch_rows, ChunkData, Split};
+use crate::error::{Error, Result};
 use crate::net::{NetInput, Network, Tape};
 use crate::objective::Objective;
 use crate::optim::{lr_factor, AdamW};
 use crate::run::{self, LossPoint, RunFile, TrainSettings, RUN_FORMAT};
 use crate::schedule::NoiseSchedule;
 use crate::weights::Weights;
-use crate::{Error, Result};
 
 /// Diffusion training steps of the cosine schedule.
 pub const DIFFUSION_STEPS: usize = 100;

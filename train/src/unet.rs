@@ -4,10 +4,10 @@
 
 use candle_core::{Device, Tensor};
 
+use crate::error::Result;
 use crate::layers::{Conv1d, ConvBlock, Linear, Upsample1d};
 use crate::spec::{step_embedding_values, LevelSpec, ResampleSpec, ResidualSpec, UnetConfig};
 use crate::weights::Weights;
-use crate::Result;
 
 /// ConditionalResidualBlock1D with FiLM: `h = scale * block0(x) + bias`, `out = block1(h) + res(x)`.
 #[derive(Debug, Clone)]

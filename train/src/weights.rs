@@ -6,8 +6,8 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor, Var};
 use dpdata_schemas::rng::Rng;
 
+use crate::error::{Error, Result};
 use crate::spec::{Init, ParamLayout, ParamSpec};
-use crate::{Error, Result};
 
 /// A model's parameters by name, ordered (so every walk over them is deterministic).
 #[derive(Debug, Clone)]

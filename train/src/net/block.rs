@@ -2,9 +2,9 @@
 //! in a row).
 
 use super::dense::Dense;
+use crate::error::Result;
 use crate::kernels::{GroupNorm, GroupStats, Windows};
 use crate::spec::{ConvBlockSpec, ConvSpec, ParamLayout, Slot};
-use crate::Result;
 
 /// A "same"-padded convolution, stride 1 or 2: im2col (tap-major), then one product with the
 /// weight, which the flat layout keeps as `(C_out, K, C_in)` ([`ParamLayout`]).

@@ -1,8 +1,8 @@
 //! The Linear layer with torch's `(outputs, inputs)` weight.
 
+use crate::error::Result;
 use crate::kernels::{add_bias, add_bias_grad, matmul, product, Mat};
 use crate::spec::{LinearSpec, ParamLayout, ParamSpec, Slot};
-use crate::Result;
 
 /// A Linear layer with torch's `(outputs, inputs)` weight.
 #[derive(Debug, Clone)]

@@ -3,8 +3,8 @@
 use super::block::{add_into, Conv};
 use super::residual::{Pass, Residual, ResidualTape};
 use super::upsample::{Upsample, UpsampleTape};
+use crate::error::Result;
 use crate::spec::{LevelSpec, ParamLayout, ResampleSpec};
-use crate::Result;
 
 /// A level's two residual blocks and what follows them.
 #[derive(Debug, Clone)]

@@ -8,9 +8,9 @@
 //! gradient of every parameter in the same flat layout. Checked against PyTorch's autograd
 //! (`tests/unet_parity.rs`) and against candle's graph (`unet.rs`) in `net/tests.rs`.
 
+use crate::error::{Error, Result};
 use crate::kernels::{mish, mish_grad};
 use crate::spec::{step_embedding_values, LevelSpec, ParamLayout, UnetConfig};
-use crate::{Error, Result};
 
 mod block;
 mod dense;

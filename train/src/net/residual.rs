@@ -4,9 +4,9 @@ use rayon::prelude::*;
 
 use super::block::{add_into, Block, BlockTape, Conv};
 use super::dense::Dense;
+use crate::error::Result;
 use crate::kernels::samples_per_task;
 use crate::spec::{ParamLayout, ResidualSpec};
-use crate::Result;
 
 /// ConditionalResidualBlock1D: `block1(scale * block0(x) + bias) + residual(x)`, FiLM terms from
 /// `Linear(Mish(cond))`.

@@ -1,9 +1,9 @@
 //! diffusion_policy's Upsample1d as its polyphase rewrite.
 
 use super::block::add_into;
+use crate::error::Result;
 use crate::kernels::{add_bias, add_bias_grad, product, Mat, Windows};
 use crate::spec::{ParamLayout, Slot, UpsampleSpec};
-use crate::Result;
 
 /// diffusion_policy's Upsample1d, `ConvTranspose1d(C, C, 4, 2, 1)` (weight kept as `(C_in, 4, C_out)`), as its polyphase rewrite:
 /// `y[2m] = x[m-1] W3 + x[m] W1`, `y[2m+1] = x[m] W2 + x[m+1] W0`, one product of the three-tap
