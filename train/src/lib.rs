@@ -1,8 +1,9 @@
 //! dpdata train: a compact Diffusion Policy trainer (CPU). ConditionalUnet1D with FiLM, defined once
-//! (`spec`: shape, presets, parameter names, shapes and flat layout), on plain buffers with a
-//! hand-written backward pass (`net`, over the gemm or OpenBLAS products in `kernels`); the same
-//! network as a candle graph that the hand-written gradients are checked against (`unet`, `layers`,
-//! `fused`, `mish`: in tests and with the `reference` feature only, never in the shipped binary);
+//! (`spec`: shape, presets, the layer tree with every parameter's name, shape and init, the flat
+//! layout), on plain buffers with a hand-written backward pass (`net`, over the gemm or OpenBLAS
+//! products in `kernels`); the same network as a candle graph that the hand-written gradients are
+//! checked against (`unet`, `layers`, `fused`, `mish`: in tests and with the `reference` feature
+//! only, never in the shipped binary);
 //! the DDPM schedule with DDPM/DDIM sampling (`schedule`), DDPM and CIDM
 //! objectives (`objective`), the network bound to fixed weights for sampling (`infer`), AdamW +
 //! EMA (`optim`), seeded chunk batches (`data`), the loop and its checkpoints (`trainer`, `run`),
