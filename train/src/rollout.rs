@@ -5,8 +5,8 @@ use dpdata_schemas::rng::Rng;
 use dpdata_schemas::sample_task::{Mode, SampleTask};
 use serde::Serialize;
 
+use crate::error::{Error, Result};
 use crate::policy::{Inference, Policy};
-use crate::{Error, Result};
 
 /// Steps after which an episode counts as timed out (diffusion_policy's `max_episode_steps` is 300).
 pub const MAX_STEPS: usize = 300;
@@ -53,11 +53,12 @@ pub struct Evaluation {
 fn check_observation(policy: &Policy) -> Result<()> {
     let spec = &policy.run.spec;
     if spec.obs_dim != 2 || policy.action_dim() != 2 {
-        return Err(Error::Invalid(format!(
-            "the sample-task simulator observes [x, y] and takes [x, y] targets; this run has obs_dim {} and action_dim {}",
-            spec.obs_dim,
-            policy.action_dim()
-        )));
+        return Err(Error::Environment {
+            simulator: "the sample-task simulator",
+            needs: "observes [x, y] and takes [x, y] targets".into(),
+            obs_dim: spec.obs_dim,
+            action_dim: policy.action_dim(),
+        });
     }
     Ok(())
 }

@@ -6,8 +6,8 @@ use std::path::Path;
 use candle_core::{DType, Device, Tensor, Var};
 use dpdata_schemas::rng::Rng;
 
+use crate::error::{Error, Result};
 use crate::spec::{Init, ParamLayout, ParamSpec};
-use crate::{Error, Result};
 
 /// A model's parameters by name, ordered (so every walk over them is deterministic).
 #[derive(Debug, Clone)]
@@ -88,12 +88,7 @@ impl Weights {
         self.tensors
             .get(name)
             .cloned()
-            .ok_or_else(|| Error::Invalid(format!("missing parameter `{name}`")))
-    }
-
-    /// Whether there is a tensor called `name`.
-    pub fn contains(&self, name: &str) -> bool {
-        self.tensors.contains_key(name)
+            .ok_or_else(|| Error::MissingParameter { name: name.into() })
     }
 
     /// Names and tensors in name order.
@@ -126,12 +121,11 @@ impl Weights {
         for spec in layout.specs() {
             let tensor = self.get(&spec.name)?;
             if tensor.dims() != spec.shape.as_slice() {
-                return Err(Error::Invalid(format!(
-                    "`{}` has shape {:?}, the model needs {:?}",
-                    spec.name,
-                    tensor.dims(),
-                    spec.shape
-                )));
+                return Err(Error::ParameterShape {
+                    name: spec.name.clone(),
+                    got: tensor.dims().to_vec(),
+                    expected: spec.shape.clone(),
+                });
             }
             flat.extend(crate::spec::pack(
                 spec,
@@ -145,11 +139,12 @@ impl Weights {
     /// prefixed with `prefix`.
     pub fn from_flat(layout: &ParamLayout, flat: &[f32], prefix: &str) -> Result<Weights> {
         if flat.len() != layout.total() {
-            return Err(Error::Invalid(format!(
-                "{} values for a model of {} parameters",
-                flat.len(),
-                layout.total()
-            )));
+            return Err(Error::Shape {
+                what: "weights".into(),
+                unit: "parameter",
+                got: flat.len(),
+                expected: layout.total(),
+            });
         }
         let mut tensors = BTreeMap::new();
         for spec in layout.specs() {
