@@ -352,6 +352,18 @@ fn train_and_sample_errors_name_the_problem() {
     assert!(String::from_utf8_lossy(&episode.stderr).contains("no episode 999"));
     let not_run = dpdata(&["sample", s(&dataset), "--dataset", s(&dataset)]);
     assert!(String::from_utf8_lossy(&not_run.stderr).contains("run.json"));
+    // A run.json edited into a network that cannot exist is an error naming it, not a panic.
+    let path = run.join("run.json");
+    let mut file = json(&std::fs::read_to_string(&path).expect("run.json"));
+    file["model"]["down_dims"] = serde_json::json!([]);
+    std::fs::write(&path, file.to_string()).expect("edited run.json");
+    let edited = dpdata(&["sample", s(&run), "--dataset", s(&dataset)]);
+    let stderr = String::from_utf8_lossy(&edited.stderr);
+    assert_eq!(edited.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("run.json") && stderr.contains("down_dims"),
+        "{stderr}"
+    );
 }
 
 #[test]

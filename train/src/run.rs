@@ -92,6 +92,9 @@ impl RunFile {
                 format!("format `{}` is not `{RUN_FORMAT}`", file.format),
             ));
         }
+        file.model
+            .validate(file.spec.pred_horizon)
+            .map_err(|e| Error::checkpoint(&path, e.to_string()))?;
         Ok(file)
     }
 }
