@@ -7,14 +7,12 @@ times and the ratio.
 
 usage: augment.py --dpdata PATH [--zarr PATH] [--repeat N]
 """
-import argparse
 import io
 import math
 import os
 import random
 import shutil
 import subprocess
-import sys
 import tempfile
 import time
 
@@ -23,7 +21,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from PIL import Image
 
-from pusht_ingest import best_of, create_indices, limits, window_rows
+from pusht_ingest import best_of, create_indices, limits, pusht_arguments, window_rows
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -129,13 +127,7 @@ def python_pipeline(dataset, out):
 
 
 def main():
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--dpdata", required=True)
-    parser.add_argument("--zarr", default=os.environ.get("DPDATA_FIXTURES", os.path.join(ROOT, "../shared/fixtures")) + "/pusht/pusht_cchi_v7_replay.zarr")
-    parser.add_argument("--repeat", type=int, default=1)
-    args = parser.parse_args()
-    if not os.path.isdir(args.zarr):
-        sys.exit(f"no Push-T zarr at {args.zarr} (set DPDATA_FIXTURES)")
+    args = pusht_arguments(repeat=1)
     work = tempfile.mkdtemp(prefix="dpdata-bench-")
     try:
         dataset = f"{work}/pusht"

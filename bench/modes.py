@@ -6,13 +6,11 @@ dpdata uses (the crate only the CLI depends on). Prints the times and the ratios
 
 usage: modes.py --dpdata PATH [--zarr PATH] [--repeat N] [--skip-compile]
 """
-import argparse
 import glob
 import json
 import os
 import shutil
 import subprocess
-import sys
 import tempfile
 import time
 
@@ -21,7 +19,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from pusht_ingest import best_of
+from pusht_ingest import best_of, pusht_arguments
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -93,14 +91,7 @@ def pyarrow_episodes(dataset, length):
 
 
 def main():
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--dpdata", required=True)
-    parser.add_argument("--zarr", default=os.environ.get("DPDATA_FIXTURES", os.path.join(ROOT, "../shared/fixtures")) + "/pusht/pusht_cchi_v7_replay.zarr")
-    parser.add_argument("--repeat", type=int, default=3)
-    parser.add_argument("--skip-compile", action="store_true")
-    args = parser.parse_args()
-    if not os.path.isdir(args.zarr):
-        sys.exit(f"no Push-T zarr at {args.zarr} (set DPDATA_FIXTURES)")
+    args = pusht_arguments(repeat=3, extra=lambda p: p.add_argument("--skip-compile", action="store_true"))
     work = tempfile.mkdtemp()
     try:
         dataset = os.path.join(work, "pusht")

@@ -123,14 +123,23 @@ def best_of(repeat, job):
     return min(times), result
 
 
-def main():
+def pusht_arguments(repeat, extra=None):
+    """--dpdata, --zarr (the fixtures' Push-T replay buffer) and --repeat, and `extra(parser)`'s own;
+    exits naming the zarr when it is not there."""
     parser = argparse.ArgumentParser()
     parser.add_argument("--dpdata", required=True)
     parser.add_argument("--zarr", default=os.environ.get("DPDATA_FIXTURES", os.path.join(ROOT, "../shared/fixtures")) + "/pusht/pusht_cchi_v7_replay.zarr")
-    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--repeat", type=int, default=repeat)
+    if extra:
+        extra(parser)
     args = parser.parse_args()
     if not os.path.isdir(args.zarr):
         sys.exit(f"no Push-T zarr at {args.zarr} (set DPDATA_FIXTURES)")
+    return args
+
+
+def main():
+    args = pusht_arguments(repeat=3)
     work = tempfile.mkdtemp(prefix="dpdata-bench-")
     print(f"Push-T zarr: {args.zarr}; best of {args.repeat}; {os.cpu_count()} cores")
     print(f"{'job':<28}{'dpdata s':>10}{'python s':>10}{'ratio':>8}")

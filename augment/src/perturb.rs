@@ -220,15 +220,14 @@ mod tests {
     use dpdata_schemas::{EpisodeOrigin, FeatureSpec};
 
     fn spec() -> DatasetSpec {
-        DatasetSpec {
-            fps: 10,
-            robot_type: None,
-            features: vec![
+        DatasetSpec::new(
+            10,
+            vec![
                 FeatureSpec::vector("observation.state", 2, None),
                 FeatureSpec::vector("action", 2, None),
                 FeatureSpec::image("observation.image", 4, 4, 3),
             ],
-        }
+        )
     }
 
     fn chunks() -> ChunkConfig {

@@ -12,9 +12,11 @@ pub mod logs;
 pub mod mapping;
 pub mod message;
 pub mod pipeline;
+mod report;
 pub mod sample_logs;
 pub mod source;
 
 pub use error::{Error, Result};
 pub use kind::SourceKind;
-pub use pipeline::{ingest, IngestReport, IngestRequest, InputReport, SkippedInput};
+pub use pipeline::{ingest, IngestRequest};
+pub use report::{IngestReport, InputReport, SkippedInput};

@@ -7,11 +7,12 @@ use dpdata_schemas::lerobot::PreparedEpisode;
 use dpdata_schemas::manifest::{fingerprint, InputRecord};
 use dpdata_schemas::{DatasetSpec, DatasetWriter, Episode, EpisodeOrigin, Provenance};
 use rayon::prelude::*;
-use serde::Serialize;
 
 use crate::kind::SourceKind;
-use crate::logs::{self, Collected, LogPlan, LogReport};
+use crate::logs::source::{LogSource, LOG_BATCH};
+use crate::logs::{self, Collected};
 use crate::mapping::{plan, PlannedFeature, SourceColumn};
+use crate::report::{describe_skipped, IngestReport, InputReport, SkippedInput};
 use crate::source::{self, ArraySource, RawEpisode};
 use crate::{Error, Result};
 
@@ -32,56 +33,11 @@ pub struct IngestRequest {
     pub keep_going: bool,
 }
 
-/// An input `--keep-going` left out, and why.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct SkippedInput {
-    /// The path as given.
-    pub path: String,
-    /// The error that stopped it.
-    pub error: String,
-}
-
-/// What ingest saw of one input.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct InputReport {
-    /// The path as given.
-    pub path: String,
-    /// Its kind.
-    pub kind: SourceKind,
-    /// Episodes taken from it.
-    pub episodes: usize,
-    /// Frames taken from it.
-    pub frames: usize,
-    /// Things skipped or worth knowing.
-    pub warnings: Vec<String>,
-    /// Whether the input ended early (a cut or damaged log): what was complete was ingested.
-    pub truncated: bool,
-    /// Logs: per topic counts and synchronization.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub log: Option<LogReport>,
-}
-
-/// The result of an ingest (also written to `dpdata/report.json`).
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct IngestReport {
-    /// Per input.
-    pub inputs: Vec<InputReport>,
-    /// Episodes in the dataset.
-    pub episodes: usize,
-    /// Frames in the dataset.
-    pub frames: usize,
-    /// Training chunk rows.
-    pub chunk_rows: usize,
-    /// Inputs left out by `--keep-going`.
-    #[serde(skip_serializing_if = "Vec::is_empty")]
-    pub skipped: Vec<SkippedInput>,
-}
-
 enum Opened {
     /// A source of named arrays (LeRobot, zarr).
     Arrays(Box<dyn ArraySource>),
     /// A log (MCAP, bag): topics mapped to features.
-    Log(LogPlan),
+    Log(LogSource),
 }
 
 struct PreparedInput {
@@ -99,20 +55,12 @@ fn prepare(path: &Path, kind: Option<SourceKind>, config: &Config) -> Result<Pre
         None => SourceKind::detect(path)?,
     };
     let Some(source) = source::open_arrays(path, kind, config)? else {
-        let fps = config.fps.ok_or_else(|| {
-            Error::input(path, "a log input needs `fps` in the config: the frame rate of the synchronized episodes")
-        })?;
-        let plan = LogPlan::new(config, path)?;
-        let spec = DatasetSpec {
-            fps,
-            robot_type: config.robot_type.clone(),
-            // Filled in from the first log's messages.
-            features: Vec::new(),
-        };
+        // The spec's features are filled in from the first log's messages.
+        let (log, spec) = LogSource::open(path, kind, config)?;
         return Ok(PreparedInput {
             path: path.to_path_buf(),
             kind,
-            opened: Opened::Log(plan),
+            opened: Opened::Log(log),
             plan: Vec::new(),
             spec,
             warnings: Vec::new(),
@@ -350,24 +298,6 @@ fn expand_inputs(inputs: &[PathBuf], kind: Option<SourceKind>) -> Result<Vec<Pat
     Ok(out)
 }
 
-impl SkippedInput {
-    fn new(path: &Path, error: &Error) -> SkippedInput {
-        SkippedInput {
-            path: path.display().to_string(),
-            error: error.to_string(),
-        }
-    }
-}
-
-/// The skipped inputs in one line, for an error that has nothing left to ingest.
-fn describe_skipped(skipped: &[SkippedInput]) -> String {
-    skipped
-        .iter()
-        .map(|s| s.error.as_str())
-        .collect::<Vec<_>>()
-        .join("; ")
-}
-
 /// Reads the first log input and gives every log input the feature specs its messages show; the
 /// first log's collection is kept so it is not read twice. With `keep_going`, a first log that cannot
 /// be read is skipped (and the next one tried).
@@ -384,20 +314,12 @@ fn fill_log_specs(
         else {
             return Ok(None);
         };
-        let Opened::Log(plan) = &prepared[first].opened else {
+        let Opened::Log(log) = &prepared[first].opened else {
             return Ok(None);
         };
         let path = prepared[first].path.clone();
-        let features = logs::collect(
-            &path,
-            prepared[first].kind,
-            plan,
-            config.sync.clock,
-            config.episodes.marker_topic.as_deref(),
-        )
-        .and_then(|collected| {
-            let features =
-                logs::feature_specs(plan, &collected).map_err(|e| Error::input(&path, e))?;
+        let features = log.read(config).and_then(|collected| {
+            let features = log.feature_specs(&collected)?;
             Ok((collected, features))
         });
         match features {
@@ -418,86 +340,6 @@ fn fill_log_specs(
     }
 }
 
-/// Log files read and cut into episodes in parallel, this many at a time.
-const LOG_BATCH: usize = 8;
-
-/// One log file to episodes and its report.
-fn log_episodes(
-    input: &PreparedInput,
-    index: usize,
-    config: &Config,
-    collected: Option<Collected>,
-) -> Result<(Vec<PreparedEpisode>, InputReport)> {
-    let Opened::Log(plan) = &input.opened else {
-        return Err(Error::input(&input.path, "not a log input"));
-    };
-    let collected = match collected {
-        Some(c) => c,
-        None => logs::collect(
-            &input.path,
-            input.kind,
-            plan,
-            config.sync.clock,
-            config.episodes.marker_topic.as_deref(),
-        )?,
-    };
-    let specs = logs::feature_specs(plan, &collected).map_err(|e| Error::input(&input.path, e))?;
-    if specs != input.spec.features {
-        return Err(Error::input(
-            &input.path,
-            "its topics give features of other sizes than the first log's: every input of one dataset must map to the same features",
-        ));
-    }
-    let (cut, sync) = logs::build(plan, &collected, config, input.spec.fps, &specs)
-        .map_err(|e| Error::input(&input.path, e))?;
-    let task = config.task.clone().unwrap_or_else(|| "default".into());
-    let mut episodes = Vec::with_capacity(cut.len());
-    for (k, episode) in cut.into_iter().enumerate() {
-        let context = format!("{} episode {k}", input.path.display());
-        let episode = Episode {
-            task: task.clone(),
-            length: episode.length,
-            columns: episode.columns,
-            origin: EpisodeOrigin {
-                input: index,
-                source_episode: k,
-                from_frame: episode.ticks.start,
-                to_frame: episode.ticks.end,
-            },
-        };
-        // Validated and its stats computed here, on a pool thread, so the writer only writes.
-        episodes.push(PreparedEpisode::new(&input.spec, episode, &context)?);
-    }
-    let mut warnings = input.warnings.clone();
-    warnings.extend(collected.warnings.iter().cloned());
-    if let Some(why) = &collected.truncated {
-        warnings.push(format!(
-            "truncated: {why}; every complete message before it was read"
-        ));
-    }
-    warnings.extend(sync.skipped.iter().cloned());
-    warnings.extend(sync.warnings.iter().cloned());
-    for counts in collected.topics.values().filter(|c| c.mapped) {
-        for (reason, n) in &counts.skipped {
-            warnings.push(format!("{}: {n} messages skipped: {reason}", counts.topic));
-        }
-    }
-    let report = InputReport {
-        path: input.path.display().to_string(),
-        kind: input.kind,
-        episodes: episodes.len(),
-        frames: episodes.iter().map(|e| e.episode().length).sum(),
-        warnings,
-        truncated: collected.truncated.is_some(),
-        log: Some(LogReport {
-            reader: collected.reader,
-            topics: collected.topics,
-            sync,
-        }),
-    };
-    Ok((episodes, report))
-}
-
 /// Streams every input's episodes into the writer, in input order. With `keep_going`, a log that
 /// cannot be read or cut into episodes is left out (its episodes are built before any is written) and
 /// returned with its error; a LeRobot or zarr input fails the ingest either way, since its episodes are
@@ -515,46 +357,17 @@ fn write_inputs(
     while index < prepared.len() {
         let input = &prepared[index];
         if matches!(input.opened, Opened::Log(_)) {
-            // A run of log inputs: files are read in parallel batches while earlier ones are written.
             let end = prepared[index..]
                 .iter()
                 .position(|p| !matches!(p.opened, Opened::Log(_)))
                 .map_or(prepared.len(), |n| index + n);
-            let mut first = first_log.take();
-            let start = index;
-            std::thread::scope(|scope| -> Result<()> {
-                let (sender, batches) = std::sync::mpsc::sync_channel(1);
-                scope.spawn(move || {
-                    for batch in (start..end).collect::<Vec<_>>().chunks(LOG_BATCH) {
-                        let collected: Vec<Option<Collected>> =
-                            batch.iter().map(|_| first.take()).collect();
-                        let built: Vec<Result<(Vec<PreparedEpisode>, InputReport)>> = batch
-                            .par_iter()
-                            .zip(collected)
-                            .map(|(&i, c)| log_episodes(&prepared[i], i, config, c))
-                            .collect();
-                        let failed = !keep_going && built.iter().any(|b| b.is_err());
-                        if sender.send((batch.to_vec(), built)).is_err() || failed {
-                            break;
-                        }
-                    }
-                });
-                for (batch, built) in batches {
-                    for (i, result) in batch.into_iter().zip(built) {
-                        match result {
-                            Ok((episodes, report)) => {
-                                writer.write_prepared(episodes)?;
-                                reports.push(report);
-                            }
-                            Err(e) if keep_going => {
-                                skipped.push(SkippedInput::new(&prepared[i].path, &e))
-                            }
-                            Err(e) => return Err(e),
-                        }
-                    }
-                }
-                Ok(())
-            })?;
+            let run = LogRun {
+                prepared,
+                inputs: index..end,
+                config,
+                keep_going,
+            };
+            run.write(&mut writer, first_log.take(), &mut reports, &mut skipped)?;
             index = end;
             continue;
         }
@@ -582,4 +395,65 @@ fn write_inputs(
         index += 1;
     }
     Ok((writer, reports, skipped))
+}
+
+/// A run of consecutive log inputs: files are read and cut into episodes in parallel batches of
+/// [`LOG_BATCH`] while the batch before is written, in input order.
+struct LogRun<'a> {
+    prepared: &'a [PreparedInput],
+    inputs: std::ops::Range<usize>,
+    config: &'a Config,
+    keep_going: bool,
+}
+
+impl LogRun<'_> {
+    /// Writes the run's episodes; `first` is the first log's collection when it was read already.
+    /// With `keep_going`, a log that fails is left out (named in `skipped`).
+    fn write(
+        &self,
+        writer: &mut DatasetWriter,
+        mut first: Option<Collected>,
+        reports: &mut Vec<InputReport>,
+        skipped: &mut Vec<SkippedInput>,
+    ) -> Result<()> {
+        let prepared = self.prepared;
+        std::thread::scope(|scope| -> Result<()> {
+            let (sender, batches) = std::sync::mpsc::sync_channel(1);
+            scope.spawn(move || {
+                for batch in self.inputs.clone().collect::<Vec<_>>().chunks(LOG_BATCH) {
+                    let collected: Vec<Option<Collected>> =
+                        batch.iter().map(|_| first.take()).collect();
+                    let built: Vec<Result<(Vec<PreparedEpisode>, InputReport)>> = batch
+                        .par_iter()
+                        .zip(collected)
+                        .map(|(&i, c)| {
+                            let Opened::Log(log) = &prepared[i].opened else {
+                                unreachable!("a log run holds only log inputs")
+                            };
+                            log.episodes(i, self.config, &prepared[i].spec, c)
+                        })
+                        .collect();
+                    let failed = !self.keep_going && built.iter().any(|b| b.is_err());
+                    if sender.send((batch.to_vec(), built)).is_err() || failed {
+                        break;
+                    }
+                }
+            });
+            for (batch, built) in batches {
+                for (i, result) in batch.into_iter().zip(built) {
+                    match result {
+                        Ok((episodes, report)) => {
+                            writer.write_prepared(episodes)?;
+                            reports.push(report);
+                        }
+                        Err(e) if self.keep_going => {
+                            skipped.push(SkippedInput::new(&prepared[i].path, &e))
+                        }
+                        Err(e) => return Err(e),
+                    }
+                }
+            }
+            Ok(())
+        })
+    }
 }

@@ -79,6 +79,15 @@ pub struct DatasetSpec {
 }
 
 impl DatasetSpec {
+    /// A spec of `features` at `fps`, with no robot type.
+    pub fn new(fps: u32, features: Vec<FeatureSpec>) -> DatasetSpec {
+        DatasetSpec {
+            fps,
+            robot_type: None,
+            features,
+        }
+    }
+
     /// The position of a feature by name.
     pub fn feature_index(&self, name: &str) -> Option<usize> {
         self.features.iter().position(|f| f.name == name)
@@ -180,11 +189,7 @@ mod tests {
     use super::*;
 
     fn spec() -> DatasetSpec {
-        DatasetSpec {
-            fps: 10,
-            robot_type: None,
-            features: vec![FeatureSpec::vector("observation.state", 2, None)],
-        }
+        DatasetSpec::new(10, vec![FeatureSpec::vector("observation.state", 2, None)])
     }
 
     fn episode(values: Vec<f32>) -> Episode {

@@ -534,11 +534,7 @@ mod tests {
     use crate::{Column, EpisodeOrigin, FeatureSpec};
 
     fn spec() -> DatasetSpec {
-        DatasetSpec {
-            fps: 10,
-            robot_type: None,
-            features: vec![FeatureSpec::vector("observation.state", 2, None)],
-        }
+        DatasetSpec::new(10, vec![FeatureSpec::vector("observation.state", 2, None)])
     }
 
     fn episode(states: &[[f32; 2]]) -> Episode {

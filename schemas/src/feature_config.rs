@@ -104,7 +104,8 @@ impl FeatureSource {
     }
 }
 
-/// The TOML form of a feature, as written in `dpdata.toml`.
+/// The TOML form of a feature, as written in `dpdata.toml`; an entry of `sources = [...]` has the
+/// same form, with only `array`/`dims` or `topic`/`fields` set.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 struct FeatureToml {
@@ -117,7 +118,7 @@ struct FeatureToml {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     fields: Vec<String>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    sources: Vec<SourceToml>,
+    sources: Vec<FeatureToml>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     image: Option<[u32; 2]>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -130,20 +131,6 @@ struct FeatureToml {
     state: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     names: Option<Vec<String>>,
-}
-
-/// The TOML form of one entry of `sources = [...]`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
-#[serde(deny_unknown_fields)]
-struct SourceToml {
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    array: Option<String>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    dims: Option<Vec<usize>>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    topic: Option<String>,
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    fields: Vec<String>,
 }
 
 /// Deserializes `[features]`, resolving each feature's kind with errors that name its key.
@@ -162,13 +149,14 @@ pub(crate) fn deserialize_features<'de, D: serde::Deserializer<'de>>(
 impl FeatureConfig {
     fn resolve(name: &str, toml: FeatureToml) -> Result<FeatureConfig> {
         let key = format!("features.\"{name}\"");
-        let inline = SourceToml {
+        let inline = FeatureToml {
             array: toml.array,
             dims: toml.dims,
             topic: toml.topic,
             fields: toml.fields,
+            ..FeatureToml::default()
         };
-        let has_inline = inline != SourceToml::default();
+        let has_inline = inline != FeatureToml::default();
         let listed = !toml.sources.is_empty();
         if let Some(from) = toml.from {
             if has_inline || listed || toml.image.is_some() {
@@ -212,6 +200,19 @@ impl FeatureConfig {
         let mut arrays = Vec::new();
         let mut topics = Vec::new();
         for (i, source) in sources.into_iter().enumerate() {
+            let feature_only = FeatureToml {
+                array: None,
+                dims: None,
+                topic: None,
+                fields: Vec::new(),
+                ..source.clone()
+            };
+            if feature_only != FeatureToml::default() {
+                return Err(Error::config(
+                    at(i),
+                    "a source takes only `array` (with `dims`) or `topic` (with `fields`, `dims`); the other keys belong to the feature",
+                ));
+            }
             match (source.array, source.topic) {
                 (Some(_), Some(_)) => {
                     return Err(Error::config(at(i), "set `array` or `topic`, not both"))
@@ -276,59 +277,63 @@ impl FeatureConfig {
 
 impl From<FeatureConfig> for FeatureToml {
     fn from(feature: FeatureConfig) -> FeatureToml {
-        let mut toml = FeatureToml {
+        let toml = FeatureToml {
             sync: feature.sync,
             max_staleness: feature.max_staleness,
             names: feature.names,
             ..FeatureToml::default()
         };
-        match feature.source {
-            FeatureSource::Arrays(mut arrays) if arrays.len() == 1 => {
-                let slice = arrays.remove(0);
-                toml.array = Some(slice.array);
-                toml.dims = slice.dims;
-            }
-            FeatureSource::Arrays(arrays) => {
-                toml.sources = arrays
-                    .into_iter()
-                    .map(|a| SourceToml {
-                        array: Some(a.array),
-                        dims: a.dims,
-                        ..SourceToml::default()
-                    })
-                    .collect();
-            }
-            FeatureSource::Topics(mut topics) if topics.len() == 1 => {
-                let topic = topics.remove(0);
-                toml.topic = Some(topic.topic);
-                toml.fields = topic.fields;
-                toml.dims = topic.dims;
-            }
-            FeatureSource::Topics(topics) => {
-                toml.sources = topics
-                    .into_iter()
-                    .map(|t| SourceToml {
-                        topic: Some(t.topic),
-                        fields: t.fields,
-                        dims: t.dims,
-                        ..SourceToml::default()
-                    })
-                    .collect();
-            }
+        let entries: Vec<FeatureToml> = match feature.source {
+            FeatureSource::Arrays(arrays) => arrays
+                .into_iter()
+                .map(|a| FeatureToml {
+                    array: Some(a.array),
+                    dims: a.dims,
+                    ..FeatureToml::default()
+                })
+                .collect(),
+            FeatureSource::Topics(topics) => topics
+                .into_iter()
+                .map(|t| FeatureToml {
+                    topic: Some(t.topic),
+                    fields: t.fields,
+                    dims: t.dims,
+                    ..FeatureToml::default()
+                })
+                .collect(),
             FeatureSource::Camera {
                 topic,
                 height,
                 width,
             } => {
-                toml.topic = Some(topic);
-                toml.image = Some([height, width]);
+                return FeatureToml {
+                    topic: Some(topic),
+                    image: Some([height, width]),
+                    ..toml
+                }
             }
             FeatureSource::Derived { from, state } => {
-                toml.from = Some(from);
-                toml.state = state;
+                return FeatureToml {
+                    from: Some(from),
+                    state,
+                    ..toml
+                }
             }
+        };
+        // One source is written inline (`array = ...`), several as `sources = [...]`.
+        match <[FeatureToml; 1]>::try_from(entries) {
+            Ok([one]) => FeatureToml {
+                array: one.array,
+                dims: one.dims,
+                topic: one.topic,
+                fields: one.fields,
+                ..toml
+            },
+            Err(entries) => FeatureToml {
+                sources: entries,
+                ..toml
+            },
         }
-        toml
     }
 }
 
@@ -414,6 +419,11 @@ mod tests {
                 "from = \"next_state\"\ntopic = \"/t\"",
                 "features.\"f\"",
                 "derived feature",
+            ),
+            (
+                "sources = [{ topic = \"/cam\", image = [4, 4] }]",
+                "sources[0]",
+                "belong to the feature",
             ),
         ] {
             let text = feature(body).expect_err(body).to_string();

@@ -143,14 +143,13 @@ mod tests {
     use crate::FeatureSpec;
 
     fn spec() -> DatasetSpec {
-        DatasetSpec {
-            fps: 10,
-            robot_type: None,
-            features: vec![
+        DatasetSpec::new(
+            10,
+            vec![
                 FeatureSpec::image("observation.image", 8, 8, 3),
                 FeatureSpec::vector("observation.state", 3, None),
             ],
-        }
+        )
     }
 
     #[test]

@@ -69,12 +69,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let report = dpdata_ingest::ingest(&request)?;
     let seconds = started.elapsed().as_secs_f64();
     if args.json {
-        let mut value = serde_json::to_value(&report)?;
-        value["ok"] = true.into();
-        value["out"] = args.out.display().to_string().into();
-        value["seconds"] = seconds.into();
-        println!("{value}");
-        return Ok(());
+        return super::print_json_report(&report, &args.out, seconds);
     }
     for input in &report.inputs {
         println!(

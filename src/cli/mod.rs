@@ -187,3 +187,18 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         ),
     }
 }
+
+/// Prints a written dataset's report as one JSON line, with `ok`, the output folder and the seconds
+/// it took (the `--json` form of `ingest` and `augment`).
+fn print_json_report(
+    report: &impl serde::Serialize,
+    out: &std::path::Path,
+    seconds: f64,
+) -> anyhow::Result<()> {
+    let mut value = serde_json::to_value(report)?;
+    value["ok"] = true.into();
+    value["out"] = out.display().to_string().into();
+    value["seconds"] = seconds.into();
+    println!("{value}");
+    Ok(())
+}

@@ -17,6 +17,7 @@ fn train(dataset: &Path, run: &Path, extra: &[&str]) -> serde_json::Value {
 }
 
 /// The sample task's `small` training: 2,000 steps of 64 at lr 1e-3 after 100 warmup steps.
+/// (`--log-every` last, so a test can take the first ten and log at its own rate.)
 pub const SMALL_2000: [&str; 12] = [
     "--preset",
     "small",
@@ -53,27 +54,23 @@ pub fn single_threaded(args: &[&str]) -> serde_json::Value {
 /// goal); the left and right counts of 256 samples at the task's start state (0.5, 0.12).
 pub fn sample_task_policy(objective: &str, steps: &str, dataset: &Path, dir: &Path) -> (u64, u64) {
     let run = dir.join(format!("run-{objective}"));
-    let trained = single_threaded(&[
-        "train",
-        s(dataset),
-        "--out",
-        s(&run),
-        "--json",
-        "--preset",
-        "small",
-        "--objective",
-        objective,
-        "--steps",
-        steps,
-        "--batch-size",
-        "64",
-        "--lr",
-        "1e-3",
-        "--warmup",
-        "100",
-        "--log-every",
-        "500",
-    ]);
+    // SMALL_2000 with `steps` for its 2,000.
+    let flags = SMALL_2000.map(|flag| if flag == "2000" { steps } else { flag });
+    let trained = single_threaded(
+        &[
+            &[
+                "train",
+                s(dataset),
+                "--out",
+                s(&run),
+                "--json",
+                "--objective",
+                objective,
+            ][..],
+            &flags,
+        ]
+        .concat(),
+    );
     let history = trained["history"].as_array().expect("history");
     let first = history[0]["loss"].as_f64().expect("loss");
     let last = trained["loss"].as_f64().expect("loss");
@@ -394,21 +391,10 @@ fn pusht_losses_fall_and_samples_stay_in_the_workspace() {
         &dataset,
         &run,
         &[
-            "--preset",
-            "small",
-            "--steps",
-            "2000",
-            "--batch-size",
-            "64",
-            "--lr",
-            "1e-3",
-            "--warmup",
-            "100",
-            "--log-every",
-            "250",
-            "--val-ratio",
-            "0.05",
-        ],
+            &SMALL_2000[..10],
+            &["--log-every", "250", "--val-ratio", "0.05"],
+        ]
+        .concat(),
     );
     let history = trained["history"].as_array().expect("history");
     let loss = |i: usize, key: &str| history[i][key].as_f64().expect("loss");

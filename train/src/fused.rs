@@ -62,11 +62,24 @@ struct Geometry {
     dims: (usize, usize, usize),
 }
 
+/// `(B, L, C, output length, columns per row)`.
+type Sizes = (usize, usize, usize, usize, usize);
+
 impl Geometry {
-    /// `(B, L, C, output length, columns per row)`.
-    fn sizes(&self) -> (usize, usize, usize, usize, usize) {
+    /// The op's [`Sizes`].
+    fn sizes(&self) -> Sizes {
         let (b, l, c) = self.dims;
         (b, l, c, l / self.im2col.stride, c * self.im2col.kernel)
+    }
+
+    /// An op's input as one contiguous slice, with the sizes and the im2col it works with.
+    fn input<'a>(
+        &self,
+        storage: &'a CpuStorage,
+        layout: &Layout,
+        op: &str,
+    ) -> candle_core::Result<(&'a [f32], Sizes, Im2Col)> {
+        Ok((contiguous(storage, layout, op)?, self.sizes(), self.im2col))
     }
 }
 
@@ -82,9 +95,7 @@ impl CustomOp1 for Im2ColOp {
         storage: &CpuStorage,
         layout: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let x = contiguous(storage, layout, "im2col")?;
-        let (b, l, c, out_len, width) = self.0.sizes();
-        let op = self.0.im2col;
+        let (x, (b, l, c, out_len, width), op) = self.0.input(storage, layout, "im2col")?;
         let mut cols = vec![0f32; b * out_len * width];
         cols.par_chunks_mut(width)
             .enumerate()
@@ -131,9 +142,7 @@ impl CustomOp1 for Col2Im {
         storage: &CpuStorage,
         layout: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let cols = contiguous(storage, layout, "col2im")?;
-        let (b, l, c, out_len, width) = self.0.sizes();
-        let op = self.0.im2col;
+        let (cols, (b, l, c, out_len, width), op) = self.0.input(storage, layout, "col2im")?;
         let mut x = vec![0f32; b * l * c];
         // One batch element per task: every write stays inside its own (L, C) block.
         x.par_chunks_mut(l * c).enumerate().for_each(|(batch, xb)| {
@@ -167,15 +176,29 @@ pub fn group_norm(
         GroupNormOp {
             groups,
             dims: x.dims3()?,
+            direction: Direction::Forward,
         },
     )
 }
 
 const EPS: f64 = 1e-5;
 
+/// GroupNorm over `(B, L, C)` in `groups` groups: the forward pass, with its gradient, or the
+/// backward pass that gradient runs.
+#[derive(Clone, Copy)]
 struct GroupNormOp {
     groups: usize,
     dims: (usize, usize, usize),
+    direction: Direction,
+}
+
+/// Which pass a [`GroupNormOp`] computes.
+#[derive(Clone, Copy)]
+enum Direction {
+    /// `y` from `(x, gamma, beta)`.
+    Forward,
+    /// `[dx, dgamma, dbeta]` from `(x, gamma, dy)`.
+    Backward,
 }
 
 /// Mean and 1/std of each (batch, group).
@@ -202,23 +225,9 @@ fn group_stats(x: &[f32], (b, l, c): (usize, usize, usize), groups: usize) -> Ve
         .collect()
 }
 
-impl CustomOp3 for GroupNormOp {
-    fn name(&self) -> &'static str {
-        "group-norm"
-    }
-
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let x = contiguous(s1, l1, "group-norm")?;
-        let gamma = contiguous(s2, l2, "group-norm")?;
-        let beta = contiguous(s3, l3, "group-norm")?;
+impl GroupNormOp {
+    /// `y = (x - mean) / std * gamma + beta` per (batch, group).
+    fn forward(&self, x: &[f32], gamma: &[f32], beta: &[f32]) -> Vec<f32> {
         let (_, l, c) = self.dims;
         let per = c / self.groups;
         let stats = group_stats(x, self.dims, self.groups);
@@ -233,57 +242,11 @@ impl CustomOp3 for GroupNormOp {
                 }
             }
         });
-        Ok((CpuStorage::F32(y), l1.shape().clone()))
+        y
     }
 
-    fn bwd(
-        &self,
-        x: &Tensor,
-        weight: &Tensor,
-        _bias: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (b, l, c) = self.dims;
-        let packed = x.apply_op3_no_bwd(
-            &weight.contiguous()?,
-            &grad.contiguous()?,
-            &GroupNormBackward {
-                groups: self.groups,
-                dims: self.dims,
-            },
-        )?;
-        let n = b * l * c;
-        let dx = packed.narrow(0, 0, n)?.reshape((b, l, c))?;
-        let dgamma = packed.narrow(0, n, c)?;
-        let dbeta = packed.narrow(0, n + c, c)?;
-        Ok((Some(dx), Some(dgamma), Some(dbeta)))
-    }
-}
-
-/// `[dx, dgamma, dbeta]` packed in one vector.
-struct GroupNormBackward {
-    groups: usize,
-    dims: (usize, usize, usize),
-}
-
-impl CustomOp3 for GroupNormBackward {
-    fn name(&self) -> &'static str {
-        "group-norm-backward"
-    }
-
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let x = contiguous(s1, l1, "group-norm-backward")?;
-        let gamma = contiguous(s2, l2, "group-norm-backward")?;
-        let dy = contiguous(s3, l3, "group-norm-backward")?;
+    /// `[dx, dgamma, dbeta]` packed in one vector, from `x`, `gamma` and the output gradient `dy`.
+    fn backward(&self, x: &[f32], gamma: &[f32], dy: &[f32]) -> Vec<f32> {
         let (b, l, c) = self.dims;
         let groups = self.groups;
         let per = c / groups;
@@ -338,7 +301,68 @@ impl CustomOp3 for GroupNormBackward {
         }
         out.extend(dgamma.iter().map(|v| *v as f32));
         out.extend(dbeta.iter().map(|v| *v as f32));
-        Ok((CpuStorage::F32(out), Shape::from(n + 2 * c)))
+        out
+    }
+}
+
+impl CustomOp3 for GroupNormOp {
+    fn name(&self) -> &'static str {
+        match self.direction {
+            Direction::Forward => "group-norm",
+            Direction::Backward => "group-norm-backward",
+        }
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let op = self.name();
+        let (x, gamma, third) = (
+            contiguous(s1, l1, op)?,
+            contiguous(s2, l2, op)?,
+            contiguous(s3, l3, op)?,
+        );
+        Ok(match self.direction {
+            Direction::Forward => (
+                CpuStorage::F32(self.forward(x, gamma, third)),
+                l1.shape().clone(),
+            ),
+            Direction::Backward => {
+                let packed = self.backward(x, gamma, third);
+                let len = packed.len();
+                (CpuStorage::F32(packed), Shape::from(len))
+            }
+        })
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        _bias: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (b, l, c) = self.dims;
+        let packed = x.apply_op3_no_bwd(
+            &weight.contiguous()?,
+            &grad.contiguous()?,
+            &GroupNormOp {
+                direction: Direction::Backward,
+                ..*self
+            },
+        )?;
+        let n = b * l * c;
+        let dx = packed.narrow(0, 0, n)?.reshape((b, l, c))?;
+        let dgamma = packed.narrow(0, n, c)?;
+        let dbeta = packed.narrow(0, n + c, c)?;
+        Ok((Some(dx), Some(dgamma), Some(dbeta)))
     }
 }
 

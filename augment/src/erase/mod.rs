@@ -153,14 +153,13 @@ mod tests {
     use dpdata_schemas::{EpisodeOrigin, FeatureSpec};
 
     fn dataset() -> (DatasetSpec, Episode) {
-        let spec = DatasetSpec {
-            fps: 10,
-            robot_type: None,
-            features: vec![
+        let spec = DatasetSpec::new(
+            10,
+            vec![
                 FeatureSpec::vector("observation.state", 1, None),
                 FeatureSpec::image("observation.image", 16, 16, 3),
             ],
-        };
+        );
         let png = encode_png(&[200u8; 16 * 16 * 3], 16, 16, 3).expect("png");
         let episode = Episode {
             task: "t".into(),

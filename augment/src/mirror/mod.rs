@@ -602,14 +602,13 @@ mod tests {
     use dpdata_schemas::{EpisodeOrigin, FeatureSpec};
 
     fn spec() -> DatasetSpec {
-        DatasetSpec {
-            fps: 10,
-            robot_type: None,
-            features: vec![
+        DatasetSpec::new(
+            10,
+            vec![
                 FeatureSpec::vector("observation.state", 3, None),
                 FeatureSpec::vector("action", 2, None),
             ],
-        }
+        )
     }
 
     fn mirror(text: &str) -> Result<Mirror> {
@@ -693,11 +692,7 @@ mod tests {
 
     #[test]
     fn quaternions_swaps_and_signs_undo_themselves() {
-        let spec = DatasetSpec {
-            fps: 10,
-            robot_type: None,
-            features: vec![FeatureSpec::vector("observation.state", 9, None)],
-        };
+        let spec = DatasetSpec::new(10, vec![FeatureSpec::vector("observation.state", 9, None)]);
         let config = AugmentConfig::parse("[[steps]]\nkind = \"mirror\"\nplane = { normal = [0, 1, 0] }\npoints = [{ feature = \"observation.state\", dims = [0, 1, 2] }]\nquaternions = [{ feature = \"observation.state\", dims = [3, 4, 5, 6] }]\nnegate = [{ feature = \"observation.state\", dims = [7] }]\nswaps = [{ feature = \"observation.state\", a = [7], b = [8] }]\n").expect("parse");
         let StepConfig::Mirror(m) = &config.steps[0] else {
             panic!("mirror");

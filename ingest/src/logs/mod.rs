@@ -4,6 +4,7 @@
 pub mod collect;
 pub mod episodes;
 pub mod plan;
+pub mod source;
 pub mod sync;
 
 use std::collections::BTreeMap;

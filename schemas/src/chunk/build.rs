@@ -419,14 +419,13 @@ mod tests {
     use crate::episode::FeatureSpec;
 
     fn dataset_spec() -> DatasetSpec {
-        DatasetSpec {
-            fps: 10,
-            robot_type: None,
-            features: vec![
+        DatasetSpec::new(
+            10,
+            vec![
                 FeatureSpec::vector("observation.state", 3, None),
                 FeatureSpec::vector("action", 2, None),
             ],
-        }
+        )
     }
 
     fn episode(length: usize, from_index: i64) -> EpisodeVectors {

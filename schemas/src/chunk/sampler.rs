@@ -73,27 +73,12 @@ mod tests {
         let windows = create_indices(&[161], 16, 1, 7);
         assert_eq!(windows.len(), 161 - 7);
         let first = windows[0];
-        assert_eq!(
-            (
-                first.buffer_start,
-                first.buffer_end,
-                first.sample_start,
-                first.sample_end
-            ),
-            (0, 15, 1, 16)
-        );
+        let bounds = |w: &Window| (w.buffer_start, w.buffer_end, w.sample_start, w.sample_end);
+        assert_eq!(bounds(&first), (0, 15, 1, 16));
         let rows: Vec<usize> = first.rows(16).map(|(r, _)| r).collect();
         assert_eq!(&rows[..3], &[0, 0, 1]);
         let last = windows[windows.len() - 1];
-        assert_eq!(
-            (
-                last.buffer_start,
-                last.buffer_end,
-                last.sample_start,
-                last.sample_end
-            ),
-            (152, 161, 0, 9)
-        );
+        assert_eq!(bounds(&last), (152, 161, 0, 9));
         let pads: Vec<bool> = last.rows(16).map(|(_, p)| p).collect();
         assert_eq!(pads.iter().filter(|p| **p).count(), 7);
         assert_eq!(last.rows(16).last(), Some((160, true)));

@@ -203,35 +203,16 @@ pub fn read_chunk_rows(path: &Path) -> Result<ChunkRows> {
     let (_, batches) = read_parquet(path)?;
     let mut rows = ChunkRows::default();
     for batch in &batches {
-        rows.episode_index.extend(to_i64_values(
-            column(batch, "episode_index", path)?,
-            "episode_index",
-            path,
-        )?);
-        rows.frame_index.extend(to_i64_values(
-            column(batch, "frame_index", path)?,
-            "frame_index",
-            path,
-        )?);
-        rows.index
-            .extend(to_i64_values(column(batch, "index", path)?, "index", path)?);
-        rows.obs
-            .extend(to_f32_values(column(batch, "obs", path)?, "obs", path)?);
-        rows.action.extend(to_f32_values(
-            column(batch, "action", path)?,
-            "action",
-            path,
-        )?);
-        rows.obs_is_pad.extend(to_bool_values(
-            column(batch, "obs_is_pad", path)?,
-            "obs_is_pad",
-            path,
-        )?);
-        rows.action_is_pad.extend(to_bool_values(
-            column(batch, "action_is_pad", path)?,
-            "action_is_pad",
-            path,
-        )?);
+        let i64s = |name: &str| to_i64_values(column(batch, name, path)?, name, path);
+        let f32s = |name: &str| to_f32_values(column(batch, name, path)?, name, path);
+        let bools = |name: &str| to_bool_values(column(batch, name, path)?, name, path);
+        rows.episode_index.extend(i64s("episode_index")?);
+        rows.frame_index.extend(i64s("frame_index")?);
+        rows.index.extend(i64s("index")?);
+        rows.obs.extend(f32s("obs")?);
+        rows.action.extend(f32s("action")?);
+        rows.obs_is_pad.extend(bools("obs_is_pad")?);
+        rows.action_is_pad.extend(bools("action_is_pad")?);
         if let Some(weight) = batch.column_by_name("weight") {
             rows.weight
                 .extend(to_f32_values(weight.as_ref(), "weight", path)?);

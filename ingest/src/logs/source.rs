@@ -1,0 +1,134 @@
+//! One log input (an MCAP file, a ROS bag) as the pipeline sees it: opened with the config's plan,
+//! read into per-topic series, and cut into prepared episodes with its report.
+
+use std::path::{Path, PathBuf};
+
+use dpdata_schemas::config::Config;
+use dpdata_schemas::lerobot::PreparedEpisode;
+use dpdata_schemas::{DatasetSpec, Episode, EpisodeOrigin, FeatureSpec};
+
+use super::{build, collect, feature_specs, Collected, LogPlan, LogReport};
+use crate::kind::SourceKind;
+use crate::report::InputReport;
+use crate::{Error, Result};
+
+/// Log files read and cut into episodes in parallel, this many at a time.
+pub const LOG_BATCH: usize = 8;
+
+/// A log input with the plan that maps its topics to features.
+#[derive(Debug, Clone)]
+pub struct LogSource {
+    path: PathBuf,
+    kind: SourceKind,
+    plan: LogPlan,
+}
+
+impl LogSource {
+    /// Plans `config`'s features for the log at `path`; the dataset spec's features stay empty
+    /// until a log's messages show their sizes ([`LogSource::feature_specs`]).
+    pub fn open(
+        path: &Path,
+        kind: SourceKind,
+        config: &Config,
+    ) -> Result<(LogSource, DatasetSpec)> {
+        let fps = config.fps.ok_or_else(|| {
+            Error::input(path, "a log input needs `fps` in the config: the frame rate of the synchronized episodes")
+        })?;
+        let plan = LogPlan::new(config, path)?;
+        let spec = DatasetSpec {
+            fps,
+            robot_type: config.robot_type.clone(),
+            features: Vec::new(),
+        };
+        let source = LogSource {
+            path: path.to_path_buf(),
+            kind,
+            plan,
+        };
+        Ok((source, spec))
+    }
+
+    /// Reads every message the plan needs, into series per feature source.
+    pub fn read(&self, config: &Config) -> Result<Collected> {
+        collect(
+            &self.path,
+            self.kind,
+            &self.plan,
+            config.sync.clock,
+            config.episodes.marker_topic.as_deref(),
+        )
+    }
+
+    /// The features `collected` shows (their widths and image sizes).
+    pub fn feature_specs(&self, collected: &Collected) -> Result<Vec<FeatureSpec>> {
+        feature_specs(&self.plan, collected).map_err(|e| Error::input(&self.path, e))
+    }
+
+    /// Cuts the log into episodes of `spec` (input `index` in their origins), validated and with
+    /// their stats, and reports what happened; `collected` is the log already read, if it was.
+    pub fn episodes(
+        &self,
+        index: usize,
+        config: &Config,
+        spec: &DatasetSpec,
+        collected: Option<Collected>,
+    ) -> Result<(Vec<PreparedEpisode>, InputReport)> {
+        let collected = match collected {
+            Some(c) => c,
+            None => self.read(config)?,
+        };
+        if self.feature_specs(&collected)? != spec.features {
+            return Err(Error::input(
+                &self.path,
+                "its topics give features of other sizes than the first log's: every input of one dataset must map to the same features",
+            ));
+        }
+        let (cut, sync) = build(&self.plan, &collected, config, spec.fps, &spec.features)
+            .map_err(|e| Error::input(&self.path, e))?;
+        let task = config.task.clone().unwrap_or_else(|| "default".into());
+        let mut episodes = Vec::with_capacity(cut.len());
+        for (k, episode) in cut.into_iter().enumerate() {
+            let context = format!("{} episode {k}", self.path.display());
+            let episode = Episode {
+                task: task.clone(),
+                length: episode.length,
+                columns: episode.columns,
+                origin: EpisodeOrigin {
+                    input: index,
+                    source_episode: k,
+                    from_frame: episode.ticks.start,
+                    to_frame: episode.ticks.end,
+                },
+            };
+            // Validated and its stats computed here, on a pool thread, so the writer only writes.
+            episodes.push(PreparedEpisode::new(spec, episode, &context)?);
+        }
+        let mut warnings = collected.warnings.clone();
+        if let Some(why) = &collected.truncated {
+            warnings.push(format!(
+                "truncated: {why}; every complete message before it was read"
+            ));
+        }
+        warnings.extend(sync.skipped.iter().cloned());
+        warnings.extend(sync.warnings.iter().cloned());
+        for counts in collected.topics.values().filter(|c| c.mapped) {
+            for (reason, n) in &counts.skipped {
+                warnings.push(format!("{}: {n} messages skipped: {reason}", counts.topic));
+            }
+        }
+        let report = InputReport {
+            path: self.path.display().to_string(),
+            kind: self.kind,
+            episodes: episodes.len(),
+            frames: episodes.iter().map(|e| e.episode().length).sum(),
+            warnings,
+            truncated: collected.truncated.is_some(),
+            log: Some(LogReport {
+                reader: collected.reader,
+                topics: collected.topics,
+                sync,
+            }),
+        };
+        Ok((episodes, report))
+    }
+}
