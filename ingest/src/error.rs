@@ -19,6 +19,14 @@ pub enum Error {
         /// What is wrong and what would fix it.
         message: String,
     },
+    /// A log whose messages cannot give a configured feature.
+    #[error("{path}: {source}")]
+    Feature {
+        /// The log file.
+        path: PathBuf,
+        /// The feature and why.
+        source: crate::logs::FeatureError,
+    },
 }
 
 impl Error {

@@ -11,6 +11,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use super::collect::{Collected, ImageSeries};
+use super::error::FeatureError;
 use super::plan::{FeatureSource, LogFeature, LogPlan, VectorSource};
 use super::sync::{
     grid, least_stale_phase, median, period_ns, reference_ticks, sample, sample_indices, Series,
@@ -120,7 +121,10 @@ pub struct LogEpisode {
 }
 
 /// The spec of every planned feature, from the widths `collected` shows.
-pub fn feature_specs(plan: &LogPlan, collected: &Collected) -> Result<Vec<FeatureSpec>, String> {
+pub fn feature_specs(
+    plan: &LogPlan,
+    collected: &Collected,
+) -> Result<Vec<FeatureSpec>, FeatureError> {
     let mut specs: Vec<FeatureSpec> = Vec::new();
     for feature in &plan.features {
         let spec = match &feature.source {
@@ -134,10 +138,12 @@ pub fn feature_specs(plan: &LogPlan, collected: &Collected) -> Result<Vec<Featur
                     dim += match &source.dims {
                         Some(dims) => {
                             if let Some(bad) = dims.iter().find(|&&d| d >= series.width) {
-                                return Err(format!(
-                                    "features.\"{}\": dim {bad} is out of range: the fields of {} give {} values",
-                                    feature.name, source.topic, series.width
-                                ));
+                                return Err(FeatureError::DimOutOfRange {
+                                    feature: feature.name.clone(),
+                                    dim: *bad,
+                                    topic: source.topic.clone(),
+                                    width: series.width,
+                                });
                             }
                             dims.len()
                         }
@@ -146,11 +152,11 @@ pub fn feature_specs(plan: &LogPlan, collected: &Collected) -> Result<Vec<Featur
                 }
                 if let Some(names) = &feature.names {
                     if names.len() != dim {
-                        return Err(format!(
-                            "features.\"{}\".names has {} names for {dim} values",
-                            feature.name,
-                            names.len()
-                        ));
+                        return Err(FeatureError::Names {
+                            feature: feature.name.clone(),
+                            names: names.len(),
+                            dims: dim,
+                        });
                     }
                 }
                 FeatureSpec::vector(&feature.name, dim, feature.names.clone())
@@ -195,17 +201,19 @@ pub fn feature_specs(plan: &LogPlan, collected: &Collected) -> Result<Vec<Featur
     Ok(specs)
 }
 
-fn no_messages(feature: &LogFeature, topic: &str, collected: &Collected) -> String {
+fn no_messages(feature: &LogFeature, topic: &str, collected: &Collected) -> FeatureError {
     match collected.topics.get(topic) {
-        None => format!(
-            "features.\"{}\": topic {topic} is not in the file (it has {:?})",
-            feature.name,
-            collected.topics.keys().collect::<Vec<_>>()
-        ),
-        Some(counts) => format!(
-            "features.\"{}\": none of the {} messages on {topic} could be decoded: {:?}",
-            feature.name, counts.messages, counts.skipped
-        ),
+        None => FeatureError::TopicMissing {
+            feature: feature.name.clone(),
+            topic: topic.to_string(),
+            topics: collected.topics.keys().cloned().collect(),
+        },
+        Some(counts) => FeatureError::Undecoded {
+            feature: feature.name.clone(),
+            topic: topic.to_string(),
+            messages: counts.messages,
+            skipped: counts.skipped.clone(),
+        },
     }
 }
 
@@ -332,7 +340,7 @@ pub fn build(
     config: &Config,
     fps: u32,
     specs: &[FeatureSpec],
-) -> Result<(Vec<LogEpisode>, SyncReport), String> {
+) -> Result<(Vec<LogEpisode>, SyncReport), FeatureError> {
     let mut report = SyncReport::default();
     let mut episodes = Vec::new();
     let mut tallies: Vec<StalenessTally> = Vec::new();
@@ -514,7 +522,7 @@ fn episode_of(
     sampled: &[Sampled],
     run: &[usize],
     report: &mut SyncReport,
-) -> Result<Option<LogEpisode>, String> {
+) -> Result<Option<LogEpisode>, FeatureError> {
     let derived = plan
         .features
         .iter()
@@ -548,7 +556,7 @@ fn episode_of(
                 Some((Sampled::Vector(parts), FeatureSource::Vector(sources))) => {
                     Ok((parts, sources))
                 }
-                _ => Err(format!("`{name}` is not a vector feature")),
+                _ => Err(FeatureError::NotVector(name.to_string())),
             }
         };
         rows.push(match &feature.source {
@@ -604,12 +612,15 @@ fn episode_of(
                         if let Some(png) = payload.png_as_is(*height, *width) {
                             return Ok(png.to_vec());
                         }
-                        let rgb = payload
-                            .to_rgb(*height, *width)
-                            .map_err(|e| format!("features.\"{}\": {e}", feature.name))?;
-                        encode_png(&rgb, *width, *height, 3).map_err(|e| e.to_string())
+                        let rgb = payload.to_rgb(*height, *width).map_err(|source| {
+                            FeatureError::Image {
+                                feature: feature.name.clone(),
+                                source,
+                            }
+                        })?;
+                        Ok(encode_png(&rgb, *width, *height, 3)?)
                     })
-                    .collect::<Result<Vec<_>, String>>()
+                    .collect::<Result<Vec<_>, FeatureError>>()
                     .map(Column::Image)
             }
             _ => {
@@ -620,7 +631,7 @@ fn episode_of(
                 ))
             }
         })
-        .collect::<Result<Vec<_>, String>>()?;
+        .collect::<Result<Vec<_>, FeatureError>>()?;
     Ok(Some(LogEpisode {
         length: frames.len(),
         columns,

@@ -3,6 +3,7 @@
 
 pub mod collect;
 pub mod episodes;
+mod error;
 pub mod plan;
 pub mod source;
 pub mod sync;
@@ -16,6 +17,7 @@ use crate::source::mcap::{McapChannel, RawMessage};
 use crate::{Error, Result};
 pub use collect::{collect, Collected, TopicCounts};
 pub use episodes::{build, feature_specs, LogEpisode, SyncReport};
+pub use error::FeatureError;
 pub use plan::LogPlan;
 
 /// What ingest saw of one log file.

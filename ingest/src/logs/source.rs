@@ -7,7 +7,7 @@ use dpdata_schemas::config::Config;
 use dpdata_schemas::lerobot::PreparedEpisode;
 use dpdata_schemas::{DatasetSpec, Episode, EpisodeOrigin, FeatureSpec};
 
-use super::{build, collect, feature_specs, Collected, LogPlan, LogReport};
+use super::{build, collect, feature_specs, Collected, FeatureError, LogPlan, LogReport};
 use crate::kind::SourceKind;
 use crate::report::InputReport;
 use crate::{Error, Result};
@@ -48,6 +48,13 @@ impl LogSource {
         Ok((source, spec))
     }
 
+    fn feature_error(&self, source: FeatureError) -> Error {
+        Error::Feature {
+            path: self.path.clone(),
+            source,
+        }
+    }
+
     /// Reads every message the plan needs, into series per feature source.
     pub fn read(&self, config: &Config) -> Result<Collected> {
         collect(
@@ -61,7 +68,7 @@ impl LogSource {
 
     /// The features `collected` shows (their widths and image sizes).
     pub fn feature_specs(&self, collected: &Collected) -> Result<Vec<FeatureSpec>> {
-        feature_specs(&self.plan, collected).map_err(|e| Error::input(&self.path, e))
+        feature_specs(&self.plan, collected).map_err(|source| self.feature_error(source))
     }
 
     /// Cuts the log into episodes of `spec` (input `index` in their origins), validated and with
@@ -84,7 +91,7 @@ impl LogSource {
             ));
         }
         let (cut, sync) = build(&self.plan, &collected, config, spec.fps, &spec.features)
-            .map_err(|e| Error::input(&self.path, e))?;
+            .map_err(|source| self.feature_error(source))?;
         let task = config.task.clone().unwrap_or_else(|| "default".into());
         let mut episodes = Vec::with_capacity(cut.len());
         for (k, episode) in cut.into_iter().enumerate() {
