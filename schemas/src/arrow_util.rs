@@ -75,15 +75,52 @@ pub fn write_row_groups(
     schema: Arc<Schema>,
     groups: impl IntoIterator<Item = RecordBatch>,
 ) -> Result<()> {
-    let file = File::create(path).map_err(|e| Error::io(path, e))?;
-    let mut writer = ArrowWriter::try_new(file, schema, Some(writer_properties(dictionary)))
-        .map_err(|e| Error::parquet(path, e))?;
+    let mut writer = RowGroupWriter::create(dictionary, path, schema)?;
     for batch in groups {
-        writer.write(&batch).map_err(|e| Error::parquet(path, e))?;
-        writer.flush().map_err(|e| Error::parquet(path, e))?;
+        writer.write(&batch)?;
     }
-    writer.close().map_err(|e| Error::parquet(path, e))?;
-    Ok(())
+    writer.close()
+}
+
+/// A parquet file written one row group per batch, as the batches come.
+pub struct RowGroupWriter {
+    writer: ArrowWriter<File>,
+    path: std::path::PathBuf,
+}
+
+impl RowGroupWriter {
+    /// Creates the file at `path` for batches of `schema`.
+    pub fn create(dictionary: Dictionary, path: &Path, schema: Arc<Schema>) -> Result<Self> {
+        let file = File::create(path).map_err(|e| Error::io(path, e))?;
+        let writer = ArrowWriter::try_new(file, schema, Some(writer_properties(dictionary)))
+            .map_err(|e| Error::parquet(path, e))?;
+        Ok(RowGroupWriter {
+            writer,
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// The file being written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Writes `batch` as one row group.
+    pub fn write(&mut self, batch: &RecordBatch) -> Result<()> {
+        let path = &self.path;
+        self.writer
+            .write(batch)
+            .map_err(|e| Error::parquet(path, e))?;
+        self.writer.flush().map_err(|e| Error::parquet(path, e))
+    }
+
+    /// Writes the footer.
+    pub fn close(self) -> Result<()> {
+        self.writer
+            .close()
+            .map_err(|e| Error::parquet(&self.path, e))?;
+        Ok(())
+    }
 }
 
 /// Reads every batch of a parquet file.

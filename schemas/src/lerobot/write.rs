@@ -22,6 +22,7 @@ use super::info::{
 };
 use crate::arrow_util::{
     fixed_list_f32, fixed_list_type, write_row_groups, writer_properties, Dictionary,
+    RowGroupWriter,
 };
 use crate::episode::{Column, DatasetSpec, Episode, EpisodeOrigin, FeatureShape};
 use crate::images::channel_stats;
@@ -88,7 +89,16 @@ pub struct EpisodeMeta {
     pub to_index: usize,
     /// Where it came from.
     pub origin: EpisodeOrigin,
-    stats: Vec<FeatureStats>,
+}
+
+/// Episodes per row group of `meta/episodes`.
+const EPISODES_PER_META_GROUP: usize = 10;
+
+/// `meta/episodes`, written a row group at a time as episodes arrive, so no episode's statistics
+/// are held past its group.
+struct EpisodesFile {
+    writer: RowGroupWriter,
+    schema: Arc<Schema>,
 }
 
 struct OpenFile {
@@ -106,6 +116,11 @@ pub struct LeRobotWriter {
     tasks: BTreeMap<String, usize>,
     episodes: Vec<EpisodeMeta>,
     total_frames: usize,
+    /// Episodes (with their statistics) not yet in `meta/episodes`.
+    pending: Vec<(EpisodeMeta, Vec<FeatureStats>)>,
+    episodes_file: Option<EpisodesFile>,
+    /// Every written episode's statistics merged, in episode order.
+    global: Option<Vec<FeatureStats>>,
 }
 
 fn data_schema(spec: &DatasetSpec) -> Arc<Schema> {
@@ -158,6 +173,9 @@ impl LeRobotWriter {
             tasks: BTreeMap::new(),
             episodes: Vec::new(),
             total_frames: 0,
+            pending: Vec::new(),
+            episodes_file: None,
+            global: None,
         })
     }
 
@@ -204,7 +222,7 @@ impl LeRobotWriter {
                 .map_err(|e| Error::parquet(&open.path, e))?;
             let full = open.writer.bytes_written() as u64 >= DATA_FILES_SIZE_IN_MB * 1024 * 1024;
             self.total_frames += episode.length;
-            self.episodes.push(EpisodeMeta {
+            let meta = EpisodeMeta {
                 episode_index,
                 task: episode.task,
                 length: episode.length,
@@ -213,8 +231,16 @@ impl LeRobotWriter {
                 from_index: from,
                 to_index: from + episode.length,
                 origin: episode.origin,
-                stats,
-            });
+            };
+            match &mut self.global {
+                None => self.global = Some(stats.clone()),
+                Some(all) => all.iter_mut().zip(&stats).for_each(|(a, b)| a.merge(b)),
+            }
+            self.episodes.push(meta.clone());
+            self.pending.push((meta, stats));
+            if self.pending.len() == EPISODES_PER_META_GROUP {
+                self.write_pending_meta()?;
+            }
             if full {
                 self.close_file()?;
                 self.location = if file_index + 1 == CHUNKS_SIZE {
@@ -408,18 +434,14 @@ impl LeRobotWriter {
         let meta = self.root.join("meta");
         std::fs::create_dir_all(&meta).map_err(|e| Error::io(&meta, e))?;
         self.write_tasks(&meta.join("tasks.parquet"))?;
-        self.write_episodes_meta()?;
-        let mut global: Option<Vec<FeatureStats>> = None;
-        for episode in &self.episodes {
-            match &mut global {
-                None => global = Some(episode.stats.clone()),
-                Some(all) => all
-                    .iter_mut()
-                    .zip(&episode.stats)
-                    .for_each(|(a, b)| a.merge(b)),
-            }
+        self.write_pending_meta()?;
+        match self.episodes_file.take() {
+            Some(file) => file.writer.close()?,
+            None => return Err(Error::invalid("dataset", "no episodes to write")),
         }
-        let stats: Map<String, Value> = global
+        let stats: Map<String, Value> = self
+            .global
+            .take()
             .unwrap_or_default()
             .iter()
             .map(|f| (f.name.clone(), f.to_json()))
@@ -471,7 +493,27 @@ impl LeRobotWriter {
         write_row_groups(Dictionary::On, path, schema, [batch])
     }
 
-    fn write_episodes_meta(&self) -> Result<()> {
+    /// Writes the episodes not yet in `meta/episodes` as one row group (the file is created with the
+    /// first, whose statistics give the columns).
+    fn write_pending_meta(&mut self) -> Result<()> {
+        if self.pending.is_empty() {
+            return Ok(());
+        }
+        if self.episodes_file.is_none() {
+            self.episodes_file = Some(self.create_episodes_file()?);
+        }
+        let Some(file) = &mut self.episodes_file else {
+            unreachable!("created above")
+        };
+        let batch = episodes_batch(file.schema.clone(), &self.pending)
+            .map_err(|e| Error::arrow(file.writer.path(), e))?;
+        file.writer.write(&batch)?;
+        self.pending.clear();
+        Ok(())
+    }
+
+    /// `meta/episodes/chunk-000/file-000.parquet`, its columns from the first pending episode.
+    fn create_episodes_file(&self) -> Result<EpisodesFile> {
         let path = self.root.join(expand_template(
             EPISODES_PATH_V3,
             &[("chunk_index", 0), ("file_index", 0)],
@@ -479,7 +521,7 @@ impl LeRobotWriter {
         if let Some(parent) = path.parent() {
             std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
         }
-        let Some(first) = self.episodes.first() else {
+        let Some((_, first)) = self.pending.first() else {
             return Err(Error::invalid("dataset", "no episodes to write"));
         };
         let mut fields = vec![
@@ -496,7 +538,7 @@ impl LeRobotWriter {
             Field::new("dataset_to_index", DataType::Int64, true),
         ];
         let list_of = |t: DataType| DataType::List(Arc::new(Field::new("item", t, true)));
-        for f in &first.stats {
+        for f in first {
             for key in stat_keys() {
                 let data_type = match (key, f.image) {
                     ("count", _) => list_of(DataType::Int64),
@@ -521,12 +563,8 @@ impl LeRobotWriter {
             true,
         ));
         let schema = Arc::new(Schema::new(fields));
-        let groups = self
-            .episodes
-            .chunks(10)
-            .map(|group| episodes_batch(schema.clone(), group).map_err(|e| Error::arrow(&path, e)))
-            .collect::<Result<Vec<_>>>()?;
-        write_row_groups(Dictionary::On, &path, schema, groups)
+        let writer = RowGroupWriter::create(Dictionary::On, &path, schema.clone())?;
+        Ok(EpisodesFile { writer, schema })
     }
 }
 
@@ -541,15 +579,16 @@ fn stat_keys() -> impl Iterator<Item = &'static str> {
 
 fn episodes_batch(
     schema: Arc<Schema>,
-    group: &[EpisodeMeta],
+    episodes: &[(EpisodeMeta, Vec<FeatureStats>)],
 ) -> std::result::Result<RecordBatch, arrow::error::ArrowError> {
+    let group: Vec<&EpisodeMeta> = episodes.iter().map(|(meta, _)| meta).collect();
     let ints = |f: &dyn Fn(&EpisodeMeta) -> usize| -> ArrayRef {
         Arc::new(Int64Array::from_iter_values(
             group.iter().map(|e| f(e) as i64),
         ))
     };
     let mut tasks = ListBuilder::new(StringBuilder::new());
-    for e in group {
+    for e in &group {
         tasks.values().append_value(&e.task);
         tasks.append(true);
     }
@@ -562,16 +601,16 @@ fn episodes_batch(
         ints(&|e| e.from_index),
         ints(&|e| e.to_index),
     ];
-    let summaries: Vec<Vec<_>> = group
+    let summaries: Vec<Vec<_>> = episodes
         .iter()
-        .map(|e| e.stats.iter().map(|f| f.stats.summary()).collect())
+        .map(|(_, stats)| stats.iter().map(|f| f.stats.summary()).collect())
         .collect();
-    for (f_index, feature) in group[0].stats.iter().enumerate() {
+    for (f_index, feature) in episodes[0].1.iter().enumerate() {
         for key in stat_keys() {
             if key == "count" {
                 let mut b = ListBuilder::new(Int64Builder::new());
-                for e in group {
-                    b.values().append_value(e.stats[f_index].count as i64);
+                for (_, stats) in episodes {
+                    b.values().append_value(stats[f_index].count as i64);
                     b.append(true);
                 }
                 columns.push(Arc::new(b.finish()));
