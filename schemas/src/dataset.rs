@@ -4,8 +4,9 @@
 use std::path::{Path, PathBuf};
 
 use crate::atomic::StagedDir;
-use crate::chunk::table::{write_chunk_rows, ChunksFile};
-use crate::chunk::{ChunkSet, ChunkSpec, EpisodeVectors};
+use crate::chunk::stream::ChunkWriter;
+use crate::chunk::table::ChunksFile;
+use crate::chunk::{ChunkSpec, ChunkSummary, EpisodeVectors};
 use crate::config::{ChunkConfig, Config};
 use crate::episode::{DatasetSpec, Episode};
 use crate::lerobot::info::write_json_pretty;
@@ -15,6 +16,10 @@ use crate::{Error, Result};
 
 /// Relative path of the chunk table.
 pub const CHUNKS_PARQUET: &str = "dpdata/chunks/file-000.parquet";
+
+/// Relative path of the episodes spilled for the chunk table's second pass (removed before the
+/// dataset is moved into place).
+const CHUNKS_SPILL: &str = "dpdata/chunks/episodes.spill";
 
 /// What `dpdata/` records besides the chunks.
 #[derive(Debug, Clone)]
@@ -47,9 +52,7 @@ pub struct WrittenDataset {
 }
 
 struct Chunking {
-    spec: ChunkSpec,
-    config: ChunkConfig,
-    episodes: Vec<EpisodeVectors>,
+    writer: ChunkWriter,
     /// A sampling weight per episode, given to each of its chunk rows.
     weights: Option<Vec<f64>>,
 }
@@ -70,17 +73,23 @@ impl DatasetWriter {
         chunks: Option<&ChunkConfig>,
         overwrite: bool,
     ) -> Result<DatasetWriter> {
-        let chunking = chunks
-            .map(|config| {
-                ChunkSpec::resolve(config, &spec).map(|spec| Chunking {
-                    spec,
-                    config: config.clone(),
-                    episodes: Vec::new(),
-                    weights: None,
-                })
-            })
+        let chunk_spec = chunks
+            .map(|config| ChunkSpec::resolve(config, &spec).map(|s| (s, config.normalize)))
             .transpose()?;
         let staged = StagedDir::create(target, overwrite)?;
+        let chunking = match chunk_spec {
+            Some((chunk_spec, normalize)) => {
+                let spill = staged.path().join(CHUNKS_SPILL);
+                if let Some(folder) = spill.parent() {
+                    std::fs::create_dir_all(folder).map_err(|e| Error::io(folder, e))?;
+                }
+                Some(Chunking {
+                    writer: ChunkWriter::create(chunk_spec, normalize, &spill)?,
+                    weights: None,
+                })
+            }
+            None => None,
+        };
         let lerobot = LeRobotWriter::create(staged.path(), spec)?;
         Ok(DatasetWriter {
             staged,
@@ -100,17 +109,19 @@ impl DatasetWriter {
     pub fn write_prepared(&mut self, episodes: Vec<PreparedEpisode>) -> Result<()> {
         if let Some(chunking) = &mut self.chunking {
             let spec = self.lerobot.spec();
+            let mut vectors = Vec::with_capacity(episodes.len());
             for prepared in &episodes {
                 let episode = prepared.episode();
-                chunking.episodes.push(episode_vectors(
+                vectors.push(episode_vectors(
                     spec,
-                    &chunking.spec,
+                    chunking.writer.spec(),
                     episode,
-                    chunking.episodes.len(),
+                    chunking.writer.episodes() + vectors.len(),
                     self.frames,
                 )?);
                 self.frames += episode.length;
             }
+            chunking.writer.push(&vectors)?;
         } else {
             self.frames += episodes.iter().map(|e| e.episode().length).sum::<usize>();
         }
@@ -146,57 +157,34 @@ impl DatasetWriter {
     /// Writes the metadata (and chunks with their provenance) and moves the dataset into place.
     pub fn finish(self, provenance: Option<Provenance>) -> Result<WrittenDataset> {
         let root = self.staged.path().to_path_buf();
-        let chunking = match (self.chunking, provenance) {
-            (Some(chunking), Some(provenance)) => Some((chunking, provenance)),
+        let (chunking, provenance) = match (self.chunking, provenance) {
+            (Some(chunking), Some(provenance)) => (Some(chunking), Some(provenance)),
             (Some(_), None) => {
                 return Err(Error::invalid(
                     "dataset",
                     "a chunked dataset needs its provenance (config, inputs)",
                 ))
             }
-            (None, _) => None,
+            (None, provenance) => (None, provenance),
         };
+        let parquet = root.join(CHUNKS_PARQUET);
         // The LeRobot metadata and the training chunks are independent: write them side by side.
         let (written, chunks) = rayon::join(
             || self.lerobot.finish(),
-            || -> Result<Option<ChunkSet>> {
-                let Some((chunking, _)) = &chunking else {
+            move || -> Result<Option<ChunkSummary>> {
+                let Some(chunking) = chunking else {
                     return Ok(None);
                 };
-                let mut set = ChunkSet::build(
-                    chunking.spec.clone(),
-                    &chunking.episodes,
-                    chunking.config.normalize,
-                );
-                if let Some(weights) = &chunking.weights {
-                    if weights.len() != chunking.episodes.len() {
-                        return Err(Error::invalid(
-                            "episode weights",
-                            format!(
-                                "{} weights for {} episodes",
-                                weights.len(),
-                                chunking.episodes.len()
-                            ),
-                        ));
-                    }
-                    set.rows.weight = set
-                        .rows
-                        .episode_index
-                        .iter()
-                        .map(|e| weights[*e as usize] as f32)
-                        .collect();
-                }
-                let dpdata = root.join("dpdata");
-                std::fs::create_dir_all(dpdata.join("chunks"))
-                    .map_err(|e| Error::io(&dpdata, e))?;
-                write_chunk_rows(&root.join(CHUNKS_PARQUET), &set)?;
+                let set = chunking
+                    .writer
+                    .finish(&parquet, chunking.weights.as_deref())?;
                 Ok(Some(set))
             },
         );
         let written = written?;
         let mut chunk_rows = 0;
-        if let (Some(set), Some((_, provenance))) = (chunks?, chunking) {
-            chunk_rows = set.rows.len();
+        if let (Some(set), Some(provenance)) = (chunks?, provenance) {
+            chunk_rows = set.rows;
             let dpdata = root.join("dpdata");
             if !provenance.lineages.is_empty() && provenance.lineages.len() != written.len() {
                 return Err(Error::invalid(

@@ -1,7 +1,6 @@
 //! Cuts episodes into training chunks: windows, action representation, stats on the encoded values,
 //! normalization.
 
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::action::ActionCodec;
@@ -231,18 +230,6 @@ impl ChunkRows {
     pub fn is_empty(&self) -> bool {
         self.episode_index.is_empty()
     }
-
-    fn append(&mut self, other: ChunkRows) {
-        self.episode_index.extend(other.episode_index);
-        self.frame_index.extend(other.frame_index);
-        self.index.extend(other.index);
-        self.obs.extend(other.obs);
-        self.action.extend(other.action);
-        self.obs_is_pad.extend(other.obs_is_pad);
-        self.action_is_pad.extend(other.action_is_pad);
-        self.obs_index.extend(other.obs_index);
-        self.weight.extend(other.weight);
-    }
 }
 
 /// Statistics of the values the model sees.
@@ -263,28 +250,58 @@ pub struct ChunkNormalizers {
     pub action: Normalizer,
 }
 
-/// A whole chunked dataset: spec, stats, normalizers and rows.
+/// What a chunk table holds, besides its rows: spec, stats, normalizers and counts.
 #[derive(Debug, Clone, PartialEq)]
-pub struct ChunkSet {
+pub struct ChunkSummary {
     /// How the rows were cut.
     pub spec: ChunkSpec,
     /// Stats of the unnormalized encoded values.
     pub stats: ChunkStats,
     /// The normalizers fitted on them.
     pub normalizers: ChunkNormalizers,
-    /// The rows, normalized.
-    pub rows: ChunkRows,
+    /// Number of rows.
+    pub rows: usize,
+    /// Whether the rows carry a sampling `weight`.
+    pub weighted: bool,
+}
+
+impl ChunkStats {
+    /// Empty statistics for rows cut by `spec`.
+    pub fn new(spec: &ChunkSpec) -> ChunkStats {
+        ChunkStats {
+            obs: VectorStats::new(spec.obs_dim),
+            action: VectorStats::new(spec.codec.action_dim),
+        }
+    }
+
+    /// Merges another part's statistics into these.
+    pub fn merge(&mut self, other: &ChunkStats) {
+        self.obs.merge(&other.obs);
+        self.action.merge(&other.action);
+    }
+}
+
+impl ChunkNormalizers {
+    /// The normalizers of `normalize` fitted on `stats`.
+    pub fn fit(normalize: NormalizeConfig, stats: &ChunkStats) -> ChunkNormalizers {
+        ChunkNormalizers {
+            obs: Normalizer::fit(normalize.obs, &stats.obs),
+            action: Normalizer::fit(normalize.action, &stats.action),
+        }
+    }
 }
 
 /// Unnormalized rows of one episode (f64 so the representation and normalization lose nothing).
-struct RawChunks {
+pub(crate) struct RawChunks {
     meta: ChunkRows,
     obs: Vec<f64>,
     action: Vec<f64>,
-    stats: ChunkStats,
+    /// Their statistics.
+    pub(crate) stats: ChunkStats,
 }
 
-fn cut_episode(spec: &ChunkSpec, episode: &EpisodeVectors) -> RawChunks {
+/// Cuts one episode into its windows, encodes their actions and measures them.
+pub(crate) fn cut_episode(spec: &ChunkSpec, episode: &EpisodeVectors) -> RawChunks {
     let (to, tp, d_obs, d_act) = (
         spec.obs_horizon,
         spec.pred_horizon,
@@ -296,10 +313,7 @@ fn cut_episode(spec: &ChunkSpec, episode: &EpisodeVectors) -> RawChunks {
         meta: ChunkRows::default(),
         obs: Vec::with_capacity(windows.len() * to * d_obs),
         action: Vec::with_capacity(windows.len() * tp * d_act),
-        stats: ChunkStats {
-            obs: VectorStats::new(d_obs),
-            action: VectorStats::new(d_act),
-        },
+        stats: ChunkStats::new(spec),
     };
     let mut actions = Vec::with_capacity(tp * d_act);
     for window in &windows {
@@ -345,56 +359,23 @@ fn cut_episode(spec: &ChunkSpec, episode: &EpisodeVectors) -> RawChunks {
     raw
 }
 
-impl ChunkSet {
-    /// Cuts, encodes, measures and normalizes every episode (in parallel; the result does not depend on
-    /// the thread count).
-    pub fn build(
-        spec: ChunkSpec,
-        episodes: &[EpisodeVectors],
-        normalize: NormalizeConfig,
-    ) -> ChunkSet {
-        let raws: Vec<RawChunks> = episodes.par_iter().map(|e| cut_episode(&spec, e)).collect();
-        let mut stats = ChunkStats {
-            obs: VectorStats::new(spec.obs_dim),
-            action: VectorStats::new(spec.codec.action_dim),
-        };
-        for raw in &raws {
-            stats.obs.merge(&raw.stats.obs);
-            stats.action.merge(&raw.stats.action);
-        }
-        let normalizers = ChunkNormalizers {
-            obs: Normalizer::fit(normalize.obs, &stats.obs),
-            action: Normalizer::fit(normalize.action, &stats.action),
-        };
-        let normalized: Vec<ChunkRows> = raws
-            .into_par_iter()
-            .map(|raw| {
-                let mut rows = raw.meta;
-                rows.obs = normalizers
-                    .obs
-                    .normalize(&raw.obs)
-                    .into_iter()
-                    .map(|v| v as f32)
-                    .collect();
-                rows.action = normalizers
-                    .action
-                    .normalize(&raw.action)
-                    .into_iter()
-                    .map(|v| v as f32)
-                    .collect();
-                rows
-            })
+impl RawChunks {
+    /// The rows, normalized by `normalizers` (each row's `weight` is left empty).
+    pub(crate) fn normalized(self, normalizers: &ChunkNormalizers) -> ChunkRows {
+        let mut rows = self.meta;
+        rows.obs = normalizers
+            .obs
+            .normalize(&self.obs)
+            .into_iter()
+            .map(|v| v as f32)
             .collect();
-        let mut rows = ChunkRows::default();
-        for part in normalized {
-            rows.append(part);
-        }
-        ChunkSet {
-            spec,
-            stats,
-            normalizers,
-            rows,
-        }
+        rows.action = normalizers
+            .action
+            .normalize(&self.action)
+            .into_iter()
+            .map(|v| v as f32)
+            .collect();
+        rows
     }
 }
 
@@ -416,6 +397,8 @@ pub fn absolute_actions(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::chunk::stream::ChunkWriter;
+    use crate::chunk::table::read_chunk_rows;
     use crate::episode::FeatureSpec;
 
     fn dataset_spec() -> DatasetSpec {
@@ -447,17 +430,31 @@ mod tests {
             ..ChunkConfig::default()
         };
         let spec = ChunkSpec::resolve(&config, &dataset_spec()).expect("spec");
-        let episodes = [episode(30, 0), episode(12, 30)];
-        let set = ChunkSet::build(spec, &episodes, NormalizeConfig::default());
-        assert_eq!(set.rows.len(), (30 - 7) + (12 - 7));
+        let mut episodes = [episode(30, 0), episode(12, 30)];
+        episodes[1].episode_index = 1;
+        // Through the writer a dataset uses: spilled, then cut and normalized in a second pass.
+        let dir = tempfile::tempdir().expect("tempdir");
+        let mut writer = ChunkWriter::create(
+            spec,
+            NormalizeConfig::default(),
+            &dir.path().join("episodes.spill"),
+        )
+        .expect("writer");
+        writer.push(&episodes).expect("push");
+        let table = dir.path().join("chunks.parquet");
+        let set = writer.finish(&table, None).expect("finish");
+        assert!(!dir.path().join("episodes.spill").exists());
+        let rows = read_chunk_rows(&table).expect("rows");
+        assert_eq!(set.rows, (30 - 7) + (12 - 7));
+        assert_eq!(rows.len(), set.rows);
         let (to, tp) = (2, 16);
-        for r in 0..set.rows.len() {
-            let obs = &set.rows.obs[r * to * 3..(r + 1) * to * 3];
-            let act = &set.rows.action[r * tp * 2..(r + 1) * tp * 2];
+        for r in 0..rows.len() {
+            let obs = &rows.obs[r * to * 3..(r + 1) * to * 3];
+            let act = &rows.action[r * tp * 2..(r + 1) * tp * 2];
             assert!(act.iter().all(|v| (-1.0..=1.0).contains(v)));
             let absolute = absolute_actions(&set.spec, &set.normalizers, obs, act);
-            let ep = &episodes[usize::from(set.rows.episode_index[r] != 0)];
-            let current = set.rows.frame_index[r] as usize;
+            let ep = &episodes[usize::from(rows.episode_index[r] != 0)];
+            let current = rows.frame_index[r] as usize;
             for k in 0..tp {
                 let frame = (current + k).saturating_sub(1).min(ep.length - 1);
                 for d in 0..2 {
@@ -470,8 +467,8 @@ mod tests {
             }
         }
         // The first window pads one observation row and repeats frame 0.
-        assert_eq!(&set.rows.obs_is_pad[..2], &[true, false]);
-        assert_eq!(&set.rows.obs_index[..2], &[0, 0]);
+        assert_eq!(&rows.obs_is_pad[..2], &[true, false]);
+        assert_eq!(&rows.obs_index[..2], &[0, 0]);
     }
 
     #[test]

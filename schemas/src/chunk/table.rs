@@ -7,10 +7,10 @@ use arrow::array::{ArrayRef, Float32Array, Int64Array, RecordBatch};
 use arrow::datatypes::{DataType, Field, Schema};
 use serde::{Deserialize, Serialize};
 
-use super::build::{ChunkNormalizers, ChunkRows, ChunkSet, ChunkSpec, ChunkStats};
+use super::build::{ChunkNormalizers, ChunkRows, ChunkSpec, ChunkStats, ChunkSummary};
 use crate::arrow_util::{
     column, fixed_list_bool, fixed_list_f32, fixed_list_i64, fixed_list_type, read_parquet,
-    to_bool_values, to_f32_values, to_i64_values, write_row_groups, Dictionary,
+    to_bool_values, to_f32_values, to_i64_values, Dictionary, RowGroupWriter,
 };
 use crate::stats::VectorStats;
 use crate::{Error, Result};
@@ -85,8 +85,8 @@ pub struct ChunksFile {
 }
 
 impl ChunksFile {
-    /// Describes a chunk set stored in `files`.
-    pub fn new(set: &ChunkSet, files: Vec<String>) -> ChunksFile {
+    /// Describes the chunk table stored in `files`.
+    pub fn new(set: &ChunkSummary, files: Vec<String>) -> ChunksFile {
         ChunksFile {
             format: CHUNKS_FORMAT.into(),
             spec: set.spec.clone(),
@@ -96,9 +96,9 @@ impl ChunksFile {
                 action: (&set.stats.action).into(),
             },
             mergeable_stats: set.stats.clone(),
-            rows: set.rows.len(),
+            rows: set.rows,
             files,
-            weighted: !set.rows.weight.is_empty(),
+            weighted: set.weighted,
         }
     }
 
@@ -148,54 +148,68 @@ fn chunk_schema(spec: &ChunkSpec, weighted: bool) -> Arc<Schema> {
     ))
 }
 
-/// Writes the rows to one parquet file, one row group per episode.
-pub fn write_chunk_rows(path: &Path, set: &ChunkSet) -> Result<()> {
-    let spec = &set.spec;
-    let rows = &set.rows;
-    let weighted = !rows.weight.is_empty();
-    if weighted && rows.weight.len() != rows.len() {
-        return Err(Error::invalid(
-            path.display().to_string(),
-            format!(
-                "{} weights for {} chunk rows",
-                rows.weight.len(),
-                rows.len()
-            ),
-        ));
+/// A chunk table written one row group per episode, as the episodes come.
+pub struct ChunkTableWriter {
+    writer: RowGroupWriter,
+    schema: Arc<Schema>,
+    spec: ChunkSpec,
+    weighted: bool,
+}
+
+impl ChunkTableWriter {
+    /// Creates the table at `path` for rows cut by `spec` (with a `weight` column when `weighted`).
+    pub fn create(path: &Path, spec: &ChunkSpec, weighted: bool) -> Result<ChunkTableWriter> {
+        let schema = chunk_schema(spec, weighted);
+        Ok(ChunkTableWriter {
+            writer: RowGroupWriter::create(Dictionary::Off, path, schema.clone())?,
+            schema,
+            spec: spec.clone(),
+            weighted,
+        })
     }
-    let schema = chunk_schema(spec, weighted);
-    let (to, tp) = (spec.obs_horizon, spec.pred_horizon);
-    let (w_obs, w_act) = (to * spec.obs_dim, tp * spec.codec.action_dim);
-    let mut groups = Vec::new();
-    let mut start = 0;
-    while start < rows.len() {
-        let episode = rows.episode_index[start];
-        let end = start
-            + rows.episode_index[start..]
-                .iter()
-                .take_while(|e| **e == episode)
-                .count();
-        let mut columns: Vec<ArrayRef> = vec![
-            Arc::new(Int64Array::from(rows.episode_index[start..end].to_vec())),
-            Arc::new(Int64Array::from(rows.frame_index[start..end].to_vec())),
-            Arc::new(Int64Array::from(rows.index[start..end].to_vec())),
-            fixed_list_f32(rows.obs[start * w_obs..end * w_obs].to_vec(), w_obs)?,
-            fixed_list_f32(rows.action[start * w_act..end * w_act].to_vec(), w_act)?,
-            fixed_list_bool(rows.obs_is_pad[start * to..end * to].to_vec(), to)?,
-            fixed_list_bool(rows.action_is_pad[start * tp..end * tp].to_vec(), tp)?,
-            fixed_list_i64(rows.obs_index[start * to..end * to].to_vec(), to)?,
-        ];
-        if weighted {
-            columns.push(Arc::new(Float32Array::from(
-                rows.weight[start..end].to_vec(),
-            )));
+
+    /// Writes one episode's rows as a row group (nothing for an episode without rows).
+    pub fn write_episode(&mut self, rows: &ChunkRows) -> Result<()> {
+        let path = self.writer.path().to_path_buf();
+        if rows.is_empty() {
+            return Ok(());
         }
-        groups.push(
-            RecordBatch::try_new(schema.clone(), columns).map_err(|e| Error::arrow(path, e))?,
-        );
-        start = end;
+        let weights = if self.weighted { rows.len() } else { 0 };
+        if rows.weight.len() != weights {
+            return Err(Error::invalid(
+                path.display().to_string(),
+                format!(
+                    "{} weights for {} chunk rows",
+                    rows.weight.len(),
+                    rows.len()
+                ),
+            ));
+        }
+        let spec = &self.spec;
+        let (to, tp) = (spec.obs_horizon, spec.pred_horizon);
+        let (w_obs, w_act) = (to * spec.obs_dim, tp * spec.codec.action_dim);
+        let mut columns: Vec<ArrayRef> = vec![
+            Arc::new(Int64Array::from(rows.episode_index.clone())),
+            Arc::new(Int64Array::from(rows.frame_index.clone())),
+            Arc::new(Int64Array::from(rows.index.clone())),
+            fixed_list_f32(rows.obs.clone(), w_obs)?,
+            fixed_list_f32(rows.action.clone(), w_act)?,
+            fixed_list_bool(rows.obs_is_pad.clone(), to)?,
+            fixed_list_bool(rows.action_is_pad.clone(), tp)?,
+            fixed_list_i64(rows.obs_index.clone(), to)?,
+        ];
+        if self.weighted {
+            columns.push(Arc::new(Float32Array::from(rows.weight.clone())));
+        }
+        let batch = RecordBatch::try_new(self.schema.clone(), columns)
+            .map_err(|e| Error::arrow(&path, e))?;
+        self.writer.write(&batch)
     }
-    write_row_groups(Dictionary::Off, path, schema, groups)
+
+    /// Writes the footer.
+    pub fn close(self) -> Result<()> {
+        self.writer.close()
+    }
 }
 
 /// Reads chunk rows back from a parquet file.
