@@ -1,5 +1,6 @@
 //! Turns the `[features]` of a config into a plan over a source's arrays, and applies it per episode.
 
+use std::borrow::Cow;
 use std::path::Path;
 
 use dpdata_schemas::config::{ArraySlice, Config, FeatureSource};
@@ -43,6 +44,9 @@ pub struct PlannedFeature {
 pub enum SourceColumn {
     /// Row-major f32 values, `frames * width`.
     Values(Vec<f32>),
+    /// Row-major 8-bit values, `frames * width` (a zarr `uint8` array: camera frames stay a quarter
+    /// of their f32 size).
+    Pixels(Vec<u8>),
     /// PNG bytes per frame.
     Png(Vec<Vec<u8>>),
 }
@@ -54,6 +58,10 @@ impl SourceColumn {
             SourceColumn::Values(values) => {
                 let width = values.len() / total.max(1);
                 SourceColumn::Values(values[rows.start * width..rows.end * width].to_vec())
+            }
+            SourceColumn::Pixels(values) => {
+                let width = values.len() / total.max(1);
+                SourceColumn::Pixels(values[rows.start * width..rows.end * width].to_vec())
             }
             SourceColumn::Png(frames) => SourceColumn::Png(frames[rows].to_vec()),
         }
@@ -164,7 +172,12 @@ fn plan_feature(
 
 impl PlannedFeature {
     /// Builds this feature's column for an episode of `frames` frames from its source columns.
-    pub fn build(&self, frames: usize, columns: &[&SourceColumn], context: &str) -> Result<Column> {
+    pub fn build<'a>(
+        &self,
+        frames: usize,
+        columns: &[&'a SourceColumn],
+        context: &str,
+    ) -> Result<Column> {
         match &self.spec.shape {
             FeatureShape::Image {
                 height,
@@ -172,6 +185,14 @@ impl PlannedFeature {
                 channels,
             } => match columns.first() {
                 Some(SourceColumn::Png(pngs)) => Ok(Column::Image(pngs.clone())),
+                Some(SourceColumn::Pixels(pixels)) => {
+                    let size = (*height * *width * *channels) as usize;
+                    let pngs = pixels
+                        .chunks_exact(size)
+                        .map(|frame| encode_png(frame, *width, *height, *channels))
+                        .collect::<dpdata_schemas::Result<Vec<_>>>()?;
+                    Ok(Column::Image(pngs))
+                }
                 Some(SourceColumn::Values(values)) => {
                     let size = (*height * *width * *channels) as usize;
                     let pngs = values
@@ -193,21 +214,29 @@ impl PlannedFeature {
             },
             FeatureShape::Vector { dim } => {
                 let mut out = Vec::with_capacity(frames * dim);
-                let sources: Vec<(&[f32], usize, &[usize])> = self
+                let values = |column: &'a SourceColumn| -> Option<Cow<'a, [f32]>> {
+                    match column {
+                        SourceColumn::Values(v) => Some(Cow::Borrowed(v.as_slice())),
+                        SourceColumn::Pixels(v) => Some(v.iter().map(|p| f32::from(*p)).collect()),
+                        SourceColumn::Png(_) => None,
+                    }
+                };
+                // Each source as (its values, values per frame, the dims taken).
+                let sources = self
                     .parts
                     .iter()
                     .zip(columns)
-                    .map(|((array, dims), column)| match column {
-                        SourceColumn::Values(v) if frames > 0 => {
-                            Ok((v.as_slice(), v.len() / frames, dims.as_slice()))
-                        }
-                        SourceColumn::Values(_) => Ok((&[][..], 0, dims.as_slice())),
-                        SourceColumn::Png(_) => Err(Error::input(
-                            context,
-                            format!("array `{array}` is an image, not a vector"),
-                        )),
+                    .map(|((array, dims), column)| {
+                        let values = values(column).ok_or_else(|| {
+                            Error::input(
+                                context,
+                                format!("array `{array}` is an image, not a vector"),
+                            )
+                        })?;
+                        let width = values.len().checked_div(frames).unwrap_or(0);
+                        Ok((values, width, dims.as_slice()))
                     })
-                    .collect::<Result<_>>()?;
+                    .collect::<Result<Vec<_>>>()?;
                 for frame in 0..frames {
                     for (values, width, dims) in &sources {
                         let row = &values[frame * width..(frame + 1) * width];

@@ -29,7 +29,7 @@ fn pusht_zarr_ingests_to_diffusion_policy_chunks() {
     assert_eq!(source.episode_ends.len(), 206);
     let read = |name: &str| match source.read_rows(name, 0, 25_650).expect("read") {
         SourceColumn::Values(v) => v,
-        SourceColumn::Png(_) => panic!("not images"),
+        SourceColumn::Pixels(_) | SourceColumn::Png(_) => panic!("not images"),
     };
     let action = read("action");
     assert_eq!(digest_prefix(&action), "6691b085749144b8");

@@ -245,7 +245,7 @@ impl ZarrSource {
             .collect()
     }
 
-    /// Rows `start..end` of `data/<name>` as f32, flattened.
+    /// Rows `start..end` of `data/<name>`, flattened: 8-bit values as they are, the others as f32.
     pub fn read_rows(&self, name: &str, start: u64, end: u64) -> Result<SourceColumn> {
         let position = self
             .arrays
@@ -267,7 +267,10 @@ impl ZarrSource {
             "f8" | "float64" => retrieve_f32::<f64>(array, &subset, |v| v as f32),
             "i8" | "int64" => retrieve_f32::<i64>(array, &subset, |v| v as f32),
             "i4" | "int32" => retrieve_f32::<i32>(array, &subset, |v| v as f32),
-            "u1" | "uint8" => retrieve_f32::<u8>(array, &subset, f32::from),
+            "u1" | "uint8" => {
+                let pixels = array.retrieve_array_subset::<Vec<u8>>(&subset);
+                return Ok(SourceColumn::Pixels(pixels.map_err(fail)?));
+            }
             "b1" | "bool" => retrieve_f32::<bool>(array, &subset, |v| f32::from(u8::from(v))),
             other => {
                 return Err(Error::input(
@@ -278,6 +281,46 @@ impl ZarrSource {
         };
         Ok(SourceColumn::Values(values.map_err(fail)?))
     }
+}
+
+/// The most bytes of decoded rows one batch of episodes reads at once (at least one episode is
+/// read, however long): it bounds ingest's memory for camera arrays (Push-T's 96x96 frames: about
+/// 7 episodes of 161 frames a batch).
+pub const BATCH_BYTES: u64 = 32 << 20;
+
+/// Bytes per element once read: 1 for 8-bit arrays (kept as they are), 4 for the others (f32).
+fn decoded_size(dtype: &str) -> u64 {
+    match dtype.trim_start_matches(['<', '>', '|', '=']) {
+        "u1" | "uint8" => 1,
+        _ => 4,
+    }
+}
+
+/// Consecutive episodes in batches of at most [`EPISODE_BATCH`] episodes and [`BATCH_BYTES`] of
+/// decoded rows (`frame_bytes` a frame), each batch at least one episode.
+fn byte_capped_batches(
+    ranges: &[(usize, (u64, u64))],
+    frame_bytes: u64,
+) -> impl Iterator<Item = &[(usize, (u64, u64))]> {
+    let mut rest = ranges;
+    std::iter::from_fn(move || {
+        if rest.is_empty() {
+            return None;
+        }
+        let mut bytes = 0u64;
+        let take = rest
+            .iter()
+            .take(EPISODE_BATCH)
+            .take_while(|(_, (start, end))| {
+                bytes = bytes.saturating_add((end - start).saturating_mul(frame_bytes));
+                bytes <= BATCH_BYTES
+            })
+            .count()
+            .max(1);
+        let (batch, next) = rest.split_at(take);
+        rest = next;
+        Some(batch)
+    })
 }
 
 /// Reads `subset` as elements of `T` and converts each to f32.
@@ -337,6 +380,11 @@ impl ArraySource for ZarrSource {
             .filter(|(_, (s, e))| e > s)
             .collect();
         let empty = self.episode_ends.len() - ranges.len();
+        let frame_bytes: u64 = needed
+            .iter()
+            .filter_map(|name| self.arrays.iter().find(|a| a.name == *name))
+            .map(|a| a.shape[1..].iter().product::<u64>() * decoded_size(&a.dtype))
+            .sum();
         let build_batch = |batch: &[(usize, (u64, u64))]| -> Result<Vec<Episode>> {
             let (first, last) = (batch[0].1 .0, batch[batch.len() - 1].1 .1);
             let block = needed
@@ -371,7 +419,7 @@ impl ArraySource for ZarrSource {
         std::thread::scope(|scope| -> Result<()> {
             let (sender, batches) = std::sync::mpsc::sync_channel::<Result<Vec<Episode>>>(1);
             scope.spawn(move || {
-                for batch in ranges.chunks(EPISODE_BATCH) {
+                for batch in byte_capped_batches(&ranges, frame_bytes) {
                     let built = build_batch(batch);
                     let failed = built.is_err();
                     if sender.send(built).is_err() || failed {
