@@ -13,7 +13,7 @@ DEMO := demo-out
 RERUN_VERSION := 0.36.3
 SKIPS := $(CARGO_TARGET_DIR)/dpdata-skips.log
 
-.PHONY: venv blas torch-venv demo screenshot test bench clean
+.PHONY: venv blas torch-venv gnu-time demo screenshot test bench clean
 
 $(VENV)/.installed: requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
@@ -76,13 +76,18 @@ $(TORCH_VENV)/.installed:
 
 torch-venv: $(TORCH_VENV)/.installed
 
-bench: venv blas torch-venv
+# GNU time, which the ingest benchmarks read each run's peak resident memory from.
+gnu-time:
+	@test -x /usr/bin/time || apt-get install -y --no-install-recommends time
+
+bench: venv blas torch-venv gnu-time
 	cargo build --release --bin dpdata
 	cargo build --workspace --benches
 	$(PY) bench/train_step.py --ours "$$(ls -t $(CARGO_TARGET_DIR)/debug/deps/train_step-* | grep -v '\.d$$' | head -1)" --torch-python $(TORCH_VENV)/bin/python
 	$(PY) bench/pusht_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/mcap_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/bag_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
+	$(PY) bench/ingest_memory.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/viz_demos.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/augment.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/modes.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata

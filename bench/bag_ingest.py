@@ -10,7 +10,6 @@ ratio.
 """
 import argparse
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -20,6 +19,8 @@ import numpy as np
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag1 import Writer
 from rosbags.typesys import Stores, get_typestore
+
+from peak_rss import run_measured
 
 SECOND = 1_000_000_000
 JOINTS = [f"joint{i}" for i in range(7)]
@@ -106,16 +107,19 @@ def main():
         with open(config, "w", encoding="utf-8") as f:
             f.write(CONFIG)
 
+        peaks = []
+
         def ours():
             out = os.path.join(tmp, "out")
-            run = subprocess.run([args.dpdata, "ingest", bag, "--config", config, "--out", out, "--overwrite"], capture_output=True, text=True)
-            if run.returncode != 0:
-                sys.exit(f"dpdata ingest failed:\n{run.stderr}")
+            code, stderr, peak = run_measured([args.dpdata, "ingest", bag, "--config", config, "--out", out, "--overwrite"])
+            if code != 0:
+                sys.exit(f"dpdata ingest failed:\n{stderr}")
+            peaks.append(peak)
 
         ours_time, _ = best(ours, args.repeat)
         theirs_time, frames = best(lambda: rosbags_pipeline(bag), args.repeat)
     print(f"ROS 1 bag (lz4), {messages} messages, {size:.1f} MB, {frames} frames at 10 fps; best of {args.repeat}")
-    print(f"  dpdata (rosbags bridge + Rust decoding)  {ours_time:6.2f} s  {messages / ours_time:9.0f} msg/s")
+    print(f"  dpdata (rosbags bridge + Rust decoding)  {ours_time:6.2f} s  {messages / ours_time:9.0f} msg/s  peak RSS {max(peaks):.0f} MB")
     print(f"  rosbags alone (deserialize + numpy)      {theirs_time:6.2f} s  {messages / theirs_time:9.0f} msg/s")
     print(f"  ratio = rosbags/ours = {theirs_time / ours_time:.1f}x")
 

@@ -22,7 +22,6 @@ import glob
 import io
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -33,6 +32,8 @@ import pyarrow.parquet as pq
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from PIL import Image
+
+from peak_rss import run_measured
 
 FPS = 10
 SECOND = 1_000_000_000
@@ -241,10 +242,12 @@ class StepFailed(Exception):
 
 
 def run(command):
-    done = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    if done.returncode != 0:
-        tail = "\n    ".join(done.stderr.strip().splitlines()[-8:])
-        raise StepFailed(f"`{' '.join(command)}` exited {done.returncode}:\n    {tail}")
+    """Runs `command`; returns its peak resident memory in MB."""
+    code, stderr, peak = run_measured(command)
+    if code != 0:
+        tail = "\n    ".join(stderr.strip().splitlines()[-8:])
+        raise StepFailed(f"`{' '.join(command)}` exited {code}:\n    {tail}")
+    return peak
 
 
 def message_counts(files):
@@ -330,8 +333,10 @@ def main():
                 f.write(config_text)
             ours_out, theirs_out = f"{work}/ours", f"{work}/theirs"
 
+            peaks = []
+
             def ours():
-                run([args.dpdata, "ingest", logs, "--config", config, "--out", ours_out, "--overwrite"])
+                peaks.append(run([args.dpdata, "ingest", logs, "--config", config, "--out", ours_out, "--overwrite"]))
 
             def theirs():
                 shutil.rmtree(theirs_out, ignore_errors=True)
@@ -351,7 +356,7 @@ def main():
 
             print(f"{label}: {messages} messages, {megabytes:.1f} MB, {frames} frames")
             if t_ours is not None:
-                print(f"  dpdata  {t_ours:8.2f} s  {messages / t_ours:12.0f} msg/s  {megabytes / t_ours:8.1f} MB/s")
+                print(f"  dpdata  {t_ours:8.2f} s  {messages / t_ours:12.0f} msg/s  {megabytes / t_ours:8.1f} MB/s  peak RSS {max(peaks):.0f} MB")
             print(f"  python  {t_py:8.2f} s  {messages / t_py:12.0f} msg/s  {megabytes / t_py:8.1f} MB/s")
             if t_ours is not None:
                 print(f"  ratio = python/ours = {t_py / t_ours:.1f}x")

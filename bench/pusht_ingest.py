@@ -7,7 +7,6 @@ import argparse
 import io
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -16,6 +15,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import zarr
+
+from peak_rss import run_measured
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -142,12 +143,17 @@ def main():
     args = pusht_arguments(repeat=3)
     work = tempfile.mkdtemp(prefix="dpdata-bench-")
     print(f"Push-T zarr: {args.zarr}; best of {args.repeat}; {os.cpu_count()} cores")
-    print(f"{'job':<28}{'dpdata s':>10}{'python s':>10}{'ratio':>8}")
+    print(f"{'job':<28}{'dpdata s':>10}{'python s':>10}{'ratio':>8}{'dpdata peak RSS':>18}")
     try:
         for label, config, images in [("low-dim (obs 20, action 2)", f"{HERE}/pusht_lowdim.toml", False), ("with 96x96 camera (PNG)", f"{ROOT}/presets/pusht.toml", True)]:
+            peaks = []
+
             def ours():
                 out = f"{work}/ours"
-                subprocess.run([args.dpdata, "ingest", args.zarr, "--config", config, "--out", out, "--overwrite"], check=True, stdout=subprocess.DEVNULL)
+                code, stderr, peak = run_measured([args.dpdata, "ingest", args.zarr, "--config", config, "--out", out, "--overwrite"])
+                if code != 0:
+                    sys.exit(f"dpdata ingest failed:\n{stderr}")
+                peaks.append(peak)
                 return out
 
             def theirs():
@@ -158,7 +164,7 @@ def main():
             t_ours, _ = best_of(args.repeat, ours)
             t_py, windows = best_of(args.repeat, theirs)
             assert windows == 24208, windows
-            print(f"{label:<28}{t_ours:>10.2f}{t_py:>10.2f}{t_py / t_ours:>7.1f}x")
+            print(f"{label:<28}{t_ours:>10.2f}{t_py:>10.2f}{t_py / t_ours:>7.1f}x{max(peaks):>15.0f} MB")
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

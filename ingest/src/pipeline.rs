@@ -1,6 +1,7 @@
 //! `dpdata ingest`: inputs -> planned features -> episodes -> a dpdata dataset, with a report.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use dpdata_schemas::config::Config;
 use dpdata_schemas::lerobot::PreparedEpisode;
@@ -10,7 +11,7 @@ use rayon::prelude::*;
 
 use crate::kind::SourceKind;
 use crate::logs::source::{LogSource, LOG_BATCH};
-use crate::logs::{self, Collected};
+use crate::logs::{self, Collected, LogPlan};
 use crate::mapping::{plan, PlannedFeature, SourceColumn};
 use crate::report::{describe_skipped, IngestReport, InputReport, SkippedInput};
 use crate::source::{self, ArraySource, RawEpisode};
@@ -49,14 +50,20 @@ struct PreparedInput {
     warnings: Vec<String>,
 }
 
-fn prepare(path: &Path, kind: Option<SourceKind>, config: &Config) -> Result<PreparedInput> {
+/// Opens one input; a log takes the plan of the logs before it (`log_plan`).
+fn prepare(
+    path: &Path,
+    kind: Option<SourceKind>,
+    config: &Config,
+    log_plan: &mut Option<Arc<LogPlan>>,
+) -> Result<PreparedInput> {
     let kind = match kind {
         Some(kind) => kind,
         None => SourceKind::detect(path)?,
     };
     let Some(source) = source::open_arrays(path, kind, config)? else {
         // The spec's features are filled in from the first log's messages.
-        let (log, spec) = LogSource::open(path, kind, config)?;
+        let (log, spec) = LogSource::open(path, kind, config, log_plan)?;
         return Ok(PreparedInput {
             path: path.to_path_buf(),
             kind,
@@ -177,8 +184,9 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
     let inputs = expand_inputs(&request.inputs, request.kind)?;
     let mut skipped = Vec::new();
     let mut prepared = Vec::with_capacity(inputs.len());
+    let mut log_plan = None;
     for path in &inputs {
-        match prepare(path, request.kind, &request.config) {
+        match prepare(path, request.kind, &request.config, &mut log_plan) {
             Ok(input) => prepared.push(input),
             Err(e) if request.keep_going => skipped.push(SkippedInput::new(path, &e)),
             Err(e) => return Err(e),

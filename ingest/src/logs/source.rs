@@ -2,6 +2,7 @@
 //! read into per-topic series, and cut into prepared episodes with its report.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use dpdata_schemas::config::Config;
 use dpdata_schemas::lerobot::PreparedEpisode;
@@ -20,21 +21,27 @@ pub const LOG_BATCH: usize = 8;
 pub struct LogSource {
     path: PathBuf,
     kind: SourceKind,
-    plan: LogPlan,
+    plan: Arc<LogPlan>,
 }
 
 impl LogSource {
-    /// Plans `config`'s features for the log at `path`; the dataset spec's features stay empty
-    /// until a log's messages show their sizes ([`LogSource::feature_specs`]).
+    /// Plans `config`'s features for the log at `path`, or takes `shared`'s plan (every log of
+    /// one config has the same, so a folder of thousands of logs holds one) and leaves it there; the
+    /// dataset spec's features stay empty until a log's messages show their sizes
+    /// ([`LogSource::feature_specs`]).
     pub fn open(
         path: &Path,
         kind: SourceKind,
         config: &Config,
+        shared: &mut Option<Arc<LogPlan>>,
     ) -> Result<(LogSource, DatasetSpec)> {
         let fps = config.fps.ok_or_else(|| {
             Error::input(path, "a log input needs `fps` in the config: the frame rate of the synchronized episodes")
         })?;
-        let plan = LogPlan::new(config, path)?;
+        let plan = match shared {
+            Some(plan) => plan.clone(),
+            None => shared.insert(Arc::new(LogPlan::new(config, path)?)).clone(),
+        };
         let spec = DatasetSpec {
             fps,
             robot_type: config.robot_type.clone(),
