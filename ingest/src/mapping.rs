@@ -55,17 +55,17 @@ impl SourceColumn {
     /// Rows `rows` of a column holding `total` rows.
     pub fn rows(&self, rows: std::ops::Range<usize>, total: usize) -> SourceColumn {
         match self {
-            SourceColumn::Values(values) => {
-                let width = values.len() / total.max(1);
-                SourceColumn::Values(values[rows.start * width..rows.end * width].to_vec())
-            }
-            SourceColumn::Pixels(values) => {
-                let width = values.len() / total.max(1);
-                SourceColumn::Pixels(values[rows.start * width..rows.end * width].to_vec())
-            }
+            SourceColumn::Values(values) => SourceColumn::Values(row_slice(values, rows, total)),
+            SourceColumn::Pixels(values) => SourceColumn::Pixels(row_slice(values, rows, total)),
             SourceColumn::Png(frames) => SourceColumn::Png(frames[rows].to_vec()),
         }
     }
+}
+
+/// Rows `rows` of row-major `values` holding `total` rows.
+fn row_slice<T: Clone>(values: &[T], rows: std::ops::Range<usize>, total: usize) -> Vec<T> {
+    let width = values.len() / total.max(1);
+    values[rows.start * width..rows.end * width].to_vec()
 }
 
 /// Plans the features of `config` over `arrays`; with no `[features]`, every array passes through.

@@ -80,9 +80,6 @@ impl DatasetWriter {
         let chunking = match chunk_spec {
             Some((chunk_spec, normalize)) => {
                 let spill = staged.path().join(CHUNKS_SPILL);
-                if let Some(folder) = spill.parent() {
-                    std::fs::create_dir_all(folder).map_err(|e| Error::io(folder, e))?;
-                }
                 Some(Chunking {
                     writer: ChunkWriter::create(chunk_spec, normalize, &spill)?,
                     weights: None,
@@ -157,16 +154,13 @@ impl DatasetWriter {
     /// Writes the metadata (and chunks with their provenance) and moves the dataset into place.
     pub fn finish(self, provenance: Option<Provenance>) -> Result<WrittenDataset> {
         let root = self.staged.path().to_path_buf();
-        let (chunking, provenance) = match (self.chunking, provenance) {
-            (Some(chunking), Some(provenance)) => (Some(chunking), Some(provenance)),
-            (Some(_), None) => {
-                return Err(Error::invalid(
-                    "dataset",
-                    "a chunked dataset needs its provenance (config, inputs)",
-                ))
-            }
-            (None, provenance) => (None, provenance),
-        };
+        if self.chunking.is_some() && provenance.is_none() {
+            return Err(Error::invalid(
+                "dataset",
+                "a chunked dataset needs its provenance (config, inputs)",
+            ));
+        }
+        let chunking = self.chunking;
         let parquet = root.join(CHUNKS_PARQUET);
         // The LeRobot metadata and the training chunks are independent: write them side by side.
         let (written, chunks) = rayon::join(

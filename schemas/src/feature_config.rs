@@ -78,14 +78,6 @@ pub struct TopicFields {
 }
 
 impl FeatureSource {
-    /// Whether the feature is read from log topics (fields or a camera), not derived or from arrays.
-    pub fn reads_topics(&self) -> bool {
-        matches!(
-            self,
-            FeatureSource::Topics(_) | FeatureSource::Camera { .. }
-        )
-    }
-
     /// The topics the feature reads, in order.
     pub fn topics(&self) -> Vec<&str> {
         match self {

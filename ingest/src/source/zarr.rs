@@ -80,9 +80,14 @@ fn array_metadata(dir: &Path) -> Option<ArrayMetadata> {
     })
 }
 
+/// A numpy dtype without its byte-order mark (`<f4` -> `f4`).
+fn base_dtype(dtype: &str) -> &str {
+    dtype.trim_start_matches(['<', '>', '|', '='])
+}
+
 /// Bytes per element of the dtypes dpdata reads (8, the widest of them, for any other).
 fn element_size(dtype: &str) -> u64 {
-    match dtype.trim_start_matches(['<', '>', '|', '=']) {
+    match base_dtype(dtype) {
         "u1" | "uint8" | "b1" | "bool" => 1,
         "f4" | "float32" | "i4" | "int32" => 4,
         _ => 8,
@@ -261,7 +266,7 @@ impl ZarrSource {
         let fail = |e: zarrs::array::ArrayError| {
             Error::input(&array_path, format!("cannot read rows {start}..{end}: {e}"))
         };
-        let dtype = info.dtype.trim_start_matches(['<', '>', '|', '=']);
+        let dtype = base_dtype(&info.dtype);
         let values = match dtype {
             "f4" | "float32" => retrieve_f32::<f32>(array, &subset, |v| v),
             "f8" | "float64" => retrieve_f32::<f64>(array, &subset, |v| v as f32),
@@ -290,7 +295,7 @@ pub const BATCH_BYTES: u64 = 32 << 20;
 
 /// Bytes per element once read: 1 for 8-bit arrays (kept as they are), 4 for the others (f32).
 fn decoded_size(dtype: &str) -> u64 {
-    match dtype.trim_start_matches(['<', '>', '|', '=']) {
+    match base_dtype(dtype) {
         "u1" | "uint8" => 1,
         _ => 4,
     }

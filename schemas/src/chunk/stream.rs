@@ -37,6 +37,9 @@ impl ChunkWriter {
         normalize: NormalizeConfig,
         spill_path: &Path,
     ) -> Result<ChunkWriter> {
+        if let Some(folder) = spill_path.parent() {
+            std::fs::create_dir_all(folder).map_err(|e| Error::io(folder, e))?;
+        }
         let file = File::create(spill_path).map_err(|e| Error::io(spill_path, e))?;
         Ok(ChunkWriter {
             stats: ChunkStats::new(&spec),
@@ -84,11 +87,11 @@ impl ChunkWriter {
             }
         }
         let spill_path = self.spill_path;
-        let file = self
-            .spill
+        // Flushed and closed before it is read back.
+        self.spill
             .into_inner()
+            .map(drop)
             .map_err(|e| Error::io(&spill_path, e.into_error()))?;
-        drop(file);
         let normalizers = ChunkNormalizers::fit(self.normalize, &self.stats);
         let mut table = ChunkTableWriter::create(path, &self.spec, weights.is_some())?;
         let mut reader =
@@ -114,7 +117,7 @@ impl ChunkWriter {
                         .collect();
                 }
                 rows += episode_rows.len();
-                table.write_episode(&episode_rows)?;
+                table.write_episode(episode_rows)?;
             }
         }
         table.close()?;
@@ -137,9 +140,8 @@ fn spill(out: &mut impl Write, episode: &EpisodeVectors) -> std::io::Result<()> 
     out.write_all(&(episode.length as u64).to_le_bytes())?;
     for values in [&episode.obs, &episode.action] {
         out.write_all(&(values.len() as u64).to_le_bytes())?;
-        for v in values.iter() {
-            out.write_all(&v.to_le_bytes())?;
-        }
+        let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        out.write_all(&bytes)?;
     }
     Ok(())
 }

@@ -169,7 +169,7 @@ impl ChunkTableWriter {
     }
 
     /// Writes one episode's rows as a row group (nothing for an episode without rows).
-    pub fn write_episode(&mut self, rows: &ChunkRows) -> Result<()> {
+    pub fn write_episode(&mut self, rows: ChunkRows) -> Result<()> {
         let path = self.writer.path().to_path_buf();
         if rows.is_empty() {
             return Ok(());
@@ -189,17 +189,17 @@ impl ChunkTableWriter {
         let (to, tp) = (spec.obs_horizon, spec.pred_horizon);
         let (w_obs, w_act) = (to * spec.obs_dim, tp * spec.codec.action_dim);
         let mut columns: Vec<ArrayRef> = vec![
-            Arc::new(Int64Array::from(rows.episode_index.clone())),
-            Arc::new(Int64Array::from(rows.frame_index.clone())),
-            Arc::new(Int64Array::from(rows.index.clone())),
-            fixed_list_f32(rows.obs.clone(), w_obs)?,
-            fixed_list_f32(rows.action.clone(), w_act)?,
-            fixed_list_bool(rows.obs_is_pad.clone(), to)?,
-            fixed_list_bool(rows.action_is_pad.clone(), tp)?,
-            fixed_list_i64(rows.obs_index.clone(), to)?,
+            Arc::new(Int64Array::from(rows.episode_index)),
+            Arc::new(Int64Array::from(rows.frame_index)),
+            Arc::new(Int64Array::from(rows.index)),
+            fixed_list_f32(rows.obs, w_obs)?,
+            fixed_list_f32(rows.action, w_act)?,
+            fixed_list_bool(rows.obs_is_pad, to)?,
+            fixed_list_bool(rows.action_is_pad, tp)?,
+            fixed_list_i64(rows.obs_index, to)?,
         ];
         if self.weighted {
-            columns.push(Arc::new(Float32Array::from(rows.weight.clone())));
+            columns.push(Arc::new(Float32Array::from(rows.weight)));
         }
         let batch = RecordBatch::try_new(self.schema.clone(), columns)
             .map_err(|e| Error::arrow(&path, e))?;

@@ -116,8 +116,8 @@ pub struct LeRobotWriter {
     tasks: BTreeMap<String, usize>,
     episodes: Vec<EpisodeMeta>,
     total_frames: usize,
-    /// Episodes (with their statistics) not yet in `meta/episodes`.
-    pending: Vec<(EpisodeMeta, Vec<FeatureStats>)>,
+    /// The statistics of the last episodes written, not yet in `meta/episodes`.
+    pending: Vec<Vec<FeatureStats>>,
     episodes_file: Option<EpisodesFile>,
     /// Every written episode's statistics merged, in episode order.
     global: Option<Vec<FeatureStats>>,
@@ -236,8 +236,8 @@ impl LeRobotWriter {
                 None => self.global = Some(stats.clone()),
                 Some(all) => all.iter_mut().zip(&stats).for_each(|(a, b)| a.merge(b)),
             }
-            self.episodes.push(meta.clone());
-            self.pending.push((meta, stats));
+            self.episodes.push(meta);
+            self.pending.push(stats);
             if self.pending.len() == EPISODES_PER_META_GROUP {
                 self.write_pending_meta()?;
             }
@@ -505,7 +505,8 @@ impl LeRobotWriter {
         let Some(file) = &mut self.episodes_file else {
             unreachable!("created above")
         };
-        let batch = episodes_batch(file.schema.clone(), &self.pending)
+        let metas = &self.episodes[self.episodes.len() - self.pending.len()..];
+        let batch = episodes_batch(file.schema.clone(), metas, &self.pending)
             .map_err(|e| Error::arrow(file.writer.path(), e))?;
         file.writer.write(&batch)?;
         self.pending.clear();
@@ -521,7 +522,7 @@ impl LeRobotWriter {
         if let Some(parent) = path.parent() {
             std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
         }
-        let Some((_, first)) = self.pending.first() else {
+        let Some(first) = self.pending.first() else {
             return Err(Error::invalid("dataset", "no episodes to write"));
         };
         let mut fields = vec![
@@ -579,16 +580,16 @@ fn stat_keys() -> impl Iterator<Item = &'static str> {
 
 fn episodes_batch(
     schema: Arc<Schema>,
-    episodes: &[(EpisodeMeta, Vec<FeatureStats>)],
+    group: &[EpisodeMeta],
+    stats: &[Vec<FeatureStats>],
 ) -> std::result::Result<RecordBatch, arrow::error::ArrowError> {
-    let group: Vec<&EpisodeMeta> = episodes.iter().map(|(meta, _)| meta).collect();
     let ints = |f: &dyn Fn(&EpisodeMeta) -> usize| -> ArrayRef {
         Arc::new(Int64Array::from_iter_values(
             group.iter().map(|e| f(e) as i64),
         ))
     };
     let mut tasks = ListBuilder::new(StringBuilder::new());
-    for e in &group {
+    for e in group {
         tasks.values().append_value(&e.task);
         tasks.append(true);
     }
@@ -601,16 +602,16 @@ fn episodes_batch(
         ints(&|e| e.from_index),
         ints(&|e| e.to_index),
     ];
-    let summaries: Vec<Vec<_>> = episodes
+    let summaries: Vec<Vec<_>> = stats
         .iter()
-        .map(|(_, stats)| stats.iter().map(|f| f.stats.summary()).collect())
+        .map(|episode| episode.iter().map(|f| f.stats.summary()).collect())
         .collect();
-    for (f_index, feature) in episodes[0].1.iter().enumerate() {
+    for (f_index, feature) in stats[0].iter().enumerate() {
         for key in stat_keys() {
             if key == "count" {
                 let mut b = ListBuilder::new(Int64Builder::new());
-                for (_, stats) in episodes {
-                    b.values().append_value(stats[f_index].count as i64);
+                for episode in stats {
+                    b.values().append_value(episode[f_index].count as i64);
                     b.append(true);
                 }
                 columns.push(Arc::new(b.finish()));
