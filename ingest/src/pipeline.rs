@@ -13,7 +13,9 @@ use crate::kind::SourceKind;
 use crate::logs::source::{LogSource, LOG_BATCH};
 use crate::logs::{self, Collected, LogPlan};
 use crate::mapping::{plan, PlannedFeature, SourceColumn};
-use crate::report::{describe_skipped, IngestReport, InputReport, SkippedInput};
+use crate::report::{
+    describe_skipped, IngestReport, InputReport, InputReportsWriter, SkippedInput,
+};
 use crate::source::{self, ArraySource, RawEpisode};
 use crate::{Error, Result};
 
@@ -254,7 +256,7 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
             sha256,
         })
         .collect();
-    let episodes = reports.iter().map(|r| r.episodes).sum();
+    let episodes = reports.episodes();
     if episodes == 0 {
         let why = if skipped.is_empty() {
             String::new()
@@ -266,9 +268,9 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
             format!("no episode with frames in any input{why}"),
         ));
     }
-    let frames = reports.iter().map(|r| r.frames).sum();
+    let frames = reports.frames();
     let mut report = IngestReport {
-        inputs: reports,
+        inputs: reports.finish()?,
         episodes,
         frames,
         chunk_rows: 0,
@@ -278,12 +280,11 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
         config: request.config.clone(),
         inputs: records,
         seeds: Default::default(),
-        report: serde_json::to_value(&report).unwrap_or_default(),
+        report: &mut report,
         lineages: Vec::new(),
         augment: None,
     };
-    let written = writer.finish(Some(provenance))?;
-    report.chunk_rows = written.chunk_rows;
+    writer.finish(Some(provenance))?;
     Ok(report)
 }
 
@@ -358,8 +359,8 @@ fn write_inputs(
     mut writer: DatasetWriter,
     mut first_log: Option<Collected>,
     keep_going: bool,
-) -> Result<(DatasetWriter, Vec<InputReport>, Vec<SkippedInput>)> {
-    let mut reports = Vec::new();
+) -> Result<(DatasetWriter, InputReportsWriter, Vec<SkippedInput>)> {
+    let mut reports = InputReportsWriter::new()?;
     let mut skipped = Vec::new();
     let mut index = 0;
     while index < prepared.len() {
@@ -399,7 +400,7 @@ fn write_inputs(
             )?,
             Opened::Log(_) => unreachable!("log inputs are handled above"),
         }
-        reports.push(report);
+        reports.push(&report)?;
         index += 1;
     }
     Ok((writer, reports, skipped))
@@ -421,7 +422,7 @@ impl LogRun<'_> {
         &self,
         writer: &mut DatasetWriter,
         mut first: Option<Collected>,
-        reports: &mut Vec<InputReport>,
+        reports: &mut InputReportsWriter,
         skipped: &mut Vec<SkippedInput>,
     ) -> Result<()> {
         let prepared = self.prepared;
@@ -452,7 +453,7 @@ impl LogRun<'_> {
                     match result {
                         Ok((episodes, report)) => {
                             writer.write_prepared(episodes)?;
-                            reports.push(report);
+                            reports.push(&report)?;
                         }
                         Err(e) if self.keep_going => {
                             skipped.push(SkippedInput::new(&prepared[i].path, &e))

@@ -3,6 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
+use serde::Serialize;
+
 use crate::atomic::StagedDir;
 use crate::chunk::stream::ChunkWriter;
 use crate::chunk::table::ChunksFile;
@@ -14,8 +16,8 @@ use crate::lerobot::{LeRobotWriter, PreparedEpisode};
 use crate::manifest::{EpisodeProvenance, InputRecord, Lineage, Manifest, MANIFEST_FORMAT};
 use crate::{Error, Result};
 
-/// Relative path of the chunk table.
-pub const CHUNKS_PARQUET: &str = "dpdata/chunks/file-000.parquet";
+/// Relative path of the chunk table's folder.
+pub const CHUNKS_DIR: &str = "dpdata/chunks";
 
 /// Relative path of the episodes spilled for the chunk table's second pass (removed before the
 /// dataset is moved into place).
@@ -23,19 +25,42 @@ const CHUNKS_SPILL: &str = "dpdata/chunks/episodes.spill";
 
 /// What `dpdata/` records besides the chunks.
 #[derive(Debug, Clone)]
-pub struct Provenance {
+pub struct Provenance<R = serde_json::Value> {
     /// The normalized config.
     pub config: Config,
     /// Every input.
     pub inputs: Vec<InputRecord>,
     /// Seeds by purpose.
     pub seeds: std::collections::BTreeMap<String, u64>,
-    /// The ingest report, written to `dpdata/report.json` (with `chunk_rows` filled in).
-    pub report: serde_json::Value,
+    /// The command's report, written to `dpdata/report.json` (with `chunk_rows` filled in).
+    pub report: R,
     /// Each episode's lineage, in episode order; empty when every episode is an original.
     pub lineages: Vec<Lineage>,
     /// The augment record of `manifest.json` (augmented datasets only).
     pub augment: Option<serde_json::Value>,
+}
+
+/// A command's report, as `dpdata/report.json` keeps it: serialized straight to the file (never
+/// through a JSON tree), once it knows how many chunk rows were written.
+pub trait DatasetReport: Serialize {
+    /// Records the chunk rows written.
+    fn set_chunk_rows(&mut self, rows: usize);
+}
+
+/// A report built as JSON gets a top-level `chunk_rows`.
+impl DatasetReport for serde_json::Value {
+    fn set_chunk_rows(&mut self, rows: usize) {
+        if let Some(object) = self.as_object_mut() {
+            object.insert("chunk_rows".into(), rows.into());
+        }
+    }
+}
+
+/// A report the caller keeps.
+impl<T: DatasetReport> DatasetReport for &mut T {
+    fn set_chunk_rows(&mut self, rows: usize) {
+        (**self).set_chunk_rows(rows);
+    }
 }
 
 /// Counts of what was written.
@@ -152,7 +177,10 @@ impl DatasetWriter {
     }
 
     /// Writes the metadata (and chunks with their provenance) and moves the dataset into place.
-    pub fn finish(self, provenance: Option<Provenance>) -> Result<WrittenDataset> {
+    pub fn finish<R: DatasetReport>(
+        self,
+        provenance: Option<Provenance<R>>,
+    ) -> Result<WrittenDataset> {
         let root = self.staged.path().to_path_buf();
         if self.chunking.is_some() && provenance.is_none() {
             return Err(Error::invalid(
@@ -161,7 +189,7 @@ impl DatasetWriter {
             ));
         }
         let chunking = self.chunking;
-        let parquet = root.join(CHUNKS_PARQUET);
+        let table = root.join(CHUNKS_DIR);
         // The LeRobot metadata and the training chunks are independent: write them side by side.
         let (written, chunks) = rayon::join(
             || self.lerobot.finish(),
@@ -171,7 +199,7 @@ impl DatasetWriter {
                 };
                 let set = chunking
                     .writer
-                    .finish(&parquet, chunking.weights.as_deref())?;
+                    .finish(&table, chunking.weights.as_deref())?;
                 Ok(Some(set))
             },
         );
@@ -190,10 +218,13 @@ impl DatasetWriter {
                     ),
                 ));
             }
-            let chunks = ChunksFile::new(&set, vec![CHUNKS_PARQUET.into()]);
-            let json = serde_json::to_value(&chunks)
-                .map_err(|e| Error::json(dpdata.join("chunks.json"), e))?;
-            write_json_pretty(&dpdata.join("chunks.json"), &json)?;
+            let files = set
+                .files
+                .iter()
+                .map(|f| format!("{CHUNKS_DIR}/{f}"))
+                .collect();
+            let chunks = ChunksFile::new(&set, files);
+            write_json_pretty(&dpdata.join("chunks.json"), &chunks)?;
             let manifest = Manifest {
                 format: MANIFEST_FORMAT.into(),
                 dpdata_version: env!("CARGO_PKG_VERSION").into(),
@@ -216,13 +247,9 @@ impl DatasetWriter {
                 seeds: provenance.seeds,
                 augment: provenance.augment,
             };
-            let json = serde_json::to_value(&manifest)
-                .map_err(|e| Error::json(dpdata.join("manifest.json"), e))?;
-            write_json_pretty(&dpdata.join("manifest.json"), &json)?;
+            write_json_pretty(&dpdata.join("manifest.json"), &manifest)?;
             let mut report = provenance.report;
-            if let Some(object) = report.as_object_mut() {
-                object.insert("chunk_rows".into(), chunk_rows.into());
-            }
+            report.set_chunk_rows(chunk_rows);
             write_json_pretty(&dpdata.join("report.json"), &report)?;
         }
         let episodes = written.len();
@@ -273,4 +300,128 @@ fn episode_vectors(
         obs,
         action: vector(&chunk.action_feature)?.to_vec(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::chunk::table::read_chunk_rows;
+    use crate::episode::{Column, EpisodeOrigin, FeatureSpec};
+    use crate::lerobot::info::EPISODES_PER_FILE;
+    use crate::lerobot::LeRobotDataset;
+
+    /// Episode `index`: `length` frames whose state and action encode the episode and the frame.
+    fn episode(index: usize, length: usize) -> Episode {
+        let values = |offset: f32| -> Vec<f32> {
+            (0..length)
+                .flat_map(|t| [index as f32 + offset, t as f32])
+                .collect()
+        };
+        Episode {
+            task: format!("task {}", index % 3),
+            length,
+            columns: vec![Column::Vector(values(0.0)), Column::Vector(values(0.5))],
+            origin: EpisodeOrigin {
+                input: 0,
+                source_episode: index,
+                from_frame: 0,
+                to_frame: length,
+            },
+        }
+    }
+
+    #[test]
+    fn files_roll_at_a_thousand_episodes_and_read_back_whole() {
+        let spec = DatasetSpec::new(
+            10,
+            vec![
+                FeatureSpec::vector("observation.state", 2, None),
+                FeatureSpec::vector("action", 2, None),
+            ],
+        );
+        let config = Config::default();
+        let dir = tempfile::tempdir().expect("tempdir");
+        let target = dir.path().join("out");
+        let mut writer =
+            DatasetWriter::create(&target, spec, Some(&config.chunks), false).expect("writer");
+        let count = EPISODES_PER_FILE + 5;
+        let length = |i: usize| 20 + i % 7;
+        for i in 0..count {
+            writer
+                .write_episodes(vec![episode(i, length(i))])
+                .expect("write");
+        }
+        let provenance = Provenance {
+            config,
+            inputs: Vec::new(),
+            seeds: Default::default(),
+            report: serde_json::json!({}),
+            lineages: Vec::new(),
+            augment: None,
+        };
+        let written = writer.finish(Some(provenance)).expect("finish");
+        assert_eq!(written.episodes, count);
+        let files_in = |folder: &str| {
+            let mut names: Vec<String> = std::fs::read_dir(target.join(folder))
+                .expect("folder")
+                .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+                .collect();
+            names.sort();
+            names
+        };
+        let two = ["file-000.parquet", "file-001.parquet"];
+        assert_eq!(files_in("data/chunk-000"), two);
+        assert_eq!(files_in("meta/episodes/chunk-000"), two);
+        assert_eq!(files_in("dpdata/chunks"), two);
+
+        // Every episode reads back from the file it was written to, with its values.
+        let dataset = LeRobotDataset::open(&target).expect("open");
+        assert_eq!(dataset.episodes.len(), count);
+        for (i, entry) in dataset.episodes.iter().enumerate() {
+            let file = if i < EPISODES_PER_FILE {
+                two[0]
+            } else {
+                two[1]
+            };
+            assert!(
+                entry.data_file.ends_with(file),
+                "{i}: {:?}",
+                entry.data_file
+            );
+        }
+        let mut read = 0;
+        dataset
+            .read_episodes(0, |e: Episode| -> Result<()> {
+                let expected = episode(read, length(read));
+                assert_eq!(e.length, expected.length);
+                assert_eq!(e.columns, expected.columns, "episode {read}");
+                read += 1;
+                Ok(())
+            })
+            .expect("read");
+        assert_eq!(read, count);
+
+        // The chunk table lists both files, and the second holds the last episodes' rows.
+        let chunks = ChunksFile::read(&target.join("dpdata/chunks.json")).expect("chunks.json");
+        assert_eq!(
+            chunks.files,
+            [
+                "dpdata/chunks/file-000.parquet",
+                "dpdata/chunks/file-001.parquet"
+            ]
+        );
+        let first = read_chunk_rows(&target.join(&chunks.files[0])).expect("rows");
+        let second = read_chunk_rows(&target.join(&chunks.files[1])).expect("rows");
+        assert_eq!(first.len() + second.len(), chunks.rows);
+        let last_episodes: std::collections::BTreeSet<i64> =
+            second.episode_index.iter().copied().collect();
+        assert_eq!(
+            last_episodes,
+            (EPISODES_PER_FILE as i64..count as i64).collect()
+        );
+        assert_eq!(
+            first.episode_index.last(),
+            Some(&(EPISODES_PER_FILE as i64 - 1))
+        );
+    }
 }

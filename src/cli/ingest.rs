@@ -71,7 +71,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.json {
         return super::print_json_report(&report, &args.out, seconds);
     }
-    for input in &report.inputs {
+    for input in report.inputs.iter() {
+        let input = input?;
         println!(
             "{} ({}): {} episodes, {} frames",
             input.path,

@@ -195,10 +195,23 @@ fn print_json_report(
     out: &std::path::Path,
     seconds: f64,
 ) -> anyhow::Result<()> {
-    let mut value = serde_json::to_value(report)?;
-    value["ok"] = true.into();
-    value["out"] = out.display().to_string().into();
-    value["seconds"] = seconds.into();
-    println!("{value}");
+    /// The report's fields, then the run's; streamed, as a report may list thousands of inputs.
+    #[derive(serde::Serialize)]
+    struct Printed<'a, R> {
+        #[serde(flatten)]
+        report: &'a R,
+        ok: bool,
+        out: String,
+        seconds: f64,
+    }
+    let mut stdout = std::io::stdout().lock();
+    let printed = Printed {
+        report,
+        ok: true,
+        out: out.display().to_string(),
+        seconds,
+    };
+    serde_json::to_writer(&mut stdout, &printed)?;
+    std::io::Write::write_all(&mut stdout, b"\n")?;
     Ok(())
 }

@@ -7,7 +7,9 @@ use dpdata_ingest::sample_logs;
 use dpdata_schemas::atomic::StagedDir;
 use dpdata_schemas::images::encode_png;
 use dpdata_schemas::sample_task::{Demo, Mode, SampleTask, FPS, IMAGE_SIZE, TASK};
-use dpdata_schemas::{Column, DatasetSpec, DatasetWriter, Episode, EpisodeOrigin, FeatureSpec};
+use dpdata_schemas::{
+    Column, DatasetSpec, DatasetWriter, Episode, EpisodeOrigin, FeatureSpec, Provenance,
+};
 
 /// What `sample-data` writes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -120,6 +122,6 @@ fn write_lerobot(
         from += length;
         writer.write_episodes(vec![episode])?;
     }
-    let written = writer.finish(None)?;
+    let written = writer.finish(None::<Provenance>)?;
     Ok((written.path, written.frames))
 }

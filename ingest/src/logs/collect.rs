@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use dpdata_schemas::config::Clock;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::plan::{FeatureSource, LogPlan};
 use super::sync::Series;
@@ -20,7 +20,7 @@ use crate::{Error, Result};
 const MAX_REASONS: usize = 8;
 
 /// What happened to the messages of one topic.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Default)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
 pub struct TopicCounts {
     /// The topic.
     pub topic: String,

@@ -8,7 +8,7 @@ use dpdata_schemas::config::{Config, EpisodeSplit, GridPhase, OnStale, SyncMetho
 use dpdata_schemas::images::encode_png;
 use dpdata_schemas::{Column, FeatureSpec};
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::collect::{Collected, ImageSeries};
 use super::error::FeatureError;
@@ -19,7 +19,7 @@ use super::sync::{
 };
 
 /// How far one feature source's samples were from the frames that used them.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Staleness {
     /// The feature.
     pub feature: String,
@@ -88,7 +88,7 @@ impl Staleness {
 }
 
 /// What synchronization did to one file.
-#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 pub struct SyncReport {
     /// Windows the file was cut into (one unless split on gaps or markers).
     pub windows: usize,

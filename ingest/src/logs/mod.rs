@@ -11,7 +11,7 @@ pub mod sync;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::source::mcap::{McapChannel, RawMessage};
 use crate::{Error, Result};
@@ -21,7 +21,7 @@ pub use error::FeatureError;
 pub use plan::LogPlan;
 
 /// What ingest saw of one log file.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LogReport {
     /// How the file was read: `chunk indexes`, or `linear (why not through the indexes)`.
     pub reader: String,

@@ -263,6 +263,8 @@ pub struct ChunkSummary {
     pub rows: usize,
     /// Whether the rows carry a sampling `weight`.
     pub weighted: bool,
+    /// The table's file names in the folder it was written to, in row order.
+    pub files: Vec<String>,
 }
 
 impl ChunkStats {
@@ -441,9 +443,10 @@ mod tests {
         )
         .expect("writer");
         writer.push(&episodes).expect("push");
-        let table = dir.path().join("chunks.parquet");
-        let set = writer.finish(&table, None).expect("finish");
+        let set = writer.finish(dir.path(), None).expect("finish");
         assert!(!dir.path().join("episodes.spill").exists());
+        assert_eq!(set.files, ["file-000.parquet"]);
+        let table = dir.path().join(&set.files[0]);
         let rows = read_chunk_rows(&table).expect("rows");
         assert_eq!(set.rows, (30 - 7) + (12 - 7));
         assert_eq!(rows.len(), set.rows);

@@ -75,9 +75,9 @@ impl ChunkWriter {
         Ok(())
     }
 
-    /// Fits the normalizers and writes the table to `path`, each row weighted by its episode's entry
-    /// of `weights` when given (one per episode).
-    pub fn finish(self, path: &Path, weights: Option<&[f64]>) -> Result<ChunkSummary> {
+    /// Fits the normalizers and writes the table's files to `folder`, each row weighted by its
+    /// episode's entry of `weights` when given (one per episode).
+    pub fn finish(self, folder: &Path, weights: Option<&[f64]>) -> Result<ChunkSummary> {
         if let Some(weights) = weights {
             if weights.len() != self.episodes {
                 return Err(Error::invalid(
@@ -93,7 +93,7 @@ impl ChunkWriter {
             .map(drop)
             .map_err(|e| Error::io(&spill_path, e.into_error()))?;
         let normalizers = ChunkNormalizers::fit(self.normalize, &self.stats);
-        let mut table = ChunkTableWriter::create(path, &self.spec, weights.is_some())?;
+        let mut table = ChunkTableWriter::create(folder, &self.spec, weights.is_some())?;
         let mut reader =
             BufReader::new(File::open(&spill_path).map_err(|e| Error::io(&spill_path, e))?);
         let mut rows = 0;
@@ -120,7 +120,7 @@ impl ChunkWriter {
                 table.write_episode(episode_rows)?;
             }
         }
-        table.close()?;
+        let files = table.close()?;
         std::fs::remove_file(&spill_path).map_err(|e| Error::io(&spill_path, e))?;
         Ok(ChunkSummary {
             spec: self.spec,
@@ -128,6 +128,7 @@ impl ChunkWriter {
             normalizers,
             rows,
             weighted: weights.is_some(),
+            files,
         })
     }
 }

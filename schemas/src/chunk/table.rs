@@ -1,6 +1,6 @@
 //! `dpdata/chunks.json` and `dpdata/chunks/file-NNN.parquet`: the chunk spec, normalizers, stats and rows.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use arrow::array::{ArrayRef, Float32Array, Int64Array, RecordBatch};
@@ -12,6 +12,7 @@ use crate::arrow_util::{
     column, fixed_list_bool, fixed_list_f32, fixed_list_i64, fixed_list_type, read_parquet,
     to_bool_values, to_f32_values, to_i64_values, Dictionary, RowGroupWriter,
 };
+use crate::lerobot::info::EPISODES_PER_FILE;
 use crate::stats::VectorStats;
 use crate::{Error, Result};
 
@@ -148,20 +149,37 @@ fn chunk_schema(spec: &ChunkSpec, weighted: bool) -> Arc<Schema> {
     ))
 }
 
-/// A chunk table written one row group per episode, as the episodes come.
+/// A chunk table written one row group per episode, as the episodes come, in files of at most
+/// [`EPISODES_PER_FILE`] row groups (`file-000.parquet`, `file-001.parquet`, ... in one folder).
 pub struct ChunkTableWriter {
+    folder: PathBuf,
     writer: RowGroupWriter,
+    /// Row groups in the open file.
+    groups: usize,
+    /// Names of the files started, in row order.
+    files: Vec<String>,
     schema: Arc<Schema>,
     spec: ChunkSpec,
     weighted: bool,
 }
 
+/// The name of the chunk table's `index`-th file.
+fn table_file_name(index: usize) -> String {
+    format!("file-{index:03}.parquet")
+}
+
 impl ChunkTableWriter {
-    /// Creates the table at `path` for rows cut by `spec` (with a `weight` column when `weighted`).
-    pub fn create(path: &Path, spec: &ChunkSpec, weighted: bool) -> Result<ChunkTableWriter> {
+    /// Starts the table in `folder` for rows cut by `spec` (with a `weight` column when
+    /// `weighted`); its first file is created even if no row comes.
+    pub fn create(folder: &Path, spec: &ChunkSpec, weighted: bool) -> Result<ChunkTableWriter> {
+        std::fs::create_dir_all(folder).map_err(|e| Error::io(folder, e))?;
         let schema = chunk_schema(spec, weighted);
+        let name = table_file_name(0);
         Ok(ChunkTableWriter {
-            writer: RowGroupWriter::create(Dictionary::Off, path, schema.clone())?,
+            writer: RowGroupWriter::create(Dictionary::Off, &folder.join(&name), schema.clone())?,
+            folder: folder.to_path_buf(),
+            groups: 0,
+            files: vec![name],
             schema,
             spec: spec.clone(),
             weighted,
@@ -203,12 +221,26 @@ impl ChunkTableWriter {
         }
         let batch = RecordBatch::try_new(self.schema.clone(), columns)
             .map_err(|e| Error::arrow(&path, e))?;
-        self.writer.write(&batch)
+        if self.groups == EPISODES_PER_FILE {
+            let name = table_file_name(self.files.len());
+            let next = RowGroupWriter::create(
+                Dictionary::Off,
+                &self.folder.join(&name),
+                self.schema.clone(),
+            )?;
+            std::mem::replace(&mut self.writer, next).close()?;
+            self.files.push(name);
+            self.groups = 0;
+        }
+        self.writer.write(&batch)?;
+        self.groups += 1;
+        Ok(())
     }
 
-    /// Writes the footer.
-    pub fn close(self) -> Result<()> {
-        self.writer.close()
+    /// Writes the last footer; gives the names of the table's files, in row order.
+    pub fn close(self) -> Result<Vec<String>> {
+        self.writer.close()?;
+        Ok(self.files)
     }
 }
 

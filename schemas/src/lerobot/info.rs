@@ -27,6 +27,22 @@ pub const EPISODES_PATH_V3: &str =
 pub const CHUNKS_SIZE: usize = 1000;
 /// Soft cap of a data parquet file, as LeRobot's `data_files_size_in_mb`.
 pub const DATA_FILES_SIZE_IN_MB: u64 = 100;
+/// Episodes per parquet file (data, `meta/episodes` and the chunk table), besides the size cap. A
+/// parquet writer keeps every row group's metadata until the footer, and a reader parses the whole
+/// footer before the first row: at one row group per episode, 12,800 short episodes made a 16 MB
+/// footer and held about 100 MB in the writer. LeRobot rolls by size alone; a file of at most 1,000
+/// episodes reads the same in LeRobot, whose episode rows say which file holds each episode.
+pub const EPISODES_PER_FILE: usize = 1000;
+
+/// The file after `(chunk_index, file_index)`: the next index, or the first of the next chunk folder
+/// when this one holds [`CHUNKS_SIZE`] files (LeRobot's `update_chunk_file_indices`).
+pub fn next_file_location((chunk_index, file_index): (usize, usize)) -> (usize, usize) {
+    if file_index + 1 == CHUNKS_SIZE {
+        (chunk_index + 1, 0)
+    } else {
+        (chunk_index, file_index + 1)
+    }
+}
 
 /// A dataset version this crate reads.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -256,17 +272,20 @@ pub fn info_json_v3(spec: &DatasetSpec, totals: Totals) -> Value {
     Value::Object(info)
 }
 
-/// Writes JSON with 4-space indentation, as LeRobot's `write_json`.
-pub fn write_json_pretty(path: &Path, value: &Value) -> Result<()> {
-    use serde::Serialize;
-    let mut out = Vec::new();
+/// Writes JSON with 4-space indentation, as LeRobot's `write_json`, streamed to the file (a report
+/// of thousands of inputs is never held as text).
+pub fn write_json_pretty<T: serde::Serialize + ?Sized>(path: &Path, value: &T) -> Result<()> {
+    use std::io::Write;
+    let file = std::fs::File::create(path).map_err(|e| Error::io(path, e))?;
+    let mut out = std::io::BufWriter::new(file);
     let formatter = serde_json::ser::PrettyFormatter::with_indent(b"    ");
     let mut serializer = serde_json::Serializer::with_formatter(&mut out, formatter);
     value
         .serialize(&mut serializer)
         .map_err(|e| Error::json(path, e))?;
-    out.push(b'\n');
-    std::fs::write(path, out).map_err(|e| Error::io(path, e))
+    out.write_all(b"\n")
+        .and_then(|()| out.into_inner().map_err(|e| e.into_error()).map(drop))
+        .map_err(|e| Error::io(path, e))
 }
 
 /// Expands a path template (`{chunk_index:03d}`, `{episode_index:06d}`, `{video_key}`...) with integer keys.

@@ -17,8 +17,8 @@ use serde_json::{json, Map, Value};
 
 use super::hf::huggingface_metadata;
 use super::info::{
-    expand_template, info_json_v3, write_json_pretty, Totals, CHUNKS_SIZE, DATA_FILES_SIZE_IN_MB,
-    DATA_PATH_V3, DEFAULT_COLUMNS, EPISODES_PATH_V3,
+    expand_template, info_json_v3, next_file_location, write_json_pretty, Totals,
+    DATA_FILES_SIZE_IN_MB, DATA_PATH_V3, DEFAULT_COLUMNS, EPISODES_PATH_V3, EPISODES_PER_FILE,
 };
 use crate::arrow_util::{
     fixed_list_f32, fixed_list_type, write_row_groups, writer_properties, Dictionary,
@@ -99,11 +99,14 @@ const EPISODES_PER_META_GROUP: usize = 10;
 struct EpisodesFile {
     writer: RowGroupWriter,
     schema: Arc<Schema>,
+    location: (usize, usize),
+    episodes: usize,
 }
 
 struct OpenFile {
     writer: ArrowWriter<File>,
     path: PathBuf,
+    episodes: usize,
 }
 
 /// Streams episodes into a LeRobot v3.0 dataset folder.
@@ -119,6 +122,8 @@ pub struct LeRobotWriter {
     /// The statistics of the last episodes written, not yet in `meta/episodes`.
     pending: Vec<Vec<FeatureStats>>,
     episodes_file: Option<EpisodesFile>,
+    /// Where the next `meta/episodes` file goes.
+    episodes_location: (usize, usize),
     /// Every written episode's statistics merged, in episode order.
     global: Option<Vec<FeatureStats>>,
 }
@@ -175,6 +180,7 @@ impl LeRobotWriter {
             total_frames: 0,
             pending: Vec::new(),
             episodes_file: None,
+            episodes_location: (0, 0),
             global: None,
         })
     }
@@ -220,7 +226,9 @@ impl LeRobotWriter {
             open.writer
                 .flush()
                 .map_err(|e| Error::parquet(&open.path, e))?;
-            let full = open.writer.bytes_written() as u64 >= DATA_FILES_SIZE_IN_MB * 1024 * 1024;
+            open.episodes += 1;
+            let full = open.writer.bytes_written() as u64 >= DATA_FILES_SIZE_IN_MB * 1024 * 1024
+                || open.episodes == EPISODES_PER_FILE;
             self.total_frames += episode.length;
             let meta = EpisodeMeta {
                 episode_index,
@@ -243,11 +251,7 @@ impl LeRobotWriter {
             }
             if full {
                 self.close_file()?;
-                self.location = if file_index + 1 == CHUNKS_SIZE {
-                    (chunk_index + 1, 0)
-                } else {
-                    (chunk_index, file_index + 1)
-                };
+                self.location = next_file_location(self.location);
             }
         }
         Ok(())
@@ -270,7 +274,11 @@ impl LeRobotWriter {
                 Some(writer_properties(Dictionary::On)),
             )
             .map_err(|e| Error::parquet(&path, e))?;
-            self.open = Some(OpenFile { writer, path });
+            self.open = Some(OpenFile {
+                writer,
+                path,
+                episodes: 0,
+            });
         }
         self.open
             .as_mut()
@@ -434,10 +442,12 @@ impl LeRobotWriter {
         let meta = self.root.join("meta");
         std::fs::create_dir_all(&meta).map_err(|e| Error::io(&meta, e))?;
         self.write_tasks(&meta.join("tasks.parquet"))?;
+        if self.episodes.is_empty() {
+            return Err(Error::invalid("dataset", "no episodes to write"));
+        }
         self.write_pending_meta()?;
-        match self.episodes_file.take() {
-            Some(file) => file.writer.close()?,
-            None => return Err(Error::invalid("dataset", "no episodes to write")),
+        if let Some(file) = self.episodes_file.take() {
+            file.writer.close()?;
         }
         let stats: Map<String, Value> = self
             .global
@@ -506,18 +516,26 @@ impl LeRobotWriter {
             unreachable!("created above")
         };
         let metas = &self.episodes[self.episodes.len() - self.pending.len()..];
-        let batch = episodes_batch(file.schema.clone(), metas, &self.pending)
+        let batch = episodes_batch(file.schema.clone(), file.location, metas, &self.pending)
             .map_err(|e| Error::arrow(file.writer.path(), e))?;
         file.writer.write(&batch)?;
+        file.episodes += self.pending.len();
         self.pending.clear();
+        if file.episodes >= EPISODES_PER_FILE {
+            if let Some(full) = self.episodes_file.take() {
+                full.writer.close()?;
+            }
+            self.episodes_location = next_file_location(self.episodes_location);
+        }
         Ok(())
     }
 
-    /// `meta/episodes/chunk-000/file-000.parquet`, its columns from the first pending episode.
+    /// The next `meta/episodes` file, its columns from the first pending episode.
     fn create_episodes_file(&self) -> Result<EpisodesFile> {
+        let (chunk_index, file_index) = self.episodes_location;
         let path = self.root.join(expand_template(
             EPISODES_PATH_V3,
-            &[("chunk_index", 0), ("file_index", 0)],
+            &[("chunk_index", chunk_index), ("file_index", file_index)],
         ));
         if let Some(parent) = path.parent() {
             std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
@@ -565,7 +583,12 @@ impl LeRobotWriter {
         ));
         let schema = Arc::new(Schema::new(fields));
         let writer = RowGroupWriter::create(Dictionary::On, &path, schema.clone())?;
-        Ok(EpisodesFile { writer, schema })
+        Ok(EpisodesFile {
+            writer,
+            schema,
+            location: self.episodes_location,
+            episodes: 0,
+        })
     }
 }
 
@@ -578,8 +601,10 @@ fn stat_keys() -> impl Iterator<Item = &'static str> {
         .chain(SUMMARY_KEYS[4..].iter().copied())
 }
 
+/// One `meta/episodes` row group: the episodes of `group`, in the file at `location`.
 fn episodes_batch(
     schema: Arc<Schema>,
+    (chunk_index, file_index): (usize, usize),
     group: &[EpisodeMeta],
     stats: &[Vec<FeatureStats>],
 ) -> std::result::Result<RecordBatch, arrow::error::ArrowError> {
@@ -638,7 +663,7 @@ fn episodes_batch(
             }
         }
     }
-    columns.push(ints(&|_| 0));
-    columns.push(ints(&|_| 0));
+    columns.push(ints(&|_| chunk_index));
+    columns.push(ints(&|_| file_index));
     RecordBatch::try_new(schema, columns)
 }
