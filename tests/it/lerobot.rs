@@ -3,7 +3,9 @@
 
 use dpdata_schemas::lerobot::LeRobotDataset;
 
-use crate::common::{fixtures, ingest_json, json, make_input, python, run_python, vector_values};
+use crate::common::{
+    dpdata_ok, fixtures, ingest_json, json, make_input, python, run_python, s, vector_values,
+};
 
 fn round_trip(kind: &str) {
     let Some(python) = python(kind) else { return };
@@ -60,6 +62,59 @@ fn lerobot_v21_round_trips() {
 #[test]
 fn lerobot_v30_round_trips() {
     round_trip("lerobot-v30");
+}
+
+#[test]
+fn past_a_thousand_episodes_files_roll_and_read_back_in_pyarrow_and_datasets() {
+    let Some(python) = python("past_a_thousand_episodes_files_roll") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    // Our writer's LeRobot output rolls too: the input already has two data files.
+    let input = dir.path().join("sample");
+    dpdata_ok(&[
+        "sample-data",
+        "--format",
+        "lerobot",
+        "--episodes",
+        "1003",
+        "--out",
+        s(&input),
+    ]);
+    let out = dir.path().join("out");
+    let report = ingest_json(&input, None, &out);
+    assert_eq!(report["episodes"], 1003);
+    let names = |folder: &str| -> Vec<String> {
+        let mut names: Vec<String> = std::fs::read_dir(out.join(folder))
+            .expect("folder")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        names
+    };
+    let two = ["file-000.parquet", "file-001.parquet"];
+    assert_eq!(names("data/chunk-000"), two);
+    assert_eq!(names("meta/episodes/chunk-000"), two);
+    assert_eq!(names("dpdata/chunks"), two);
+    let ours = LeRobotDataset::open(&out).expect("open ours");
+    let source = LeRobotDataset::open(&input).expect("open source");
+    assert!(ours.episodes[999]
+        .data_file
+        .ends_with("data/chunk-000/file-000.parquet"));
+    assert!(ours.episodes[1000]
+        .data_file
+        .ends_with("data/chunk-000/file-001.parquet"));
+    assert_eq!(
+        vector_values(&ours, "observation.state"),
+        vector_values(&source, "observation.state")
+    );
+    let check = json(&run_python(
+        &python,
+        "check_dataset.py",
+        &[s(&out), s(&input)],
+    ));
+    assert_eq!(check["rows"], ours.total_frames() as u64);
+    assert_eq!(check["datasets_features"]["observation.image"], "Image");
 }
 
 #[test]
