@@ -375,6 +375,7 @@ pub fn augment(request: &AugmentRequest) -> Result<AugmentReport> {
             "validator": request.validate.map(ValidatorKind::name),
             "keep_invalid": request.keep_invalid,
         })),
+        shard: None,
     };
     let written = writer.finish(Some(provenance))?;
     report.chunk_rows = written.chunk_rows;

@@ -71,6 +71,7 @@ pub fn write_subset(
         }}),
         lineages,
         augment: manifest.augment.clone(),
+        shard: None,
     };
     let written = writer.finish(Some(provenance))?;
     if let Some(modes) = EpisodeModes::read(dataset)? {

@@ -23,6 +23,14 @@ pub enum SourceKind {
 }
 
 impl SourceKind {
+    /// Whether it is a log (one recording, cut into episodes by time), not a dataset of episodes.
+    pub fn is_log(self) -> bool {
+        matches!(
+            self,
+            SourceKind::Mcap | SourceKind::Bag | SourceKind::Rosbag2
+        )
+    }
+
     /// The kind's name as the CLI and manifest spell it.
     pub fn as_str(self) -> &'static str {
         match self {

@@ -10,10 +10,12 @@ pub mod hostile;
 pub mod kind;
 pub mod logs;
 pub mod mapping;
+pub mod merge;
 pub mod message;
 pub mod pipeline;
 mod report;
 pub mod sample_logs;
+pub mod shard;
 pub mod source;
 
 pub use error::{Error, Result};

@@ -16,6 +16,7 @@ use crate::mapping::{plan, PlannedFeature, SourceColumn};
 use crate::report::{
     describe_skipped, IngestReport, InputReport, InputReportsWriter, SkippedInput,
 };
+use crate::shard::Shard;
 use crate::source::{self, ArraySource, RawEpisode};
 use crate::{Error, Result};
 
@@ -34,6 +35,8 @@ pub struct IngestRequest {
     pub overwrite: bool,
     /// Skip an input that cannot be read (named in the report with its error) instead of failing.
     pub keep_going: bool,
+    /// Write only this shard of the ingest (`dpdata merge` of every shard gives the whole).
+    pub shard: Option<Shard>,
 }
 
 enum Opened {
@@ -45,6 +48,10 @@ enum Opened {
 
 struct PreparedInput {
     path: PathBuf,
+    /// Its place in the ingest's whole list of inputs (before sharding and skips).
+    position: usize,
+    /// A shard's episodes of a dataset input (all when `None`).
+    episodes: Option<std::ops::Range<usize>>,
     kind: SourceKind,
     opened: Opened,
     plan: Vec<PlannedFeature>,
@@ -68,6 +75,8 @@ fn prepare(
         let (log, spec) = LogSource::open(path, kind, config, log_plan)?;
         return Ok(PreparedInput {
             path: path.to_path_buf(),
+            position: 0,
+            episodes: None,
             kind,
             opened: Opened::Log(log),
             plan: Vec::new(),
@@ -97,6 +106,8 @@ fn prepare(
     };
     Ok(PreparedInput {
         path: path.to_path_buf(),
+        position: 0,
+        episodes: None,
         kind,
         opened,
         plan,
@@ -168,11 +179,17 @@ fn array_episodes(
         let task = raw.task.unwrap_or_else(|| default_task.clone());
         build_episode(input, &raw.columns, raw.length, task, raw.origin, &context)
     };
-    let left_out = source.episodes(index, &needed, &build, &mut |episodes| {
-        report.episodes += episodes.len();
-        report.frames += episodes.iter().map(|e| e.length).sum::<usize>();
-        writer.write_episodes(episodes).map_err(Error::from)
-    })?;
+    let left_out = source.episodes(
+        index,
+        &needed,
+        input.episodes.clone(),
+        &build,
+        &mut |episodes| {
+            report.episodes += episodes.len();
+            report.frames += episodes.iter().map(|e| e.length).sum::<usize>();
+            writer.write_episodes(episodes).map_err(Error::from)
+        },
+    )?;
     report.warnings.extend(left_out);
     Ok(())
 }
@@ -187,9 +204,21 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
     let mut skipped = Vec::new();
     let mut prepared = Vec::with_capacity(inputs.len());
     let mut log_plan = None;
-    for path in &inputs {
+    for (position, path) in inputs.iter().enumerate() {
+        if let Some(shard) = &request.shard {
+            let kind = request.kind.map_or_else(|| SourceKind::detect(path), Ok);
+            if kind.is_ok_and(|k| k.is_log()) && !shard.takes_log(path) {
+                continue;
+            }
+        }
         match prepare(path, request.kind, &request.config, &mut log_plan) {
-            Ok(input) => prepared.push(input),
+            Ok(mut input) => {
+                input.position = position;
+                if let (Some(shard), Opened::Arrays(source)) = (&request.shard, &input.opened) {
+                    input.episodes = Some(shard.episode_range(source.episode_count()));
+                }
+                prepared.push(input);
+            }
             Err(e) if request.keep_going => skipped.push(SkippedInput::new(path, &e)),
             Err(e) => return Err(e),
         }
@@ -201,6 +230,17 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
         &mut skipped,
     )?;
     if prepared.is_empty() {
+        if let (Some(shard), true) = (&request.shard, skipped.is_empty()) {
+            return Err(Error::input(
+                &inputs[0],
+                format!(
+                    "shard {}/{} holds none of the {} inputs: use fewer shards",
+                    shard.index,
+                    shard.count,
+                    inputs.len()
+                ),
+            ));
+        }
         return Err(Error::input(
             &inputs[0],
             format!("no input could be read: {}", describe_skipped(&skipped)),
@@ -254,6 +294,7 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
             kind: p.kind.as_str().into(),
             size,
             sha256,
+            position: request.shard.map(|_| p.position),
         })
         .collect();
     let episodes = reports.episodes();
@@ -283,6 +324,7 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
         report: &mut report,
         lineages: Vec::new(),
         augment: None,
+        shard: request.shard.map(|s| s.record()),
     };
     writer.finish(Some(provenance))?;
     Ok(report)

@@ -14,7 +14,7 @@ use crate::logs::LogReport;
 use crate::{Error, Result};
 
 /// An input `--keep-going` left out, and why.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SkippedInput {
     /// The path as given.
     pub path: String,

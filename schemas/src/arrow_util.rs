@@ -8,7 +8,9 @@ use arrow::array::{
     Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int64Array, RecordBatch,
 };
 use arrow::datatypes::{DataType, Field, Schema};
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::arrow_reader::{
+    ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder,
+};
 use parquet::arrow::ArrowWriter;
 use parquet::basic::Compression;
 use parquet::file::properties::WriterProperties;
@@ -125,10 +127,52 @@ impl RowGroupWriter {
 
 /// Reads every batch of a parquet file.
 pub fn read_parquet(path: &Path) -> Result<(Arc<Schema>, Vec<RecordBatch>)> {
+    read_parquet_rows(path, None, None)
+}
+
+/// A parquet file's footer, parsed once for several reads of its rows.
+pub fn read_parquet_footer(path: &Path) -> Result<ArrowReaderMetadata> {
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    let builder =
-        ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| Error::parquet(path, e))?;
+    ArrowReaderMetadata::load(&file, ArrowReaderOptions::default())
+        .map_err(|e| Error::parquet(path, e))
+}
+
+/// Reads the rows `rows` of a parquet file (all when `None`; the pages of the others are skipped),
+/// with its footer when already parsed.
+pub fn read_parquet_rows(
+    path: &Path,
+    footer: Option<&ArrowReaderMetadata>,
+    rows: Option<std::ops::Range<usize>>,
+) -> Result<(Arc<Schema>, Vec<RecordBatch>)> {
+    use parquet::arrow::arrow_reader::{RowSelection, RowSelector};
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut builder = match footer {
+        Some(footer) => ParquetRecordBatchReaderBuilder::new_with_metadata(file, footer.clone()),
+        None => {
+            ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| Error::parquet(path, e))?
+        }
+    };
     let schema = builder.schema().clone();
+    if let Some(rows) = rows {
+        // Only the row groups that hold the rows are opened; the selection skips within them.
+        let mut groups = Vec::new();
+        let (mut first_row, mut row) = (None, 0);
+        for (index, group) in builder.metadata().row_groups().iter().enumerate() {
+            let n = usize::try_from(group.num_rows()).unwrap_or(0);
+            if row + n > rows.start && row < rows.end {
+                groups.push(index);
+                first_row.get_or_insert(row);
+            }
+            row += n;
+        }
+        let skip = rows.start - first_row.unwrap_or(rows.start);
+        builder = builder
+            .with_row_groups(groups)
+            .with_row_selection(RowSelection::from(vec![
+                RowSelector::skip(skip),
+                RowSelector::select(rows.len()),
+            ]));
+    }
     let reader = builder
         .with_batch_size(65_536)
         .build()

@@ -13,7 +13,9 @@ use crate::config::{ChunkConfig, Config};
 use crate::episode::{DatasetSpec, Episode};
 use crate::lerobot::info::write_json_pretty;
 use crate::lerobot::{LeRobotWriter, PreparedEpisode};
-use crate::manifest::{EpisodeProvenance, InputRecord, Lineage, Manifest, MANIFEST_FORMAT};
+use crate::manifest::{
+    EpisodeProvenance, InputRecord, Lineage, Manifest, ShardRecord, MANIFEST_FORMAT,
+};
 use crate::{Error, Result};
 
 /// Relative path of the chunk table's folder.
@@ -38,6 +40,8 @@ pub struct Provenance<R = serde_json::Value> {
     pub lineages: Vec<Lineage>,
     /// The augment record of `manifest.json` (augmented datasets only).
     pub augment: Option<serde_json::Value>,
+    /// The shard record of `manifest.json` (shards of a sharded ingest only).
+    pub shard: Option<ShardRecord>,
 }
 
 /// A command's report, as `dpdata/report.json` keeps it: serialized straight to the file (never
@@ -246,6 +250,7 @@ impl DatasetWriter {
                     .collect(),
                 seeds: provenance.seeds,
                 augment: provenance.augment,
+                shard: provenance.shard,
             };
             write_json_pretty(&dpdata.join("manifest.json"), &manifest)?;
             let mut report = provenance.report;
@@ -358,6 +363,7 @@ mod tests {
             report: serde_json::json!({}),
             lineages: Vec::new(),
             augment: None,
+            shard: None,
         };
         let written = writer.finish(Some(provenance)).expect("finish");
         assert_eq!(written.episodes, count);

@@ -24,6 +24,18 @@ pub struct InputRecord {
     pub size: u64,
     /// sha256 of the file, or of every file's relative path and content for a folder.
     pub sha256: String,
+    /// In a shard's manifest: the input's place in the whole ingest's list of inputs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub position: Option<usize>,
+}
+
+/// Which part of a sharded ingest a dataset is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ShardRecord {
+    /// This shard, `0..count`.
+    pub index: usize,
+    /// How many shards the ingest was split into.
+    pub count: usize,
 }
 
 /// How an episode came to be.
@@ -87,6 +99,9 @@ pub struct Manifest {
     /// For an augmented dataset: the augment config, its hash and the source dataset.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub augment: Option<serde_json::Value>,
+    /// For one shard of a sharded ingest: which.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<ShardRecord>,
 }
 
 impl Manifest {

@@ -1,9 +1,11 @@
-//! `dpdata ingest`.
+//! `dpdata ingest` and `dpdata merge`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use dpdata_ingest::{IngestRequest, SourceKind};
+use dpdata_ingest::merge::MergeRequest;
+use dpdata_ingest::shard::ShardArg;
+use dpdata_ingest::{IngestReport, IngestRequest, SourceKind};
 
 /// Arguments of `dpdata ingest`.
 #[derive(Debug, clap::Args)]
@@ -27,6 +29,29 @@ pub struct Args {
     /// why. Without it, one bad input fails the ingest and nothing is written.
     #[arg(long)]
     pub keep_going: bool,
+    /// Write one shard of the ingest: `I/N` (0-based), or `env` (a Slurm array's task id and count)
+    /// or `env/N` (Slurm's or a Kubernetes indexed Job's index, of N). A log goes whole to the shard
+    /// its path hashes to; a dataset input is split into N ranges of its episodes. `dpdata merge` of
+    /// the N shards gives the dataset one ingest writes.
+    #[arg(long)]
+    pub shard: Option<ShardArg>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Arguments of `dpdata merge`.
+#[derive(Debug, clap::Args)]
+pub struct MergeArgs {
+    /// The datasets (every shard of a sharded ingest, in any order, or ingested datasets in order).
+    #[arg(required = true)]
+    pub datasets: Vec<PathBuf>,
+    /// The dataset folder to create.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Replace an existing dataset at --out.
+    #[arg(long)]
+    pub overwrite: bool,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -65,11 +90,38 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         out: args.out.clone(),
         overwrite: args.overwrite,
         keep_going: args.keep_going,
+        shard: args.shard.map(ShardArg::resolve).transpose()?,
     };
     let report = dpdata_ingest::ingest(&request)?;
-    let seconds = started.elapsed().as_secs_f64();
-    if args.json {
-        return super::print_json_report(&report, &args.out, seconds);
+    print_report(
+        &report,
+        &args.out,
+        started.elapsed().as_secs_f64(),
+        args.json,
+    )
+}
+
+/// Runs a merge and prints its report.
+pub fn merge(args: MergeArgs) -> anyhow::Result<()> {
+    let started = Instant::now();
+    let request = MergeRequest {
+        parts: args.datasets,
+        out: args.out.clone(),
+        overwrite: args.overwrite,
+    };
+    let report = dpdata_ingest::merge::merge(&request)?;
+    print_report(
+        &report,
+        &args.out,
+        started.elapsed().as_secs_f64(),
+        args.json,
+    )
+}
+
+/// Prints an ingest's report: per input, what was skipped, and the totals (or one JSON line).
+fn print_report(report: &IngestReport, out: &Path, seconds: f64, json: bool) -> anyhow::Result<()> {
+    if json {
+        return super::print_json_report(report, out, seconds);
     }
     for input in report.inputs.iter() {
         let input = input?;
@@ -114,7 +166,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     println!(
         "wrote {}: {} episodes, {} frames, {} chunk rows in {seconds:.2} s",
-        args.out.display(),
+        out.display(),
         report.episodes,
         report.frames,
         report.chunk_rows

@@ -31,6 +31,8 @@ pub struct Cli {
 enum Command {
     /// Ingest MCAP logs, ROS bags, LeRobot datasets or diffusion_policy zarr buffers into a dpdata dataset.
     Ingest(ingest::Args),
+    /// Merge dpdata datasets: the shards of a sharded ingest into the whole, or ingested datasets in order.
+    Merge(ingest::MergeArgs),
     /// Augment a dpdata dataset: mirrored and randomly erased episodes, optionally validated in a simulator.
     Augment(augment::Args),
     /// Label every episode's behaviour mode (k-means over its path, or a rule): dpdata/modes.parquet.
@@ -126,6 +128,7 @@ impl Cli {
     pub fn json(&self) -> bool {
         match &self.command {
             Command::Ingest(ingest::Args { json, .. })
+            | Command::Merge(ingest::MergeArgs { json, .. })
             | Command::Inspect { json, .. }
             | Command::Augment(augment::Args { json, .. })
             | Command::Modes(modes::Args { json, .. })
@@ -147,6 +150,7 @@ impl Cli {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Ingest(args) => ingest::run(args),
+        Command::Merge(args) => ingest::merge(args),
         Command::Augment(args) => augment::run(args),
         Command::Modes(args) => modes::run(args),
         Command::Episodes(args) => episodes::episodes(args),

@@ -12,6 +12,7 @@ mod hostile;
 mod lerobot;
 mod logs;
 mod mcap;
+mod merge;
 mod modes;
 mod pusht;
 mod train;

@@ -76,10 +76,15 @@ impl ArraySource for LeRobotSource {
 
     /// Every column is read (a data file at a time); empty episodes are left out without a word, as
     /// LeRobot writes none.
+    fn episode_count(&self) -> usize {
+        self.dataset.episodes.len()
+    }
+
     fn episodes(
         &self,
         index: usize,
         _needed: &[String],
+        range: Option<std::ops::Range<usize>>,
         build: &BuildEpisode<'_>,
         sink: &mut dyn FnMut(Vec<Episode>) -> Result<()>,
     ) -> Result<Vec<String>> {
@@ -100,8 +105,9 @@ impl ArraySource for LeRobotSource {
                 .collect::<Result<Vec<_>>>()?;
             sink(built)
         };
+        let range = range.unwrap_or(0..self.dataset.episodes.len());
         self.dataset
-            .read_episodes(index, |episode: Episode| -> Result<()> {
+            .read_episode_range(range, index, |episode: Episode| -> Result<()> {
                 if episode.length > 0 {
                     pending.push(episode);
                 }

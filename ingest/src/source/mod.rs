@@ -46,13 +46,17 @@ pub trait ArraySource: Send + Sync {
     fn robot_type(&self) -> Option<String>;
     /// What opening it left out, and why.
     fn warnings(&self) -> Vec<String>;
-    /// Every episode with frames, its `needed` arrays read, built by `build` in parallel batches and
-    /// handed to `sink` in order (input `index` goes into each origin); returns what was left out
-    /// (empty episodes).
+    /// Episodes it holds, empty ones included.
+    fn episode_count(&self) -> usize;
+    /// Every episode with frames among `range` (all when `None`; source episode indices), its
+    /// `needed` arrays read, built by `build` in parallel batches and handed to `sink` in order
+    /// (input `index` goes into each origin); returns what was left out over the whole input (empty
+    /// episodes), so every shard of it says the same.
     fn episodes(
         &self,
         index: usize,
         needed: &[String],
+        range: Option<std::ops::Range<usize>>,
         build: &BuildEpisode<'_>,
         sink: &mut dyn FnMut(Vec<Episode>) -> Result<()>,
     ) -> Result<Vec<String>>;

@@ -371,20 +371,26 @@ impl ArraySource for ZarrSource {
     /// Batches of episodes: one read per needed array for the whole batch (so a chunk shared by two
     /// episodes is decoded once), the episodes built in parallel, and the next batch read and built
     /// while `sink` writes the current one.
+    fn episode_count(&self) -> usize {
+        self.episode_ends.len()
+    }
+
     fn episodes(
         &self,
         index: usize,
         needed: &[String],
+        range: Option<std::ops::Range<usize>>,
         build: &BuildEpisode<'_>,
         sink: &mut dyn FnMut(Vec<Episode>) -> Result<()>,
     ) -> Result<Vec<String>> {
-        let ranges: Vec<(usize, (u64, u64))> = self
-            .episode_ranges()
+        let all = self.episode_ranges();
+        let empty = all.iter().filter(|(s, e)| e <= s).count();
+        let taken = range.unwrap_or(0..all.len());
+        let ranges: Vec<(usize, (u64, u64))> = all
             .into_iter()
             .enumerate()
-            .filter(|(_, (s, e))| e > s)
+            .filter(|(episode, (s, e))| e > s && taken.contains(episode))
             .collect();
-        let empty = self.episode_ends.len() - ranges.len();
         let frame_bytes: u64 = needed
             .iter()
             .filter_map(|name| self.arrays.iter().find(|a| a.name == *name))

@@ -7,10 +7,13 @@ use arrow::compute::concat_batches;
 use serde_json::Value;
 
 use super::info::{expand_template, CodebaseVersion, FeatureInfo, Info, DEFAULT_COLUMNS};
-use crate::arrow_util::{column, read_parquet, to_f32_values, to_i64_values};
+use crate::arrow_util::{
+    column, read_parquet, read_parquet_footer, read_parquet_rows, to_f32_values, to_i64_values,
+};
 use crate::episode::{Column, DatasetSpec, Episode, EpisodeOrigin, FeatureShape, FeatureSpec};
 use crate::images::{decode, encode_png, is_png};
 use crate::{Error, Result};
+use parquet::arrow::arrow_reader::ArrowReaderMetadata;
 
 /// One episode as the dataset's metadata lists it.
 #[derive(Debug, Clone, PartialEq)]
@@ -127,71 +130,49 @@ impl LeRobotDataset {
     pub fn read_episodes<E: From<Error>>(
         &self,
         input: usize,
-        mut sink: impl FnMut(Episode) -> std::result::Result<(), E>,
+        sink: impl FnMut(Episode) -> std::result::Result<(), E>,
     ) -> std::result::Result<(), E> {
-        let mut current: Option<(PathBuf, RecordBatch, Vec<i64>)> = None;
-        let mut from = 0usize;
-        for entry in &self.episodes {
-            if current
-                .as_ref()
-                .is_none_or(|(path, _, _)| *path != entry.data_file)
-            {
-                let (schema, batches) = read_parquet(&entry.data_file)?;
-                let table = concat_batches(&schema, &batches)
-                    .map_err(|e| Error::arrow(&entry.data_file, e))?;
-                let episode_column = to_i64_values(
-                    column(&table, "episode_index", &entry.data_file)?,
-                    "episode_index",
-                    &entry.data_file,
-                )?;
-                current = Some((entry.data_file.clone(), table, episode_column));
-            }
-            let Some((path, table, episode_column)) = current.as_ref() else {
-                continue;
-            };
-            let rows: Vec<usize> = episode_column
-                .iter()
-                .enumerate()
-                .filter(|(_, e)| **e == entry.index as i64)
-                .map(|(i, _)| i)
-                .collect();
-            if rows.len() != entry.length {
-                return Err(Error::format(
-                    path,
-                    format!(
-                        "episode {} has {} rows but the metadata says length {}",
-                        entry.index,
-                        rows.len(),
-                        entry.length
-                    ),
-                )
-                .into());
-            }
-            let contiguous = rows.windows(2).all(|w| w[1] == w[0] + 1);
-            let rows_table = match (rows.first(), contiguous) {
-                (Some(first), true) => table.slice(*first, rows.len()),
-                _ => {
-                    let indices =
-                        arrow::array::UInt32Array::from_iter_values(rows.iter().map(|r| *r as u32));
-                    arrow::compute::take_record_batch(table, &indices)
-                        .map_err(|e| Error::arrow(path, e))?
-                }
-            };
-            let episode = self.episode_from_rows(
-                entry,
-                &rows_table,
-                path,
-                EpisodeOrigin {
-                    input,
-                    source_episode: entry.index,
-                    from_frame: from,
-                    to_frame: from + entry.length,
-                },
-            )?;
-            from += entry.length;
-            sink(episode)?;
+        self.read_episode_range(0..self.episodes.len(), input, sink)
+    }
+
+    /// Reads the episodes at positions `range` of [`LeRobotDataset::episodes`] in order and hands
+    /// each to `sink` (their origins count frames from the dataset's first). One data file is in
+    /// memory at a time.
+    pub fn read_episode_range<E: From<Error>>(
+        &self,
+        range: std::ops::Range<usize>,
+        input: usize,
+        sink: impl FnMut(Episode) -> std::result::Result<(), E>,
+    ) -> std::result::Result<(), E> {
+        self.reader().read_range(range, input, sink)
+    }
+
+    /// A reader of runs of episodes that keeps the last data file's footer between runs.
+    pub fn reader(&self) -> EpisodeReader<'_> {
+        EpisodeReader {
+            dataset: self,
+            footer: None,
         }
-        Ok(())
+    }
+
+    /// The rows of `episodes[position]`'s data file that hold it and the episodes after it up to
+    /// `end` in the same file, when that is not the whole file: a file holds its episodes in index
+    /// order (LeRobot appends them so; a file that does not fails the row count check after).
+    fn file_rows(&self, position: usize, end: usize) -> Option<std::ops::Range<usize>> {
+        let file = &self.episodes[position].data_file;
+        let in_file = |e: &&EpisodeEntry| e.data_file == *file;
+        let before: usize = self.episodes[..position]
+            .iter()
+            .filter(in_file)
+            .map(|e| e.length)
+            .sum();
+        let wanted: usize = self.episodes[position..end]
+            .iter()
+            .filter(in_file)
+            .map(|e| e.length)
+            .sum();
+        let after = self.episodes[end..].iter().any(|e| in_file(&e));
+        (before > 0 || after).then_some(before..before + wanted)
     }
 
     fn episode_from_rows(
@@ -479,4 +460,103 @@ fn read_episodes_parquet(root: &Path, info: &Info) -> Result<Vec<EpisodeEntry>> 
     }
     episodes.sort_by_key(|e| e.index);
     Ok(episodes)
+}
+
+/// Reads runs of a dataset's episodes ([`EpisodeReader::read_range`]), keeping the last data file's
+/// parsed footer between runs: a merge reads many short runs from the same few files.
+pub struct EpisodeReader<'a> {
+    dataset: &'a LeRobotDataset,
+    footer: Option<(PathBuf, ArrowReaderMetadata)>,
+}
+
+impl EpisodeReader<'_> {
+    /// Reads the episodes at positions `range` of the dataset's episodes in order and hands each to
+    /// `sink` (see [`LeRobotDataset::read_episode_range`]).
+    pub fn read_range<E: From<Error>>(
+        &mut self,
+        range: std::ops::Range<usize>,
+        input: usize,
+        mut sink: impl FnMut(Episode) -> std::result::Result<(), E>,
+    ) -> std::result::Result<(), E> {
+        let dataset = self.dataset;
+        let mut current: Option<(PathBuf, RecordBatch, Vec<i64>)> = None;
+        let start = range.start.min(dataset.episodes.len());
+        let end = range.end.min(dataset.episodes.len());
+        let mut from: usize = dataset.episodes[..start].iter().map(|e| e.length).sum();
+        for (position, entry) in dataset.episodes.iter().enumerate().take(end).skip(start) {
+            if current
+                .as_ref()
+                .is_none_or(|(path, _, _)| *path != entry.data_file)
+            {
+                let (schema, batches) = match dataset.file_rows(position, end) {
+                    None => read_parquet(&entry.data_file)?,
+                    Some(rows) => {
+                        if self
+                            .footer
+                            .as_ref()
+                            .is_none_or(|(p, _)| *p != entry.data_file)
+                        {
+                            let footer = read_parquet_footer(&entry.data_file)?;
+                            self.footer = Some((entry.data_file.clone(), footer));
+                        }
+                        let footer = self.footer.as_ref().map(|(_, f)| f);
+                        read_parquet_rows(&entry.data_file, footer, Some(rows))?
+                    }
+                };
+                let table = concat_batches(&schema, &batches)
+                    .map_err(|e| Error::arrow(&entry.data_file, e))?;
+                let episode_column = to_i64_values(
+                    column(&table, "episode_index", &entry.data_file)?,
+                    "episode_index",
+                    &entry.data_file,
+                )?;
+                current = Some((entry.data_file.clone(), table, episode_column));
+            }
+            let Some((path, table, episode_column)) = current.as_ref() else {
+                continue;
+            };
+            let rows: Vec<usize> = episode_column
+                .iter()
+                .enumerate()
+                .filter(|(_, e)| **e == entry.index as i64)
+                .map(|(i, _)| i)
+                .collect();
+            if rows.len() != entry.length {
+                return Err(Error::format(
+                    path,
+                    format!(
+                        "episode {} has {} rows but the metadata says length {}",
+                        entry.index,
+                        rows.len(),
+                        entry.length
+                    ),
+                )
+                .into());
+            }
+            let contiguous = rows.windows(2).all(|w| w[1] == w[0] + 1);
+            let rows_table = match (rows.first(), contiguous) {
+                (Some(first), true) => table.slice(*first, rows.len()),
+                _ => {
+                    let indices =
+                        arrow::array::UInt32Array::from_iter_values(rows.iter().map(|r| *r as u32));
+                    arrow::compute::take_record_batch(table, &indices)
+                        .map_err(|e| Error::arrow(path, e))?
+                }
+            };
+            let episode = dataset.episode_from_rows(
+                entry,
+                &rows_table,
+                path,
+                EpisodeOrigin {
+                    input,
+                    source_episode: entry.index,
+                    from_frame: from,
+                    to_frame: from + entry.length,
+                },
+            )?;
+            from += entry.length;
+            sink(episode)?;
+        }
+        Ok(())
+    }
 }

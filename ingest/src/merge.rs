@@ -1,0 +1,332 @@
+//! `dpdata merge`: ingested dpdata datasets with the same features, fps, chunk spec and config become
+//! one, as LeRobot's aggregate does (tasks by string in first-seen order, episode and frame indices
+//! offset, files rolled, one row group per episode), with every episode's origin and every input's
+//! record and report kept.
+//!
+//! The shards of one sharded ingest (`dpdata ingest --shard I/N`) merge into the dataset the whole
+//! ingest writes, byte for byte: their inputs are put back in the ingest's order (each shard's manifest
+//! records every input's place), a dataset input split across shards becomes one input again, and the
+//! episodes are written in the ingest's order through the same writer. The stats (per feature, and the
+//! chunk table's normalizers) are merged from each episode's mergeable stats in episode order, as the
+//! ingest merges them: the parts' dataset-level stats are not reused, since merging float moments in
+//! another grouping gives other last bits.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use dpdata_schemas::chunk::table::ChunksFile;
+use dpdata_schemas::lerobot::LeRobotDataset;
+use dpdata_schemas::manifest::{InputRecord, Manifest};
+use dpdata_schemas::{DatasetWriter, Episode, Provenance};
+use serde_json::Value;
+
+use crate::report::{IngestReport, InputReport, InputReportsWriter, SkippedInput};
+use crate::{Error, Result};
+
+/// Episodes handed to the writer at a time (their stats are computed in parallel).
+const WRITE_BATCH: usize = 16;
+
+/// What to merge, and where.
+#[derive(Debug, Clone)]
+pub struct MergeRequest {
+    /// The datasets, in order (shards may come in any order).
+    pub parts: Vec<PathBuf>,
+    /// The dataset folder to create.
+    pub out: PathBuf,
+    /// Replace an existing dataset at `out`.
+    pub overwrite: bool,
+}
+
+/// One dataset to merge, opened.
+struct Part {
+    path: PathBuf,
+    manifest: Manifest,
+    dataset: LeRobotDataset,
+    chunks: ChunksFile,
+    inputs: Vec<InputReport>,
+    skipped: Vec<SkippedInput>,
+}
+
+impl Part {
+    fn open(path: &Path) -> Result<Part> {
+        let manifest = Manifest::of_dataset(path)?;
+        let dataset = LeRobotDataset::open(path)?;
+        let chunks = ChunksFile::read(&path.join("dpdata/chunks.json"))?;
+        let report_path = path.join("dpdata/report.json");
+        let text = std::fs::read(&report_path)
+            .map_err(|e| Error::input(&report_path, format!("cannot read it: {e}")))?;
+        let report: Value = serde_json::from_slice(&text)
+            .map_err(|e| Error::input(&report_path, format!("not JSON: {e}")))?;
+        let (Some(inputs), None) = (report.get("inputs"), &manifest.augment) else {
+            return Err(Error::input(
+                path,
+                "is not an ingested dataset (augmented or selected): merge the ingested datasets, then augment the merge",
+            ));
+        };
+        let parse = |value: &Value, what: &str| {
+            Error::input(
+                &report_path,
+                format!("`{what}` is not an ingest's: {value}"),
+            )
+        };
+        let inputs: Vec<InputReport> =
+            serde_json::from_value(inputs.clone()).map_err(|_| parse(inputs, "inputs"))?;
+        let skipped: Vec<SkippedInput> = match report.get("skipped") {
+            Some(skipped) => {
+                serde_json::from_value(skipped.clone()).map_err(|_| parse(skipped, "skipped"))?
+            }
+            None => Vec::new(),
+        };
+        if inputs.len() != manifest.inputs.len() {
+            return Err(Error::input(
+                path,
+                format!(
+                    "its report lists {} inputs and its manifest {}",
+                    inputs.len(),
+                    manifest.inputs.len()
+                ),
+            ));
+        }
+        Ok(Part {
+            path: path.to_path_buf(),
+            manifest,
+            dataset,
+            chunks,
+            inputs,
+            skipped,
+        })
+    }
+
+    /// Why `self` cannot be merged with `first`, naming both.
+    fn mismatch(&self, first: &Part) -> Option<Error> {
+        let (a, b) = (&first.dataset.spec, &self.dataset.spec);
+        let difference = if a.fps != b.fps {
+            Some(format!("fps {} vs {}", a.fps, b.fps))
+        } else if a.features != b.features {
+            let names = |s: &dpdata_schemas::DatasetSpec| {
+                s.features
+                    .iter()
+                    .map(|f| f.name.clone())
+                    .collect::<Vec<_>>()
+            };
+            Some(
+                match a.features.iter().zip(&b.features).find(|(x, y)| x != y) {
+                    Some((x, y)) if x.name == y.name => format!(
+                        "feature `{}` is {:?} in one and {:?} in the other",
+                        x.name, x.shape, y.shape
+                    ),
+                    _ => format!("features {:?} vs {:?}", names(a), names(b)),
+                },
+            )
+        } else if first.chunks.spec != self.chunks.spec {
+            Some("the chunk specs (dpdata/chunks.json `spec`) differ".into())
+        } else if first.manifest.config_hash != self.manifest.config_hash {
+            Some(format!(
+                "the ingest configs differ (config_hash {} vs {})",
+                first.manifest.config_hash, self.manifest.config_hash
+            ))
+        } else if first.manifest.shard.map(|s| s.count) != self.manifest.shard.map(|s| s.count) {
+            Some(
+                "one is a shard of a sharded ingest and the other is not (or of another count)"
+                    .into(),
+            )
+        } else {
+            None
+        };
+        difference.map(|d| {
+            Error::input(
+                &self.path,
+                format!("cannot merge with {}: {d}", first.path.display()),
+            )
+        })
+    }
+}
+
+/// One input of the merged dataset, and where its episodes' origins come from.
+struct MergedInput {
+    record: InputRecord,
+    report: InputReport,
+}
+
+/// Merges the datasets of `request.parts` into `request.out`; gives the merged dataset's report
+/// (that of an ingest of every part's inputs).
+pub fn merge(request: &MergeRequest) -> Result<IngestReport> {
+    let Some(first_path) = request.parts.first() else {
+        return Err(Error::input(&request.out, "no datasets to merge"));
+    };
+    let mut parts = request
+        .parts
+        .iter()
+        .map(|p| Part::open(p))
+        .collect::<Result<Vec<_>>>()?;
+    if let Some(error) = parts[1..].iter().find_map(|p| p.mismatch(&parts[0])) {
+        return Err(error);
+    }
+    if let Some(count) = parts[0].manifest.shard.map(|s| s.count) {
+        parts.sort_by_key(|p| p.manifest.shard.map(|s| s.index));
+        let indices: Vec<usize> = parts
+            .iter()
+            .filter_map(|p| p.manifest.shard.map(|s| s.index))
+            .collect();
+        if indices != (0..count).collect::<Vec<_>>() {
+            return Err(Error::input(
+                first_path,
+                format!(
+                    "the shards given are {indices:?} of {count}: merge every shard once, 0 to {}",
+                    count - 1
+                ),
+            ));
+        }
+    }
+    // Each part's inputs, keyed by their place in the merged list.
+    let mut inputs: BTreeMap<(usize, usize), MergedInput> = BTreeMap::new();
+    let mut keys: Vec<Vec<(usize, usize)>> = Vec::with_capacity(parts.len());
+    for (p, part) in parts.iter().enumerate() {
+        let mut part_keys = Vec::with_capacity(part.manifest.inputs.len());
+        for (local, (record, report)) in part.manifest.inputs.iter().zip(&part.inputs).enumerate() {
+            // A shard's input is where the ingest had it; another dataset's inputs follow the last part's.
+            let key = match record.position {
+                Some(position) => (0, position),
+                None => (p + 1, local),
+            };
+            let record = InputRecord {
+                position: None,
+                ..record.clone()
+            };
+            match inputs.get_mut(&key) {
+                None => {
+                    inputs.insert(
+                        key,
+                        MergedInput {
+                            record,
+                            report: report.clone(),
+                        },
+                    );
+                }
+                // A dataset input split across shards.
+                Some(merged) if merged.record == record => {
+                    merged.report.episodes += report.episodes;
+                    merged.report.frames += report.frames;
+                    merged.report.truncated |= report.truncated;
+                }
+                Some(merged) => {
+                    return Err(Error::input(
+                        &part.path,
+                        format!(
+                            "input {} is {} (sha256 {}) here and {} (sha256 {}) in another shard",
+                            key.1,
+                            record.path,
+                            record.sha256,
+                            merged.record.path,
+                            merged.record.sha256
+                        ),
+                    ))
+                }
+            }
+            part_keys.push(key);
+        }
+        keys.push(part_keys);
+    }
+    let rank: BTreeMap<(usize, usize), usize> =
+        inputs.keys().enumerate().map(|(i, k)| (*k, i)).collect();
+
+    // Every episode: (its input's place, its index in that input, part, index in the part).
+    let mut order: Vec<((usize, usize), usize, usize, usize)> = Vec::new();
+    for (p, part) in parts.iter().enumerate() {
+        for entry in &part.manifest.episodes {
+            let key = *keys[p].get(entry.origin.input).ok_or_else(|| {
+                Error::input(
+                    &part.path,
+                    format!(
+                        "episode {} comes from input {}, which its manifest does not list",
+                        entry.episode_index, entry.origin.input
+                    ),
+                )
+            })?;
+            order.push((key, entry.origin.source_episode, p, entry.episode_index));
+        }
+        if part.manifest.episodes.len() != part.dataset.episodes.len() {
+            return Err(Error::input(
+                &part.path,
+                format!(
+                    "its manifest lists {} episodes and meta/episodes {}",
+                    part.manifest.episodes.len(),
+                    part.dataset.episodes.len()
+                ),
+            ));
+        }
+    }
+    order.sort();
+
+    let first = &parts[0];
+    let mut writer = DatasetWriter::create(
+        &request.out,
+        first.dataset.spec.clone(),
+        Some(&first.manifest.config.chunks),
+        request.overwrite,
+    )?;
+    let mut readers: Vec<_> = parts.iter().map(|p| p.dataset.reader()).collect();
+    let mut batch: Vec<Episode> = Vec::with_capacity(WRITE_BATCH);
+    let mut start = 0;
+    while start < order.len() {
+        // A run of consecutive episodes of one part, read together.
+        let (_, _, p, first_episode) = order[start];
+        let run = order[start..]
+            .iter()
+            .enumerate()
+            .take_while(|(i, o)| o.2 == p && o.3 == first_episode + i)
+            .count();
+        let part = &parts[p];
+        readers[p].read_range(
+            first_episode..first_episode + run,
+            0,
+            |mut episode: Episode| -> Result<()> {
+                let (key, _, _, index) = order[start];
+                let entry = part
+                    .manifest
+                    .episodes
+                    .iter()
+                    .find(|e| e.episode_index == index)
+                    .ok_or_else(|| {
+                        Error::input(
+                            &part.path,
+                            format!("its manifest does not list episode {index}"),
+                        )
+                    })?;
+                episode.origin = entry.origin.clone();
+                episode.origin.input = rank[&key];
+                start += 1;
+                batch.push(episode);
+                if batch.len() == WRITE_BATCH {
+                    writer.write_episodes(std::mem::take(&mut batch))?;
+                }
+                Ok(())
+            },
+        )?;
+    }
+    writer.write_episodes(batch)?;
+
+    let mut reports = InputReportsWriter::new()?;
+    for input in inputs.values() {
+        reports.push(&input.report)?;
+    }
+    let (config, seeds) = (first.manifest.config.clone(), first.manifest.seeds.clone());
+    let mut report = IngestReport {
+        episodes: reports.episodes(),
+        frames: reports.frames(),
+        inputs: reports.finish()?,
+        chunk_rows: 0,
+        skipped: parts.iter().flat_map(|p| p.skipped.clone()).collect(),
+    };
+    let provenance = Provenance {
+        config,
+        inputs: inputs.into_values().map(|i| i.record).collect(),
+        seeds,
+        report: &mut report,
+        lineages: Vec::new(),
+        augment: None,
+        shard: None,
+    };
+    writer.finish(Some(provenance))?;
+    Ok(report)
+}
