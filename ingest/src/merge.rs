@@ -41,8 +41,8 @@ pub struct MergeRequest {
 struct Part {
     path: PathBuf,
     manifest: Manifest,
-    dataset: LeRobotDataset,
-    chunks: ChunksFile,
+    /// The LeRobot part and the chunk table (`None` for a shard that holds no input).
+    data: Option<(LeRobotDataset, ChunksFile)>,
     inputs: Vec<InputReport>,
     skipped: Vec<SkippedInput>,
 }
@@ -50,8 +50,14 @@ struct Part {
 impl Part {
     fn open(path: &Path) -> Result<Part> {
         let manifest = Manifest::of_dataset(path)?;
-        let dataset = LeRobotDataset::open(path)?;
-        let chunks = ChunksFile::read(&path.join("dpdata/chunks.json"))?;
+        let empty_shard = manifest.shard.is_some() && manifest.inputs.is_empty();
+        let data = match empty_shard {
+            true => None,
+            false => Some((
+                LeRobotDataset::open(path)?,
+                ChunksFile::read(&path.join("dpdata/chunks.json"))?,
+            )),
+        };
         let report_path = path.join("dpdata/report.json");
         let text = std::fs::read(&report_path)
             .map_err(|e| Error::input(&report_path, format!("cannot read it: {e}")))?;
@@ -90,17 +96,38 @@ impl Part {
         Ok(Part {
             path: path.to_path_buf(),
             manifest,
-            dataset,
-            chunks,
+            data,
             inputs,
             skipped,
         })
     }
 
-    /// Why `self` cannot be merged with `first`, naming both.
+    /// The LeRobot part, which a part with episodes has.
+    fn dataset(&self) -> Result<&LeRobotDataset> {
+        self.data
+            .as_ref()
+            .map(|(dataset, _)| dataset)
+            .ok_or_else(|| Error::input(&self.path, "holds no episodes"))
+    }
+
+    /// Why `self` cannot be merged with `first` (a part with episodes), naming both.
     fn mismatch(&self, first: &Part) -> Option<Error> {
-        let (a, b) = (&first.dataset.spec, &self.dataset.spec);
-        let difference = if a.fps != b.fps {
+        let difference = self
+            .data_mismatch(first)
+            .or_else(|| self.provenance_mismatch(first));
+        difference.map(|d| {
+            Error::input(
+                &self.path,
+                format!("cannot merge with {}: {d}", first.path.display()),
+            )
+        })
+    }
+
+    /// A difference of fps, features or chunk spec (none if either holds no episodes).
+    fn data_mismatch(&self, first: &Part) -> Option<String> {
+        let ((a, first_chunks), (b, chunks)) = (first.data.as_ref()?, self.data.as_ref()?);
+        let (a, b) = (&a.spec, &b.spec);
+        if a.fps != b.fps {
             Some(format!("fps {} vs {}", a.fps, b.fps))
         } else if a.features != b.features {
             let names = |s: &dpdata_schemas::DatasetSpec| {
@@ -118,9 +145,16 @@ impl Part {
                     _ => format!("features {:?} vs {:?}", names(a), names(b)),
                 },
             )
-        } else if first.chunks.spec != self.chunks.spec {
+        } else if first_chunks.spec != chunks.spec {
             Some("the chunk specs (dpdata/chunks.json `spec`) differ".into())
-        } else if first.manifest.config_hash != self.manifest.config_hash {
+        } else {
+            None
+        }
+    }
+
+    /// A difference of config or of being a shard.
+    fn provenance_mismatch(&self, first: &Part) -> Option<String> {
+        if first.manifest.config_hash != self.manifest.config_hash {
             Some(format!(
                 "the ingest configs differ (config_hash {} vs {})",
                 first.manifest.config_hash, self.manifest.config_hash
@@ -132,13 +166,7 @@ impl Part {
             )
         } else {
             None
-        };
-        difference.map(|d| {
-            Error::input(
-                &self.path,
-                format!("cannot merge with {}: {d}", first.path.display()),
-            )
-        })
+        }
     }
 }
 
@@ -159,7 +187,11 @@ pub fn merge(request: &MergeRequest) -> Result<IngestReport> {
         .iter()
         .map(|p| Part::open(p))
         .collect::<Result<Vec<_>>>()?;
-    if let Some(error) = parts[1..].iter().find_map(|p| p.mismatch(&parts[0])) {
+    let reference = parts
+        .iter()
+        .position(|p| p.data.is_some())
+        .ok_or_else(|| Error::input(first_path, "every dataset given is an empty shard"))?;
+    if let Some(error) = parts.iter().find_map(|p| p.mismatch(&parts[reference])) {
         return Err(error);
     }
     if let Some(count) = parts[0].manifest.shard.map(|s| s.count) {
@@ -245,27 +277,34 @@ pub fn merge(request: &MergeRequest) -> Result<IngestReport> {
             })?;
             order.push((key, entry.origin.source_episode, p, entry.episode_index));
         }
-        if part.manifest.episodes.len() != part.dataset.episodes.len() {
+        let listed = part.data.as_ref().map_or(0, |(d, _)| d.episodes.len());
+        if part.manifest.episodes.len() != listed {
             return Err(Error::input(
                 &part.path,
                 format!(
                     "its manifest lists {} episodes and meta/episodes {}",
                     part.manifest.episodes.len(),
-                    part.dataset.episodes.len()
+                    listed
                 ),
             ));
         }
     }
     order.sort();
 
-    let first = &parts[0];
+    let first = parts
+        .iter()
+        .find(|p| p.data.is_some())
+        .ok_or_else(|| Error::input(first_path, "every dataset given is an empty shard"))?;
     let mut writer = DatasetWriter::create(
         &request.out,
-        first.dataset.spec.clone(),
+        first.dataset()?.spec.clone(),
         Some(&first.manifest.config.chunks),
         request.overwrite,
     )?;
-    let mut readers: Vec<_> = parts.iter().map(|p| p.dataset.reader()).collect();
+    let mut readers: Vec<_> = parts
+        .iter()
+        .map(|p| p.data.as_ref().map(|(d, _)| d.reader()))
+        .collect();
     let mut batch: Vec<Episode> = Vec::with_capacity(WRITE_BATCH);
     let mut start = 0;
     while start < order.len() {
@@ -277,7 +316,10 @@ pub fn merge(request: &MergeRequest) -> Result<IngestReport> {
             .take_while(|(i, o)| o.2 == p && o.3 == first_episode + i)
             .count();
         let part = &parts[p];
-        readers[p].read_range(
+        let reader = readers[p]
+            .as_mut()
+            .ok_or_else(|| Error::input(&part.path, "holds no episodes"))?;
+        reader.read_range(
             first_episode..first_episode + run,
             0,
             |mut episode: Episode| -> Result<()> {

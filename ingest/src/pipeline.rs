@@ -4,6 +4,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use dpdata_schemas::config::Config;
+use dpdata_schemas::dataset::write_empty_shard;
 use dpdata_schemas::lerobot::PreparedEpisode;
 use dpdata_schemas::manifest::{fingerprint, InputRecord};
 use dpdata_schemas::{DatasetSpec, DatasetWriter, Episode, EpisodeOrigin, Provenance};
@@ -231,15 +232,7 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
     )?;
     if prepared.is_empty() {
         if let (Some(shard), true) = (&request.shard, skipped.is_empty()) {
-            return Err(Error::input(
-                &inputs[0],
-                format!(
-                    "shard {}/{} holds none of the {} inputs: use fewer shards",
-                    shard.index,
-                    shard.count,
-                    inputs.len()
-                ),
-            ));
+            return empty_shard(request, *shard);
         }
         return Err(Error::input(
             &inputs[0],
@@ -327,6 +320,28 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
         shard: request.shard.map(|s| s.record()),
     };
     writer.finish(Some(provenance))?;
+    Ok(report)
+}
+
+/// A shard that holds none of the inputs: its manifest and an empty report, so the merge takes it.
+fn empty_shard(request: &IngestRequest, shard: Shard) -> Result<IngestReport> {
+    let mut report = IngestReport {
+        inputs: InputReportsWriter::new()?.finish()?,
+        episodes: 0,
+        frames: 0,
+        chunk_rows: 0,
+        skipped: Vec::new(),
+    };
+    let provenance = Provenance {
+        config: request.config.clone(),
+        inputs: Vec::new(),
+        seeds: Default::default(),
+        report: &mut report,
+        lineages: Vec::new(),
+        augment: None,
+        shard: Some(shard.record()),
+    };
+    write_empty_shard(&request.out, request.overwrite, provenance)?;
     Ok(report)
 }
 

@@ -229,33 +229,20 @@ impl DatasetWriter {
                 .collect();
             let chunks = ChunksFile::new(&set, files);
             write_json_pretty(&dpdata.join("chunks.json"), &chunks)?;
-            let manifest = Manifest {
-                format: MANIFEST_FORMAT.into(),
-                dpdata_version: env!("CARGO_PKG_VERSION").into(),
-                config_hash: provenance.config.hash(),
-                config: provenance.config,
-                inputs: provenance.inputs,
-                episodes: written
-                    .iter()
-                    .enumerate()
-                    .map(|(i, e)| EpisodeProvenance {
-                        episode_index: e.episode_index,
-                        origin: e.origin.clone(),
-                        lineage: provenance
-                            .lineages
-                            .get(i)
-                            .cloned()
-                            .unwrap_or_else(Lineage::original),
-                    })
-                    .collect(),
-                seeds: provenance.seeds,
-                augment: provenance.augment,
-                shard: provenance.shard,
-            };
-            write_json_pretty(&dpdata.join("manifest.json"), &manifest)?;
-            let mut report = provenance.report;
-            report.set_chunk_rows(chunk_rows);
-            write_json_pretty(&dpdata.join("report.json"), &report)?;
+            let episodes = written
+                .iter()
+                .enumerate()
+                .map(|(i, e)| EpisodeProvenance {
+                    episode_index: e.episode_index,
+                    origin: e.origin.clone(),
+                    lineage: provenance
+                        .lineages
+                        .get(i)
+                        .cloned()
+                        .unwrap_or_else(Lineage::original),
+                })
+                .collect();
+            write_provenance(&dpdata, provenance, episodes, chunk_rows)?;
         }
         let episodes = written.len();
         let path = self.staged.commit()?;
@@ -266,6 +253,46 @@ impl DatasetWriter {
             chunk_rows,
         })
     }
+}
+
+/// Writes `dpdata/manifest.json` (with `episodes`) and `dpdata/report.json` (with `chunk_rows`) into
+/// the folder `dpdata`.
+fn write_provenance<R: DatasetReport>(
+    dpdata: &Path,
+    provenance: Provenance<R>,
+    episodes: Vec<EpisodeProvenance>,
+    chunk_rows: usize,
+) -> Result<()> {
+    let manifest = Manifest {
+        format: MANIFEST_FORMAT.into(),
+        dpdata_version: env!("CARGO_PKG_VERSION").into(),
+        config_hash: provenance.config.hash(),
+        config: provenance.config,
+        inputs: provenance.inputs,
+        episodes,
+        seeds: provenance.seeds,
+        augment: provenance.augment,
+        shard: provenance.shard,
+    };
+    write_json_pretty(&dpdata.join("manifest.json"), &manifest)?;
+    let mut report = provenance.report;
+    report.set_chunk_rows(chunk_rows);
+    write_json_pretty(&dpdata.join("report.json"), &report)
+}
+
+/// Writes, at `target`, the shard of a sharded ingest that holds none of its inputs: only
+/// `dpdata/manifest.json` (its shard record and config, no inputs, no episodes) and
+/// `dpdata/report.json`, so every shard of a job array completes and `dpdata merge` takes them all.
+pub fn write_empty_shard<R: DatasetReport>(
+    target: &Path,
+    overwrite: bool,
+    provenance: Provenance<R>,
+) -> Result<PathBuf> {
+    let staged = StagedDir::create(target, overwrite)?;
+    let dpdata = staged.path().join("dpdata");
+    std::fs::create_dir_all(&dpdata).map_err(|e| Error::io(&dpdata, e))?;
+    write_provenance(&dpdata, provenance, Vec::new(), 0)?;
+    staged.commit()
 }
 
 /// The stacked observation and action rows of one episode.

@@ -43,9 +43,7 @@ fn shards_merge_to_the_whole(
         for index in 0..count {
             let shard = dir.join(format!("shard-{count}-{index}"));
             let part = ingest(&shard, Some(format!("{index}/{count}")));
-            let episodes_here = part["episodes"].as_u64().expect("episodes");
-            assert!(episodes_here > 0, "shard {index}/{count} is empty");
-            episodes += episodes_here;
+            episodes += part["episodes"].as_u64().expect("episodes");
             shards.push(shard);
         }
         assert_eq!(episodes, report["episodes"].as_u64().expect("episodes"));
@@ -169,6 +167,60 @@ fn sample_log_shards_merge_to_the_single_ingest_and_datasets_reads_the_merge() {
 }
 
 #[test]
+fn a_shard_that_holds_no_input_completes_and_merges() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let logs = dir.path().join("logs");
+    dpdata_ok(&["sample-data", "--out", s(&logs), "--episodes", "1"]);
+    // One log among 8 shards: 7 of them hold nothing.
+    let merged = shards_merge_to_the_whole(
+        &[&logs],
+        &root().join("presets/sample.toml"),
+        dir.path(),
+        &[8],
+    );
+    assert!(merged[0].join("meta/info.json").is_file());
+    let empty = dir.path().join("empty");
+    let log = logs.join("episode_000000.mcap");
+    let config = root().join("presets/sample.toml");
+    let taker = (0..8)
+        .find(|i| {
+            let out = dir.path().join(format!("probe-{i}"));
+            let shard = format!("{i}/8");
+            let report = json(&dpdata_ok(&[
+                "ingest",
+                s(&log),
+                "--config",
+                s(&config),
+                "--out",
+                s(&out),
+                "--shard",
+                &shard,
+                "--json",
+            ]));
+            report["episodes"] == 1
+        })
+        .expect("one shard takes the log");
+    let other = format!("{}/8", (taker + 1) % 8);
+    dpdata_ok(&[
+        "ingest",
+        s(&log),
+        "--config",
+        s(&config),
+        "--out",
+        s(&empty),
+        "--shard",
+        &other,
+    ]);
+    let manifest: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(empty.join("dpdata/manifest.json")).expect("manifest"),
+    )
+    .expect("json");
+    assert_eq!(manifest["inputs"], serde_json::json!([]));
+    assert_eq!(manifest["episodes"], serde_json::json!([]));
+    assert!(!empty.join("meta").exists());
+}
+
+#[test]
 fn ingested_datasets_merge_in_order_as_one_ingest_of_all_their_inputs() {
     let dir = tempfile::tempdir().expect("tempdir");
     let config = root().join("presets/sample.toml");
@@ -268,4 +320,191 @@ fn ingested_datasets_merge_in_order_as_one_ingest_of_all_their_inputs() {
         &[s(&augmented), "augment the merge"],
     );
     assert!(!dir.path().join("refused").exists());
+}
+
+#[test]
+fn a_local_ray_run_of_8_shards_equals_the_single_ingest_and_survives_a_killed_task() {
+    let Some(python) = python("a_local_ray_run_of_8_shards") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = root().join("presets/sample.toml");
+    dpdata_ok(&["sample-data", "--out", s(&dir.path().join("logs"))]);
+    // Relative input paths, as a cluster's shared folder would give them: a log's shard is a hash of
+    // its path as given.
+    let whole = Command::new(env!("CARGO_BIN_EXE_dpdata"))
+        .current_dir(dir.path())
+        .args(["ingest", "logs", "--config", s(&config), "--out", "whole"])
+        .output()
+        .expect("ingest");
+    assert!(
+        whole.status.success(),
+        "{}",
+        String::from_utf8_lossy(&whole.stderr)
+    );
+    let out = Command::new(&python)
+        .current_dir(dir.path())
+        .arg(root().join("tests/python/check_ray.py"))
+        .args([
+            env!("CARGO_BIN_EXE_dpdata"),
+            s(&config),
+            "8",
+            "3",
+            "work",
+            "merged",
+            "logs",
+        ])
+        .output()
+        .expect("run check_ray.py");
+    assert!(
+        out.status.success(),
+        "check_ray.py failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Ray's raylet prints its notes (the retry) on stdout too: the report is the last line.
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let report = json(stdout.lines().last().unwrap_or_default());
+    assert_eq!(report["killed"]["shard"], 3);
+    assert_eq!(
+        report["killed"]["mid_shard"], true,
+        "the hook killed the ingest while it wrote"
+    );
+    let first = &report["first"];
+    assert_eq!(first["episodes"], 40);
+    assert_eq!(first["skipped"], 0);
+    assert_eq!(
+        first["shards"][3]["status"], "ingested",
+        "the killed task was retried"
+    );
+    assert_eq!(
+        report["rerun"]["skipped"], 8,
+        "a rerun skips every complete shard"
+    );
+    assert!(
+        tree_bytes(&dir.path().join("merged")) == tree_bytes(&dir.path().join("whole")),
+        "the Ray run's merge differs from the single ingest"
+    );
+    let staging: Vec<_> = std::fs::read_dir(dir.path().join("work/shards"))
+        .expect("shards")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(staging.is_empty(), "left in work/shards: {staging:?}");
+}
+
+/// Runs `program args` in `dir` with `envs`, insisting on success.
+fn run_in(dir: &Path, program: &Path, args: &[&str], envs: &[(&str, String)]) {
+    let out = Command::new(program)
+        .current_dir(dir)
+        .args(args)
+        .envs(envs.iter().map(|(k, v)| (*k, v.as_str())))
+        .output()
+        .expect("run");
+    assert!(
+        out.status.success(),
+        "{} {args:?} failed:\n{}",
+        program.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn the_slurm_and_kubernetes_templates_shard_and_merge_to_the_single_ingest() {
+    let Some(python) = python("the_slurm_and_kubernetes_templates") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data = dir.path();
+    dpdata_ok(&["sample-data", "--out", s(&data.join("logs"))]);
+    std::fs::copy(root().join("presets/sample.toml"), data.join("dpdata.toml")).expect("config");
+    let dpdata = PathBuf::from(env!("CARGO_BIN_EXE_dpdata"));
+    run_in(
+        data,
+        &dpdata,
+        &[
+            "ingest",
+            "logs",
+            "--config",
+            "dpdata.toml",
+            "--out",
+            "whole",
+        ],
+        &[],
+    );
+    let whole = tree_bytes(&data.join("whole"));
+
+    // The Slurm array script, as each of 4 tasks of `--array=1-4` runs it, then submit.sh's merge.
+    let sbatch = root().join("contrib/slurm/dpdata-shards.sbatch");
+    for task in 1..=4 {
+        let env = [
+            ("SLURM_ARRAY_TASK_ID", task.to_string()),
+            ("SLURM_ARRAY_TASK_MIN", "1".into()),
+            ("SLURM_ARRAY_TASK_COUNT", "4".into()),
+        ];
+        run_in(
+            data,
+            Path::new("bash"),
+            &[s(&sbatch), s(&dpdata), "dpdata.toml", "slurm", "logs"],
+            &env,
+        );
+    }
+    let submit =
+        std::fs::read_to_string(root().join("contrib/slurm/submit.sh")).expect("submit.sh");
+    assert!(
+        submit.contains("merge \\\"$work\\\"/shards/* --out \\\"$out\\\""),
+        "submit.sh merges the shards"
+    );
+    run_in(
+        data,
+        Path::new("sh"),
+        &[
+            "-c",
+            &format!("{} merge slurm/shards/* --out slurm-merged", s(&dpdata)),
+        ],
+        &[],
+    );
+    assert!(
+        tree_bytes(&data.join("slurm-merged")) == whole,
+        "Slurm shards"
+    );
+
+    // The indexed Job's pods, with this folder for /data and the binary for `dpdata`.
+    let lines = run_python(
+        &python,
+        "k8s_job_args.py",
+        &[s(&root().join("contrib/kubernetes/dpdata-shards.yaml"))],
+    );
+    let commands: Vec<Vec<String>> = lines
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("args"))
+        .collect();
+    assert_eq!(commands.len(), 8 + 1, "8 completions and the merge");
+    let local = |arg: &str| arg.replace("/data/", &format!("{}/", s(data)));
+    for (index, command) in commands[..8].iter().enumerate() {
+        assert_eq!(command[0], "dpdata");
+        let args: Vec<String> = command[1..].iter().map(|a| local(a)).collect();
+        let pod = [("JOB_COMPLETION_INDEX", index.to_string())];
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        run_in(data, &dpdata, &args, &pod);
+    }
+    let merge = local(commands[8].last().expect("script")).replacen("dpdata", s(&dpdata), 1);
+    run_in(data, Path::new("sh"), &["-c", &merge], &[]);
+    // The Job's inputs are absolute paths: its dataset equals one ingest of the same paths.
+    run_in(
+        data,
+        &dpdata,
+        &[
+            "ingest",
+            &local("/data/logs"),
+            "--config",
+            &local("/data/dpdata.toml"),
+            "--out",
+            "whole-abs",
+        ],
+        &[],
+    );
+    assert!(
+        tree_bytes(&data.join("dataset")) == tree_bytes(&data.join("whole-abs")),
+        "Kubernetes shards"
+    );
 }
