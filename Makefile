@@ -88,6 +88,7 @@ bench: venv blas torch-venv gnu-time
 	$(PY) bench/mcap_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/bag_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/ingest_memory.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
+	$(PY) bench/rebuild.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/viz_demos.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/augment.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/modes.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata

@@ -2,6 +2,7 @@
 
 mod cli;
 mod episode_table;
+mod rebuild;
 
 use std::process::ExitCode;
 
@@ -20,6 +21,10 @@ fn main() -> ExitCode {
                 println!("{}", serde_json::json!({ "ok": false, "error": message }));
             }
             eprintln!("error: {message}");
+            // Another rebuild holds the root: EX_TEMPFAIL, so a scheduler tries again later.
+            if error.downcast_ref::<rebuild::Busy>().is_some() {
+                return ExitCode::from(75);
+            }
             ExitCode::from(1)
         }
     }

@@ -18,6 +18,7 @@ use dpdata_schemas::chunk::table::ChunksFile;
 use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::manifest::{InputRecord, Manifest};
 use dpdata_schemas::{DatasetWriter, Episode, Provenance};
+use rayon::prelude::*;
 use serde_json::Value;
 
 use crate::report::{IngestReport, InputReport, InputReportsWriter, SkippedInput};
@@ -184,7 +185,7 @@ pub fn merge(request: &MergeRequest) -> Result<IngestReport> {
     };
     let mut parts = request
         .parts
-        .iter()
+        .par_iter()
         .map(|p| Part::open(p))
         .collect::<Result<Vec<_>>>()?;
     let reference = parts

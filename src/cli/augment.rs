@@ -1,6 +1,6 @@
 //! `dpdata augment`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -71,23 +71,11 @@ impl From<ValidateArg> for ValidatorKind {
 
 /// Runs an augment and prints its report.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let config = AugmentConfig::load(&args.config)?;
     let started = Instant::now();
-    let query: Option<Arc<dyn EpisodeQuery>> = if config.steps.iter().any(|s| s.filter().is_some())
-    {
-        Some(Arc::new(TableQuery(EpisodeTable::open(&args.dataset)?)))
-    } else {
-        None
-    };
-    let report = dpdata_augment::augment(&AugmentRequest {
-        dataset: args.dataset.clone(),
-        out: args.out.clone(),
-        config,
-        validate: args.validate.map(ValidatorKind::from),
-        keep_invalid: args.keep_invalid,
-        overwrite: args.overwrite,
-        query,
-    })?;
+    let mut request = augment_request(&args.dataset, &args.out, &args.config, args.overwrite)?;
+    request.validate = args.validate.map(ValidatorKind::from);
+    request.keep_invalid = args.keep_invalid;
+    let report = dpdata_augment::augment(&request)?;
     let seconds = started.elapsed().as_secs_f64();
     if args.json {
         return super::print_json_report(&report, &args.out, seconds);
@@ -101,6 +89,32 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         report.chunk_rows
     );
     Ok(())
+}
+
+/// The augment of `dataset` into `out` by the config file `config`, its `where` predicates answered
+/// by the dataset's episode table (no simulator).
+pub fn augment_request(
+    dataset: &Path,
+    out: &Path,
+    config: &Path,
+    overwrite: bool,
+) -> anyhow::Result<AugmentRequest> {
+    let config = AugmentConfig::load(config)?;
+    let query: Option<Arc<dyn EpisodeQuery>> = if config.steps.iter().any(|s| s.filter().is_some())
+    {
+        Some(Arc::new(TableQuery(EpisodeTable::open(dataset)?)))
+    } else {
+        None
+    };
+    Ok(AugmentRequest {
+        dataset: dataset.to_path_buf(),
+        out: out.to_path_buf(),
+        config,
+        validate: None,
+        keep_invalid: false,
+        overwrite,
+        query,
+    })
 }
 
 fn shares(shares: &[f64]) -> String {

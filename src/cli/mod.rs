@@ -16,6 +16,9 @@ mod viz;
 
 use std::path::PathBuf;
 
+pub use augment::augment_request;
+pub use config::load as load_config;
+
 use clap::{Parser, Subcommand};
 use dpdata_schemas::sample_task::DEFAULT_LEFT_SHARE;
 
@@ -33,6 +36,18 @@ enum Command {
     Ingest(ingest::Args),
     /// Merge dpdata datasets: the shards of a sharded ingest into the whole, or ingested datasets in order.
     Merge(ingest::MergeArgs),
+    /// Rebuild a dataset from a pipeline file: only new or changed inputs are ingested, `ROOT/current`
+    /// moves to a build once it reads back (exit 75 while another rebuild holds the root).
+    Rebuild {
+        /// The pipeline file (inputs and globs, ingest config, augment config, output root, keep).
+        pipeline: PathBuf,
+        /// List the added, changed and removed inputs and what would be ingested; change nothing.
+        #[arg(long)]
+        dry_run: bool,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
     /// Augment a dpdata dataset: mirrored and randomly erased episodes, optionally validated in a simulator.
     Augment(augment::Args),
     /// Label every episode's behaviour mode (k-means over its path, or a rule): dpdata/modes.parquet.
@@ -129,6 +144,7 @@ impl Cli {
         match &self.command {
             Command::Ingest(ingest::Args { json, .. })
             | Command::Merge(ingest::MergeArgs { json, .. })
+            | Command::Rebuild { json, .. }
             | Command::Inspect { json, .. }
             | Command::Augment(augment::Args { json, .. })
             | Command::Modes(modes::Args { json, .. })
@@ -151,6 +167,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Ingest(args) => ingest::run(args),
         Command::Merge(args) => ingest::merge(args),
+        Command::Rebuild {
+            pipeline,
+            dry_run,
+            json,
+        } => rebuild(&pipeline, dry_run, json),
         Command::Augment(args) => augment::run(args),
         Command::Modes(args) => modes::run(args),
         Command::Episodes(args) => episodes::episodes(args),
@@ -190,6 +211,47 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             overwrite,
         ),
     }
+}
+
+/// Runs `dpdata rebuild` and prints what it did.
+fn rebuild(pipeline: &std::path::Path, dry_run: bool, json: bool) -> anyhow::Result<()> {
+    let report = crate::rebuild::rebuild(pipeline, dry_run)?;
+    if json {
+        println!("{}", serde_json::to_string(&report)?);
+        return Ok(());
+    }
+    let list = |what: &str, items: &[String]| {
+        if !items.is_empty() {
+            println!("{what} ({}): {}", items.len(), items.join(", "));
+        }
+    };
+    list("added", &report.added);
+    list("changed", &report.changed);
+    list("removed", &report.removed);
+    list(
+        if dry_run { "would ingest" } else { "ingested" },
+        &report.ingested,
+    );
+    for skipped in &report.skipped {
+        println!("skipped {}: {}", skipped.path, skipped.error);
+    }
+    match report.status.as_str() {
+        "built" => println!(
+            "built {} ({} episodes, {} frames; {} inputs from the cache) in {:.2} s; current -> builds/{0}",
+            report.build.as_deref().unwrap_or_default(),
+            report.episodes,
+            report.frames,
+            report.cached,
+            report.seconds
+        ),
+        "unchanged" => println!(
+            "unchanged: current is {} ({} episodes)",
+            report.build.as_deref().unwrap_or_default(),
+            report.episodes
+        ),
+        _ => println!("dry run: nothing written"),
+    }
+    Ok(())
 }
 
 /// Prints a written dataset's report as one JSON line, with `ok`, the output folder and the seconds

@@ -15,6 +15,7 @@ mod mcap;
 mod merge;
 mod modes;
 mod pusht;
+mod rebuild;
 mod train;
 mod viz;
 mod zarr;
