@@ -269,3 +269,45 @@ fn kill_9_at_20_moments_of_a_rebuild_leaves_current_complete() {
     assert_current_reads_back(&out);
     assert!(tree_bytes(&out.join("current")) == single_ingest(dir.path()));
 }
+
+#[test]
+fn a_pipeline_with_an_augment_config_builds_the_augmented_set() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    dpdata_ok(&[
+        "sample-data",
+        "--out",
+        s(&dir.path().join("logs")),
+        "--episodes",
+        "6",
+    ]);
+    let path = dir.path().join("pipeline.toml");
+    let text = format!(
+        "inputs = [\"logs\"]\nconfig = {:?}\naugment = {:?}\nroot = \"out\"\n",
+        s(&root().join("presets/sample.toml")),
+        s(&root().join("presets/sample-mirror.toml"))
+    );
+    std::fs::write(&path, text).expect("pipeline");
+    let report = rebuild(&path, &[]);
+    assert_eq!(report["status"], "built");
+    // A folder of logs stands for its files, each cached on its own.
+    assert_eq!(report["inputs"].as_array().map(Vec::len), Some(6));
+    assert_eq!(report["episodes"], 12, "6 originals and their mirrors");
+    let out = dir.path().join("out");
+    assert_current_reads_back(&out);
+    let manifest: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(out.join("current/dpdata/manifest.json")).expect("manifest"),
+    )
+    .expect("json");
+    let kinds: Vec<&str> = manifest["episodes"]
+        .as_array()
+        .expect("episodes")
+        .iter()
+        .map(|e| e["lineage"]["kind"].as_str().expect("kind"))
+        .collect();
+    assert_eq!(kinds.iter().filter(|k| **k == "mirror").count(), 6);
+    assert!(
+        !out.join("work/b000001").exists(),
+        "the merged set before augment is removed"
+    );
+    assert_eq!(rebuild(&path, &[])["status"], "unchanged");
+}
