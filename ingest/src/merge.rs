@@ -177,6 +177,14 @@ struct MergedInput {
     report: InputReport,
 }
 
+/// The first part with episodes (every part but an empty shard has some).
+fn first_with_episodes<'a>(parts: &'a [Part], first_path: &Path) -> Result<&'a Part> {
+    parts
+        .iter()
+        .find(|p| p.data.is_some())
+        .ok_or_else(|| Error::input(first_path, "every dataset given is an empty shard"))
+}
+
 /// Merges the datasets of `request.parts` into `request.out`; gives the merged dataset's report
 /// (that of an ingest of every part's inputs).
 pub fn merge(request: &MergeRequest) -> Result<IngestReport> {
@@ -188,11 +196,8 @@ pub fn merge(request: &MergeRequest) -> Result<IngestReport> {
         .par_iter()
         .map(|p| Part::open(p))
         .collect::<Result<Vec<_>>>()?;
-    let reference = parts
-        .iter()
-        .position(|p| p.data.is_some())
-        .ok_or_else(|| Error::input(first_path, "every dataset given is an empty shard"))?;
-    if let Some(error) = parts.iter().find_map(|p| p.mismatch(&parts[reference])) {
+    let reference = first_with_episodes(&parts, first_path)?;
+    if let Some(error) = parts.iter().find_map(|p| p.mismatch(reference)) {
         return Err(error);
     }
     if let Some(count) = parts[0].manifest.shard.map(|s| s.count) {
@@ -292,10 +297,7 @@ pub fn merge(request: &MergeRequest) -> Result<IngestReport> {
     }
     order.sort();
 
-    let first = parts
-        .iter()
-        .find(|p| p.data.is_some())
-        .ok_or_else(|| Error::input(first_path, "every dataset given is an empty shard"))?;
+    let first = first_with_episodes(&parts, first_path)?;
     let mut writer = DatasetWriter::create(
         &request.out,
         first.dataset()?.spec.clone(),

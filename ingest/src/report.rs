@@ -137,16 +137,6 @@ impl Read for FromStart<'_> {
 }
 
 impl InputReports {
-    /// Number of reports.
-    pub fn len(&self) -> usize {
-        self.len
-    }
-
-    /// Whether there is none.
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
-    }
-
     /// The reports in input order, read back one at a time.
     pub fn iter(&self) -> impl Iterator<Item = Result<InputReport>> + '_ {
         let lines = BufReader::new(FromStart {

@@ -256,11 +256,19 @@ pub fn sample_dataset(dir: &Path) -> PathBuf {
 
 /// Checks no staging folder (`.NAME.partial-PID`) is left in `folder`.
 pub fn assert_no_staging_folders(folder: &Path) {
-    let left: Vec<String> = std::fs::read_dir(folder)
-        .expect("ls")
-        .filter_map(|e| e.ok())
-        .map(|e| e.file_name().to_string_lossy().into_owned())
+    let left: Vec<String> = file_names(folder)
+        .into_iter()
         .filter(|n| n.contains(".partial-"))
         .collect();
     assert!(left.is_empty(), "staging folders left: {left:?}");
+}
+
+/// The names of the entries of `folder`, sorted.
+pub fn file_names(folder: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(folder)
+        .unwrap_or_else(|e| panic!("{}: {e}", folder.display()))
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    names
 }

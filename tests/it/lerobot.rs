@@ -4,7 +4,8 @@
 use dpdata_schemas::lerobot::LeRobotDataset;
 
 use crate::common::{
-    dpdata_ok, fixtures, ingest_json, json, make_input, python, run_python, s, vector_values,
+    dpdata_ok, file_names, fixtures, ingest_json, json, make_input, python, run_python, s,
+    vector_values,
 };
 
 fn round_trip(kind: &str) {
@@ -84,14 +85,7 @@ fn past_a_thousand_episodes_files_roll_and_read_back_in_pyarrow_and_datasets() {
     let out = dir.path().join("out");
     let report = ingest_json(&input, None, &out);
     assert_eq!(report["episodes"], 1003);
-    let names = |folder: &str| -> Vec<String> {
-        let mut names: Vec<String> = std::fs::read_dir(out.join(folder))
-            .expect("folder")
-            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
-            .collect();
-        names.sort();
-        names
-    };
+    let names = |folder: &str| file_names(&out.join(folder));
     let two = ["file-000.parquet", "file-001.parquet"];
     assert_eq!(names("data/chunk-000"), two);
     assert_eq!(names("meta/episodes/chunk-000"), two);

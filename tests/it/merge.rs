@@ -5,7 +5,10 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use crate::common::{dpdata, dpdata_ok, fixtures, json, python, root, run_python, s, tree_bytes};
+use crate::common::{
+    assert_no_staging_folders, dpdata, dpdata_ok, fixtures, json, python, root, run_python, s,
+    tree_bytes,
+};
 
 /// Ingests `inputs` whole into `dir/whole`, then as `count` shards merged into `dir/merged-COUNT`;
 /// asserts every file is the same and gives the merged dataset. The shards are merged in reverse
@@ -384,12 +387,7 @@ fn a_local_ray_run_of_8_shards_equals_the_single_ingest_and_survives_a_killed_ta
         tree_bytes(&dir.path().join("merged")) == tree_bytes(&dir.path().join("whole")),
         "the Ray run's merge differs from the single ingest"
     );
-    let staging: Vec<_> = std::fs::read_dir(dir.path().join("work/shards"))
-        .expect("shards")
-        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with('.'))
-        .collect();
-    assert!(staging.is_empty(), "left in work/shards: {staging:?}");
+    assert_no_staging_folders(&dir.path().join("work/shards"));
 }
 
 /// Runs `program args` in `dir` with `envs`, insisting on success.

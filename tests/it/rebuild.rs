@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use dpdata_schemas::chunk::table::ChunksFile;
 use dpdata_schemas::lerobot::LeRobotDataset;
 
-use crate::common::{dpdata, dpdata_ok, json, root, s, tree_bytes};
+use crate::common::{dpdata, dpdata_ok, file_names, json, root, s, tree_bytes};
 
 /// A pipeline over `logs/*.mcap` with the sample config, output root `out`, keeping `keep` builds.
 fn pipeline(dir: &Path, keep: usize) -> PathBuf {
@@ -21,6 +21,26 @@ fn pipeline(dir: &Path, keep: usize) -> PathBuf {
     );
     std::fs::write(&path, text).expect("pipeline");
     path
+}
+
+/// `logs` (`count` sample demos) and `other` (`others` demos of another seed, to change inputs with).
+fn logs_and_others(dir: &Path, count: usize, others: usize) -> (PathBuf, PathBuf) {
+    let (logs, other) = (dir.join("logs"), dir.join("other"));
+    let sample = |out: &Path, episodes: usize, seed: &str| {
+        let episodes = episodes.to_string();
+        dpdata_ok(&[
+            "sample-data",
+            "--out",
+            s(out),
+            "--episodes",
+            &episodes,
+            "--seed",
+            seed,
+        ]);
+    };
+    sample(&logs, count, "0");
+    sample(&other, others, "9");
+    (logs, other)
 }
 
 fn rebuild(pipeline: &Path, extra: &[&str]) -> serde_json::Value {
@@ -87,18 +107,7 @@ fn assert_current_reads_back(out: &Path) {
 #[test]
 fn rebuilds_read_only_new_and_changed_inputs_and_equal_one_ingest() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let logs = dir.path().join("logs");
-    let other = dir.path().join("other");
-    dpdata_ok(&["sample-data", "--out", s(&logs), "--episodes", "50"]);
-    dpdata_ok(&[
-        "sample-data",
-        "--out",
-        s(&other),
-        "--episodes",
-        "4",
-        "--seed",
-        "9",
-    ]);
+    let (logs, other) = logs_and_others(dir.path(), 50, 4);
     let pipeline = pipeline(dir.path(), 2);
     let out = dir.path().join("out");
 
@@ -154,10 +163,7 @@ fn rebuilds_read_only_new_and_changed_inputs_and_equal_one_ingest() {
     assert_eq!(fourth["read"], serde_json::json!([]));
 
     // Two builds kept, one history line per build, and removed inputs are named.
-    let builds: Vec<String> = std::fs::read_dir(out.join("builds"))
-        .expect("builds")
-        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
-        .collect();
+    let builds = file_names(&out.join("builds"));
     assert_eq!(builds.len(), 2, "{builds:?}");
     let history = std::fs::read_to_string(out.join("history.jsonl")).expect("history");
     assert_eq!(history.lines().count(), 3);
@@ -208,18 +214,7 @@ fn two_rebuilds_at_once_one_runs_and_the_other_exits_75() {
 #[test]
 fn kill_9_at_20_moments_of_a_rebuild_leaves_current_complete() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let logs = dir.path().join("logs");
-    let other = dir.path().join("other");
-    dpdata_ok(&["sample-data", "--out", s(&logs), "--episodes", "30"]);
-    dpdata_ok(&[
-        "sample-data",
-        "--out",
-        s(&other),
-        "--episodes",
-        "20",
-        "--seed",
-        "5",
-    ]);
+    let (logs, other) = logs_and_others(dir.path(), 30, 20);
     let pipeline = pipeline(dir.path(), 2);
     let out = dir.path().join("out");
     rebuild(&pipeline, &[]);
