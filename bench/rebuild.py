@@ -1,8 +1,10 @@
 """Benchmark: `dpdata rebuild` over the sample task's logs (presets/sample.toml): a full build of N
-logs, a rebuild after one log changed and one was added, a rebuild with nothing changed, and one
-after the added log is removed again, which ingests nothing: the fixed cost of a build (the merge of
-every cached input, its read-back, the report and the swap). Issue 20 asks the incremental rebuild
-to take at most 2/N of the full build plus that fixed cost; both are printed.
+logs; a rebuild after one log was touched (new modification time, same bytes: read again, not
+ingested) and one added; one after a log's content changed and another was added (both ingested);
+a rebuild with nothing changed; and one after the last added log is removed again, which ingests
+nothing: the fixed cost of a build (the merge of every cached input, its read-back, the report and
+the swap). Issue 20 asks the rebuild after 1 touched and 1 added to take at most 2/N of the full
+build plus that fixed cost; that bound is printed for both incremental rebuilds.
 
 usage: rebuild.py --dpdata PATH [--logs 50] [--repeat 3]
 """
@@ -31,16 +33,18 @@ def main():
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
     runs = [scenario(args.dpdata, args.logs) for _ in range(args.repeat)]
-    best = [min(run[i][0] for run in runs) for i in range(4)]
-    full, incremental, unchanged, fixed = best
+    best = [min(run[i][0] for run in runs) for i in range(5)]
+    full, touched, changed, unchanged, fixed = best
     print(f"best of {args.repeat} runs, {os.cpu_count()} cores")
     print(f"{'rebuild':<40}{'wall s':>8}{'read':>6}{'ingested':>10}")
-    names = [f"full, {args.logs} logs", "1 changed + 1 added", "nothing changed", "1 removed (a build, no ingest: fixed)"]
+    names = [f"full, {args.logs} logs", "1 touched + 1 added", "1 changed + 1 added", "nothing changed",
+             "1 removed (a build, no ingest: fixed)"]
     for name, seconds, (_, report) in zip(names, best, runs[0]):
-        print(f"{name:<40}{seconds:>8.2f}{len(report['read']):>6}{len(report['ingested']):>10}")
+        print(f"{name:<40}{seconds:>8.3f}{len(report['read']):>6}{len(report['ingested']):>10}")
     bound = 2 / args.logs * full + fixed
-    print(f"incremental {incremental:.2f} s against 2/{args.logs} of the full build plus the fixed cost: {bound:.2f} s "
-          f"({'within' if incremental <= bound else 'over'}); {full / incremental:.1f}x faster than the full build")
+    for name, seconds in [("1 touched + 1 added", touched), ("1 changed + 1 added", changed)]:
+        print(f"{name}: {seconds:.3f} s against 2/{args.logs} of the full build plus the fixed cost, {bound:.3f} s "
+              f"({'within' if seconds <= bound else 'over'}); {full / seconds:.1f}x faster than the full build")
 
 
 def scenario(dpdata, count):
@@ -55,13 +59,16 @@ def scenario(dpdata, count):
             f.write(f'inputs = ["logs/*.mcap"]\nconfig = "{ROOT}/presets/sample.toml"\nroot = "out"\n')
         rebuild = [dpdata, "rebuild", pipeline, "--json"]
         full = timed(rebuild)
-        shutil.copy(f"{other}/episode_000000.mcap", f"{logs}/episode_000003.mcap")
-        shutil.copy(f"{other}/episode_000001.mcap", f"{logs}/episode_{count:06d}.mcap")
-        incremental = timed(rebuild)
+        os.utime(f"{logs}/episode_000005.mcap", ns=(time.time_ns(), time.time_ns() + 1_000_000_000))
+        shutil.copy(f"{other}/episode_000000.mcap", f"{logs}/episode_{count:06d}.mcap")
+        touched = timed(rebuild)
+        shutil.copy(f"{other}/episode_000001.mcap", f"{logs}/episode_000003.mcap")
+        shutil.copy(f"{other}/episode_000000.mcap", f"{logs}/episode_{count + 1:06d}.mcap")
+        changed = timed(rebuild)
         unchanged = timed(rebuild)
-        os.remove(f"{logs}/episode_{count:06d}.mcap")
+        os.remove(f"{logs}/episode_{count + 1:06d}.mcap")
         fixed = timed(rebuild)
-        return [full, incremental, unchanged, fixed]
+        return [full, touched, changed, unchanged, fixed]
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

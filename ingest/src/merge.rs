@@ -38,8 +38,8 @@ pub struct MergeRequest {
     pub overwrite: bool,
 }
 
-/// One dataset to merge, opened.
-struct Part {
+/// One dataset to merge, opened: its manifest, report, episode list and chunk table read.
+pub struct Part {
     path: PathBuf,
     manifest: Manifest,
     /// The LeRobot part and the chunk table (`None` for a shard that holds no input).
@@ -49,7 +49,8 @@ struct Part {
 }
 
 impl Part {
-    fn open(path: &Path) -> Result<Part> {
+    /// Opens the dataset at `path` for a merge.
+    pub fn open(path: &Path) -> Result<Part> {
         let manifest = Manifest::of_dataset(path)?;
         let empty_shard = manifest.shard.is_some() && manifest.inputs.is_empty();
         let data = match empty_shard {
@@ -178,25 +179,30 @@ struct MergedInput {
 }
 
 /// The first part with episodes (every part but an empty shard has some).
-fn first_with_episodes<'a>(parts: &'a [Part], first_path: &Path) -> Result<&'a Part> {
+fn first_with_episodes(parts: &[Part]) -> Result<&Part> {
     parts
         .iter()
         .find(|p| p.data.is_some())
-        .ok_or_else(|| Error::input(first_path, "every dataset given is an empty shard"))
+        .ok_or_else(|| Error::input(&parts[0].path, "every dataset given is an empty shard"))
 }
 
 /// Merges the datasets of `request.parts` into `request.out`; gives the merged dataset's report
 /// (that of an ingest of every part's inputs).
 pub fn merge(request: &MergeRequest) -> Result<IngestReport> {
-    let Some(first_path) = request.parts.first() else {
-        return Err(Error::input(&request.out, "no datasets to merge"));
-    };
-    let mut parts = request
+    let parts = request
         .parts
         .par_iter()
         .map(|p| Part::open(p))
         .collect::<Result<Vec<_>>>()?;
-    let reference = first_with_episodes(&parts, first_path)?;
+    merge_parts(parts, &request.out, request.overwrite)
+}
+
+/// Merges the opened `parts`, in order (shards in any order), into `out` (see [`merge`]).
+pub fn merge_parts(mut parts: Vec<Part>, out: &Path, overwrite: bool) -> Result<IngestReport> {
+    let Some(first_path) = parts.first().map(|p| p.path.clone()) else {
+        return Err(Error::input(out, "no datasets to merge"));
+    };
+    let reference = first_with_episodes(&parts)?;
     if let Some(error) = parts.iter().find_map(|p| p.mismatch(reference)) {
         return Err(error);
     }
@@ -208,7 +214,7 @@ pub fn merge(request: &MergeRequest) -> Result<IngestReport> {
             .collect();
         if indices != (0..count).collect::<Vec<_>>() {
             return Err(Error::input(
-                first_path,
+                &first_path,
                 format!(
                     "the shards given are {indices:?} of {count}: merge every shard once, 0 to {}",
                     count - 1
@@ -297,12 +303,12 @@ pub fn merge(request: &MergeRequest) -> Result<IngestReport> {
     }
     order.sort();
 
-    let first = first_with_episodes(&parts, first_path)?;
+    let first = first_with_episodes(&parts)?;
     let mut writer = DatasetWriter::create(
-        &request.out,
+        out,
         first.dataset()?.spec.clone(),
         Some(&first.manifest.config.chunks),
-        request.overwrite,
+        overwrite,
     )?;
     let mut readers: Vec<_> = parts
         .iter()

@@ -130,6 +130,33 @@ pub fn read_parquet(path: &Path) -> Result<(Arc<Schema>, Vec<RecordBatch>)> {
     read_parquet_rows(path, None, None)
 }
 
+/// Reads only the named top-level columns of a parquet file (those it lacks are left out); the
+/// pages of the others are not read. LeRobot's `meta/episodes` holds a handful of columns a reader
+/// needs beside hundreds of per-episode statistics.
+pub fn read_parquet_columns(path: &Path, names: &[&str]) -> Result<Vec<RecordBatch>> {
+    use parquet::arrow::ProjectionMask;
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let builder =
+        ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| Error::parquet(path, e))?;
+    let roots: Vec<usize> = builder
+        .parquet_schema()
+        .root_schema()
+        .get_fields()
+        .iter()
+        .enumerate()
+        .filter(|(_, field)| names.contains(&field.name()))
+        .map(|(index, _)| index)
+        .collect();
+    let mask = ProjectionMask::roots(builder.parquet_schema(), roots);
+    builder
+        .with_projection(mask)
+        .with_batch_size(65_536)
+        .build()
+        .map_err(|e| Error::parquet(path, e))?
+        .collect::<std::result::Result<Vec<_>, _>>()
+        .map_err(|e| Error::arrow(path, e))
+}
+
 /// A parquet file's footer, parsed once for several reads of its rows.
 pub fn read_parquet_footer(path: &Path) -> Result<ArrowReaderMetadata> {
     let file = File::open(path).map_err(|e| Error::io(path, e))?;

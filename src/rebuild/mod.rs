@@ -13,12 +13,13 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context;
-use dpdata_ingest::merge::MergeRequest;
+use dpdata_ingest::merge::{merge_parts, Part};
 use dpdata_ingest::IngestRequest;
 use dpdata_schemas::chunk::table::ChunksFile;
 use dpdata_schemas::config::hex;
 use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::manifest::fingerprint;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
@@ -237,42 +238,52 @@ pub fn rebuild(path: &Path, dry_run: bool) -> anyhow::Result<RebuildReport> {
     // Ingest what the cache lacks, each input on its own, on as many threads as there are cores
     // (most of a small input's ingest is writing and syncing its files). Plain threads, not the
     // rayon pool: an ingest waits on threads of its own that use the pool. An input that fails is
-    // left out.
+    // left out. Meanwhile the cached inputs are opened for the merge, which hides the ingests'
+    // waits on the disk.
     let next = std::sync::atomic::AtomicUsize::new(0);
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let failed: Vec<(&BuildInput, dpdata_ingest::Error)> = std::thread::scope(|scope| {
-        let workers: Vec<_> = (0..threads.min(uncached.len()))
-            .map(|_| {
-                scope.spawn(|| {
-                    let mut failed = Vec::new();
-                    loop {
-                        let at = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        let Some(input) = uncached.get(at) else {
-                            return failed;
-                        };
-                        let request = IngestRequest {
-                            inputs: vec![PathBuf::from(&input.path)],
-                            kind: None,
-                            config: config.clone(),
-                            out: root.cache_entry(&input.key),
-                            overwrite: true,
-                            keep_going: false,
-                            shard: None,
-                        };
-                        if let Err(error) = dpdata_ingest::ingest(&request) {
-                            failed.push((*input, error));
+    let (failed, cached): (Vec<(&BuildInput, dpdata_ingest::Error)>, _) =
+        std::thread::scope(|scope| {
+            let workers: Vec<_> = (0..threads.min(uncached.len()))
+                .map(|_| {
+                    scope.spawn(|| {
+                        let mut failed = Vec::new();
+                        loop {
+                            let at = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            let Some(input) = uncached.get(at) else {
+                                return failed;
+                            };
+                            let request = IngestRequest {
+                                inputs: vec![PathBuf::from(&input.path)],
+                                kind: None,
+                                config: config.clone(),
+                                out: root.cache_entry(&input.key),
+                                overwrite: true,
+                                keep_going: false,
+                                shard: None,
+                            };
+                            if let Err(error) = dpdata_ingest::ingest(&request) {
+                                failed.push((*input, error));
+                            }
                         }
-                    }
+                    })
                 })
-            })
-            .collect();
-        let mut failed: Vec<_> = workers
-            .into_iter()
-            .flat_map(|w| w.join().unwrap_or_default())
-            .collect();
-        failed.sort_by_key(|(input, _)| input.path.clone());
-        failed
-    });
+                .collect();
+            let ingesting: BTreeSet<&str> = uncached.iter().map(|i| i.key.as_str()).collect();
+            let cached: BTreeMap<&str, dpdata_ingest::Result<Part>> = inputs
+                .par_iter()
+                .filter(|i| {
+                    !ingesting.contains(i.key.as_str()) && !root.cache_error(&i.key).is_file()
+                })
+                .map(|i| (i.key.as_str(), Part::open(&root.cache_entry(&i.key))))
+                .collect();
+            let mut failed: Vec<_> = workers
+                .into_iter()
+                .flat_map(|w| w.join().unwrap_or_default())
+                .collect();
+            failed.sort_by_key(|(input, _)| input.path.clone());
+            (failed, cached)
+        });
     for (input, error) in failed {
         let skipped = SkippedInput {
             path: input.path.clone(),
@@ -283,16 +294,28 @@ pub fn rebuild(path: &Path, dry_run: bool) -> anyhow::Result<RebuildReport> {
             &serde_json::to_vec(&skipped)?,
         )?;
     }
-    let mut parts = Vec::new();
+    let mut kept = Vec::new();
     for input in &inputs {
         let error = root.cache_error(&input.key);
         match std::fs::read(&error) {
             Ok(bytes) => report.skipped.push(
                 serde_json::from_slice(&bytes).with_context(|| format!("{}", error.display()))?,
             ),
-            Err(_) => parts.push(root.cache_entry(&input.key)),
+            Err(_) => kept.push(input),
         }
     }
+    // The inputs just ingested are opened now.
+    let mut opened = cached;
+    let fresh: Vec<_> = kept
+        .par_iter()
+        .filter(|i| !opened.contains_key(i.key.as_str()))
+        .map(|i| (i.key.as_str(), Part::open(&root.cache_entry(&i.key))))
+        .collect();
+    opened.extend(fresh);
+    let parts = kept
+        .iter()
+        .filter_map(|i| opened.remove(i.key.as_str()))
+        .collect::<dpdata_ingest::Result<Vec<_>>>()?;
     report.inputs = inputs.clone();
     if parts.is_empty() {
         anyhow::bail!(
@@ -308,11 +331,7 @@ pub fn rebuild(path: &Path, dry_run: bool) -> anyhow::Result<RebuildReport> {
         None => build.clone(),
         Some(_) => root.path().join("work").join(&id),
     };
-    let written = dpdata_ingest::merge::merge(&MergeRequest {
-        parts,
-        out: merged.clone(),
-        overwrite: true,
-    })?;
+    let written = merge_parts(parts, &merged, true)?;
     (report.episodes, report.frames) = (written.episodes, written.frames);
     if let Some(augment) = &pipeline.augment {
         let request = crate::cli::augment_request(&merged, &build, augment, true)?;

@@ -123,6 +123,18 @@ fn rebuilds_read_only_new_and_changed_inputs_and_equal_one_ingest() {
     assert_eq!(again["read"], serde_json::json!([]));
     assert_eq!(again["build"], "b000001");
 
+    // A touched log (the same bytes, a new modification time) is read again, and not ingested.
+    let touched = logs.join("episode_000011.mcap");
+    std::fs::File::options()
+        .write(true)
+        .open(&touched)
+        .and_then(|f| f.set_modified(std::time::SystemTime::now() + Duration::from_secs(5)))
+        .expect("touch");
+    let after_touch = rebuild(&pipeline, &[]);
+    assert_eq!(after_touch["status"], "unchanged");
+    assert_eq!(strings(&after_touch["read"]), [s(&touched)]);
+    assert_eq!(after_touch["ingested"], serde_json::json!([]));
+
     // One log changed and one added: only those two are read and ingested.
     let changed = logs.join("episode_000007.mcap");
     let added = logs.join("episode_000050.mcap");

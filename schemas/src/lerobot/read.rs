@@ -8,7 +8,8 @@ use serde_json::Value;
 
 use super::info::{expand_template, CodebaseVersion, FeatureInfo, Info, DEFAULT_COLUMNS};
 use crate::arrow_util::{
-    column, read_parquet, read_parquet_footer, read_parquet_rows, to_f32_values, to_i64_values,
+    column, read_parquet, read_parquet_columns, read_parquet_footer, read_parquet_rows,
+    to_f32_values, to_i64_values,
 };
 use crate::episode::{Column, DatasetSpec, Episode, EpisodeOrigin, FeatureShape, FeatureSpec};
 use crate::images::{decode, encode_png, is_png};
@@ -415,10 +416,16 @@ fn read_episodes_parquet(root: &Path, info: &Info) -> Result<Vec<EpisodeEntry>> 
             "no episode metadata parquet files (meta/episodes/chunk-*/file-*.parquet)",
         ));
     }
+    const NEEDED: [&str; 5] = [
+        "episode_index",
+        "length",
+        "data/chunk_index",
+        "data/file_index",
+        "tasks",
+    ];
     let mut episodes = Vec::new();
     for path in files {
-        let (_, batches) = read_parquet(&path)?;
-        for batch in &batches {
+        for batch in &read_parquet_columns(&path, &NEEDED)? {
             let ints = |name: &str| -> Result<Vec<i64>> {
                 to_i64_values(column(batch, name, &path)?, name, &path)
             };
