@@ -13,7 +13,7 @@ DEMO := demo-out
 RERUN_VERSION := 0.36.3
 SKIPS := $(CARGO_TARGET_DIR)/dpdata-skips.log
 
-.PHONY: venv blas torch-venv gnu-time demo screenshot test bench clean
+.PHONY: venv blas ffmpeg torch-venv gnu-time demo screenshot test bench clean
 
 $(VENV)/.installed: requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
@@ -29,7 +29,14 @@ blas:
 	@/sbin/ldconfig -p | grep -q 'libopenblas\.so\.0' || apt-get install -y --no-install-recommends libopenblas0-pthread \
 		|| echo "note: OpenBLAS not installed; the trainer uses gemm's kernels"
 
-demo: venv blas
+# FFmpeg's ffmpeg and ffprobe, which read LeRobot video features (schemas/src/video/): Debian's
+# ffmpeg package (libdav1d, libsvtav1, H.264, HEVC) when they are missing.
+ffmpeg:
+	@command -v ffmpeg > /dev/null && command -v ffprobe > /dev/null || apt-get install -y --no-install-recommends ffmpeg \
+		|| (apt-get update && apt-get install -y --no-install-recommends ffmpeg) \
+		|| echo "note: FFmpeg not installed; LeRobot video features cannot be read"
+
+demo: venv blas ffmpeg
 	cargo build --bin dpdata
 	$(BIN) sample-data --out $(DEMO)/logs --overwrite
 	$(BIN) inspect $(DEMO)/logs/episode_000000.mcap
@@ -54,7 +61,7 @@ screenshot: venv
 	@ls /usr/share/vulkan/icd.d/lvp_icd.*.json > /dev/null 2>&1 || apt-get install -y --no-install-recommends mesa-vulkan-drivers libvulkan1
 	$(PY) viz/scripts/screenshot.py $(DEMO)/demo.rrd $(DEMO)/demo.png
 
-test: venv blas
+test: venv blas ffmpeg
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets --features dpdata-train/reference -- -D warnings
 	@rm -f $(SKIPS) $(CARGO_TARGET_DIR)/dpdata-test.sid; status=0; \
@@ -80,7 +87,7 @@ torch-venv: $(TORCH_VENV)/.installed
 gnu-time:
 	@test -x /usr/bin/time || apt-get install -y --no-install-recommends time
 
-bench: venv blas torch-venv gnu-time
+bench: venv blas ffmpeg torch-venv gnu-time
 	cargo build --release --bin dpdata
 	cargo build --workspace --benches
 	$(PY) bench/train_step.py --ours "$$(ls -t $(CARGO_TARGET_DIR)/debug/deps/train_step-* | grep -v '\.d$$' | head -1)" --torch-python $(TORCH_VENV)/bin/python

@@ -217,6 +217,19 @@ pub fn column<'a>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a
         .ok_or_else(|| Error::format(path, format!("missing column `{name}`")))
 }
 
+/// A float64 (or float32) array as f64 values: times, which f32 would round.
+pub fn to_f64_values(array: &dyn Array, what: &str, path: &Path) -> Result<Vec<f64>> {
+    use arrow::array::AsArray;
+    use arrow::datatypes as t;
+    match array.data_type() {
+        DataType::Float64 => Ok(array.as_primitive::<t::Float64Type>().values().to_vec()),
+        _ => Ok(to_f32_values(array, what, path)?
+            .into_iter()
+            .map(f64::from)
+            .collect()),
+    }
+}
+
 /// Any numeric (or boolean) array as f32 values; lists are flattened.
 pub fn to_f32_values(array: &dyn Array, what: &str, path: &Path) -> Result<Vec<f32>> {
     use arrow::array::AsArray;

@@ -26,6 +26,10 @@ pub struct Config {
     /// `robot_type` written to `meta/info.json`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub robot_type: Option<String>,
+    /// LeRobot video inputs: how far (seconds) a decoded frame may lie from `from_timestamp +
+    /// timestamp` (LeRobot's `tolerance_s`; 1e-4 when unset).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub video_tolerance_s: Option<f64>,
     /// Output features by name (`observation.state`, `action`, `observation.image`, ...). Empty means
     /// every feature of a LeRobot source passes through unchanged.
     #[serde(default, deserialize_with = "deserialize_features")]

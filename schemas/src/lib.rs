@@ -28,6 +28,7 @@ pub mod rng;
 pub mod sample_task;
 pub mod selection;
 pub mod stats;
+pub mod video;
 
 pub use config::Config;
 pub use dataset::{DatasetWriter, Provenance, WrittenDataset};

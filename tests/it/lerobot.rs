@@ -17,17 +17,18 @@ fn round_trip(kind: &str) {
     assert_eq!(report["episodes"], 3);
     assert_eq!(report["frames"], 23 + 17 + 30);
     assert_eq!(report["chunk_rows"], (23 - 7) + (17 - 7) + (30 - 7));
-    let warnings = report["inputs"][0]["warnings"].to_string();
-    assert!(
-        warnings.contains("observation.images.front"),
-        "the video feature is reported as skipped: {warnings}"
-    );
     let check = json(&run_python(
         &python,
         "check_dataset.py",
         &[out.to_str().expect("path"), input.to_str().expect("path")],
     ));
     assert_eq!(check["rows"], 70);
+    // The video camera (PyAV's lossless H.264) reads with every frame as PyAV decodes it.
+    assert_eq!(check["videos"]["observation.images.front"]["frames"], 70);
+    assert_eq!(
+        check["videos"]["observation.images.front"]["max_abs_diff"],
+        0
+    );
     assert_eq!(check["datasets_features"]["observation.state"], "List");
     assert_eq!(
         check["datasets_features"]["observation.images.wrist"],
@@ -133,14 +134,25 @@ fn real_g1_v21_dataset_reads_with_its_values() {
         Some(26),
         "names as a list of lists are flattened"
     );
-    assert!(dataset.skipped.iter().any(|s| s.contains("video")));
+    assert_eq!(dataset.videos, ["observation.images.cam_high"]);
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("g1");
-    let report = ingest_json(&input, None, &out);
+    // The camera's video of episode 0 is not in the fixture: state and action only.
+    let config = dir.path().join("g1.toml");
+    std::fs::write(
+        &config,
+        "[features.\"observation.state\"]\narray = \"observation.state\"\n\
+         [features.action]\narray = \"action\"\n",
+    )
+    .expect("config");
+    let report = ingest_json(&input, Some(&config), &out);
     assert_eq!(report["frames"], 1215);
     // The values we wrote equal the values in the source parquet, frame by frame.
     let ours = LeRobotDataset::open(&out).expect("open ours");
-    let source_states = vector_values(&dataset, "observation.state");
+    let source_states = vector_values(
+        &dataset.with_features(&["observation.state".into()]),
+        "observation.state",
+    );
     let our_states = vector_values(&ours, "observation.state");
     assert_eq!(source_states.len(), 1215 * 26);
     assert_eq!(our_states, source_states);

@@ -17,5 +17,6 @@ mod modes;
 mod pusht;
 mod rebuild;
 mod train;
+mod video;
 mod viz;
 mod zarr;

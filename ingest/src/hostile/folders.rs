@@ -159,7 +159,8 @@ fn build_lerobot() -> Result<Template, String> {
 /// the source ingest uses.
 pub fn lerobot(data: &[u8]) -> Result<Outcome, String> {
     lerobot_template().with_input(data, |root| {
-        let source = LeRobotSource::open(root).map_err(|e| e.to_string())?;
+        let source = LeRobotSource::open(root, &dpdata_schemas::Config::default())
+            .map_err(|e| e.to_string())?;
         read_all(&source)
     })
 }

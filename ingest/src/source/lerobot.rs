@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use dpdata_schemas::lerobot::LeRobotDataset;
-use dpdata_schemas::{Column, Episode, FeatureShape};
+use dpdata_schemas::{Column, Config, Episode, FeatureShape};
 use rayon::prelude::*;
 
 use super::{ArraySource, BuildEpisode, RawEpisode, EPISODE_BATCH};
@@ -17,16 +17,25 @@ pub struct LeRobotSource {
 }
 
 impl LeRobotSource {
-    /// Opens a LeRobot dataset.
-    pub fn open(path: &Path) -> Result<LeRobotSource> {
-        Ok(LeRobotSource {
-            dataset: LeRobotDataset::open(path)?,
-        })
+    /// Opens a LeRobot dataset; its video frames are taken within `config.video_tolerance_s`.
+    pub fn open(path: &Path, config: &Config) -> Result<LeRobotSource> {
+        let mut dataset = LeRobotDataset::open(path)?;
+        if let Some(tolerance) = config.video_tolerance_s {
+            if !(tolerance.is_finite() && tolerance >= 0.0) {
+                return Err(dpdata_schemas::Error::config(
+                    "video_tolerance_s",
+                    format!("{tolerance} is not a time in seconds (0 or more)"),
+                )
+                .into());
+            }
+            dataset.video_tolerance_s = tolerance;
+        }
+        Ok(LeRobotSource { dataset })
     }
 
-    /// The columns of an episode read from the dataset, by feature name.
-    fn columns(&self, episode: Episode) -> Vec<(String, SourceColumn)> {
-        self.dataset
+    /// The columns of an episode read from `dataset`, by feature name.
+    fn columns(dataset: &LeRobotDataset, episode: Episode) -> Vec<(String, SourceColumn)> {
+        dataset
             .spec
             .features
             .iter()
@@ -83,11 +92,13 @@ impl ArraySource for LeRobotSource {
     fn episodes(
         &self,
         index: usize,
-        _needed: &[String],
+        needed: &[String],
         range: Option<std::ops::Range<usize>>,
         build: &BuildEpisode<'_>,
         sink: &mut dyn FnMut(Vec<Episode>) -> Result<()>,
     ) -> Result<Vec<String>> {
+        // Only the features the mapping uses are read: a camera it leaves out is not decoded.
+        let dataset = self.dataset.with_features(needed);
         let mut pending: Vec<Episode> = Vec::new();
         let mut flush = |pending: &mut Vec<Episode>| -> Result<()> {
             let built = std::mem::take(pending)
@@ -96,7 +107,7 @@ impl ArraySource for LeRobotSource {
                     let (length, task, origin) =
                         (episode.length, episode.task.clone(), episode.origin.clone());
                     build(RawEpisode {
-                        columns: self.columns(episode),
+                        columns: Self::columns(&dataset, episode),
                         length,
                         task: Some(task),
                         origin,
@@ -105,17 +116,16 @@ impl ArraySource for LeRobotSource {
                 .collect::<Result<Vec<_>>>()?;
             sink(built)
         };
-        let range = range.unwrap_or(0..self.dataset.episodes.len());
-        self.dataset
-            .read_episode_range(range, index, |episode: Episode| -> Result<()> {
-                if episode.length > 0 {
-                    pending.push(episode);
-                }
-                if pending.len() == EPISODE_BATCH {
-                    flush(&mut pending)?;
-                }
-                Ok(())
-            })?;
+        let range = range.unwrap_or(0..dataset.episodes.len());
+        dataset.read_episode_range(range, index, |episode: Episode| -> Result<()> {
+            if episode.length > 0 {
+                pending.push(episode);
+            }
+            if pending.len() == EPISODE_BATCH {
+                flush(&mut pending)?;
+            }
+            Ok(())
+        })?;
         flush(&mut pending)?;
         Ok(Vec::new())
     }

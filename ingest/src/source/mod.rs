@@ -69,7 +69,7 @@ pub fn open_arrays(
     config: &Config,
 ) -> Result<Option<Box<dyn ArraySource>>> {
     Ok(match kind {
-        SourceKind::Lerobot => Some(Box::new(lerobot::LeRobotSource::open(path)?)),
+        SourceKind::Lerobot => Some(Box::new(lerobot::LeRobotSource::open(path, config)?)),
         SourceKind::Zarr => Some(Box::new(zarr::ZarrSource::open_mapped(path, config)?)),
         SourceKind::Mcap | SourceKind::Bag | SourceKind::Rosbag2 => None,
     })

@@ -92,6 +92,8 @@ pub struct Info {
     pub features: Vec<FeatureInfo>,
     /// Data path template.
     pub data_path: String,
+    /// Video path template (`video_path`), when the dataset has video features.
+    pub video_path: Option<String>,
     /// `chunks_size`.
     pub chunks_size: usize,
     /// `total_episodes`.
@@ -205,6 +207,10 @@ impl Info {
                 .and_then(Value::as_str)
                 .ok_or("missing `data_path`")?
                 .to_string(),
+            video_path: value
+                .get("video_path")
+                .and_then(Value::as_str)
+                .map(str::to_string),
             chunks_size: as_usize("chunks_size").unwrap_or(CHUNKS_SIZE),
             total_episodes: as_usize("total_episodes").unwrap_or(0),
             total_frames: as_usize("total_frames").unwrap_or(0),

@@ -9,10 +9,11 @@ use serde_json::Value;
 use super::info::{expand_template, CodebaseVersion, FeatureInfo, Info, DEFAULT_COLUMNS};
 use crate::arrow_util::{
     column, read_parquet, read_parquet_columns, read_parquet_footer, read_parquet_rows,
-    to_f32_values, to_i64_values,
+    to_f32_values, to_f64_values, to_i64_values,
 };
 use crate::episode::{Column, DatasetSpec, Episode, EpisodeOrigin, FeatureShape, FeatureSpec};
 use crate::images::{decode, encode_png, is_png};
+use crate::video::{frames_at, DEFAULT_TOLERANCE_S};
 use crate::{Error, Result};
 use parquet::arrow::arrow_reader::ArrowReaderMetadata;
 
@@ -27,6 +28,18 @@ pub struct EpisodeEntry {
     pub tasks: Vec<String>,
     /// The data file holding its frames.
     pub data_file: PathBuf,
+    /// Where each video feature's frames are, in [`LeRobotDataset::videos`] order.
+    pub videos: Vec<VideoSegment>,
+}
+
+/// Where one episode's frames of a video feature are: a file and the time in it of the episode's
+/// first frame (v3.0's `from_timestamp`; 0 in v2.x, one file per episode).
+#[derive(Debug, Clone, PartialEq)]
+pub struct VideoSegment {
+    /// The video file.
+    pub file: PathBuf,
+    /// Seconds into the file at which the episode starts.
+    pub from_s: f64,
 }
 
 /// An opened LeRobot dataset.
@@ -44,6 +57,10 @@ pub struct LeRobotDataset {
     pub spec: DatasetSpec,
     /// Features that are declared but not read, and why.
     pub skipped: Vec<String>,
+    /// The features stored as video (read as images), in spec order.
+    pub videos: Vec<String>,
+    /// How far (seconds) a decoded video frame may lie from the time asked for.
+    pub video_tolerance_s: f64,
 }
 
 fn is_default_column(name: &str) -> bool {
@@ -52,15 +69,11 @@ fn is_default_column(name: &str) -> bool {
 
 fn feature_spec(f: &FeatureInfo) -> std::result::Result<FeatureSpec, String> {
     match f.dtype.as_str() {
-        "video" => Err(format!(
-            "video feature `{}` skipped: dpdata does not decode video yet",
-            f.name
-        )),
         "string" | "language" => Err(format!(
             "{} feature `{}` skipped: not a number",
             f.dtype, f.name
         )),
-        "image" => {
+        "image" | "video" => {
             let channel_first = f
                 .names
                 .as_ref()
@@ -71,8 +84,8 @@ fn feature_spec(f: &FeatureInfo) -> std::result::Result<FeatureSpec, String> {
                 ([h, w, c], false) => (*h, *w, *c),
                 _ => {
                     return Err(format!(
-                        "image feature `{}` has shape {:?}, not [H, W, C]",
-                        f.name, f.shape
+                        "{} feature `{}` has shape {:?}, not [H, W, C]",
+                        f.dtype, f.name, f.shape
                     ))
                 }
             };
@@ -98,18 +111,25 @@ impl LeRobotDataset {
                 Err(why) => skipped.push(why),
             }
         }
+        let videos: Vec<String> = info
+            .features
+            .iter()
+            .filter(|f| f.dtype == "video" && features.iter().any(|s| s.name == f.name))
+            .map(|f| f.name.clone())
+            .collect();
         let spec = DatasetSpec {
             fps: info.fps,
             robot_type: info.robot_type.clone(),
             features,
         };
         let (tasks, episodes) = match info.version {
-            CodebaseVersion::V20 | CodebaseVersion::V21 => {
-                (read_tasks_jsonl(root)?, read_episodes_jsonl(root, &info)?)
-            }
+            CodebaseVersion::V20 | CodebaseVersion::V21 => (
+                read_tasks_jsonl(root)?,
+                read_episodes_jsonl(root, &info, &videos)?,
+            ),
             CodebaseVersion::V30 => (
                 read_tasks_parquet(root)?,
-                read_episodes_parquet(root, &info)?,
+                read_episodes_parquet(root, &info, &videos)?,
             ),
         };
         Ok(LeRobotDataset {
@@ -119,7 +139,32 @@ impl LeRobotDataset {
             episodes,
             spec,
             skipped,
+            videos,
+            video_tolerance_s: DEFAULT_TOLERANCE_S,
         })
+    }
+
+    /// The dataset reading only the features named in `names` (in spec order): a video feature
+    /// left out is not decoded.
+    pub fn with_features(&self, names: &[String]) -> LeRobotDataset {
+        let keep = |name: &String| names.contains(name);
+        let positions: Vec<usize> = self
+            .videos
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| keep(v))
+            .map(|(i, _)| i)
+            .collect();
+        let mut dataset = self.clone();
+        dataset.spec.features.retain(|f| keep(&f.name));
+        dataset.videos.retain(keep);
+        for entry in &mut dataset.episodes {
+            entry.videos = positions
+                .iter()
+                .filter_map(|&i| entry.videos.get(i).cloned())
+                .collect();
+        }
+        dataset
     }
 
     /// Total frames over the listed episodes.
@@ -186,6 +231,12 @@ impl LeRobotDataset {
         let n = table.num_rows();
         let mut columns = Vec::with_capacity(self.spec.features.len());
         for feature in &self.spec.features {
+            if let Some(video) = self.videos.iter().position(|v| *v == feature.name) {
+                columns.push(Column::Image(
+                    self.video_frames(entry, video, feature, table, path)?,
+                ));
+                continue;
+            }
             let array = column(table, &feature.name, path)?;
             columns.push(match feature.shape {
                 FeatureShape::Vector { dim } => {
@@ -223,6 +274,67 @@ impl LeRobotDataset {
             columns,
             origin,
         })
+    }
+
+    /// An episode's frames of the video feature `video` (its place in `videos`), decoded at each
+    /// row's `timestamp` after the segment's start, as PNG.
+    fn video_frames(
+        &self,
+        entry: &EpisodeEntry,
+        video: usize,
+        feature: &FeatureSpec,
+        table: &RecordBatch,
+        path: &Path,
+    ) -> Result<Vec<Vec<u8>>> {
+        let FeatureShape::Image {
+            height,
+            width,
+            channels,
+        } = feature.shape
+        else {
+            return Err(Error::format(
+                path,
+                format!("`{}` is not an image", feature.name),
+            ));
+        };
+        if channels != 3 {
+            return Err(Error::format(
+                path,
+                format!(
+                    "video feature `{}` has {channels} channels; dpdata decodes RGB video (3)",
+                    feature.name
+                ),
+            ));
+        }
+        let segment = entry.videos.get(video).ok_or_else(|| {
+            Error::format(
+                path,
+                format!(
+                    "episode {} lists no file for `{}`",
+                    entry.index, feature.name
+                ),
+            )
+        })?;
+        let timestamps = to_f32_values(
+            column(table, "timestamp", path)?.as_ref(),
+            "timestamp",
+            path,
+        )?;
+        let times: Vec<f64> = timestamps
+            .iter()
+            .map(|t| segment.from_s + f64::from(*t))
+            .collect();
+        let context = format!("episode {} of `{}`", entry.index, feature.name);
+        frames_at(
+            &segment.file,
+            &times,
+            (width, height),
+            self.video_tolerance_s,
+            &context,
+        )?
+        .iter()
+        .map(|pixels| encode_png(pixels, width, height, 3))
+        .collect()
     }
 
     fn images(&self, array: &dyn Array, name: &str, path: &Path) -> Result<Vec<Vec<u8>>> {
@@ -330,7 +442,47 @@ fn string_list(value: Option<&Value>) -> Vec<String> {
         .unwrap_or_default()
 }
 
-fn read_episodes_jsonl(root: &Path, info: &Info) -> Result<Vec<EpisodeEntry>> {
+/// `video_path`, when the dataset has video features (which need it).
+fn video_template<'a>(root: &Path, info: &'a Info, videos: &[String]) -> Result<Option<&'a str>> {
+    match (videos.first(), info.video_path.as_deref()) {
+        (None, _) => Ok(None),
+        (Some(_), Some(template)) => Ok(Some(template)),
+        (Some(name), None) => Err(Error::format(
+            root.join("meta/info.json"),
+            format!("video feature `{name}` but no `video_path`"),
+        )),
+    }
+}
+
+/// The v2.x file of each video feature of episode `index` (one file per episode, from 0 s).
+fn v2_video_segments(
+    root: &Path,
+    info: &Info,
+    videos: &[String],
+    index: usize,
+    chunk: usize,
+) -> Result<Vec<VideoSegment>> {
+    let Some(template) = video_template(root, info, videos)? else {
+        return Ok(Vec::new());
+    };
+    let file = expand_template(
+        template,
+        &[
+            ("episode_chunk", chunk),
+            ("episode_index", index),
+            ("chunk_index", chunk),
+        ],
+    );
+    Ok(videos
+        .iter()
+        .map(|name| VideoSegment {
+            file: root.join(file.replace("{video_key}", name)),
+            from_s: 0.0,
+        })
+        .collect())
+}
+
+fn read_episodes_jsonl(root: &Path, info: &Info, videos: &[String]) -> Result<Vec<EpisodeEntry>> {
     let path = root.join("meta/episodes.jsonl");
     let mut episodes = Vec::new();
     for line in read_jsonl(&path)? {
@@ -355,6 +507,7 @@ fn read_episodes_jsonl(root: &Path, info: &Info) -> Result<Vec<EpisodeEntry>> {
             length,
             tasks: string_list(line.get("tasks")),
             data_file: root.join(file),
+            videos: v2_video_segments(root, info, videos, index, chunk)?,
         });
     }
     episodes.sort_by_key(|e| e.index);
@@ -407,7 +560,7 @@ fn read_tasks_parquet(root: &Path) -> Result<Vec<String>> {
     Ok(tasks)
 }
 
-fn read_episodes_parquet(root: &Path, info: &Info) -> Result<Vec<EpisodeEntry>> {
+fn read_episodes_parquet(root: &Path, info: &Info, videos: &[String]) -> Result<Vec<EpisodeEntry>> {
     let dir = root.join("meta/episodes");
     let files = parquet_files_under(&dir)?;
     if files.is_empty() {
@@ -416,16 +569,24 @@ fn read_episodes_parquet(root: &Path, info: &Info) -> Result<Vec<EpisodeEntry>> 
             "no episode metadata parquet files (meta/episodes/chunk-*/file-*.parquet)",
         ));
     }
-    const NEEDED: [&str; 5] = [
+    let video_columns = |name: &str| {
+        ["chunk_index", "file_index", "from_timestamp"].map(|key| format!("videos/{name}/{key}"))
+    };
+    let mut needed: Vec<String> = [
         "episode_index",
         "length",
         "data/chunk_index",
         "data/file_index",
         "tasks",
-    ];
+    ]
+    .map(str::to_string)
+    .to_vec();
+    needed.extend(videos.iter().flat_map(|v| video_columns(v)));
+    let needed: Vec<&str> = needed.iter().map(String::as_str).collect();
+    let video_template = video_template(root, info, videos)?;
     let mut episodes = Vec::new();
     for path in files {
-        for batch in &read_parquet_columns(&path, &NEEDED)? {
+        for batch in &read_parquet_columns(&path, &needed)? {
             let ints = |name: &str| -> Result<Vec<i64>> {
                 to_i64_values(column(batch, name, &path)?, name, &path)
             };
@@ -438,6 +599,17 @@ fn read_episodes_parquet(root: &Path, info: &Info) -> Result<Vec<EpisodeEntry>> 
             let tasks = batch
                 .column_by_name("tasks")
                 .and_then(|t| t.as_list_opt::<i32>().cloned());
+            // Per video feature: chunk, file and start time of every row.
+            let mut segments = Vec::new();
+            for name in videos {
+                let [chunk, file, from] = video_columns(name);
+                segments.push((
+                    name,
+                    ints(&chunk)?,
+                    ints(&file)?,
+                    to_f64_values(column(batch, &from, &path)?, &from, &path)?,
+                ));
+            }
             for row in 0..batch.num_rows() {
                 let task_list = tasks
                     .as_ref()
@@ -456,11 +628,28 @@ fn read_episodes_parquet(root: &Path, info: &Info) -> Result<Vec<EpisodeEntry>> 
                         ("file_index", file[row] as usize),
                     ],
                 );
+                let videos = segments
+                    .iter()
+                    .map(|(name, chunk, file, from)| {
+                        let file = expand_template(
+                            video_template.unwrap_or_default(),
+                            &[
+                                ("chunk_index", chunk[row] as usize),
+                                ("file_index", file[row] as usize),
+                            ],
+                        );
+                        VideoSegment {
+                            file: root.join(file.replace("{video_key}", name)),
+                            from_s: from[row],
+                        }
+                    })
+                    .collect();
                 episodes.push(EpisodeEntry {
                     index: index[row] as usize,
                     length: length[row] as usize,
                     tasks: task_list,
                     data_file: root.join(data),
+                    videos,
                 });
             }
         }

@@ -17,7 +17,8 @@ use dpdata_schemas::FeatureShape;
 
 use report::{
     AttachmentRow, BagReport, ChannelRow, ChunksSummary, Column, DatasetReport, Inspected, Lengths,
-    McapFolderReport, McapReport, MetadataRow, Normalize, ZarrReport,
+    McapFolderReport, McapReport, MetadataRow, Normalize, VideoEpisodeRow, VideoFileRow,
+    VideoReport, ZarrReport,
 };
 
 /// Describes `path` and prints it.
@@ -64,7 +65,12 @@ fn describe_dataset(path: &Path) -> anyhow::Result<DatasetReport> {
                 channels,
             } => Column {
                 name: f.name.clone(),
-                dtype: "image".into(),
+                dtype: if dataset.videos.contains(&f.name) {
+                    "video"
+                } else {
+                    "image"
+                }
+                .into(),
                 shape: vec![u64::from(*height), u64::from(*width), u64::from(*channels)],
                 names: None,
             },
@@ -84,6 +90,7 @@ fn describe_dataset(path: &Path) -> anyhow::Result<DatasetReport> {
         tasks: dataset.tasks.clone(),
         features,
         skipped_features: dataset.skipped.clone(),
+        videos: describe_videos(&dataset)?,
         chunks: None,
         stats: None,
         lineage: None,
@@ -133,6 +140,65 @@ fn describe_dataset(path: &Path) -> anyhow::Result<DatasetReport> {
         }
     }
     Ok(report)
+}
+
+/// Each video feature's stream, files (probed) and episode ranges.
+fn describe_videos(dataset: &LeRobotDataset) -> anyhow::Result<Vec<VideoReport>> {
+    let relative = |file: &Path| {
+        file.strip_prefix(&dataset.root)
+            .unwrap_or(file)
+            .display()
+            .to_string()
+    };
+    let mut reports = Vec::new();
+    for (v, feature) in dataset.videos.iter().enumerate() {
+        let mut files: Vec<&Path> = Vec::new();
+        let mut episodes = Vec::new();
+        for entry in &dataset.episodes {
+            let Some(segment) = entry.videos.get(v) else {
+                continue;
+            };
+            if !files.contains(&segment.file.as_path()) {
+                files.push(&segment.file);
+            }
+            episodes.push(VideoEpisodeRow {
+                episode: entry.index,
+                file: relative(&segment.file),
+                from_s: segment.from_s,
+                to_s: segment.from_s + entry.length as f64 / f64::from(dataset.info.fps),
+                exists: segment.file.is_file(),
+            });
+        }
+        let probed: Vec<(&Path, dpdata_schemas::video::VideoInfo)> = files
+            .iter()
+            .filter(|f| f.is_file())
+            .map(|f| Ok((*f, dpdata_schemas::video::probe(f)?)))
+            .collect::<anyhow::Result<_>>()?;
+        let Some((_, first)) = probed.first() else {
+            anyhow::bail!(
+                "{}: none of the files of video feature `{feature}` exists",
+                dataset.root.display()
+            );
+        };
+        reports.push(VideoReport {
+            feature: feature.clone(),
+            codec: first.codec.clone(),
+            pix_fmt: first.pix_fmt.clone(),
+            width: first.width,
+            height: first.height,
+            fps: first.fps,
+            files: probed
+                .iter()
+                .map(|(file, info)| VideoFileRow {
+                    path: relative(file),
+                    bytes: info.bytes,
+                    duration_s: info.duration_s,
+                })
+                .collect(),
+            episodes,
+        });
+    }
+    Ok(reports)
 }
 
 fn describe_mcap(path: &Path) -> anyhow::Result<McapReport> {

@@ -94,6 +94,9 @@ pub struct DatasetReport {
     pub features: Vec<Column>,
     /// Features declared but not read, and why.
     pub skipped_features: Vec<String>,
+    /// The features stored as video: their streams, files and episode time ranges.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub videos: Vec<VideoReport>,
     /// The chunk table (dpdata datasets).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub chunks: Option<ChunksSummary>,
@@ -106,6 +109,100 @@ pub struct DatasetReport {
     /// `dpdata/report.json` as written.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub report: Option<Value>,
+}
+
+/// A video feature: the stream (as `ffprobe` reads the first file), its files and where each episode is.
+#[derive(Debug, Serialize)]
+pub struct VideoReport {
+    /// The feature.
+    pub feature: String,
+    /// Codec, pixel format, size and frame rate of the first file's stream.
+    pub codec: String,
+    /// Pixel format.
+    pub pix_fmt: String,
+    /// Width.
+    pub width: u32,
+    /// Height.
+    pub height: u32,
+    /// Frames per second.
+    pub fps: f64,
+    /// Every file, in order.
+    pub files: Vec<VideoFileRow>,
+    /// Every episode's file and time range in it.
+    pub episodes: Vec<VideoEpisodeRow>,
+}
+
+/// One video file.
+#[derive(Debug, Serialize)]
+pub struct VideoFileRow {
+    /// Relative to the dataset root.
+    pub path: String,
+    /// Bytes.
+    pub bytes: u64,
+    /// Duration, seconds.
+    pub duration_s: f64,
+}
+
+/// Where one episode's frames are.
+#[derive(Debug, Serialize)]
+pub struct VideoEpisodeRow {
+    /// Episode index.
+    pub episode: usize,
+    /// The file, relative to the dataset root.
+    pub file: String,
+    /// Seconds into the file of its first frame.
+    pub from_s: f64,
+    /// `from_s` plus its length over fps.
+    pub to_s: f64,
+    /// Whether the file exists.
+    pub exists: bool,
+}
+
+/// Episode rows a text report lists per video feature (JSON has all).
+const VIDEO_EPISODES_SHOWN: usize = 10;
+
+impl Display for VideoReport {
+    fn fmt(&self, f: &mut Formatter<'_>) -> fmt::Result {
+        let bytes: u64 = self.files.iter().map(|file| file.bytes).sum();
+        writeln!(
+            f,
+            "    {}: {} {} {}x{} {:.3} fps, {} files, {:.1} MB",
+            self.feature,
+            self.codec,
+            self.pix_fmt,
+            self.width,
+            self.height,
+            self.fps,
+            self.files.len(),
+            bytes as f64 / 1e6
+        )?;
+        for file in &self.files {
+            writeln!(
+                f,
+                "      {}  {:.3} s  {} bytes",
+                file.path, file.duration_s, file.bytes
+            )?;
+        }
+        for e in self.episodes.iter().take(VIDEO_EPISODES_SHOWN) {
+            writeln!(
+                f,
+                "      episode {}: {} {:.4}-{:.4} s{}",
+                e.episode,
+                e.file,
+                e.from_s,
+                e.to_s,
+                if e.exists { "" } else { " (file missing)" }
+            )?;
+        }
+        if self.episodes.len() > VIDEO_EPISODES_SHOWN {
+            writeln!(
+                f,
+                "      ... {} more episodes (--json lists them)",
+                self.episodes.len() - VIDEO_EPISODES_SHOWN
+            )?;
+        }
+        Ok(())
+    }
 }
 
 /// The chunk spec and normalizers of a dpdata dataset.
@@ -488,6 +585,12 @@ impl Display for DatasetReport {
         columns_lines(f, "features", &self.features)?;
         for skipped in &self.skipped_features {
             writeln!(f, "  skipped: {skipped}")?;
+        }
+        if !self.videos.is_empty() {
+            writeln!(f, "  videos:")?;
+            for video in &self.videos {
+                video.fmt(f)?;
+            }
         }
         if let Some(c) = &self.chunks {
             let obs: Vec<String> = c

@@ -1,0 +1,283 @@
+//! Decoding: `ffmpeg` writes RGB frames to a pipe in presentation order, and its `showinfo` filter
+//! logs each frame's time, which pairs with the frame of the same rank.
+
+use std::io::{BufRead, BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdout, Command, Stdio};
+use std::sync::mpsc::{Receiver, Sender};
+use std::thread::JoinHandle;
+
+use super::Tools;
+use crate::{Error, Result};
+
+/// The lines of FFmpeg's log kept for an error message.
+const LOG_LINES_KEPT: usize = 20;
+
+/// One decoded frame's size and time, from its `showinfo` line.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct FrameInfo {
+    time: f64,
+    width: u32,
+    height: u32,
+}
+
+/// The decoded frames of one video file from a time on, in presentation order, as they come out
+/// of `ffmpeg`. Dropping it stops the process.
+pub struct FrameStream {
+    file: PathBuf,
+    child: Child,
+    stdout: BufReader<ChildStdout>,
+    frames: Receiver<FrameInfo>,
+    log: Option<JoinHandle<Vec<String>>>,
+    size: (u32, u32),
+}
+
+impl FrameStream {
+    /// Starts decoding `file`'s first video stream at the key frame at or before `start_s`
+    /// (seconds, the file's own times), as `width` x `height` RGB.
+    pub fn open(file: &Path, start_s: f64, width: u32, height: u32) -> Result<FrameStream> {
+        let tools = Tools::get(file)?;
+        if !file.is_file() {
+            return Err(Error::format(file, "the video file does not exist"));
+        }
+        let mut command = Command::new(&tools.ffmpeg);
+        command.args(["-hide_banner", "-nostdin", "-nostats", "-loglevel", "info"]);
+        command.args(["-copyts", "-noaccurate_seek"]);
+        if start_s > 0.0 {
+            command.arg("-ss").arg(format!("{start_s:.6}"));
+        }
+        command.arg("-i").arg(file);
+        command.args([
+            "-map",
+            "0:v:0",
+            "-vf",
+            "showinfo",
+            "-fps_mode",
+            "passthrough",
+        ]);
+        command.args(["-f", "rawvideo", "-pix_fmt", "rgb24", "pipe:1"]);
+        let mut child = command
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|e| Error::io(&tools.ffmpeg, e))?;
+        let (Some(stdout), Some(stderr)) = (child.stdout.take(), child.stderr.take()) else {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err(Error::format(file, "ffmpeg started without its pipes"));
+        };
+        let (sender, frames) = std::sync::mpsc::channel();
+        let log = std::thread::spawn(move || read_log(stderr, sender));
+        Ok(FrameStream {
+            file: file.to_path_buf(),
+            child,
+            stdout: BufReader::with_capacity(1 << 20, stdout),
+            frames,
+            log: Some(log),
+            size: (width, height),
+        })
+    }
+
+    /// The next frame: its time (seconds) and RGB pixels; `None` at the end of the stream.
+    pub fn next_frame(&mut self) -> Result<Option<(f64, Vec<u8>)>> {
+        let (width, height) = self.size;
+        let mut pixels = vec![0u8; width as usize * height as usize * 3];
+        let mut filled = 0;
+        while filled < pixels.len() {
+            match self.stdout.read(&mut pixels[filled..]) {
+                Ok(0) => break,
+                Ok(n) => filled += n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(Error::io(&self.file, e)),
+            }
+        }
+        if filled == 0 {
+            return self.finish().map(|()| None);
+        }
+        let Ok(info) = self.frames.recv() else {
+            return Err(self.failure("ffmpeg gave a frame without its time"));
+        };
+        if (info.width, info.height) != (width, height) {
+            return Err(Error::format(
+                &self.file,
+                format!(
+                    "its frames are {}x{}, the feature's shape says {width}x{height}",
+                    info.width, info.height
+                ),
+            ));
+        }
+        if filled < pixels.len() {
+            return Err(self.failure("ffmpeg stopped within a frame"));
+        }
+        Ok(Some((info.time, pixels)))
+    }
+
+    /// At the end of the output: an error if ffmpeg failed.
+    fn finish(&mut self) -> Result<()> {
+        match self.child.wait() {
+            Ok(status) if status.success() => Ok(()),
+            Ok(status) => Err(self.failure(&format!("ffmpeg failed ({status})"))),
+            Err(e) => Err(Error::io(&self.file, e)),
+        }
+    }
+
+    /// An error naming the file, with the end of ffmpeg's log.
+    fn failure(&mut self, what: &str) -> Error {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        let log = self
+            .log
+            .take()
+            .and_then(|l| l.join().ok())
+            .unwrap_or_default();
+        Error::format(&self.file, format!("{what}: {}", log.join(" | ")))
+    }
+}
+
+impl Drop for FrameStream {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        if let Some(log) = self.log.take() {
+            let _ = log.join();
+        }
+    }
+}
+
+/// Reads ffmpeg's log: each `showinfo` frame line goes to `frames`; the last other lines are kept.
+fn read_log(stderr: impl Read, frames: Sender<FrameInfo>) -> Vec<String> {
+    let mut kept = std::collections::VecDeque::new();
+    let mut time_base = None;
+    for line in BufReader::new(stderr).lines() {
+        let Ok(line) = line else { break };
+        if let Some(base) = showinfo_time_base(&line) {
+            time_base = Some(base);
+            continue;
+        }
+        match time_base.and_then(|base| showinfo_frame(&line, base)) {
+            Some(info) => {
+                let _ = frames.send(info);
+            }
+            None if line.contains("Parsed_showinfo") => {}
+            None => {
+                if kept.len() == LOG_LINES_KEPT {
+                    kept.pop_front();
+                }
+                kept.push_back(line.trim().to_string());
+            }
+        }
+    }
+    kept.into()
+}
+
+/// The value after `key` in a log line.
+fn field<'a>(line: &'a str, key: &str) -> Option<&'a str> {
+    let at = line.find(key)? + key.len();
+    line[at..].split_whitespace().next()
+}
+
+/// The time base `showinfo` states before the first frame (`config in time_base: 1/15360, ...`).
+fn showinfo_time_base(line: &str) -> Option<(i64, i64)> {
+    if !line.contains("Parsed_showinfo") {
+        return None;
+    }
+    let (num, den) = field(line, "config in time_base:")?
+        .trim_end_matches(',')
+        .split_once('/')?;
+    Some((num.parse().ok()?, den.parse().ok()?)).filter(|(_, den)| *den != 0)
+}
+
+/// The time and size of a `showinfo` frame line (`... n:  3 pts: 3072 pts_time:0.2 ... s:8x6 ...`):
+/// the time from the integer `pts` and the time base (`pts_time` has six digits only).
+fn showinfo_frame(line: &str, (num, den): (i64, i64)) -> Option<FrameInfo> {
+    if !line.contains("Parsed_showinfo") || !line.contains(" n:") {
+        return None;
+    }
+    let value = |key: &str| field(line, key);
+    let pts: i64 = value(" pts:")?.parse().ok()?;
+    let time = (pts as f64) * (num as f64) / (den as f64);
+    let (width, height) = value(" s:")?.split_once('x')?;
+    Some(FrameInfo {
+        time,
+        width: width.parse().ok()?,
+        height: height.parse().ok()?,
+    })
+}
+
+/// The RGB frames of `file` at `times` (seconds in the file, ascending): for each, the decoded frame
+/// within `tolerance_s` of it. A time with no such frame is an error that names `context`, the
+/// frame and the nearest decoded time. Only the frames from the key frame before the first time to
+/// the last time are decoded.
+pub fn frames_at(
+    file: &Path,
+    times: &[f64],
+    (width, height): (u32, u32),
+    tolerance_s: f64,
+    context: &str,
+) -> Result<Vec<Vec<u8>>> {
+    let Some(&first) = times.first() else {
+        return Ok(Vec::new());
+    };
+    let mut stream = FrameStream::open(file, (first - tolerance_s).max(0.0), width, height)?;
+    let mut out = Vec::with_capacity(times.len());
+    let mut current = stream.next_frame()?;
+    let mut previous: Option<f64> = None;
+    for (index, &time) in times.iter().enumerate() {
+        // Past the frames before this time.
+        while let Some((t, _)) = &current {
+            if *t >= time - tolerance_s {
+                break;
+            }
+            previous = Some(*t);
+            current = stream.next_frame()?;
+        }
+        match &current {
+            Some((t, pixels)) if (t - time).abs() <= tolerance_s => out.push(pixels.clone()),
+            found => {
+                let nearest = [previous, found.as_ref().map(|(t, _)| *t)]
+                    .into_iter()
+                    .flatten()
+                    .min_by(|a, b| (a - time).abs().total_cmp(&(b - time).abs()));
+                let nearest = match nearest {
+                    Some(t) => format!("the nearest decoded frame is at {t:.6} s"),
+                    None => "no frame decodes".to_string(),
+                };
+                return Err(Error::format(
+                    file,
+                    format!(
+                        "{context}, frame {index}: no frame within {tolerance_s} s of {time:.6} s; {nearest}"
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn showinfo_lines_parse() {
+        let line =
+            "[Parsed_showinfo_0 @ 0x5581] n:   3 pts:   3072 pts_time:0.2     duration:   1024 \
+                    duration_time:0.0666667 pos:  1234 fmt:gbrp sar:0/1 s:8x6 i:P iskey:0 type:B";
+        let config = "[Parsed_showinfo_0 @ 0x5581] config in time_base: 1/15360, frame_rate: 15/1";
+        assert_eq!(showinfo_time_base(config), Some((1, 15360)));
+        assert_eq!(
+            showinfo_frame(line, (1, 15360)),
+            Some(FrameInfo {
+                time: 0.2,
+                width: 8,
+                height: 6
+            })
+        );
+        assert_eq!(showinfo_frame(config, (1, 15360)), None);
+        assert_eq!(
+            showinfo_frame("frame=  10 fps=0.0 q=-0.0", (1, 15360)),
+            None
+        );
+    }
+}

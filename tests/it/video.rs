@@ -1,0 +1,210 @@
+//! LeRobot video features read through FFmpeg: datasets whose camera PyAV wrote as mp4 (lossless
+//! H.264 RGB, and AV1 with LeRobot's encoder settings, several episodes per file, a non-zero
+//! `from_timestamp`) ingest with every frame equal to PyAV's decode at the same time; a frame off
+//! its time, a missing file and a damaged one are errors that name them; the real G1 dataset's AV1
+//! camera decodes as PyAV decodes it.
+
+use sha2::{Digest, Sha256};
+
+use dpdata_schemas::images::decode;
+use dpdata_schemas::lerobot::LeRobotDataset;
+
+use crate::common::{dpdata, fixtures, ingest_json, json, make_input, python, run_python, s};
+
+const FRONT: &str = "observation.images.front";
+
+/// Ingests the input of `kind` and checks, with PyAV, every frame of the video camera.
+fn video_matches_pyav(kind: &str) -> serde_json::Value {
+    let Some(python) = python(kind) else {
+        return serde_json::Value::Null;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let input = make_input(&python, kind, dir.path());
+    let out = dir.path().join("out");
+    let report = ingest_json(&input, None, &out);
+    assert_eq!(report["frames"], 70);
+    let warnings = report["inputs"][0]["warnings"].to_string();
+    assert!(!warnings.contains(FRONT), "the camera is read: {warnings}");
+    let check = json(&run_python(
+        &python,
+        "check_dataset.py",
+        &[s(&out), s(&input)],
+    ));
+    assert_eq!(check["checked"][FRONT], "video");
+    assert_eq!(check["datasets_features"][FRONT], "Image");
+    let video = check["videos"][FRONT].clone();
+    assert_eq!(video["frames"], 70, "{video}");
+    video
+}
+
+#[test]
+fn lossless_h264_camera_ingests_with_every_frame_equal_to_pyav() {
+    let video = video_matches_pyav("lerobot-v30");
+    if video.is_null() {
+        return;
+    }
+    assert_eq!(video["max_abs_diff"], 0, "{video}");
+}
+
+#[test]
+fn inspect_shows_the_video_streams_files_and_episode_ranges() {
+    let Some(python) = python("inspect_shows_the_video_streams") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let input = make_input(&python, "lerobot-v30", dir.path());
+    let report = json(&crate::common::dpdata_ok(&["inspect", s(&input), "--json"]));
+    let video = &report["videos"][0];
+    assert_eq!(video["feature"], FRONT);
+    assert_eq!(video["codec"], "h264");
+    assert_eq!(
+        (video["width"].as_u64(), video["height"].as_u64()),
+        (Some(6), Some(8))
+    );
+    assert_eq!(video["fps"], 15.0);
+    let files = video["files"].as_array().expect("files");
+    assert_eq!(files.len(), 2);
+    assert!((files[0]["duration_s"].as_f64().expect("duration") - 40.0 / 15.0).abs() < 1e-3);
+    let episodes = video["episodes"].as_array().expect("episodes");
+    assert_eq!(episodes.len(), 3);
+    assert!((episodes[1]["from_s"].as_f64().expect("from") - 23.0 / 15.0).abs() < 1e-9);
+    assert_eq!(
+        episodes[2]["file"],
+        format!("videos/{FRONT}/chunk-000/file-001.mp4")
+    );
+    assert_eq!(episodes[2]["exists"], true);
+    let text = crate::common::dpdata_ok(&["inspect", s(&input)]);
+    assert!(text.contains("h264 gbrp 6x8 15.000 fps, 2 files"), "{text}");
+}
+
+#[test]
+fn av1_camera_ingests_as_pyav_decodes_it() {
+    let video = video_matches_pyav("lerobot-v30-av1");
+    if video.is_null() {
+        return;
+    }
+    // AV1 decoding is exact by the spec: FFmpeg's dav1d and PyAV's agree to the bit.
+    println!(
+        "AV1 64x64 camera, 70 frames: largest difference from PyAV {}, PSNR {}",
+        video["max_abs_diff"],
+        video["min_psnr_db"]
+            .as_f64()
+            .map_or("infinite (identical)".into(), |p| format!("{p:.1} dB"))
+    );
+    assert_eq!(video["max_abs_diff"], 0, "{video}");
+}
+
+#[test]
+fn a_frame_off_its_time_names_the_episode_frame_and_nearest_time() {
+    let Some(python) = python("a_frame_off_its_time") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let input = make_input(&python, "lerobot-v30-late-video", dir.path());
+    let out = dir.path().join("out");
+    let failed = dpdata(&["ingest", s(&input), "--out", s(&out)]);
+    assert!(!failed.status.success());
+    let error = String::from_utf8_lossy(&failed.stderr);
+    // Episode 1 starts at 23/15 s; its row says 0.01 s later.
+    assert!(
+        error.contains("file-000.mp4")
+            && error.contains(&format!("episode 1 of `{FRONT}`, frame 0"))
+            && error.contains("1.543333 s")
+            && error.contains("nearest decoded frame is at 1.533333 s"),
+        "{error}"
+    );
+    assert!(!out.exists(), "nothing is left behind");
+    // A wider tolerance takes the frames (LeRobot's tolerance_s).
+    let config = dir.path().join("tolerant.toml");
+    std::fs::write(&config, "video_tolerance_s = 0.02\n").expect("config");
+    let report = ingest_json(&input, Some(&config), &out);
+    assert_eq!(report["frames"], 70);
+}
+
+#[test]
+fn a_missing_or_damaged_video_file_is_an_error_naming_it() {
+    let Some(python) = python("a_missing_or_damaged_video_file") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let input = make_input(&python, "lerobot-v30", dir.path());
+    let file = input.join(format!("videos/{FRONT}/chunk-000/file-001.mp4"));
+    let bytes = std::fs::read(&file).expect("video");
+    let out = dir.path().join("out");
+    for (what, content) in [
+        ("missing", None),
+        ("truncated", Some(bytes[..bytes.len() / 3].to_vec())),
+        ("garbage", Some(vec![0x5a; 4096])),
+    ] {
+        match &content {
+            None => std::fs::remove_file(&file).expect("remove"),
+            Some(content) => std::fs::write(&file, content).expect("write"),
+        }
+        let failed = dpdata(&["ingest", s(&input), "--out", s(&out)]);
+        let error = String::from_utf8_lossy(&failed.stderr);
+        assert!(!failed.status.success(), "{what}: {error}");
+        assert!(
+            error.contains("file-001.mp4") && !error.contains("panicked"),
+            "{what}: {error}"
+        );
+        assert!(!out.exists(), "{what}: nothing is left behind");
+    }
+    // Without the camera in the mapping, the video is not decoded at all.
+    let config = dir.path().join("no-camera.toml");
+    std::fs::write(
+        &config,
+        "[features.\"observation.state\"]\narray = \"observation.state\"\n\
+         [features.action]\narray = \"action\"\n",
+    )
+    .expect("config");
+    let report = ingest_json(&input, Some(&config), &out);
+    assert_eq!(report["frames"], 70);
+}
+
+#[test]
+fn real_g1_av1_camera_decodes_as_pyav_decodes_it() {
+    let (Some(fixtures), Some(python)) =
+        (fixtures("real_g1_av1_camera"), python("real_g1_av1_camera"))
+    else {
+        return;
+    };
+    let root = fixtures.join("lerobot/g1-v2.1");
+    let dataset = LeRobotDataset::open(&root).expect("open g1");
+    let camera = "observation.images.cam_high";
+    assert_eq!(dataset.videos, [camera]);
+    let camera_only = dataset.with_features(&[camera.to_string()]);
+    // Episode 1 (episode 0's video is not in the fixture).
+    let mut frames = Vec::new();
+    camera_only
+        .read_episode_range(1..2, 0, |episode| -> dpdata_schemas::Result<()> {
+            if let dpdata_schemas::Column::Image(pngs) = &episode.columns[0] {
+                frames = pngs.clone();
+            }
+            Ok(())
+        })
+        .expect("read episode 1");
+    assert_eq!(frames.len(), dataset.episodes[1].length);
+    let picks = [0, 1, frames.len() / 2, frames.len() - 1];
+    let times: Vec<String> = picks
+        .iter()
+        .map(|i| format!("{}", *i as f64 / 30.0))
+        .collect();
+    let file = &dataset.episodes[1].videos[0].file;
+    let mut args = vec![s(file)];
+    args.extend(times.iter().map(String::as_str));
+    let theirs = json(&run_python(&python, "video_frames.py", &args));
+    for (k, &i) in picks.iter().enumerate() {
+        let frame = decode(&frames[i], "g1 frame").expect("png");
+        assert_eq!((frame.width, frame.height), (640, 480));
+        assert_eq!(
+            dpdata_schemas::config::hex(&Sha256::digest(&frame.pixels)),
+            theirs[k]["sha256"].as_str().expect("sha"),
+            "frame {i} of episode 1"
+        );
+    }
+    // Episode 0's file is missing: the error names it.
+    let error = camera_only
+        .read_episode_range(0..1, 0, |_| -> dpdata_schemas::Result<()> { Ok(()) })
+        .expect_err("episode 0 has no video");
+    assert!(error.to_string().contains("episode_000000.mp4"), "{error}");
+}
