@@ -272,3 +272,16 @@ pub fn file_names(folder: &Path) -> Vec<String> {
     names.sort();
     names
 }
+
+/// A config under `dir` that maps a LeRobot input's `observation.state` and `action` only (its
+/// cameras are not read).
+pub fn state_and_action_config(dir: &Path) -> PathBuf {
+    let config = dir.join("state-and-action.toml");
+    std::fs::write(
+        &config,
+        "[features.\"observation.state\"]\narray = \"observation.state\"\n\
+         [features.action]\narray = \"action\"\n",
+    )
+    .expect("config");
+    config
+}

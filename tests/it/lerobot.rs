@@ -5,7 +5,7 @@ use dpdata_schemas::lerobot::LeRobotDataset;
 
 use crate::common::{
     dpdata_ok, file_names, fixtures, ingest_json, json, make_input, python, run_python, s,
-    vector_values,
+    state_and_action_config, vector_values,
 };
 
 fn round_trip(kind: &str) {
@@ -138,13 +138,7 @@ fn real_g1_v21_dataset_reads_with_its_values() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("g1");
     // The camera's video of episode 0 is not in the fixture: state and action only.
-    let config = dir.path().join("g1.toml");
-    std::fs::write(
-        &config,
-        "[features.\"observation.state\"]\narray = \"observation.state\"\n\
-         [features.action]\narray = \"action\"\n",
-    )
-    .expect("config");
+    let config = state_and_action_config(dir.path());
     let report = ingest_json(&input, Some(&config), &out);
     assert_eq!(report["frames"], 1215);
     // The values we wrote equal the values in the source parquet, frame by frame.

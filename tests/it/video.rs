@@ -9,7 +9,9 @@ use sha2::{Digest, Sha256};
 use dpdata_schemas::images::decode;
 use dpdata_schemas::lerobot::LeRobotDataset;
 
-use crate::common::{dpdata, fixtures, ingest_json, json, make_input, python, run_python, s};
+use crate::common::{
+    dpdata, fixtures, ingest_json, json, make_input, python, run_python, s, state_and_action_config,
+};
 
 const FRONT: &str = "observation.images.front";
 
@@ -150,13 +152,7 @@ fn a_missing_or_damaged_video_file_is_an_error_naming_it() {
         assert!(!out.exists(), "{what}: nothing is left behind");
     }
     // Without the camera in the mapping, the video is not decoded at all.
-    let config = dir.path().join("no-camera.toml");
-    std::fs::write(
-        &config,
-        "[features.\"observation.state\"]\narray = \"observation.state\"\n\
-         [features.action]\narray = \"action\"\n",
-    )
-    .expect("config");
+    let config = state_and_action_config(dir.path());
     let report = ingest_json(&input, Some(&config), &out);
     assert_eq!(report["frames"], 70);
 }
