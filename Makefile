@@ -100,6 +100,7 @@ bench: venv blas ffmpeg torch-venv gnu-time
 	$(PY) bench/augment.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/modes.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/hostile.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
+	$(PY) bench/video.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata --bench "$$(ls -t $(CARGO_TARGET_DIR)/debug/deps/video-* | grep -v '\.d$$' | head -1)"
 
 clean:
 	rm -rf $(DEMO)

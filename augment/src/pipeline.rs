@@ -182,7 +182,9 @@ pub fn augment(request: &AugmentRequest) -> Result<AugmentReport> {
         spec.clone(),
         Some(&manifest.config.chunks),
         request.overwrite,
-    )?;
+    )?
+    // Cameras stay stored as the source stores them (PNG, or video re-encoded).
+    .with_output(&manifest.config.output)?;
 
     let mut episodes = Vec::with_capacity(source.episodes.len());
     source.read_episodes(0, |episode| {

@@ -36,7 +36,9 @@ pub fn write_subset(
         source.spec.clone(),
         Some(&manifest.config.chunks),
         overwrite,
-    )?;
+    )?
+    // Cameras stay stored as the source stores them (PNG, or video re-encoded).
+    .with_output(&manifest.config.output)?;
     let position = |old: usize| chosen.iter().position(|c| *c == old);
     let mut lineages = Vec::with_capacity(chosen.len());
     let mut subset = source.clone();

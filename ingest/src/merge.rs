@@ -309,7 +309,8 @@ pub fn merge_parts(mut parts: Vec<Part>, out: &Path, overwrite: bool) -> Result<
         first.dataset()?.spec.clone(),
         Some(&first.manifest.config.chunks),
         overwrite,
-    )?;
+    )?
+    .with_output(&first.manifest.config.output)?;
     let mut readers: Vec<_> = parts
         .iter()
         .map(|p| p.data.as_ref().map(|(d, _)| d.reader()))

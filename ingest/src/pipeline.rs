@@ -257,7 +257,8 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
         spec,
         Some(&request.config.chunks),
         request.overwrite,
-    )?;
+    )?
+    .with_output(&request.config.output)?;
     // Inputs are hashed for the manifest on a thread of their own while the episodes are written.
     let (fingerprints, written) = std::thread::scope(|scope| {
         let hashing = scope.spawn(|| {

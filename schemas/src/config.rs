@@ -11,6 +11,7 @@ use crate::log_config::check_seconds;
 pub use crate::log_config::{
     Clock, EpisodeConfig, EpisodeSplit, GridPhase, OnStale, SyncConfig, SyncMethod,
 };
+use crate::video::VideoSettings;
 use crate::{Error, Result};
 
 /// The whole configuration of an ingest.
@@ -43,6 +44,37 @@ pub struct Config {
     /// How training chunks are cut, represented and normalized.
     #[serde(default)]
     pub chunks: ChunkConfig,
+    /// How the dataset stores its camera features.
+    #[serde(default, skip_serializing_if = "OutputConfig::is_default")]
+    pub output: OutputConfig,
+}
+
+/// How a dataset stores its camera features (`[output]`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct OutputConfig {
+    /// `png` (every frame a PNG in the data parquet, lossless) or `video` (LeRobot's mp4 files).
+    pub images: ImageStorage,
+    /// The encoder settings when `images = "video"`.
+    pub video: VideoSettings,
+}
+
+impl OutputConfig {
+    /// Whether nothing differs from the defaults (then the config's bytes and hash are as before).
+    pub fn is_default(&self) -> bool {
+        *self == OutputConfig::default()
+    }
+}
+
+/// How camera frames are stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ImageStorage {
+    /// A PNG per frame in the data parquet: lossless, and the same bytes on any machine.
+    #[default]
+    Png,
+    /// LeRobot's `videos/<feature>/chunk-XXX/file-YYY.mp4`, several episodes per file.
+    Video,
 }
 
 /// The action representation the model is trained on.

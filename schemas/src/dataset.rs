@@ -9,7 +9,7 @@ use crate::atomic::StagedDir;
 use crate::chunk::stream::ChunkWriter;
 use crate::chunk::table::ChunksFile;
 use crate::chunk::{ChunkSpec, ChunkSummary, EpisodeVectors};
-use crate::config::{ChunkConfig, Config};
+use crate::config::{ChunkConfig, Config, ImageStorage, OutputConfig};
 use crate::episode::{DatasetSpec, Episode};
 use crate::lerobot::info::write_json_pretty;
 use crate::lerobot::{LeRobotWriter, PreparedEpisode};
@@ -123,6 +123,15 @@ impl DatasetWriter {
             chunking,
             frames: 0,
         })
+    }
+
+    /// Stores the camera features as `output` says: PNG frames in the data parquet (the default),
+    /// or LeRobot's video files. Before the first episode.
+    pub fn with_output(mut self, output: &OutputConfig) -> Result<DatasetWriter> {
+        if output.images == ImageStorage::Video {
+            self.lerobot.store_cameras_as_video(output.video.clone())?;
+        }
+        Ok(self)
     }
 
     /// Appends episodes in order.

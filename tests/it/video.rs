@@ -204,3 +204,76 @@ fn real_g1_av1_camera_decodes_as_pyav_decodes_it() {
         .expect_err("episode 0 has no video");
     assert!(error.to_string().contains("episode_000000.mp4"), "{error}");
 }
+
+/// The sample task's config with its camera stored as video (`extra` appended to `[output.video]`).
+fn video_config(dir: &std::path::Path, extra: &str) -> std::path::PathBuf {
+    let preset =
+        std::fs::read_to_string(crate::common::root().join("presets/sample.toml")).expect("preset");
+    let config = dir.join(format!("video{}.toml", extra.len()));
+    std::fs::write(
+        &config,
+        format!("{preset}\n[output]\nimages = \"video\"\n\n[output.video]\n{extra}\n"),
+    )
+    .expect("config");
+    config
+}
+
+#[test]
+fn our_video_output_decodes_in_pyav_at_every_frame_time_and_reruns_to_the_same_bytes() {
+    let Some(python) = python("our_video_output_decodes_in_pyav") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let logs = dir.path().join("logs");
+    crate::common::dpdata_ok(&["sample-data", "--out", s(&logs), "--episodes", "6"]);
+    let preset = crate::common::root().join("presets/sample.toml");
+    let png = dir.path().join("png");
+    ingest_json(&logs, Some(&preset), &png);
+    let config = video_config(dir.path(), "");
+    let video = dir.path().join("video");
+    let report = ingest_json(&logs, Some(&config), &video);
+    let frames = report["frames"].as_u64().expect("frames");
+    let check = json(&run_python(
+        &python,
+        "check_video_output.py",
+        &[s(&video), s(&png)],
+    ));
+    let camera = &check["cameras"]["observation.image"];
+    assert_eq!(camera["frames"].as_u64(), Some(frames), "{check}");
+    assert_eq!(camera["files"], 1, "six short episodes share one file");
+    assert_eq!(camera["boundaries"], 5, "{check}");
+    assert_eq!(camera["codec"], "av1");
+    let psnr = camera["min_psnr_db"].as_f64().expect("lossy");
+    println!("AV1 (libsvtav1, crf 30, g 2) 64x64: lowest PSNR against the PNG frames {psnr:.1} dB");
+    assert!(psnr > 25.0, "{check}");
+    assert_eq!(check["rows"].as_u64(), Some(frames));
+    // No camera column in the data parquet; our reader decodes the video back.
+    let ours = LeRobotDataset::open(&video).expect("open");
+    assert_eq!(ours.videos, ["observation.image"]);
+    let mut read = 0;
+    ours.read_episodes(0, |episode| -> dpdata_schemas::Result<()> {
+        if let dpdata_schemas::Column::Image(pngs) = &episode.columns[1] {
+            read += pngs.len();
+            let frame = decode(&pngs[0], "frame").expect("png");
+            assert_eq!((frame.width, frame.height, frame.channels), (64, 64, 3));
+        }
+        Ok(())
+    })
+    .expect("read back");
+    assert_eq!(read as u64, frames);
+    // The same input and config write the same bytes, videos included.
+    let again = dir.path().join("again");
+    ingest_json(&logs, Some(&config), &again);
+    assert!(crate::common::tree_bytes(&video) == crate::common::tree_bytes(&again));
+    // With a size limit of 0 MB every episode gets a file of its own, from 0 s.
+    let small = video_config(dir.path(), "file_size_mb = 0");
+    let split = dir.path().join("split");
+    ingest_json(&logs, Some(&small), &split);
+    let check = json(&run_python(
+        &python,
+        "check_video_output.py",
+        &[s(&split), s(&png)],
+    ));
+    assert_eq!(check["cameras"]["observation.image"]["files"], 6, "{check}");
+    assert_eq!(check["cameras"]["observation.image"]["boundaries"], 0);
+}

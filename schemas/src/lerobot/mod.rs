@@ -4,6 +4,7 @@
 pub mod hf;
 pub mod info;
 pub mod read;
+pub mod video_files;
 pub mod write;
 
 pub use info::{CodebaseVersion, FeatureInfo, Info};

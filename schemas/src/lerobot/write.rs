@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use arrow::array::{
-    ArrayRef, BinaryArray, Float32Array, Float64Builder, Int64Array, Int64Builder, ListBuilder,
-    RecordBatch, StringArray, StringBuilder, StructArray,
+    ArrayRef, BinaryArray, Float32Array, Float64Array, Float64Builder, Int64Array, Int64Builder,
+    ListBuilder, RecordBatch, StringArray, StringBuilder, StructArray,
 };
 use arrow::datatypes::{DataType, Field, Fields, Schema};
 use parquet::arrow::ArrowWriter;
@@ -20,6 +20,7 @@ use super::info::{
     expand_template, info_json_v3, next_file_location, write_json_pretty, Totals,
     DATA_FILES_SIZE_IN_MB, DATA_PATH_V3, DEFAULT_COLUMNS, EPISODES_PATH_V3, EPISODES_PER_FILE,
 };
+use super::video_files::{VideoFiles, VideoPlace, VIDEO_PATH_V3};
 use crate::arrow_util::{
     fixed_list_f32, fixed_list_type, write_row_groups, writer_properties, Dictionary,
     RowGroupWriter,
@@ -27,6 +28,7 @@ use crate::arrow_util::{
 use crate::episode::{Column, DatasetSpec, Episode, EpisodeOrigin, FeatureShape};
 use crate::images::channel_stats;
 use crate::stats::{VectorStats, QUANTILES, SUMMARY_KEYS};
+use crate::video::VideoSettings;
 use crate::{Error, Result};
 
 /// Statistics of one feature (or default column) over some frames.
@@ -89,6 +91,8 @@ pub struct EpisodeMeta {
     pub to_index: usize,
     /// Where it came from.
     pub origin: EpisodeOrigin,
+    /// Where its camera frames went, per camera, when they are stored as video.
+    pub videos: Vec<VideoPlace>,
 }
 
 /// Episodes per row group of `meta/episodes`.
@@ -126,9 +130,21 @@ pub struct LeRobotWriter {
     episodes_location: (usize, usize),
     /// Every written episode's statistics merged, in episode order.
     global: Option<Vec<FeatureStats>>,
+    /// The cameras' video files, when they are stored as video.
+    video: Option<VideoFiles>,
 }
 
-fn data_schema(spec: &DatasetSpec) -> Arc<Schema> {
+/// The data parquet's schema: every feature, or the vectors only when the cameras are video.
+fn data_schema(spec: &DatasetSpec, cameras_as_video: bool) -> Arc<Schema> {
+    let mut spec = spec.clone();
+    if cameras_as_video {
+        spec.features
+            .retain(|f| matches!(f.shape, FeatureShape::Vector { .. }));
+    }
+    parquet_schema(&spec)
+}
+
+fn parquet_schema(spec: &DatasetSpec) -> Arc<Schema> {
     let mut fields: Vec<Field> = spec
         .features
         .iter()
@@ -171,7 +187,7 @@ impl LeRobotWriter {
         }
         Ok(LeRobotWriter {
             root: root.to_path_buf(),
-            schema: data_schema(&spec),
+            schema: data_schema(&spec, false),
             spec,
             open: None,
             location: (0, 0),
@@ -182,7 +198,21 @@ impl LeRobotWriter {
             episodes_file: None,
             episodes_location: (0, 0),
             global: None,
+            video: None,
         })
+    }
+
+    /// Stores the camera features as video with `settings` (before any episode is written).
+    pub fn store_cameras_as_video(&mut self, settings: VideoSettings) -> Result<()> {
+        if !self.episodes.is_empty() {
+            return Err(Error::invalid(
+                "dataset",
+                "the camera storage is chosen before the first episode",
+            ));
+        }
+        self.schema = data_schema(&self.spec, true);
+        self.video = Some(VideoFiles::new(&self.root, &self.spec, settings));
+        Ok(())
     }
 
     /// The spec being written.
@@ -203,8 +233,20 @@ impl LeRobotWriter {
 
     /// Appends episodes whose statistics are already computed, in order.
     pub fn write_prepared(&mut self, episodes: Vec<PreparedEpisode>) -> Result<()> {
+        let mut encoded = match &self.video {
+            Some(video) => {
+                let batch: Vec<&Episode> = episodes.iter().map(|p| &p.episode).collect();
+                video.encode(&batch, self.episodes.len())?
+            }
+            None => Vec::new(),
+        }
+        .into_iter();
         for prepared in episodes {
             let PreparedEpisode { episode, stats } = prepared;
+            let videos = match (&mut self.video, encoded.next()) {
+                (Some(video), Some(parts)) => video.append(parts, episode.length)?,
+                _ => Vec::new(),
+            };
             let episode_index = self.episodes.len();
             let next_task = self.tasks.len();
             let task_index = *self.tasks.entry(episode.task.clone()).or_insert(next_task);
@@ -214,9 +256,8 @@ impl LeRobotWriter {
                 &self.schema,
                 &episode,
                 stats,
-                episode_index,
-                task_index,
-                from,
+                (episode_index, task_index, from),
+                self.video.is_some(),
             )?;
             let (chunk_index, file_index) = self.location;
             let open = self.open_file()?;
@@ -239,6 +280,7 @@ impl LeRobotWriter {
                 from_index: from,
                 to_index: from + episode.length,
                 origin: episode.origin,
+                videos,
             };
             match &mut self.global {
                 None => self.global = Some(stats.clone()),
@@ -362,15 +404,15 @@ impl PreparedEpisode {
     }
 }
 
-/// The record batch of one episode at its place in the dataset, and its stats with the default columns'.
+/// The record batch of one episode at its place in the dataset (index, task index, first frame), and
+/// its stats with the default columns'. With `cameras_as_video` the image columns are left out.
 fn build_episode(
     spec: &DatasetSpec,
     schema: &Arc<Schema>,
     episode: &Episode,
     mut stats: Vec<FeatureStats>,
-    episode_index: usize,
-    task_index: usize,
-    from: usize,
+    (episode_index, task_index, from): (usize, usize, usize),
+    cameras_as_video: bool,
 ) -> Result<(RecordBatch, Vec<FeatureStats>)> {
     let n = episode.length;
     let context = format!("episode {episode_index}");
@@ -384,6 +426,7 @@ fn build_episode(
                     fixed_list_f32(values.clone(), *dim)?
                 });
             }
+            (FeatureShape::Image { .. }, Column::Image(_)) if cameras_as_video => {}
             (FeatureShape::Image { .. }, Column::Image(frames)) => {
                 let bytes = BinaryArray::from_iter_values(frames.iter());
                 let paths =
@@ -462,7 +505,20 @@ impl LeRobotWriter {
             frames: self.total_frames,
             tasks: self.tasks.len(),
         };
-        write_json_pretty(&meta.join("info.json"), &info_json_v3(&self.spec, totals))?;
+        let mut info = info_json_v3(&self.spec, totals);
+        if let Some(video) = self.video.take() {
+            let infos = video.finish()?;
+            if let Some(features) = info.get_mut("features").and_then(Value::as_object_mut) {
+                for (name, stream) in infos {
+                    if let Some(feature) = features.get_mut(&name).and_then(Value::as_object_mut) {
+                        feature.insert("dtype".into(), json!("video"));
+                        feature.insert("info".into(), stream);
+                    }
+                }
+            }
+            info["video_path"] = json!(VIDEO_PATH_V3);
+        }
+        write_json_pretty(&meta.join("info.json"), &info)?;
         Ok(self.episodes)
     }
 
@@ -556,6 +612,11 @@ impl LeRobotWriter {
             Field::new("dataset_from_index", DataType::Int64, true),
             Field::new("dataset_to_index", DataType::Int64, true),
         ];
+        for name in self.video.iter().flat_map(VideoFiles::names) {
+            for (key, data_type) in VIDEO_COLUMNS {
+                fields.push(Field::new(format!("videos/{name}/{key}"), data_type, true));
+            }
+        }
         let list_of = |t: DataType| DataType::List(Arc::new(Field::new("item", t, true)));
         for f in first {
             for key in stat_keys() {
@@ -592,6 +653,14 @@ impl LeRobotWriter {
     }
 }
 
+/// A camera's columns in `meta/episodes` when it is stored as video, as LeRobot names them.
+const VIDEO_COLUMNS: [(&str, DataType); 4] = [
+    ("chunk_index", DataType::Int64),
+    ("file_index", DataType::Int64),
+    ("from_timestamp", DataType::Float64),
+    ("to_timestamp", DataType::Float64),
+];
+
 /// `min, max, mean, std, count, q01..q99`.
 fn stat_keys() -> impl Iterator<Item = &'static str> {
     SUMMARY_KEYS[..4]
@@ -627,6 +696,19 @@ fn episodes_batch(
         ints(&|e| e.from_index),
         ints(&|e| e.to_index),
     ];
+    let cameras = group.first().map_or(0, |e| e.videos.len());
+    for camera in 0..cameras {
+        let place = |e: &EpisodeMeta| e.videos.get(camera).cloned();
+        columns.push(ints(&|e| place(e).map_or(0, |p| p.chunk_index)));
+        columns.push(ints(&|e| place(e).map_or(0, |p| p.file_index)));
+        let times = |f: &dyn Fn(&VideoPlace) -> f64| -> ArrayRef {
+            Arc::new(Float64Array::from_iter_values(
+                group.iter().map(|e| place(e).map_or(0.0, |p| f(&p))),
+            ))
+        };
+        columns.push(times(&|p| p.from_timestamp));
+        columns.push(times(&|p| p.to_timestamp));
+    }
     let summaries: Vec<Vec<_>> = stats
         .iter()
         .map(|episode| episode.iter().map(|f| f.stats.summary()).collect())

@@ -51,7 +51,7 @@ impl FrameStream {
             "-map",
             "0:v:0",
             "-vf",
-            "showinfo",
+            "showinfo=checksum=0",
             "-fps_mode",
             "passthrough",
         ]);

@@ -4,9 +4,11 @@
 //! and HEVC), builds nothing and runs any FFmpeg from 5.1 on.
 
 mod decode;
+mod encode;
 mod tools;
 
 pub use decode::{frames_at, FrameStream};
+pub use encode::{concat, encode_episode, VideoSettings};
 pub use tools::{probe, Tools, VideoInfo};
 
 /// LeRobot's default `tolerance_s`: a decoded frame must lie this close to the time asked for.

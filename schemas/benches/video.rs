@@ -1,0 +1,48 @@
+//! Times dpdata's video decode (every frame of a file, through `ffmpeg`) and encode (those frames
+//! into one mp4 with the default settings: libsvtav1, yuv420p, g 2, crf 30) and prints JSON.
+//! `bench/video.py` runs it beside PyAV on the same file and frames and prints the ratios.
+//!
+//! `cargo bench -p dpdata-schemas --bench video -- FILE WIDTH HEIGHT FPS`
+
+use std::time::Instant;
+
+use dpdata_schemas::images::encode_png;
+use dpdata_schemas::video::{encode_episode, FrameStream, VideoSettings};
+
+fn main() -> dpdata_schemas::Result<()> {
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| a != "--bench")
+        .collect();
+    let [file, width, height, fps] = args.as_slice() else {
+        eprintln!("usage: video FILE WIDTH HEIGHT FPS");
+        std::process::exit(2);
+    };
+    let number = |text: &str| -> u32 { text.parse().expect("a number") };
+    let (width, height, fps) = (number(width), number(height), number(fps));
+    let file = std::path::Path::new(file);
+
+    let started = Instant::now();
+    let mut stream = FrameStream::open(file, 0.0, width, height)?;
+    let mut frames = Vec::new();
+    while let Some((_, pixels)) = stream.next_frame()? {
+        frames.push(pixels);
+    }
+    let decode_s = started.elapsed().as_secs_f64();
+
+    // The writer encodes from PNG frames (how episodes hold them); PNG encoding is not timed.
+    let pngs: Vec<Vec<u8>> = frames
+        .iter()
+        .map(|p| encode_png(p, width, height, 3))
+        .collect::<dpdata_schemas::Result<_>>()?;
+    let out = std::env::temp_dir().join(format!("dpdata-video-bench-{}.mp4", std::process::id()));
+    let started = Instant::now();
+    encode_episode(&pngs, (width, height), fps, &VideoSettings::default(), &out)?;
+    let encode_s = started.elapsed().as_secs_f64();
+    let _ = std::fs::remove_file(&out);
+    println!(
+        "{{\"frames\": {}, \"decode_s\": {decode_s:.4}, \"encode_s\": {encode_s:.4}}}",
+        frames.len()
+    );
+    Ok(())
+}
