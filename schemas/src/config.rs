@@ -342,6 +342,23 @@ impl Config {
         if self.episodes.trim_idle.is_none() {
             out.push_str("# episodes.trim_idle = <unset: no trimming>\n");
         }
+        if self.video_tolerance_s.is_none() {
+            out.push_str("# video_tolerance_s = <unset: 1e-4 s (LeRobot video inputs)>\n");
+        }
+        if self.output.is_default() {
+            let v = &self.output.video;
+            out.push_str(&format!(
+                "# [output] images = \"png\" <default; \"video\" writes LeRobot mp4 files with \
+                 [output.video] codec = {:?}, pix_fmt = {:?}, g = {}, crf = {}, preset = {:?}, \
+                 file_size_mb = {}>\n",
+                v.codec,
+                v.pix_fmt,
+                v.g,
+                v.crf,
+                v.preset.as_deref().unwrap_or(""),
+                v.file_size_mb
+            ));
+        }
         out.push('\n');
         out.push_str(
             &toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot render: {e}\n")),
