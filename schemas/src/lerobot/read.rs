@@ -13,7 +13,7 @@ use crate::arrow_util::{
 };
 use crate::episode::{Column, DatasetSpec, Episode, EpisodeOrigin, FeatureShape, FeatureSpec};
 use crate::images::{decode, encode_png, is_png};
-use crate::video::{frames_at, DEFAULT_TOLERANCE_S};
+use crate::video::{frames_at, VideoCursor, DEFAULT_TOLERANCE_S};
 use crate::{Error, Result};
 use parquet::arrow::arrow_reader::ArrowReaderMetadata;
 
@@ -193,11 +193,13 @@ impl LeRobotDataset {
         self.reader().read_range(range, input, sink)
     }
 
-    /// A reader of runs of episodes that keeps the last data file's footer between runs.
+    /// A reader of runs of episodes that keeps the last data file's footer, and each video
+    /// feature's decoder, between runs.
     pub fn reader(&self) -> EpisodeReader<'_> {
         EpisodeReader {
             dataset: self,
             footer: None,
+            cursors: (0..self.videos.len()).map(|_| None).collect(),
         }
     }
 
@@ -227,13 +229,17 @@ impl LeRobotDataset {
         table: &RecordBatch,
         path: &Path,
         origin: EpisodeOrigin,
+        cursors: &mut [Option<VideoCursor>],
     ) -> Result<Episode> {
         let n = table.num_rows();
         let mut columns = Vec::with_capacity(self.spec.features.len());
         for feature in &self.spec.features {
             if let Some(video) = self.videos.iter().position(|v| *v == feature.name) {
+                let cursor = cursors.get_mut(video).ok_or_else(|| {
+                    Error::format(path, format!("no decoder for `{}`", feature.name))
+                })?;
                 columns.push(Column::Image(
-                    self.video_frames(entry, video, feature, table, path)?,
+                    self.video_frames(entry, video, feature, table, path, cursor)?,
                 ));
                 continue;
             }
@@ -285,6 +291,7 @@ impl LeRobotDataset {
         feature: &FeatureSpec,
         table: &RecordBatch,
         path: &Path,
+        cursor: &mut Option<VideoCursor>,
     ) -> Result<Vec<Vec<u8>>> {
         let FeatureShape::Image {
             height,
@@ -326,6 +333,7 @@ impl LeRobotDataset {
             .collect();
         let context = format!("episode {} of `{}`", entry.index, feature.name);
         frames_at(
+            cursor,
             &segment.file,
             &times,
             (width, height),
@@ -663,6 +671,8 @@ fn read_episodes_parquet(root: &Path, info: &Info, videos: &[String]) -> Result<
 pub struct EpisodeReader<'a> {
     dataset: &'a LeRobotDataset,
     footer: Option<(PathBuf, ArrowReaderMetadata)>,
+    /// Per video feature, the decoder the last episode left (the next one of its file goes on).
+    cursors: Vec<Option<VideoCursor>>,
 }
 
 impl EpisodeReader<'_> {
@@ -749,6 +759,7 @@ impl EpisodeReader<'_> {
                     from_frame: from,
                     to_frame: from + entry.length,
                 },
+                &mut self.cursors,
             )?;
             from += entry.length;
             sink(episode)?;

@@ -205,54 +205,112 @@ fn showinfo_frame(line: &str, (num, den): (i64, i64)) -> Option<FrameInfo> {
     })
 }
 
-/// The RGB frames of `file` at `times` (seconds in the file, ascending): for each, the decoded frame
-/// within `tolerance_s` of it. A time with no such frame is an error that names `context`, the
-/// frame and the nearest decoded time. Only the frames from the key frame before the first time to
-/// the last time are decoded.
+/// How far ahead (seconds of video) a cursor decodes through frames nobody asked for rather than
+/// start a new `ffmpeg` at a key frame (starting one costs about as much as decoding a few hundred
+/// small frames).
+const READ_AHEAD_S: f64 = 10.0;
+
+/// A position in one video file's decoded frames: consecutive episodes of one file are read by one
+/// `ffmpeg`, a jump back or far ahead starts another.
+pub struct VideoCursor {
+    file: PathBuf,
+    size: (u32, u32),
+    stream: FrameStream,
+    /// The first frame not yet passed.
+    current: Option<(f64, Vec<u8>)>,
+    /// The time of the last frame passed.
+    previous: Option<f64>,
+}
+
+impl VideoCursor {
+    /// Starts at the key frame at or before `start_s`.
+    pub fn open(file: &Path, start_s: f64, size: (u32, u32)) -> Result<VideoCursor> {
+        let mut stream = FrameStream::open(file, start_s.max(0.0), size.0, size.1)?;
+        let current = stream.next_frame()?;
+        Ok(VideoCursor {
+            file: file.to_path_buf(),
+            size,
+            stream,
+            current,
+            previous: None,
+        })
+    }
+
+    /// Whether frames from `time_s` on, in `file`, can still come from this cursor, within
+    /// [`READ_AHEAD_S`].
+    pub fn reaches(&self, file: &Path, time_s: f64, size: (u32, u32)) -> bool {
+        let behind = self.previous.is_some_and(|p| p >= time_s);
+        let near = self
+            .current
+            .as_ref()
+            .is_some_and(|(t, _)| time_s - t <= READ_AHEAD_S);
+        self.file == file && self.size == size && !behind && near
+    }
+
+    /// The frames at `times` (seconds in the file, ascending): for each, the decoded frame within
+    /// `tolerance_s` of it. A time with no such frame is an error that names `context`, the frame
+    /// and the nearest decoded time.
+    pub fn frames_at(
+        &mut self,
+        times: &[f64],
+        tolerance_s: f64,
+        context: &str,
+    ) -> Result<Vec<Vec<u8>>> {
+        let mut out = Vec::with_capacity(times.len());
+        for (index, &time) in times.iter().enumerate() {
+            // Past the frames before this time.
+            while let Some((t, _)) = &self.current {
+                if *t >= time - tolerance_s {
+                    break;
+                }
+                self.previous = Some(*t);
+                self.current = self.stream.next_frame()?;
+            }
+            match &self.current {
+                Some((t, pixels)) if (t - time).abs() <= tolerance_s => out.push(pixels.clone()),
+                found => {
+                    let nearest = [self.previous, found.as_ref().map(|(t, _)| *t)]
+                        .into_iter()
+                        .flatten()
+                        .min_by(|a, b| (a - time).abs().total_cmp(&(b - time).abs()));
+                    let nearest = match nearest {
+                        Some(t) => format!("the nearest decoded frame is at {t:.6} s"),
+                        None => "no frame decodes".to_string(),
+                    };
+                    return Err(Error::format(
+                        &self.file,
+                        format!(
+                            "{context}, frame {index}: no frame within {tolerance_s} s of {time:.6} s; {nearest}"
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// The RGB frames of `file` at `times` (see [`VideoCursor::frames_at`]), reusing `cursor` when it
+/// can reach them and leaving it after the last one: only the frames from the key frame before the
+/// first time to the last time are decoded.
 pub fn frames_at(
+    cursor: &mut Option<VideoCursor>,
     file: &Path,
     times: &[f64],
-    (width, height): (u32, u32),
+    size: (u32, u32),
     tolerance_s: f64,
     context: &str,
 ) -> Result<Vec<Vec<u8>>> {
     let Some(&first) = times.first() else {
         return Ok(Vec::new());
     };
-    let mut stream = FrameStream::open(file, (first - tolerance_s).max(0.0), width, height)?;
-    let mut out = Vec::with_capacity(times.len());
-    let mut current = stream.next_frame()?;
-    let mut previous: Option<f64> = None;
-    for (index, &time) in times.iter().enumerate() {
-        // Past the frames before this time.
-        while let Some((t, _)) = &current {
-            if *t >= time - tolerance_s {
-                break;
-            }
-            previous = Some(*t);
-            current = stream.next_frame()?;
-        }
-        match &current {
-            Some((t, pixels)) if (t - time).abs() <= tolerance_s => out.push(pixels.clone()),
-            found => {
-                let nearest = [previous, found.as_ref().map(|(t, _)| *t)]
-                    .into_iter()
-                    .flatten()
-                    .min_by(|a, b| (a - time).abs().total_cmp(&(b - time).abs()));
-                let nearest = match nearest {
-                    Some(t) => format!("the nearest decoded frame is at {t:.6} s"),
-                    None => "no frame decodes".to_string(),
-                };
-                return Err(Error::format(
-                    file,
-                    format!(
-                        "{context}, frame {index}: no frame within {tolerance_s} s of {time:.6} s; {nearest}"
-                    ),
-                ));
-            }
-        }
-    }
-    Ok(out)
+    let mut open = match cursor.take() {
+        Some(c) if c.reaches(file, first - tolerance_s, size) => c,
+        _ => VideoCursor::open(file, first - tolerance_s, size)?,
+    };
+    let frames = open.frames_at(times, tolerance_s, context);
+    *cursor = Some(open);
+    frames
 }
 
 #[cfg(test)]

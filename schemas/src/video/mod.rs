@@ -7,7 +7,7 @@ mod decode;
 mod encode;
 mod tools;
 
-pub use decode::{frames_at, FrameStream};
+pub use decode::{frames_at, FrameStream, VideoCursor};
 pub use encode::{concat, encode_episode, VideoSettings};
 pub use tools::{probe, Tools, VideoInfo};
 
