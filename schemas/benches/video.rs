@@ -7,7 +7,7 @@
 use std::time::Instant;
 
 use dpdata_schemas::images::encode_png;
-use dpdata_schemas::video::{encode_episode, FrameStream, VideoSettings};
+use dpdata_schemas::video::{FrameStream, StreamEncoder, VideoSettings};
 
 fn main() -> dpdata_schemas::Result<()> {
     let args: Vec<String> = std::env::args()
@@ -37,7 +37,9 @@ fn main() -> dpdata_schemas::Result<()> {
         .collect::<dpdata_schemas::Result<_>>()?;
     let out = std::env::temp_dir().join(format!("dpdata-video-bench-{}.mp4", std::process::id()));
     let started = Instant::now();
-    encode_episode(&pngs, (width, height), fps, &VideoSettings::default(), &out)?;
+    let mut encoder = StreamEncoder::start(&out, (width, height), fps, &VideoSettings::default())?;
+    encoder.push(&pngs)?;
+    encoder.finish()?;
     let encode_s = started.elapsed().as_secs_f64();
     let _ = std::fs::remove_file(&out);
     println!(

@@ -1,8 +1,7 @@
 //! The video files of a LeRobot dataset being written (`images = "video"`): every camera feature's
-//! episodes are encoded one mp4 each (a batch in parallel), appended to the feature's current file
-//! until it reaches the size limit, then joined into `videos/<feature>/chunk-XXX/file-YYY.mp4`
-//! without re-encoding. Each episode's place in its file (`from_timestamp`, `to_timestamp`) is the
-//! duration of the episodes before it.
+//! episodes are piped, one after the other, into one `ffmpeg` per file (the cameras in parallel),
+//! and a file is closed once it reaches the size limit. Each episode's place in its file
+//! (`from_timestamp`, `to_timestamp`) is the frames before it over fps.
 
 use std::path::{Path, PathBuf};
 
@@ -11,15 +10,12 @@ use serde_json::{json, Value};
 
 use super::info::{expand_template, next_file_location};
 use crate::episode::{Column, DatasetSpec, Episode, FeatureShape};
-use crate::video::{concat, encode_episode, probe, VideoSettings};
+use crate::video::{probe, StreamEncoder, VideoSettings};
 use crate::{Error, Result};
 
 /// LeRobot v3.0's video path template.
 pub const VIDEO_PATH_V3: &str =
     "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4";
-
-/// Where the per-episode encodes wait for their file, under the dataset being written.
-const PARTS_DIR: &str = ".video-parts";
 
 /// Where one episode's frames of one camera went.
 #[derive(Debug, Clone, PartialEq)]
@@ -41,9 +37,9 @@ struct OpenVideo {
     feature: usize,
     size: (u32, u32),
     location: (usize, usize),
-    parts: Vec<PathBuf>,
-    bytes: u64,
-    /// Episodes in this file so far: their frames (the file's length in frames).
+    /// The encoder of the file being filled.
+    encoder: Option<StreamEncoder>,
+    /// Frames in this file so far.
     frames: usize,
     /// The first file written, probed for `info.json`.
     first: Option<PathBuf>,
@@ -70,8 +66,7 @@ impl VideoFiles {
                     feature,
                     size: (width, height),
                     location: (0, 0),
-                    parts: Vec::new(),
-                    bytes: 0,
+                    encoder: None,
                     frames: 0,
                     first: None,
                 }),
@@ -96,60 +91,50 @@ impl VideoFiles {
         self.cameras.iter().map(|c| c.name.as_str())
     }
 
-    /// Encodes every camera of `episodes` (dataset indices from `first_index`), in parallel; gives
-    /// each episode's part files in camera order.
-    pub fn encode(&self, episodes: &[&Episode], first_index: usize) -> Result<Vec<Vec<PathBuf>>> {
-        let parts = self.root.join(PARTS_DIR);
-        std::fs::create_dir_all(&parts).map_err(|e| Error::io(&parts, e))?;
-        let jobs: Vec<(usize, usize)> = (0..episodes.len())
-            .flat_map(|e| (0..self.cameras.len()).map(move |c| (e, c)))
-            .collect();
-        let encoded = jobs
-            .par_iter()
-            .map(|&(e, c)| {
-                let camera = &self.cameras[c];
-                let out = parts.join(format!("{c:03}-{:09}.mp4", first_index + e));
-                let Some(Column::Image(frames)) = episodes[e].columns.get(camera.feature) else {
+    /// Appends `episode`'s camera frames to each camera's file (the cameras in parallel); gives its
+    /// place in each.
+    pub fn append(&mut self, episode: &Episode) -> Result<Vec<VideoPlace>> {
+        let limit = self.settings.file_size_mb * 1024 * 1024;
+        let (root, settings, fps) = (&self.root, &self.settings, self.fps);
+        self.cameras
+            .par_iter_mut()
+            .map(|camera| {
+                let Some(Column::Image(frames)) = episode.columns.get(camera.feature) else {
                     return Err(Error::invalid(
-                        format!("episode {}", first_index + e),
+                        "episode",
                         format!("feature `{}` is not an image column", camera.name),
                     ));
                 };
-                encode_episode(frames, camera.size, self.fps, &self.settings, &out)?;
-                Ok(out)
+                let encoder = match &mut camera.encoder {
+                    Some(encoder) => encoder,
+                    None => {
+                        let path = file_path(root, camera);
+                        if let Some(parent) = path.parent() {
+                            std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+                        }
+                        camera.first.get_or_insert(path.clone());
+                        camera.encoder.insert(StreamEncoder::start(
+                            &path,
+                            camera.size,
+                            fps,
+                            settings,
+                        )?)
+                    }
+                };
+                encoder.push(frames)?;
+                let place = VideoPlace {
+                    chunk_index: camera.location.0,
+                    file_index: camera.location.1,
+                    from_timestamp: camera.frames as f64 / f64::from(fps),
+                    to_timestamp: (camera.frames + frames.len()) as f64 / f64::from(fps),
+                };
+                camera.frames += frames.len();
+                if encoder.bytes() >= limit {
+                    close(camera)?;
+                }
+                Ok(place)
             })
-            .collect::<Result<Vec<_>>>()?;
-        Ok(encoded
-            .chunks(self.cameras.len().max(1))
-            .map(<[PathBuf]>::to_vec)
-            .collect())
-    }
-
-    /// Appends one episode of `length` frames (its `parts`, from [`VideoFiles::encode`]); gives its
-    /// place in each camera's file.
-    pub fn append(&mut self, parts: Vec<PathBuf>, length: usize) -> Result<Vec<VideoPlace>> {
-        let limit = self.settings.file_size_mb * 1024 * 1024;
-        let fps = f64::from(self.fps);
-        let mut places = Vec::with_capacity(parts.len());
-        for (c, part) in parts.into_iter().enumerate() {
-            let bytes = std::fs::metadata(&part)
-                .map_err(|e| Error::io(&part, e))?
-                .len();
-            let camera = &mut self.cameras[c];
-            places.push(VideoPlace {
-                chunk_index: camera.location.0,
-                file_index: camera.location.1,
-                from_timestamp: camera.frames as f64 / fps,
-                to_timestamp: (camera.frames + length) as f64 / fps,
-            });
-            camera.parts.push(part);
-            camera.bytes += bytes;
-            camera.frames += length;
-            if camera.bytes >= limit {
-                close(&self.root, camera)?;
-            }
-        }
-        Ok(places)
+            .collect()
     }
 
     /// Writes every camera's last file; gives each camera's `info` block for `info.json`, read back
@@ -157,7 +142,7 @@ impl VideoFiles {
     pub fn finish(mut self) -> Result<Vec<(String, Value)>> {
         let mut infos = Vec::new();
         for camera in &mut self.cameras {
-            close(&self.root, camera)?;
+            close(camera)?;
             let Some(first) = &camera.first else {
                 continue;
             };
@@ -178,42 +163,28 @@ impl VideoFiles {
                 }),
             ));
         }
-        let parts = self.root.join(PARTS_DIR);
-        if parts.exists() {
-            std::fs::remove_dir_all(&parts).map_err(|e| Error::io(&parts, e))?;
-        }
         Ok(infos)
     }
 }
 
-/// Joins `camera`'s parts into its current file and moves it to the next file.
-fn close(root: &Path, camera: &mut OpenVideo) -> Result<()> {
-    if camera.parts.is_empty() {
-        return Ok(());
-    }
+/// The path of `camera`'s current file.
+fn file_path(root: &Path, camera: &OpenVideo) -> PathBuf {
     let (chunk_index, file_index) = camera.location;
-    let path = root.join(
+    root.join(
         expand_template(
             VIDEO_PATH_V3,
             &[("chunk_index", chunk_index), ("file_index", file_index)],
         )
         .replace("{video_key}", &camera.name),
-    );
-    if let Some(parent) = path.parent() {
-        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-    }
-    match camera.parts.as_slice() {
-        [one] => std::fs::rename(one, &path).map_err(|e| Error::io(&path, e))?,
-        parts => {
-            concat(parts, &path)?;
-            for part in parts {
-                std::fs::remove_file(part).map_err(|e| Error::io(part, e))?;
-            }
-        }
-    }
-    camera.first.get_or_insert(path);
-    camera.parts.clear();
-    camera.bytes = 0;
+    )
+}
+
+/// Ends `camera`'s current file (when it has one) and moves to the next.
+fn close(camera: &mut OpenVideo) -> Result<()> {
+    let Some(encoder) = camera.encoder.take() else {
+        return Ok(());
+    };
+    encoder.finish()?;
     camera.frames = 0;
     camera.location = next_file_location(camera.location);
     Ok(())

@@ -233,19 +233,11 @@ impl LeRobotWriter {
 
     /// Appends episodes whose statistics are already computed, in order.
     pub fn write_prepared(&mut self, episodes: Vec<PreparedEpisode>) -> Result<()> {
-        let mut encoded = match &self.video {
-            Some(video) => {
-                let batch: Vec<&Episode> = episodes.iter().map(|p| &p.episode).collect();
-                video.encode(&batch, self.episodes.len())?
-            }
-            None => Vec::new(),
-        }
-        .into_iter();
         for prepared in episodes {
             let PreparedEpisode { episode, stats } = prepared;
-            let videos = match (&mut self.video, encoded.next()) {
-                (Some(video), Some(parts)) => video.append(parts, episode.length)?,
-                _ => Vec::new(),
+            let videos = match &mut self.video {
+                Some(video) => video.append(&episode)?,
+                None => Vec::new(),
             };
             let episode_index = self.episodes.len();
             let next_task = self.tasks.len();

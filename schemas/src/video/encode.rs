@@ -1,9 +1,10 @@
-//! Encoding: an episode's frames piped to `ffmpeg` as raw RGB, one mp4 per episode, and the episodes
-//! of one LeRobot video file joined by FFmpeg's concat demuxer without re-encoding (as LeRobot does).
+//! Encoding: a LeRobot video file's episodes piped to one `ffmpeg` as raw RGB frames, one after the
+//! other.
 
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::{Child, ChildStdin, Command, Stdio};
+use std::thread::JoinHandle;
 
 use serde::{Deserialize, Serialize};
 
@@ -43,50 +44,6 @@ impl Default for VideoSettings {
     }
 }
 
-/// What writes a process's stdin.
-type Feed<'a> = Box<dyn FnOnce(&mut dyn Write) -> Result<()> + Send + 'a>;
-
-/// Runs `command`, feeding `input` to its stdin; an error names `file` and carries the
-/// end of FFmpeg's log.
-fn run_ffmpeg(command: &mut Command, file: &Path, input: Option<Feed<'_>>) -> Result<()> {
-    let mut child = command
-        .stdin(if input.is_some() {
-            Stdio::piped()
-        } else {
-            Stdio::null()
-        })
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .map_err(|e| Error::io(file, e))?;
-    let stdin = child.stdin.take();
-    let stderr = child.stderr.take();
-    let (fed, log) = std::thread::scope(|scope| {
-        let log = scope.spawn(|| {
-            let mut text = String::new();
-            if let Some(mut stderr) = stderr {
-                let _ = stderr.read_to_string(&mut text);
-            }
-            text
-        });
-        let fed = match (input, stdin) {
-            (Some(feed), Some(mut stdin)) => feed(&mut stdin),
-            _ => Ok(()),
-        };
-        (fed, log.join().unwrap_or_default())
-    });
-    let status = child.wait().map_err(|e| Error::io(file, e))?;
-    if !status.success() {
-        let tail: Vec<&str> = log.lines().rev().take(8).collect();
-        let tail: Vec<&str> = tail.into_iter().rev().collect();
-        return Err(Error::format(
-            file,
-            format!("ffmpeg failed ({status}): {}", tail.join(" | ")),
-        ));
-    }
-    fed
-}
-
 /// The flags that keep FFmpeg's version and the time out of the file, so a rerun writes the same bytes.
 const BITEXACT: [&str; 6] = [
     "-fflags",
@@ -97,69 +54,128 @@ const BITEXACT: [&str; 6] = [
     "-1",
 ];
 
-/// Encodes `frames` (PNG, RGB, `width` x `height`) at `fps` into the mp4 `out`.
-pub fn encode_episode(
-    frames: &[Vec<u8>],
-    (width, height): (u32, u32),
-    fps: u32,
-    settings: &VideoSettings,
-    out: &Path,
-) -> Result<()> {
-    let tools = Tools::get(out)?;
-    let mut command = Command::new(&tools.ffmpeg);
-    command.args(["-hide_banner", "-nostdin", "-loglevel", "error"]);
-    command.args(["-f", "rawvideo", "-pix_fmt", "rgb24"]);
-    command.arg("-s").arg(format!("{width}x{height}"));
-    command.arg("-framerate").arg(fps.to_string());
-    command.args(["-i", "pipe:0", "-c:v", &settings.codec]);
-    command.args(["-pix_fmt", &settings.pix_fmt]);
-    command.arg("-g").arg(settings.g.to_string());
-    command.arg("-crf").arg(settings.crf.to_string());
-    if let Some(preset) = &settings.preset {
-        command.args(["-preset", preset]);
+/// An `ffmpeg` encoding RGB frames from its stdin into one mp4, episode after episode: one process
+/// (and one encoder start) per file, and every episode at exactly its frame count over fps.
+pub struct StreamEncoder {
+    out: PathBuf,
+    size: (u32, u32),
+    child: Child,
+    stdin: Option<ChildStdin>,
+    log: Option<JoinHandle<String>>,
+}
+
+impl StreamEncoder {
+    /// Starts encoding `size` (width, height) frames at `fps` into `out`.
+    pub fn start(
+        out: &Path,
+        size: (u32, u32),
+        fps: u32,
+        settings: &VideoSettings,
+    ) -> Result<StreamEncoder> {
+        let tools = Tools::get(out)?;
+        let mut command = Command::new(&tools.ffmpeg);
+        command.args(["-hide_banner", "-nostdin", "-loglevel", "error"]);
+        command.args(["-f", "rawvideo", "-pix_fmt", "rgb24"]);
+        command.arg("-s").arg(format!("{}x{}", size.0, size.1));
+        command.arg("-framerate").arg(fps.to_string());
+        command.args(["-i", "pipe:0", "-c:v", &settings.codec]);
+        command.args(["-pix_fmt", &settings.pix_fmt]);
+        command.arg("-g").arg(settings.g.to_string());
+        command.arg("-crf").arg(settings.crf.to_string());
+        if let Some(preset) = &settings.preset {
+            command.args(["-preset", preset]);
+        }
+        command.args(BITEXACT).args(["-f", "mp4", "-y"]).arg(out);
+        let mut child = command
+            .stdin(Stdio::piped())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|e| Error::io(&tools.ffmpeg, e))?;
+        let stdin = child.stdin.take();
+        let log = child.stderr.take().map(|mut stderr| {
+            std::thread::spawn(move || {
+                let mut text = String::new();
+                let _ = stderr.read_to_string(&mut text);
+                text
+            })
+        });
+        Ok(StreamEncoder {
+            out: out.to_path_buf(),
+            size,
+            child,
+            stdin,
+            log,
+        })
     }
-    command.args(BITEXACT).args(["-f", "mp4", "-y"]).arg(out);
-    let feed = move |stdin: &mut dyn Write| -> Result<()> {
+
+    /// Appends `frames` (PNG, RGB at the encoder's size).
+    pub fn push(&mut self, frames: &[Vec<u8>]) -> Result<()> {
+        let (width, height) = self.size;
         for (i, png) in frames.iter().enumerate() {
-            let frame = decode(png, &format!("{}, frame {i}", out.display()))?;
+            let frame = decode(png, &format!("{}, frame {i}", self.out.display()))?;
             if (frame.width, frame.height, frame.channels) != (width, height, 3) {
                 return Err(Error::invalid(
-                    out.display().to_string(),
+                    self.out.display().to_string(),
                     format!(
                         "frame {i} is {}x{}x{}, not {width}x{height}x3",
                         frame.width, frame.height, frame.channels
                     ),
                 ));
             }
-            // A closed pipe means ffmpeg stopped: its status says why.
-            if stdin.write_all(&frame.pixels).is_err() {
-                break;
+            let written = self
+                .stdin
+                .as_mut()
+                .map(|stdin| stdin.write_all(&frame.pixels));
+            if !matches!(written, Some(Ok(()))) {
+                // ffmpeg stopped: its status says why.
+                return Err(self.failure());
             }
         }
         Ok(())
-    };
-    run_ffmpeg(&mut command, out, Some(Box::new(feed)))
+    }
+
+    /// Bytes of the file so far.
+    pub fn bytes(&self) -> u64 {
+        std::fs::metadata(&self.out).map_or(0, |m| m.len())
+    }
+
+    /// Ends the stream and waits for the file.
+    pub fn finish(mut self) -> Result<()> {
+        drop(self.stdin.take());
+        match self.child.wait() {
+            Ok(status) if status.success() => Ok(()),
+            Ok(_) => Err(self.failure()),
+            Err(e) => Err(Error::io(&self.out, e)),
+        }
+    }
+
+    /// An error naming the file, with the end of ffmpeg's log.
+    fn failure(&mut self) -> Error {
+        drop(self.stdin.take());
+        let status = self.child.wait();
+        let log = self
+            .log
+            .take()
+            .and_then(|l| l.join().ok())
+            .unwrap_or_default();
+        let tail: Vec<&str> = log.lines().rev().take(8).collect();
+        let tail: Vec<&str> = tail.into_iter().rev().collect();
+        let status = status.map_or_else(|e| e.to_string(), |s| s.to_string());
+        Error::format(
+            &self.out,
+            format!("ffmpeg failed ({status}): {}", tail.join(" | ")),
+        )
+    }
 }
 
-/// Joins the mp4 `parts` (same stream parameters) into `out` without re-encoding.
-pub fn concat(parts: &[PathBuf], out: &Path) -> Result<()> {
-    let tools = Tools::get(out)?;
-    let list = out.with_extension("concat.txt");
-    let mut text = String::new();
-    for part in parts {
-        let path = std::path::absolute(part).map_err(|e| Error::io(part, e))?;
-        let quoted = path.display().to_string().replace('\'', r"'\''");
-        text.push_str(&format!("file '{quoted}'\n"));
+impl Drop for StreamEncoder {
+    fn drop(&mut self) {
+        drop(self.stdin.take());
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        if let Some(log) = self.log.take() {
+            let _ = log.join();
+        }
     }
-    std::fs::write(&list, text).map_err(|e| Error::io(&list, e))?;
-    let mut command = Command::new(&tools.ffmpeg);
-    command.args(["-hide_banner", "-nostdin", "-loglevel", "error"]);
-    command
-        .args(["-f", "concat", "-safe", "0", "-i"])
-        .arg(&list);
-    command.args(["-map", "0:v", "-c", "copy"]);
-    command.args(BITEXACT).args(["-f", "mp4", "-y"]).arg(out);
-    let result = run_ffmpeg(&mut command, out, None);
-    std::fs::remove_file(&list).map_err(|e| Error::io(&list, e))?;
-    result
 }

@@ -8,7 +8,7 @@ mod encode;
 mod tools;
 
 pub use decode::{frames_at, FrameStream, VideoCursor};
-pub use encode::{concat, encode_episode, VideoSettings};
+pub use encode::{StreamEncoder, VideoSettings};
 pub use tools::{probe, Tools, VideoInfo};
 
 /// LeRobot's default `tolerance_s`: a decoded frame must lie this close to the time asked for.
