@@ -13,7 +13,7 @@ DEMO := demo-out
 RERUN_VERSION := 0.36.3
 SKIPS := $(CARGO_TARGET_DIR)/dpdata-skips.log
 
-.PHONY: venv blas ffmpeg torch-venv gnu-time demo screenshot test bench clean
+.PHONY: venv blas ffmpeg torch-venv gnu-time demo screenshot test bench bench-policy clean
 
 $(VENV)/.installed: requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
@@ -74,11 +74,12 @@ test: venv blas ffmpeg
 	if [ "$$skipped" -gt 0 ]; then echo "skipped (returned early, counted as passed by cargo):"; sort -u $(SKIPS) | sed 's/^/  /'; fi; \
 	exit $$status
 
-# PyTorch for the trainer benchmark and the golden files only (a 5 GB CUDA build from PyPI; not
-# needed by demo or test).
-$(TORCH_VENV)/.installed:
+# PyTorch for the trainer benchmarks and the golden files only (a 5 GB CUDA build from PyPI; not
+# needed by demo or test). pyarrow reads the chunk tables for bench/train_policy_torch.py.
+TORCH_REQUIREMENTS := torch numpy safetensors pyarrow
+$(TORCH_VENV)/.installed: Makefile
 	$(PYTHON) -m venv $(TORCH_VENV)
-	$(TORCH_VENV)/bin/pip install --quiet torch numpy safetensors
+	$(TORCH_VENV)/bin/pip install --quiet $(TORCH_REQUIREMENTS)
 	touch $@
 
 torch-venv: $(TORCH_VENV)/.installed
@@ -101,6 +102,13 @@ bench: venv blas ffmpeg torch-venv gnu-time
 	$(PY) bench/modes.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/hostile.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/video.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata --bench "$$(ls -t $(CARGO_TARGET_DIR)/debug/deps/video-* | grep -v '\.d$$' | head -1)"
+
+# Push-T policies (about an hour on 2 cores): the recipe (presets/pusht-train.toml) for its 30
+# minutes alone, then dpdata and PyTorch on the same network for the same steps side by side, each
+# rolled out in gym-pusht over 50 seeded resets x 3 sampling seeds (bench/policy.py).
+bench-policy: venv blas torch-venv
+	cargo build --release --bin dpdata
+	$(PY) bench/policy.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata --torch-python $(TORCH_VENV)/bin/python
 
 clean:
 	rm -rf $(DEMO)

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use dpdata_schemas::sample_task::SampleTask;
 use dpdata_train::rollout::{evaluate, Outcome};
-use dpdata_train::Policy;
+use dpdata_train::{Inference, Policy};
 
 /// Arguments of `dpdata eval`.
 #[derive(Debug, clap::Args)]
@@ -26,9 +26,19 @@ pub struct Args {
     /// Seed of the first rollout (gym-pusht: the reset seed; diffusion_policy tests on 100000..).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Inference steps: DDIM steps for DDPM runs (default 16), iterations for CIDM runs (default 50).
+    /// Seed of the sampling noise [default: --seed]; the same rollouts with another noise stream.
+    #[arg(long)]
+    pub sample_seed: Option<u64>,
+    /// Inference steps: DDIM steps for DDPM runs (default 16), iterations for CIDM runs (default 50);
+    /// a run trained with a `[sampling]` config has its own default.
     #[arg(long)]
     pub steps: Option<usize>,
+    /// Ancestral DDPM over all 100 training steps instead of DDIM (DDPM runs).
+    #[arg(long, conflicts_with = "steps")]
+    pub ddpm: bool,
+    /// Actions executed per decision [default: the run's, else the chunks' Ta].
+    #[arg(long)]
+    pub action_horizon: Option<usize>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -53,14 +63,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
 }
 
+/// The run's policy with the command's action horizon, its inference and the two seeds.
+fn load(run: &Path, args: &Args) -> anyhow::Result<(Policy, Inference, (u64, u64))> {
+    let mut policy = Policy::load(run)?;
+    if let Some(ta) = args.action_horizon {
+        policy.set_action_horizon(ta)?;
+    }
+    let inference = policy.inference(args.ddpm, args.steps);
+    Ok((
+        policy,
+        inference,
+        (args.seed, args.sample_seed.unwrap_or(args.seed)),
+    ))
+}
+
 fn sample_task(run: &Path, args: &Args) -> anyhow::Result<()> {
-    let policy = Policy::load(run)?;
-    let inference = policy.inference(false, args.steps);
+    let (policy, inference, seeds) = load(run, args)?;
     let result = evaluate(
         &policy,
         &SampleTask::default(),
         args.episodes,
-        args.seed,
+        seeds,
         inference,
     )?;
     if args.json {
@@ -94,7 +117,6 @@ mod pusht {
     use dpdata_schemas::pusht::{self, OBS_DIM};
     use dpdata_schemas::Column;
     use dpdata_train::pusht_env::{self, PushTEvaluation, Replay, Starts};
-    use dpdata_train::Policy;
 
     use super::Args;
 
@@ -117,9 +139,8 @@ mod pusht {
 
     /// Rolls a trained run out from seeded resets.
     pub fn run(run: &Path, args: &Args) -> anyhow::Result<()> {
-        let policy = Policy::load(run)?;
-        let inference = policy.inference(false, args.steps);
-        let evaluation = pusht_env::evaluate_policy(&policy, args.episodes, args.seed, inference)?;
+        let (policy, inference, seeds) = super::load(run, args)?;
+        let evaluation = pusht_env::evaluate_policy(&policy, args.episodes, seeds, inference)?;
         print(&evaluation, &run.display().to_string(), args.json);
         Ok(())
     }

@@ -125,7 +125,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "at": at,
             "n": args.n,
             "inference": format!("{inference:?}"),
-            "executed": [policy.run.spec.obs_horizon - 1, policy.run.spec.obs_horizon - 1 + policy.run.spec.action_horizon],
+            "executed": [policy.run.spec.obs_horizon - 1, policy.run.spec.obs_horizon - 1 + policy.action_horizon()],
             "samples": chunks,
             "spread": spread,
             "mean_spread": mean_spread,

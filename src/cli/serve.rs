@@ -109,7 +109,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .map(|p| format!("{} [{}]", p.name, p.dim))
             .collect::<Vec<_>>()
             .join(", "),
-        spec.action_horizon
+        policy.action_horizon()
     );
     let stdin = std::io::stdin();
     let mut stdout = std::io::stdout().lock();

@@ -1,14 +1,17 @@
 //! `dpdata train`: a Diffusion Policy (or CIDM) U-Net on a dataset's chunks.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
+use anyhow::Context;
 use dpdata_train::objective::Objective;
 use dpdata_train::optim::AdamWConfig;
-use dpdata_train::run::TrainSettings;
+use dpdata_train::run::{SamplingDefaults, TrainSettings};
+use dpdata_train::spec::ShapeOverrides;
 use dpdata_train::{Preset, TrainOptions};
 
 /// `--objective` values.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum ObjectiveArg {
     /// DDPM noise prediction (100 steps, squaredcos_cap_v2, MSE).
     Ddpm,
@@ -19,15 +22,29 @@ pub enum ObjectiveArg {
 /// `--preset` values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum PresetArg {
-    /// down_dims [8, 16, 32].
+    /// down_dims [8, 16, 32], step embedding 16.
     Tiny,
-    /// down_dims [32, 64, 128].
+    /// down_dims [32, 64, 128], step embedding 64 (1.18M parameters on Push-T).
     Small,
-    /// down_dims [256, 512, 1024] (65.8M parameters on Push-T).
+    /// down_dims [64, 128, 256], step embedding 256 (5.4M parameters on Push-T).
+    Reference,
+    /// down_dims [256, 512, 1024], step embedding 256 (65.8M parameters on Push-T).
     Paper,
 }
 
-/// Arguments of `dpdata train`.
+impl From<PresetArg> for Preset {
+    fn from(arg: PresetArg) -> Preset {
+        match arg {
+            PresetArg::Tiny => Preset::Tiny,
+            PresetArg::Small => Preset::Small,
+            PresetArg::Reference => Preset::Reference,
+            PresetArg::Paper => Preset::Paper,
+        }
+    }
+}
+
+/// Arguments of `dpdata train`. Every setting can also come from `--config`; a flag given on the
+/// command line wins over the file.
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The dpdata dataset (with dpdata/chunks.json).
@@ -35,40 +52,59 @@ pub struct Args {
     /// The run folder to write (checkpoints replace it atomically).
     #[arg(long)]
     pub out: PathBuf,
-    /// Model size.
-    #[arg(long, value_enum, default_value = "small")]
-    pub preset: PresetArg,
-    /// Training objective.
-    #[arg(long, value_enum, default_value = "ddpm")]
-    pub objective: ObjectiveArg,
-    /// Total optimizer steps.
-    #[arg(long, default_value_t = 3000)]
-    pub steps: usize,
-    /// Chunk rows per batch.
-    #[arg(long, default_value_t = 256)]
-    pub batch_size: usize,
-    /// Seed of initialisation, split, shuffling and noise.
-    #[arg(long, default_value_t = 42)]
-    pub seed: u64,
-    /// Peak learning rate (AdamW, betas 0.95/0.999, weight decay 1e-6).
-    #[arg(long, default_value_t = 1e-4)]
-    pub lr: f64,
-    /// Linear warmup steps before the cosine decay.
-    #[arg(long, default_value_t = 500)]
-    pub warmup: usize,
-    /// Fraction of episodes held out for validation.
-    #[arg(long, default_value_t = 0.02)]
-    pub val_ratio: f64,
-    /// CIDM's clipping radius c in normalized action units (over the whole chunk).
-    #[arg(long, default_value_t = 0.5)]
-    pub cidm_radius: f64,
+    /// A train config (TOML): any of the settings below by their flag's name with `_` for `-`
+    /// (`preset`, `down_dims`, `lr`, `minutes`, ...), plus `[sampling]` (`steps`, `ddpm`,
+    /// `action_horizon`), the run's default inference. See presets/pusht-train.toml.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Model size [default: small].
+    #[arg(long, value_enum)]
+    pub preset: Option<PresetArg>,
+    /// Channels per U-Net level, replacing the preset's (e.g. `64,128,256`).
+    #[arg(long, value_delimiter = ',')]
+    pub down_dims: Option<Vec<usize>>,
+    /// Width of the diffusion-step embedding, replacing the preset's.
+    #[arg(long)]
+    pub step_embed_dim: Option<usize>,
+    /// Convolution kernel size (odd), replacing the preset's 5.
+    #[arg(long)]
+    pub kernel_size: Option<usize>,
+    /// Training objective [default: ddpm].
+    #[arg(long, value_enum)]
+    pub objective: Option<ObjectiveArg>,
+    /// Total optimizer steps [default: 3000].
+    #[arg(long, conflicts_with = "minutes")]
+    pub steps: Option<usize>,
+    /// Train for this many minutes instead of a number of steps: the first steps (up to 100, all in
+    /// the warmup) are timed, the total is planned from their pace and the cosine schedule runs over
+    /// it; run.json records the plan, and `--steps` with its `planned_steps` reproduces the weights.
+    #[arg(long)]
+    pub minutes: Option<f64>,
+    /// Chunk rows per batch [default: 256].
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+    /// Seed of initialisation, split, shuffling and noise [default: 42].
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Peak learning rate (AdamW, betas 0.95/0.999, weight decay 1e-6) [default: 1e-4].
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// Linear warmup steps before the cosine decay [default: 500, at most half the steps].
+    #[arg(long)]
+    pub warmup: Option<usize>,
+    /// Fraction of episodes held out for validation [default: 0.02].
+    #[arg(long)]
+    pub val_ratio: Option<f64>,
+    /// CIDM's clipping radius c in normalized action units (over the whole chunk) [default: 0.5].
+    #[arg(long)]
+    pub cidm_radius: Option<f64>,
     /// Steps between log lines with the validation loss.
     #[arg(long, default_value_t = 100)]
     pub log_every: usize,
     /// Steps between checkpoints (the last step is always saved).
     #[arg(long, default_value_t = 1000)]
     pub checkpoint_every: usize,
-    /// Continue the run in --out (same dataset, preset and objective) up to --steps. The learning-rate
+    /// Continue the run in --out (same dataset, network and objective) up to --steps. The learning-rate
     /// schedule spans --steps, so resuming with the --steps of the first invocation continues the same
     /// run exactly; a larger --steps stretches the rest of the schedule.
     #[arg(long)]
@@ -81,12 +117,42 @@ pub struct Args {
     pub json: bool,
 }
 
+/// A train config file (`--config`): the flags' settings by name.
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TrainFile {
+    preset: Option<Preset>,
+    down_dims: Option<Vec<usize>>,
+    step_embed_dim: Option<usize>,
+    kernel_size: Option<usize>,
+    objective: Option<ObjectiveArg>,
+    steps: Option<usize>,
+    minutes: Option<f64>,
+    batch_size: Option<usize>,
+    seed: Option<u64>,
+    lr: Option<f64>,
+    warmup: Option<usize>,
+    val_ratio: Option<f64>,
+    cidm_radius: Option<f64>,
+    #[serde(default)]
+    sampling: SamplingDefaults,
+}
+
+impl TrainFile {
+    fn read(path: &Path) -> anyhow::Result<TrainFile> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read the train config {}", path.display()))?;
+        let file: TrainFile = toml::from_str(&text)
+            .with_context(|| format!("{}: not a train config", path.display()))?;
+        if file.steps.is_some() && file.minutes.is_some() {
+            anyhow::bail!("{}: give `steps` or `minutes`, not both", path.display());
+        }
+        Ok(file)
+    }
+}
+
 /// Runs `dpdata train`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    anyhow::ensure!(
-        args.cidm_radius > 0.0,
-        "--cidm-radius must be positive (it is in normalized action units)"
-    );
     if args.out.exists() && !args.out.join("run.json").is_file() {
         anyhow::bail!(
             "{} exists and is not a run folder (no run.json){}; choose another --out",
@@ -98,35 +164,66 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
         );
     }
-    let objective = match args.objective {
+    let file = match &args.config {
+        Some(path) => TrainFile::read(path)?,
+        None => TrainFile::default(),
+    };
+    let cidm_radius = args.cidm_radius.or(file.cidm_radius).unwrap_or(0.5);
+    anyhow::ensure!(
+        cidm_radius > 0.0,
+        "--cidm-radius must be positive (it is in normalized action units)"
+    );
+    let objective = match args
+        .objective
+        .or(file.objective)
+        .unwrap_or(ObjectiveArg::Ddpm)
+    {
         ObjectiveArg::Ddpm => Objective::Ddpm,
         ObjectiveArg::Cidm => Objective::Cidm {
-            radius: args.cidm_radius,
+            radius: cidm_radius,
         },
     };
-    let preset = match args.preset {
-        PresetArg::Tiny => Preset::Tiny,
-        PresetArg::Small => Preset::Small,
-        PresetArg::Paper => Preset::Paper,
+    // A length given on the command line replaces the file's, whichever kind each is; a
+    // `--minutes` run's steps are planned by the trainer.
+    let (steps, minutes) = match (args.steps, args.minutes, file.steps, file.minutes) {
+        (Some(steps), _, _, _) => (steps, None),
+        (None, Some(minutes), _, _) | (None, None, _, Some(minutes)) => (usize::MAX, Some(minutes)),
+        (None, None, steps, None) => (steps.unwrap_or(3000), None),
     };
+    let warmup = args.warmup.or(file.warmup).unwrap_or(500);
     let options = TrainOptions {
         settings: TrainSettings {
-            preset,
-            steps: args.steps,
-            batch_size: args.batch_size,
-            seed: args.seed,
+            preset: args
+                .preset
+                .map(Preset::from)
+                .or(file.preset)
+                .unwrap_or(Preset::Small),
+            shape: ShapeOverrides {
+                down_dims: args.down_dims.clone().or(file.down_dims),
+                step_embed_dim: args.step_embed_dim.or(file.step_embed_dim),
+                kernel_size: args.kernel_size.or(file.kernel_size),
+            },
+            steps,
+            batch_size: args.batch_size.or(file.batch_size).unwrap_or(256),
+            seed: args.seed.or(file.seed).unwrap_or(42),
             optimizer: AdamWConfig {
-                lr: args.lr,
+                lr: args.lr.or(file.lr).unwrap_or(1e-4),
                 ..AdamWConfig::default()
             },
-            warmup: args.warmup.min(args.steps / 2),
-            val_ratio: args.val_ratio,
+            warmup: if minutes.is_some() {
+                warmup
+            } else {
+                warmup.min(steps / 2)
+            },
+            val_ratio: args.val_ratio.or(file.val_ratio).unwrap_or(0.02),
         },
         objective,
         log_every: args.log_every,
         checkpoint_every: args.checkpoint_every,
         resume: args.resume,
         stop_at: args.stop_at,
+        minutes,
+        sampling: file.sampling,
     };
     let summary = dpdata_train::train(&args.dataset, &args.out, &options)?;
     let last = summary.run.history.last();
@@ -140,6 +237,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "seconds": summary.seconds,
             "loss": last.map(|p| p.loss),
             "val_loss": last.and_then(|p| p.val_loss),
+            "budget": summary.run.budget,
             "history": summary.run.history,
         });
         println!("{json}");
@@ -155,9 +253,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             summary.seconds,
             1000.0 * summary.seconds / summary.steps.max(1) as f64,
             summary.run.step,
-            args.steps,
+            summary.run.settings.steps,
             last.map_or(f64::NAN, |p| p.loss),
         );
+        if let Some(budget) = &summary.run.budget {
+            println!(
+                "budget {} min: {:.1} ms/step over the first {} steps, planned {} steps{}; `--steps {}` reproduces the weights",
+                budget.minutes,
+                1000.0 * budget.seconds_per_step,
+                budget.calibration_steps,
+                budget.planned_steps,
+                budget
+                    .stopped_at
+                    .map_or(String::new(), |s| format!(", stopped at step {s} when the time ran out")),
+                budget.planned_steps
+            );
+        }
     }
     Ok(())
 }

@@ -255,6 +255,150 @@ fn same_seed_same_weights_and_resume_continues_the_same_run() {
 }
 
 #[test]
+fn a_time_budget_plans_its_steps_and_the_planned_steps_reproduce_the_weights() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = sample_dataset(dir.path());
+    let common = ["--preset", "tiny", "--batch-size", "32", "--warmup", "20"];
+    let budgeted = dir.path().join("budgeted");
+    let mut args = vec!["train", s(&dataset), "--out", s(&budgeted), "--json"];
+    args.extend(common);
+    args.extend(["--minutes", "0.05"]);
+    let report = single_threaded(&args);
+    let budget = &report["budget"];
+    assert_eq!(budget["minutes"], 0.05);
+    assert_eq!(budget["calibration_steps"], 20);
+    let planned = budget["planned_steps"].as_u64().expect("planned_steps");
+    let per_step = budget["seconds_per_step"]
+        .as_f64()
+        .expect("seconds_per_step");
+    // The plan fills 97 % of what the 20 timed steps left of the 3 seconds, at their pace.
+    let expected = 20 + ((3.0 - 20.0 * per_step) * 0.97 / per_step).floor() as u64;
+    assert!(planned.abs_diff(expected) <= 1, "{planned} vs {expected}");
+    assert!(planned > 20, "{budget}");
+    let reached = budget["stopped_at"].as_u64().unwrap_or(planned);
+    assert_eq!(report["total_steps"].as_u64(), Some(reached));
+    let run = json(&std::fs::read_to_string(budgeted.join("run.json")).expect("run.json"));
+    assert_eq!(run["settings"]["steps"].as_u64(), Some(planned));
+    // `--steps planned` (and `--stop-at` if the time ran out first) is the same run, byte for byte.
+    let again = dir.path().join("again");
+    let planned = planned.to_string();
+    let reached = reached.to_string();
+    let mut args = vec!["train", s(&dataset), "--out", s(&again), "--json"];
+    args.extend(common);
+    args.extend(["--steps", &planned, "--stop-at", &reached]);
+    single_threaded(&args);
+    for file in ["model.safetensors", "ema.safetensors"] {
+        let bytes = |p: &Path| std::fs::read(p.join(file)).expect("read");
+        assert_eq!(bytes(&budgeted), bytes(&again), "{file} differs");
+    }
+    let resumed = dpdata(&[
+        "train",
+        s(&dataset),
+        "--out",
+        s(&again),
+        "--minutes",
+        "1",
+        "--resume",
+    ]);
+    assert!(!resumed.status.success());
+    assert!(
+        String::from_utf8_lossy(&resumed.stderr).contains("plans a fresh run"),
+        "{}",
+        String::from_utf8_lossy(&resumed.stderr)
+    );
+}
+
+#[test]
+fn a_train_config_sets_the_shape_and_sampling_and_flags_win_over_it() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = sample_dataset(dir.path());
+    let config = dir.path().join("train.toml");
+    std::fs::write(
+        &config,
+        "preset = \"tiny\"\ndown_dims = [16, 32]\nstep_embed_dim = 8\nkernel_size = 3\n\
+         steps = 6\nbatch_size = 16\nlr = 3e-4\n\n[sampling]\nsteps = 4\naction_horizon = 5\n",
+    )
+    .expect("write config");
+    let run = dir.path().join("run");
+    let report = train(&dataset, &run, &["--config", s(&config), "--lr", "5e-4"]);
+    assert_eq!(report["total_steps"], 6);
+    let file = json(&std::fs::read_to_string(run.join("run.json")).expect("run.json"));
+    assert_eq!(file["model"]["down_dims"], serde_json::json!([16, 32]));
+    assert_eq!(file["model"]["step_embed_dim"], 8);
+    assert_eq!(file["model"]["kernel_size"], 3);
+    assert_eq!(
+        file["settings"]["shape"],
+        serde_json::json!({"down_dims": [16, 32], "step_embed_dim": 8, "kernel_size": 3})
+    );
+    assert_eq!(file["settings"]["optimizer"]["lr"], 5e-4);
+    assert_eq!(file["settings"]["batch_size"], 16);
+    assert_eq!(
+        file["sampling"],
+        serde_json::json!({"steps": 4, "action_horizon": 5})
+    );
+    // The run samples with its own defaults: 5 actions per decision, from chunk step To - 1 = 1.
+    let sampled = json(&dpdata_ok(&[
+        "sample",
+        s(&run),
+        "--dataset",
+        s(&dataset),
+        "--episode",
+        "0",
+        "--frame",
+        "3",
+        "--n",
+        "2",
+        "--json",
+    ]));
+    assert_eq!(sampled["executed"], serde_json::json!([1, 6]));
+    assert_eq!(sampled["inference"], "Ddim(4)");
+    // A resume with another shape is refused, naming it; so is an even kernel and a bad key.
+    let other = dpdata(&[
+        "train",
+        s(&dataset),
+        "--out",
+        s(&run),
+        "--config",
+        s(&config),
+        "--steps",
+        "8",
+        "--resume",
+        "--kernel-size",
+        "5",
+    ]);
+    assert!(!other.status.success());
+    assert!(
+        String::from_utf8_lossy(&other.stderr)
+            .contains("needs the same dataset chunks, network (preset and shape)"),
+        "{}",
+        String::from_utf8_lossy(&other.stderr)
+    );
+    let even = dpdata(&[
+        "train",
+        s(&dataset),
+        "--out",
+        s(&dir.path().join("even")),
+        "--kernel-size",
+        "4",
+    ]);
+    assert!(String::from_utf8_lossy(&even.stderr).contains("kernel_size 4 must be odd"));
+    std::fs::write(&config, "preset = \"tiny\"\nlearning_rate = 1e-3\n").expect("write config");
+    let unknown = dpdata(&[
+        "train",
+        s(&dataset),
+        "--out",
+        s(&dir.path().join("bad")),
+        "--config",
+        s(&config),
+    ]);
+    let stderr = String::from_utf8_lossy(&unknown.stderr);
+    assert!(
+        stderr.contains("train.toml: not a train config") && stderr.contains("learning_rate"),
+        "{stderr}"
+    );
+}
+
+#[test]
 fn serve_answers_json_lines_and_survives_bad_requests() {
     let dir = tempfile::tempdir().expect("tempdir");
     let dataset = sample_dataset(dir.path());

@@ -181,11 +181,37 @@ impl Policy {
             .collect())
     }
 
+    /// Actions executed per decision: the run's `[sampling] action_horizon`, else the chunks' Ta.
+    pub fn action_horizon(&self) -> usize {
+        self.run
+            .sampling
+            .action_horizon
+            .unwrap_or(self.run.spec.action_horizon)
+    }
+
+    /// Executes `ta` actions per decision from now on (1 up to `Tp - To + 1`).
+    pub fn set_action_horizon(&mut self, ta: usize) -> Result<()> {
+        let most = self.horizon() + 1 - self.run.spec.obs_horizon;
+        if ta == 0 || ta > most {
+            return Err(Error::Setting {
+                name: "--action-horizon",
+                value: ta.to_string(),
+                reason: format!(
+                    "must be 1 to {most}: the chunk has {} steps and starts To - 1 = {} steps back",
+                    self.horizon(),
+                    self.run.spec.obs_horizon - 1
+                ),
+            });
+        }
+        self.run.sampling.action_horizon = Some(ta);
+        Ok(())
+    }
+
     /// The executed part of an absolute chunk: steps `To - 1 .. To - 1 + Ta`.
     pub fn executed<'a>(&self, chunk: &'a [f64]) -> &'a [f64] {
         let (to, ta, d) = (
             self.run.spec.obs_horizon,
-            self.run.spec.action_horizon,
+            self.action_horizon(),
             self.action_dim(),
         );
         let start = (to - 1) * d;
@@ -193,9 +219,11 @@ impl Policy {
     }
 
     /// The inference a command's `--ddpm` / `--steps` choose for this run: `steps` are DDIM steps
-    /// for a DDPM run and iterations for a CIDM run.
+    /// for a DDPM run and iterations for a CIDM run; without them, the run's `[sampling]` defaults.
     pub fn inference(&self, ddpm: bool, steps: Option<usize>) -> Inference {
         let cidm = matches!(self.run.objective, Objective::Cidm { .. });
+        let ddpm = ddpm || (steps.is_none() && self.run.sampling.ddpm);
+        let steps = steps.or(self.run.sampling.steps);
         match (ddpm, steps) {
             (true, _) => Inference::Ddpm,
             (false, Some(k)) if cidm => Inference::Iterations(k),

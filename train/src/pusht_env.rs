@@ -251,11 +251,11 @@ pub fn evaluate(
 }
 
 /// Rolls a run out from `episodes` seeded resets (`seed`, `seed + 1`, ...; diffusion_policy's test
-/// seeds start at 100000).
+/// seeds start at 100000), drawing the sampling noise from `sample_seed`.
 pub fn evaluate_policy(
     policy: &Policy,
     episodes: usize,
-    seed: u64,
+    (seed, sample_seed): (u64, u64),
     inference: Inference,
 ) -> Result<PushTEvaluation> {
     check_run(policy)?;
@@ -263,7 +263,7 @@ pub fn evaluate_policy(
     let mut controller = PolicyController {
         policy,
         inference,
-        seed,
+        seed: sample_seed,
     };
     evaluate(
         &mut controller,

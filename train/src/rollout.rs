@@ -74,12 +74,13 @@ struct Episode {
 }
 
 /// Runs `episodes` rollouts with seeds `seed, seed + 1, ...`, all advanced together: at each decision
-/// the chunks of every running episode are sampled in one batch.
+/// the chunks of every running episode are sampled in one batch, with noise drawn from
+/// `sample_seed` and the decision's number.
 pub fn evaluate(
     policy: &Policy,
     task: &SampleTask,
     episodes: usize,
-    seed: u64,
+    (seed, sample_seed): (u64, u64),
     inference: Inference,
 ) -> Result<Evaluation> {
     check_observation(policy)?;
@@ -114,7 +115,7 @@ pub fn evaluate(
         for i in &active {
             cond.extend(policy.normalize_history(&running[*i].history)?);
         }
-        let chunks = policy.sample_batch(&cond, inference, seed ^ (decision << 32))?;
+        let chunks = policy.sample_batch(&cond, inference, sample_seed ^ (decision << 32))?;
         for (k, i) in active.iter().enumerate() {
             let obs = &cond[k * policy.obs_width()..(k + 1) * policy.obs_width()];
             let normalized = &chunks[k * width..(k + 1) * width];

@@ -15,7 +15,7 @@ use crate::error::{Error, Result};
 use crate::objective::Objective;
 use crate::optim::{AdamW, AdamWConfig};
 use crate::spec::ParamLayout;
-use crate::spec::{Preset, UnetConfig};
+use crate::spec::{Preset, ShapeOverrides, UnetConfig};
 use crate::weights::Weights;
 
 /// The format tag of `run.json`.
@@ -26,6 +26,9 @@ pub const RUN_FORMAT: &str = "dpdata.run/1";
 pub struct TrainSettings {
     /// The model size.
     pub preset: Preset,
+    /// Changes to the preset's shape.
+    #[serde(default, skip_serializing_if = "ShapeOverrides::is_empty")]
+    pub shape: ShapeOverrides,
     /// Total optimizer steps.
     pub steps: usize,
     /// Rows per batch.
@@ -38,6 +41,56 @@ pub struct TrainSettings {
     pub warmup: usize,
     /// Fraction of episodes held out for validation.
     pub val_ratio: f64,
+}
+
+impl TrainSettings {
+    /// The network these settings train for the given action and condition widths.
+    pub fn model(&self, input_dim: usize, global_cond_dim: usize) -> UnetConfig {
+        self.shape
+            .apply(self.preset.config(input_dim, global_cond_dim))
+    }
+}
+
+/// How a run trained against a wall-clock budget (`dpdata train --minutes`) fixed its step count.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TimeBudget {
+    /// The budget.
+    pub minutes: f64,
+    /// Steps timed before the plan was made (all inside the warmup, whose learning rates do not
+    /// depend on the total).
+    pub calibration_steps: usize,
+    /// Seconds per step over the calibration steps.
+    pub seconds_per_step: f64,
+    /// The total the cosine schedule ran over (`settings.steps`): `--steps` with this value
+    /// reproduces the weights.
+    pub planned_steps: usize,
+    /// The step reached, when the budget ran out before the plan did (then `--steps planned
+    /// --stop-at reached` reproduces the weights).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stopped_at: Option<usize>,
+}
+
+/// How a run's policy is sampled unless a command says otherwise (`dpdata train --config`'s
+/// `[sampling]`): the recipe travels with the weights.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SamplingDefaults {
+    /// Ancestral DDPM over every training step instead of DDIM.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub ddpm: bool,
+    /// DDIM steps (DDPM runs) or iterations (CIDM runs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub steps: Option<usize>,
+    /// Actions executed per decision in closed loop (at most the chunk's steps after To - 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_horizon: Option<usize>,
+}
+
+impl SamplingDefaults {
+    /// Whether nothing is set.
+    pub fn is_empty(&self) -> bool {
+        *self == SamplingDefaults::default()
+    }
 }
 
 /// One point of the loss history.
@@ -78,6 +131,12 @@ pub struct RunFile {
     pub val_episodes: Vec<i64>,
     /// Loss history.
     pub history: Vec<LossPoint>,
+    /// The wall-clock budget, for `--minutes` runs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub budget: Option<TimeBudget>,
+    /// How the policy is sampled by default.
+    #[serde(default, skip_serializing_if = "SamplingDefaults::is_empty")]
+    pub sampling: SamplingDefaults,
 }
 
 impl RunFile {

@@ -13,7 +13,9 @@ use crate::error::{Error, Result};
 use crate::net::{NetInput, Network, Tape};
 use crate::objective::Objective;
 use crate::optim::{lr_factor, AdamW};
-use crate::run::{self, LossPoint, RunFile, TrainSettings, RUN_FORMAT};
+use crate::run::{
+    self, LossPoint, RunFile, SamplingDefaults, TimeBudget, TrainSettings, RUN_FORMAT,
+};
 use crate::schedule::NoiseSchedule;
 use crate::weights::Weights;
 
@@ -37,6 +39,51 @@ pub struct TrainOptions {
     pub resume: bool,
     /// Stop (with a checkpoint) after this step, as an interruption would; `resume` continues.
     pub stop_at: Option<usize>,
+    /// Train for this many minutes instead of `settings.steps`: the steps are planned from the
+    /// first steps' pace (see [`TimeBudget`]).
+    pub minutes: Option<f64>,
+    /// How the run's policy is sampled by default, recorded in `run.json`.
+    pub sampling: SamplingDefaults,
+}
+
+/// Steps timed at most before a `--minutes` run plans its total.
+const CALIBRATION_STEPS: usize = 100;
+/// Share of the remaining budget the plan fills (validation, checkpoints and noise take the rest).
+const BUDGET_FILL: f64 = 0.97;
+
+/// A wall-clock budget while its plan is made: `calibration` steps are timed (all inside the
+/// warmup, whose learning rates do not depend on the total, or just the first step, whose factor is
+/// 1 whatever the total), then the total is fixed so that a rerun with `--steps` is the same run.
+struct BudgetPlan {
+    minutes: f64,
+    calibration: usize,
+}
+
+impl BudgetPlan {
+    fn new(minutes: f64, warmup: usize) -> BudgetPlan {
+        BudgetPlan {
+            minutes,
+            calibration: warmup.clamp(1, CALIBRATION_STEPS),
+        }
+    }
+
+    fn deadline_s(&self) -> f64 {
+        self.minutes * 60.0
+    }
+
+    /// The total after `self.calibration` steps took `elapsed_s`.
+    fn plan(&self, elapsed_s: f64) -> TimeBudget {
+        let per_step = elapsed_s / self.calibration as f64;
+        let remaining = (self.deadline_s() - elapsed_s).max(0.0) * BUDGET_FILL;
+        let planned = self.calibration + (remaining / per_step.max(1e-9)).floor() as usize;
+        TimeBudget {
+            minutes: self.minutes,
+            calibration_steps: self.calibration,
+            seconds_per_step: per_step,
+            planned_steps: planned,
+            stopped_at: None,
+        }
+    }
 }
 
 /// What a finished run reports.
@@ -158,6 +205,13 @@ fn resume_conflict(run: &TrainSettings, asked: &TrainSettings) -> Option<String>
         .or_else(|| differs("--warmup", run.warmup.to_string(), asked.warmup.to_string()))
         .or_else(|| {
             differs(
+                "the model shape",
+                format!("{:?}", run.shape),
+                format!("{:?}", asked.shape),
+            )
+        })
+        .or_else(|| {
+            differs(
                 "the optimizer",
                 format!("{:?}", run.optimizer),
                 format!("{:?}", asked.optimizer),
@@ -185,7 +239,24 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
             });
         }
     }
-    let model = settings.preset.config(data.action_dim(), data.obs_width());
+    let model = settings.model(data.action_dim(), data.obs_width());
+    if let Some(minutes) = options.minutes {
+        if !(minutes.is_finite() && minutes > 0.0) {
+            return Err(Error::Setting {
+                name: "--minutes",
+                value: minutes.to_string(),
+                reason: "must be a positive number of minutes".into(),
+            });
+        }
+        if options.resume || options.stop_at.is_some() {
+            return Err(Error::Setting {
+                name: "--minutes",
+                value: minutes.to_string(),
+                reason: "plans a fresh run; resume or stop a run by its steps (--steps, --stop-at)"
+                    .into(),
+            });
+        }
+    }
     model.validate(data.horizon())?;
     let split = Split::new(&data, settings.val_ratio, settings.seed);
     if split.train.is_empty() {
@@ -208,7 +279,7 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
         if run.model != model || run.objective != options.objective || run.spec != data.file.spec {
             return Err(Error::Resume {
                 run: out.to_path_buf(),
-                reason: "--resume needs the same dataset chunks, preset and objective as the run"
+                reason: "--resume needs the same dataset chunks, network (preset and shape) and objective as the run"
                     .into(),
             });
         }
@@ -236,6 +307,8 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
             step: 0,
             val_episodes: split.val_episodes.clone(),
             history: Vec::new(),
+            budget: None,
+            sampling: options.sampling.clone(),
         };
         (run, AdamW::new(settings.optimizer, params))
     };
@@ -249,9 +322,15 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
     // Settings a resume may change: the total steps (to train longer).
     context.run.settings.steps = settings.steps;
     let start = context.run.step;
-    let end = options
-        .stop_at
-        .map_or(settings.steps, |s| s.min(settings.steps));
+    let plan = options
+        .minutes
+        .map(|minutes| BudgetPlan::new(minutes, settings.warmup));
+    let mut end = match &plan {
+        Some(plan) => plan.calibration,
+        None => options
+            .stop_at
+            .map_or(settings.steps, |s| s.min(settings.steps)),
+    };
     if start >= end {
         return Err(Error::Resume {
             run: out.to_path_buf(),
@@ -265,7 +344,8 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
     let started = Instant::now();
     let (mut window_loss, mut window_steps) = (0.0, 0usize);
     let weights = (!data.weight.is_empty()).then_some(data.weight.as_slice());
-    for step in start..end {
+    let mut step = start;
+    while step < end {
         let rows = batch_rows(
             &split.train,
             weights,
@@ -286,14 +366,33 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
             .network
             .backward(&optimizer.params, &pass.tape, &pass.dprediction)?;
         drop(pass);
-        let lr = settings.optimizer.lr * lr_factor(step, settings.warmup, settings.steps);
+        let lr =
+            settings.optimizer.lr * lr_factor(step, settings.warmup, context.run.settings.steps);
         optimizer.step(&grads, lr)?;
         window_loss += value;
         window_steps += 1;
         let done = step + 1;
+        step = done;
         progress.tick(done, value);
+        if let Some(plan) = &plan {
+            let elapsed = started.elapsed().as_secs_f64();
+            match &mut context.run.budget {
+                None if done == plan.calibration => {
+                    let budget = plan.plan(elapsed);
+                    end = budget.planned_steps;
+                    context.run.settings.steps = end;
+                    progress.set_total(end);
+                    context.run.budget = Some(budget);
+                }
+                Some(budget) if done < end && elapsed >= plan.deadline_s() => {
+                    budget.stopped_at = Some(done);
+                    end = done;
+                }
+                _ => {}
+            }
+        }
         let last = done == end;
-        if done % options.log_every.max(1) == 0 || last {
+        if done.is_multiple_of(options.log_every.max(1)) || last {
             let val_loss = context.validation(&optimizer.params, &split.val)?;
             context.run.history.push(LossPoint {
                 step: done,
@@ -304,7 +403,7 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
             progress.log(context.run.history.last());
             (window_loss, window_steps) = (0.0, 0);
         }
-        if done % options.checkpoint_every.max(1) == 0 || last {
+        if done.is_multiple_of(options.checkpoint_every.max(1)) || last {
             context.run.step = done;
             run::save(out, &context.run, &optimizer)?;
         }
@@ -355,6 +454,12 @@ impl Progress {
         match &self.bar {
             Some(bar) => bar.println(line),
             None => eprintln!("{line}"),
+        }
+    }
+
+    fn set_total(&self, total: usize) {
+        if let Some(bar) = &self.bar {
+            bar.set_length(total as u64);
         }
     }
 

@@ -5,13 +5,12 @@ use candle_core::{Device, Tensor};
 use dpdata_schemas::rng::Rng;
 
 use super::*;
-use crate::spec::Preset;
+use crate::spec::{Preset, ShapeOverrides};
 use crate::unet::Unet;
 use crate::weights::Weights;
 
 /// Random weights (GroupNorm affines jittered away from 1 and 0) and inputs for `n` samples.
-fn case(preset: Preset, n: usize) -> (UnetConfig, Weights, Vec<f32>, Vec<f32>, Vec<f32>) {
-    let config = preset.config(2, 40);
+fn case(config: UnetConfig, n: usize) -> (UnetConfig, Weights, Vec<f32>, Vec<f32>, Vec<f32>) {
     let weights = Weights::init(&config.param_specs(), 7).expect("init");
     let mut rng = Rng::new(3);
     let weights = Weights::from_map(
@@ -49,7 +48,30 @@ fn relative_l2(actual: &[f32], expected: &[f32]) -> f64 {
 /// reductions than the tiny goldens).
 #[test]
 fn gradients_match_the_candle_graph() {
-    let (config, weights, sample, steps, cond) = case(Preset::Small, 3);
+    assert_gradients_match_the_candle_graph(Preset::Small.config(2, 40));
+}
+
+/// The same for shapes no preset has: kernels 3 and 7, two and four levels, other embeddings.
+#[test]
+fn gradients_match_the_candle_graph_for_other_shapes() {
+    for shape in [
+        ShapeOverrides {
+            down_dims: Some(vec![16, 32]),
+            step_embed_dim: Some(32),
+            kernel_size: Some(3),
+        },
+        ShapeOverrides {
+            down_dims: Some(vec![8, 16, 16, 24]),
+            step_embed_dim: Some(256),
+            kernel_size: Some(7),
+        },
+    ] {
+        assert_gradients_match_the_candle_graph(shape.apply(Preset::Tiny.config(2, 40)));
+    }
+}
+
+fn assert_gradients_match_the_candle_graph(config: UnetConfig) {
+    let (config, weights, sample, steps, cond) = case(config, 3);
     let network = Network::new(&config).expect("network");
     let params = weights.flatten(network.layout()).expect("flat");
     let input = NetInput {
@@ -101,7 +123,11 @@ fn gradients_match_the_candle_graph() {
             continue;
         }
         let error = relative_l2(&ours, &expected);
-        assert!(error < 1e-4, "gradient of {name}: relative L2 {error}");
+        assert!(
+            error < 1e-4,
+            "gradient of {name} ({:?}): relative L2 {error}",
+            config
+        );
         checked += 1;
     }
     assert!(
@@ -117,7 +143,7 @@ fn gradients_match_the_candle_graph() {
 #[test]
 fn results_do_not_depend_on_the_thread_count() {
     let batch = 256;
-    let (config, weights, sample, steps, cond) = case(Preset::Small, batch);
+    let (config, weights, sample, steps, cond) = case(Preset::Small.config(2, 40), batch);
     // The first level: 16 steps of `c` channels per sample, its second conv a product of
     // (batch * 16) x (c * kernel) by (c * kernel) x c.
     let c = config.down_dims[0];

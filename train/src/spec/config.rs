@@ -29,21 +29,25 @@ pub enum Preset {
     Tiny,
     /// `[32, 64, 128]`, embedding 64: CPU training in minutes.
     Small,
+    /// `[64, 128, 256]`, embedding 256 (5.4M parameters on Push-T): diffusion_policy's network at a
+    /// quarter of the paper's widths, the reference the issue tracker's PyTorch runs used.
+    Reference,
     /// `[256, 512, 1024]`, embedding 256: the paper's Push-T network.
     Paper,
 }
 
 impl Preset {
-    /// Parses `tiny`, `small` or `paper`.
+    /// Parses `tiny`, `small`, `reference` or `paper`.
     pub fn parse(name: &str) -> Result<Preset> {
         match name {
             "tiny" => Ok(Preset::Tiny),
             "small" => Ok(Preset::Small),
+            "reference" => Ok(Preset::Reference),
             "paper" => Ok(Preset::Paper),
             other => Err(Error::Setting {
                 name: "preset",
                 value: format!("`{other}`"),
-                reason: "is unknown: use tiny, small or paper".into(),
+                reason: "is unknown: use tiny, small, reference or paper".into(),
             }),
         }
     }
@@ -53,6 +57,7 @@ impl Preset {
         let (down_dims, step_embed_dim) = match self {
             Preset::Tiny => (vec![8, 16, 32], 16),
             Preset::Small => (vec![32, 64, 128], 64),
+            Preset::Reference => (vec![64, 128, 256], 256),
             Preset::Paper => (vec![256, 512, 1024], 256),
         };
         UnetConfig {
@@ -63,6 +68,43 @@ impl Preset {
             kernel_size: 5,
             groups: 8,
         }
+    }
+}
+
+/// Changes to a preset's shape (`--down-dims`, `--step-embed-dim`, `--kernel-size`); each one
+/// left out keeps the preset's value.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShapeOverrides {
+    /// Channels per level of the down path.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub down_dims: Option<Vec<usize>>,
+    /// Width of the diffusion-step embedding.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub step_embed_dim: Option<usize>,
+    /// Convolution kernel size (odd).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kernel_size: Option<usize>,
+}
+
+impl ShapeOverrides {
+    /// Whether nothing is changed.
+    pub fn is_empty(&self) -> bool {
+        *self == ShapeOverrides::default()
+    }
+
+    /// `config` with these changes.
+    pub fn apply(&self, mut config: UnetConfig) -> UnetConfig {
+        if let Some(dims) = &self.down_dims {
+            config.down_dims = dims.clone();
+        }
+        if let Some(d) = self.step_embed_dim {
+            config.step_embed_dim = d;
+        }
+        if let Some(k) = self.kernel_size {
+            config.kernel_size = k;
+        }
+        config
     }
 }
 
@@ -88,6 +130,13 @@ impl UnetConfig {
                 reason: format!(
                     "must be a multiple of {factor} for {levels} U-Net levels (chunks.pred_horizon)"
                 ),
+            });
+        }
+        if self.kernel_size.is_multiple_of(2) {
+            return Err(Error::Setting {
+                name: "kernel_size",
+                value: self.kernel_size.to_string(),
+                reason: "must be odd (the convolutions pad k / 2 on each side)".into(),
             });
         }
         if self.step_embed_dim < 4 || !self.step_embed_dim.is_multiple_of(2) {
@@ -116,6 +165,7 @@ mod tests {
         let mut reference_small = Preset::Paper.config(2, 40);
         reference_small.down_dims = vec![64, 128, 256];
         assert_eq!(reference_small.param_count(), 5_412_162);
+        assert_eq!(Preset::Reference.config(2, 40), reference_small);
         // The counts train/python/unet_torch.py prints for its presets.
         assert_eq!(Preset::Tiny.config(2, 40).param_count(), 88_794);
         assert_eq!(Preset::Small.config(2, 40).param_count(), 1_180_002);

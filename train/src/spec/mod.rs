@@ -10,7 +10,7 @@ mod config;
 mod layout;
 mod tree;
 
-pub use config::{Preset, UnetConfig};
+pub use config::{Preset, ShapeOverrides, UnetConfig};
 pub use layout::{pack, unpack, Init, ParamLayout, ParamSpec, Slot};
 pub use tree::{
     ConvBlockSpec, ConvSpec, LevelSpec, LinearSpec, NormSpec, ResampleSpec, ResidualSpec, UnetSpec,
