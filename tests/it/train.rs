@@ -382,6 +382,25 @@ fn a_train_config_sets_the_shape_and_sampling_and_flags_win_over_it() {
         "4",
     ]);
     assert!(String::from_utf8_lossy(&even.stderr).contains("kernel_size 4 must be odd"));
+    // The Push-T recipe is a train config too (its 30 minutes replaced by 2 steps).
+    let recipe = dir.path().join("recipe");
+    let report = train(
+        &dataset,
+        &recipe,
+        &[
+            "--config",
+            s(&root().join("presets/pusht-train.toml")),
+            "--steps",
+            "2",
+        ],
+    );
+    assert_eq!(report["total_steps"], 2);
+    let file = json(&std::fs::read_to_string(recipe.join("run.json")).expect("run.json"));
+    assert_eq!(file["settings"]["optimizer"]["lr"], 1e-3);
+    assert_eq!(
+        file["sampling"],
+        serde_json::json!({"steps": 16, "action_horizon": 8})
+    );
     std::fs::write(&config, "preset = \"tiny\"\nlearning_rate = 1e-3\n").expect("write config");
     let unknown = dpdata(&[
         "train",
