@@ -1,10 +1,11 @@
 //! The numeric kernels of the plain-buffer U-Net (`net.rs`): strided matrix products through gemm,
 //! im2col and its adjoint col2im for channels-last `(B, L, C)` sequences, bias sums, and GroupNorm
-//! fused with Mish, forward and backward.
+//! fused with its activation (Mish, ReLU or none: [`Activation`]), forward and backward.
 //!
 //! Every reduction runs in a fixed order (per-sample partials summed in batch order; gemm splits
 //! only its output between threads), so results do not depend on the thread count.
 
+use std::marker::PhantomData;
 use std::mem::MaybeUninit;
 
 use rayon::prelude::*;
@@ -302,6 +303,11 @@ pub(crate) fn add_bias(y: &mut [f32], bias: &[f32]) {
     }
 }
 
+/// Adds `values` to `target`, element by element.
+pub(crate) fn add_into(target: &mut [f32], values: &[f32]) {
+    target.iter_mut().zip(values).for_each(|(t, v)| *t += v);
+}
+
 /// Adds the column sums of `dy` (rows of `grad.len()` values) to `grad`, in row order.
 pub(crate) fn add_bias_grad(grad: &mut [f32], dy: &[f32]) {
     for row in dy.chunks_exact(grad.len()) {
@@ -451,6 +457,64 @@ pub(crate) fn mish_grad(x: f32) -> f32 {
     }
 }
 
+/// The activation fused into a [`GroupNorm`] pass: its value and its slope at a pre-activation
+/// value (a type, so each pass compiles to its own vectorized loop).
+pub(crate) trait Activation: Sync {
+    /// The activation of `x`.
+    fn value(x: f32) -> f32;
+    /// Its derivative at `x`.
+    fn slope(x: f32) -> f32;
+}
+
+/// Mish ([`mish`]), the U-Net's and the small image encoder's.
+pub(crate) struct Mish;
+
+impl Activation for Mish {
+    #[inline(always)]
+    fn value(x: f32) -> f32 {
+        mish(x)
+    }
+
+    #[inline(always)]
+    fn slope(x: f32) -> f32 {
+        mish_grad(x)
+    }
+}
+
+/// ReLU, ResNet's (slope 0 at 0, as torch's).
+pub(crate) struct Relu;
+
+impl Activation for Relu {
+    #[inline(always)]
+    fn value(x: f32) -> f32 {
+        x.max(0.0)
+    }
+
+    #[inline(always)]
+    fn slope(x: f32) -> f32 {
+        if x > 0.0 {
+            1.0
+        } else {
+            0.0
+        }
+    }
+}
+
+/// No activation (a norm whose output is summed with a residual first).
+pub(crate) struct Identity;
+
+impl Activation for Identity {
+    #[inline(always)]
+    fn value(x: f32) -> f32 {
+        x
+    }
+
+    #[inline(always)]
+    fn slope(_: f32) -> f32 {
+        1.0
+    }
+}
+
 /// Mean and 1/std of one group of a `(L, C)` sequence (statistics in f64).
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct GroupStats {
@@ -516,23 +580,34 @@ impl GroupNorm<'_> {
             .unzip()
     }
 
-    /// `mish(GroupNorm(y))` for `batch` sequences of `y` (`(B, L, C)`), with the statistics
+    /// `A(GroupNorm(y))` for `batch` sequences of `y` (`(B, L, C)`), with the statistics
     /// (`B x groups`) the backward pass needs.
-    pub(crate) fn forward_mish(&self, y: &[f32], batch: usize) -> (Vec<f32>, Vec<GroupStats>) {
+    pub(crate) fn forward<A: Activation>(
+        &self,
+        y: &[f32],
+        batch: usize,
+    ) -> (Vec<f32>, Vec<GroupStats>) {
         let sample = y.len() / batch.max(1);
         let mut z = vec![0.0; y.len()];
         let stats: Vec<Vec<GroupStats>> = z
             .par_chunks_mut(sample)
             .zip(y.par_chunks(sample))
             .with_min_len(samples_per_task(sample))
-            .map(|(z, y)| vectorized(NormForward { norm: self, y, z }))
+            .map(|(z, y)| {
+                vectorized(NormForward::<A> {
+                    norm: self,
+                    y,
+                    z,
+                    activation: PhantomData,
+                })
+            })
             .collect();
         (z, stats.concat())
     }
 
-    /// [`GroupNorm::forward_mish`] of one sequence into `zb`.
+    /// [`GroupNorm::forward`] of one sequence into `zb`.
     #[inline(always)]
-    fn forward_sample(&self, yb: &[f32], zb: &mut [f32]) -> Vec<GroupStats> {
+    fn forward_sample<A: Activation>(&self, yb: &[f32], zb: &mut [f32]) -> Vec<GroupStats> {
         let c = self.gamma.len();
         let stats = self.stats(yb);
         let (scale, shift) = self.normalizer(&stats);
@@ -546,14 +621,14 @@ impl GroupNorm<'_> {
             .collect();
         for (zr, yr) in zb.chunks_exact_mut(c).zip(yb.chunks_exact(c)) {
             for (((out, v), s), t) in zr.iter_mut().zip(yr).zip(&a_scale).zip(&a_shift) {
-                *out = mish(v * s + t);
+                *out = A::value(v * s + t);
             }
         }
         stats
     }
 
-    /// Backward of [`GroupNorm::forward_mish`]: returns `dy` and adds to `dgamma`, `dbeta`.
-    pub(crate) fn backward_mish(
+    /// Backward of [`GroupNorm::forward`]: returns `dy` and adds to `dgamma`, `dbeta`.
+    pub(crate) fn backward<A: Activation>(
         &self,
         y: &[f32],
         stats: &[GroupStats],
@@ -574,12 +649,13 @@ impl GroupNorm<'_> {
                 let yb = &y[b * sample..(b + 1) * sample];
                 let dzb = &dz[b * sample..(b + 1) * sample];
                 let st = &stats[b * groups..(b + 1) * groups];
-                vectorized(NormBackward {
+                vectorized(NormBackward::<A> {
                     norm: self,
                     y: yb,
                     stats: st,
                     dz: dzb,
                     dy: dyb,
+                    activation: PhantomData,
                 })
             })
             .collect();
@@ -606,10 +682,10 @@ impl GroupNorm<'_> {
         dy
     }
 
-    /// [`GroupNorm::backward_mish`] of one sequence: writes `dy` into `dyb`, returns its
+    /// [`GroupNorm::backward`] of one sequence: writes `dy` into `dyb`, returns its
     /// per-channel `(dgamma, dbeta)`.
     #[inline(always)]
-    fn backward_sample(
+    fn backward_sample<A: Activation>(
         &self,
         yb: &[f32],
         st: &[GroupStats],
@@ -620,7 +696,7 @@ impl GroupNorm<'_> {
         let per = self.per();
         let count = (yb.len() / c * per) as f64;
         let (scale, shift) = self.normalizer(st);
-        // Pass 1: da = dz * mish'(a) (kept in dyb), and per channel sum(da xhat), sum(da).
+        // Pass 1: da = dz * A'(a) (kept in dyb), and per channel sum(da xhat), sum(da).
         let (mut dg, mut db) = (vec![0f32; c], vec![0f32; c]);
         // Every slice cut to `c` values, so the loops below carry no bounds checks and vectorize.
         let (scale, shift) = (&scale[..c], &shift[..c]);
@@ -634,7 +710,7 @@ impl GroupNorm<'_> {
             let (dr, yr, zr) = (&mut dr[..c], &yr[..c], &zr[..c]);
             for ch in 0..c {
                 let x = yr[ch] * scale[ch] + shift[ch];
-                let da = zr[ch] * mish_grad(x * gamma[ch] + beta[ch]);
+                let da = zr[ch] * A::slope(x * gamma[ch] + beta[ch]);
                 dr[ch] = da;
                 dg_c[ch] += da * x;
                 db_c[ch] += da;
@@ -674,38 +750,40 @@ impl GroupNorm<'_> {
     }
 }
 
-/// [`GroupNorm::forward_mish`] of one sequence, as a [`Kernel`].
-struct NormForward<'a> {
+/// [`GroupNorm::forward`] of one sequence, as a [`Kernel`].
+struct NormForward<'a, A> {
     norm: &'a GroupNorm<'a>,
     y: &'a [f32],
     z: &'a mut [f32],
+    activation: PhantomData<A>,
 }
 
-impl Kernel for NormForward<'_> {
+impl<A: Activation> Kernel for NormForward<'_, A> {
     type Output = Vec<GroupStats>;
 
     #[inline(always)]
     fn run(self) -> Vec<GroupStats> {
-        self.norm.forward_sample(self.y, self.z)
+        self.norm.forward_sample::<A>(self.y, self.z)
     }
 }
 
-/// [`GroupNorm::backward_mish`] of one sequence, as a [`Kernel`].
-struct NormBackward<'a> {
+/// [`GroupNorm::backward`] of one sequence, as a [`Kernel`].
+struct NormBackward<'a, A> {
     norm: &'a GroupNorm<'a>,
     y: &'a [f32],
     stats: &'a [GroupStats],
     dz: &'a [f32],
     dy: &'a mut [f32],
+    activation: PhantomData<A>,
 }
 
-impl Kernel for NormBackward<'_> {
+impl<A: Activation> Kernel for NormBackward<'_, A> {
     type Output = (Vec<f32>, Vec<f32>);
 
     #[inline(always)]
     fn run(self) -> (Vec<f32>, Vec<f32>) {
         self.norm
-            .backward_sample(self.y, self.stats, self.dz, self.dy)
+            .backward_sample::<A>(self.y, self.stats, self.dz, self.dy)
     }
 }
 
@@ -848,9 +926,15 @@ mod tests {
         }
     }
 
-    /// The GroupNorm + Mish backward against central differences of the forward.
+    /// The GroupNorm backward, with each activation, against central differences of the forward.
     #[test]
-    fn norm_mish_backward_matches_finite_differences() {
+    fn norm_backward_matches_finite_differences() {
+        norm_backward_matches_finite_differences_for::<Mish>();
+        norm_backward_matches_finite_differences_for::<Relu>();
+        norm_backward_matches_finite_differences_for::<Identity>();
+    }
+
+    fn norm_backward_matches_finite_differences_for<A: Activation>() {
         let (batch, len, c) = (2, 4, 8);
         let gamma: Vec<f32> = values(c, 5).iter().map(|v| 1.0 + 0.5 * v).collect();
         let beta = values(c, 6);
@@ -862,12 +946,12 @@ mod tests {
         let y: Vec<f32> = values(batch * len * c, 7).iter().map(|v| 3.0 * v).collect();
         let weights = values(y.len(), 8);
         let objective = |y: &[f32]| -> f64 {
-            let (z, _) = norm.forward_mish(y, batch);
+            let (z, _) = norm.forward::<A>(y, batch);
             z.iter().zip(&weights).map(|(a, b)| f64::from(a * b)).sum()
         };
-        let (_, stats) = norm.forward_mish(&y, batch);
+        let (_, stats) = norm.forward::<A>(&y, batch);
         let (mut dgamma, mut dbeta) = (vec![0.0; c], vec![0.0; c]);
-        let dy = norm.backward_mish(&y, &stats, &weights, batch, &mut dgamma, &mut dbeta);
+        let dy = norm.backward::<A>(&y, &stats, &weights, batch, &mut dgamma, &mut dbeta);
         for i in [0, 5, 17, 40, 63] {
             let h = 1e-2f32;
             let (mut up, mut down) = (y.clone(), y.clone());

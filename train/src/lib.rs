@@ -7,7 +7,9 @@
 //! the DDPM schedule with DDPM/DDIM sampling (`schedule`), DDPM and CIDM
 //! objectives (`objective`), the network bound to fixed weights for sampling (`infer`), AdamW +
 //! EMA (`optim`), seeded chunk batches (`data`), the loop and its checkpoints (`trainer`, `run`),
-//! sampling and serving (`policy`), and closed-loop evaluation in the sample task (`rollout`).
+//! sampling and serving (`policy`), closed-loop evaluation in the sample task (`rollout`), and the
+//! image encoder of image-conditioned policies (`vision`: ResNet-18-GN or a small backbone, spatial
+//! softmax, on the same plain buffers and products).
 //! candle is the checkpoint and tensor layer (safetensors load and save in `weights`, `run`); no
 //! candle op runs in train, sample or serve.
 //!
@@ -42,6 +44,7 @@ pub mod spec;
 pub mod trainer;
 #[cfg(any(test, feature = "reference"))]
 pub mod unet;
+pub mod vision;
 pub mod weights;
 
 pub use error::{Error, Result};

@@ -27,6 +27,7 @@ impl Weights {
                     let bound = 1.0 / (fan_in as f64).sqrt();
                     (0..n).map(|_| rng.range(-bound, bound) as f32).collect()
                 }
+                Init::Normal { std } => (0..n).map(|_| (rng.normal() * std) as f32).collect(),
                 Init::Ones => vec![1.0; n],
                 Init::Zeros => vec![0.0; n],
             };

@@ -3,7 +3,7 @@
 
 use super::dense::Dense;
 use crate::error::Result;
-use crate::kernels::{GroupNorm, GroupStats, Windows};
+use crate::kernels::{add_into, GroupNorm, GroupStats, Mish, Windows};
 use crate::spec::{ConvBlockSpec, ConvSpec, ParamLayout, Slot};
 
 /// A "same"-padded convolution, stride 1 or 2: im2col (tap-major), then one product with the
@@ -150,7 +150,7 @@ impl Block {
         let conv_out = self
             .conv
             .forward_cols(p, cols.as_deref().unwrap_or(&input), batch, len);
-        let (out, stats) = self.norm.norm(p).forward_mish(&conv_out, batch);
+        let (out, stats) = self.norm.norm(p).forward::<Mish>(&conv_out, batch);
         (
             out,
             BlockTape {
@@ -173,7 +173,7 @@ impl Block {
     ) -> Vec<f32> {
         let mut dgamma = vec![0.0; self.norm.gamma.len];
         let mut dbeta = vec![0.0; self.norm.beta.len];
-        let dconv = self.norm.norm(p).backward_mish(
+        let dconv = self.norm.norm(p).backward::<Mish>(
             &tape.conv_out,
             &tape.stats,
             dout,
@@ -185,8 +185,4 @@ impl Block {
         add_into(self.norm.beta.of_mut(g), &dbeta);
         self.conv.backward(p, tape.cols(), batch, len, &dconv, g)
     }
-}
-
-pub(super) fn add_into(target: &mut [f32], values: &[f32]) {
-    target.iter_mut().zip(values).for_each(|(t, v)| *t += v);
 }

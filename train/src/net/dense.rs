@@ -6,15 +6,15 @@ use crate::spec::{LinearSpec, ParamLayout, ParamSpec, Slot};
 
 /// A Linear layer with torch's `(outputs, inputs)` weight.
 #[derive(Debug, Clone)]
-pub(super) struct Dense {
-    pub(super) weight: Slot,
-    pub(super) bias: Slot,
-    pub(super) inputs: usize,
-    pub(super) outputs: usize,
+pub(crate) struct Dense {
+    pub(crate) weight: Slot,
+    pub(crate) bias: Slot,
+    pub(crate) inputs: usize,
+    pub(crate) outputs: usize,
 }
 
 impl Dense {
-    pub(super) fn new(layout: &ParamLayout, spec: &LinearSpec) -> Result<Dense> {
+    pub(crate) fn new(layout: &ParamLayout, spec: &LinearSpec) -> Result<Dense> {
         Dense::of(
             layout,
             [&spec.weight, &spec.bias],
@@ -25,7 +25,7 @@ impl Dense {
 
     /// The product of `inputs` values with the weight `(outputs, inputs)`, then the bias: a Linear
     /// layer, or a convolution on its windows.
-    pub(super) fn of(
+    pub(crate) fn of(
         layout: &ParamLayout,
         [weight, bias]: [&ParamSpec; 2],
         inputs: usize,
@@ -39,19 +39,19 @@ impl Dense {
         })
     }
 
-    pub(super) fn weight<'a>(&self, p: &'a [f32]) -> Mat<'a> {
+    pub(crate) fn weight<'a>(&self, p: &'a [f32]) -> Mat<'a> {
         Mat::new(self.weight.of(p), self.outputs, self.inputs)
     }
 
     /// `x W^T + b` for `rows` rows of `x`.
-    pub(super) fn forward(&self, p: &[f32], x: &[f32], rows: usize) -> Vec<f32> {
+    pub(crate) fn forward(&self, p: &[f32], x: &[f32], rows: usize) -> Vec<f32> {
         let mut y = product(Mat::new(x, rows, self.inputs), self.weight(p).t());
         add_bias(&mut y, self.bias.of(p));
         y
     }
 
     /// Adds the weight and bias gradients for input `x` and output gradient `dy`; returns `dx`.
-    pub(super) fn backward(
+    pub(crate) fn backward(
         &self,
         p: &[f32],
         x: &[f32],

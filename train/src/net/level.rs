@@ -1,9 +1,10 @@
 //! One level of the down or up path: two residual blocks, then a down- or upsampling (or neither).
 
-use super::block::{add_into, Conv};
+use super::block::Conv;
 use super::residual::{Pass, Residual, ResidualTape};
 use super::upsample::{Upsample, UpsampleTape};
 use crate::error::Result;
+use crate::kernels::add_into;
 use crate::spec::{LevelSpec, ParamLayout, ResampleSpec};
 
 /// A level's two residual blocks and what follows them.

@@ -13,7 +13,7 @@ use crate::kernels::{mish, mish_grad};
 use crate::spec::{step_embedding_values, LevelSpec, ParamLayout, UnetConfig};
 
 mod block;
-mod dense;
+pub(crate) mod dense;
 mod level;
 mod residual;
 mod upsample;
@@ -212,10 +212,27 @@ impl Network {
     /// The gradient of every parameter (flat, in layout order) given the gradient `dout` of the
     /// loss with respect to the forward pass's output.
     pub fn backward(&self, params: &[f32], tape: &Tape, dout: &[f32]) -> Result<Vec<f32>> {
+        self.backward_with_condition(params, tape, dout)
+            .map(|(grads, _)| grads)
+    }
+
+    /// [`Network::backward`], and the gradient of the global condition (`(B, global_cond_dim)`),
+    /// which an image encoder in front of the U-Net trains on.
+    pub fn backward_with_condition(
+        &self,
+        params: &[f32],
+        tape: &Tape,
+        dout: &[f32],
+    ) -> Result<(Vec<f32>, Vec<f32>)> {
         on_worker(|| self.backward_on_worker(params, tape, dout))
     }
 
-    fn backward_on_worker(&self, params: &[f32], tape: &Tape, dout: &[f32]) -> Result<Vec<f32>> {
+    fn backward_on_worker(
+        &self,
+        params: &[f32],
+        tape: &Tape,
+        dout: &[f32],
+    ) -> Result<(Vec<f32>, Vec<f32>)> {
         let p = params;
         let batch = tape.batch;
         let horizon = tape.horizon;
@@ -262,16 +279,27 @@ impl Network {
         for ((level, lt), dskip) in self.down.iter().zip(&tape.down).zip(&dskips).rev() {
             dx = level.backward(&pass, lt, dx, dskip.as_deref(), &mut dmc, &mut g);
         }
-        // The condition: Mish(cat(step encoder(embedding), global_cond)); only the step part has
-        // parameters behind it.
+        // The condition: Mish(cat(step encoder(embedding), global_cond)); the step part goes on
+        // to the step encoder, the global part is returned.
         let d = self.config.step_embed_dim;
-        let cond_width = d + self.config.global_cond_dim;
+        let width = self.config.global_cond_dim;
+        let cond_width = d + width;
         let mut dstep = Vec::with_capacity(batch * d);
+        let mut dglobal = Vec::with_capacity(batch * width);
         for (dr, cr) in dmc
             .chunks_exact(cond_width)
             .zip(tape.cond.chunks_exact(cond_width))
         {
-            dstep.extend(dr[..d].iter().zip(&cr[..d]).map(|(g, c)| g * mish_grad(*c)));
+            let through = |from: std::ops::Range<usize>, to: &mut Vec<f32>| {
+                to.extend(
+                    dr[from.clone()]
+                        .iter()
+                        .zip(&cr[from])
+                        .map(|(g, c)| g * mish_grad(*c)),
+                );
+            };
+            through(0..d, &mut dstep);
+            through(d..cond_width, &mut dglobal);
         }
         let dactivated = self.step_encoder[1].backward(p, &tape.activated, &dstep, batch, &mut g);
         let dhidden: Vec<f32> = dactivated
@@ -280,7 +308,7 @@ impl Network {
             .map(|(g, h)| g * mish_grad(*h))
             .collect();
         self.step_encoder[0].backward(p, &tape.embedding, &dhidden, batch, &mut g);
-        Ok(g)
+        Ok((g, dglobal))
     }
 }
 

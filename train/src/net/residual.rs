@@ -2,9 +2,10 @@
 
 use rayon::prelude::*;
 
-use super::block::{add_into, Block, BlockTape, Conv};
+use super::block::{Block, BlockTape, Conv};
 use super::dense::Dense;
 use crate::error::Result;
+use crate::kernels::add_into;
 use crate::kernels::samples_per_task;
 use crate::spec::{ParamLayout, ResidualSpec};
 

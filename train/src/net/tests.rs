@@ -84,15 +84,21 @@ fn assert_gradients_match_the_candle_graph(config: UnetConfig) {
     let probe: Vec<f32> = (0..out.len())
         .map(|i| ((i * 7) % 11) as f32 / 11.0 - 0.5)
         .collect();
-    let grads = network.backward(&params, &tape, &probe).expect("backward");
+    let (grads, dcond) = network
+        .backward_with_condition(&params, &tape, &probe)
+        .expect("backward");
 
     let (bound, vars) = weights.to_vars().expect("vars");
     let unet = Unet::new(&config, &bound).expect("unet");
+    let cond_var = candle_core::Var::from_tensor(
+        &Tensor::from_slice(&cond, (3, 40), &Device::Cpu).expect("c"),
+    )
+    .expect("var");
     let candle_out = unet
         .forward(
             &Tensor::from_slice(&sample, (3, 16, 2), &Device::Cpu).expect("x"),
             &steps,
-            &Tensor::from_slice(&cond, (3, 40), &Device::Cpu).expect("c"),
+            cond_var.as_tensor(),
         )
         .expect("candle forward");
     let probe_t = Tensor::from_slice(&probe, (3, 16, 2), &Device::Cpu).expect("probe");
@@ -105,6 +111,16 @@ fn assert_gradients_match_the_candle_graph(config: UnetConfig) {
         .and_then(|t| t.to_vec1::<f32>())
         .expect("v");
     assert!(relative_l2(&out, &candle_out) < 1e-5);
+    let expected_dcond = candle_grads
+        .get(cond_var.as_tensor())
+        .and_then(|t| t.flatten_all().ok())
+        .and_then(|t| t.to_vec1::<f32>().ok())
+        .expect("candle condition gradient");
+    let error = relative_l2(&dcond, &expected_dcond);
+    assert!(
+        error < 1e-4,
+        "global condition gradient: relative L2 {error}"
+    );
     let ours = Weights::from_flat(network.layout(), &grads, "").expect("unpack");
     let mut checked = 0;
     for (name, var) in &vars {

@@ -1,7 +1,7 @@
 //! diffusion_policy's Upsample1d as its polyphase rewrite.
 
-use super::block::add_into;
 use crate::error::Result;
+use crate::kernels::add_into;
 use crate::kernels::{add_bias, add_bias_grad, product, Mat, Windows};
 use crate::spec::{ParamLayout, Slot, UpsampleSpec};
 

@@ -14,6 +14,11 @@ pub enum Init {
         /// Inputs feeding one output.
         fan_in: usize,
     },
+    /// Normal with mean 0 and this deviation (torchvision's Kaiming init of ResNet's convolutions).
+    Normal {
+        /// The standard deviation.
+        std: f64,
+    },
     /// All ones (GroupNorm scale).
     Ones,
     /// All zeros (GroupNorm shift).
@@ -67,8 +72,9 @@ impl Slot {
 
 /// The flat layout of a model's parameters: spec order, each parameter contiguous. Three-dimensional
 /// weights (convolutions' `(C_out, C_in, K)`, the transposed convolution's `(C_in, C_out, K)`) are
-/// kept as `(A, K, B)`, so that a convolution's weight is the matrix its tap-major windows
-/// multiply; the others as torch lays them out. [`pack`] and [`unpack`]
+/// kept as `(A, K, B)`, and 2-D convolutions' `(C_out, C_in, K, K)` as `(C_out, K, K, C_in)`, so
+/// that a convolution's weight is the matrix its tap-major windows multiply; the others as torch
+/// lays them out. [`pack`] and [`unpack`]
 /// convert.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ParamLayout {
@@ -114,10 +120,11 @@ impl ParamLayout {
 }
 
 /// `spec`'s values in torch's layout to the flat layout's (3-D weights `(A, B, K)` become
-/// `(A, K, B)`; see [`ParamLayout`]).
+/// `(A, K, B)`, 4-D ones `(A, B, K, K)` `(A, K, K, B)`; see [`ParamLayout`]).
 pub fn pack(spec: &ParamSpec, torch: &[f32]) -> Vec<f32> {
     match spec.shape[..] {
         [a, b, k] => swap_last_two(torch, a, b, k),
+        [a, b, kh, kw] => swap_last_two(torch, a, b, kh * kw),
         _ => torch.to_vec(),
     }
 }
@@ -126,6 +133,7 @@ pub fn pack(spec: &ParamSpec, torch: &[f32]) -> Vec<f32> {
 pub fn unpack(spec: &ParamSpec, packed: &[f32]) -> Vec<f32> {
     match spec.shape[..] {
         [a, b, k] => swap_last_two(packed, a, k, b),
+        [a, b, kh, kw] => swap_last_two(packed, a, kh * kw, b),
         _ => packed.to_vec(),
     }
 }
@@ -161,5 +169,18 @@ mod tests {
             "(A, K, B): the next value is the next input channel"
         );
         assert_eq!(unpack(&spec, &packed), torch);
+        let image = ParamSpec {
+            name: "w2".into(),
+            shape: vec![2, 3, 2, 2],
+            init: Init::Zeros,
+        };
+        let torch: Vec<f32> = (0..24).map(|v| v as f32).collect();
+        let packed = pack(&image, &torch);
+        assert_eq!(
+            &packed[..4],
+            &[0.0, 4.0, 8.0, 1.0],
+            "(C_out, K, K, C_in): the channels of a tap are contiguous"
+        );
+        assert_eq!(unpack(&image, &packed), torch);
     }
 }

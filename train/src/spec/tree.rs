@@ -300,7 +300,8 @@ fn weight_and_bias(
     (weight, bias)
 }
 
-fn linear(name: &str, inputs: usize, outputs: usize) -> LinearSpec {
+/// `{name}.weight` `(outputs, inputs)` and `{name}.bias`, torch's default init.
+pub(crate) fn linear(name: &str, inputs: usize, outputs: usize) -> LinearSpec {
     let (weight, bias) = weight_and_bias(name, vec![outputs, inputs], outputs, inputs);
     LinearSpec {
         weight,
@@ -334,7 +335,8 @@ fn upsample(name: &str, channels: usize) -> UpsampleSpec {
     }
 }
 
-fn norm(name: &str, channels: usize, groups: usize) -> NormSpec {
+/// A GroupNorm of `channels` in `groups`: scale ones, shift zeros.
+pub(crate) fn norm(name: &str, channels: usize, groups: usize) -> NormSpec {
     let param = |part: &str, init| ParamSpec {
         name: format!("{name}.{part}"),
         shape: vec![channels],
