@@ -92,6 +92,7 @@ bench: venv blas ffmpeg torch-venv gnu-time
 	cargo build --release --bin dpdata
 	cargo build --workspace --benches
 	$(PY) bench/train_step.py --ours "$$(ls -t $(CARGO_TARGET_DIR)/debug/deps/train_step-* | grep -v '\.d$$' | head -1)" --torch-python $(TORCH_VENV)/bin/python
+	$(PY) bench/image_step.py --ours "$$(ls -t $(CARGO_TARGET_DIR)/debug/deps/image_step-* | grep -v '\.d$$' | head -1)" --torch-python $(TORCH_VENV)/bin/python
 	$(PY) bench/pusht_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/mcap_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/bag_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata

@@ -28,9 +28,16 @@ enum StageTape {
     Basic(Box<BasicTape>),
 }
 
-/// What [`Encoder::forward`] keeps for [`Encoder::backward`].
+/// What [`Encoder::forward`] keeps for [`Encoder::backward`]: one [`GroupTape`] per group of
+/// frames.
 #[derive(Debug)]
 pub struct EncoderTape {
+    groups: Vec<GroupTape>,
+}
+
+/// The tape of one group of frames.
+#[derive(Debug)]
+struct GroupTape {
     /// Each stage's input, its size and its tape, in order.
     stages: Vec<(Vec<f32>, Maps, StageTape)>,
     /// The backbone's output and size.
@@ -41,7 +48,18 @@ pub struct EncoderTape {
     points: Vec<f32>,
 }
 
+/// About the most values one buffer of a group's pass holds (a convolution's windows or output):
+/// 4 MiB of f32, well under glibc's largest mmap threshold (32 MiB, `heap.rs`), so every buffer
+/// comes from the heap and the next step reuses its pages instead of faulting in and zeroing new
+/// ones (a third of a ResNet-18 step when the whole batch went through at once).
+const GROUP_VALUES: usize = 1 << 20;
+
 /// The image encoder's structure over a [`ParamLayout`]; the values come with each call.
+///
+/// Frames are independent of each other (GroupNorm normalizes each frame alone), so a batch runs
+/// in groups of frames ([`GROUP_VALUES`]), one after the other, the parameter gradients summed in
+/// group order; the grouping depends only on the shape, so results do not depend on the thread
+/// count.
 #[derive(Debug, Clone)]
 pub struct Encoder {
     config: EncoderConfig,
@@ -49,6 +67,8 @@ pub struct Encoder {
     stages: Vec<Stage>,
     keypoints: Conv2d,
     linear: Dense,
+    /// Frames per group.
+    group_frames: usize,
 }
 
 impl Encoder {
@@ -78,13 +98,40 @@ impl Encoder {
                 })
             })
             .collect::<Result<Vec<Stage>>>()?;
-        Ok(Encoder {
+        let mut encoder = Encoder {
             config: config.clone(),
             keypoints: Conv2d::new(l, &spec.keypoints)?,
             linear: Dense::new(l, &spec.linear)?,
             stages,
             layout,
-        })
+            group_frames: 1,
+        };
+        encoder.group_frames = (GROUP_VALUES / encoder.largest_frame_buffer()).max(1);
+        Ok(encoder)
+    }
+
+    /// The most values any buffer of one frame's pass holds.
+    fn largest_frame_buffer(&self) -> usize {
+        let mut maps = Maps {
+            batch: 1,
+            height: self.config.height,
+            width: self.config.width,
+            channels: self.config.channels,
+        };
+        let mut largest = maps.len();
+        for stage in &self.stages {
+            let (buffer, next) = match stage {
+                Stage::ConvNorm(layer) => layer.largest_buffer(maps),
+                Stage::MaxPool(pool) => {
+                    let next = pool.out_maps(maps);
+                    (next.len(), next)
+                }
+                Stage::Basic(block) => block.largest_buffer(maps),
+            };
+            largest = largest.max(buffer);
+            maps = next;
+        }
+        largest.max(self.keypoints.largest_buffer(maps).0)
     }
 
     /// The shape it was built with.
@@ -133,16 +180,25 @@ impl Encoder {
                 expected: frame * (frames.len() / frame).max(1),
             });
         }
+        Ok(on_worker(|| {
+            let mut features = Vec::with_capacity(frames.len() / frame * self.config.features);
+            let mut groups = Vec::new();
+            for group in frames.chunks(self.group_frames * frame) {
+                let (f, tape) = self.forward_group(params, group);
+                features.extend(f);
+                groups.push(tape);
+            }
+            (features, EncoderTape { groups })
+        }))
+    }
+
+    fn forward_group(&self, p: &[f32], frames: &[f32]) -> (Vec<f32>, GroupTape) {
         let input = Maps {
-            batch: frames.len() / frame,
+            batch: frames.len() / self.frame_len(),
             height: self.config.height,
             width: self.config.width,
             channels: self.config.channels,
         };
-        Ok(on_worker(|| self.forward_on_worker(params, frames, input)))
-    }
-
-    fn forward_on_worker(&self, p: &[f32], frames: &[f32], input: Maps) -> (Vec<f32>, EncoderTape) {
         let mut x = frames.to_vec();
         let mut maps = input;
         let mut tapes = Vec::with_capacity(self.stages.len());
@@ -174,7 +230,7 @@ impl Encoder {
         let features = self.linear.forward(p, &points, input.batch);
         (
             features,
-            EncoderTape {
+            GroupTape {
                 stages: tapes,
                 backbone: (x, backbone_maps),
                 keypoint_maps,
@@ -193,7 +249,7 @@ impl Encoder {
         dfeatures: &[f32],
     ) -> Result<Vec<f32>> {
         self.check_params(params)?;
-        let batch = tape.keypoint_maps.batch;
+        let batch: usize = tape.groups.iter().map(|g| g.keypoint_maps.batch).sum();
         let expected = batch * self.config.features;
         if dfeatures.len() != expected {
             return Err(Error::Shape {
@@ -213,10 +269,19 @@ impl Encoder {
 
     fn backward_on_worker(&self, p: &[f32], tape: &EncoderTape, dfeatures: &[f32]) -> Vec<f32> {
         let mut g = vec![0.0; self.layout.total()];
+        let mut start = 0;
+        for group in &tape.groups {
+            let end = start + group.keypoint_maps.batch * self.config.features;
+            self.backward_group(p, group, &dfeatures[start..end], &mut g);
+            start = end;
+        }
+        g
+    }
+
+    /// Adds one group's parameter gradients to `g`.
+    fn backward_group(&self, p: &[f32], tape: &GroupTape, dfeatures: &[f32], g: &mut [f32]) {
         let batch = tape.keypoint_maps.batch;
-        let dpoints = self
-            .linear
-            .backward(p, &tape.points, dfeatures, batch, &mut g);
+        let dpoints = self.linear.backward(p, &tape.points, dfeatures, batch, g);
         let dlogits =
             SpatialSoftmax.backward(&tape.attention, &tape.points, tape.keypoint_maps, &dpoints);
         let (backbone, backbone_maps) = (&tape.backbone.0, tape.backbone.1);
@@ -228,7 +293,7 @@ impl Encoder {
                 cols.as_deref().unwrap_or(backbone),
                 backbone_maps,
                 &dlogits,
-                &mut g,
+                g,
                 true,
             )
             .expect("asked for the input's gradient");
@@ -238,21 +303,18 @@ impl Encoder {
             dx = match (stage, stage_tape) {
                 // The first stage's input is the frames: only its parameters' gradients are needed.
                 (Stage::ConvNorm(layer), StageTape::ConvNorm(t)) if i == 0 => {
-                    layer.backward(p, input, t, &dx, &mut g, false);
+                    layer.backward(p, input, t, &dx, g, false);
                     break;
                 }
                 (Stage::ConvNorm(layer), StageTape::ConvNorm(t)) => layer
-                    .backward(p, input, t, &dx, &mut g, true)
+                    .backward(p, input, t, &dx, g, true)
                     .expect("asked for the input's gradient"),
                 (Stage::MaxPool(pool), StageTape::MaxPool(taken)) => {
                     pool.backward(taken, *maps, &dx)
                 }
-                (Stage::Basic(block), StageTape::Basic(t)) => {
-                    block.backward(p, input, t, &dx, &mut g)
-                }
+                (Stage::Basic(block), StageTape::Basic(t)) => block.backward(p, input, t, &dx, g),
                 _ => unreachable!("every stage's tape is made by that stage"),
             };
         }
-        g
     }
 }

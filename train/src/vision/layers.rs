@@ -90,6 +90,19 @@ impl Conv2d {
         }
     }
 
+    /// The most values one of its buffers (windows, output) holds for `input`, and the output's
+    /// size.
+    pub(crate) fn largest_buffer(&self, input: Maps) -> (usize, Maps) {
+        let out = self.out_maps(input);
+        let windows = self.windows(input);
+        let cols = if windows.is_identity() {
+            0
+        } else {
+            out.batch * out.positions() * self.kernel * self.kernel * self.inputs
+        };
+        (cols.max(out.len()), out)
+    }
+
     fn weight<'a>(&self, p: &'a [f32]) -> Mat<'a> {
         Mat::new(
             self.weight.of(p),
@@ -180,6 +193,11 @@ impl ConvNorm {
             groups: spec.norm.groups,
             activation: spec.activation,
         })
+    }
+
+    /// [`Conv2d::largest_buffer`] (the norm's output is the convolution's size).
+    pub(crate) fn largest_buffer(&self, input: Maps) -> (usize, Maps) {
+        self.conv.largest_buffer(input)
     }
 
     fn norm<'a>(&self, p: &'a [f32]) -> GroupNorm<'a> {
@@ -278,6 +296,17 @@ impl BasicBlock {
         })
     }
 
+    /// The most values one of its buffers holds for `input`, and the output's size.
+    pub(crate) fn largest_buffer(&self, input: Maps) -> (usize, Maps) {
+        let (first, hidden) = self.first.largest_buffer(input);
+        let (second, out) = self.second.largest_buffer(hidden);
+        let shortcut = self
+            .downsample
+            .as_ref()
+            .map_or(0, |d| d.largest_buffer(input).0);
+        (first.max(second).max(shortcut), out)
+    }
+
     /// The output, its size and the tape.
     pub(crate) fn forward(&self, p: &[f32], x: &[f32], input: Maps) -> (Vec<f32>, Maps, BasicTape) {
         let (hidden, hidden_maps, first) = self.first.forward(p, x, input);
@@ -343,14 +372,20 @@ pub(crate) struct MaxPool {
 }
 
 impl MaxPool {
-    /// The pooled maps, their size, and for every output value the input position it took.
-    pub(crate) fn forward(&self, x: &[f32], input: Maps) -> (Vec<f32>, Maps, Vec<u32>) {
+    /// The pooled maps' size.
+    pub(crate) fn out_maps(&self, input: Maps) -> Maps {
         let w = input.windows(self.kernel, self.stride, self.pad);
-        let out = Maps {
+        Maps {
             height: w.out_height(),
             width: w.out_width(),
             ..input
-        };
+        }
+    }
+
+    /// The pooled maps, their size, and for every output value the input position it took.
+    pub(crate) fn forward(&self, x: &[f32], input: Maps) -> (Vec<f32>, Maps, Vec<u32>) {
+        let w = input.windows(self.kernel, self.stride, self.pad);
+        let out = self.out_maps(input);
         let c = input.channels;
         let (frame_in, frame_out) = (input.positions() * c, out.positions() * c);
         let mut y = vec![0.0; out.len()];

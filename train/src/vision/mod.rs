@@ -5,14 +5,17 @@
 //! linear layer. Defined once as a typed tree of layers with torch names (`spec`), run on plain
 //! channels-last buffers with a hand-written backward pass (`encoder`, `layers`, `windows`: 2-D
 //! im2col and one product per convolution), checked against PyTorch on shared weights
-//! (`tests/encoder_parity.rs`).
+//! (`tests/encoder_parity.rs`); the encoders and the U-Net as one network over one parameter vector
+//! (`conditioned`).
 
+mod conditioned;
 mod config;
 mod encoder;
 mod layers;
 mod spec;
 mod windows;
 
+pub use conditioned::{ImageConditionedNet, ImageInput, ImageTape};
 pub use config::{EncoderConfig, EncoderKind};
 pub use encoder::{Encoder, EncoderTape};
 pub use spec::{ActivationSpec, BasicBlockSpec, Conv2dSpec, ConvNormSpec, EncoderSpec, StageSpec};

@@ -1,0 +1,68 @@
+"""Benchmark: one training step of an image-conditioned policy (batch 64, To 2, two cameras of 84x84
+frames, each with its encoder, the `small` U-Net; noise, forward, MSE, backward, AdamW) and DDIM-16
+inference with the encoders for one observation, dpdata (train/benches/image_step.rs) against the same
+network in PyTorch CPU (bench/image_step_torch.py) on the same thread count. Prints both sides and
+the ratio (torch time / ours: above 1 means we are faster).
+
+usage: image_step.py --ours PATH [--torch-python PATH] [--encoders resnet18,small] [--threads 1,2]
+
+  --ours  the binary of train/benches/image_step.rs (`cargo build --workspace --benches`)
+
+OpenBLAS picks its kernels from OPENBLAS_CORETYPE when it is set; dpdata sets it from the CPU's
+features only when it is not. When the environment pins a core type, ours also runs without it, so
+the line shows what the pinned kernels cost.
+"""
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def run_json(cmd, env):
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--ours", required=True)
+    ap.add_argument("--torch-python", default=os.path.join(ROOT, ".venv-torch/bin/python"))
+    ap.add_argument("--encoders", default="resnet18,small")
+    ap.add_argument("--threads", default="1,2")
+    ap.add_argument("--steps", default="3")
+    args = ap.parse_args()
+    have_torch = os.path.exists(args.torch_python)
+    if not have_torch:
+        print(f"torch side skipped: {args.torch_python} is missing (make torch-venv)")
+    for encoder in args.encoders.split(","):
+        for threads in args.threads.split(","):
+            env = dict(os.environ, RAYON_NUM_THREADS=threads, OMP_NUM_THREADS=threads)
+            ours = run_json([args.ours, "--encoder", encoder, "--steps", args.steps], env)
+            line = (f"{encoder} encoders + small U-Net: {ours['params']:,} params, {threads} threads | "
+                    f"dpdata train step {ours['train_step_s']:.3f} s (forward {ours['forward_s']:.3f}, "
+                    f"backward {ours['backward_s']:.3f}, AdamW {ours['optimizer_s']:.3f}), DDIM-16 "
+                    f"{1000 * ours['ddim16_s']:.1f} ms")
+            pinned = os.environ.get("OPENBLAS_CORETYPE")
+            if pinned:
+                unpinned_env = {k: v for k, v in env.items() if k != "OPENBLAS_CORETYPE"}
+                unpinned = run_json([args.ours, "--encoder", encoder, "--steps", args.steps], unpinned_env)
+                line += (f" [OPENBLAS_CORETYPE={pinned} from the environment; without it "
+                         f"{unpinned['train_step_s']:.3f} s]")
+            if have_torch:
+                theirs = run_json([args.torch_python, os.path.join(ROOT, "bench/image_step_torch.py"),
+                                   "--encoder", encoder, "--threads", threads, "--steps", args.steps,
+                                   "--json"], env)
+                assert theirs["params"] == ours["params"], (theirs["params"], ours["params"])
+                line += (f" | torch {theirs['torch']} train step {theirs['train_step_s']:.3f} s, DDIM-16 "
+                         f"{1000 * theirs['ddim16_s']:.1f} ms | ratio (torch/ours): train "
+                         f"{theirs['train_step_s'] / ours['train_step_s']:.2f}x, DDIM-16 "
+                         f"{theirs['ddim16_s'] / ours['ddim16_s']:.2f}x")
+            print(line, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
