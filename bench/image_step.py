@@ -13,17 +13,10 @@ features only when it is not. When the environment pins a core type, ours also r
 the line shows what the pinned kernels cost.
 """
 import argparse
-import json
 import os
-import subprocess
 import sys
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def run_json(cmd, env):
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
-    return json.loads(out.strip().splitlines()[-1])
+from train_step import ROOT, run_json
 
 
 def main():

@@ -24,6 +24,7 @@ pub mod planar;
 pub mod pusht;
 #[cfg(feature = "python")]
 pub mod python;
+pub mod random_erasing;
 pub mod rng;
 pub mod sample_task;
 pub mod selection;

@@ -23,24 +23,15 @@ const OBS_HORIZON: usize = 2;
 const LOW_DIM: usize = 2;
 const CAMERAS: usize = 2;
 
-fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(f64::total_cmp);
-    values[values.len() / 2]
-}
+mod support;
+use support::{flag, median};
 
 fn main() -> dpdata_train::Result<()> {
     dpdata_train::prepare_process();
-    let args: Vec<String> = std::env::args().collect();
-    let value = |flag: &str, default: &str| {
-        args.iter()
-            .position(|a| a == flag)
-            .and_then(|i| args.get(i + 1).cloned())
-            .unwrap_or_else(|| default.to_string())
-    };
-    let kind = EncoderKind::parse(&value("--encoder", "resnet18"))?;
-    let steps: usize = value("--steps", "5").parse().unwrap_or(5).max(1);
-    let batch: usize = value("--batch", "64").parse().unwrap_or(64).max(1);
-    let size: usize = value("--size", "84").parse().unwrap_or(84);
+    let kind = EncoderKind::parse(&flag("--encoder", "resnet18"))?;
+    let steps: usize = flag("--steps", "5").parse().unwrap_or(5).max(1);
+    let batch: usize = flag("--batch", "64").parse().unwrap_or(64).max(1);
+    let size: usize = flag("--size", "84").parse().unwrap_or(84);
     let encoder = kind.config(size, size, 3);
     let cameras: Vec<(String, _)> = (0..CAMERAS)
         .map(|i| (format!("camera{i}"), encoder.clone()))
@@ -64,43 +55,26 @@ fn main() -> dpdata_train::Result<()> {
     let actions = uniform(batch * HORIZON * ACTION_DIM);
     let frame_refs: Vec<&[f32]> = frames.iter().map(Vec::as_slice).collect();
     let mut rng = Rng::new(2);
-    let mut times: [Vec<f64>; 4] = Default::default();
-    rayon::scope(|_| -> dpdata_train::Result<()> {
-        for step in 0..steps + 1 {
-            let start = Instant::now();
-            // The objective draws the noise and steps; the condition comes from the encoders, so
-            // it is given no observation rows.
-            let shape = (batch, HORIZON, ACTION_DIM);
-            let noisy = Objective::Ddpm.batch(&schedule, (&[], &actions), shape, &mut rng)?;
-            let input = ImageInput {
-                frames: &frame_refs,
-                low_dim: &low_dim,
-                sample: &noisy.sample,
-                timesteps: &noisy.timesteps,
-                horizon: HORIZON,
-            };
-            let forward_start = Instant::now();
-            let (prediction, tape) = net.forward(&optimizer.params, &input)?;
-            let (_, dprediction) = Objective::Ddpm.loss_grad(&prediction, &noisy)?;
-            let backward_start = Instant::now();
-            let grads = net.backward(&optimizer.params, &tape, &dprediction)?;
-            drop(tape);
-            let optimizer_start = Instant::now();
-            optimizer.step(&grads, 1e-4)?;
-            let end = Instant::now();
-            if step >= 1 {
-                let parts = [
-                    end - start,
-                    backward_start - forward_start,
-                    optimizer_start - backward_start,
-                    end - optimizer_start,
-                ];
-                for (series, part) in times.iter_mut().zip(parts) {
-                    series.push(part.as_secs_f64());
-                }
-            }
-        }
-        Ok(())
+    let [step, forward, backward, optimizer_s] = support::timed_steps(1, steps, |marks| {
+        // The objective draws the noise and steps; the condition comes from the encoders, so it
+        // is given no observation rows.
+        let shape = (batch, HORIZON, ACTION_DIM);
+        let noisy = Objective::Ddpm.batch(&schedule, (&[], &actions), shape, &mut rng)?;
+        let input = ImageInput {
+            frames: &frame_refs,
+            low_dim: &low_dim,
+            sample: &noisy.sample,
+            timesteps: &noisy.timesteps,
+            horizon: HORIZON,
+        };
+        marks.mark();
+        let (prediction, tape) = net.forward(&optimizer.params, &input)?;
+        let (_, dprediction) = Objective::Ddpm.loss_grad(&prediction, &noisy)?;
+        marks.mark();
+        let grads = net.backward(&optimizer.params, &tape, &dprediction)?;
+        drop(tape);
+        marks.mark();
+        optimizer.step(&grads, 1e-4)
     })?;
     let one: Vec<&[f32]> = frames
         .iter()
@@ -126,7 +100,6 @@ fn main() -> dpdata_train::Result<()> {
             ddim.push(start.elapsed().as_secs_f64());
         }
     }
-    let [step, forward, backward, optimizer_s] = times.map(median);
     println!(
         "{{\"encoder\": \"{}\", \"threads\": {}, \"batch\": {batch}, \"size\": {size}, \"params\": {}, \"train_step_s\": {step:.5}, \"forward_s\": {forward:.5}, \"backward_s\": {backward:.5}, \"optimizer_s\": {optimizer_s:.5}, \"ddim16_s\": {:.5}}}",
         kind.name(),

@@ -20,23 +20,14 @@ const HORIZON: usize = 16;
 const ACTION_DIM: usize = 2;
 const COND: usize = 40;
 
-fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(f64::total_cmp);
-    values[values.len() / 2]
-}
+mod support;
+use support::{flag, median};
 
 fn main() -> dpdata_train::Result<()> {
     // As the dpdata binary does, while this is the only thread.
     dpdata_train::prepare_process();
-    let args: Vec<String> = std::env::args().collect();
-    let value = |flag: &str, default: &str| {
-        args.iter()
-            .position(|a| a == flag)
-            .and_then(|i| args.get(i + 1).cloned())
-            .unwrap_or_else(|| default.to_string())
-    };
-    let preset = Preset::parse(&value("--preset", "small"))?;
-    let steps: usize = value("--steps", "10").parse().unwrap_or(10).max(1);
+    let preset = Preset::parse(&flag("--preset", "small"))?;
+    let steps: usize = flag("--steps", "10").parse().unwrap_or(10).max(1);
     let config = preset.config(ACTION_DIM, COND);
     let schedule = NoiseSchedule::squaredcos_cap_v2(100);
     let network = Network::new(&config)?;
@@ -49,42 +40,23 @@ fn main() -> dpdata_train::Result<()> {
     let obs: Vec<f32> = (0..BATCH * COND)
         .map(|_| rng.range(-1.0, 1.0) as f32)
         .collect();
-    // Per step: the whole step, then its forward, backward and optimizer parts.
-    let mut times: [Vec<f64>; 4] = Default::default();
-    // As `dpdata train` does, the loop runs on one of rayon's threads.
-    rayon::scope(|_| -> dpdata_train::Result<()> {
-        for step in 0..steps + 2 {
-            let start = Instant::now();
-            let shape = (BATCH, HORIZON, ACTION_DIM);
-            let batch = Objective::Ddpm.batch(&schedule, (&obs, &actions), shape, &mut rng)?;
-            let input = NetInput {
-                sample: &batch.sample,
-                timesteps: &batch.timesteps,
-                global_cond: &batch.cond,
-                horizon: HORIZON,
-            };
-            let forward_start = Instant::now();
-            let (prediction, tape) = network.forward(&optimizer.params, &input)?;
-            let (_, dprediction) = Objective::Ddpm.loss_grad(&prediction, &batch)?;
-            let backward_start = Instant::now();
-            let grads = network.backward(&optimizer.params, &tape, &dprediction)?;
-            drop(tape);
-            let optimizer_start = Instant::now();
-            optimizer.step(&grads, 1e-4)?;
-            let end = Instant::now();
-            if step >= 2 {
-                let parts = [
-                    end - start,
-                    backward_start - forward_start,
-                    optimizer_start - backward_start,
-                    end - optimizer_start,
-                ];
-                for (series, part) in times.iter_mut().zip(parts) {
-                    series.push(part.as_secs_f64());
-                }
-            }
-        }
-        Ok(())
+    let [step, forward, backward, optimizer_s] = support::timed_steps(2, steps, |marks| {
+        let shape = (BATCH, HORIZON, ACTION_DIM);
+        let batch = Objective::Ddpm.batch(&schedule, (&obs, &actions), shape, &mut rng)?;
+        let input = NetInput {
+            sample: &batch.sample,
+            timesteps: &batch.timesteps,
+            global_cond: &batch.cond,
+            horizon: HORIZON,
+        };
+        marks.mark();
+        let (prediction, tape) = network.forward(&optimizer.params, &input)?;
+        let (_, dprediction) = Objective::Ddpm.loss_grad(&prediction, &batch)?;
+        marks.mark();
+        let grads = network.backward(&optimizer.params, &tape, &dprediction)?;
+        drop(tape);
+        marks.mark();
+        optimizer.step(&grads, 1e-4)
     })?;
     let inference_weights = Weights::from_flat(network.layout(), &optimizer.ema, "")?;
     let unet = InferenceUnet::new(&config, &inference_weights)?;
@@ -105,10 +77,9 @@ fn main() -> dpdata_train::Result<()> {
             ddim.push(start.elapsed().as_secs_f64());
         }
     }
-    let [step, forward, backward, optimizer] = times.map(median);
     println!(
-        "{{\"preset\": \"{}\", \"threads\": {}, \"params\": {}, \"train_step_s\": {step:.5}, \"forward_s\": {forward:.5}, \"backward_s\": {backward:.5}, \"optimizer_s\": {optimizer:.5}, \"ddim16_s\": {:.5}}}",
-        value("--preset", "small"),
+        "{{\"preset\": \"{}\", \"threads\": {}, \"params\": {}, \"train_step_s\": {step:.5}, \"forward_s\": {forward:.5}, \"backward_s\": {backward:.5}, \"optimizer_s\": {optimizer_s:.5}, \"ddim16_s\": {:.5}}}",
+        flag("--preset", "small"),
         rayon::current_num_threads(),
         config.param_count(),
         median(ddim)

@@ -122,7 +122,7 @@ fn resnet18_encoder_matches_pytorch() {
 
 /// The same features and gradients on one thread and on two, bit for bit, at diffusion_policy's
 /// shape, where the per-frame loops run in several tasks, the products are cut into parts and the
-/// batch runs in groups of frames (4 at 84x84: 9 frames make 3 groups, the last of one frame); and
+/// batch runs in groups of frames (16 at 84x84: 17 frames make 2 groups, the last of one frame); and
 /// a frame's features are the same in the batch as alone.
 #[test]
 fn results_do_not_depend_on_the_thread_count() {
@@ -131,7 +131,7 @@ fn results_do_not_depend_on_the_thread_count() {
     let params = Weights::init(encoder.layout().specs(), 3)
         .and_then(|w| w.flatten(encoder.layout()))
         .expect("params");
-    let frames: Vec<f32> = (0..9 * encoder.frame_len())
+    let frames: Vec<f32> = (0..17 * encoder.frame_len())
         .map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0)
         .collect();
     let run = |threads: usize| {
@@ -148,9 +148,9 @@ fn results_do_not_depend_on_the_thread_count() {
     };
     let (one, two) = (run(1), run(2));
     assert_eq!(one, two);
-    let last = &frames[8 * encoder.frame_len()..];
+    let last = &frames[16 * encoder.frame_len()..];
     let (alone, _) = encoder.forward(&params, last).expect("forward");
-    let in_batch = &one.0[8 * config.features..];
+    let in_batch = &one.0[16 * config.features..];
     assert!(
         relative_l2(&alone, in_batch) < 1e-6,
         "{alone:?} vs {in_batch:?}"

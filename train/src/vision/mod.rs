@@ -6,8 +6,9 @@
 //! channels-last buffers with a hand-written backward pass (`encoder`, `layers`, `windows`: 2-D
 //! im2col and one product per convolution), checked against PyTorch on shared weights
 //! (`tests/encoder_parity.rs`); the encoders and the U-Net as one network over one parameter vector
-//! (`conditioned`).
+//! (`conditioned`); the data loader's crop, colour jitter and random erasing (`augment`).
 
+mod augment;
 mod conditioned;
 mod config;
 mod encoder;
@@ -15,6 +16,7 @@ mod layers;
 mod spec;
 mod windows;
 
+pub use augment::{frame_rng, Augmentation, ColorJitter, FrameAugment};
 pub use conditioned::{ImageConditionedNet, ImageInput, ImageTape};
 pub use config::{EncoderConfig, EncoderKind};
 pub use encoder::{Encoder, EncoderTape};

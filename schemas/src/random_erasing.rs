@@ -3,9 +3,10 @@
 //! `ratio`, `h = round(sqrt(area * aspect))`, `w = round(sqrt(area / aspect))` (ties to even, as
 //! Python's `round`), kept only if it fits strictly (`h < H`, `w < W`), top-left uniform over the
 //! places it fits. No fit in 10 attempts leaves the image unchanged. The same function serves the
-//! `erase` augmentor and, per sample, a trainer's data loader.
+//! `erase` augmentor (dpdata-augment) and, per sample, the trainer's online augmentation
+//! (dpdata-train), so both erase alike.
 
-use dpdata_schemas::rng::Rng;
+use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
 
 /// Attempts at a box that fits before the image is left as it is.
