@@ -217,15 +217,15 @@ pub fn write_demo(
     Ok(messages.len() as u64)
 }
 
-/// Writes every demonstration into `folder` as `episode_000000.mcap`, ... (in parallel); returns the
-/// total message count.
-pub fn write_demos(folder: &Path, task: &SampleTask, demos: &[Demo], seed: u64) -> Result<u64> {
+/// Writes every demonstration, each camera frame drawn in its scene, into `folder` as
+/// `episode_000000.mcap`, ... (in parallel); returns the total message count.
+pub fn write_demos(folder: &Path, demos: &[(SampleTask, Demo)], seed: u64) -> Result<u64> {
     demos
         .par_iter()
         .enumerate()
-        .map(|(index, demo)| {
+        .map(|(index, (scene, demo))| {
             let path = folder.join(format!("episode_{index:06}.mcap"));
-            write_demo(&path, task, demo, index, seed)
+            write_demo(&path, scene, demo, index, seed)
         })
         .try_reduce(|| 0, |a, b| Ok(a + b))
 }

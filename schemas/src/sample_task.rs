@@ -3,6 +3,10 @@
 //! The world is the unit square, y up. Demonstrations take the left way three times in four. The action
 //! is the absolute target position (as in Push-T); the agent moves halfway to its target each step.
 //! The same simulator serves the sample data, rollouts and validation.
+//!
+//! The vision variant ([`SampleTask::vision_scene`]) moves the obstacle and the goal from scene to
+//! scene. The state stays the agent's position, so only the camera shows where they are: a policy
+//! has to look to succeed.
 
 use crate::rng::Rng;
 
@@ -57,6 +61,26 @@ impl Default for SampleTask {
     }
 }
 
+/// Which scenes demonstrations and rollouts take place in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Variant {
+    /// The one fixed scene ([`SampleTask::default`]).
+    Plain,
+    /// A scene per episode, its obstacle and goal drawn from the episode's seed
+    /// ([`SampleTask::vision_scene`]).
+    Vision,
+}
+
+impl Variant {
+    /// The scene of episode (or rollout) seed `seed`.
+    pub fn scene(self, seed: u64) -> SampleTask {
+        match self {
+            Variant::Plain => SampleTask::default(),
+            Variant::Vision => SampleTask::vision_scene(seed),
+        }
+    }
+}
+
 /// One demonstration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Demo {
@@ -70,6 +94,18 @@ pub struct Demo {
 
 fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+/// The distance from `p` to the segment from `a` to `b`.
+fn segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let length = dx * dx + dy * dy;
+    let t = if length > 0.0 {
+        (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / length).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    distance(p, [a[0] + t * dx, a[1] + t * dy])
 }
 
 impl SampleTask {
@@ -113,12 +149,13 @@ impl SampleTask {
             self.obstacle[0] + side * clearance,
             self.obstacle[1] + rng.range(-0.03, 0.03),
         ];
-        let waypoints = [waypoint, self.goal];
         let speed = 0.025 + rng.range(-0.004, 0.004);
         let mut position = [
             self.start[0] + rng.range(-0.04, 0.04),
             self.start[1] + rng.range(-0.02, 0.02),
         ];
+        let waypoints = self.route(position, waypoint, clearance);
+        let last = waypoints.len() - 1;
         let (mut states, mut actions) = (Vec::new(), Vec::new());
         let mut target = 0;
         let mut rest = 0;
@@ -140,10 +177,10 @@ impl SampleTask {
             states.push([position[0] as f32, position[1] as f32]);
             actions.push([action[0] as f32, action[1] as f32]);
             position = self.step(position, action);
-            if target == 0 && distance(position, waypoint) < 0.04 {
-                target = 1;
+            if target < last && distance(position, waypoints[target]) < 0.04 {
+                target += 1;
             }
-            if target == 1 && self.reached(position) {
+            if target == last && self.reached(position) {
                 rest += 1;
             }
         }
@@ -152,6 +189,25 @@ impl SampleTask {
             states,
             actions,
         }
+    }
+
+    /// The targets from `start` via `waypoint` (beside the obstacle) to the goal, with a corner below
+    /// or above the waypoint where a straight leg would pass within 2.5 cm of touching the obstacle
+    /// (a scene of the vision variant; never in the default scene).
+    fn route(&self, start: [f64; 2], waypoint: [f64; 2], clearance: f64) -> Vec<[f64; 2]> {
+        let close = |a, b| {
+            segment_distance(self.obstacle, a, b) < self.obstacle_radius + self.agent_radius + 0.025
+        };
+        let mut route = Vec::with_capacity(4);
+        if close(start, waypoint) {
+            route.push([waypoint[0], self.obstacle[1] - clearance]);
+        }
+        route.push(waypoint);
+        if close(waypoint, self.goal) {
+            route.push([waypoint[0], self.obstacle[1] + clearance]);
+        }
+        route.push(self.goal);
+        route
     }
 
     /// `count` demonstrations from `seed`; every fourth goes right (a 75/25 split).
@@ -163,19 +219,36 @@ impl SampleTask {
     /// right when `floor((i + 1) r)` passes `floor(i r)` for `r = 1 - left_share`, so the rights are
     /// spread evenly and `round`ed down in number (0.75 sends every fourth right).
     pub fn demos_with_share(&self, count: usize, seed: u64, left_share: f64) -> Vec<Demo> {
-        let right = (1.0 - left_share).clamp(0.0, 1.0);
-        let rights_before = |i: usize| (i as f64 * right + 1e-9).floor();
+        (0..count)
+            .map(|i| self.demo(mode_of_demo(i, left_share), &mut demo_rng(seed, i)))
+            .collect()
+    }
+
+    /// The vision variant's scene for `seed`: the obstacle's centre uniform in x 0.40-0.60 and
+    /// y 0.45-0.55, the goal's in x 0.32-0.68 and y 0.84-0.90 (every demonstration of such a scene
+    /// clears the obstacle; tested over 400), the rest as [`SampleTask::default`].
+    pub fn vision_scene(seed: u64) -> SampleTask {
+        let mut rng = Rng::new(seed.wrapping_mul(0xD134_2543_DE82_EF95) ^ 0x5CE4E);
+        SampleTask {
+            obstacle: [rng.range(0.40, 0.60), rng.range(0.45, 0.55)],
+            goal: [rng.range(0.32, 0.68), rng.range(0.84, 0.90)],
+            ..SampleTask::default()
+        }
+    }
+
+    /// `count` demonstrations of `variant`, each with its scene: demonstration `i` takes the scene
+    /// of seed `seed * 1000003 + i`, and its mode and jitter as [`SampleTask::demos_with_share`].
+    pub fn variant_demos(
+        variant: Variant,
+        count: usize,
+        seed: u64,
+        left_share: f64,
+    ) -> Vec<(SampleTask, Demo)> {
         (0..count)
             .map(|i| {
-                let mode = if rights_before(i + 1) > rights_before(i) {
-                    Mode::Right
-                } else {
-                    Mode::Left
-                };
-                self.demo(
-                    mode,
-                    &mut Rng::new(seed.wrapping_mul(0x1000_0001).wrapping_add(i as u64)),
-                )
+                let scene = variant.scene(seed.wrapping_mul(1_000_003).wrapping_add(i as u64));
+                let demo = scene.demo(mode_of_demo(i, left_share), &mut demo_rng(seed, i));
+                (scene, demo)
             })
             .collect()
     }
@@ -204,6 +277,22 @@ impl SampleTask {
         }
         pixels
     }
+}
+
+/// The mode of demonstration `i` of a set going left with share `left_share`.
+fn mode_of_demo(i: usize, left_share: f64) -> Mode {
+    let right = (1.0 - left_share).clamp(0.0, 1.0);
+    let rights_before = |i: usize| (i as f64 * right + 1e-9).floor();
+    if rights_before(i + 1) > rights_before(i) {
+        Mode::Right
+    } else {
+        Mode::Left
+    }
+}
+
+/// The jitter of demonstration `i` of the set of `seed`.
+fn demo_rng(seed: u64, i: usize) -> Rng {
+    Rng::new(seed.wrapping_mul(0x1000_0001).wrapping_add(i as u64))
 }
 
 #[cfg(test)]
@@ -240,6 +329,55 @@ mod tests {
             assert!(task.reached([f64::from(last[0]), f64::from(last[1])]));
             assert_eq!(task.mode_of(&demo.states), demo.mode);
         }
+    }
+
+    /// Vision scenes differ from seed to seed and only in the image; every demonstration of 400
+    /// scenes, both ways, clears its obstacle and ends on its goal; the plain variant is the
+    /// default scene with the same demonstrations as before.
+    #[test]
+    fn vision_scenes_move_the_obstacle_and_goal_and_their_demos_stay_clear() {
+        let demos = SampleTask::variant_demos(Variant::Vision, 400, 3, 0.5);
+        let goals: Vec<f64> = demos.iter().map(|(scene, _)| scene.goal[0]).collect();
+        let spread =
+            goals.iter().fold(f64::MAX, |m, g| m.min(*g))..goals.iter().fold(0.0, |m, g| m.max(*g));
+        assert!(
+            spread.start < 0.35 && spread.end > 0.65,
+            "goal x spread {spread:?}"
+        );
+        for (i, (scene, demo)) in demos.iter().enumerate() {
+            let hit = demo
+                .states
+                .iter()
+                .position(|s| scene.collides([f64::from(s[0]), f64::from(s[1])]));
+            assert!(
+                hit.is_none(),
+                "demo {i} ({:?}) hits the obstacle at {:?} (goal {:?}) in frame {hit:?} of {}, at {:?}",
+                demo.mode,
+                scene.obstacle,
+                scene.goal,
+                demo.states.len(),
+                hit.map(|h| demo.states[h])
+            );
+            let last = demo.states[demo.states.len() - 1];
+            assert!(
+                scene.reached([f64::from(last[0]), f64::from(last[1])]),
+                "demo {i}"
+            );
+            assert_eq!(scene.mode_of(&demo.states), demo.mode, "demo {i}");
+        }
+        assert_eq!(Variant::Vision.scene(7), SampleTask::vision_scene(7));
+        assert_ne!(SampleTask::vision_scene(7), SampleTask::vision_scene(8));
+        let (a, b) = (SampleTask::vision_scene(1), SampleTask::vision_scene(2));
+        assert_ne!(
+            a.render(a.start),
+            b.render(b.start),
+            "the scene shows in the image"
+        );
+        let plain = SampleTask::variant_demos(Variant::Plain, 8, 0, 0.75);
+        let task = SampleTask::default();
+        assert!(plain.iter().all(|(scene, _)| *scene == task));
+        let demos: Vec<Demo> = plain.into_iter().map(|(_, d)| d).collect();
+        assert_eq!(demos, task.demos(8, 0));
     }
 
     #[test]

@@ -108,9 +108,13 @@ enum Command {
         /// The share going left, spread evenly (0.75: every fourth goes right).
         #[arg(long, default_value_t = DEFAULT_LEFT_SHARE)]
         left_share: f64,
-        /// Seed of the scripted teleoperator's jitter.
+        /// Seed of the scripted teleoperator's jitter (and of the vision variant's scenes).
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// The scenes: `plain` (one fixed scene) or `vision` (the obstacle and the goal moved per
+        /// episode, seen only by the camera).
+        #[arg(long, value_enum, default_value = "plain")]
+        variant: sample_data::SceneVariant,
         /// Replace an existing dataset at --out.
         #[arg(long)]
         overwrite: bool,
@@ -199,6 +203,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             episodes,
             left_share,
             seed,
+            variant,
             overwrite,
         } => sample_data::run(
             &out,
@@ -206,6 +211,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 count: episodes,
                 left_share,
                 seed,
+                variant,
             },
             format,
             overwrite,

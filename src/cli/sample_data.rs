@@ -6,7 +6,7 @@ use std::path::Path;
 use dpdata_ingest::sample_logs;
 use dpdata_schemas::atomic::StagedDir;
 use dpdata_schemas::images::encode_png;
-use dpdata_schemas::sample_task::{Demo, Mode, SampleTask, FPS, IMAGE_SIZE, TASK};
+use dpdata_schemas::sample_task::{Demo, Mode, SampleTask, Variant, FPS, IMAGE_SIZE, TASK};
 use dpdata_schemas::{
     Column, DatasetSpec, DatasetWriter, Episode, EpisodeOrigin, FeatureSpec, Provenance,
 };
@@ -20,6 +20,16 @@ pub enum Format {
     Lerobot,
 }
 
+/// Which scenes the demonstrations take place in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SceneVariant {
+    /// The one fixed scene.
+    Plain,
+    /// The obstacle and the goal moved per episode, visible only in the camera (the state is the
+    /// agent's position): a policy must look to succeed.
+    Vision,
+}
+
 /// Which demonstrations to write.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Demos {
@@ -27,8 +37,10 @@ pub struct Demos {
     pub count: usize,
     /// The share going left.
     pub left_share: f64,
-    /// The seed of the teleoperator's jitter.
+    /// The seed of the teleoperator's jitter (and of the vision variant's scenes).
     pub seed: u64,
+    /// The scenes.
+    pub variant: SceneVariant,
 }
 
 /// Writes the demonstrations to `out`.
@@ -37,20 +49,32 @@ pub fn run(out: &Path, demos: Demos, format: Format, overwrite: bool) -> anyhow:
         count: episodes,
         left_share,
         seed,
+        variant,
     } = demos;
     anyhow::ensure!(episodes > 0, "--episodes must be at least 1");
     anyhow::ensure!(
         (0.0..=1.0).contains(&left_share),
         "--left-share must be in [0, 1], not {left_share}"
     );
-    let task = SampleTask::default();
-    let demos = task.demos_with_share(episodes, seed, left_share);
-    let rights = demos.iter().filter(|d| d.mode == Mode::Right).count();
-    let modes = format!("({} left, {rights} right)", episodes - rights);
+    let variant = match variant {
+        SceneVariant::Plain => Variant::Plain,
+        SceneVariant::Vision => Variant::Vision,
+    };
+    let demos = SampleTask::variant_demos(variant, episodes, seed, left_share);
+    let rights = demos.iter().filter(|(_, d)| d.mode == Mode::Right).count();
+    let modes = format!(
+        "({} left, {rights} right{})",
+        episodes - rights,
+        if variant == Variant::Vision {
+            ", one scene each"
+        } else {
+            ""
+        }
+    );
     match format {
         Format::Mcap => {
             let staged = StagedDir::create(out, overwrite)?;
-            let messages = sample_logs::write_demos(staged.path(), &task, &demos, seed)?;
+            let messages = sample_logs::write_demos(staged.path(), &demos, seed)?;
             let path = staged.commit()?;
             let [state, command, camera] = sample_logs::RATES;
             println!(
@@ -62,7 +86,7 @@ pub fn run(out: &Path, demos: Demos, format: Format, overwrite: bool) -> anyhow:
             );
         }
         Format::Lerobot => {
-            let (path, frames) = write_lerobot(out, &task, &demos, overwrite)?;
+            let (path, frames) = write_lerobot(out, &demos, overwrite)?;
             println!(
                 "wrote {}: {episodes} episodes {modes}, {frames} frames at {FPS} fps",
                 path.display()
@@ -74,8 +98,7 @@ pub fn run(out: &Path, demos: Demos, format: Format, overwrite: bool) -> anyhow:
 
 fn write_lerobot(
     out: &Path,
-    task: &SampleTask,
-    demos: &[Demo],
+    demos: &[(SampleTask, Demo)],
     overwrite: bool,
 ) -> anyhow::Result<(std::path::PathBuf, usize)> {
     let xy = Some(vec!["x".to_string(), "y".to_string()]);
@@ -90,14 +113,14 @@ fn write_lerobot(
     };
     let mut writer = DatasetWriter::create(out, spec, None, overwrite)?;
     let mut from = 0;
-    for (index, demo) in demos.iter().enumerate() {
+    for (index, (scene, demo)) in demos.iter().enumerate() {
         let length = demo.states.len();
         let images = demo
             .states
             .iter()
             .map(|s| {
                 encode_png(
-                    &task.render([f64::from(s[0]), f64::from(s[1])]),
+                    &scene.render([f64::from(s[0]), f64::from(s[1])]),
                     IMAGE_SIZE,
                     IMAGE_SIZE,
                     3,

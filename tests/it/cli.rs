@@ -1,6 +1,9 @@
 //! The CLI surface on the sample task: sample-data -> ingest -> inspect, config show/check, usage errors.
 
-use dpdata_schemas::sample_task::SampleTask;
+use dpdata_schemas::images::decode;
+use dpdata_schemas::lerobot::LeRobotDataset;
+use dpdata_schemas::sample_task::{SampleTask, Variant, DEFAULT_LEFT_SHARE};
+use dpdata_schemas::Column;
 
 use crate::common::{dpdata, dpdata_ok, ingest_json, json, root, tree_bytes};
 
@@ -120,6 +123,58 @@ fn sample_task_as_lerobot_passes_through() {
     std::fs::write(&config, "[chunks]\nstate_dims = [0, 1]\n").expect("config");
     let report = ingest_json(&raw, Some(&config), &dir.path().join("dataset"));
     assert_eq!(report["frames"].as_u64(), Some(steps as u64));
+}
+
+/// `--variant vision`: every episode in its own scene, drawn into its frames (the state is the
+/// agent's position alone), the same scenes and demonstrations as the task's own generator.
+#[test]
+fn vision_sample_task_draws_each_episodes_scene_into_its_frames() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let raw = dir.path().join("raw");
+    let text = dpdata_ok(&[
+        "sample-data",
+        "--format",
+        "lerobot",
+        "--variant",
+        "vision",
+        "--out",
+        raw.to_str().expect("path"),
+        "--episodes",
+        "3",
+        "--seed",
+        "5",
+    ]);
+    assert!(
+        text.contains("3 episodes (3 left, 0 right, one scene each)"),
+        "{text}"
+    );
+    let expected = SampleTask::variant_demos(Variant::Vision, 3, 5, DEFAULT_LEFT_SHARE);
+    let dataset = LeRobotDataset::open(&raw).expect("open");
+    let camera = dataset
+        .spec
+        .feature_index("observation.image")
+        .expect("camera");
+    let mut index = 0;
+    dataset
+        .read_episodes(0, |episode| -> dpdata_schemas::Result<()> {
+            let (scene, demo) = &expected[index];
+            assert_eq!(episode.length, demo.states.len(), "episode {index}");
+            let Column::Image(frames) = &episode.columns[camera] else {
+                panic!("the camera is an image feature");
+            };
+            let first = decode(&frames[0], "camera")?;
+            let start = demo.states[0];
+            assert_eq!(
+                first.pixels,
+                scene.render([f64::from(start[0]), f64::from(start[1])]),
+                "episode {index}'s first frame shows its scene"
+            );
+            index += 1;
+            Ok(())
+        })
+        .expect("read");
+    assert_eq!(index, 3);
+    assert_ne!(expected[0].0, expected[1].0, "each episode has its scene");
 }
 
 #[test]
