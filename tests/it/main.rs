@@ -18,5 +18,6 @@ mod pusht;
 mod rebuild;
 mod train;
 mod video;
+mod vision;
 mod viz;
 mod zarr;

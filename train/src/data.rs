@@ -23,6 +23,9 @@ pub struct ChunkData {
     pub action: Vec<f32>,
     /// Sampling weight per row (`dpdata augment`'s balance step), empty when rows weigh the same.
     pub weight: Vec<f32>,
+    /// `rows x To` global frame indices of the observed steps (edge frames repeated where the
+    /// window is padded): where each row's camera frames are.
+    pub obs_index: Vec<i64>,
 }
 
 impl ChunkData {
@@ -45,6 +48,7 @@ impl ChunkData {
             obs: Vec::new(),
             action: Vec::new(),
             weight: Vec::new(),
+            obs_index: Vec::new(),
         };
         for name in data.file.files.clone() {
             let rows = read_chunk_rows(&dataset.join(&name))?;
@@ -53,6 +57,7 @@ impl ChunkData {
             data.obs.extend(rows.obs);
             data.action.extend(rows.action);
             data.weight.extend(rows.weight);
+            data.obs_index.extend(rows.obs_index);
         }
         if let Some(bad) = data.weight.iter().find(|w| !w.is_finite() || **w < 0.0) {
             return Err(Error::Dataset {

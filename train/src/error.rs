@@ -130,6 +130,17 @@ pub enum Error {
         /// Its last.
         last: i64,
     },
+    /// A chunk row's observed frame that a camera does not hold (chunks made from another
+    /// dataset than the frames).
+    #[error("camera `{camera}` has no frame {index} (it holds {frames}); are the chunks from this dataset?")]
+    CameraFrame {
+        /// The camera's feature name.
+        camera: String,
+        /// The global frame index asked for.
+        index: i64,
+        /// Frames it holds.
+        frames: usize,
+    },
     /// A run whose observations or actions do not fit the simulator it is evaluated in.
     #[error("{simulator} {needs}; this run has obs_dim {obs_dim} and action_dim {action_dim}")]
     Environment {

@@ -6,12 +6,14 @@
 //! channels-last buffers with a hand-written backward pass (`encoder`, `layers`, `windows`: 2-D
 //! im2col and one product per convolution), checked against PyTorch on shared weights
 //! (`tests/encoder_parity.rs`); the encoders and the U-Net as one network over one parameter vector
-//! (`conditioned`); the data loader's crop, colour jitter and random erasing (`augment`).
+//! (`conditioned`); a dataset's camera frames decoded once and a step's batch cut from them
+//! (`frames`) with the loader's crop, colour jitter and random erasing (`augment`).
 
 mod augment;
 mod conditioned;
 mod config;
 mod encoder;
+mod frames;
 mod layers;
 mod spec;
 mod windows;
@@ -20,4 +22,5 @@ pub use augment::{frame_rng, Augmentation, ColorJitter, FrameAugment};
 pub use conditioned::{ImageConditionedNet, ImageInput, ImageTape};
 pub use config::{EncoderConfig, EncoderKind};
 pub use encoder::{Encoder, EncoderTape};
+pub use frames::{batch_frames, CameraFrames};
 pub use spec::{ActivationSpec, BasicBlockSpec, Conv2dSpec, ConvNormSpec, EncoderSpec, StageSpec};
