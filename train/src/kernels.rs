@@ -201,10 +201,6 @@ unsafe fn matmul_into(backend: Backend, c: *mut f32, a: Mat, b: Mat, accumulate:
         return;
     }
     let long_side = m.max(n);
-    if k >= DEEP * long_side {
-        deep_product(backend, c, a, b, accumulate);
-        return;
-    }
     let parts = (m * n * k / PART_WORK)
         .clamp(1, MAX_PARTS)
         .min(long_side.div_ceil(PART_ALIGN));
@@ -235,48 +231,6 @@ unsafe fn matmul_into(backend: Backend, c: *mut f32, a: Mat, b: Mat, accumulate:
                 }
             }
         });
-}
-
-/// A product whose reduction is this many times longer than its output's longer side (a weight's
-/// gradient, summed over every row of a batch) is cut along the reduction ([`deep_product`]).
-const DEEP: usize = 4;
-
-/// [`matmul_into`] for a deep product: the reduction cut into parts (by shape alone), each part's
-/// product into a buffer of its own on rayon's threads, then the buffers added into `c` in part
-/// order. Cutting the output instead would pack the long operands once per part.
-///
-/// # Safety
-/// As for [`matmul_into`].
-#[allow(unsafe_code)]
-unsafe fn deep_product(backend: Backend, c: *mut f32, a: Mat, b: Mat, accumulate: bool) {
-    let (m, k, n) = (a.rows, a.cols, b.cols);
-    let parts = (m * n * k / PART_WORK)
-        .clamp(1, MAX_PARTS)
-        .min(k.div_ceil(PART_ALIGN));
-    let step = k.div_ceil(parts).next_multiple_of(PART_ALIGN);
-    let partials: Vec<Vec<f32>> = (0..k.div_ceil(step))
-        .into_par_iter()
-        .map(|part| {
-            let range = part * step..((part + 1) * step).min(k);
-            let mut partial = vec![0.0; m * n];
-            let out = Out {
-                data: partial.as_mut_ptr(),
-                ld: n,
-            };
-            // SAFETY: `partial` holds the `m x n` values and is this part's own.
-            unsafe { part_product(backend, out, a.cols(range.clone()), b.rows(range), false) };
-            partial
-        })
-        .collect();
-    // SAFETY: `c` holds `m x n` values (the caller's contract), initialized if `accumulate`.
-    let c = std::slice::from_raw_parts_mut(c, m * n);
-    for (i, partial) in partials.iter().enumerate() {
-        if i == 0 && !accumulate {
-            c.copy_from_slice(partial);
-        } else {
-            add_into(c, partial);
-        }
-    }
 }
 
 /// Where a product writes: row-major with leading dimension `ld`.
@@ -919,40 +873,6 @@ mod tests {
                 .fold(0.0, f64::max);
             assert!(worst < 1e-4, "{backend:?}: off by {worst}");
         }
-        // A deep product (a weight's gradient: a long reduction into a small output) is cut along
-        // the reduction; accumulating adds to what `c` held.
-        let (dm, dk, dn) = (48, 8192, 64);
-        assert!(
-            dk >= DEEP * dm.max(dn) && dm * dn * dk / PART_WORK >= 2,
-            "the shape must split"
-        );
-        let a = values(dm * dk, 9);
-        let b = values(dk * dn, 10);
-        let expected: Vec<f64> = (0..dm * dn)
-            .map(|ij| {
-                let (i, j) = (ij / dn, ij % dn);
-                0.5 + (0..dk)
-                    .map(|p| f64::from(a[i * dk + p]) * f64::from(b[p * dn + j]))
-                    .sum::<f64>()
-            })
-            .collect();
-        let run = |threads: usize| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .expect("pool");
-            let mut c = vec![0.5; dm * dn];
-            pool.install(|| matmul(&mut c, Mat::new(&a, dm, dk), Mat::new(&b, dk, dn), true));
-            c
-        };
-        let (one, two) = (run(1), run(2));
-        assert_eq!(one, two, "deep product: 1 vs 2 threads");
-        let worst = one
-            .iter()
-            .zip(&expected)
-            .map(|(got, want)| (f64::from(*got) - want).abs())
-            .fold(0.0, f64::max);
-        assert!(worst < 1e-3, "deep product off by {worst}");
         // A wide product (more columns than rows) is cut along its columns.
         let (m, n) = (130, 520);
         let a = values(m * k, 7);
