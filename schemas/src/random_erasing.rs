@@ -136,8 +136,8 @@ impl RandomErasing {
             if !(h < height && w < width) {
                 continue;
             }
-            let top = below(rng, height - h + 1);
-            let left = below(rng, width - w + 1);
+            let top = rng.below(height - h + 1);
+            let left = rng.below(width - w + 1);
             return Some(EraseBox {
                 top,
                 left,
@@ -179,11 +179,6 @@ impl RandomErasing {
         }
         Some(area)
     }
-}
-
-/// Uniform in `0..n` (`n >= 1`), as `torch.randint(0, n)`.
-fn below(rng: &mut Rng, n: usize) -> usize {
-    ((rng.uniform() * n as f64) as usize).min(n - 1)
 }
 
 #[cfg(test)]

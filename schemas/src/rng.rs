@@ -36,6 +36,11 @@ impl Rng {
         low + (high - low) * self.uniform()
     }
 
+    /// Uniform in `0..n` (`n >= 1`), as `torch.randint(0, n)`.
+    pub fn below(&mut self, n: usize) -> usize {
+        ((self.uniform() * n as f64) as usize).min(n - 1)
+    }
+
     /// Fisher-Yates shuffle in place.
     pub fn shuffle<T>(&mut self, items: &mut [T]) {
         for i in (1..items.len()).rev() {

@@ -12,7 +12,7 @@ mod tree;
 
 pub use config::{Preset, ShapeOverrides, UnetConfig};
 pub use layout::{pack, unpack, Init, ParamLayout, ParamSpec, Slot};
-pub(crate) use tree::{linear, norm};
+pub(crate) use tree::{linear, norm, weight_and_bias};
 pub use tree::{
     ConvBlockSpec, ConvSpec, LevelSpec, LinearSpec, NormSpec, ResampleSpec, ResidualSpec, UnetSpec,
     UpsampleSpec,

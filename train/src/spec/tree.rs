@@ -280,7 +280,7 @@ impl Params for LevelSpec {
 }
 
 /// `{name}.weight` of `shape` and `{name}.bias` of `outputs`, both uniform in `±1/sqrt(fan_in)`.
-fn weight_and_bias(
+pub(crate) fn weight_and_bias(
     name: &str,
     shape: Vec<usize>,
     outputs: usize,

@@ -186,8 +186,8 @@ impl FrameAugment {
         }
         let (top, left, rng) = match rng {
             Some(rng) => (
-                below(rng, height - ch + 1),
-                below(rng, width - cw + 1),
+                rng.below(height - ch + 1),
+                rng.below(width - cw + 1),
                 Some(rng),
             ),
             None => ((height - ch) / 2, (width - cw) / 2, None),
@@ -256,11 +256,6 @@ impl ColorJitter {
     }
 }
 
-/// Uniform in `0..n` (`n >= 1`).
-fn below(rng: &mut Rng, n: usize) -> usize {
-    ((rng.uniform() * n as f64) as usize).min(n - 1)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -314,7 +309,7 @@ mod tests {
             .expect("erase");
         // The same stream: the crop's two draws (one place each way), then the erasing's.
         let mut rng = frame_rng(1, 2, 3, 0, 1);
-        let (_, _) = (below(&mut rng, 1), below(&mut rng, 1));
+        let (_, _) = (rng.below(1), rng.below(1));
         let mut expected = frame();
         let erased = erasing
             .apply(&mut expected, 6, 8, 3, &mut rng)

@@ -313,7 +313,11 @@ impl Encoder {
                 (Stage::MaxPool(pool), StageTape::MaxPool(taken)) => {
                     pool.backward(taken, *maps, &dx)
                 }
-                (Stage::Basic(block), StageTape::Basic(t)) => block.backward(p, input, t, &dx, g),
+                (Stage::Basic(block), StageTape::Basic(t)) => {
+                    // A stage's output is the next stage's input (or the backbone's output).
+                    let output = tape.stages.get(i + 1).map_or(backbone, |next| &next.0);
+                    block.backward(p, (input, output), t, &dx, g)
+                }
                 _ => unreachable!("every stage's tape is made by that stage"),
             };
         }

@@ -89,7 +89,9 @@ impl CameraFrames {
                         Ok(frame.pixels)
                     })
                     .collect::<Result<_>>()?;
-                camera.pixels.extend(decoded.concat());
+                for pixels in decoded {
+                    camera.pixels.extend_from_slice(&pixels);
+                }
             }
             next += episode.length;
             Ok(())

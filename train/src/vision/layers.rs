@@ -279,8 +279,6 @@ pub(crate) struct BasicTape {
     hidden: Vec<f32>,
     second: ConvNormTape,
     downsample: Option<ConvNormTape>,
-    /// The block's output (after the final ReLU).
-    output: Vec<f32>,
 }
 
 impl BasicBlock {
@@ -327,22 +325,22 @@ impl BasicBlock {
             hidden,
             second,
             downsample,
-            output: output.clone(),
         };
         (output, maps, tape)
     }
 
-    /// Adds the parameters' gradients; returns the input's. `x` is the input the forward pass took.
+    /// Adds the parameters' gradients; returns the input's. `x` and `output` are the input and
+    /// the output of the forward pass (the output is the next stage's input, kept there).
     pub(crate) fn backward(
         &self,
         p: &[f32],
-        x: &[f32],
+        (x, output): (&[f32], &[f32]),
         tape: &BasicTape,
         dout: &[f32],
         g: &mut [f32],
     ) -> Vec<f32> {
         const INPUT: &str = "asked for the input's gradient";
-        let dsum = add_relu_grad(&tape.output, dout);
+        let dsum = add_relu_grad(output, dout);
         let dhidden = self
             .second
             .backward(p, &tape.hidden, &tape.second, &dsum, g, true)

@@ -5,7 +5,7 @@
 //! (`0` the stem, `1` its norm, `4`..`7` layer1..layer4), as in diffusion_policy's checkpoints.
 
 use super::config::{EncoderConfig, EncoderKind};
-use crate::spec::{linear, norm, Init, LinearSpec, NormSpec, ParamSpec};
+use crate::spec::{linear, norm, weight_and_bias, Init, LinearSpec, NormSpec, ParamSpec};
 
 /// A 2-D convolution over channels-last frames: weight `(outputs, inputs, kernel, kernel)` and an
 /// optional bias (ResNet's convolutions have none: a norm follows each).
@@ -291,30 +291,24 @@ fn conv2d(
     pad: usize,
     bias: Bias,
 ) -> Conv2dSpec {
+    let shape = vec![outputs, inputs, kernel, kernel];
     let taps = kernel * kernel;
-    let uniform = Init::Uniform {
-        fan_in: inputs * taps,
-    };
-    let weight_init = match bias {
-        Bias::Uniform => uniform,
-        Bias::None => Init::Normal {
-            std: (2.0 / (outputs * taps) as f64).sqrt(),
-        },
+    let (weight, bias) = match bias {
+        Bias::Uniform => {
+            let (weight, bias) = weight_and_bias(name, shape, outputs, inputs * taps);
+            (weight, Some(bias))
+        }
+        Bias::None => {
+            let init = Init::Normal {
+                std: (2.0 / (outputs * taps) as f64).sqrt(),
+            };
+            let name = format!("{name}.weight");
+            (ParamSpec { name, shape, init }, None)
+        }
     };
     Conv2dSpec {
-        weight: ParamSpec {
-            name: format!("{name}.weight"),
-            shape: vec![outputs, inputs, kernel, kernel],
-            init: weight_init,
-        },
-        bias: match bias {
-            Bias::Uniform => Some(ParamSpec {
-                name: format!("{name}.bias"),
-                shape: vec![outputs],
-                init: uniform,
-            }),
-            Bias::None => None,
-        },
+        weight,
+        bias,
         inputs,
         outputs,
         kernel,
