@@ -13,7 +13,7 @@ DEMO := demo-out
 RERUN_VERSION := 0.36.3
 SKIPS := $(CARGO_TARGET_DIR)/dpdata-skips.log
 
-.PHONY: venv blas ffmpeg torch-venv gnu-time demo screenshot test bench bench-policy clean
+.PHONY: venv blas ffmpeg torch-venv gnu-time demo screenshot test bench bench-policy bench-occlusion clean
 
 $(VENV)/.installed: requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
@@ -110,6 +110,14 @@ bench: venv blas ffmpeg torch-venv gnu-time
 bench-policy: venv blas torch-venv
 	cargo build --release --bin dpdata
 	$(PY) bench/policy.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata --torch-python $(TORCH_VENV)/bin/python
+
+# Image policies on the vision sample task, clean and under a moving black patch, by training recipe
+# (plain, online random erasing, materialized erased copies): about 40 minutes on 2 cores
+# (bench/occlusion.py). The dev binary trains as fast as the release one (dpdata-train is built at
+# opt-level 3 in both).
+bench-occlusion: venv blas
+	cargo build --bin dpdata
+	$(PY) bench/occlusion.py --dpdata $(BIN)
 
 clean:
 	rm -rf $(DEMO)

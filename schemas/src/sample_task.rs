@@ -72,12 +72,19 @@ pub enum Variant {
 }
 
 impl Variant {
-    /// The scene of episode (or rollout) seed `seed`.
+    /// The scene of episode seed `seed`.
     pub fn scene(self, seed: u64) -> SampleTask {
         match self {
             Variant::Plain => SampleTask::default(),
             Variant::Vision => SampleTask::vision_scene(seed),
         }
+    }
+
+    /// The scene of closed-loop rollout `seed`: the scene of episode seed `seed + 2^63`, so that
+    /// rollouts never replay the scenes of demonstrations ([`SampleTask::variant_demos`] seeds them
+    /// `seed * 1000003 + i`, far below for any seed a user types).
+    pub fn rollout_scene(self, seed: u64) -> SampleTask {
+        self.scene(seed.wrapping_add(1 << 63))
     }
 }
 

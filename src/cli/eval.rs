@@ -2,9 +2,11 @@
 
 use std::path::{Path, PathBuf};
 
-use dpdata_schemas::sample_task::SampleTask;
-use dpdata_train::rollout::{evaluate, Outcome};
+use dpdata_train::occlusion::Occlusion;
+use dpdata_train::rollout::{evaluate, Outcome, Scenes};
 use dpdata_train::{Inference, Policy};
+
+use super::sample_data::SceneVariant;
 
 /// Arguments of `dpdata eval`.
 #[derive(Debug, clap::Args)]
@@ -39,6 +41,16 @@ pub struct Args {
     /// Actions executed per decision [default: the run's, else the chunks' Ta].
     #[arg(long)]
     pub action_horizon: Option<usize>,
+    /// `--env sample-task`: the scenes, `plain` (the fixed one) or `vision` (a scene per rollout,
+    /// never one a demonstration used), as `dpdata sample-data --variant` made the training data.
+    #[arg(long, value_enum, default_value = "plain")]
+    pub variant: SceneVariant,
+    /// Black out a square of every frame an image policy observes (the sample task's 64x64 render,
+    /// gym-pusht's 96x96): `patch:SIZE` (pixels a side) at a place drawn per episode,
+    /// `patch:SIZE:moving` at a new place every step. An image run sees the camera in either
+    /// simulator; a state run, the state.
+    #[arg(long, value_parser = parse_occlusion)]
+    pub occlude: Option<Occlusion>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -51,6 +63,10 @@ pub enum EnvArg {
     SampleTask,
     /// gym-pusht (pip `gym-pusht==0.1.8`).
     Pusht,
+}
+
+fn parse_occlusion(text: &str) -> Result<Occlusion, String> {
+    Occlusion::parse(text).map_err(|e| e.to_string())
 }
 
 /// Runs `dpdata eval`.
@@ -66,6 +82,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 /// The run's policy with the command's action horizon, its inference and the two seeds.
 fn load(run: &Path, args: &Args) -> anyhow::Result<(Policy, Inference, (u64, u64))> {
     let mut policy = Policy::load(run)?;
+    anyhow::ensure!(
+        args.occlude.is_none() || !policy.cameras().is_empty(),
+        "--occlude covers camera frames, but {} observes no camera",
+        run.display()
+    );
     if let Some(ta) = args.action_horizon {
         policy.set_action_horizon(ta)?;
     }
@@ -79,13 +100,11 @@ fn load(run: &Path, args: &Args) -> anyhow::Result<(Policy, Inference, (u64, u64
 
 fn sample_task(run: &Path, args: &Args) -> anyhow::Result<()> {
     let (policy, inference, seeds) = load(run, args)?;
-    let result = evaluate(
-        &policy,
-        &SampleTask::default(),
-        args.episodes,
-        seeds,
-        inference,
-    )?;
+    let scenes = Scenes {
+        variant: args.variant.into(),
+        occlusion: args.occlude,
+    };
+    let result = evaluate(&policy, scenes, args.episodes, seeds, inference)?;
     if args.json {
         println!(
             "{}",
@@ -95,9 +114,10 @@ fn sample_task(run: &Path, args: &Args) -> anyhow::Result<()> {
     }
     let count = |o: Outcome| result.rollouts.iter().filter(|r| r.outcome == o).count();
     println!(
-        "{} rollouts of {}: {} reached the goal ({:.0}%), {} hit the obstacle, {} timed out; {} went left, {} right",
+        "{} rollouts of {}{}: {} reached the goal ({:.0}%), {} hit the obstacle, {} timed out; {} went left, {} right",
         args.episodes,
         run.display(),
+        args.occlude.map_or(String::new(), |o| format!(" occluded by {o}")),
         count(Outcome::Success),
         100.0 * result.success_rate,
         count(Outcome::Collision),
@@ -116,7 +136,7 @@ mod pusht {
     use dpdata_schemas::lerobot::LeRobotDataset;
     use dpdata_schemas::pusht::{self, OBS_DIM};
     use dpdata_schemas::Column;
-    use dpdata_train::pusht_env::{self, PushTEvaluation, Replay, Starts};
+    use dpdata_train::pusht_env::{self, PushTEvaluation, Replay, Starts, View};
 
     use super::Args;
 
@@ -140,7 +160,8 @@ mod pusht {
     /// Rolls a trained run out from seeded resets.
     pub fn run(run: &Path, args: &Args) -> anyhow::Result<()> {
         let (policy, inference, seeds) = super::load(run, args)?;
-        let evaluation = pusht_env::evaluate_policy(&policy, args.episodes, seeds, inference)?;
+        let evaluation =
+            pusht_env::evaluate_policy(&policy, args.episodes, seeds, inference, args.occlude)?;
         print(&evaluation, &run.display().to_string(), args.json);
         Ok(())
     }
@@ -181,8 +202,12 @@ mod pusht {
             per_decision: 8,
             cursor: vec![0; n],
         };
-        let evaluation =
-            pusht_env::evaluate(&mut controller, &Starts::States(starts), usize::MAX, 2)?;
+        let evaluation = pusht_env::evaluate(
+            &mut controller,
+            &Starts::States(starts),
+            (usize::MAX, 2),
+            View::Keypoints,
+        )?;
         print(
             &evaluation,
             &format!("the demos of {}", dataset.display()),

@@ -52,9 +52,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let (policy, sampled, at, inference) = match (&args.dataset, &args.obs) {
         (Some(dataset), _) => {
             let (policy, data) = Policy::load_with_data(&args.run, dataset)?;
+            let frames = policy.dataset_frames(dataset)?;
             let inference = policy.inference(args.ddpm, args.steps);
             let sampled = policy.sample_modes_at(
-                &data,
+                (&data, &frames),
                 (args.episode, args.frame),
                 args.n,
                 inference,
@@ -69,7 +70,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 .map_err(|e| anyhow::anyhow!("--obs: not JSON rows of numbers ({e})"))?;
             let cond = policy.normalize_history(&rows)?;
             let inference = policy.inference(args.ddpm, args.steps);
-            let sampled = policy.sample_modes(&cond, args.n, inference, args.seed)?;
+            anyhow::ensure!(
+                policy.cameras().is_empty(),
+                "{} conditions on cameras; sample it at a dataset's frames (--dataset)",
+                args.run.display()
+            );
+            let sampled = policy.sample_modes(&cond, &[], args.n, inference, args.seed)?;
             (policy, sampled, format!("observation {obs}"), inference)
         }
         (None, None) => anyhow::bail!("give --dataset (with --episode, --frame) or --obs"),

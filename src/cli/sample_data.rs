@@ -30,6 +30,15 @@ pub enum SceneVariant {
     Vision,
 }
 
+impl From<SceneVariant> for Variant {
+    fn from(variant: SceneVariant) -> Variant {
+        match variant {
+            SceneVariant::Plain => Variant::Plain,
+            SceneVariant::Vision => Variant::Vision,
+        }
+    }
+}
+
 /// Which demonstrations to write.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Demos {
@@ -56,10 +65,7 @@ pub fn run(out: &Path, demos: Demos, format: Format, overwrite: bool) -> anyhow:
         (0.0..=1.0).contains(&left_share),
         "--left-share must be in [0, 1], not {left_share}"
     );
-    let variant = match variant {
-        SceneVariant::Plain => Variant::Plain,
-        SceneVariant::Vision => Variant::Vision,
-    };
+    let variant = Variant::from(variant);
     let demos = SampleTask::variant_demos(variant, episodes, seed, left_share);
     let rights = demos.iter().filter(|(_, d)| d.mode == Mode::Right).count();
     let modes = format!(

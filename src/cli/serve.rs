@@ -5,10 +5,17 @@
 //! ...]}` keyed by feature name; optional `"seed"` and `"id"`. Fewer than To rows are padded by
 //! repeating the oldest. Reply: `{"id": ..., "actions": [[...] x Ta]}` in absolute units, or
 //! `{"id": ..., "error": "..."}`; the server keeps going after a bad request.
+//!
+//! An image-conditioned run takes the `observation` form, each step also holding every camera the
+//! run looks through by its feature name: `{"png": "<base64 PNG>"}` or `{"shape": [H, W, C],
+//! "bytes": "<base64 HWC uint8>"}`, the size the camera's frames had in the training data.
 
 use std::io::{BufRead, Write};
 use std::path::PathBuf;
 
+use base64::Engine;
+use dpdata_schemas::images;
+use dpdata_train::run::CameraInput;
 use dpdata_train::Policy;
 use serde_json::{json, Value};
 
@@ -33,6 +40,97 @@ fn numbers(value: &Value, what: &str) -> Result<Vec<f64>, String> {
         .map(|v| {
             v.as_f64()
                 .ok_or_else(|| format!("{what} holds a non-number: {v}"))
+        })
+        .collect()
+}
+
+/// One camera frame of a request (`what` names it in errors), as HWC bytes of the camera's size.
+fn frame(camera: &CameraInput, value: &Value, what: &str) -> Result<Vec<u8>, String> {
+    let base64 = |key: &str| -> Result<Vec<u8>, String> {
+        let text = value
+            .get(key)
+            .and_then(Value::as_str)
+            .ok_or_else(|| format!("{what}.{key} must be a base64 string"))?;
+        base64::engine::general_purpose::STANDARD
+            .decode(text)
+            .map_err(|e| format!("{what}.{key}: not base64 ({e})"))
+    };
+    let [h, w, c] = camera.frame;
+    let (pixels, shape) = if value.get("png").is_some() {
+        let decoded = images::decode(&base64("png")?, what).map_err(|e| e.to_string())?;
+        let shape = [decoded.height, decoded.width, decoded.channels].map(|v| v as usize);
+        (decoded.pixels, shape)
+    } else if value.get("bytes").is_some() {
+        let shape: Vec<usize> = value
+            .get("shape")
+            .and_then(Value::as_array)
+            .map(|s| {
+                s.iter()
+                    .filter_map(Value::as_u64)
+                    .map(|v| v as usize)
+                    .collect()
+            })
+            .unwrap_or_default();
+        let shape: [usize; 3] = shape
+            .try_into()
+            .map_err(|_| format!("{what}.shape must be [height, width, channels]"))?;
+        let pixels = base64("bytes")?;
+        if pixels.len() != shape.iter().product::<usize>() {
+            return Err(format!(
+                "{what}.bytes holds {} bytes, its shape {shape:?} needs {}",
+                pixels.len(),
+                shape.iter().product::<usize>()
+            ));
+        }
+        (pixels, shape)
+    } else {
+        return Err(format!(
+            "{what} must be {{\"png\": base64}} or {{\"shape\": [H, W, C], \"bytes\": base64}}"
+        ));
+    };
+    if shape != camera.frame {
+        return Err(format!(
+            "{what} is {}x{}x{}, camera `{}` was trained on {h}x{w}x{c} frames",
+            shape[0], shape[1], shape[2], camera.name
+        ));
+    }
+    Ok(pixels)
+}
+
+/// Each camera's last To frames, oldest first (fewer steps padded by repeating the oldest), from a
+/// request's `observation` steps.
+fn camera_frames(policy: &Policy, request: &Value) -> Result<Vec<Vec<u8>>, String> {
+    if policy.cameras().is_empty() {
+        return Ok(Vec::new());
+    }
+    let steps = request
+        .get("observation")
+        .and_then(Value::as_array)
+        .filter(|steps| !steps.is_empty())
+        .ok_or("this run looks through cameras: send `observation` objects with its frames")?;
+    let to = policy.run.spec.obs_horizon;
+    let recent = &steps[steps.len().saturating_sub(to)..];
+    policy
+        .cameras()
+        .iter()
+        .map(|camera| {
+            let mut frames = Vec::new();
+            for (i, step) in recent.iter().enumerate() {
+                let value = step
+                    .get(&camera.name)
+                    .ok_or_else(|| format!("observation[{i}] has no `{}`", camera.name))?;
+                frames.push(frame(
+                    camera,
+                    value,
+                    &format!("observation[{i}].{}", camera.name),
+                )?);
+            }
+            let mut stacked = Vec::new();
+            for _ in frames.len()..to {
+                stacked.extend_from_slice(&frames[0]);
+            }
+            stacked.extend(frames.concat());
+            Ok(stacked)
         })
         .collect()
 }
@@ -78,8 +176,9 @@ fn answer(policy: &Policy, args: &Args, line: &str, index: u64) -> Value {
     let inference = policy.inference(false, args.steps);
     let result = observation_rows(policy, &request).and_then(|rows| {
         let obs = policy.normalize_history(&rows).map_err(|e| e.to_string())?;
+        let frames = camera_frames(policy, &request)?;
         let chunk = policy
-            .sample(&obs, 1, inference, seed)
+            .sample(&obs, &frames, 1, inference, seed)
             .map_err(|e| e.to_string())?
             .pop()
             .ok_or("no sample")?;
@@ -107,6 +206,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         spec.obs_features
             .iter()
             .map(|p| format!("{} [{}]", p.name, p.dim))
+            .chain(policy.cameras().iter().map(|c| {
+                let [h, w, ch] = c.frame;
+                format!("{} [{h}x{w}x{ch} image]", c.name)
+            }))
             .collect::<Vec<_>>()
             .join(", "),
         policy.action_horizon()

@@ -5,8 +5,9 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use dpdata_train::objective::Objective;
 use dpdata_train::optim::AdamWConfig;
-use dpdata_train::run::{SamplingDefaults, TrainSettings};
+use dpdata_train::run::{SamplingDefaults, TrainSettings, VisionSettings};
 use dpdata_train::spec::ShapeOverrides;
+use dpdata_train::vision::EncoderKind;
 use dpdata_train::{Preset, TrainOptions};
 
 /// `--objective` values.
@@ -98,6 +99,24 @@ pub struct Args {
     /// CIDM's clipping radius c in normalized action units (over the whole chunk) [default: 0.5].
     #[arg(long)]
     pub cidm_radius: Option<f64>,
+    /// Condition on camera frames through this encoder, one per camera, trained end to end with
+    /// the U-Net: `small` (three conv + GroupNorm + Mish layers, minutes on two cores) or
+    /// `resnet18` (diffusion_policy's ResNet-18 with GroupNorm); both end in a 32-keypoint spatial
+    /// softmax and 64 features per camera.
+    #[arg(long, value_enum)]
+    pub encoder: Option<EncoderArg>,
+    /// The image features the policy sees, in order [default: every image feature of the chunks].
+    #[arg(long, value_delimiter = ',', requires = "encoder")]
+    pub cameras: Option<Vec<String>>,
+    /// `HEIGHT,WIDTH` of the crop the encoder reads: random in training, centred when sampling
+    /// [default: 7/8 of each side, 84 of Push-T's 96].
+    #[arg(long, value_delimiter = ',', requires = "encoder")]
+    pub crop: Option<Vec<usize>>,
+    /// An online augmentation of the training frames, drawn per (seed, step, row, camera, frame);
+    /// repeat for several: `erase:p=0.5,scale=0.02-0.33,ratio=0.3-3.3,value=0` (random erasing,
+    /// torchvision's parameters) or `jitter:brightness=0.2,contrast=0.2,saturation=0.2`.
+    #[arg(long, requires = "encoder")]
+    pub augment: Vec<String>,
     /// Steps between log lines with the validation loss.
     #[arg(long, default_value_t = 100)]
     pub log_every: usize,
@@ -134,8 +153,32 @@ struct TrainFile {
     warmup: Option<usize>,
     val_ratio: Option<f64>,
     cidm_radius: Option<f64>,
+    encoder: Option<EncoderArg>,
+    cameras: Option<Vec<String>>,
+    crop: Option<[usize; 2]>,
+    #[serde(default)]
+    augment: Vec<String>,
     #[serde(default)]
     sampling: SamplingDefaults,
+}
+
+/// `--encoder` values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EncoderArg {
+    /// Three 3x3 conv + GroupNorm + Mish layers (strides 2, 2, 1).
+    Small,
+    /// ResNet-18 with GroupNorm(C/16), no pretraining.
+    Resnet18,
+}
+
+impl From<EncoderArg> for EncoderKind {
+    fn from(arg: EncoderArg) -> EncoderKind {
+        match arg {
+            EncoderArg::Small => EncoderKind::Small,
+            EncoderArg::Resnet18 => EncoderKind::Resnet18,
+        }
+    }
 }
 
 impl TrainFile {
@@ -191,6 +234,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (None, None, steps, None) => (steps.unwrap_or(3000), None),
     };
     let warmup = args.warmup.or(file.warmup).unwrap_or(500);
+    let vision = args.encoder.or(file.encoder).map(|encoder| VisionSettings {
+        encoder: encoder.into(),
+        cameras: args.cameras.clone().or(file.cameras).unwrap_or_default(),
+        crop: args.crop.as_deref().map(|c| [c[0], c[1]]).or(file.crop),
+        augment: if args.augment.is_empty() {
+            file.augment
+        } else {
+            args.augment.clone()
+        },
+    });
     let options = TrainOptions {
         settings: TrainSettings {
             preset: args
@@ -216,6 +269,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 warmup.min(steps / 2)
             },
             val_ratio: args.val_ratio.or(file.val_ratio).unwrap_or(0.02),
+            vision,
         },
         objective,
         log_every: args.log_every,

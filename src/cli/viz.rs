@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use dpdata_schemas::Column;
 use dpdata_train::data::ChunkData;
+use dpdata_train::vision::CameraFrames;
 use dpdata_train::Policy;
 use dpdata_viz::coverage::{log_coverage, CoverageOptions};
 use dpdata_viz::demos::log_demos;
@@ -259,7 +260,7 @@ fn drawn_dims(policy: &Policy) -> Vec<usize> {
 /// Samples at each chosen observation of `episode` and pairs the chunks with the demo's own actions.
 fn sample_observations(
     policy: &Policy,
-    chunks: &ChunkData,
+    (chunks, frames): (&ChunkData, &[CameraFrames]),
     data: &VizDataset,
     options: &ObservationOptions,
 ) -> anyhow::Result<(ModesView, Vec<SampledObservation>)> {
@@ -308,7 +309,7 @@ fn sample_observations(
             modes,
             spread,
         } = policy.sample_modes_at(
-            chunks,
+            (chunks, frames),
             (options.at.episode as i64, frame as i64),
             options.at.n,
             inference,
@@ -360,7 +361,8 @@ fn modes_view(
 ) -> anyhow::Result<(dpdata_viz::Layout, serde_json::Value)> {
     anyhow::ensure!(options.at.n > 0, "--n must be at least 1");
     let (policy, chunks) = Policy::load_with_data(run, dataset)?;
-    let (view, observations) = sample_observations(&policy, &chunks, data, options)?;
+    let frames = policy.dataset_frames(dataset)?;
+    let (view, observations) = sample_observations(&policy, (&chunks, &frames), data, options)?;
     log_modes(recording.stream(), &view, &observations)?;
     let json = serde_json::json!(observations
         .iter()

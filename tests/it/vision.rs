@@ -1,11 +1,15 @@
 //! Image-conditioned training's data path on the vision sample task: camera frames decoded once and
 //! found by the chunk rows' observed frame indices, cropped and drawn per row.
 
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use base64::Engine;
 use dpdata_schemas::sample_task::{SampleTask, Variant, DEFAULT_LEFT_SHARE};
 use dpdata_train::data::ChunkData;
 use dpdata_train::vision::{batch_frames, Augmentation, CameraFrames, FrameAugment};
 
-use crate::common::{dpdata_ok, ingest_json, s};
+use crate::common::{dpdata, dpdata_ok, ingest_json, json, s};
 
 fn byte(v: f32) -> u8 {
     ((v + 1.0) / 2.0 * 255.0).round() as u8
@@ -117,4 +121,307 @@ fn chunk_rows_find_their_scenes_frames_and_draws_reproduce() {
         missing.contains("no camera `observation.wrist`") && missing.contains("observation.image"),
         "{missing}"
     );
+}
+
+/// Trains `run` on `dataset` with the small encoder (tiny U-Net, a few steps) and `extra` flags.
+fn train_image_run(dataset: &Path, run: &Path, extra: &[&str]) -> serde_json::Value {
+    let mut args = vec![
+        "train",
+        s(dataset),
+        "--out",
+        s(run),
+        "--encoder",
+        "small",
+        "--preset",
+        "tiny",
+        "--steps",
+        "6",
+        "--batch-size",
+        "8",
+        "--warmup",
+        "2",
+        "--augment",
+        "erase:p=0.5,scale=0.02-0.2",
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    json(&dpdata_ok(&args))
+}
+
+/// A vision sample-task dataset of `episodes` episodes in `dir`.
+fn vision_dataset(dir: &Path, episodes: usize) -> PathBuf {
+    let raw = dir.join("raw");
+    let count = episodes.to_string();
+    dpdata_ok(&[
+        "sample-data",
+        "--format",
+        "lerobot",
+        "--variant",
+        "vision",
+        "--episodes",
+        &count,
+        "--seed",
+        "3",
+        "--out",
+        s(&raw),
+    ]);
+    let config = dir.join("chunks.toml");
+    std::fs::write(&config, "[chunks]\nstate_dims = [0, 1]\n").expect("config");
+    let dataset = dir.join("dataset");
+    ingest_json(&raw, Some(&config), &dataset);
+    dataset
+}
+
+#[test]
+fn image_runs_train_resume_sample_serve_and_evaluate_occluded() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = vision_dataset(dir.path(), 6);
+    let run = dir.path().join("run");
+    let trained = train_image_run(&dataset, &run, &[]);
+    let file: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("run.json")).expect("run.json"))
+            .expect("run.json is JSON");
+    let camera = &file["cameras"][0];
+    assert_eq!(camera["name"], "observation.image");
+    assert_eq!(camera["frame"], serde_json::json!([64, 64, 3]));
+    assert_eq!(
+        (
+            &camera["encoder"]["kind"],
+            &camera["encoder"]["height"],
+            &camera["encoder"]["width"],
+            &camera["encoder"]["features"]
+        ),
+        (&"small".into(), &56.into(), &56.into(), &64.into())
+    );
+    assert_eq!(
+        file["settings"]["vision"]["augment"],
+        serde_json::json!(["erase:p=0.5,scale=0.02-0.2"])
+    );
+    // The U-Net's condition is To x (64 features + the 2-value state).
+    assert_eq!(file["model"]["global_cond_dim"], 2 * (64 + 2));
+    let tensors = dpdata_train::weights::Weights::load(
+        &run.join("ema.safetensors"),
+        &dpdata_train::run::RunFile::read(&run)
+            .and_then(|r| r.param_specs())
+            .expect("specs"),
+    )
+    .expect("the checkpoint holds the U-Net and the encoder");
+    assert!(tensors
+        .iter()
+        .any(|(name, _)| name == "obs_encoder.observation.image.linear.weight"));
+    assert_eq!(
+        tensors.count() as u64,
+        trained["params"].as_u64().expect("params")
+    );
+
+    // Interrupted and resumed, the run (its frame draws included) ends with the same weights.
+    let resumed = dir.path().join("resumed");
+    train_image_run(&dataset, &resumed, &["--stop-at", "3"]);
+    train_image_run(&dataset, &resumed, &["--resume"]);
+    for name in [
+        "ema.safetensors",
+        "model.safetensors",
+        "optimizer.safetensors",
+    ] {
+        assert!(
+            std::fs::read(run.join(name)).expect("a")
+                == std::fs::read(resumed.join(name)).expect("b"),
+            "{name} differs after resuming"
+        );
+    }
+    let conflict = dpdata(&[
+        "train",
+        s(&dataset),
+        "--out",
+        s(&resumed),
+        "--encoder",
+        "small",
+        "--preset",
+        "tiny",
+        "--steps",
+        "8",
+        "--batch-size",
+        "8",
+        "--warmup",
+        "2",
+        "--resume",
+    ]);
+    let said = String::from_utf8_lossy(&conflict.stderr);
+    assert!(
+        !conflict.status.success() && said.contains("image settings"),
+        "{said}"
+    );
+
+    // Closed loop in held-out scenes, with a moving patch: seeded, so it repeats.
+    let eval = |extra: &[&str]| {
+        let mut args = vec![
+            "eval",
+            s(&run),
+            "--variant",
+            "vision",
+            "--episodes",
+            "3",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        json(&dpdata_ok(&args))["evaluation"]["rollouts"].clone()
+    };
+    let occluded = eval(&["--occlude", "patch:12:moving"]);
+    assert_eq!(occluded.as_array().map(Vec::len), Some(3));
+    assert_eq!(occluded, eval(&["--occlude", "patch:12:moving"]));
+    let bad = dpdata(&["eval", s(&run), "--occlude", "patch:0"]);
+    let said = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        !bad.status.success() && said.contains("positive patch size"),
+        "{said}"
+    );
+
+    // Sampled at a dataset row (its frames found by the chunk's frame indices) ...
+    let sampled = json(&dpdata_ok(&[
+        "sample",
+        s(&run),
+        "--dataset",
+        s(&dataset),
+        "--episode",
+        "1",
+        "--frame",
+        "4",
+        "--n",
+        "3",
+        "--json",
+    ]));
+    assert_eq!(
+        sampled["samples"].as_array().map(Vec::len),
+        Some(3),
+        "{sampled}"
+    );
+    let rrd = dir.path().join("modes.rrd");
+    let modes = json(&dpdata_ok(&[
+        "viz",
+        "modes",
+        s(&run),
+        "--dataset",
+        s(&dataset),
+        "--episode",
+        "1",
+        "--frames",
+        "0,4",
+        "--n",
+        "3",
+        "--save",
+        s(&rrd),
+        "--json",
+    ]));
+    assert!(
+        rrd.is_file() && modes.to_string().contains("\"frame\":4"),
+        "{modes}"
+    );
+
+    // ... and served: frames as base64 PNG or raw bytes with their shape.
+    let scene = SampleTask::vision_scene(11);
+    let pixels = scene.render([0.5, 0.12]);
+    let png = dpdata_schemas::images::encode_png(&pixels, 64, 64, 3).expect("png");
+    let b64 = |bytes: &[u8]| base64::engine::general_purpose::STANDARD.encode(bytes);
+    let step = |image: serde_json::Value| serde_json::json!({ "observation.state": [0.5, 0.12], "observation.image": image });
+    let requests = [
+        serde_json::json!({ "id": 1, "seed": 5, "observation": [step(serde_json::json!({ "png": b64(&png) }))] }),
+        serde_json::json!({ "id": 2, "seed": 5, "observation": [step(serde_json::json!({ "shape": [64, 64, 3], "bytes": b64(&pixels) }))] }),
+        serde_json::json!({ "id": 3, "observation": [step(serde_json::json!({ "shape": [32, 32, 3], "bytes": b64(&pixels[..32 * 32 * 3]) }))] }),
+        serde_json::json!({ "id": 4, "obs": [[0.5, 0.12]] }),
+    ];
+    let input: String = requests.iter().map(|r| format!("{r}\n")).collect();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_dpdata"))
+        .args(["serve", s(&run)])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn serve");
+    child
+        .stdin
+        .take()
+        .expect("stdin")
+        .write_all(input.as_bytes())
+        .expect("write");
+    let output = child.wait_with_output().expect("serve");
+    let replies: Vec<serde_json::Value> = String::from_utf8_lossy(&output.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("reply is JSON"))
+        .collect();
+    assert_eq!(replies.len(), 4);
+    assert_eq!(
+        replies[0]["actions"].as_array().map(Vec::len),
+        Some(8),
+        "{}",
+        replies[0]
+    );
+    assert_eq!(
+        replies[0]["actions"], replies[1]["actions"],
+        "the same frame either way"
+    );
+    let error = |i: usize| replies[i]["error"].as_str().unwrap_or_default().to_string();
+    assert!(
+        error(2).contains("32x32x3") && error(2).contains("64x64x3"),
+        "{}",
+        error(2)
+    );
+    assert!(error(3).contains("cameras"), "{}", error(3));
+}
+
+/// An image run on Push-T's camera (presets/pusht-image.toml) evaluated in gym-pusht, whose
+/// observation render is the camera the dataset recorded (same state, same picture).
+#[test]
+fn pusht_image_runs_see_gym_pushts_render_of_the_recorded_camera() {
+    let test = "pusht_image_runs_see_gym_pushts_render_of_the_recorded_camera";
+    let Some(fixtures) = crate::common::fixtures(test) else {
+        return;
+    };
+    let Some(python) = crate::common::python(test) else {
+        return;
+    };
+    let zarr = fixtures.join("pusht/pusht_cchi_v7_replay.zarr");
+    let rendered = json(&crate::common::run_python(
+        &python,
+        "pusht_direct.py",
+        &["render", s(&zarr), "10"],
+    ));
+    let diffs: Vec<f64> = serde_json::from_value(rendered["mean_abs_diff"].clone()).expect("diffs");
+    println!("gym-pusht's render vs the recorded camera, first frames of episodes 0-9: mean |difference| {diffs:.3?} (0-255)");
+    assert!(
+        diffs.len() == 10 && diffs.iter().all(|d| *d < 1.0),
+        "{diffs:?}"
+    );
+
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = dir.path().join("pusht");
+    ingest_json(
+        &zarr,
+        Some(&crate::common::root().join("presets/pusht-image.toml")),
+        &dataset,
+    );
+    let run = dir.path().join("run");
+    train_image_run(&dataset, &run, &[]);
+    let file: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("run.json")).expect("run.json"))
+            .expect("JSON");
+    assert_eq!(file["cameras"][0]["frame"], serde_json::json!([96, 96, 3]));
+    assert_eq!(file["cameras"][0]["encoder"]["height"], 84, "7/8 of 96");
+    let eval = |extra: &[&str]| {
+        let mut args = vec![
+            "eval",
+            s(&run),
+            "--env",
+            "pusht",
+            "--episodes",
+            "2",
+            "--seed",
+            "100000",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        json(&dpdata_ok(&args))["evaluation"].clone()
+    };
+    let occluded = eval(&["--occlude", "patch:10:moving"]);
+    assert_eq!(occluded["rollouts"].as_array().map(Vec::len), Some(2));
+    assert_eq!(occluded, eval(&["--occlude", "patch:10:moving"]), "seeded");
 }

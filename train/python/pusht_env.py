@@ -1,6 +1,7 @@
 """dpdata's side of `dpdata eval --env pusht`: a batch of gym-pusht environments stepped one action
 at a time. A start is a seed (gym-pusht's own random reset) or a state restored exactly as the data
-was recorded (the block's angle set before its position). Observations are built in Rust."""
+was recorded (the block's angle set before its position). Observations are built in Rust; the
+camera is the observation render of gym-pusht's `pixels` observations."""
 import os
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")  # pygame greets on stdout otherwise
@@ -34,6 +35,10 @@ class Batch:
     def coverages(self):
         """The block's coverage of the goal in every environment."""
         return [float(env._get_coverage()) for env in self.envs]
+
+    def pixels(self, index):
+        """Environment `index`'s camera (gym-pusht's 96x96 observation render) as HWC RGB bytes."""
+        return np.ascontiguousarray(self.envs[index]._render(), dtype=np.uint8).tobytes()
 
     def step(self, index, action):
         """Steps environment `index` with one absolute target: its new state and coverage."""

@@ -30,8 +30,10 @@ mod kernels;
 pub mod layers;
 #[cfg(any(test, feature = "reference"))]
 mod mish;
+mod model;
 pub mod net;
 pub mod objective;
+pub mod occlusion;
 pub mod optim;
 pub mod policy;
 #[cfg(feature = "pusht")]

@@ -11,8 +11,9 @@ use crate::data::ChunkData;
 use crate::error::{Error, Result};
 use crate::infer::InferenceUnet;
 use crate::objective::{normal, Objective};
-use crate::run::{self, RunFile};
+use crate::run::{self, CameraInput, RunFile};
 use crate::schedule::{NoiseSchedule, Sampler};
+use crate::vision::{CameraFrames, FrameAugment, ImageConditionedNet};
 
 /// How to draw samples.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -46,6 +47,15 @@ pub struct Sampled {
     pub spread: Vec<Vec<f64>>,
 }
 
+/// The cameras' part of an image-conditioned policy: the encoders (with the U-Net they feed, over
+/// the run's EMA weights) and each camera's centre crop.
+#[derive(Debug)]
+struct Vision {
+    net: ImageConditionedNet,
+    params: Vec<f32>,
+    crops: Vec<FrameAugment>,
+}
+
 /// A run loaded for sampling.
 #[derive(Debug)]
 pub struct Policy {
@@ -53,6 +63,7 @@ pub struct Policy {
     pub run: RunFile,
     unet: InferenceUnet,
     schedule: NoiseSchedule,
+    vision: Option<Vision>,
 }
 
 impl Policy {
@@ -62,11 +73,110 @@ impl Policy {
         let weights = run::load_ema(run_dir, &run)?;
         let unet = InferenceUnet::new(&run.model, &weights)?;
         let schedule = NoiseSchedule::squaredcos_cap_v2(run.diffusion_steps);
+        let vision = match run.image_network()? {
+            Some(net) => Some(Vision {
+                params: weights.flatten(net.layout())?,
+                crops: run
+                    .cameras
+                    .iter()
+                    .map(|c| FrameAugment::new((c.encoder.height, c.encoder.width), &[]))
+                    .collect(),
+                net,
+            }),
+            None => None,
+        };
         Ok(Policy {
             run,
             unet,
             schedule,
+            vision,
         })
+    }
+
+    /// The cameras the policy looks through, in the order [`Policy::condition`] takes their frames
+    /// (empty for a state-only run).
+    pub fn cameras(&self) -> &[CameraInput] {
+        &self.run.cameras
+    }
+
+    /// The U-Net's condition for rows of observations: `state` holds each row's normalized stacked
+    /// state (`rows x To x obs_dim`); `frames` holds, per camera of [`Policy::cameras`], every
+    /// row's To observed frames, oldest first, as the dataset stores them (HWC bytes of the
+    /// camera's `frame` size, concatenated). A state-only run takes no frames.
+    pub fn condition(&self, state: &[f32], frames: &[Vec<u8>]) -> Result<Vec<f32>> {
+        let width = self.obs_width();
+        if state.is_empty() || !state.len().is_multiple_of(width) {
+            return Err(Error::Observation {
+                what: "the stacked states",
+                got: state.len(),
+                needs: width,
+                layout: format!(
+                    "rows of To {} x obs_dim {}",
+                    self.run.spec.obs_horizon, self.run.spec.obs_dim
+                ),
+            });
+        }
+        let Some(vision) = &self.vision else {
+            if !frames.is_empty() {
+                return Err(Error::Observation {
+                    what: "camera frames",
+                    got: frames.len(),
+                    needs: 0,
+                    layout: "none: the run conditions on its state only".into(),
+                });
+            }
+            return Ok(state.to_vec());
+        };
+        let rows = state.len() / width;
+        let names = || {
+            self.cameras()
+                .iter()
+                .map(|c| c.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        if frames.len() != self.cameras().len() {
+            return Err(Error::Observation {
+                what: "camera frames",
+                got: frames.len(),
+                needs: self.cameras().len(),
+                layout: format!("one frame stack per camera: {}", names()),
+            });
+        }
+        let observed = rows * self.run.spec.obs_horizon;
+        let mut prepared = Vec::with_capacity(frames.len());
+        for ((camera, crop), bytes) in self.cameras().iter().zip(&vision.crops).zip(frames) {
+            let [h, w, c] = camera.frame;
+            let size = h * w * c;
+            if bytes.len() != observed * size {
+                return Err(Error::Observation {
+                    what: "a camera's frames",
+                    got: bytes.len(),
+                    needs: observed * size,
+                    layout: format!(
+                        "`{}`: {rows} rows x To {} frames of {h}x{w}x{c} bytes",
+                        camera.name, self.run.spec.obs_horizon
+                    ),
+                });
+            }
+            let mut values = Vec::with_capacity(observed * crop.crop.0 * crop.crop.1 * c);
+            for frame in bytes.chunks_exact(size) {
+                values.extend(crop.prepare(frame, (h, w, c), None)?);
+            }
+            prepared.push(values);
+        }
+        let slices: Vec<&[f32]> = prepared.iter().map(Vec::as_slice).collect();
+        crate::net::on_worker(|| vision.net.condition(&vision.params, &slices, state, rows))
+    }
+
+    /// Every frame of the policy's cameras in the dataset at `dataset` (none for a state-only run),
+    /// for [`Policy::sample_modes_at`].
+    pub fn dataset_frames(&self, dataset: &Path) -> Result<Vec<CameraFrames>> {
+        if self.cameras().is_empty() {
+            return Ok(Vec::new());
+        }
+        let names: Vec<String> = self.cameras().iter().map(|c| c.name.clone()).collect();
+        CameraFrames::open(dataset, &names)
     }
 
     /// Tp.
@@ -84,10 +194,12 @@ impl Policy {
         self.run.spec.obs_horizon * self.run.spec.obs_dim
     }
 
-    /// `n` normalized chunks (`n x Tp x D`, row-major) for one normalized stacked observation.
+    /// `n` normalized chunks (`n x Tp x D`, row-major) for one normalized stacked observation and,
+    /// for an image run, its cameras' frames (as [`Policy::condition`] takes them).
     pub fn sample_normalized(
         &self,
         obs: &[f32],
+        frames: &[Vec<u8>],
         n: usize,
         inference: Inference,
         seed: u64,
@@ -103,12 +215,13 @@ impl Policy {
                 ),
             });
         }
-        let cond: Vec<f32> = obs.iter().copied().cycle().take(n * obs.len()).collect();
+        let one = self.condition(obs, frames)?;
+        let cond: Vec<f32> = one.iter().copied().cycle().take(n * one.len()).collect();
         self.sample_batch(&cond, inference, seed)
     }
 
-    /// One normalized chunk per row of `cond` (rows of stacked normalized observations), drawn
-    /// together in one batch.
+    /// One normalized chunk per row of `cond` (rows of [`Policy::condition`]), drawn together in
+    /// one batch.
     pub fn sample_batch(&self, cond: &[f32], inference: Inference, seed: u64) -> Result<Vec<f32>> {
         denoise(
             &self.unet,
@@ -121,15 +234,17 @@ impl Policy {
         )
     }
 
-    /// `n` chunks in absolute units (`n` vectors of `Tp x D`) for a normalized stacked observation.
+    /// `n` chunks in absolute units (`n` vectors of `Tp x D`) for a normalized stacked observation
+    /// (and an image run's frames).
     pub fn sample(
         &self,
         obs: &[f32],
+        frames: &[Vec<u8>],
         n: usize,
         inference: Inference,
         seed: u64,
     ) -> Result<Vec<Vec<f64>>> {
-        let normalized = self.sample_normalized(obs, n, inference, seed)?;
+        let normalized = self.sample_normalized(obs, frames, n, inference, seed)?;
         let width = self.horizon() * self.action_dim();
         Ok(normalized
             .chunks_exact(width)
@@ -253,11 +368,12 @@ impl Policy {
     pub fn sample_modes(
         &self,
         obs: &[f32],
+        frames: &[Vec<u8>],
         n: usize,
         inference: Inference,
         seed: u64,
     ) -> Result<Sampled> {
-        let samples = self.sample(obs, n, inference, seed)?;
+        let samples = self.sample(obs, frames, n, inference, seed)?;
         let modes = cluster(&samples, MAX_MODES, seed);
         let spread = spread(&samples, self.action_dim());
         Ok(Sampled {
@@ -267,17 +383,29 @@ impl Policy {
         })
     }
 
-    /// [`Policy::sample_modes`] at the observation of `(episode, frame)` in a dataset's chunks.
+    /// [`Policy::sample_modes`] at the observation of `(episode, frame)` in a dataset's chunks
+    /// (with the dataset's frames of the policy's cameras, [`Policy::dataset_frames`]).
     pub fn sample_modes_at(
         &self,
-        data: &ChunkData,
+        (data, cameras): (&ChunkData, &[CameraFrames]),
         (episode, frame): (i64, i64),
         n: usize,
         inference: Inference,
         seed: u64,
     ) -> Result<Sampled> {
         let row = data.find(episode, frame)?;
-        self.sample_modes(data.obs_row(row), n, inference, seed)
+        let to = data.file.spec.obs_horizon;
+        let frames = cameras
+            .iter()
+            .map(|camera| {
+                let mut bytes = Vec::new();
+                for index in &data.obs_index[row * to..(row + 1) * to] {
+                    bytes.extend_from_slice(camera.frame(*index)?);
+                }
+                Ok(bytes)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        self.sample_modes(data.obs_row(row), &frames, n, inference, seed)
     }
 }
 

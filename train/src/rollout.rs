@@ -1,11 +1,13 @@
 //! Closed-loop evaluation in the sample task's own simulator: receding horizon, the policy sees the
-//! last To agent positions and the first Ta actions of each sampled chunk are executed.
+//! last To agent positions (and, for an image run, the last To frames the simulator renders, maybe
+//! occluded) and the first Ta actions of each sampled chunk are executed.
 
 use dpdata_schemas::rng::Rng;
-use dpdata_schemas::sample_task::{Mode, SampleTask};
+use dpdata_schemas::sample_task::{Mode, SampleTask, Variant, IMAGE_SIZE};
 use serde::Serialize;
 
 use crate::error::{Error, Result};
+use crate::occlusion::{Occluder, Occlusion};
 use crate::policy::{Inference, Policy};
 
 /// Steps after which an episode counts as timed out (diffusion_policy's `max_episode_steps` is 300).
@@ -49,13 +51,36 @@ pub struct Evaluation {
     pub right: usize,
 }
 
-/// Checks the run observes exactly the agent position (`[x, y]`), as the sample task provides.
+/// Where the rollouts take place and what an image run's camera shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Scenes {
+    /// The scenes: one fixed scene, or one per rollout ([`Variant::rollout_scene`]).
+    pub variant: Variant,
+    /// A patch over every frame the policy observes.
+    pub occlusion: Option<Occlusion>,
+}
+
+/// The side of the simulator's square frames.
+const FRAME: usize = IMAGE_SIZE as usize;
+
+/// Checks the run observes exactly the agent position (`[x, y]`) and, if any, cameras of the
+/// simulator's frames, as the sample task provides.
 fn check_observation(policy: &Policy) -> Result<()> {
     let spec = &policy.run.spec;
-    if spec.obs_dim != 2 || policy.action_dim() != 2 {
+    let camera = policy
+        .cameras()
+        .iter()
+        .find(|c| c.frame != [FRAME, FRAME, 3]);
+    if spec.obs_dim != 2 || policy.action_dim() != 2 || camera.is_some() {
         return Err(Error::Environment {
             simulator: "the sample-task simulator",
-            needs: "observes [x, y] and takes [x, y] targets".into(),
+            needs: format!(
+                "observes [x, y] (and {FRAME}x{FRAME} RGB frames) and takes [x, y] targets{}",
+                camera.map_or(String::new(), |c| format!(
+                    "; camera `{}` is {:?}",
+                    c.name, c.frame
+                ))
+            ),
             obs_dim: spec.obs_dim,
             action_dim: policy.action_dim(),
         });
@@ -66,43 +91,79 @@ fn check_observation(policy: &Policy) -> Result<()> {
 /// One episode in progress.
 struct Episode {
     seed: u64,
+    scene: SampleTask,
     position: [f64; 2],
     history: Vec<Vec<f64>>,
+    /// The last To rendered (and occluded) frames, oldest first.
+    frames: Vec<Vec<u8>>,
+    occluder: Option<Occluder>,
     path: Vec<[f32; 2]>,
     steps: usize,
     outcome: Option<Outcome>,
 }
 
-/// Runs `episodes` rollouts with seeds `seed, seed + 1, ...`, all advanced together: at each decision
-/// the chunks of every running episode are sampled in one batch, with noise drawn from
-/// `sample_seed` and the decision's number.
+impl Episode {
+    /// Renders the frame the camera sees now, occluded, into the history.
+    fn observe(&mut self, to: usize) {
+        let mut frame = self.scene.render(self.position);
+        if let Some(occluder) = &mut self.occluder {
+            occluder.cover(&mut frame, (FRAME, FRAME, 3));
+        }
+        self.frames.push(frame);
+        let keep = self.frames.len().saturating_sub(to);
+        self.frames.drain(..keep);
+    }
+
+    /// The To observed frames, oldest first, the first repeated before the episode has To.
+    fn stacked_frames(&self, to: usize, out: &mut Vec<u8>) {
+        for _ in self.frames.len()..to {
+            out.extend_from_slice(&self.frames[0]);
+        }
+        for frame in &self.frames {
+            out.extend_from_slice(frame);
+        }
+    }
+}
+
+/// Runs `episodes` rollouts with seeds `seed, seed + 1, ...` in `scenes`, all advanced together: at
+/// each decision the chunks of every running episode are sampled in one batch, with noise drawn
+/// from `sample_seed` and the decision's number.
 pub fn evaluate(
     policy: &Policy,
-    task: &SampleTask,
+    scenes: Scenes,
     episodes: usize,
     (seed, sample_seed): (u64, u64),
     inference: Inference,
 ) -> Result<Evaluation> {
     check_observation(policy)?;
+    let to = policy.run.spec.obs_horizon;
+    let cameras = policy.cameras().len();
     let mut running: Vec<Episode> = (0..episodes as u64)
         .map(|i| {
             let seed = seed + i;
+            let scene = scenes.variant.rollout_scene(seed);
             let mut rng = Rng::new(seed.wrapping_mul(0xA24B_AED4_963E_E407) ^ 0x5EED);
             let position = [
-                task.start[0] + rng.range(-0.04, 0.04),
-                task.start[1] + rng.range(-0.02, 0.02),
+                scene.start[0] + rng.range(-0.04, 0.04),
+                scene.start[1] + rng.range(-0.02, 0.02),
             ];
-            Episode {
+            let mut episode = Episode {
                 seed,
+                scene,
                 position,
                 history: vec![position.to_vec()],
+                frames: Vec::new(),
+                occluder: scenes.occlusion.map(|o| o.for_episode(seed)),
                 path: vec![[position[0] as f32, position[1] as f32]],
                 steps: 0,
                 outcome: None,
+            };
+            if cameras > 0 {
+                episode.observe(to);
             }
+            episode
         })
         .collect();
-    let to = policy.run.spec.obs_horizon;
     let width = policy.horizon() * policy.action_dim();
     for decision in 0u64.. {
         let active: Vec<usize> = (0..running.len())
@@ -111,20 +172,30 @@ pub fn evaluate(
         if active.is_empty() {
             break;
         }
-        let mut cond = Vec::with_capacity(active.len() * policy.obs_width());
+        let mut state = Vec::with_capacity(active.len() * policy.obs_width());
+        let mut frames = Vec::new();
         for i in &active {
-            cond.extend(policy.normalize_history(&running[*i].history)?);
+            state.extend(policy.normalize_history(&running[*i].history)?);
+            if cameras > 0 {
+                running[*i].stacked_frames(to, &mut frames);
+            }
         }
+        let frames = vec![frames; cameras];
+        let cond = policy.condition(&state, &frames)?;
         let chunks = policy.sample_batch(&cond, inference, sample_seed ^ (decision << 32))?;
         for (k, i) in active.iter().enumerate() {
-            let obs = &cond[k * policy.obs_width()..(k + 1) * policy.obs_width()];
+            let obs = &state[k * policy.obs_width()..(k + 1) * policy.obs_width()];
             let normalized = &chunks[k * width..(k + 1) * width];
             let chunk = policy.to_absolute(obs, normalized);
             let episode = &mut running[*i];
+            let task = episode.scene;
             for action in policy.executed(&chunk).chunks_exact(2) {
                 episode.position = task.step(episode.position, [action[0], action[1]]);
                 episode.steps += 1;
                 episode.history.push(episode.position.to_vec());
+                if cameras > 0 {
+                    episode.observe(to);
+                }
                 episode
                     .path
                     .push([episode.position[0] as f32, episode.position[1] as f32]);
@@ -152,7 +223,7 @@ pub fn evaluate(
             seed: e.seed,
             outcome: e.outcome.unwrap_or(Outcome::Timeout),
             steps: e.steps,
-            mode: match task.mode_of(&e.path) {
+            mode: match e.scene.mode_of(&e.path) {
                 Mode::Left => "left",
                 Mode::Right => "right",
             },

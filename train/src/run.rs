@@ -14,8 +14,9 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::objective::Objective;
 use crate::optim::{AdamW, AdamWConfig};
-use crate::spec::ParamLayout;
+use crate::spec::{ParamLayout, ParamSpec};
 use crate::spec::{Preset, ShapeOverrides, UnetConfig};
+use crate::vision::{EncoderConfig, EncoderKind, ImageConditionedNet};
 use crate::weights::Weights;
 
 /// The format tag of `run.json`.
@@ -41,6 +42,50 @@ pub struct TrainSettings {
     pub warmup: usize,
     /// Fraction of episodes held out for validation.
     pub val_ratio: f64,
+    /// Image conditioning: an encoder per camera, the crop and the online augmentation (none:
+    /// the policy sees the low-dim state only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vision: Option<VisionSettings>,
+}
+
+/// How an image-conditioned run sees its cameras (`dpdata train --encoder`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VisionSettings {
+    /// The backbone of every camera's encoder.
+    pub encoder: EncoderKind,
+    /// The image features observed, in condition order (empty: every image feature of the chunks).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub cameras: Vec<String>,
+    /// `[height, width]` the frames are cropped to: a random crop in training, the centre crop
+    /// when sampling (none: 7/8 of each side, diffusion_policy's 84 of 96).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub crop: Option<[usize; 2]>,
+    /// Online augmentations of the training frames, in order (`erase:p=0.5,scale=0.02-0.33`,
+    /// `jitter:brightness=0.2`; see [`crate::vision::Augmentation::parse`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub augment: Vec<String>,
+}
+
+impl VisionSettings {
+    /// The crop for frames of `height x width`: the asked one, else 7/8 of each side.
+    pub fn crop_for(&self, height: usize, width: usize) -> [usize; 2] {
+        self.crop
+            .unwrap_or([(height * 7).div_ceil(8), (width * 7).div_ceil(8)])
+    }
+}
+
+/// One camera of an image-conditioned run: the dataset's image feature, its frames' size and the
+/// encoder that reads its (cropped) frames.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraInput {
+    /// The image feature.
+    pub name: String,
+    /// `[height, width, channels]` of the dataset's frames (before cropping).
+    pub frame: [usize; 3],
+    /// The encoder.
+    pub encoder: EncoderConfig,
 }
 
 impl TrainSettings {
@@ -137,6 +182,9 @@ pub struct RunFile {
     /// How the policy is sampled by default.
     #[serde(default, skip_serializing_if = "SamplingDefaults::is_empty")]
     pub sampling: SamplingDefaults,
+    /// The cameras of an image-conditioned run, in condition order (empty: state only).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub cameras: Vec<CameraInput>,
 }
 
 impl RunFile {
@@ -154,13 +202,48 @@ impl RunFile {
         file.model
             .validate(file.spec.pred_horizon)
             .map_err(|e| Error::checkpoint(&path, e.to_string()))?;
+        file.param_layout()
+            .map_err(|e| Error::checkpoint(&path, e.to_string()))?;
         Ok(file)
+    }
+
+    /// The image-conditioned network of a run with cameras (`None` for a state-only run).
+    pub fn image_network(&self) -> Result<Option<ImageConditionedNet>> {
+        if self.cameras.is_empty() {
+            return Ok(None);
+        }
+        let cameras: Vec<(String, EncoderConfig)> = self
+            .cameras
+            .iter()
+            .map(|c| (c.name.clone(), c.encoder.clone()))
+            .collect();
+        ImageConditionedNet::new(
+            &self.model,
+            &cameras,
+            self.spec.obs_horizon,
+            self.spec.obs_dim,
+        )
+        .map(Some)
+    }
+
+    /// Every parameter of the run's network in checkpoint order: the U-Net's, then each camera
+    /// encoder's.
+    pub fn param_layout(&self) -> Result<ParamLayout> {
+        Ok(match self.image_network()? {
+            Some(net) => net.layout().clone(),
+            None => ParamLayout::new(self.model.param_specs()),
+        })
+    }
+
+    /// The parameters' specs (see [`RunFile::param_layout`]).
+    pub fn param_specs(&self) -> Result<Vec<ParamSpec>> {
+        Ok(self.param_layout()?.specs().to_vec())
     }
 }
 
 /// Writes a checkpoint: the run file, raw and EMA weights, and the optimizer moments.
 pub fn save(run: &Path, file: &RunFile, optimizer: &AdamW) -> Result<()> {
-    let layout = ParamLayout::new(file.model.param_specs());
+    let layout = file.param_layout()?;
     let staged = StagedDir::create(run, true)?;
     let dir = staged.path();
     let json =
@@ -181,12 +264,12 @@ pub fn save(run: &Path, file: &RunFile, optimizer: &AdamW) -> Result<()> {
 
 /// The EMA weights of a run, checked against its model config.
 pub fn load_ema(run: &Path, file: &RunFile) -> Result<Weights> {
-    Weights::load(&run.join("ema.safetensors"), &file.model.param_specs())
+    Weights::load(&run.join("ema.safetensors"), &file.param_specs()?)
 }
 
 /// Restores an optimizer (raw weights, moments, EMA, step count) from a run folder.
 pub fn load_optimizer(run: &Path, file: &RunFile) -> Result<AdamW> {
-    let layout = ParamLayout::new(file.model.param_specs());
+    let layout = file.param_layout()?;
     let raw = Weights::load(&run.join("model.safetensors"), layout.specs())?;
     let ema = Weights::load(&run.join("ema.safetensors"), layout.specs())?;
     let path = run.join("optimizer.safetensors");

@@ -10,13 +10,15 @@ use dpdata_schemas::rng::Rng;
 
 use crate::data::{batch_rows, ChunkData, Split};
 use crate::error::{Error, Result};
-use crate::net::{NetInput, Network, Tape};
+use crate::model::{Model, ModelTape};
+use crate::net::NetInput;
 use crate::objective::Objective;
 use crate::optim::{lr_factor, AdamW};
 use crate::run::{
     self, LossPoint, RunFile, SamplingDefaults, TimeBudget, TrainSettings, RUN_FORMAT,
 };
 use crate::schedule::NoiseSchedule;
+use crate::vision::CameraLoader;
 use crate::weights::Weights;
 
 /// Diffusion training steps of the cosine schedule.
@@ -121,9 +123,10 @@ fn gather(data: &ChunkData, rows: &[usize]) -> (Vec<f32>, Vec<f32>) {
 
 struct Context<'a> {
     data: &'a ChunkData,
+    cameras: Option<&'a CameraLoader>,
     objective: Objective,
     schedule: NoiseSchedule,
-    network: Network,
+    network: Model,
     run: RunFile,
 }
 
@@ -131,11 +134,23 @@ struct Context<'a> {
 struct Forward {
     loss: f64,
     dprediction: Vec<f32>,
-    tape: Tape,
+    tape: ModelTape,
 }
 
 impl Context<'_> {
-    fn forward(&self, params: &[f32], rows: &[usize], rng: &mut Rng) -> Result<Forward> {
+    /// The loss of chunk rows `rows`; `draw = Some((seed, step))` takes the training draws of the
+    /// camera frames, `None` their centre crops.
+    fn forward(
+        &self,
+        params: &[f32],
+        rows: &[usize],
+        rng: &mut Rng,
+        draw: Option<(u64, u64)>,
+    ) -> Result<Forward> {
+        let frames = match self.cameras {
+            Some(cameras) => cameras.batch(self.data, rows, draw)?,
+            None => Vec::new(),
+        };
         let (obs, action) = gather(self.data, rows);
         let shape = (rows.len(), self.data.horizon(), self.data.action_dim());
         let batch = self
@@ -147,7 +162,7 @@ impl Context<'_> {
             global_cond: &batch.cond,
             horizon: self.data.horizon(),
         };
-        let (prediction, tape) = self.network.forward(params, &input)?;
+        let (prediction, tape) = self.network.forward(params, &input, &frames)?;
         let (loss, dprediction) = self.objective.loss_grad(&prediction, &batch)?;
         Ok(Forward {
             loss,
@@ -166,7 +181,7 @@ impl Context<'_> {
         let mut rng = step_rng(self.run.settings.seed, 0, 0x0056_414c_4944);
         let (mut total, mut count) = (0.0, 0);
         for batch in picked.chunks(self.run.settings.batch_size.max(1)) {
-            let loss = self.forward(params, batch, &mut rng)?.loss;
+            let loss = self.forward(params, batch, &mut rng, None)?.loss;
             total += loss * batch.len() as f64;
             count += batch.len();
         }
@@ -212,6 +227,13 @@ fn resume_conflict(run: &TrainSettings, asked: &TrainSettings) -> Option<String>
         })
         .or_else(|| {
             differs(
+                "the image settings (--encoder, --cameras, --crop, --augment)",
+                format!("{:?}", run.vision),
+                format!("{:?}", asked.vision),
+            )
+        })
+        .or_else(|| {
+            differs(
                 "the optimizer",
                 format!("{:?}", run.optimizer),
                 format!("{:?}", asked.optimizer),
@@ -239,7 +261,15 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
             });
         }
     }
-    let model = settings.model(data.action_dim(), data.obs_width());
+    let cameras = settings
+        .vision
+        .as_ref()
+        .map(|vision| CameraLoader::open(dataset, &data, vision))
+        .transpose()?;
+    let to = data.file.spec.obs_horizon;
+    let features = cameras.as_ref().map_or(0, |c| to * c.features());
+    let model = settings.model(data.action_dim(), data.obs_width() + features);
+    let camera_inputs = cameras.as_ref().map_or(Vec::new(), |c| c.inputs().to_vec());
     if let Some(minutes) = options.minutes {
         if !(minutes.is_finite() && minutes > 0.0) {
             return Err(Error::Setting {
@@ -276,10 +306,14 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
     }
     let (run, mut optimizer) = if options.resume && out.join("run.json").is_file() {
         let run = RunFile::read(out)?;
-        if run.model != model || run.objective != options.objective || run.spec != data.file.spec {
+        if run.model != model
+            || run.objective != options.objective
+            || run.spec != data.file.spec
+            || run.cameras != camera_inputs
+        {
             return Err(Error::Resume {
                 run: out.to_path_buf(),
-                reason: "--resume needs the same dataset chunks, network (preset and shape) and objective as the run"
+                reason: "--resume needs the same dataset chunks, cameras, network (preset and shape) and objective as the run"
                     .into(),
             });
         }
@@ -292,9 +326,6 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
         let optimizer = run::load_optimizer(out, &run)?;
         (run, optimizer)
     } else {
-        let network = Network::new(&model)?;
-        let weights = Weights::init(network.layout().specs(), settings.seed)?;
-        let params = weights.flatten(network.layout())?;
         let run = RunFile {
             format: RUN_FORMAT.into(),
             model: model.clone(),
@@ -309,14 +340,18 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
             history: Vec::new(),
             budget: None,
             sampling: options.sampling.clone(),
+            cameras: camera_inputs,
         };
+        let layout = run.param_layout()?;
+        let params = Weights::init(layout.specs(), settings.seed)?.flatten(&layout)?;
         (run, AdamW::new(settings.optimizer, params))
     };
     let mut context = Context {
         data: &data,
+        cameras: cameras.as_ref(),
         objective: options.objective,
         schedule: NoiseSchedule::squaredcos_cap_v2(DIFFUSION_STEPS),
-        network: Network::new(&model)?,
+        network: Model::for_run(&run)?,
         run,
     };
     // Settings a resume may change: the total steps (to train longer).
@@ -339,7 +374,7 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
             ),
         });
     }
-    let params = model.param_count();
+    let params = context.network.layout().total();
     let progress = Progress::new(start, settings.steps);
     let started = Instant::now();
     let (mut window_loss, mut window_steps) = (0.0, 0usize);
@@ -357,6 +392,7 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
             &optimizer.params,
             &rows,
             &mut step_rng(settings.seed, step, 1),
+            Some((settings.seed, step as u64)),
         )?;
         let value = pass.loss;
         if !value.is_finite() {

@@ -15,6 +15,7 @@ mod config;
 mod encoder;
 mod frames;
 mod layers;
+mod loader;
 mod spec;
 mod windows;
 
@@ -23,4 +24,5 @@ pub use conditioned::{ImageConditionedNet, ImageInput, ImageTape};
 pub use config::{EncoderConfig, EncoderKind};
 pub use encoder::{Encoder, EncoderTape};
 pub use frames::{batch_frames, CameraFrames};
+pub(crate) use loader::CameraLoader;
 pub use spec::{ActivationSpec, BasicBlockSpec, Conv2dSpec, ConvNormSpec, EncoderSpec, StageSpec};
