@@ -11,6 +11,8 @@ robust to a black patch over its camera?
    seed: `plain` (random crop only), `online erase` (`--augment erase:...`, drawn per sample and
    step) and `materialized erase` (`dpdata augment` with the same erasing, copies written beside the
    originals, trained with the random crop only).
+   A fourth run, the same U-Net on the state alone, measures what the task gives away without a
+   camera (a policy passing through the goal on its way counts as reaching it).
 3. Every run rolled out from the same seeded resets in held-out scenes (`dpdata eval --variant
    vision`), clean and with a moving black patch of each size; the patch of the study is the
    smallest costing the plain policy at least 20 points of success.
@@ -80,7 +82,7 @@ def main() -> None:
     parser.add_argument("--sizes", default="8,12,16,20,24", help="patch sides in pixels (64x64 frames)")
     parser.add_argument("--erase", default="erase:p=0.5,scale=0.02-0.12,ratio=0.5-2,value=0")
     parser.add_argument("--parallel", type=int, default=2, help="trainings at once (one thread each)")
-    parser.add_argument("--train-flags", default="--batch-size 64 --lr 1e-3 --warmup 200 --seed 0")
+    parser.add_argument("--train-flags", default="--batch-size 64 --lr 1e-3 --warmup 200 --seed 0 --crop 60,60")
     args = parser.parse_args()
     dpdata, work = args.dpdata, args.work
     shutil.rmtree(work, ignore_errors=True)
@@ -106,14 +108,18 @@ def main() -> None:
     augment_s = time.perf_counter() - began
 
     common = ["--encoder", "small", "--steps", str(args.steps), "--log-every", "500", *args.train_flags.split()]
+    blind = [dpdata, "train", dataset, "--out", os.path.join(work, "state-only"), "--steps", str(args.steps),
+             "--log-every", "500", *args.train_flags.split()]
     recipes = {
         "plain": [dpdata, "train", dataset, "--out", os.path.join(work, "plain"), *common],
         "online erase": [dpdata, "train", dataset, "--out", os.path.join(work, "online"), *common,
                          "--augment", args.erase],
         "materialized erase": [dpdata, "train", erased, "--out", os.path.join(work, "materialized"), *common],
     }
-    seconds = train_all(list(recipes.items()), args.parallel)
+    seconds = train_all([*recipes.items(), ("state only", blind)], args.parallel)
     runs = {name: cmd[cmd.index("--out") + 1] for name, cmd in recipes.items()}
+    # What the scene's geometry gives away without a camera: the same network on the state alone.
+    blind_success = success(dpdata, blind[blind.index("--out") + 1], args.rollouts, None)
 
     sizes = [int(s) for s in args.sizes.split(",")]
     clean = {name: success(dpdata, r, args.rollouts, None) for name, r in runs.items()}
@@ -136,6 +142,8 @@ def main() -> None:
     for name in runs:
         print(f"| {name} | {100 * clean[name]:.0f} % | {100 * occluded[name]:.0f} % | "
               f"{100 * (clean[name] - occluded[name]):.0f} | {seconds[name]:.0f} |")
+    print(f"| state only (no camera, for reference) | {100 * blind_success:.0f} % | {100 * blind_success:.0f} % | 0 | "
+          f"{seconds['state only']:.0f} |")
     print(f"\nmaterialized copies: `dpdata augment` in {augment_s:.1f} s (3x the episodes on disk)")
     drop = clean["plain"] - occluded["plain"]
     recovered = (occluded["online erase"] - occluded["plain"]) / drop if drop > 0 else float("nan")

@@ -18,24 +18,7 @@ fn byte(v: f32) -> u8 {
 #[test]
 fn chunk_rows_find_their_scenes_frames_and_draws_reproduce() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let raw = dir.path().join("raw");
-    dpdata_ok(&[
-        "sample-data",
-        "--format",
-        "lerobot",
-        "--variant",
-        "vision",
-        "--episodes",
-        "3",
-        "--seed",
-        "2",
-        "--out",
-        s(&raw),
-    ]);
-    let config = dir.path().join("chunks.toml");
-    std::fs::write(&config, "[chunks]\nstate_dims = [0, 1]\n").expect("config");
-    let dataset = dir.path().join("dataset");
-    ingest_json(&raw, Some(&config), &dataset);
+    let dataset = vision_dataset(dir.path(), 3, 2);
     let chunks = ChunkData::open(&dataset).expect("chunks");
     let cameras = CameraFrames::open(&dataset, &["observation.image".to_string()]).expect("frames");
     let demos = SampleTask::variant_demos(Variant::Vision, 3, 2, DEFAULT_LEFT_SHARE);
@@ -148,10 +131,11 @@ fn train_image_run(dataset: &Path, run: &Path, extra: &[&str]) -> serde_json::Va
     json(&dpdata_ok(&args))
 }
 
-/// A vision sample-task dataset of `episodes` episodes in `dir`.
-fn vision_dataset(dir: &Path, episodes: usize) -> PathBuf {
+/// A vision sample-task dataset of `episodes` episodes of the scenes of `seed` in `dir`, its
+/// chunks observing the agent's position.
+fn vision_dataset(dir: &Path, episodes: usize, seed: u64) -> PathBuf {
     let raw = dir.join("raw");
-    let count = episodes.to_string();
+    let (count, seed) = (episodes.to_string(), seed.to_string());
     dpdata_ok(&[
         "sample-data",
         "--format",
@@ -161,7 +145,7 @@ fn vision_dataset(dir: &Path, episodes: usize) -> PathBuf {
         "--episodes",
         &count,
         "--seed",
-        "3",
+        &seed,
         "--out",
         s(&raw),
     ]);
@@ -175,7 +159,7 @@ fn vision_dataset(dir: &Path, episodes: usize) -> PathBuf {
 #[test]
 fn image_runs_train_resume_sample_serve_and_evaluate_occluded() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let dataset = vision_dataset(dir.path(), 6);
+    let dataset = vision_dataset(dir.path(), 6, 3);
     let run = dir.path().join("run");
     let trained = train_image_run(&dataset, &run, &[]);
     let file: serde_json::Value =

@@ -130,6 +130,69 @@ pub(crate) fn matmul(c: &mut [f32], a: Mat, b: Mat, accumulate: bool) {
     matmul_on(Backend::preferred(), c, a, b, accumulate);
 }
 
+/// [`matmul`] for a weight's gradient in an image encoder (`C_out x K^2 C_in` summed over every
+/// output position of a batch of frames, a reduction many times longer than the output): cut along
+/// the reduction when it is at least [`DEEP`] times the output's longer side ([`deep_product`]),
+/// else as [`matmul`]. Only the encoders call it, so the U-Net's products (and its trainings) are
+/// untouched.
+#[allow(unsafe_code)]
+pub(crate) fn matmul_deep(c: &mut [f32], a: Mat, b: Mat, accumulate: bool) {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    if k < DEEP * m.max(n) || m == 0 || n == 0 {
+        matmul(c, a, b, accumulate);
+        return;
+    }
+    assert_eq!(b.rows, k, "matmul of {m}x{k} by {}x{n}", b.rows);
+    assert!(
+        c.len() >= m * n && a.data.len() >= a.extent() && b.data.len() >= b.extent(),
+        "matmul of {m}x{k} by {k}x{n}: a buffer is too small"
+    );
+    // SAFETY: `c` holds the `m x n` values and is a unique borrow; the operands were checked.
+    unsafe { deep_product(Backend::preferred(), c.as_mut_ptr(), a, b, accumulate) }
+}
+
+/// A product whose reduction is this many times longer than its output's longer side is cut along
+/// the reduction by [`matmul_deep`].
+const DEEP: usize = 4;
+
+/// A deep product: the reduction cut into parts (by shape alone), each part's product into a
+/// buffer of its own on rayon's threads, then the buffers added into `c` in part order. Cutting
+/// the output instead would pack the long operands once per part.
+///
+/// # Safety
+/// As for [`matmul_into`].
+#[allow(unsafe_code)]
+unsafe fn deep_product(backend: Backend, c: *mut f32, a: Mat, b: Mat, accumulate: bool) {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    let parts = (m * n * k / PART_WORK)
+        .clamp(1, MAX_PARTS)
+        .min(k.div_ceil(PART_ALIGN));
+    let step = k.div_ceil(parts).next_multiple_of(PART_ALIGN);
+    let partials: Vec<Vec<f32>> = (0..k.div_ceil(step))
+        .into_par_iter()
+        .map(|part| {
+            let range = part * step..((part + 1) * step).min(k);
+            let mut partial = vec![0.0; m * n];
+            let out = Out {
+                data: partial.as_mut_ptr(),
+                ld: n,
+            };
+            // SAFETY: `partial` holds the `m x n` values and is this part's own.
+            unsafe { part_product(backend, out, a.cols(range.clone()), b.rows(range), false) };
+            partial
+        })
+        .collect();
+    // SAFETY: `c` holds `m x n` values (the caller's contract), initialized if `accumulate`.
+    let c = std::slice::from_raw_parts_mut(c, m * n);
+    for (i, partial) in partials.iter().enumerate() {
+        if i == 0 && !accumulate {
+            c.copy_from_slice(partial);
+        } else {
+            add_into(c, partial);
+        }
+    }
+}
+
 /// Which library computes the parts of a product.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Backend {
@@ -873,6 +936,40 @@ mod tests {
                 .fold(0.0, f64::max);
             assert!(worst < 1e-4, "{backend:?}: off by {worst}");
         }
+        // A deep product (a weight's gradient: a long reduction into a small output) is cut along
+        // the reduction; accumulating adds to what `c` held.
+        let (dm, dk, dn) = (48, 8192, 64);
+        assert!(
+            dk >= DEEP * dm.max(dn) && dm * dn * dk / PART_WORK >= 2,
+            "the shape must split"
+        );
+        let a = values(dm * dk, 9);
+        let b = values(dk * dn, 10);
+        let expected: Vec<f64> = (0..dm * dn)
+            .map(|ij| {
+                let (i, j) = (ij / dn, ij % dn);
+                0.5 + (0..dk)
+                    .map(|p| f64::from(a[i * dk + p]) * f64::from(b[p * dn + j]))
+                    .sum::<f64>()
+            })
+            .collect();
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool");
+            let mut c = vec![0.5; dm * dn];
+            pool.install(|| matmul_deep(&mut c, Mat::new(&a, dm, dk), Mat::new(&b, dk, dn), true));
+            c
+        };
+        let (one, two) = (run(1), run(2));
+        assert_eq!(one, two, "deep product: 1 vs 2 threads");
+        let worst = one
+            .iter()
+            .zip(&expected)
+            .map(|(got, want)| (f64::from(*got) - want).abs())
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-3, "deep product off by {worst}");
         // A wide product (more columns than rows) is cut along its columns.
         let (m, n) = (130, 520);
         let a = values(m * k, 7);

@@ -8,8 +8,8 @@ use super::spec::{ActivationSpec, BasicBlockSpec, Conv2dSpec, ConvNormSpec};
 use super::windows::Windows2d;
 use crate::error::Result;
 use crate::kernels::{
-    add_bias, add_bias_grad, add_into, matmul, product, samples_per_task, GroupNorm, GroupStats,
-    Identity, Mat, Mish, Relu,
+    add_bias, add_bias_grad, add_into, matmul_deep, product, samples_per_task, GroupNorm,
+    GroupStats, Identity, Mat, Mish, Relu,
 };
 use crate::spec::{ParamLayout, Slot};
 
@@ -142,7 +142,7 @@ impl Conv2d {
         let out = self.out_maps(input);
         let rows = out.batch * out.positions();
         let width = self.kernel * self.kernel * self.inputs;
-        matmul(
+        matmul_deep(
             self.weight.of_mut(g),
             Mat::new(dy, rows, self.outputs).t(),
             Mat::new(cols, rows, width),
