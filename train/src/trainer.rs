@@ -313,7 +313,7 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
         {
             return Err(Error::Resume {
                 run: out.to_path_buf(),
-                reason: "--resume needs the same dataset chunks, cameras, network (preset and shape) and objective as the run"
+                reason: "--resume needs the same dataset chunks, network (preset and shape), cameras and objective as the run"
                     .into(),
             });
         }
