@@ -112,7 +112,7 @@ bench-policy: venv blas torch-venv
 	$(PY) bench/policy.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata --torch-python $(TORCH_VENV)/bin/python
 
 # Image policies on the vision sample task, clean and under a moving black patch, by training recipe
-# (plain, online random erasing, materialized erased copies): about 40 minutes on 2 cores
+# (plain, online random erasing, materialized erased copies): about 45 minutes on 2 cores
 # (bench/occlusion.py). The dev binary trains as fast as the release one (dpdata-train is built at
 # opt-level 3 in both).
 bench-occlusion: venv blas
