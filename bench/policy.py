@@ -82,7 +82,7 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, help="replace the recipe's budget")
     ap.add_argument("--recipe-augment", default=os.path.join(ROOT, "bench", "pusht_lowdim_mirror.toml"),
                     help="the augment config the recipe's data goes through first, or `none`")
-    ap.add_argument("--recipe-threads", type=int, default=1)
+    ap.add_argument("--recipe-threads", type=int, default=2, help="the recipe runs alone: both cores")
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--sample-seeds", default="0,1,2")
     ap.add_argument("--skip-equal-steps", action="store_true")
