@@ -399,7 +399,7 @@ fn a_train_config_sets_the_shape_and_sampling_and_flags_win_over_it() {
     assert_eq!(file["settings"]["optimizer"]["lr"], 1e-3);
     assert_eq!(
         file["sampling"],
-        serde_json::json!({"steps": 16, "action_horizon": 8})
+        serde_json::json!({"ddpm": true, "action_horizon": 8})
     );
     std::fs::write(&config, "preset = \"tiny\"\nlearning_rate = 1e-3\n").expect("write config");
     let unknown = dpdata(&[
