@@ -126,10 +126,9 @@ fn camera_frames(policy: &Policy, request: &Value) -> Result<Vec<Vec<u8>>, Strin
                 )?);
             }
             let mut stacked = Vec::new();
-            for _ in frames.len()..to {
-                stacked.extend_from_slice(&frames[0]);
-            }
-            stacked.extend(frames.concat());
+            policy
+                .stack_frames(&frames, &mut stacked)
+                .map_err(|e| e.to_string())?;
             Ok(stacked)
         })
         .collect()

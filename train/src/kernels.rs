@@ -854,6 +854,14 @@ impl<A: Activation> Kernel for NormBackward<'_, A> {
 mod tests {
     use super::*;
 
+    /// The largest absolute difference between computed and exact values.
+    fn worst_error(got: &[f32], expected: &[f64]) -> f64 {
+        got.iter()
+            .zip(expected)
+            .map(|(got, want)| (f64::from(*got) - want).abs())
+            .fold(0.0, f64::max)
+    }
+
     fn values(n: usize, seed: u64) -> Vec<f32> {
         let mut rng = dpdata_schemas::rng::Rng::new(seed);
         (0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect()
@@ -929,11 +937,7 @@ mod tests {
             };
             let (one, two) = (run(1), run(2));
             assert_eq!(one, two, "{backend:?}: 1 vs 2 threads");
-            let worst = one
-                .iter()
-                .zip(&expected)
-                .map(|(got, want)| (f64::from(*got) - want).abs())
-                .fold(0.0, f64::max);
+            let worst = worst_error(&one, &expected);
             assert!(worst < 1e-4, "{backend:?}: off by {worst}");
         }
         // A deep product (a weight's gradient: a long reduction into a small output) is cut along
@@ -964,11 +968,7 @@ mod tests {
         };
         let (one, two) = (run(1), run(2));
         assert_eq!(one, two, "deep product: 1 vs 2 threads");
-        let worst = one
-            .iter()
-            .zip(&expected)
-            .map(|(got, want)| (f64::from(*got) - want).abs())
-            .fold(0.0, f64::max);
+        let worst = worst_error(&one, &expected);
         assert!(worst < 1e-3, "deep product off by {worst}");
         // A wide product (more columns than rows) is cut along its columns.
         let (m, n) = (130, 520);

@@ -169,6 +169,22 @@ impl Policy {
         crate::net::on_worker(|| vision.net.condition(&vision.params, &slices, state, rows))
     }
 
+    /// One camera's last observed frames (oldest first) as [`Policy::condition`] takes them for a
+    /// row: the last To, fewer padded by repeating the oldest, as [`Policy::normalize_history`]
+    /// pads the state, appended to `out`.
+    pub fn stack_frames(&self, frames: &[Vec<u8>], out: &mut Vec<u8>) -> Result<()> {
+        let to = self.run.spec.obs_horizon;
+        let recent = &frames[frames.len().saturating_sub(to)..];
+        let oldest = recent.first().ok_or(Error::NoObservation)?;
+        for _ in recent.len()..to {
+            out.extend_from_slice(oldest);
+        }
+        for frame in recent {
+            out.extend_from_slice(frame);
+        }
+        Ok(())
+    }
+
     /// Every frame of the policy's cameras in the dataset at `dataset` (none for a state-only run),
     /// for [`Policy::sample_modes_at`].
     pub fn dataset_frames(&self, dataset: &Path) -> Result<Vec<CameraFrames>> {

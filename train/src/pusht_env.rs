@@ -97,17 +97,10 @@ impl Controller for PolicyController<'_> {
         for history in histories {
             state.extend(self.policy.normalize_history(history)?);
         }
-        let to = self.policy.run.spec.obs_horizon;
         let mut stacked = Vec::new();
         if !self.policy.cameras().is_empty() {
             for frames in observed.frames {
-                let first = frames.first().ok_or(Error::NoObservation)?;
-                for _ in frames.len()..to {
-                    stacked.extend_from_slice(first);
-                }
-                for frame in frames.iter() {
-                    stacked.extend_from_slice(frame);
-                }
+                self.policy.stack_frames(frames, &mut stacked)?;
             }
         }
         let frames = if stacked.is_empty() {

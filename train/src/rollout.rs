@@ -113,16 +113,6 @@ impl Episode {
         let keep = self.frames.len().saturating_sub(to);
         self.frames.drain(..keep);
     }
-
-    /// The To observed frames, oldest first, the first repeated before the episode has To.
-    fn stacked_frames(&self, to: usize, out: &mut Vec<u8>) {
-        for _ in self.frames.len()..to {
-            out.extend_from_slice(&self.frames[0]);
-        }
-        for frame in &self.frames {
-            out.extend_from_slice(frame);
-        }
-    }
 }
 
 /// Runs `episodes` rollouts with seeds `seed, seed + 1, ...` in `scenes`, all advanced together: at
@@ -177,7 +167,7 @@ pub fn evaluate(
         for i in &active {
             state.extend(policy.normalize_history(&running[*i].history)?);
             if cameras > 0 {
-                running[*i].stacked_frames(to, &mut frames);
+                policy.stack_frames(&running[*i].frames, &mut frames)?;
             }
         }
         let frames = vec![frames; cameras];
