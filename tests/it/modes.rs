@@ -273,7 +273,10 @@ fn train_small(dataset: &Path, run: &Path) {
     single_threaded(&args);
 }
 
-/// Right samples of 64 at the task's start state, and the goal rate of 50 rollouts.
+/// Right samples of 64 at the task's start state, and the goal rate of 50 rollouts, both sampled
+/// by DDPM-100 (diffusion_policy's sampler). By DDIM-16 the perturb-balanced run's rate depends on
+/// the CPU's matrix kernels: 92 % with OpenBLAS's Haswell kernels, 84 % with its SkylakeX ones
+/// (collisions in the common left mode), where DDPM-100 reaches 100 % with either (augment/NOTES.md).
 fn closed_loop(run: &Path) -> (u64, f64) {
     let at_start = json(&dpdata_ok(&[
         "sample",
@@ -283,10 +286,11 @@ fn closed_loop(run: &Path) -> (u64, f64) {
         "--n",
         "64",
         "--sample-task",
+        "--ddpm",
         "--json",
     ]));
     let right = at_start["sample_task"]["right"].as_u64().expect("right");
-    let evaluation = single_threaded(&["eval", s(run), "--episodes", "50", "--json"]);
+    let evaluation = single_threaded(&["eval", s(run), "--episodes", "50", "--ddpm", "--json"]);
     let rate = evaluation["evaluation"]["success_rate"]
         .as_f64()
         .expect("rate");
