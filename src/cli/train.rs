@@ -76,9 +76,10 @@ pub struct Args {
     /// Total optimizer steps [default: 3000].
     #[arg(long, conflicts_with = "minutes")]
     pub steps: Option<usize>,
-    /// Train for this many minutes instead of a number of steps: the first steps (up to 100, all in
-    /// the warmup) are timed, the total is planned from their pace and the cosine schedule runs over
-    /// it; run.json records the plan, and `--steps` with its `planned_steps` reproduces the weights.
+    /// Train for this many minutes instead of a number of steps: the warmup's steps (up to 500, or
+    /// a tenth of the budget) run, those after the first fifth are timed, the total is planned from
+    /// their pace and the cosine schedule runs over it; run.json records the plan, and `--steps`
+    /// with its `planned_steps` reproduces the weights.
     #[arg(long)]
     pub minutes: Option<f64>,
     /// Chunk rows per batch [default: 256].
@@ -312,9 +313,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
         if let Some(budget) = &summary.run.budget {
             println!(
-                "budget {} min: {:.1} ms/step over the first {} steps, planned {} steps{}; `--steps {}` reproduces the weights",
+                "budget {} min: {:.1} ms/step over steps {}-{}, planned {} steps{}; `--steps {}` reproduces the weights",
                 budget.minutes,
                 1000.0 * budget.seconds_per_step,
+                budget.timed_from,
                 budget.calibration_steps,
                 budget.planned_steps,
                 budget

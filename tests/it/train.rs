@@ -266,13 +266,22 @@ fn a_time_budget_plans_its_steps_and_the_planned_steps_reproduce_the_weights() {
     let report = single_threaded(&args);
     let budget = &report["budget"];
     assert_eq!(budget["minutes"], 0.05);
-    assert_eq!(budget["calibration_steps"], 20);
+    // The warmup's 20 steps run (fewer only if they took a tenth of the budget), the pace is timed
+    // after the first 4 of them, and the plan fills 97 % of what they left of the 3 seconds.
+    let field = |name: &str| {
+        budget[name]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{name}: {budget}"))
+    };
+    let (calibration, seconds) = (field("calibration_steps"), field("calibration_seconds"));
+    assert!(calibration == 20.0 || seconds >= 0.3, "{budget}");
+    if calibration == 20.0 {
+        assert_eq!(budget["timed_from"], 4, "{budget}");
+    }
     let planned = budget["planned_steps"].as_u64().expect("planned_steps");
-    let per_step = budget["seconds_per_step"]
-        .as_f64()
-        .expect("seconds_per_step");
-    // The plan fills 97 % of what the 20 timed steps left of the 3 seconds, at their pace.
-    let expected = 20 + ((3.0 - 20.0 * per_step) * 0.97 / per_step).floor() as u64;
+    let per_step = field("seconds_per_step");
+    assert!(per_step > 0.0 && per_step <= seconds, "{budget}");
+    let expected = calibration as u64 + ((3.0 - seconds) * 0.97 / per_step).floor() as u64;
     assert!(planned.abs_diff(expected) <= 1, "{planned} vs {expected}");
     assert!(planned > 20, "{budget}");
     let reached = budget["stopped_at"].as_u64().unwrap_or(planned);

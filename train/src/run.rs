@@ -101,10 +101,16 @@ impl TrainSettings {
 pub struct TimeBudget {
     /// The budget.
     pub minutes: f64,
-    /// Steps timed before the plan was made (all inside the warmup, whose learning rates do not
+    /// Steps run before the plan was made (all inside the warmup, whose learning rates do not
     /// depend on the total).
     pub calibration_steps: usize,
-    /// Seconds per step over the calibration steps.
+    /// Seconds those steps took.
+    #[serde(default)]
+    pub calibration_seconds: f64,
+    /// The steps before this one were not timed (the first are slower than the rest).
+    #[serde(default)]
+    pub timed_from: usize,
+    /// Seconds per step from `timed_from` to `calibration_steps`.
     pub seconds_per_step: f64,
     /// The total the cosine schedule ran over (`settings.steps`): `--steps` with this value
     /// reproduces the weights.

@@ -48,24 +48,42 @@ pub struct TrainOptions {
     pub sampling: SamplingDefaults,
 }
 
-/// Steps timed at most before a `--minutes` run plans its total.
-const CALIBRATION_STEPS: usize = 100;
+/// Steps at most before a `--minutes` run plans its total (all inside the warmup).
+const CALIBRATION_STEPS: usize = 500;
+/// One in this many of the calibration steps, the first ones, are left untimed: they pay for page
+/// faults, the heap growing and caches filling. Timing 400 later steps instead of the first 100
+/// also averages more of a shared machine's changing pace (the Push-T recipe, planned from its
+/// first 100 steps at 157 ms a step, ran at 129 on average and ended 6 of its 30 minutes early).
+const UNTIMED_SHARE: usize = 5;
+/// Share of the budget after which the total is planned even before the calibration steps are done
+/// (a network whose steps are slow for its budget).
+const EARLY_PLAN: f64 = 0.1;
 /// Share of the remaining budget the plan fills (validation, checkpoints and noise take the rest).
 const BUDGET_FILL: f64 = 0.97;
 
-/// A wall-clock budget while its plan is made: `calibration` steps are timed (all inside the
+/// A wall-clock budget while its plan is made: the steps up to `calibration` (all inside the
 /// warmup, whose learning rates do not depend on the total, or just the first step, whose factor is
-/// 1 whatever the total), then the total is fixed so that a rerun with `--steps` is the same run.
+/// 1 whatever the total) run, those after the first fifth are timed, then the total is fixed so
+/// that a rerun with `--steps` is the same run.
 struct BudgetPlan {
     minutes: f64,
+    /// The step after which the total is planned at the latest.
     calibration: usize,
+    /// The step after which the timing starts.
+    timed_from: usize,
+    /// Seconds elapsed when `timed_from` steps were done.
+    timed_from_s: Option<f64>,
 }
 
 impl BudgetPlan {
     fn new(minutes: f64, warmup: usize) -> BudgetPlan {
+        let calibration = warmup.clamp(1, CALIBRATION_STEPS);
+        let timed_from = calibration / UNTIMED_SHARE;
         BudgetPlan {
             minutes,
-            calibration: warmup.clamp(1, CALIBRATION_STEPS),
+            calibration,
+            timed_from,
+            timed_from_s: (timed_from == 0).then_some(0.0),
         }
     }
 
@@ -73,18 +91,30 @@ impl BudgetPlan {
         self.minutes * 60.0
     }
 
-    /// The total after `self.calibration` steps took `elapsed_s`.
-    fn plan(&self, elapsed_s: f64) -> TimeBudget {
-        let per_step = elapsed_s / self.calibration as f64;
-        let remaining = (self.deadline_s() - elapsed_s).max(0.0) * BUDGET_FILL;
-        let planned = self.calibration + (remaining / per_step.max(1e-9)).floor() as usize;
-        TimeBudget {
-            minutes: self.minutes,
-            calibration_steps: self.calibration,
-            seconds_per_step: per_step,
-            planned_steps: planned,
-            stopped_at: None,
+    /// Called after each step until it returns the plan: `done` steps took `elapsed_s`.
+    fn observe(&mut self, done: usize, elapsed_s: f64) -> Option<TimeBudget> {
+        if done == self.timed_from {
+            self.timed_from_s = Some(elapsed_s);
         }
+        let early = elapsed_s >= self.deadline_s() * EARLY_PLAN;
+        if done < self.calibration && !early {
+            return None;
+        }
+        let (from, from_s) = match self.timed_from_s {
+            Some(from_s) if done > self.timed_from => (self.timed_from, from_s),
+            _ => (0, 0.0),
+        };
+        let per_step = (elapsed_s - from_s) / (done - from) as f64;
+        let remaining = (self.deadline_s() - elapsed_s).max(0.0) * BUDGET_FILL;
+        Some(TimeBudget {
+            minutes: self.minutes,
+            calibration_steps: done,
+            calibration_seconds: elapsed_s,
+            timed_from: from,
+            seconds_per_step: per_step,
+            planned_steps: done + (remaining / per_step.max(1e-9)).floor() as usize,
+            stopped_at: None,
+        })
     }
 }
 
@@ -357,7 +387,7 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
     // Settings a resume may change: the total steps (to train longer).
     context.run.settings.steps = settings.steps;
     let start = context.run.step;
-    let plan = options
+    let mut plan = options
         .minutes
         .map(|minutes| BudgetPlan::new(minutes, settings.warmup));
     let mut end = match &plan {
@@ -410,15 +440,16 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
         let done = step + 1;
         step = done;
         progress.tick(done, value);
-        if let Some(plan) = &plan {
+        if let Some(plan) = &mut plan {
             let elapsed = started.elapsed().as_secs_f64();
             match &mut context.run.budget {
-                None if done == plan.calibration => {
-                    let budget = plan.plan(elapsed);
-                    end = budget.planned_steps;
-                    context.run.settings.steps = end;
-                    progress.set_total(end);
-                    context.run.budget = Some(budget);
+                None => {
+                    if let Some(budget) = plan.observe(done, elapsed) {
+                        end = budget.planned_steps;
+                        context.run.settings.steps = end;
+                        progress.set_total(end);
+                        context.run.budget = Some(budget);
+                    }
                 }
                 Some(budget) if done < end && elapsed >= plan.deadline_s() => {
                     budget.stopped_at = Some(done);
@@ -503,5 +534,55 @@ impl Progress {
         if let Some(bar) = &self.bar {
             bar.finish_and_clear();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::BudgetPlan;
+
+    /// Steps of `seconds` each, from `done` to `to`, until the plan is made.
+    fn run_until_planned(plan: &mut BudgetPlan, paces: &[(usize, f64)]) -> crate::run::TimeBudget {
+        let (mut done, mut elapsed) = (0, 0.0);
+        for &(to, seconds) in paces {
+            while done < to {
+                done += 1;
+                elapsed += seconds;
+                if let Some(budget) = plan.observe(done, elapsed) {
+                    return budget;
+                }
+            }
+        }
+        panic!("no plan after {done} steps");
+    }
+
+    #[test]
+    fn a_budget_is_planned_at_the_pace_after_the_first_steps() {
+        // 100 slow first steps (0.25 s), then 0.125 s a step: timed from step 100, planned at 500.
+        let mut plan = BudgetPlan::new(21.0, 500);
+        let budget = run_until_planned(&mut plan, &[(100, 0.25), (1000, 0.125)]);
+        assert_eq!((budget.timed_from, budget.calibration_steps), (100, 500));
+        assert_eq!(budget.seconds_per_step, 0.125);
+        assert_eq!(budget.calibration_seconds, 75.0);
+        // 97 % of the 1,185 seconds left, at 0.125 s a step (timing all 500 would plan 8,163 in all).
+        assert_eq!(budget.planned_steps, 500 + 9_195);
+    }
+
+    #[test]
+    fn a_slow_network_is_planned_once_a_tenth_of_its_budget_is_gone() {
+        // 2.5 s a step in a one-minute budget: planned after 3 steps (7.5 s), all of them timed.
+        let mut plan = BudgetPlan::new(1.0, 500);
+        let budget = run_until_planned(&mut plan, &[(500, 2.5)]);
+        assert_eq!((budget.timed_from, budget.calibration_steps), (0, 3));
+        assert_eq!(budget.seconds_per_step, 2.5);
+        assert_eq!(budget.planned_steps, 3 + 20);
+    }
+
+    #[test]
+    fn a_short_warmup_is_timed_after_its_first_fifth() {
+        let mut plan = BudgetPlan::new(30.0, 20);
+        let budget = run_until_planned(&mut plan, &[(4, 1.0), (20, 0.5)]);
+        assert_eq!((budget.timed_from, budget.calibration_steps), (4, 20));
+        assert_eq!(budget.seconds_per_step, 0.5);
     }
 }
