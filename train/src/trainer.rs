@@ -541,7 +541,7 @@ impl Progress {
 mod tests {
     use super::BudgetPlan;
 
-    /// Steps of `seconds` each, from `done` to `to`, until the plan is made.
+    /// Runs steps at `paces` (`(up to this step, seconds each)`) until `plan` makes its plan.
     fn run_until_planned(plan: &mut BudgetPlan, paces: &[(usize, f64)]) -> crate::run::TimeBudget {
         let (mut done, mut elapsed) = (0, 0.0);
         for &(to, seconds) in paces {
