@@ -5,6 +5,14 @@
 //! threshold are mapped and unmapped every step and freed heap tops are returned to the system, so
 //! each step pays the kernel to fault the same pages in again and zero them (measured in
 //! `train/NOTES.md`). Raising both thresholds keeps the pages.
+//!
+//! The thresholds hold for the main arena only in practice: a thread other than the main one
+//! allocates from an arena of its own, whose heaps glibc unmaps when their top is free whatever the
+//! trim threshold. Training runs on rayon's threads, so with the default arenas a `small` step at
+//! batch 256 still faulted in 3,600 pages on one thread and 8,000 on two (a third of the two-thread
+//! step's CPU time in the kernel). One arena for every thread keeps them: 40,000 faults in a
+//! 120-step run instead of 470,000 (one thread) and 910,000 (two threads). The step's allocations are
+//! few and large, so the threads hardly contend for the arena's lock.
 
 use std::sync::Once;
 
@@ -23,6 +31,7 @@ pub(crate) fn keep_freed_memory() {
         unsafe {
             libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD);
             libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+            libc::mallopt(libc::M_ARENA_MAX, 1);
         }
     });
 }

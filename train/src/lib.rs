@@ -41,6 +41,7 @@ pub mod pusht_env;
 pub mod rollout;
 pub mod run;
 pub mod schedule;
+mod shards;
 mod simd;
 pub mod spec;
 pub mod trainer;

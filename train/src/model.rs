@@ -46,7 +46,7 @@ impl Model {
         &self,
         params: &[f32],
         input: &NetInput,
-        frames: &[Vec<f32>],
+        frames: &[&[f32]],
     ) -> Result<(Vec<f32>, ModelTape)> {
         match self {
             Model::State(net) => {
@@ -54,11 +54,10 @@ impl Model {
                 Ok((out, ModelTape::State(tape)))
             }
             Model::Image(net) => {
-                let frames: Vec<&[f32]> = frames.iter().map(Vec::as_slice).collect();
                 let (out, tape) = net.forward(
                     params,
                     &ImageInput {
-                        frames: &frames,
+                        frames,
                         low_dim: input.global_cond,
                         sample: input.sample,
                         timesteps: input.timesteps,

@@ -10,7 +10,7 @@ use dpdata_schemas::rng::Rng;
 
 use crate::data::{batch_rows, ChunkData, Split};
 use crate::error::{Error, Result};
-use crate::model::{Model, ModelTape};
+use crate::model::Model;
 use crate::net::NetInput;
 use crate::objective::Objective;
 use crate::optim::{lr_factor, AdamW};
@@ -18,6 +18,7 @@ use crate::run::{
     self, LossPoint, RunFile, SamplingDefaults, TimeBudget, TrainSettings, RUN_FORMAT,
 };
 use crate::schedule::NoiseSchedule;
+use crate::shards::{self, ShardedTape};
 use crate::vision::CameraLoader;
 use crate::weights::Weights;
 
@@ -164,7 +165,7 @@ struct Context<'a> {
 struct Forward {
     loss: f64,
     dprediction: Vec<f32>,
-    tape: ModelTape,
+    tape: ShardedTape,
 }
 
 impl Context<'_> {
@@ -192,7 +193,7 @@ impl Context<'_> {
             global_cond: &batch.cond,
             horizon: self.data.horizon(),
         };
-        let (prediction, tape) = self.network.forward(params, &input, &frames)?;
+        let (prediction, tape) = shards::forward(&self.network, params, &input, &frames)?;
         let (loss, dprediction) = self.objective.loss_grad(&prediction, &batch)?;
         Ok(Forward {
             loss,
@@ -428,9 +429,12 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
         if !value.is_finite() {
             return Err(Error::Diverged { step, loss: value });
         }
-        let grads = context
-            .network
-            .backward(&optimizer.params, &pass.tape, &pass.dprediction)?;
+        let grads = shards::backward(
+            &context.network,
+            &optimizer.params,
+            &pass.tape,
+            &pass.dprediction,
+        )?;
         drop(pass);
         let lr =
             settings.optimizer.lr * lr_factor(step, settings.warmup, context.run.settings.steps);

@@ -346,4 +346,4 @@ fn split_channels(joined: &[f32], rows: usize, second: usize) -> (Vec<f32>, Vec<
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

@@ -33,7 +33,8 @@ fn case(config: UnetConfig, n: usize) -> (UnetConfig, Weights, Vec<f32>, Vec<f32
     (config, weights, sample, steps, cond)
 }
 
-fn relative_l2(actual: &[f32], expected: &[f32]) -> f64 {
+/// `|actual - expected| / |expected|` over every value.
+pub(crate) fn relative_l2(actual: &[f32], expected: &[f32]) -> f64 {
     let diff: f64 = actual
         .iter()
         .zip(expected)
