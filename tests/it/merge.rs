@@ -273,11 +273,19 @@ fn ingested_datasets_merge_in_order_as_one_ingest_of_all_their_inputs() {
     assert_eq!(report["inputs"].as_array().map(Vec::len), Some(11));
     assert!(tree_bytes(&merged) == tree_bytes(&whole));
 
-    // What cannot merge names both datasets and the difference.
+    // What cannot merge names both datasets and the difference. A log goes to the shard its path
+    // hashes to, and the temporary folder's name is random: take the first shard of two with
+    // episodes (of six logs, one has some).
     let shard = dir.path().join("shard");
-    let mut args = vec!["ingest", s(&a), "--config", s(&config)];
-    args.extend(["--out", s(&shard), "--shard", "0/2"]);
-    dpdata_ok(&args);
+    let taken = (0..2)
+        .find(|index| {
+            let _ = std::fs::remove_dir_all(&shard);
+            let spec = format!("{index}/2");
+            let mut args = vec!["ingest", s(&a), "--config", s(&config)];
+            args.extend(["--out", s(&shard), "--shard", &spec, "--json"]);
+            json(&dpdata_ok(&args))["episodes"].as_u64() > Some(0)
+        })
+        .expect("a shard of two with episodes");
     let refused = |args: &[&str], words: &[&str]| {
         let out = dpdata(args);
         assert!(!out.status.success(), "{args:?} succeeded");
@@ -294,7 +302,7 @@ fn ingested_datasets_merge_in_order_as_one_ingest_of_all_their_inputs() {
     );
     refused(
         &["merge", s(&shard), "--out", to],
-        &["the shards given are [0] of 2"],
+        &[&format!("the shards given are [{taken}] of 2")],
     );
     let other = dir.path().join("other-config");
     let toml = dir.path().join("other.toml");

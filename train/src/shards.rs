@@ -111,7 +111,7 @@ mod tests {
     use crate::net::tests::relative_l2;
     use crate::net::Network;
     use crate::spec::Preset;
-    use crate::vision::{EncoderKind, ImageConditionedNet};
+    use crate::vision::two_camera_net;
     use crate::weights::Weights;
 
     #[test]
@@ -124,19 +124,31 @@ mod tests {
         assert_eq!(shard_ranges(0), vec![0..0]);
     }
 
-    /// `model`'s sharded passes over `input` and `frames` against one pass over the whole batch: the
-    /// same prediction and gradient (up to the order of the sums) in `shards` shards, and the same
-    /// bits on one thread as on two.
+    /// `model`'s sharded passes over `rows` rows of random chunks (16 x 2), condition values
+    /// (`cond_width` a row) and `frames` against one pass over the whole batch: the same prediction
+    /// and gradient (up to the order of the sums) in `shards` shards, and the same bits on one
+    /// thread as on two.
     fn assert_shards_match_one_pass(
-        model: &Model,
-        params: &[f32],
-        input: &NetInput,
+        (model, params): (&Model, &[f32]),
+        (rows, cond_width): (usize, usize),
         frames: &[Vec<f32>],
         shards: usize,
     ) {
+        let mut rng = Rng::new(11);
+        let (sample, cond) = (
+            uniform(&mut rng, rows * 16 * 2),
+            uniform(&mut rng, rows * cond_width),
+        );
+        let timesteps: Vec<f32> = (0..rows).map(|i| (i * 37 % 100) as f32).collect();
+        let input = NetInput {
+            sample: &sample,
+            timesteps: &timesteps,
+            global_cond: &cond,
+            horizon: 16,
+        };
         let whole_frames: Vec<&[f32]> = frames.iter().map(Vec::as_slice).collect();
         let (whole, tape) = model
-            .forward(params, input, &whole_frames)
+            .forward(params, &input, &whole_frames)
             .expect("forward");
         let whole_grads = model.backward(params, &tape, &whole).expect("backward");
         let sharded = |threads: usize| {
@@ -145,7 +157,7 @@ mod tests {
                 .build()
                 .expect("pool");
             pool.install(|| {
-                let (out, tape) = forward(model, params, input, frames).expect("forward");
+                let (out, tape) = forward(model, params, &input, frames).expect("forward");
                 assert_eq!(tape.shards.len(), shards);
                 let grads = backward(model, params, &tape, &out).expect("backward");
                 (out, grads)
@@ -166,62 +178,29 @@ mod tests {
 
     #[test]
     fn sharded_state_passes_equal_one_pass_over_the_batch() {
-        let rows = 150;
         let config = Preset::Tiny.config(2, 6);
         let network = Network::new(&config).expect("network");
         let params = Weights::init(&config.param_specs(), 5)
             .and_then(|w| w.flatten(network.layout()))
             .expect("params");
-        let mut rng = Rng::new(11);
-        let (sample, cond) = (
-            uniform(&mut rng, rows * 16 * 2),
-            uniform(&mut rng, rows * 6),
-        );
-        let timesteps: Vec<f32> = (0..rows).map(|i| (i * 37 % 100) as f32).collect();
-        let input = NetInput {
-            sample: &sample,
-            timesteps: &timesteps,
-            global_cond: &cond,
-            horizon: 16,
-        };
-        assert_shards_match_one_pass(&Model::State(network), &params, &input, &[], 3);
+        assert_shards_match_one_pass((&Model::State(network), &params), (150, 6), &[], 3);
     }
 
     /// Two cameras' frames (two per row) are cut with their rows.
     #[test]
     fn sharded_image_passes_equal_one_pass_over_the_batch() {
         let (rows, to, low_dim) = (70, 2, 2);
-        let encoder = |size| {
-            let mut config = EncoderKind::Small.config(size, size, 3);
-            (config.base_width, config.group_size) = (8, 4);
-            (config.keypoints, config.features) = (4, 6);
-            config
-        };
-        let cameras = vec![
-            ("top".to_string(), encoder(12)),
-            ("wrist".to_string(), encoder(10)),
-        ];
-        let unet = Preset::Tiny.config(2, to * (6 + 6 + low_dim));
-        let net = ImageConditionedNet::new(&unet, &cameras, to, low_dim).expect("net");
-        let params = Weights::init(net.layout().specs(), 5)
-            .and_then(|w| w.flatten(net.layout()))
-            .expect("params");
+        let (net, params) = two_camera_net(to, low_dim);
         let mut rng = Rng::new(9);
         let frames = vec![
             uniform(&mut rng, rows * to * 12 * 12 * 3),
             uniform(&mut rng, rows * to * 10 * 10 * 3),
         ];
-        let (low, sample) = (
-            uniform(&mut rng, rows * to * low_dim),
-            uniform(&mut rng, rows * 16 * 2),
+        assert_shards_match_one_pass(
+            (&Model::Image(net), &params),
+            (rows, to * low_dim),
+            &frames,
+            2,
         );
-        let timesteps: Vec<f32> = (0..rows).map(|i| (i * 13 % 100) as f32).collect();
-        let input = NetInput {
-            sample: &sample,
-            timesteps: &timesteps,
-            global_cond: &low,
-            horizon: 16,
-        };
-        assert_shards_match_one_pass(&Model::Image(net), &params, &input, &frames, 2);
     }
 }

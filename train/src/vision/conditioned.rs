@@ -267,33 +267,45 @@ impl ImageConditionedNet {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::spec::Preset;
-    use crate::vision::EncoderKind;
+    use crate::vision::{EncoderConfig, EncoderKind};
     use crate::weights::Weights;
     use dpdata_schemas::rng::Rng;
 
-    /// Two cameras and a low-dim state through the whole network: the gradients of a few encoder
-    /// parameters of each camera, and of the U-Net, against central differences of the loss.
-    #[test]
-    fn end_to_end_gradients_match_finite_differences() {
-        let (to, low_dim, rows) = (2, 2, 3);
+    /// The cameras of [`two_camera_net`].
+    fn two_cameras() -> Vec<(String, EncoderConfig)> {
         let encoder = |size| {
             let mut config = EncoderKind::Small.config(size, size, 3);
             (config.base_width, config.group_size) = (8, 4);
             (config.keypoints, config.features) = (4, 6);
             config
         };
-        let cameras = vec![
+        vec![
             ("top".to_string(), encoder(12)),
             ("wrist".to_string(), encoder(10)),
-        ];
+        ]
+    }
+
+    /// A narrow network of two cameras, `top` of 12x12 and `wrist` of 10x10 frames (the small
+    /// encoder, 6 features each), `to` frames and states of `low_dim` values a row, and the tiny
+    /// U-Net on 16 x 2 chunks, with its initial parameters.
+    pub(crate) fn two_camera_net(to: usize, low_dim: usize) -> (ImageConditionedNet, Vec<f32>) {
         let unet = Preset::Tiny.config(2, to * (6 + 6 + low_dim));
-        let net = ImageConditionedNet::new(&unet, &cameras, to, low_dim).expect("net");
+        let net = ImageConditionedNet::new(&unet, &two_cameras(), to, low_dim).expect("net");
         let params = Weights::init(net.layout().specs(), 5)
             .and_then(|w| w.flatten(net.layout()))
             .expect("params");
+        (net, params)
+    }
+
+    /// Two cameras and a low-dim state through the whole network: the gradients of a few encoder
+    /// parameters of each camera, and of the U-Net, against central differences of the loss.
+    #[test]
+    fn end_to_end_gradients_match_finite_differences() {
+        let (to, low_dim, rows) = (2, 2, 3);
+        let (net, params) = two_camera_net(to, low_dim);
         let mut rng = Rng::new(9);
         let mut uniform =
             |n: usize| -> Vec<f32> { (0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect() };
@@ -338,8 +350,9 @@ mod tests {
                 slot.len / 3
             );
         }
-        let wrong = ImageConditionedNet::new(&Preset::Tiny.config(2, 20), &cameras, to, low_dim)
-            .expect_err("a condition of the wrong width");
+        let wrong =
+            ImageConditionedNet::new(&Preset::Tiny.config(2, 20), &two_cameras(), to, low_dim)
+                .expect_err("a condition of the wrong width");
         assert!(wrong.to_string().contains("2 x 14"), "{wrong}");
     }
 }

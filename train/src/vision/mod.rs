@@ -20,6 +20,8 @@ mod spec;
 mod windows;
 
 pub use augment::{frame_rng, Augmentation, ColorJitter, FrameAugment};
+#[cfg(test)]
+pub(crate) use conditioned::tests::two_camera_net;
 pub use conditioned::{ImageConditionedNet, ImageInput, ImageTape};
 pub use config::{EncoderConfig, EncoderKind};
 pub use encoder::{Encoder, EncoderTape};
