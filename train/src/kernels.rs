@@ -853,6 +853,7 @@ impl<A: Activation> Kernel for NormBackward<'_, A> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::net::tests::on_threads;
 
     /// The largest absolute difference between computed and exact values.
     fn worst_error(got: &[f32], expected: &[f64]) -> f64 {
@@ -919,12 +920,8 @@ mod tests {
         }
         for backend in backends {
             let run = |threads: usize| {
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .build()
-                    .expect("pool");
                 let mut c = vec![0.0; m * n];
-                pool.install(|| {
+                on_threads(threads, || {
                     matmul_on(
                         backend,
                         &mut c,
@@ -958,12 +955,10 @@ mod tests {
             })
             .collect();
         let run = |threads: usize| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .expect("pool");
             let mut c = vec![0.5; dm * dn];
-            pool.install(|| matmul_deep(&mut c, Mat::new(&a, dm, dk), Mat::new(&b, dk, dn), true));
+            on_threads(threads, || {
+                matmul_deep(&mut c, Mat::new(&a, dm, dk), Mat::new(&b, dk, dn), true)
+            });
             c
         };
         let (one, two) = (run(1), run(2));

@@ -73,13 +73,8 @@ pub(crate) fn forward(
             Ok((prediction, (range, tape)))
         })
         .collect::<Result<Vec<_>>>()?;
-    let mut prediction = Vec::with_capacity(input.sample.len());
-    let mut shards = Vec::with_capacity(passes.len());
-    for (values, shard) in passes {
-        prediction.extend_from_slice(&values);
-        shards.push(shard);
-    }
-    Ok((prediction, ShardedTape { rows, shards }))
+    let (predictions, shards): (Vec<Vec<f32>>, _) = passes.into_iter().unzip();
+    Ok((predictions.concat(), ShardedTape { rows, shards }))
 }
 
 /// Every parameter's gradient given the loss's gradient `dout` with respect to the whole batch's
@@ -108,7 +103,7 @@ mod tests {
     use dpdata_schemas::rng::Rng;
 
     use super::*;
-    use crate::net::tests::relative_l2;
+    use crate::net::tests::{on_threads, relative_l2};
     use crate::net::Network;
     use crate::spec::Preset;
     use crate::vision::two_camera_net;
@@ -152,11 +147,7 @@ mod tests {
             .expect("forward");
         let whole_grads = model.backward(params, &tape, &whole).expect("backward");
         let sharded = |threads: usize| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .expect("pool");
-            pool.install(|| {
+            on_threads(threads, || {
                 let (out, tape) = forward(model, params, &input, frames).expect("forward");
                 assert_eq!(tape.shards.len(), shards);
                 let grads = backward(model, params, &tape, &out).expect("backward");

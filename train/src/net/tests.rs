@@ -33,6 +33,15 @@ fn case(config: UnetConfig, n: usize) -> (UnetConfig, Weights, Vec<f32>, Vec<f32
     (config, weights, sample, steps, cond)
 }
 
+/// `work` on a pool of its own of `threads` threads.
+pub(crate) fn on_threads<R: Send>(threads: usize, work: impl FnOnce() -> R + Send) -> R {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("pool")
+        .install(work)
+}
+
 /// `|actual - expected| / |expected|` over every value.
 pub(crate) fn relative_l2(actual: &[f32], expected: &[f32]) -> f64 {
     let diff: f64 = actual
@@ -175,11 +184,7 @@ fn results_do_not_depend_on_the_thread_count() {
     let network = Network::new(&config).expect("network");
     let params = weights.flatten(network.layout()).expect("flat");
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .expect("pool");
-        pool.install(|| {
+        on_threads(threads, || {
             let input = NetInput {
                 sample: &sample,
                 timesteps: &steps,
