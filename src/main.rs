@@ -8,6 +8,10 @@ use std::process::ExitCode;
 
 use clap::Parser;
 
+/// The allocator training wants (per-thread heaps, freed memory kept between steps).
+#[global_allocator]
+static ALLOCATOR: dpdata_train::Allocator = dpdata_train::Allocator;
+
 fn main() -> ExitCode {
     // First, while this is the only thread: the environment and allocator settings training wants.
     dpdata_train::prepare_process();

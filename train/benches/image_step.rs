@@ -26,6 +26,10 @@ const CAMERAS: usize = 2;
 mod support;
 use support::{flag, median};
 
+/// The allocator training wants (per-thread heaps, freed memory kept between steps).
+#[global_allocator]
+static ALLOCATOR: dpdata_train::Allocator = dpdata_train::Allocator;
+
 fn main() -> dpdata_train::Result<()> {
     dpdata_train::prepare_process();
     let kind = EncoderKind::parse(&flag("--encoder", "resnet18"))?;

@@ -23,6 +23,10 @@ const COND: usize = 40;
 mod support;
 use support::{flag, median};
 
+/// The allocator training wants (per-thread heaps, freed memory kept between steps).
+#[global_allocator]
+static ALLOCATOR: dpdata_train::Allocator = dpdata_train::Allocator;
+
 fn main() -> dpdata_train::Result<()> {
     // As the dpdata binary does, while this is the only thread.
     dpdata_train::prepare_process();

@@ -51,6 +51,7 @@ pub mod vision;
 pub mod weights;
 
 pub use error::{Error, Result};
+pub use heap::Allocator;
 
 pub use infer::InferenceUnet;
 pub use policy::{Inference, Policy};
@@ -60,16 +61,11 @@ pub use trainer::{train, TrainOptions, TrainSummary};
 pub use unet::Unet;
 
 /// The process-wide settings the trainer wants, made once from `main` before any thread starts (they
-/// change the environment and the allocator, which is sound only while one thread runs):
-/// - OpenBLAS's environment (one thread, the CPU's core type: `blas.rs`), and the library opened;
-/// - glibc's mmap and trim thresholds raised, so the buffers a training step frees stay mapped for
-///   the next step instead of being faulted in and zeroed again (`heap.rs`; 15-20 % of a `small`
-///   step on the 2-core machine of `train/NOTES.md`, step 8).
+/// change the environment, which is sound only while one thread runs): OpenBLAS's environment (one
+/// thread, the CPU's core type: `blas.rs`), and the library opened.
 ///
-/// Without it everything still works: OpenBLAS with its own kernel choice, the allocator as glibc
-/// sets it.
+/// Without it everything still works: OpenBLAS with its own kernel choice.
 pub fn prepare_process() {
     blas::set_environment();
     blas::Blas::get();
-    heap::keep_freed_memory();
 }

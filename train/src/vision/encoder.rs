@@ -49,10 +49,10 @@ struct GroupTape {
 }
 
 /// About the most values one buffer of a group's pass holds (a convolution's windows or output):
-/// 16 MiB of f32, under glibc's largest mmap threshold (32 MiB, `heap.rs`), so every buffer comes
-/// from the heap and the next step reuses its pages instead of faulting in and zeroing new ones (a
-/// third of a ResNet-18 step when the whole batch went through at once); 16 frames of 84x84 per
-/// group, enough rows for the deepest layers' products (4 MiB groups were 12 % slower).
+/// 16 MiB of f32. Measured with glibc's allocator, whose buffers over 32 MiB were mapped afresh
+/// every step: the whole batch at once spent a third of a ResNet-18 step faulting in and zeroing
+/// new pages; 16 frames of 84x84 per group, enough rows for the deepest layers' products (4 MiB
+/// groups were 12 % slower).
 const GROUP_VALUES: usize = 1 << 22;
 
 /// The image encoder's structure over a [`ParamLayout`]; the values come with each call.
