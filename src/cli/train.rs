@@ -312,17 +312,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             last.map_or(f64::NAN, |p| p.loss),
         );
         if let Some(budget) = &summary.run.budget {
+            let (stopped, rerun) = match budget.stopped_at {
+                Some(step) => (
+                    format!(", stopped at step {step} when the time ran out"),
+                    format!("--steps {} --stop-at {step}", budget.planned_steps),
+                ),
+                None => (String::new(), format!("--steps {}", budget.planned_steps)),
+            };
             println!(
-                "budget {} min: {:.1} ms/step over steps {}-{}, planned {} steps{}; `--steps {}` reproduces the weights",
+                "budget {} min: {:.1} ms/step over steps {}-{}, planned {} steps{stopped}; `{rerun}` reproduces the weights",
                 budget.minutes,
                 1000.0 * budget.seconds_per_step,
                 budget.timed_from,
                 budget.calibration_steps,
                 budget.planned_steps,
-                budget
-                    .stopped_at
-                    .map_or(String::new(), |s| format!(", stopped at step {s} when the time ran out")),
-                budget.planned_steps
             );
         }
     }
