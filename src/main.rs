@@ -13,7 +13,7 @@ use clap::Parser;
 static ALLOCATOR: dpdata_train::Allocator = dpdata_train::Allocator;
 
 fn main() -> ExitCode {
-    // First, while this is the only thread: the environment and allocator settings training wants.
+    // First, while this is the only thread: the environment settings training wants.
     dpdata_train::prepare_process();
     let args = cli::Cli::parse();
     let json = args.json();
