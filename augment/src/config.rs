@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use dpdata_schemas::config::with_suggestion;
+use dpdata_schemas::limits::MAX_COPIES;
 use dpdata_schemas::selection::EpisodeSelection;
 use dpdata_schemas::Error as FormatError;
 use serde::{Deserialize, Serialize};
@@ -402,8 +403,11 @@ impl PerturbConfig {
                 format!("{} must be a finite number >= 0", self.jitter),
             ));
         }
-        if self.copies == 0 {
-            return Err(("copies", "must be at least 1".into()));
+        if !(1..=MAX_COPIES).contains(&self.copies) {
+            return Err((
+                "copies",
+                format!("{} is outside 1..={MAX_COPIES}", self.copies),
+            ));
         }
         Ok(())
     }
@@ -520,14 +524,23 @@ impl AugmentConfig {
                 }
                 .into()
             }
+            crate::Error::Dataset(FormatError::ConfigFile { message, .. }) => {
+                FormatError::ConfigFile {
+                    path: path.to_path_buf(),
+                    message,
+                }
+                .into()
+            }
             other => other,
         })
     }
 
     /// Parses and checks augment config text.
     pub fn parse(text: &str) -> Result<AugmentConfig> {
-        let table: toml::Table = toml::from_str(text)
-            .map_err(|e| config_error("<file>", format!("not TOML: {}", e.message())))?;
+        let table: toml::Table = toml::from_str(text).map_err(|e| FormatError::ConfigFile {
+            path: "<config>".into(),
+            message: format!("not TOML: {e}"),
+        })?;
         let mut seed = 0;
         let mut steps = Vec::new();
         for (key, value) in table {
@@ -584,13 +597,13 @@ impl AugmentConfig {
                     .check()
                     .map_err(|(key, message)| config_error(format!("steps[{i}].{key}"), message))
                     .and_then(|()| {
-                        if erase.copies == 0 {
+                        if (1..=MAX_COPIES).contains(&erase.copies) {
+                            Ok(())
+                        } else {
                             Err(config_error(
                                 format!("steps[{i}].copies"),
-                                "must be at least 1",
+                                format!("{} is outside 1..={MAX_COPIES}", erase.copies),
                             ))
-                        } else {
-                            Ok(())
                         }
                     })?,
                 StepConfig::Perturb(perturb) => perturb
@@ -636,7 +649,14 @@ impl AugmentConfig {
 
 /// Whether TOML text is an augment config (it has `[[steps]]`) rather than a dpdata.toml.
 pub fn is_augment_config(text: &str) -> bool {
-    toml::from_str::<toml::Table>(text).is_ok_and(|t| t.contains_key("steps"))
+    match toml::from_str::<toml::Table>(text) {
+        Ok(table) => table.contains_key("steps"),
+        // Text that does not parse is told by its `[[steps]]` header, so that its error is the
+        // augment parser's (the line at fault), not a dpdata.toml's unknown keys.
+        Err(_) => text
+            .lines()
+            .any(|l| l.trim_start().starts_with("[[steps]]")),
+    }
 }
 
 fn parse_step(index: usize, value: &toml::Value) -> Result<StepConfig> {
@@ -659,11 +679,28 @@ fn parse_step(index: usize, value: &toml::Value) -> Result<StepConfig> {
         return Err(config_error(format!("{key}.kind"), message));
     }
     value.clone().try_into::<StepConfig>().map_err(|e| {
+        let detail = located_error(kind, value).unwrap_or_else(|| e.message().to_string());
         config_error(
             format!("{key} (kind = \"{kind}\")"),
-            with_suggestion(e.message()),
+            with_suggestion(&detail),
         )
     })
+}
+
+/// A step's error read again from its text as the step's own type: a document's error shows the
+/// line at fault, and so names the key (the tagged enum's error says only what was expected).
+fn located_error(kind: &str, value: &toml::Value) -> Option<String> {
+    let mut table = value.as_table()?.clone();
+    table.remove("kind");
+    let text = toml::to_string(&table).ok()?;
+    let error = match kind {
+        "mirror" => toml::from_str::<MirrorConfig>(&text).err(),
+        "erase" => toml::from_str::<EraseConfig>(&text).err(),
+        "perturb" => toml::from_str::<PerturbConfig>(&text).err(),
+        "balance" => toml::from_str::<BalanceConfig>(&text).err(),
+        _ => None,
+    }?;
+    Some(error.to_string())
 }
 
 #[cfg(test)]

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::feature_config::deserialize_features;
 pub use crate::feature_config::{ArraySlice, Derived, FeatureConfig, FeatureSource, TopicFields};
+use crate::limits::{check_range, MAX_FPS, MAX_HORIZON, MAX_VIDEO_FILE_MB};
 use crate::log_config::check_seconds;
 pub use crate::log_config::{
     Clock, EpisodeConfig, EpisodeSplit, GridPhase, OnStale, SyncConfig, SyncMethod,
@@ -221,11 +222,12 @@ impl Config {
     /// Checks values that the types cannot: horizons, source definitions.
     pub fn validate(&self) -> Result<()> {
         let c = &self.chunks;
-        if c.obs_horizon == 0 {
-            return Err(Error::config("chunks.obs_horizon", "must be at least 1"));
-        }
-        if c.action_horizon == 0 {
-            return Err(Error::config("chunks.action_horizon", "must be at least 1"));
+        for (key, value) in [
+            ("chunks.obs_horizon", c.obs_horizon),
+            ("chunks.pred_horizon", c.pred_horizon),
+            ("chunks.action_horizon", c.action_horizon),
+        ] {
+            check_range(key, value, 1, MAX_HORIZON, "frames")?;
         }
         if c.pred_horizon + 1 < c.obs_horizon + c.action_horizon {
             return Err(Error::config(
@@ -244,9 +246,16 @@ impl Config {
                 ));
             }
         }
-        if self.fps == Some(0) {
-            return Err(Error::config("fps", "must be positive"));
+        if let Some(fps) = self.fps {
+            check_range("fps", fps, 1, MAX_FPS, "Hz")?;
         }
+        check_range(
+            "output.video.file_size_mb",
+            self.output.video.file_size_mb,
+            1,
+            MAX_VIDEO_FILE_MB,
+            "MiB",
+        )?;
         for (name, feature) in &self.features {
             if name.trim().is_empty() {
                 return Err(Error::config("features", "a feature name is empty"));

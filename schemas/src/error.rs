@@ -72,6 +72,16 @@ pub enum Error {
         /// The underlying error.
         source: image::ImageError,
     },
+    /// A path named by a dataset's metadata that would leave the dataset (`crate::confine`).
+    #[error("`{key}` names {path}: {why}")]
+    Confined {
+        /// The metadata key (or file) that names the path, for example `data_path`.
+        key: String,
+        /// The path as named, or as resolved.
+        path: PathBuf,
+        /// Why it is refused, with the fix where one exists.
+        why: String,
+    },
     /// Data that is inconsistent with its declared spec (feature widths, lengths).
     #[error("{context}: {message}")]
     Invalid {

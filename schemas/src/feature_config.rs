@@ -235,6 +235,17 @@ impl FeatureConfig {
                 }),
             }
         }
+        if let Some(sides) = toml.image {
+            for side in sides {
+                crate::limits::check_range(
+                    &format!("{key}.image"),
+                    side,
+                    1,
+                    crate::limits::MAX_IMAGE_SIDE,
+                    "pixels a side",
+                )?;
+            }
+        }
         let source = match (toml.image, arrays.is_empty(), topics.len()) {
             (Some([height, width]), true, 1) if topics[0].fields.is_empty() => {
                 FeatureSource::Camera {

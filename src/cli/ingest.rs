@@ -174,5 +174,12 @@ fn print_report(report: &IngestReport, out: &Path, seconds: f64, json: bool) -> 
     if !report.skipped.is_empty() {
         println!("{} inputs skipped (--keep-going)", report.skipped.len());
     }
+    if report.chunk_rows == 0 && report.episodes > 0 {
+        println!(
+            "warning: no chunk rows: no episode is long enough for one window of \
+             chunks.pred_horizon frames (obs_horizon - 1 padded before, action_horizon - 1 after); \
+             `dpdata train` needs rows"
+        );
+    }
     Ok(())
 }

@@ -28,6 +28,10 @@ use dpdata_schemas::sample_task::DEFAULT_LEFT_SHARE;
 pub struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Read files a dataset's symlinks point to outside the dataset (by default such a link is
+    /// refused; links within a Hugging Face Hub cache's repository folder are always read).
+    #[arg(long, global = true)]
+    follow_symlinks: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -168,6 +172,7 @@ impl Cli {
 
 /// Runs the parsed command.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
+    dpdata_schemas::confine::set_follow_symlinks(cli.follow_symlinks);
     match cli.command {
         Command::Ingest(args) => ingest::run(args),
         Command::Merge(args) => ingest::merge(args),

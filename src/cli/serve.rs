@@ -6,6 +6,8 @@
 //! repeating the oldest. Reply: `{"id": ..., "actions": [[...] x Ta]}` in absolute units, or
 //! `{"id": ..., "error": "..."}`; the server keeps going after a bad request.
 //!
+//! A request line may hold at most 16 MiB; a longer one is answered with an error and skipped.
+//!
 //! An image-conditioned run takes the `observation` form, each step also holding every camera the
 //! run looks through by its feature name: `{"png": "<base64 PNG>"}` or `{"shape": [H, W, C],
 //! "bytes": "<base64 HWC uint8>"}`, the size the camera's frames had in the training data.
@@ -74,6 +76,12 @@ fn frame(camera: &CameraInput, value: &Value, what: &str) -> Result<Vec<u8>, Str
         let shape: [usize; 3] = shape
             .try_into()
             .map_err(|_| format!("{what}.shape must be [height, width, channels]"))?;
+        if shape != camera.frame {
+            return Err(format!(
+                "{what} is {}x{}x{}, camera `{}` was trained on {h}x{w}x{c} frames",
+                shape[0], shape[1], shape[2], camera.name
+            ));
+        }
         let pixels = base64("bytes")?;
         if pixels.len() != shape.iter().product::<usize>() {
             return Err(format!(
@@ -213,16 +221,48 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .join(", "),
         policy.action_horizon()
     );
-    let stdin = std::io::stdin();
+    let mut stdin = std::io::stdin().lock();
     let mut stdout = std::io::stdout().lock();
-    for (index, line) in stdin.lock().lines().enumerate() {
-        let line = line?;
-        if line.trim().is_empty() {
-            continue;
-        }
-        let reply = answer(&policy, &args, &line, index as u64);
+    let mut line = Vec::new();
+    let mut index = 0u64;
+    while let Some(whole) = next_line(&mut stdin, &mut line)? {
+        // Line i's default seed is seed + i, blank lines counted.
+        let at = index;
+        index += 1;
+        let reply = if whole {
+            let text = String::from_utf8_lossy(&line);
+            if text.trim().is_empty() {
+                continue;
+            }
+            answer(&policy, &args, &text, at)
+        } else {
+            json!({ "error": format!(
+                "request line over {MAX_REQUEST_BYTES} bytes (send camera frames as base64 PNG)"
+            ) })
+        };
         writeln!(stdout, "{reply}")?;
         stdout.flush()?;
     }
     Ok(())
+}
+
+/// The longest request line `serve` reads (16 MiB): its JSON values, and so every array a request
+/// can make the server allocate, are bounded by it.
+const MAX_REQUEST_BYTES: usize = 16 << 20;
+
+/// Reads the next line of `input` into `line`: `None` at the end, `Some(false)` for a line over
+/// [`MAX_REQUEST_BYTES`] (whose rest is skipped, never held), `Some(true)` otherwise.
+fn next_line(input: &mut impl BufRead, line: &mut Vec<u8>) -> std::io::Result<Option<bool>> {
+    line.clear();
+    let read =
+        std::io::Read::take(&mut *input, MAX_REQUEST_BYTES as u64 + 1).read_until(b'\n', line)?;
+    if read == 0 {
+        return Ok(None);
+    }
+    if line.last() == Some(&b'\n') || line.len() <= MAX_REQUEST_BYTES {
+        return Ok(Some(true));
+    }
+    input.skip_until(b'\n')?;
+    line.clear();
+    Ok(Some(false))
 }

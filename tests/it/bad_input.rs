@@ -172,3 +172,34 @@ fn an_existing_dataset_is_kept_unless_overwrite() {
         before
     );
 }
+
+#[test]
+fn a_task_index_past_the_tasks_is_named() {
+    let Some(python) = python("a_task_index_past_the_tasks_is_named") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let input = make_input(&python, "lerobot-v21", dir.path());
+    let data = input.join("data/chunk-000/episode_000001.parquet");
+    let rewrite = "import sys, pyarrow as pa, pyarrow.parquet as pq\n\
+        t = pq.read_table(sys.argv[1])\n\
+        i = t.schema.get_field_index('task_index')\n\
+        t = t.set_column(i, 'task_index', pa.array([9] * t.num_rows, pa.int64()))\n\
+        pq.write_table(t, sys.argv[1])";
+    let status = std::process::Command::new(&python)
+        .args(["-c", rewrite, s(&data)])
+        .status()
+        .expect("python");
+    assert!(status.success());
+    let out = dir.path().join("out");
+    assert_fails(
+        &["ingest", s(&input), "--out", s(&out)],
+        &out,
+        &[
+            "episode_000001.parquet",
+            "episode 1",
+            "task_index 9",
+            "2 tasks",
+        ],
+    );
+}

@@ -449,19 +449,31 @@ fn serve_answers_json_lines_and_survives_bad_requests() {
         "{\"id\": 3, \"obs\": [[0.5]]}\n",
         "{\"id\": 4, \"observation\": [{\"observation.state\": [0.5, 0.12]}]}\n",
     );
-    child
-        .stdin
-        .take()
-        .expect("stdin")
-        .write_all(requests.as_bytes())
-        .expect("write");
+    // A line over the 16 MiB bound is answered with an error, never held whole.
+    let oversized = format!("[{}]\n", "0,".repeat(9 << 20));
+    let mut stdin = child.stdin.take().expect("stdin");
+    stdin.write_all(requests.as_bytes()).expect("write");
+    stdin.write_all(oversized.as_bytes()).expect("write");
+    stdin.write_all(requests.as_bytes()).expect("write");
+    drop(stdin);
     let output = child.wait_with_output().expect("serve");
     assert!(output.status.success());
     let replies: Vec<serde_json::Value> = String::from_utf8_lossy(&output.stdout)
         .lines()
         .map(|l| serde_json::from_str(l).expect("reply is JSON"))
         .collect();
-    assert_eq!(replies.len(), 4);
+    assert_eq!(replies.len(), 9);
+    assert!(
+        replies[4]["error"]
+            .as_str()
+            .expect("error")
+            .contains("request line over 16777216 bytes"),
+        "{}",
+        replies[4]
+    );
+    assert_eq!(replies[5]["id"], 1);
+    assert_eq!(replies[5]["actions"].as_array().map(Vec::len), Some(8));
+    assert_eq!(replies[8]["id"], 4);
     for reply in [&replies[0], &replies[3]] {
         let actions = reply["actions"].as_array().expect("actions");
         assert_eq!(actions.len(), 8, "Ta actions: {reply}");

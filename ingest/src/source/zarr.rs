@@ -147,6 +147,7 @@ fn check_decoded_size(dir: &Path, metadata: &ArrayMetadata) -> Result<()> {
 impl ZarrSource {
     /// Opens the buffer at `path` and checks that every array covers `episode_ends[-1]` rows.
     pub fn open(path: &Path) -> Result<ZarrSource> {
+        dpdata_schemas::confine::check_tree(path, "zarr store")?;
         let store = Arc::new(
             FilesystemStore::new(path)
                 .map_err(|e| Error::input(path, format!("cannot open as zarr: {e}")))?,

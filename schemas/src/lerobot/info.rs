@@ -127,7 +127,7 @@ pub const MAX_FRAME_ELEMENTS: u64 = 1 << 32;
 impl Info {
     /// Reads `meta/info.json` under `root`.
     pub fn read(root: &Path) -> Result<Info> {
-        let path = root.join("meta/info.json");
+        let path = crate::confine::join(root, "meta/info.json", "meta/info.json")?;
         if !path.is_file() {
             return Err(Error::format(
                 &path,
@@ -294,6 +294,10 @@ pub fn write_json_pretty<T: serde::Serialize + ?Sized>(path: &Path, value: &T) -
         .map_err(|e| Error::io(path, e))
 }
 
+/// The widest zero padding a template field gets: a `usize` has at most 20 digits, so a wider
+/// field in a stranger's `info.json` cannot size a string.
+const MAX_TEMPLATE_WIDTH: usize = 20;
+
 /// Expands a path template (`{chunk_index:03d}`, `{episode_index:06d}`, `{video_key}`...) with integer keys.
 pub fn expand_template(template: &str, values: &[(&str, usize)]) -> String {
     let mut out = String::new();
@@ -311,7 +315,8 @@ pub fn expand_template(template: &str, values: &[(&str, usize)]) -> String {
                 spec.trim_start_matches('0')
                     .trim_end_matches('d')
                     .parse::<usize>()
-                    .unwrap_or(0),
+                    .unwrap_or(0)
+                    .min(MAX_TEMPLATE_WIDTH),
             ),
             None => (field, 0),
         };
@@ -357,5 +362,11 @@ mod tests {
             expand_template(v2, &[("episode_chunk", 1), ("episode_index", 1234)]),
             "data/chunk-001/episode_001234.parquet"
         );
+    }
+
+    #[test]
+    fn a_template_width_is_bounded() {
+        let path = expand_template("e-{episode_index:01000000000d}", &[("episode_index", 7)]);
+        assert_eq!(path, format!("e-{}7", "0".repeat(MAX_TEMPLATE_WIDTH - 1)));
     }
 }

@@ -14,7 +14,7 @@ use crate::arrow_util::{
 use crate::episode::{Column, DatasetSpec, Episode, EpisodeOrigin, FeatureShape, FeatureSpec};
 use crate::images::{decode, encode_png, is_png};
 use crate::video::{frames_at, VideoCursor, DEFAULT_TOLERANCE_S};
-use crate::{Error, Result};
+use crate::{confine, Error, Result};
 use parquet::arrow::arrow_reader::ArrowReaderMetadata;
 
 /// One episode as the dataset's metadata lists it.
@@ -264,13 +264,31 @@ impl LeRobotDataset {
                 }
             });
         }
-        let task = match table.column_by_name("task_index") {
+        let first_task = match table.column_by_name("task_index") {
             Some(tasks) => to_i64_values(tasks.as_ref(), "task_index", path)?
                 .first()
-                .and_then(|i| self.tasks.get(*i as usize))
-                .cloned(),
+                .copied(),
             None => None,
         };
+        let task = first_task
+            .map(|index| {
+                usize::try_from(index)
+                    .ok()
+                    .and_then(|i| self.tasks.get(i))
+                    .cloned()
+                    .ok_or_else(|| {
+                        Error::format(
+                            path,
+                            format!(
+                                "episode {}: task_index {index} is outside the {} tasks the \
+                                 dataset's meta/tasks lists",
+                                entry.index,
+                                self.tasks.len()
+                            ),
+                        )
+                    })
+            })
+            .transpose()?;
         let task = task
             .or_else(|| entry.tasks.first().cloned())
             .unwrap_or_default();
@@ -366,7 +384,8 @@ impl LeRobotDataset {
                 let data = match (&bytes, &paths) {
                     (Some(b), _) if b.is_valid(row) => b.value(row).to_vec(),
                     (_, Some(p)) if p.is_valid(row) => {
-                        let file = self.root.join(p.value(row));
+                        let file =
+                            confine::join(&self.root, p.value(row), &format!("{name}.path"))?;
                         std::fs::read(&file).map_err(|e| Error::io(&file, e))?
                     }
                     _ => {
@@ -421,7 +440,7 @@ fn place_task(
 }
 
 fn read_tasks_jsonl(root: &Path) -> Result<Vec<String>> {
-    let path = root.join("meta/tasks.jsonl");
+    let path = confine::join(root, "meta/tasks.jsonl", "meta/tasks.jsonl")?;
     let mut tasks = Vec::new();
     let lines = read_jsonl(&path)?;
     for line in &lines {
@@ -481,17 +500,19 @@ fn v2_video_segments(
             ("chunk_index", chunk),
         ],
     );
-    Ok(videos
+    videos
         .iter()
-        .map(|name| VideoSegment {
-            file: root.join(file.replace("{video_key}", name)),
-            from_s: 0.0,
+        .map(|name| {
+            Ok(VideoSegment {
+                file: confine::join(root, &file.replace("{video_key}", name), "video_path")?,
+                from_s: 0.0,
+            })
         })
-        .collect())
+        .collect()
 }
 
 fn read_episodes_jsonl(root: &Path, info: &Info, videos: &[String]) -> Result<Vec<EpisodeEntry>> {
-    let path = root.join("meta/episodes.jsonl");
+    let path = confine::join(root, "meta/episodes.jsonl", "meta/episodes.jsonl")?;
     let mut episodes = Vec::new();
     for line in read_jsonl(&path)? {
         let get = |key: &str| {
@@ -514,7 +535,7 @@ fn read_episodes_jsonl(root: &Path, info: &Info, videos: &[String]) -> Result<Ve
             index,
             length,
             tasks: string_list(line.get("tasks")),
-            data_file: root.join(file),
+            data_file: confine::join(root, &file, "data_path")?,
             videos: v2_video_segments(root, info, videos, index, chunk)?,
         });
     }
@@ -522,15 +543,20 @@ fn read_episodes_jsonl(root: &Path, info: &Info, videos: &[String]) -> Result<Ve
     Ok(episodes)
 }
 
-fn parquet_files_under(dir: &Path) -> Result<Vec<PathBuf>> {
+/// The parquet files under `dir` of the dataset at `root`, each confined to it; symlinked folders
+/// are not entered, so a link loop cannot hang the walk.
+fn parquet_files_under(root: &Path, dir: &Path) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
         for entry in std::fs::read_dir(&d).map_err(|e| Error::io(&d, e))? {
-            let p = entry.map_err(|e| Error::io(&d, e))?.path();
-            if p.is_dir() {
+            let entry = entry.map_err(|e| Error::io(&d, e))?;
+            let p = entry.path();
+            let kind = entry.file_type().map_err(|e| Error::io(&p, e))?;
+            if kind.is_dir() {
                 stack.push(p);
             } else if p.extension().is_some_and(|x| x == "parquet") {
+                confine::check_file(root, &p, "meta/episodes")?;
                 files.push(p);
             }
         }
@@ -540,7 +566,7 @@ fn parquet_files_under(dir: &Path) -> Result<Vec<PathBuf>> {
 }
 
 fn read_tasks_parquet(root: &Path) -> Result<Vec<String>> {
-    let path = root.join("meta/tasks.parquet");
+    let path = confine::join(root, "meta/tasks.parquet", "meta/tasks.parquet")?;
     let (_, batches) = read_parquet(&path)?;
     let count = batches.iter().map(|b| b.num_rows()).sum();
     let mut tasks = Vec::new();
@@ -569,8 +595,8 @@ fn read_tasks_parquet(root: &Path) -> Result<Vec<String>> {
 }
 
 fn read_episodes_parquet(root: &Path, info: &Info, videos: &[String]) -> Result<Vec<EpisodeEntry>> {
-    let dir = root.join("meta/episodes");
-    let files = parquet_files_under(&dir)?;
+    let dir = confine::join(root, "meta/episodes", "meta/episodes")?;
+    let files = parquet_files_under(root, &dir)?;
     if files.is_empty() {
         return Err(Error::format(
             &dir,
@@ -646,17 +672,21 @@ fn read_episodes_parquet(root: &Path, info: &Info, videos: &[String]) -> Result<
                                 ("file_index", file[row] as usize),
                             ],
                         );
-                        VideoSegment {
-                            file: root.join(file.replace("{video_key}", name)),
+                        Ok(VideoSegment {
+                            file: confine::join(
+                                root,
+                                &file.replace("{video_key}", name),
+                                "video_path",
+                            )?,
                             from_s: from[row],
-                        }
+                        })
                     })
-                    .collect();
+                    .collect::<Result<_>>()?;
                 episodes.push(EpisodeEntry {
                     index: index[row] as usize,
                     length: length[row] as usize,
                     tasks: task_list,
-                    data_file: root.join(data),
+                    data_file: confine::join(root, &data, "data_path")?,
                     videos,
                 });
             }

@@ -94,7 +94,7 @@ impl VideoFiles {
     /// Appends `episode`'s camera frames to each camera's file (the cameras in parallel); gives its
     /// place in each.
     pub fn append(&mut self, episode: &Episode) -> Result<Vec<VideoPlace>> {
-        let limit = self.settings.file_size_mb * 1024 * 1024;
+        let limit = self.settings.file_size_mb.saturating_mul(1024 * 1024);
         let (root, settings, fps) = (&self.root, &self.settings, self.fps);
         self.cameras
             .par_iter_mut()
