@@ -3,6 +3,7 @@
 mod augment;
 mod cat;
 mod config;
+mod embed;
 mod episodes;
 mod eval;
 mod ingest;
@@ -92,6 +93,9 @@ enum Command {
         #[command(subcommand)]
         view: viz::Command,
     },
+    /// Embed instructions with a frozen text encoder and print their cosines (or, with --json, the
+    /// vectors).
+    Embed(embed::Args),
     /// Show or check a dpdata.toml.
     Config {
         #[command(subcommand)]
@@ -160,7 +164,8 @@ impl Cli {
             | Command::Select(episodes::SelectArgs { json, .. })
             | Command::Train(train::Args { json, .. })
             | Command::Sample(sample::Args { json, .. })
-            | Command::Eval(eval::Args { json, .. }) => *json,
+            | Command::Eval(eval::Args { json, .. })
+            | Command::Embed(embed::Args { json, .. }) => *json,
             Command::Config {
                 action: ConfigAction::Check { json, .. },
             } => *json,
@@ -191,6 +196,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Serve(args) => serve::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Viz { view } => viz::run(view),
+        Command::Embed(args) => embed::run(args),
         Command::Cat {
             path,
             topics,

@@ -1,6 +1,6 @@
 //! The crates' one-way dependency rule (ARCHITECTURE.md), read from `cargo metadata`: `schemas`
-//! depends on no dpdata crate; `ingest`, `augment`, `train` and `viz` only on `schemas`; only the
-//! `dpdata` binary on them.
+//! and `text` depend on no dpdata crate; `ingest`, `augment`, `train` and `viz` only on `schemas`;
+//! only the `dpdata` binary on them.
 
 use std::collections::BTreeMap;
 
@@ -11,12 +11,13 @@ use crate::common::root;
 /// The dpdata crates each dpdata crate may depend on (any kind of dependency).
 fn allowed(package: &str) -> Option<&'static [&'static str]> {
     match package {
-        "dpdata-schemas" => Some(&[]),
+        "dpdata-schemas" | "dpdata-text" => Some(&[]),
         "dpdata-ingest" | "dpdata-augment" | "dpdata-train" | "dpdata-viz" => {
             Some(&["dpdata-schemas"])
         }
         "dpdata" => Some(&[
             "dpdata-schemas",
+            "dpdata-text",
             "dpdata-ingest",
             "dpdata-augment",
             "dpdata-train",
@@ -83,7 +84,7 @@ fn crates_depend_one_way() {
         .iter()
         .filter_map(|p| p["name"].as_str())
         .collect();
-    assert_eq!(names.len(), 6, "{names:?}");
+    assert_eq!(names.len(), 7, "{names:?}");
     assert_eq!(violations(&metadata), Vec::<String>::new());
     // The rule fails when broken: the trainer reading ingest's crate, and schemas reading viz.
     let mut broken = metadata.clone();

@@ -18,6 +18,7 @@ mod modes;
 mod pusht;
 mod rebuild;
 mod settings;
+mod text;
 mod train;
 mod video;
 mod vision;
