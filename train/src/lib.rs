@@ -23,6 +23,7 @@ pub mod data;
 mod error;
 #[cfg(any(test, feature = "reference"))]
 mod fused;
+pub mod fusion;
 mod heap;
 pub mod infer;
 mod kernels;
