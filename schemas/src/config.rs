@@ -252,7 +252,7 @@ impl Config {
         check_range(
             "output.video.file_size_mb",
             self.output.video.file_size_mb,
-            1,
+            0,
             MAX_VIDEO_FILE_MB,
             "MiB",
         )?;

@@ -16,7 +16,8 @@ pub const MAX_IMAGE_SIDE: u32 = 8_192;
 /// The most new episodes an augment step derives from each selected episode.
 pub const MAX_COPIES: usize = 1_000;
 
-/// The largest video file a dataset rolls over at (`[output.video] file_size_mb`), in MiB: 1 TiB.
+/// The largest video file a dataset rolls over at (`[output.video] file_size_mb`), in MiB: 1 TiB
+/// (0 puts every episode in a file of its own).
 pub const MAX_VIDEO_FILE_MB: u64 = 1 << 20;
 
 /// `value` of `key` within `min..=max`, else an error that states the bound.

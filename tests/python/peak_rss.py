@@ -2,6 +2,9 @@
 at the limit), its peak resident memory in MB (getrusage of the waited-for child) and its stderr.
 
 usage: peak_rss.py SECONDS COMMAND [ARGS...]
+
+The figure includes the few MB this Python process held when it forked (Linux carries the peak
+across exec); bench/peak_rss.py forks from GNU time instead, which `make test` does not install.
 """
 
 import json
