@@ -162,6 +162,7 @@ fn array_episodes(
     config: &Config,
     writer: &mut DatasetWriter,
     report: &mut InputReport,
+    keep_going: bool,
 ) -> Result<()> {
     let mut needed: Vec<String> = input
         .plan
@@ -190,6 +191,7 @@ fn array_episodes(
             report.frames += episodes.iter().map(|e| e.length).sum::<usize>();
             writer.write_episodes(episodes).map_err(Error::from)
         },
+        keep_going,
     )?;
     report.warnings.extend(left_out);
     Ok(())
@@ -409,8 +411,8 @@ fn fill_log_specs(
 
 /// Streams every input's episodes into the writer, in input order. With `keep_going`, a log that
 /// cannot be read or cut into episodes is left out (its episodes are built before any is written) and
-/// returned with its error; a LeRobot or zarr input fails the ingest either way, since its episodes are
-/// written as they are read.
+/// returned with its error; a LeRobot or zarr input leaves out each episode that cannot be read or
+/// built, named in its report's warnings (its episodes are written as they are read).
 fn write_inputs(
     prepared: &[PreparedInput],
     config: &Config,
@@ -455,6 +457,7 @@ fn write_inputs(
                 config,
                 &mut writer,
                 &mut report,
+                keep_going,
             )?,
             Opened::Log(_) => unreachable!("log inputs are handled above"),
         }

@@ -203,3 +203,32 @@ fn a_task_index_past_the_tasks_is_named() {
         ],
     );
 }
+
+#[test]
+fn keep_going_leaves_out_a_zarr_episode_that_fails() {
+    let Some(python) = python("keep_going_leaves_out_a_zarr_episode_that_fails") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (input, config) = zarr_input(&python, "zarr-nan", dir.path());
+    let out = dir.path().join("out");
+    let report = crate::common::json(&crate::common::dpdata_ok(&[
+        "ingest",
+        s(&input),
+        "--config",
+        s(&config),
+        "--out",
+        s(&out),
+        "--keep-going",
+        "--json",
+    ]));
+    // make_inputs.py's episodes are 23, 17 and 30 frames; the NaN is in episode 0.
+    assert_eq!(report["episodes"], 2);
+    assert_eq!(report["frames"], 47);
+    let warnings = report["inputs"][0]["warnings"].to_string();
+    assert!(
+        warnings.contains("episode 0 skipped (--keep-going)"),
+        "{warnings}"
+    );
+    assert!(warnings.contains("frame 5 dim 1 is NaN"), "{warnings}");
+}

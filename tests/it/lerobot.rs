@@ -151,3 +151,56 @@ fn real_g1_v21_dataset_reads_with_its_values() {
     assert_eq!(source_states.len(), 1215 * 26);
     assert_eq!(our_states, source_states);
 }
+
+/// The G1 fixture lacks the camera video of episode 0: without `--keep-going` the ingest fails
+/// naming the episode; with it, episodes 1 and 2 are written whole, frame for frame the source's.
+#[test]
+fn keep_going_leaves_out_the_g1_episode_without_its_video() {
+    let Some(fixtures) = fixtures("keep_going_leaves_out_the_g1_episode_without_its_video") else {
+        return;
+    };
+    let input = fixtures.join("lerobot/g1-v2.1");
+    let source = LeRobotDataset::open(&input).expect("open g1");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("g1");
+    let failed = crate::common::dpdata(&["ingest", s(&input), "--out", s(&out)]);
+    let stderr = String::from_utf8_lossy(&failed.stderr);
+    assert_eq!(failed.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("episode 0:"), "{stderr}");
+    assert!(stderr.contains("--keep-going"), "{stderr}");
+    assert!(!out.exists());
+
+    let report = json(&dpdata_ok(&[
+        "ingest",
+        s(&input),
+        "--out",
+        s(&out),
+        "--keep-going",
+        "--json",
+    ]));
+    let kept = source.episodes[1].length + source.episodes[2].length;
+    assert_eq!(report["episodes"], 2);
+    assert_eq!(report["frames"], kept as u64);
+    let warnings: Vec<&str> = report["inputs"][0]["warnings"]
+        .as_array()
+        .expect("warnings")
+        .iter()
+        .filter_map(|w| w.as_str())
+        .filter(|w| w.contains("skipped (--keep-going)"))
+        .collect();
+    assert_eq!(warnings.len(), 1, "{warnings:?}");
+    assert!(warnings[0].starts_with("episode 0 skipped"), "{warnings:?}");
+    let ours = LeRobotDataset::open(&out).expect("open ours");
+    assert!(ours
+        .spec
+        .features
+        .iter()
+        .any(|f| f.name == "observation.images.cam_high"));
+    let state = ["observation.state".to_string()];
+    let source_states = vector_values(&source.with_features(&state), "observation.state");
+    let skipped = source.episodes[0].length * 26;
+    assert_eq!(
+        vector_values(&ours.with_features(&state), "observation.state"),
+        source_states[skipped..]
+    );
+}

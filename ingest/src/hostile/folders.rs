@@ -178,11 +178,18 @@ fn read_all(source: &dyn ArraySource) -> Result<Outcome, String> {
     };
     let mut outcome = Outcome::default();
     source
-        .episodes(0, &needed, None, &build, &mut |episodes| {
-            outcome.read += episodes.len() as u64;
-            outcome.decoded += episodes.iter().map(|e| e.length as u64).sum::<u64>();
-            Ok(())
-        })
+        .episodes(
+            0,
+            &needed,
+            None,
+            &build,
+            &mut |episodes| {
+                outcome.read += episodes.len() as u64;
+                outcome.decoded += episodes.iter().map(|e| e.length as u64).sum::<u64>();
+                Ok(())
+            },
+            false,
+        )
         .map_err(|e| e.to_string())?;
     Ok(outcome)
 }

@@ -8,7 +8,7 @@ use rayon::prelude::*;
 
 use super::{ArraySource, BuildEpisode, RawEpisode, EPISODE_BATCH};
 use crate::mapping::{SourceArray, SourceColumn};
-use crate::Result;
+use crate::{Error, Result};
 
 /// An opened LeRobot dataset.
 pub struct LeRobotSource {
@@ -96,12 +96,14 @@ impl ArraySource for LeRobotSource {
         range: Option<std::ops::Range<usize>>,
         build: &BuildEpisode<'_>,
         sink: &mut dyn FnMut(Vec<Episode>) -> Result<()>,
+        keep_going: bool,
     ) -> Result<Vec<String>> {
         // Only the features the mapping uses are read: a camera it leaves out is not decoded.
         let dataset = self.dataset.with_features(needed);
+        let mut left_out = Vec::new();
         let mut pending: Vec<Episode> = Vec::new();
-        let mut flush = |pending: &mut Vec<Episode>| -> Result<()> {
-            let built = std::mem::take(pending)
+        let mut flush = |pending: &mut Vec<Episode>, left_out: &mut Vec<String>| -> Result<()> {
+            let built: Vec<Result<Episode>> = std::mem::take(pending)
                 .into_par_iter()
                 .map(|episode| {
                     let (length, task, origin) =
@@ -113,20 +115,55 @@ impl ArraySource for LeRobotSource {
                         origin,
                     })
                 })
-                .collect::<Result<Vec<_>>>()?;
-            sink(built)
+                .collect();
+            let mut episodes = Vec::with_capacity(built.len());
+            for episode in built {
+                match episode {
+                    Ok(episode) => episodes.push(episode),
+                    Err(e) if keep_going => left_out.push(format!("skipped (--keep-going): {e}")),
+                    Err(e) => return Err(e),
+                }
+            }
+            sink(episodes)
         };
         let range = range.unwrap_or(0..dataset.episodes.len());
-        dataset.read_episode_range(range, index, |episode: Episode| -> Result<()> {
-            if episode.length > 0 {
-                pending.push(episode);
+        // Episodes are read in runs; a run stops at an episode that cannot be read, which
+        // --keep-going leaves out before the next run starts after it.
+        let mut next = range.start;
+        while next < range.end {
+            let mut reached = next;
+            let mut written = true;
+            let read =
+                dataset.read_episode_range(next..range.end, index, |episode| -> Result<()> {
+                    reached += 1;
+                    if episode.length > 0 {
+                        pending.push(episode);
+                    }
+                    if pending.len() == EPISODE_BATCH {
+                        flush(&mut pending, &mut left_out).inspect_err(|_| written = false)?;
+                    }
+                    Ok(())
+                });
+            match read {
+                Ok(()) => break,
+                Err(e) if !written => return Err(e),
+                Err(e) => {
+                    let episode = dataset.episodes[reached].index;
+                    if !keep_going {
+                        return Err(Error::input(
+                            &dataset.root,
+                            format!(
+                                "episode {episode}: {e} (--keep-going leaves out the episodes \
+                                 that cannot be read and keeps the rest)"
+                            ),
+                        ));
+                    }
+                    left_out.push(format!("episode {episode} skipped (--keep-going): {e}"));
+                    next = reached + 1;
+                }
             }
-            if pending.len() == EPISODE_BATCH {
-                flush(&mut pending)?;
-            }
-            Ok(())
-        })?;
-        flush(&mut pending)?;
-        Ok(Vec::new())
+        }
+        flush(&mut pending, &mut left_out)?;
+        Ok(left_out)
     }
 }

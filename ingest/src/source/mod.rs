@@ -50,8 +50,10 @@ pub trait ArraySource: Send + Sync {
     fn episode_count(&self) -> usize;
     /// Every episode with frames among `range` (all when `None`; source episode indices), its
     /// `needed` arrays read, built by `build` in parallel batches and handed to `sink` in order
-    /// (input `index` goes into each origin); returns what was left out over the whole input (empty
-    /// episodes), so every shard of it says the same.
+    /// (input `index` goes into each origin); returns what was left out (empty episodes over the
+    /// whole input, so every shard of it says the same, and with `keep_going` each episode that
+    /// could not be read or built, named with its error). Without `keep_going` such an episode
+    /// fails the input, its error naming it.
     fn episodes(
         &self,
         index: usize,
@@ -59,6 +61,7 @@ pub trait ArraySource: Send + Sync {
         range: Option<std::ops::Range<usize>>,
         build: &BuildEpisode<'_>,
         sink: &mut dyn FnMut(Vec<Episode>) -> Result<()>,
+        keep_going: bool,
     ) -> Result<Vec<String>>;
 }
 

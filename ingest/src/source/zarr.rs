@@ -383,6 +383,7 @@ impl ArraySource for ZarrSource {
         range: Option<std::ops::Range<usize>>,
         build: &BuildEpisode<'_>,
         sink: &mut dyn FnMut(Vec<Episode>) -> Result<()>,
+        keep_going: bool,
     ) -> Result<Vec<String>> {
         let all = self.episode_ranges();
         let empty = all.iter().filter(|(s, e)| e <= s).count();
@@ -428,11 +429,34 @@ impl ArraySource for ZarrSource {
                 })
                 .collect()
         };
+        // With keep_going, a batch that fails is built again episode by episode, and the episodes
+        // that still fail are left out and named.
+        let one_by_one = |batch: &[(usize, (u64, u64))]| {
+            let mut episodes = Vec::new();
+            let mut skipped = Vec::new();
+            for episode in batch {
+                match build_batch(std::slice::from_ref(episode)) {
+                    Ok(built) => episodes.extend(built),
+                    Err(e) => {
+                        skipped.push(format!("episode {} skipped (--keep-going): {e}", episode.0))
+                    }
+                }
+            }
+            (episodes, skipped)
+        };
+        let mut left_out = Vec::new();
+        if empty > 0 {
+            left_out.push(format!("{empty} empty episodes skipped"));
+        }
+        type Built = Result<(Vec<Episode>, Vec<String>)>;
         std::thread::scope(|scope| -> Result<()> {
-            let (sender, batches) = std::sync::mpsc::sync_channel::<Result<Vec<Episode>>>(1);
+            let (sender, batches) = std::sync::mpsc::sync_channel::<Built>(1);
             scope.spawn(move || {
                 for batch in byte_capped_batches(&ranges, frame_bytes) {
-                    let built = build_batch(batch);
+                    let built = match build_batch(batch) {
+                        Err(_) if keep_going => Ok(one_by_one(batch)),
+                        built => built.map(|episodes| (episodes, Vec::new())),
+                    };
                     let failed = built.is_err();
                     if sender.send(built).is_err() || failed {
                         break;
@@ -440,14 +464,12 @@ impl ArraySource for ZarrSource {
                 }
             });
             for built in batches {
-                sink(built?)?;
+                let (episodes, skipped) = built?;
+                left_out.extend(skipped);
+                sink(episodes)?;
             }
             Ok(())
         })?;
-        Ok(if empty > 0 {
-            vec![format!("{empty} empty episodes skipped")]
-        } else {
-            Vec::new()
-        })
+        Ok(left_out)
     }
 }
