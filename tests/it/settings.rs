@@ -92,6 +92,74 @@ fn shown(file: &Path) -> Value {
     Value::Table(table)
 }
 
+/// A walk over every numeric key of a config: which keys, the config each is set in, and the
+/// command that runs what the config allows.
+struct Walk<'a> {
+    python: &'a Path,
+    /// `(key path, the config it is set in)`.
+    keys: Vec<(Vec<String>, &'a Value)>,
+    /// Where each edited config is written.
+    file: &'a Path,
+    /// The command run on a config `config check` accepts (`FILE` stands for the config).
+    command: Vec<&'a str>,
+}
+
+impl Walk<'_> {
+    /// Sets every key to each of [`VALUES`]: `config check` refuses it naming the key, or the
+    /// command ends (done or a clear error) under the watch; some values of each kind.
+    fn run(&self) {
+        let (mut refused, mut ran) = (0, 0);
+        for (key, base) in &self.keys {
+            let name = key.join(".");
+            for literal in VALUES {
+                std::fs::write(self.file, with_value(base, key, literal)).expect("config");
+                let (code, stderr) = watched(self.python, &["config", "check", s(self.file)]);
+                if code != Some(0) {
+                    // A refusal names the key (an array element by its array).
+                    let leaf = key
+                        .iter()
+                        .rev()
+                        .find(|p| !p.starts_with('['))
+                        .expect("a name");
+                    assert!(
+                        stderr.contains(leaf.as_str()),
+                        "{name} = {literal}: {stderr}"
+                    );
+                    refused += 1;
+                    continue;
+                }
+                let args: Vec<&str> = self
+                    .command
+                    .iter()
+                    .map(|a| if *a == "FILE" { s(self.file) } else { a })
+                    .collect();
+                let (code, stderr) = watched(self.python, &args);
+                assert!(
+                    matches!(code, Some(0 | 1)),
+                    "{name} = {literal}: exit {code:?}: {stderr}"
+                );
+                ran += 1;
+            }
+        }
+        eprintln!(
+            "{} keys: {refused} values refused, {ran} run",
+            self.keys.len()
+        );
+        assert!(refused > 0 && ran > 0);
+    }
+}
+
+/// Every numeric key of `config`, asserting that each of `needed` is among them.
+fn keys_of(config: &Value, needed: &[&str]) -> Vec<Vec<String>> {
+    let mut keys = Vec::new();
+    numeric_keys(config, &mut keys, &mut Vec::new());
+    let dotted: Vec<String> = keys.iter().map(|k| k.join(".")).collect();
+    for key in needed {
+        assert!(dotted.iter().any(|k| k == key), "{key} in {dotted:?}");
+    }
+    keys
+}
+
 #[test]
 fn every_numeric_ingest_setting_is_bounded() {
     let Some(python) = python("every_numeric_ingest_setting_is_bounded") else {
@@ -104,10 +172,7 @@ fn every_numeric_ingest_setting_is_bounded() {
     // Video encoding only where its own keys are walked: PNG frames elsewhere, which is faster.
     let mut config = with_video.clone();
     config["output"]["images"] = Value::String("png".into());
-    let mut keys = Vec::new();
-    numeric_keys(&config, &mut keys, &mut Vec::new());
-    let dotted: Vec<String> = keys.iter().map(|k| k.join(".")).collect();
-    for needed in [
+    let needed = [
         "fps",
         "chunks.pred_horizon",
         "chunks.obs_horizon",
@@ -116,57 +181,34 @@ fn every_numeric_ingest_setting_is_bounded() {
         "episodes.gap",
         "features.observation.image.image.[0]",
         "output.video.g",
-    ] {
-        assert!(dotted.iter().any(|k| k == needed), "{needed} in {dotted:?}");
+    ];
+    let keys = keys_of(&config, &needed)
+        .into_iter()
+        .map(|key| {
+            let base = if key[0] == "output" {
+                &with_video
+            } else {
+                &config
+            };
+            (key, base)
+        })
+        .collect();
+    let (file, out) = (dir.path().join("dpdata.toml"), dir.path().join("out"));
+    Walk {
+        python: &python,
+        keys,
+        file: &file,
+        command: vec![
+            "ingest",
+            s(&logs),
+            "--config",
+            "FILE",
+            "--out",
+            s(&out),
+            "--overwrite",
+        ],
     }
-    let file = dir.path().join("dpdata.toml");
-    let out = dir.path().join("out");
-    let (mut refused, mut ran) = (0, 0);
-    for (key, name) in keys.iter().zip(&dotted) {
-        let base = if key[0] == "output" {
-            &with_video
-        } else {
-            &config
-        };
-        for literal in VALUES {
-            std::fs::write(&file, with_value(base, key, literal)).expect("config");
-            let (code, stderr) = watched(&python, &["config", "check", s(&file)]);
-            if code != Some(0) {
-                // A refusal names the key (an array element by its array).
-                let leaf = key
-                    .iter()
-                    .rev()
-                    .find(|p| !p.starts_with('['))
-                    .expect("a name");
-                assert!(
-                    stderr.contains(leaf.as_str()),
-                    "{name} = {literal}: {stderr}"
-                );
-                refused += 1;
-                continue;
-            }
-            let args = [
-                "ingest",
-                s(&logs),
-                "--config",
-                s(&file),
-                "--out",
-                s(&out),
-                "--overwrite",
-            ];
-            let (code, stderr) = watched(&python, &args);
-            assert!(
-                matches!(code, Some(0 | 1)),
-                "{name} = {literal}: exit {code:?}: {stderr}"
-            );
-            ran += 1;
-        }
-    }
-    eprintln!(
-        "{} keys: {refused} values refused, {ran} ingested",
-        keys.len()
-    );
-    assert!(refused > 0 && ran > 0);
+    .run();
 }
 
 #[test]
@@ -189,59 +231,32 @@ fn every_numeric_augment_setting_is_bounded() {
     ]);
     let text = dpdata_ok(&["config", "show", "--augment"]);
     let config = Value::Table(toml::from_str(&text).expect("config show prints TOML"));
-    let mut keys = Vec::new();
-    numeric_keys(&config, &mut keys, &mut Vec::new());
-    let dotted: Vec<String> = keys.iter().map(|k| k.join(".")).collect();
-    for needed in [
+    let needed = [
         "steps.[1].copies",
         "steps.[2].copies",
         "steps.[3].tries",
         "seed",
-    ] {
-        assert!(dotted.iter().any(|k| k == needed), "{needed} in {dotted:?}");
+    ];
+    let keys = keys_of(&config, &needed)
+        .into_iter()
+        .map(|k| (k, &config))
+        .collect();
+    let (file, out) = (dir.path().join("augment.toml"), dir.path().join("out"));
+    Walk {
+        python: &python,
+        keys,
+        file: &file,
+        command: vec![
+            "augment",
+            s(&dataset),
+            "--config",
+            "FILE",
+            "--out",
+            s(&out),
+            "--overwrite",
+        ],
     }
-    let file = dir.path().join("augment.toml");
-    let out = dir.path().join("out");
-    let (mut refused, mut ran) = (0, 0);
-    for (key, name) in keys.iter().zip(&dotted) {
-        for literal in VALUES {
-            std::fs::write(&file, with_value(&config, key, literal)).expect("config");
-            let (code, stderr) = watched(&python, &["config", "check", s(&file)]);
-            if code != Some(0) {
-                let leaf = key
-                    .iter()
-                    .rev()
-                    .find(|p| !p.starts_with('['))
-                    .expect("a name");
-                assert!(
-                    stderr.contains(leaf.as_str()),
-                    "{name} = {literal}: {stderr}"
-                );
-                refused += 1;
-                continue;
-            }
-            let args = [
-                "augment",
-                s(&dataset),
-                "--config",
-                s(&file),
-                "--out",
-                s(&out),
-                "--overwrite",
-            ];
-            let (code, stderr) = watched(&python, &args);
-            assert!(
-                matches!(code, Some(0 | 1)),
-                "{name} = {literal}: exit {code:?}: {stderr}"
-            );
-            ran += 1;
-        }
-    }
-    eprintln!(
-        "{} keys: {refused} values refused, {ran} augmented",
-        keys.len()
-    );
-    assert!(refused > 0 && ran > 0);
+    .run();
 }
 
 #[test]

@@ -5,34 +5,13 @@
 //! each gradient.
 
 use std::collections::HashMap;
-use std::path::PathBuf;
 
 use candle_core::{Device, Tensor};
 use dpdata_train::vision::{Encoder, EncoderConfig, EncoderKind};
 use dpdata_train::weights::Weights;
 
-fn golden(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/goldens")
-        .join(name)
-}
-
-fn values(t: &Tensor) -> Vec<f32> {
-    t.flatten_all()
-        .and_then(|t| t.to_vec1::<f32>())
-        .expect("values")
-}
-
-fn relative_l2(actual: &[f32], expected: &[f32]) -> f64 {
-    assert_eq!(actual.len(), expected.len());
-    let diff: f64 = actual
-        .iter()
-        .zip(expected)
-        .map(|(a, e)| f64::from(a - e).powi(2))
-        .sum();
-    let norm: f64 = expected.iter().map(|e| f64::from(*e).powi(2)).sum();
-    (diff / norm.max(1e-30)).sqrt()
-}
+mod common;
+use common::{golden, relative_l2, values};
 
 /// The shapes `make_encoder_goldens.py` used.
 fn golden_config(kind: EncoderKind) -> EncoderConfig {
