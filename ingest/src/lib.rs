@@ -5,6 +5,7 @@
 
 #[cfg(feature = "rosbags")]
 pub mod bags;
+pub mod check;
 mod error;
 pub mod hostile;
 pub mod kind;

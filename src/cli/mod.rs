@@ -2,6 +2,7 @@
 
 mod augment;
 mod cat;
+mod check;
 mod config;
 mod embed;
 mod episodes;
@@ -66,6 +67,15 @@ enum Command {
         /// A dpdata or LeRobot dataset, a zarr buffer or an MCAP file.
         path: PathBuf,
         /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Check a LeRobot dataset (v2.0, v2.1, v3.0): every problem found, each with its file, episode
+    /// and frame; exit 1 when any is an error.
+    Check {
+        /// The dataset root.
+        path: PathBuf,
+        /// Print the report as one JSON object instead of text.
         #[arg(long)]
         json: bool,
     },
@@ -191,6 +201,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Episodes(args) => episodes::episodes(args),
         Command::Select(args) => episodes::select(args),
         Command::Inspect { path, json } => inspect::run(&path, json),
+        Command::Check { path, json } => check::run(&path, json),
         Command::Train(args) => train::run(args),
         Command::Sample(args) => sample::run(args),
         Command::Serve(args) => serve::run(args),

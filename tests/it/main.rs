@@ -5,6 +5,7 @@ mod architecture;
 mod augment;
 mod bad_input;
 mod bags;
+mod check;
 mod cli;
 mod common;
 mod confine;

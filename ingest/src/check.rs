@@ -1,0 +1,511 @@
+//! `dpdata check`: what is wrong with a LeRobot v2.0/v2.1/v3.0 dataset, whoever wrote it. Every
+//! problem found is reported (the check does not stop at the first), each a [`Finding`] with one
+//! severity, one kind, and the file, episode and frame it is about.
+//!
+//! Checked: the metadata against the data (episode and frame totals, each episode's length, v3.0's
+//! `dataset_from_index`/`to_index`), `frame_index` and `index` gaps and duplicates, timestamps
+//! (each `1 / fps` after the one before, within LeRobot's tolerance), tasks referenced but not
+//! listed, files missing or unreadable (a data file's footer, a video file), and a version tag that
+//! disagrees with the layout.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use dpdata_schemas::arrow_util::{read_parquet_columns, to_f64_values, to_i64_values};
+use dpdata_schemas::lerobot::info::CodebaseVersion;
+use dpdata_schemas::lerobot::LeRobotDataset;
+use rayon::prelude::*;
+use serde::Serialize;
+
+/// LeRobot's `tolerance_s` (how far two frames' timestamps may be from `1 / fps` apart).
+pub const TIMESTAMP_TOLERANCE_S: f64 = 1e-4;
+
+/// How bad a finding is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Severity {
+    /// Training on the dataset as it is reads wrong or missing data.
+    Error,
+    /// Suspicious, but readers cope.
+    Warning,
+}
+
+/// What a finding is about.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FindingKind {
+    /// The metadata disagrees with the data (totals, lengths, index ranges).
+    Metadata,
+    /// `frame_index` or `index` has a gap or a duplicate.
+    Index,
+    /// A timestamp that goes back, or is off `frame_index / fps`.
+    Timestamp,
+    /// A task referenced but not listed.
+    Task,
+    /// A file that is missing.
+    MissingFile,
+    /// A file that cannot be read (a parquet footer, a damaged page).
+    UnreadableFile,
+    /// `codebase_version` disagrees with the files.
+    Version,
+}
+
+/// One problem.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Finding {
+    /// How bad it is.
+    pub severity: Severity,
+    /// What it is about.
+    pub kind: FindingKind,
+    /// The file, relative to the dataset root.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub file: Option<String>,
+    /// The episode (`episode_index`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub episode: Option<usize>,
+    /// The frame (`frame_index`) within the episode.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frame: Option<usize>,
+    /// What is wrong.
+    pub message: String,
+}
+
+/// Everything `check` found.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CheckReport {
+    /// The dataset.
+    pub dataset: String,
+    /// Its `codebase_version`, when `meta/info.json` reads.
+    pub version: Option<String>,
+    /// Episodes its metadata lists.
+    pub episodes: usize,
+    /// Frames its metadata lists.
+    pub frames: usize,
+    /// Every problem, by file then episode then frame.
+    pub findings: Vec<Finding>,
+}
+
+impl CheckReport {
+    /// Findings of severity `severity`.
+    pub fn count(&self, severity: Severity) -> usize {
+        self.findings
+            .iter()
+            .filter(|f| f.severity == severity)
+            .count()
+    }
+}
+
+/// Builds findings about one file.
+struct At {
+    file: Option<String>,
+}
+
+impl At {
+    fn error(
+        &self,
+        kind: FindingKind,
+        episode: Option<usize>,
+        frame: Option<usize>,
+        message: String,
+    ) -> Finding {
+        Finding {
+            severity: Severity::Error,
+            kind,
+            file: self.file.clone(),
+            episode,
+            frame,
+            message,
+        }
+    }
+
+    fn warning(&self, kind: FindingKind, message: String) -> Finding {
+        Finding {
+            severity: Severity::Warning,
+            ..self.error(kind, None, None, message)
+        }
+    }
+}
+
+fn relative(root: &Path, path: &Path) -> String {
+    path.strip_prefix(root)
+        .unwrap_or(path)
+        .display()
+        .to_string()
+}
+
+/// Checks the dataset at `root`.
+pub fn check(root: &Path) -> CheckReport {
+    let mut report = CheckReport {
+        dataset: root.display().to_string(),
+        version: None,
+        episodes: 0,
+        frames: 0,
+        findings: Vec::new(),
+    };
+    report.findings.extend(version_findings(root));
+    let dataset = match LeRobotDataset::open(root) {
+        Ok(dataset) => dataset,
+        Err(_) if !report.findings.is_empty() => return report,
+        Err(e) => {
+            let kind = if root.join("meta/info.json").is_file() {
+                FindingKind::Metadata
+            } else {
+                FindingKind::MissingFile
+            };
+            let at = At {
+                file: Some("meta".into()),
+            };
+            report
+                .findings
+                .push(at.error(kind, None, None, e.to_string()));
+            return report;
+        }
+    };
+    report.version = Some(dataset.info.version.as_str().into());
+    report.episodes = dataset.episodes.len();
+    report.frames = dataset.total_frames();
+    report.findings.extend(total_findings(&dataset));
+    report.findings.extend(stats_findings(&dataset));
+    report.findings.extend(file_findings(&dataset));
+    report.findings.sort_by(|a, b| {
+        (&a.file, a.episode, a.frame, a.kind).cmp(&(&b.file, b.episode, b.frame, b.kind))
+    });
+    report
+}
+
+/// A `codebase_version` that disagrees with the layout (a stale tag reads the wrong files), read
+/// before the dataset is opened by its tag.
+fn version_findings(root: &Path) -> Vec<Finding> {
+    let tag = std::fs::read(root.join("meta/info.json"))
+        .ok()
+        .and_then(|bytes| serde_json::from_slice::<serde_json::Value>(&bytes).ok())
+        .and_then(|info| info.get("codebase_version")?.as_str().map(str::to_string));
+    let Some(tag) = tag else {
+        return Vec::new();
+    };
+    let has_jsonl = root.join("meta/episodes.jsonl").is_file();
+    let has_parquet = root.join("meta/episodes").is_dir();
+    let wrong = match tag.as_str() {
+        "v3.0" if has_jsonl => Some("meta/episodes.jsonl, a v2.x layout"),
+        "v2.0" | "v2.1" if has_parquet && !has_jsonl => Some("meta/episodes/, a v3.0 layout"),
+        _ => None,
+    };
+    let at = At {
+        file: Some("meta/info.json".into()),
+    };
+    wrong
+        .map(|what| {
+            at.error(
+                FindingKind::Version,
+                None,
+                None,
+                format!("codebase_version {tag}, but the dataset has {what}"),
+            )
+        })
+        .into_iter()
+        .collect()
+}
+
+fn total_findings(dataset: &LeRobotDataset) -> Vec<Finding> {
+    let at = At {
+        file: Some("meta/info.json".into()),
+    };
+    let mut out = Vec::new();
+    let (episodes, frames) = (dataset.episodes.len(), dataset.total_frames());
+    if dataset.info.total_episodes != episodes {
+        out.push(at.error(
+            FindingKind::Metadata,
+            None,
+            None,
+            format!(
+                "total_episodes {} but the episode metadata lists {episodes}",
+                dataset.info.total_episodes
+            ),
+        ));
+    }
+    if dataset.info.total_frames != frames {
+        out.push(at.error(
+            FindingKind::Metadata,
+            None,
+            None,
+            format!(
+                "total_frames {} but the episodes' lengths add up to {frames}",
+                dataset.info.total_frames
+            ),
+        ));
+    }
+    let mut seen = BTreeMap::new();
+    for entry in &dataset.episodes {
+        *seen.entry(entry.index).or_insert(0) += 1;
+    }
+    for (index, count) in seen.iter().filter(|(_, c)| **c > 1) {
+        out.push(at.error(
+            FindingKind::Index,
+            Some(*index),
+            None,
+            format!("episode {index} is listed {count} times"),
+        ));
+    }
+    for entry in &dataset.episodes {
+        for task in &entry.tasks {
+            if !dataset.tasks.contains(task) {
+                out.push(at.error(
+                    FindingKind::Task,
+                    Some(entry.index),
+                    None,
+                    format!("task {task:?} is not in meta/tasks"),
+                ));
+            }
+        }
+    }
+    out
+}
+
+/// Statistics missing: LeRobot normalizes with them (dpdata computes its own, so a warning).
+fn stats_findings(dataset: &LeRobotDataset) -> Vec<Finding> {
+    let file = match dataset.info.version {
+        CodebaseVersion::V21 => "meta/episodes_stats.jsonl",
+        CodebaseVersion::V20 | CodebaseVersion::V30 => "meta/stats.json",
+    };
+    if dataset.root.join(file).is_file() {
+        return Vec::new();
+    }
+    let at = At {
+        file: Some(file.into()),
+    };
+    vec![at.warning(
+        FindingKind::MissingFile,
+        format!("no {file}: LeRobot normalizes with these statistics (dpdata computes its own)"),
+    )]
+}
+
+/// The per-frame columns every LeRobot data file holds.
+struct Frames {
+    episode_index: Vec<i64>,
+    frame_index: Vec<i64>,
+    index: Vec<i64>,
+    timestamp: Vec<f64>,
+    task_index: Option<Vec<i64>>,
+}
+
+fn read_frames(path: &Path) -> dpdata_schemas::Result<Frames> {
+    let batches = read_parquet_columns(
+        path,
+        &[
+            "episode_index",
+            "frame_index",
+            "index",
+            "timestamp",
+            "task_index",
+        ],
+    )?;
+    let mut frames = Frames {
+        episode_index: Vec::new(),
+        frame_index: Vec::new(),
+        index: Vec::new(),
+        timestamp: Vec::new(),
+        task_index: Some(Vec::new()),
+    };
+    for batch in &batches {
+        let ints = |name: &str| {
+            dpdata_schemas::arrow_util::column(batch, name, path)
+                .and_then(|c| to_i64_values(c.as_ref(), name, path))
+        };
+        frames.episode_index.extend(ints("episode_index")?);
+        frames.frame_index.extend(ints("frame_index")?);
+        frames.index.extend(ints("index")?);
+        let timestamps = dpdata_schemas::arrow_util::column(batch, "timestamp", path)?;
+        frames
+            .timestamp
+            .extend(to_f64_values(timestamps.as_ref(), "timestamp", path)?);
+        match (batch.column_by_name("task_index"), &mut frames.task_index) {
+            (Some(_), Some(tasks)) => tasks.extend(ints("task_index")?),
+            _ => frames.task_index = None,
+        }
+    }
+    Ok(frames)
+}
+
+/// The data and video files of every episode, each read once (the files in parallel).
+fn file_findings(dataset: &LeRobotDataset) -> Vec<Finding> {
+    let root = &dataset.root;
+    let mut files: BTreeMap<&PathBuf, Vec<usize>> = BTreeMap::new();
+    for (position, entry) in dataset.episodes.iter().enumerate() {
+        files.entry(&entry.data_file).or_default().push(position);
+    }
+    // The global index of each episode's first frame, by position.
+    let first_index: Vec<usize> = dataset
+        .episodes
+        .iter()
+        .scan(0, |start, e| {
+            let here = *start;
+            *start += e.length;
+            Some(here)
+        })
+        .collect();
+    let mut out: Vec<Finding> = files
+        .par_iter()
+        .flat_map_iter(|(path, positions)| {
+            data_file_findings(dataset, path, positions, &first_index)
+        })
+        .collect();
+    let mut videos: BTreeMap<&PathBuf, Vec<usize>> = BTreeMap::new();
+    for entry in &dataset.episodes {
+        for segment in &entry.videos {
+            videos.entry(&segment.file).or_default().push(entry.index);
+        }
+    }
+    for (path, episodes) in videos {
+        if !path.is_file() {
+            let at = At {
+                file: Some(relative(root, path)),
+            };
+            out.extend(episodes.iter().map(|&e| {
+                at.error(
+                    FindingKind::MissingFile,
+                    Some(e),
+                    None,
+                    format!("video file {} is missing", relative(root, path)),
+                )
+            }));
+        }
+    }
+    out
+}
+
+/// The findings of one data file holding the episodes at `positions`, whose first frames have the
+/// global indices `first_index` (by position).
+fn data_file_findings(
+    dataset: &LeRobotDataset,
+    path: &Path,
+    positions: &[usize],
+    first_index: &[usize],
+) -> Vec<Finding> {
+    let at = At {
+        file: Some(relative(&dataset.root, path)),
+    };
+    let entries = positions.iter().map(|&p| &dataset.episodes[p]);
+    if !path.is_file() {
+        return entries
+            .map(|e| {
+                at.error(
+                    FindingKind::MissingFile,
+                    Some(e.index),
+                    None,
+                    "data file is missing".into(),
+                )
+            })
+            .collect();
+    }
+    let frames = match read_frames(path) {
+        Ok(frames) => frames,
+        Err(e) => {
+            return entries
+                .map(|entry| {
+                    at.error(
+                        FindingKind::UnreadableFile,
+                        Some(entry.index),
+                        None,
+                        e.to_string(),
+                    )
+                })
+                .collect()
+        }
+    };
+    let mut out = Vec::new();
+    // Each episode's rows in the file, in file order.
+    let mut rows: BTreeMap<i64, Vec<usize>> = BTreeMap::new();
+    for (row, episode) in frames.episode_index.iter().enumerate() {
+        rows.entry(*episode).or_default().push(row);
+    }
+    let fps = f64::from(dataset.info.fps.max(1));
+    for &position in positions {
+        let entry = &dataset.episodes[position];
+        let mine = rows.remove(&(entry.index as i64)).unwrap_or_default();
+        let e = Some(entry.index);
+        if mine.len() != entry.length {
+            out.push(at.error(
+                FindingKind::Metadata,
+                e,
+                None,
+                format!(
+                    "the metadata says {} frames, the data file holds {}",
+                    entry.length,
+                    mine.len()
+                ),
+            ));
+        }
+        for (k, &row) in mine.iter().enumerate() {
+            let frame = frames.frame_index[row];
+            if frame != k as i64 {
+                out.push(at.error(
+                    FindingKind::Index,
+                    e,
+                    Some(k),
+                    format!("frame_index {frame} where {k} was expected (a gap or a duplicate)"),
+                ));
+                break;
+            }
+            let expected = (first_index[position] + k) as i64;
+            if frames.index[row] != expected {
+                out.push(at.error(
+                    FindingKind::Index,
+                    e,
+                    Some(k),
+                    format!(
+                        "index {} where {expected} was expected (a gap or a duplicate)",
+                        frames.index[row]
+                    ),
+                ));
+                break;
+            }
+        }
+        // LeRobot's check: consecutive timestamps 1 / fps apart, within its tolerance.
+        let period = 1.0 / fps;
+        for (k, pair) in mine.windows(2).enumerate() {
+            let (t0, t1) = (frames.timestamp[pair[0]], frames.timestamp[pair[1]]);
+            let step = t1 - t0;
+            if step <= 0.0 || (step - period).abs() > TIMESTAMP_TOLERANCE_S {
+                out.push(at.error(
+                    FindingKind::Timestamp,
+                    e,
+                    Some(k + 1),
+                    format!(
+                        "timestamp {t1} s is {step:.6} s after the frame before, not 1 / {} s \
+                         (tolerance {TIMESTAMP_TOLERANCE_S} s)",
+                        dataset.info.fps
+                    ),
+                ));
+                break;
+            }
+        }
+        if let Some(tasks) = &frames.task_index {
+            if let Some(&row) = mine.iter().find(|&&row| {
+                usize::try_from(tasks[row]).map_or(true, |t| t >= dataset.tasks.len())
+            }) {
+                out.push(at.error(
+                    FindingKind::Task,
+                    e,
+                    Some(frames.frame_index[row].max(0) as usize),
+                    format!(
+                        "task_index {} is outside the {} tasks of meta/tasks",
+                        tasks[row],
+                        dataset.tasks.len()
+                    ),
+                ));
+            }
+        }
+    }
+    for (episode, extra) in rows {
+        out.push(at.error(
+            FindingKind::Metadata,
+            usize::try_from(episode).ok(),
+            None,
+            format!(
+                "{} rows of episode {episode}, which the metadata does not place in this file",
+                extra.len()
+            ),
+        ));
+    }
+    out
+}

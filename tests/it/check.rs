@@ -1,0 +1,231 @@
+//! `dpdata check` finds damage planted in LeRobot datasets (one fault per test, its kind, file and
+//! episode asserted), and nothing on clean ones: ours, the test writers', and the real G1 fixture
+//! apart from the video its episode 0 lacks.
+
+use std::path::Path;
+
+use serde_json::Value;
+
+use crate::common::{dpdata, fixtures, json, make_input, python, s};
+
+/// `dpdata check --json` on `root`: its exit code and report.
+fn checked(root: &Path) -> (Option<i32>, Value) {
+    let out = dpdata(&["check", s(root), "--json"]);
+    let report = json(&String::from_utf8_lossy(&out.stdout));
+    (out.status.code(), report)
+}
+
+/// The errors among a report's findings.
+fn errors(report: &Value) -> Vec<&Value> {
+    report["findings"]
+        .as_array()
+        .expect("findings")
+        .iter()
+        .filter(|f| f["severity"] == "error")
+        .collect()
+}
+
+/// The one error of `root`, as `(kind, file, episode, frame)`, after checking that it is the only
+/// one and that the check failed.
+fn the_finding(root: &Path) -> (String, String, Option<u64>, Option<u64>) {
+    let (code, report) = checked(root);
+    let errors = errors(&report);
+    assert_eq!(errors.len(), 1, "{report:#}");
+    assert_eq!(code, Some(1), "{report:#}");
+    let f = errors[0];
+    (
+        f["kind"].as_str().expect("kind").to_string(),
+        f["file"].as_str().unwrap_or_default().to_string(),
+        f["episode"].as_u64(),
+        f["frame"].as_u64(),
+    )
+}
+
+/// A test writer's dataset of `kind` (`lerobot-v21`, `lerobot-v30`) and the venv's Python.
+fn written(
+    test: &str,
+    kind: &str,
+) -> Option<(tempfile::TempDir, std::path::PathBuf, std::path::PathBuf)> {
+    let python = python(test)?;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let root = make_input(&python, kind, dir.path());
+    let (code, report) = checked(&root);
+    assert_eq!(code, Some(0), "a clean {kind} dataset: {report:#}");
+    // The test writers write no statistics: a warning, and nothing else.
+    let findings = report["findings"].as_array().expect("findings");
+    assert_eq!(findings.len(), 1, "{report:#}");
+    assert_eq!(findings[0]["severity"], "warning");
+    assert_eq!(findings[0]["kind"], "missing_file");
+    Some((dir, root, python))
+}
+
+/// Rewrites column `column` of the parquet file `file` with pyarrow: `expression` (Python, over the
+/// column's values as the list `v`) gives the new values.
+fn rewrite_column(python: &Path, file: &Path, column: &str, expression: &str) {
+    let script = format!(
+        "import sys, pyarrow as pa, pyarrow.parquet as pq\n\
+         t = pq.read_table(sys.argv[1])\n\
+         i = t.schema.get_field_index('{column}')\n\
+         v = t.column(i).to_pylist()\n\
+         v = {expression}\n\
+         t = t.set_column(i, t.schema.field(i), pa.array(v, t.schema.field(i).type))\n\
+         pq.write_table(t, sys.argv[1])"
+    );
+    let status = std::process::Command::new(python)
+        .args(["-c", &script, s(file)])
+        .status()
+        .expect("python");
+    assert!(status.success());
+}
+
+const EPISODE_1: &str = "data/chunk-000/episode_000001.parquet";
+
+#[test]
+fn a_frame_index_gap_is_found() {
+    let Some((_dir, root, python)) = written("a_frame_index_gap_is_found", "lerobot-v21") else {
+        return;
+    };
+    rewrite_column(
+        &python,
+        &root.join(EPISODE_1),
+        "frame_index",
+        "v[:5] + [x + 1 for x in v[5:]]",
+    );
+    let (kind, file, episode, frame) = the_finding(&root);
+    assert_eq!((kind.as_str(), file.as_str()), ("index", EPISODE_1));
+    assert_eq!((episode, frame), (Some(1), Some(5)));
+}
+
+#[test]
+fn a_timestamp_off_the_frame_rate_is_found() {
+    let Some((_dir, root, python)) =
+        written("a_timestamp_off_the_frame_rate_is_found", "lerobot-v21")
+    else {
+        return;
+    };
+    rewrite_column(
+        &python,
+        &root.join(EPISODE_1),
+        "timestamp",
+        "[t + (0.01 if k == 7 else 0) for k, t in enumerate(v)]",
+    );
+    let (kind, file, episode, frame) = the_finding(&root);
+    assert_eq!((kind.as_str(), file.as_str()), ("timestamp", EPISODE_1));
+    assert_eq!((episode, frame), (Some(1), Some(7)));
+}
+
+#[test]
+fn a_task_not_listed_is_found() {
+    let Some((_dir, root, python)) = written("a_task_not_listed_is_found", "lerobot-v21") else {
+        return;
+    };
+    rewrite_column(
+        &python,
+        &root.join(EPISODE_1),
+        "task_index",
+        "[9 for _ in v]",
+    );
+    let (kind, file, episode, _) = the_finding(&root);
+    assert_eq!((kind.as_str(), file.as_str()), ("task", EPISODE_1));
+    assert_eq!(episode, Some(1));
+}
+
+#[test]
+fn totals_that_disagree_with_the_episodes_are_found() {
+    let Some((_dir, root, _)) = written(
+        "totals_that_disagree_with_the_episodes_are_found",
+        "lerobot-v30",
+    ) else {
+        return;
+    };
+    let path = root.join("meta/info.json");
+    let mut info: Value =
+        serde_json::from_slice(&std::fs::read(&path).expect("info")).expect("JSON");
+    info["total_frames"] = serde_json::json!(info["total_frames"].as_u64().expect("frames") + 1);
+    std::fs::write(&path, serde_json::to_vec(&info).expect("JSON")).expect("write");
+    let (kind, file, episode, _) = the_finding(&root);
+    assert_eq!(
+        (kind.as_str(), file.as_str(), episode),
+        ("metadata", "meta/info.json", None)
+    );
+}
+
+#[test]
+fn a_missing_video_and_an_unreadable_data_file_are_found() {
+    let Some((_dir, root, _)) = written(
+        "a_missing_video_and_an_unreadable_data_file_are_found",
+        "lerobot-v21",
+    ) else {
+        return;
+    };
+    let video = "videos/chunk-000/observation.images.front/episode_000002.mp4";
+    std::fs::remove_file(root.join(video)).expect("remove");
+    let (kind, file, episode, _) = the_finding(&root);
+    assert_eq!(
+        (kind.as_str(), file.as_str(), episode),
+        ("missing_file", video, Some(2))
+    );
+    let bytes = std::fs::read(root.join(EPISODE_1)).expect("read");
+    std::fs::write(root.join(EPISODE_1), &bytes[..bytes.len() / 2]).expect("truncate");
+    let (_, report) = checked(&root);
+    let kinds: Vec<(&str, &str, u64)> = errors(&report)
+        .into_iter()
+        .map(|f| {
+            (
+                f["kind"].as_str().expect("kind"),
+                f["file"].as_str().expect("file"),
+                f["episode"].as_u64().expect("episode"),
+            )
+        })
+        .collect();
+    assert_eq!(
+        kinds,
+        [
+            ("unreadable_file", EPISODE_1, 1),
+            ("missing_file", video, 2)
+        ]
+    );
+}
+
+#[test]
+fn a_stale_version_tag_is_found() {
+    let Some((_dir, root, _)) = written("a_stale_version_tag_is_found", "lerobot-v30") else {
+        return;
+    };
+    std::fs::write(
+        root.join("meta/episodes.jsonl"),
+        "{\"episode_index\": 0, \"tasks\": [\"pick the cube\"], \"length\": 23}\n",
+    )
+    .expect("write");
+    let (kind, file, episode, _) = the_finding(&root);
+    assert_eq!(
+        (kind.as_str(), file.as_str(), episode),
+        ("version", "meta/info.json", None)
+    );
+}
+
+#[test]
+fn our_datasets_and_the_real_g1_check_clean_but_for_its_missing_video() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = crate::common::sample_dataset(dir.path());
+    let (code, report) = checked(&dataset);
+    assert_eq!(
+        (code, &report["findings"]),
+        (Some(0), &serde_json::json!([])),
+        "{report:#}"
+    );
+    let text = String::from_utf8_lossy(&dpdata(&["check", s(&dataset)]).stdout).to_string();
+    assert!(text.contains("v3.0, 40 episodes"), "{text}");
+    assert!(text.contains("errors: 0, warnings: 0"), "{text}");
+
+    let Some(fixtures) =
+        fixtures("our_datasets_and_the_real_g1_check_clean_but_for_its_missing_video")
+    else {
+        return;
+    };
+    let g1 = fixtures.join("lerobot/g1-v2.1");
+    let (kind, file, episode, _) = the_finding(&g1);
+    assert_eq!(kind, "missing_file");
+    assert_eq!(episode, Some(0));
+    assert!(file.ends_with("episode_000000.mp4"), "{file}");
+}
