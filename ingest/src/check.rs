@@ -5,14 +5,17 @@
 //! Checked: the metadata against the data (episode and frame totals, each episode's length, v3.0's
 //! `dataset_from_index`/`to_index`), `frame_index` and `index` gaps and duplicates, timestamps
 //! (each `1 / fps` after the one before, within LeRobot's tolerance), tasks referenced but not
-//! listed, files missing or unreadable (a data file's footer, a video file), and a version tag that
-//! disagrees with the layout.
+//! listed, features missing from the data or of another shape than `info.json` declares, files
+//! missing or unreadable (a data file's footer, a video file), and a version tag that disagrees
+//! with the layout.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use dpdata_schemas::arrow_util::{read_parquet_columns, to_f64_values, to_i64_values};
-use dpdata_schemas::lerobot::info::CodebaseVersion;
+use dpdata_schemas::arrow_util::{
+    read_parquet_columns, read_parquet_footer, to_f64_values, to_i64_values,
+};
+use dpdata_schemas::lerobot::info::{CodebaseVersion, DEFAULT_COLUMNS};
 use dpdata_schemas::lerobot::LeRobotDataset;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -42,6 +45,8 @@ pub enum FindingKind {
     Timestamp,
     /// A task referenced but not listed.
     Task,
+    /// A feature whose column is missing, or whose values do not fit the shape `info.json` declares.
+    Feature,
     /// A file that is missing.
     MissingFile,
     /// A file that cannot be read (a parquet footer, a damaged page).
@@ -261,6 +266,83 @@ fn total_findings(dataset: &LeRobotDataset) -> Vec<Finding> {
     out
 }
 
+/// The features `info.json` declares against a data file of `rows` rows: each stored in the file
+/// (video features are not), a number feature holding `rows x` its shape's values, an image feature
+/// a struct of bytes and path.
+fn feature_findings(dataset: &LeRobotDataset, path: &Path, at: &At, rows: usize) -> Vec<Finding> {
+    let mut out = Vec::new();
+    let stored: Vec<_> = dataset
+        .info
+        .features
+        .iter()
+        .filter(|f| f.dtype != "video" && !DEFAULT_COLUMNS.iter().any(|(n, _)| *n == f.name))
+        .collect();
+    let numbers: Vec<&str> = stored
+        .iter()
+        .filter(|f| !matches!(f.dtype.as_str(), "image" | "string" | "language"))
+        .map(|f| f.name.as_str())
+        .collect();
+    let batches = match read_parquet_columns(path, &numbers) {
+        Ok(batches) => batches,
+        Err(e) => {
+            out.push(at.error(FindingKind::UnreadableFile, None, None, e.to_string()));
+            return out;
+        }
+    };
+    let schema = match read_parquet_footer(path) {
+        Ok(footer) => footer.schema().clone(),
+        Err(e) => {
+            out.push(at.error(FindingKind::UnreadableFile, None, None, e.to_string()));
+            return out;
+        }
+    };
+    for feature in stored {
+        if schema.field_with_name(&feature.name).is_err() {
+            out.push(at.error(
+                FindingKind::Feature,
+                None,
+                None,
+                format!(
+                    "feature `{}` is declared in info.json but has no column",
+                    feature.name
+                ),
+            ));
+            continue;
+        }
+        if !numbers.contains(&feature.name.as_str()) {
+            continue;
+        }
+        let width: usize = feature.shape.iter().product::<usize>().max(1);
+        let mut count = 0usize;
+        for batch in &batches {
+            let Some(column) = batch.column_by_name(&feature.name) else {
+                continue;
+            };
+            match to_f64_values(column.as_ref(), &feature.name, path) {
+                Ok(values) => count += values.len(),
+                Err(e) => {
+                    out.push(at.error(FindingKind::Feature, None, None, e.to_string()));
+                    count = rows * width;
+                    break;
+                }
+            }
+        }
+        if count != rows * width {
+            out.push(at.error(
+                FindingKind::Feature,
+                None,
+                None,
+                format!(
+                    "feature `{}` holds {count} values for {rows} rows of shape {:?} ({} as \
+                     info.json declares it)",
+                    feature.name, feature.shape, feature.dtype
+                ),
+            ));
+        }
+    }
+    out
+}
+
 /// Statistics missing: LeRobot normalizes with them (dpdata computes its own, so a warning).
 fn stats_findings(dataset: &LeRobotDataset) -> Vec<Finding> {
     let file = match dataset.info.version {
@@ -412,7 +494,7 @@ fn data_file_findings(
                 .collect()
         }
     };
-    let mut out = Vec::new();
+    let mut out = feature_findings(dataset, path, &at, frames.episode_index.len());
     // Each episode's rows in the file, in file order.
     let mut rows: BTreeMap<i64, Vec<usize>> = BTreeMap::new();
     for (row, episode) in frames.episode_index.iter().enumerate() {

@@ -229,3 +229,23 @@ fn our_datasets_and_the_real_g1_check_clean_but_for_its_missing_video() {
     assert_eq!(episode, Some(0));
     assert!(file.ends_with("episode_000000.mp4"), "{file}");
 }
+
+#[test]
+fn a_feature_of_another_shape_than_declared_is_found() {
+    let Some((_dir, root, _)) = written(
+        "a_feature_of_another_shape_than_declared_is_found",
+        "lerobot-v30",
+    ) else {
+        return;
+    };
+    let path = root.join("meta/info.json");
+    let mut info: Value =
+        serde_json::from_slice(&std::fs::read(&path).expect("info")).expect("JSON");
+    info["features"]["observation.state"]["shape"] = serde_json::json!([4]);
+    std::fs::write(&path, serde_json::to_vec(&info).expect("JSON")).expect("write");
+    let (kind, file, episode, _) = the_finding(&root);
+    assert_eq!(
+        (kind.as_str(), file.as_str(), episode),
+        ("feature", "data/chunk-000/file-000.parquet", None)
+    );
+}
