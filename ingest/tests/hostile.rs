@@ -422,6 +422,20 @@ fn lerobot_reader_survives_hostile_files() {
 }
 
 #[test]
+fn lerobot_check_survives_hostile_files() {
+    let template = hostile::lerobot_template();
+    let seeds = template.seeds();
+    let reads = (seeds.len(), (2, 10));
+    folder_smoke(
+        "lerobot_check",
+        hostile::lerobot_check,
+        seeds,
+        reads,
+        "parquet footer: ",
+    );
+}
+
+#[test]
 fn zarr_reader_survives_hostile_files() {
     let template = hostile::zarr_template();
     let mut seeds = template.seeds();

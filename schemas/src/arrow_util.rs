@@ -135,9 +135,7 @@ pub fn read_parquet(path: &Path) -> Result<(Arc<Schema>, Vec<RecordBatch>)> {
 /// needs beside hundreds of per-episode statistics.
 pub fn read_parquet_columns(path: &Path, names: &[&str]) -> Result<Vec<RecordBatch>> {
     use parquet::arrow::ProjectionMask;
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    let builder =
-        ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| Error::parquet(path, e))?;
+    let builder = open_parquet(path)?;
     let roots: Vec<usize> = builder
         .parquet_schema()
         .root_schema()
@@ -159,9 +157,32 @@ pub fn read_parquet_columns(path: &Path, names: &[&str]) -> Result<Vec<RecordBat
 
 /// A parquet file's footer, parsed once for several reads of its rows.
 pub fn read_parquet_footer(path: &Path) -> Result<ArrowReaderMetadata> {
+    crate::parquet_footer::check(path)?;
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    ArrowReaderMetadata::load(&file, ArrowReaderOptions::default())
+    contained(path, || {
+        ArrowReaderMetadata::load(&file, ArrowReaderOptions::default())
+    })?
+    .map_err(|e| Error::parquet(path, e))
+}
+
+/// A reader of the parquet file at `path`, its footer checked first ([`crate::parquet_footer`]).
+fn open_parquet(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<File>> {
+    crate::parquet_footer::check(path)?;
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    contained(path, || ParquetRecordBatchReaderBuilder::try_new(file))?
         .map_err(|e| Error::parquet(path, e))
+}
+
+/// `parse` (the `parquet` crate reading a footer) with a panic turned into an error naming `path`:
+/// the Arrow schema a footer may embed is decoded by `arrow-ipc`, which unwraps what a damaged or
+/// hostile schema leaves out (found by the `lerobot_check` fuzz target).
+fn contained<T>(path: &Path, parse: impl FnOnce() -> T) -> Result<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(parse)).map_err(|_| {
+        Error::format(
+            path,
+            "parquet footer: its embedded Arrow schema is damaged (the parquet crate gave up on it)",
+        )
+    })
 }
 
 /// Reads the rows `rows` of a parquet file (all when `None`; the pages of the others are skipped),
@@ -172,12 +193,12 @@ pub fn read_parquet_rows(
     rows: Option<std::ops::Range<usize>>,
 ) -> Result<(Arc<Schema>, Vec<RecordBatch>)> {
     use parquet::arrow::arrow_reader::{RowSelection, RowSelector};
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
     let mut builder = match footer {
-        Some(footer) => ParquetRecordBatchReaderBuilder::new_with_metadata(file, footer.clone()),
-        None => {
-            ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| Error::parquet(path, e))?
+        Some(footer) => {
+            let file = File::open(path).map_err(|e| Error::io(path, e))?;
+            ParquetRecordBatchReaderBuilder::new_with_metadata(file, footer.clone())
         }
+        None => open_parquet(path)?,
     };
     let schema = builder.schema().clone();
     if let Some(rows) = rows {

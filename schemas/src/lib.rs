@@ -21,6 +21,7 @@ pub mod limits;
 pub mod log_config;
 pub mod manifest;
 pub mod modes;
+pub mod parquet_footer;
 pub mod path_spec;
 pub mod planar;
 pub mod pusht;

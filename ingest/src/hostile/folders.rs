@@ -165,6 +165,25 @@ pub fn lerobot(data: &[u8]) -> Result<Outcome, String> {
     })
 }
 
+/// A LeRobot dataset (the template with one file replaced) through `dpdata check`: its episodes and
+/// frames when it finds no error, else the first error's message.
+pub fn lerobot_check(data: &[u8]) -> Result<Outcome, String> {
+    lerobot_template().with_input(data, |root| {
+        let report = crate::check::check(root);
+        match report
+            .findings
+            .iter()
+            .find(|f| f.severity == crate::check::Severity::Error)
+        {
+            Some(error) => Err(error.message.clone()),
+            None => Ok(Outcome {
+                read: report.episodes as u64,
+                decoded: report.frames as u64,
+            }),
+        }
+    })
+}
+
 /// Every episode of `source`, with all its arrays: episodes read and frames built.
 fn read_all(source: &dyn ArraySource) -> Result<Outcome, String> {
     let needed: Vec<String> = source.arrays().into_iter().map(|a| a.name).collect();

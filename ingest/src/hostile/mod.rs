@@ -5,7 +5,7 @@
 
 mod folders;
 
-pub use folders::{lerobot, lerobot_template, zarr, zarr_template, Template};
+pub use folders::{lerobot, lerobot_check, lerobot_template, zarr, zarr_template, Template};
 
 use std::collections::BTreeMap;
 use std::path::Path;
