@@ -168,6 +168,7 @@ fn keep_going_leaves_out_the_g1_episode_without_its_video() {
     assert_eq!(failed.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("episode 0:"), "{stderr}");
     assert!(stderr.contains("--keep-going"), "{stderr}");
+    assert!(stderr.contains("dpdata check"), "{stderr}");
     assert!(!out.exists());
 
     let report = json(&dpdata_ok(&[

@@ -154,7 +154,8 @@ impl ArraySource for LeRobotSource {
                             &dataset.root,
                             format!(
                                 "episode {episode}: {e} (--keep-going leaves out the episodes \
-                                 that cannot be read and keeps the rest)"
+                                 that cannot be read and keeps the rest; `dpdata check` lists \
+                                 every problem of the dataset)"
                             ),
                         ));
                     }
