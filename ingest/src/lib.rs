@@ -21,5 +21,5 @@ pub mod source;
 
 pub use error::{Error, Result};
 pub use kind::SourceKind;
-pub use pipeline::{ingest, IngestRequest};
+pub use pipeline::{check_input, ingest, EpisodeWindows, IngestRequest, InputCheck};
 pub use report::{IngestReport, InputReport, SkippedInput};

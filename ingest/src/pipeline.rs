@@ -197,6 +197,95 @@ fn array_episodes(
     Ok(())
 }
 
+/// What a config makes of one input, its frames unread (`dpdata config check --input`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct InputCheck {
+    /// The input.
+    pub path: String,
+    /// The inputs it stands for (a folder of logs: its files).
+    pub files: usize,
+    /// Its kind (the first file's, for a folder of logs).
+    pub kind: &'static str,
+    /// The features the config maps it to (a dataset input's in dataset order, a log's by name).
+    pub features: Vec<String>,
+    /// Its episodes and their chunk rows, when its metadata says (a dataset input; logs are cut
+    /// into episodes as they are read).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub episodes: Option<EpisodeWindows>,
+}
+
+/// A dataset input's episodes against the config's window.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct EpisodeWindows {
+    /// Episodes.
+    pub count: usize,
+    /// Frames of the longest.
+    pub longest: usize,
+    /// Chunk rows the config's window cuts from them.
+    pub chunk_rows: usize,
+}
+
+/// Opens `path` as an ingest with `config` would (the mapping planned against its arrays or its
+/// first log's topics) and, for a dataset input, counts the chunk rows the window cuts from its
+/// episodes: a window longer than every episode is an error naming `chunks.pred_horizon`.
+pub fn check_input(path: &Path, kind: Option<SourceKind>, config: &Config) -> Result<InputCheck> {
+    config.validate()?;
+    // A folder of logs stands for its files, as in an ingest: the plan is the first one's.
+    let files = expand_inputs(&[path.to_path_buf()], kind)?;
+    let first = files
+        .first()
+        .ok_or_else(|| Error::input(path, "no inputs in this folder"))?;
+    let input = prepare(first, kind, config, &mut None)?;
+    let episodes = match &input.opened {
+        Opened::Arrays(source) => {
+            let lengths = source.episode_lengths();
+            let c = &config.chunks;
+            // diffusion_policy's windows: To - 1 frames padded before, Ta - 1 after, each at most
+            // Tp - 1 (schemas::chunk::sampler::create_indices, counted here).
+            let tp = c.pred_horizon;
+            let (before, after) = (
+                (c.obs_horizon - 1).min(tp - 1),
+                (c.action_horizon - 1).min(tp - 1),
+            );
+            let chunk_rows = lengths
+                .iter()
+                .map(|l| (l + before + after + 1).saturating_sub(tp))
+                .sum();
+            let longest = lengths.iter().copied().max().unwrap_or(0);
+            if chunk_rows == 0 && longest > 0 {
+                return Err(dpdata_schemas::Error::config(
+                    "chunks.pred_horizon",
+                    format!(
+                        "a window of {tp} frames ({} padded before, {} after) is longer than \
+                         every episode of {} (the longest has {longest} frames): no chunk rows",
+                        before,
+                        after,
+                        path.display()
+                    ),
+                )
+                .into());
+            }
+            Some(EpisodeWindows {
+                count: lengths.len(),
+                longest,
+                chunk_rows,
+            })
+        }
+        Opened::Log(_) => None,
+    };
+    Ok(InputCheck {
+        path: path.display().to_string(),
+        files: files.len(),
+        kind: input.kind.as_str(),
+        // A log's features take their sizes from its messages when it is read: by the config's names.
+        features: match input.opened {
+            Opened::Arrays(_) => input.spec.features.iter().map(|f| f.name.clone()).collect(),
+            Opened::Log(_) => config.features.keys().cloned().collect(),
+        },
+        episodes,
+    })
+}
+
 /// Ingests every input into one dataset at `request.out` (written aside, then renamed into place).
 pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
     if request.inputs.is_empty() {

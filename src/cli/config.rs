@@ -91,7 +91,7 @@ pub fn show(file: Option<&Path>, augment: bool) -> anyhow::Result<()> {
 }
 
 /// Validates a config file.
-pub fn check(file: &Path, json: bool) -> anyhow::Result<()> {
+pub fn check(file: &Path, input: Option<&Path>, json: bool) -> anyhow::Result<()> {
     if is_mode_rule_file(file) {
         let rule = ModeRule::read(file)?;
         if json {
@@ -104,18 +104,48 @@ pub fn check(file: &Path, json: bool) -> anyhow::Result<()> {
         }
         return Ok(());
     }
-    let (kind, hash) = if is_augment_file(file) {
-        ("augment", AugmentConfig::load(file)?.hash())
+    let (kind, hash, against) = if is_augment_file(file) {
+        if input.is_some() {
+            anyhow::bail!(
+                "--input checks a dpdata.toml against an input; {} is an augment config",
+                file.display()
+            );
+        }
+        ("augment", AugmentConfig::load(file)?.hash(), None)
     } else {
-        ("ingest", Config::load(file)?.hash())
+        let config = Config::load(file)?;
+        let against = input
+            .map(|path| dpdata_ingest::check_input(path, None, &config))
+            .transpose()?;
+        ("ingest", config.hash(), against)
     };
     if json {
         println!(
             "{}",
-            serde_json::json!({ "ok": true, "file": file.display().to_string(), "kind": kind, "config_hash": hash })
+            serde_json::json!({ "ok": true, "file": file.display().to_string(), "kind": kind, "config_hash": hash, "input": against })
         );
     } else {
         println!("{}: ok ({kind} config)", file.display());
+        if let Some(input) = against {
+            let episodes = input.episodes.map_or(
+                format!(
+                    "{} files; episodes are cut as the logs are read",
+                    input.files
+                ),
+                |e| {
+                    format!(
+                        "{} episodes, the longest {} frames: {} chunk rows",
+                        e.count, e.longest, e.chunk_rows
+                    )
+                },
+            );
+            println!(
+                "  {} ({}): {}; {episodes}",
+                input.path,
+                input.kind,
+                input.features.join(", ")
+            );
+        }
     }
     Ok(())
 }

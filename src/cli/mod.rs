@@ -154,6 +154,10 @@ enum ConfigAction {
     Check {
         /// The config file.
         file: PathBuf,
+        /// Also check it against this input (a dpdata.toml): its mapping planned against the
+        /// input's arrays or first log, and a dataset input's episodes against the window.
+        #[arg(long)]
+        input: Option<PathBuf>,
         /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
@@ -217,8 +221,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             action: ConfigAction::Show { file, augment },
         } => config::show(file.as_deref(), augment),
         Command::Config {
-            action: ConfigAction::Check { file, json },
-        } => config::check(&file, json),
+            action: ConfigAction::Check { file, input, json },
+        } => config::check(&file, input.as_deref(), json),
         Command::SampleData {
             out,
             format,

@@ -283,3 +283,76 @@ fn a_window_longer_than_every_episode_says_no_rows() {
         assert!(stderr.contains("1..=1000"), "{stderr}");
     }
 }
+
+#[test]
+fn config_check_against_an_input_counts_its_windows() {
+    let Some(python) = python("config_check_against_an_input_counts_its_windows") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    // make_inputs.py's episodes: 23, 17 and 30 frames.
+    let input = crate::common::make_input(&python, "lerobot-v30", dir.path());
+    let file = dir.path().join("dpdata.toml");
+    std::fs::write(&file, "[chunks]\npred_horizon = 16\n").expect("config");
+    let report = crate::common::json(&dpdata_ok(&[
+        "config",
+        "check",
+        s(&file),
+        "--input",
+        s(&input),
+        "--json",
+    ]));
+    let episodes = &report["input"]["episodes"];
+    assert_eq!(
+        (episodes["count"].as_u64(), episodes["longest"].as_u64()),
+        (Some(3), Some(30))
+    );
+    // Each episode of L frames gives L + 1 + 7 + 1 - 16 windows (To - 1 = 1 padded before,
+    // Ta - 1 = 7 after), as ingest cuts them.
+    assert_eq!(episodes["chunk_rows"], 16 + 10 + 23);
+    let out = dir.path().join("out");
+    let ingested = crate::common::ingest_json(&input, Some(&file), &out);
+    assert_eq!(ingested["chunk_rows"], episodes["chunk_rows"]);
+    assert_eq!(report["input"]["kind"], "lerobot");
+
+    std::fs::write(&file, "[chunks]\npred_horizon = 39\n").expect("config");
+    let refused = crate::common::dpdata(&["config", "check", s(&file), "--input", s(&input)]);
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(refused.status.code(), Some(1), "{stderr}");
+    for needle in [
+        "chunks.pred_horizon",
+        "39 frames",
+        "the longest has 30 frames",
+        "no chunk rows",
+    ] {
+        assert!(stderr.contains(needle), "lacks {needle}: {stderr}");
+    }
+    // A folder of logs: the mapping planned against the first, the files counted.
+    let logs = dir.path().join("logs");
+    dpdata_ok(&["sample-data", "--out", s(&logs), "--episodes", "2"]);
+    let preset = root().join("presets/sample.toml");
+    let report = crate::common::json(&dpdata_ok(&[
+        "config",
+        "check",
+        s(&preset),
+        "--input",
+        s(&logs),
+        "--json",
+    ]));
+    assert_eq!(report["input"]["files"], 2);
+    assert_eq!(report["input"]["kind"], "mcap");
+    assert_eq!(
+        report["input"]["features"],
+        serde_json::json!(["action", "observation.image", "observation.state"])
+    );
+    // The mapping is planned against the input: a feature it cannot give is named.
+    std::fs::write(
+        &file,
+        "[features.\"observation.state\"]\narray = \"nowhere\"\n",
+    )
+    .expect("config");
+    let unmapped = crate::common::dpdata(&["config", "check", s(&file), "--input", s(&input)]);
+    let stderr = String::from_utf8_lossy(&unmapped.stderr);
+    assert_eq!(unmapped.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("nowhere"), "{stderr}");
+}

@@ -89,6 +89,10 @@ impl ArraySource for LeRobotSource {
         self.dataset.episodes.len()
     }
 
+    fn episode_lengths(&self) -> Vec<usize> {
+        self.dataset.episodes.iter().map(|e| e.length).collect()
+    }
+
     fn episodes(
         &self,
         index: usize,

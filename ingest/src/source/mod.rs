@@ -48,6 +48,8 @@ pub trait ArraySource: Send + Sync {
     fn warnings(&self) -> Vec<String>;
     /// Episodes it holds, empty ones included.
     fn episode_count(&self) -> usize;
+    /// Each episode's frames, as its metadata says (before anything is read).
+    fn episode_lengths(&self) -> Vec<usize>;
     /// Every episode with frames among `range` (all when `None`; source episode indices), its
     /// `needed` arrays read, built by `build` in parallel batches and handed to `sink` in order
     /// (input `index` goes into each origin); returns what was left out (empty episodes over the

@@ -376,6 +376,13 @@ impl ArraySource for ZarrSource {
         self.episode_ends.len()
     }
 
+    fn episode_lengths(&self) -> Vec<usize> {
+        self.episode_ranges()
+            .iter()
+            .map(|(start, end)| end.saturating_sub(*start) as usize)
+            .collect()
+    }
+
     fn episodes(
         &self,
         index: usize,
