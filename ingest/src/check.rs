@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use dpdata_schemas::arrow_util::{
     read_parquet_columns, read_parquet_footer, to_f64_values, to_i64_values,
 };
-use dpdata_schemas::lerobot::info::{CodebaseVersion, DEFAULT_COLUMNS};
+use dpdata_schemas::lerobot::info::{CodebaseVersion, FeatureInfo, DEFAULT_COLUMNS};
 use dpdata_schemas::lerobot::LeRobotDataset;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -269,26 +269,15 @@ fn total_findings(dataset: &LeRobotDataset) -> Vec<Finding> {
 /// The features `info.json` declares against a data file of `rows` rows: each stored in the file
 /// (video features are not), a number feature holding `rows x` its shape's values, an image feature
 /// a struct of bytes and path.
-fn feature_findings(dataset: &LeRobotDataset, path: &Path, at: &At, rows: usize) -> Vec<Finding> {
+fn feature_findings(
+    dataset: &LeRobotDataset,
+    path: &Path,
+    at: &At,
+    batches: &[arrow::array::RecordBatch],
+    rows: usize,
+) -> Vec<Finding> {
     let mut out = Vec::new();
-    let stored: Vec<_> = dataset
-        .info
-        .features
-        .iter()
-        .filter(|f| f.dtype != "video" && !DEFAULT_COLUMNS.iter().any(|(n, _)| *n == f.name))
-        .collect();
-    let numbers: Vec<&str> = stored
-        .iter()
-        .filter(|f| !matches!(f.dtype.as_str(), "image" | "string" | "language"))
-        .map(|f| f.name.as_str())
-        .collect();
-    let batches = match read_parquet_columns(path, &numbers) {
-        Ok(batches) => batches,
-        Err(e) => {
-            out.push(at.error(FindingKind::UnreadableFile, None, None, e.to_string()));
-            return out;
-        }
-    };
+    let (stored, numbers) = stored_features(dataset);
     let schema = match read_parquet_footer(path) {
         Ok(footer) => footer.schema().clone(),
         Err(e) => {
@@ -314,7 +303,7 @@ fn feature_findings(dataset: &LeRobotDataset, path: &Path, at: &At, rows: usize)
         }
         let width: usize = feature.shape.iter().product::<usize>().max(1);
         let mut count = 0usize;
-        for batch in &batches {
+        for batch in batches {
             let Some(column) = batch.column_by_name(&feature.name) else {
                 continue;
             };
@@ -341,6 +330,23 @@ fn feature_findings(dataset: &LeRobotDataset, path: &Path, at: &At, rows: usize)
         }
     }
     out
+}
+
+/// The features a data file stores (all but video and the default columns), and of those the
+/// number features, whose values are read.
+fn stored_features(dataset: &LeRobotDataset) -> (Vec<&FeatureInfo>, Vec<&str>) {
+    let stored: Vec<&FeatureInfo> = dataset
+        .info
+        .features
+        .iter()
+        .filter(|f| f.dtype != "video" && !DEFAULT_COLUMNS.iter().any(|(n, _)| *n == f.name))
+        .collect();
+    let numbers = stored
+        .iter()
+        .filter(|f| !matches!(f.dtype.as_str(), "image" | "string" | "language"))
+        .map(|f| f.name.as_str())
+        .collect();
+    (stored, numbers)
 }
 
 /// Statistics missing: LeRobot normalizes with them (dpdata computes its own, so a warning).
@@ -370,17 +376,21 @@ struct Frames {
     task_index: Option<Vec<i64>>,
 }
 
-fn read_frames(path: &Path) -> dpdata_schemas::Result<Frames> {
-    let batches = read_parquet_columns(
-        path,
-        &[
-            "episode_index",
-            "frame_index",
-            "index",
-            "timestamp",
-            "task_index",
-        ],
-    )?;
+/// The per-frame columns of the data file at `path`, and the batches read with them, which also
+/// hold the `numbers` features: the file's pages are read once.
+fn read_frames(
+    path: &Path,
+    numbers: &[&str],
+) -> dpdata_schemas::Result<(Frames, Vec<arrow::array::RecordBatch>)> {
+    let mut columns = vec![
+        "episode_index",
+        "frame_index",
+        "index",
+        "timestamp",
+        "task_index",
+    ];
+    columns.extend_from_slice(numbers);
+    let batches = read_parquet_columns(path, &columns)?;
     let mut frames = Frames {
         episode_index: Vec::new(),
         frame_index: Vec::new(),
@@ -405,7 +415,7 @@ fn read_frames(path: &Path) -> dpdata_schemas::Result<Frames> {
             _ => frames.task_index = None,
         }
     }
-    Ok(frames)
+    Ok((frames, batches))
 }
 
 /// The data and video files of every episode, each read once (the files in parallel).
@@ -479,8 +489,8 @@ fn data_file_findings(
             })
             .collect();
     }
-    let frames = match read_frames(path) {
-        Ok(frames) => frames,
+    let (frames, batches) = match read_frames(path, &stored_features(dataset).1) {
+        Ok(read) => read,
         Err(e) => {
             return entries
                 .map(|entry| {
@@ -494,7 +504,7 @@ fn data_file_findings(
                 .collect()
         }
     };
-    let mut out = feature_findings(dataset, path, &at, frames.episode_index.len());
+    let mut out = feature_findings(dataset, path, &at, &batches, frames.episode_index.len());
     // Each episode's rows in the file, in file order.
     let mut rows: BTreeMap<i64, Vec<usize>> = BTreeMap::new();
     for (row, episode) in frames.episode_index.iter().enumerate() {
