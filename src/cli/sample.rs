@@ -7,6 +7,8 @@ use dpdata_schemas::sample_task::{Mode, SampleTask};
 use dpdata_train::policy::Sampled;
 use dpdata_train::Policy;
 
+use super::embed::Instructor;
+
 /// Arguments of `dpdata sample`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -38,6 +40,9 @@ pub struct Args {
     /// Seed of the initial noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// The instruction the policy follows (runs trained with --text-encoder).
+    #[arg(long)]
+    pub task: Option<String>,
     /// Also say which way around the obstacle each chunk goes (datasets of `dpdata sample-data`).
     #[arg(long)]
     pub sample_task: bool,
@@ -51,7 +56,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(args.n > 0, "--n must be at least 1");
     let (policy, sampled, at, inference) = match (&args.dataset, &args.obs) {
         (Some(dataset), _) => {
-            let (policy, data) = Policy::load_with_data(&args.run, dataset)?;
+            let (mut policy, data) = Policy::load_with_data(&args.run, dataset)?;
+            Instructor::for_policy(&policy)?.follow(&mut policy, args.task.as_deref())?;
             let frames = policy.dataset_frames(dataset)?;
             let inference = policy.inference(args.ddpm, args.steps);
             let sampled = policy.sample_modes_at(
@@ -65,7 +71,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             (policy, sampled, at, inference)
         }
         (None, Some(obs)) => {
-            let policy = Policy::load(&args.run)?;
+            let mut policy = Policy::load(&args.run)?;
+            Instructor::for_policy(&policy)?.follow(&mut policy, args.task.as_deref())?;
             let rows: Vec<Vec<f64>> = serde_json::from_str(obs)
                 .map_err(|e| anyhow::anyhow!("--obs: not JSON rows of numbers ({e})"))?;
             let cond = policy.normalize_history(&rows)?;

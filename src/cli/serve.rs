@@ -11,6 +11,10 @@
 //! An image-conditioned run takes the `observation` form, each step also holding every camera the
 //! run looks through by its feature name: `{"png": "<base64 PNG>"}` or `{"shape": [H, W, C],
 //! "bytes": "<base64 HWC uint8>"}`, the size the camera's frames had in the training data.
+//!
+//! A run trained with instructions (`--text-encoder`) follows the request's `"task": "..."`, or
+//! `--task` when the request names none; a new instruction is embedded once and kept until another
+//! comes.
 
 use std::io::{BufRead, Write};
 use std::path::PathBuf;
@@ -20,6 +24,8 @@ use dpdata_schemas::images;
 use dpdata_train::run::CameraInput;
 use dpdata_train::Policy;
 use serde_json::{json, Value};
+
+use super::embed::Instructor;
 
 /// Arguments of `dpdata serve`.
 #[derive(Debug, clap::Args)]
@@ -32,6 +38,9 @@ pub struct Args {
     /// Seed of the first request's noise (request i uses seed + i unless it names one).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// The instruction of requests that name none (runs trained with --text-encoder).
+    #[arg(long)]
+    pub task: Option<String>,
 }
 
 fn numbers(value: &Value, what: &str) -> Result<Vec<f64>, String> {
@@ -170,12 +179,26 @@ fn observation_rows(policy: &Policy, request: &Value) -> Result<Vec<Vec<f64>>, S
         .collect()
 }
 
-fn answer(policy: &Policy, args: &Args, line: &str, index: u64) -> Value {
+fn answer(
+    (policy, instructor): (&mut Policy, &mut Instructor),
+    args: &Args,
+    line: &str,
+    index: u64,
+) -> Value {
     let request: Value = match serde_json::from_str(line) {
         Ok(v) => v,
         Err(e) => return json!({ "error": format!("not JSON: {e}") }),
     };
     let id = request.get("id").cloned().unwrap_or(Value::Null);
+    let task = match request.get("task") {
+        None | Some(Value::Null) => args.task.as_deref(),
+        Some(Value::String(task)) => Some(task.as_str()),
+        Some(_) => return json!({ "id": id, "error": "`task` is not a string" }),
+    };
+    if let Err(e) = instructor.follow(policy, task) {
+        return json!({ "id": id, "error": e.to_string() });
+    }
+    let policy = &*policy;
     let seed = request
         .get("seed")
         .and_then(Value::as_u64)
@@ -204,7 +227,9 @@ fn answer(policy: &Policy, args: &Args, line: &str, index: u64) -> Value {
 
 /// Runs `dpdata serve` until stdin closes.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let policy = Policy::load(&args.run)?;
+    let mut policy = Policy::load(&args.run)?;
+    let mut instructor = Instructor::for_policy(&policy)?;
+    instructor.follow(&mut policy, args.task.as_deref())?;
     let spec = &policy.run.spec;
     eprintln!(
         "serving {}: send the last {} observations ({}) per line, get {} actions back",
@@ -234,7 +259,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if text.trim().is_empty() {
                 continue;
             }
-            answer(&policy, &args, &text, at)
+            answer((&mut policy, &mut instructor), &args, &text, at)
         } else {
             json!({ "error": format!(
                 "request line over {MAX_REQUEST_BYTES} bytes (send camera frames as base64 PNG)"

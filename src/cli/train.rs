@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use dpdata_train::fusion::{FusionMode, FusionSettings};
 use dpdata_train::objective::Objective;
 use dpdata_train::optim::AdamWConfig;
 use dpdata_train::run::{SamplingDefaults, TrainSettings, VisionSettings};
@@ -118,6 +119,26 @@ pub struct Args {
     /// torchvision's parameters) or `jitter:brightness=0.2,contrast=0.2,saturation=0.2`.
     #[arg(long, requires = "encoder")]
     pub augment: Vec<String>,
+    /// Condition on each episode's instruction (its task in meta/tasks), embedded once per
+    /// distinct instruction: `minilm` (all-MiniLM-L6-v2, 384-d), `wordllama` (256-d), both frozen
+    /// and installed by `make text-encoders`, or `table` (a learned row per task of the dataset,
+    /// which knows no other instruction).
+    #[arg(long)]
+    pub text_encoder: Option<String>,
+    /// How the observation and the instruction reach the U-Net: `concat` (side by side in the
+    /// global condition, the default without an instruction) or `pooled` (each projected to a
+    /// token, fused by self-attention and averaged; the default with one).
+    #[arg(long, value_enum)]
+    pub fusion: Option<FusionArg>,
+    /// The fusion's token width d [default: 256].
+    #[arg(long)]
+    pub fusion_width: Option<usize>,
+    /// The fusion's attention heads, dividing its width [default: 4].
+    #[arg(long)]
+    pub fusion_heads: Option<usize>,
+    /// The fusion's self-attention layers [default: 1].
+    #[arg(long)]
+    pub fusion_layers: Option<usize>,
     /// Steps between log lines with the validation loss.
     #[arg(long, default_value_t = 100)]
     pub log_every: usize,
@@ -159,8 +180,23 @@ struct TrainFile {
     crop: Option<[usize; 2]>,
     #[serde(default)]
     augment: Vec<String>,
+    text_encoder: Option<String>,
+    fusion: Option<FusionArg>,
+    fusion_width: Option<usize>,
+    fusion_heads: Option<usize>,
+    fusion_layers: Option<usize>,
     #[serde(default)]
     sampling: SamplingDefaults,
+}
+
+/// `--fusion` values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FusionArg {
+    /// Side by side in the global condition (diffusion_policy's `obs_as_global_cond`).
+    Concat,
+    /// Tokens fused by self-attention, averaged into the global condition.
+    Pooled,
 }
 
 /// `--encoder` values.
@@ -245,6 +281,37 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.augment.clone()
         },
     });
+    let text_encoder = args.text_encoder.clone().or(file.text_encoder);
+    let (text, embedder) = match &text_encoder {
+        Some(name) => {
+            let (settings, embedder) = super::embed::open_encoder(name)?;
+            (Some(settings), embedder)
+        }
+        None => (None, None),
+    };
+    let shape = (
+        args.fusion_width.or(file.fusion_width),
+        args.fusion_heads.or(file.fusion_heads),
+        args.fusion_layers.or(file.fusion_layers),
+    );
+    let fusion = match args.fusion.or(file.fusion) {
+        Some(FusionArg::Pooled) => true,
+        Some(FusionArg::Concat) => false,
+        None => text.is_some(),
+    };
+    anyhow::ensure!(
+        fusion || shape == (None, None, None),
+        "--fusion-width, --fusion-heads and --fusion-layers shape the `pooled` fusion; this run's is `concat`"
+    );
+    let fusion = fusion.then(|| {
+        let default = FusionSettings::default();
+        FusionSettings {
+            mode: FusionMode::Pooled,
+            width: shape.0.unwrap_or(default.width),
+            heads: shape.1.unwrap_or(default.heads),
+            layers: shape.2.unwrap_or(default.layers),
+        }
+    });
     let options = TrainOptions {
         settings: TrainSettings {
             preset: args
@@ -271,6 +338,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             },
             val_ratio: args.val_ratio.or(file.val_ratio).unwrap_or(0.02),
             vision,
+            text,
+            fusion,
         },
         objective,
         log_every: args.log_every,
@@ -279,6 +348,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         stop_at: args.stop_at,
         minutes,
         sampling: file.sampling,
+        embedder,
     };
     let summary = dpdata_train::train(&args.dataset, &args.out, &options)?;
     let last = summary.run.history.last();

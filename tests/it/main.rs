@@ -11,6 +11,7 @@ mod common;
 mod confine;
 mod episodes;
 mod hostile;
+mod language;
 mod lerobot;
 mod logs;
 mod mcap;

@@ -10,7 +10,7 @@ use crate::common::{root, skip};
 
 /// The installed encoder of `kind` (`make text-encoders`), or `None` after recording a skip. Under
 /// CI, where `make test` installs both, a missing one fails the test.
-fn encoder(test: &str, kind: EncoderKind) -> Option<TextEncoder> {
+pub fn encoder(test: &str, kind: EncoderKind) -> Option<TextEncoder> {
     match TextEncoder::open(kind) {
         Ok(encoder) => Some(encoder),
         Err(error @ Error::Missing { .. }) => {

@@ -378,7 +378,7 @@ fn a_train_config_sets_the_shape_and_sampling_and_flags_win_over_it() {
     assert!(!other.status.success());
     assert!(
         String::from_utf8_lossy(&other.stderr)
-            .contains("needs the same dataset chunks, network (preset and shape)"),
+            .contains("needs the same dataset chunks, tasks, network (preset and shape"),
         "{}",
         String::from_utf8_lossy(&other.stderr)
     );

@@ -153,6 +153,14 @@ pub enum Error {
         /// The run's action width.
         action_dim: usize,
     },
+    /// An instruction a run cannot be conditioned on.
+    #[error("instruction {task:?}: {reason}")]
+    Instruction {
+        /// The instruction, as given.
+        task: String,
+        /// Why, naming the fix where known.
+        reason: String,
+    },
     /// gym-pusht (embedded Python) could not be loaded or raised an error.
     #[error("gym-pusht failed: {0}")]
     Simulator(String),

@@ -9,7 +9,8 @@
 //! EMA (`optim`), seeded chunk batches (`data`), the loop and its checkpoints (`trainer`, `run`),
 //! sampling and serving (`policy`), closed-loop evaluation in the sample task (`rollout`), and the
 //! image encoder of image-conditioned policies (`vision`: ResNet-18-GN or a small backbone, spatial
-//! softmax, on the same plain buffers and products).
+//! softmax, on the same plain buffers and products), the instruction as a third input
+//! (`instruction`) and the fusion of the inputs by self-attention (`fusion`).
 //! candle is the checkpoint and tensor layer (safetensors load and save in `weights`, `run`); no
 //! candle op runs in train, sample or serve.
 //!
@@ -26,6 +27,7 @@ mod fused;
 pub mod fusion;
 mod heap;
 pub mod infer;
+pub mod instruction;
 mod kernels;
 #[cfg(any(test, feature = "reference"))]
 pub mod layers;

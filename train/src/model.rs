@@ -1,7 +1,9 @@
-//! The network a run trains ([`Model`]): the U-Net on the stacked low-dim state, or the cameras'
-//! encoders and the U-Net ([`ImageConditionedNet`]), behind one forward and backward pass.
+//! The network a run trains ([`Model`]): the U-Net on the stacked low-dim state, the cameras'
+//! encoders and the U-Net ([`ImageConditionedNet`]), or either with an instruction or a fusion
+//! ([`FusedNet`]), behind one forward and backward pass.
 
-use crate::error::Result;
+use crate::error::{Error, Result};
+use crate::fusion::{FusedInput, FusedNet, FusedTape, TextRows};
 use crate::net::{NetInput, Network, Tape};
 use crate::run::RunFile;
 use crate::spec::ParamLayout;
@@ -14,6 +16,8 @@ pub(crate) enum Model {
     State(Network),
     /// Conditioned on camera frames and the low-dim state.
     Image(ImageConditionedNet),
+    /// Conditioned on the observation and the instruction, or through a fusion.
+    Fused(Box<FusedNet>),
 }
 
 /// What [`Model::forward`] keeps for [`Model::backward`].
@@ -21,11 +25,23 @@ pub(crate) enum Model {
 pub(crate) enum ModelTape {
     State(Tape),
     Image(ImageTape),
+    Fused(FusedTape),
+}
+
+/// A model's inputs besides the noisy chunk and its step: each camera's prepared frames (none for
+/// a state-only model) and each row's instruction.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Observed<'a> {
+    pub frames: &'a [&'a [f32]],
+    pub text: TextRows<'a>,
 }
 
 impl Model {
     /// The network `run` describes.
     pub(crate) fn for_run(run: &RunFile) -> Result<Model> {
+        if let Some(net) = run.fused_network()? {
+            return Ok(Model::Fused(Box::new(net)));
+        }
         Ok(match run.image_network()? {
             Some(net) => Model::Image(net),
             None => Model::State(Network::new(&run.model)?),
@@ -37,17 +53,25 @@ impl Model {
         match self {
             Model::State(net) => net.layout(),
             Model::Image(net) => net.layout(),
+            Model::Fused(net) => net.layout(),
         }
     }
 
-    /// The prediction for `input`, whose `global_cond` is the stacked normalized low-dim state;
-    /// `frames` holds each camera's prepared frames (empty for a state-only model).
+    /// The prediction for `input`, whose `global_cond` is the stacked normalized low-dim state,
+    /// and `observed`.
     pub(crate) fn forward(
         &self,
         params: &[f32],
         input: &NetInput,
-        frames: &[&[f32]],
+        observed: Observed,
     ) -> Result<(Vec<f32>, ModelTape)> {
+        if !matches!(self, Model::Fused(_)) && observed.text != TextRows::None {
+            return Err(Error::Setting {
+                name: "instructions",
+                value: "given".into(),
+                reason: "to a network that reads none".into(),
+            });
+        }
         match self {
             Model::State(net) => {
                 let (out, tape) = net.forward(params, input)?;
@@ -57,7 +81,7 @@ impl Model {
                 let (out, tape) = net.forward(
                     params,
                     &ImageInput {
-                        frames,
+                        frames: observed.frames,
                         low_dim: input.global_cond,
                         sample: input.sample,
                         timesteps: input.timesteps,
@@ -65,6 +89,20 @@ impl Model {
                     },
                 )?;
                 Ok((out, ModelTape::Image(tape)))
+            }
+            Model::Fused(net) => {
+                let (out, tape) = net.forward(
+                    params,
+                    &FusedInput {
+                        frames: observed.frames,
+                        low_dim: input.global_cond,
+                        text: observed.text,
+                        sample: input.sample,
+                        timesteps: input.timesteps,
+                        horizon: input.horizon,
+                    },
+                )?;
+                Ok((out, ModelTape::Fused(tape)))
             }
         }
     }
@@ -79,6 +117,7 @@ impl Model {
         match (self, tape) {
             (Model::State(net), ModelTape::State(tape)) => net.backward(params, tape, dout),
             (Model::Image(net), ModelTape::Image(tape)) => net.backward(params, tape, dout),
+            (Model::Fused(net), ModelTape::Fused(tape)) => net.backward(params, tape, dout),
             _ => unreachable!("a tape is only made by its own model's forward pass"),
         }
     }

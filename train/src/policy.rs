@@ -9,7 +9,9 @@ use dpdata_schemas::rng::Rng;
 
 use crate::data::ChunkData;
 use crate::error::{Error, Result};
+use crate::fusion::{FusedNet, TextRows};
 use crate::infer::InferenceUnet;
+use crate::instruction::{Embed, TextSettings};
 use crate::objective::{normal, Objective};
 use crate::run::{self, CameraInput, RunFile};
 use crate::schedule::{NoiseSchedule, Sampler};
@@ -47,13 +49,31 @@ pub struct Sampled {
     pub spread: Vec<Vec<f64>>,
 }
 
-/// The cameras' part of an image-conditioned policy: the encoders (with the U-Net they feed, over
-/// the run's EMA weights) and each camera's centre crop.
+/// The networks before the U-Net of a policy whose condition is more than its state.
 #[derive(Debug)]
-struct Vision {
-    net: ImageConditionedNet,
+enum Conditioner {
+    /// The cameras' encoders.
+    Image(Box<ImageConditionedNet>),
+    /// The observation and the instruction, fused or side by side.
+    Fused(Box<FusedNet>),
+}
+
+/// The encoders' part of a policy (with the U-Net they feed, over the run's EMA weights) and each
+/// camera's centre crop.
+#[derive(Debug)]
+struct Encoders {
+    net: Conditioner,
     params: Vec<f32>,
     crops: Vec<FrameAugment>,
+}
+
+/// The instruction a policy follows, as its network reads it.
+#[derive(Debug, Clone, PartialEq)]
+enum Instruction {
+    /// A frozen encoder's vector.
+    Vector(Vec<f32>),
+    /// A row of the run's table.
+    Task(usize),
 }
 
 /// A run loaded for sampling.
@@ -63,7 +83,8 @@ pub struct Policy {
     pub run: RunFile,
     unet: InferenceUnet,
     schedule: NoiseSchedule,
-    vision: Option<Vision>,
+    encoders: Option<Encoders>,
+    instruction: Option<Instruction>,
 }
 
 impl Policy {
@@ -73,9 +94,17 @@ impl Policy {
         let weights = run::load_ema(run_dir, &run)?;
         let unet = InferenceUnet::new(&run.model, &weights)?;
         let schedule = NoiseSchedule::squaredcos_cap_v2(run.diffusion_steps);
-        let vision = match run.image_network()? {
-            Some(net) => Some(Vision {
-                params: weights.flatten(net.layout())?,
+        let net = match (run.fused_network()?, run.image_network()?) {
+            (Some(net), _) => Some(Conditioner::Fused(Box::new(net))),
+            (None, Some(net)) => Some(Conditioner::Image(Box::new(net))),
+            (None, None) => None,
+        };
+        let encoders = match net {
+            Some(net) => Some(Encoders {
+                params: weights.flatten(match &net {
+                    Conditioner::Image(n) => n.layout(),
+                    Conditioner::Fused(n) => n.layout(),
+                })?,
                 crops: run
                     .cameras
                     .iter()
@@ -89,7 +118,8 @@ impl Policy {
             run,
             unet,
             schedule,
-            vision,
+            encoders,
+            instruction: None,
         })
     }
 
@@ -99,10 +129,66 @@ impl Policy {
         &self.run.cameras
     }
 
+    /// The encoder the run reads its instruction with (none: it reads none).
+    pub fn text(&self) -> Option<&TextSettings> {
+        self.run.settings.text.as_ref()
+    }
+
+    /// Sets the instruction every following condition is made with: embedded by `embedder`,
+    /// which must be the run's encoder, or looked up in a `table` run's tasks (which knows no
+    /// other instruction). A run without instructions refuses any.
+    pub fn instruct(&mut self, task: &str, embedder: Option<&dyn Embed>) -> Result<()> {
+        let refuse = |reason: String| Error::Instruction {
+            task: task.to_string(),
+            reason,
+        };
+        let Some(text) = self.text() else {
+            return Err(refuse(
+                "this run was trained without instructions; train with --text-encoder to follow one"
+                    .into(),
+            ));
+        };
+        if task.trim().is_empty() {
+            return Err(refuse("is empty".into()));
+        }
+        let instruction = if text.is_table() {
+            let index = self
+                .run
+                .tasks
+                .iter()
+                .position(|t| t == task)
+                .ok_or_else(|| {
+                    refuse(format!(
+                    "is not one of the {} instructions this `table` run was trained on ({}); a \
+                     table knows no other, train with --text-encoder minilm to follow new ones",
+                    self.run.tasks.len(),
+                    self.run.tasks.join(" | ")
+                ))
+                })?;
+            Instruction::Task(index)
+        } else {
+            let embedder = embedder.filter(|e| e.settings() == *text).ok_or_else(|| {
+                refuse(format!(
+                    "the run reads instructions with {} (weights sha256 {}), which is not the \
+                         encoder given",
+                    text.encoder, text.sha256
+                ))
+            })?;
+            let vector = embedder
+                .embed(&[task.to_string()])?
+                .pop()
+                .unwrap_or_default();
+            Instruction::Vector(vector)
+        };
+        self.instruction = Some(instruction);
+        Ok(())
+    }
+
     /// The U-Net's condition for rows of observations: `state` holds each row's normalized stacked
     /// state (`rows x To x obs_dim`); `frames` holds, per camera of [`Policy::cameras`], every
     /// row's To observed frames, oldest first, as the dataset stores them (HWC bytes of the
-    /// camera's `frame` size, concatenated). A state-only run takes no frames.
+    /// camera's `frame` size, concatenated). A state-only run takes no frames. A run with
+    /// instructions conditions every row on the one [`Policy::instruct`] set.
     pub fn condition(&self, state: &[f32], frames: &[Vec<u8>]) -> Result<Vec<f32>> {
         let width = self.obs_width();
         if state.is_empty() || !state.len().is_multiple_of(width) {
@@ -116,7 +202,7 @@ impl Policy {
                 ),
             });
         }
-        let Some(vision) = &self.vision else {
+        let Some(encoders) = &self.encoders else {
             if !frames.is_empty() {
                 return Err(Error::Observation {
                     what: "camera frames",
@@ -145,7 +231,7 @@ impl Policy {
         }
         let observed = rows * self.run.spec.obs_horizon;
         let mut prepared = Vec::with_capacity(frames.len());
-        for ((camera, crop), bytes) in self.cameras().iter().zip(&vision.crops).zip(frames) {
+        for ((camera, crop), bytes) in self.cameras().iter().zip(&encoders.crops).zip(frames) {
             let [h, w, c] = camera.frame;
             let size = h * w * c;
             if bytes.len() != observed * size {
@@ -166,7 +252,37 @@ impl Policy {
             prepared.push(values);
         }
         let slices: Vec<&[f32]> = prepared.iter().map(Vec::as_slice).collect();
-        crate::net::on_worker(|| vision.net.condition(&vision.params, &slices, state, rows))
+        let params = &encoders.params;
+        match &encoders.net {
+            Conditioner::Image(net) => {
+                crate::net::on_worker(|| net.condition(params, &slices, state, rows))
+            }
+            Conditioner::Fused(net) => {
+                let (vectors, tasks);
+                let text = match (self.text(), &self.instruction) {
+                    (None, _) => TextRows::None,
+                    (Some(_), Some(Instruction::Vector(v))) => {
+                        vectors = v.repeat(rows);
+                        TextRows::Vectors(&vectors)
+                    }
+                    (Some(_), Some(Instruction::Task(t))) => {
+                        tasks = vec![*t; rows];
+                        TextRows::Tasks(&tasks)
+                    }
+                    (Some(_), None) => {
+                        return Err(Error::Instruction {
+                            task: String::new(),
+                            reason: format!(
+                                "none given; this run follows instructions (pass --task, or \
+                                 \"task\" in a request; it was trained on: {})",
+                                self.run.tasks.join(" | ")
+                            ),
+                        })
+                    }
+                };
+                crate::net::on_worker(|| net.condition(params, &slices, state, text, rows))
+            }
+        }
     }
 
     /// One camera's last observed frames (oldest first) as [`Policy::condition`] takes them for a

@@ -12,6 +12,8 @@ use dpdata_schemas::chunk::build::{ChunkNormalizers, ChunkSpec};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::fusion::{FusedNet, FusionSettings};
+use crate::instruction::TextSettings;
 use crate::objective::Objective;
 use crate::optim::{AdamW, AdamWConfig};
 use crate::spec::{ParamLayout, ParamSpec};
@@ -46,6 +48,13 @@ pub struct TrainSettings {
     /// the policy sees the low-dim state only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub vision: Option<VisionSettings>,
+    /// The instruction's encoder (none: the policy reads no instruction).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub text: Option<TextSettings>,
+    /// The fusion of the inputs into the U-Net's global condition (none: `concat`, the inputs
+    /// side by side).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fusion: Option<FusionSettings>,
 }
 
 /// How an image-conditioned run sees its cameras (`dpdata train --encoder`).
@@ -89,10 +98,21 @@ pub struct CameraInput {
 }
 
 impl TrainSettings {
-    /// The network these settings train for the given action and condition widths.
-    pub fn model(&self, input_dim: usize, global_cond_dim: usize) -> UnetConfig {
+    /// The network these settings train for the given action width and observation condition
+    /// width (the state window and the cameras' features): the fusion's width, or the
+    /// observation's and instruction's side by side.
+    pub fn model(&self, input_dim: usize, obs_cond_dim: usize) -> UnetConfig {
+        let global_cond_dim = match (&self.fusion, &self.text) {
+            (Some(fusion), _) => fusion.width,
+            (None, text) => obs_cond_dim + text.as_ref().map_or(0, |t| t.dim),
+        };
         self.shape
             .apply(self.preset.config(input_dim, global_cond_dim))
+    }
+
+    /// Whether the run's condition goes through a [`FusedNet`] (an instruction, or a fusion).
+    pub fn fused(&self) -> bool {
+        self.text.is_some() || self.fusion.is_some()
     }
 }
 
@@ -191,6 +211,10 @@ pub struct RunFile {
     /// The cameras of an image-conditioned run, in condition order (empty: state only).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub cameras: Vec<CameraInput>,
+    /// The instructions of the training data, in `task_index` order (the rows of a `table`
+    /// run's table; empty for a run without instructions).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub tasks: Vec<String>,
 }
 
 impl RunFile {
@@ -213,28 +237,56 @@ impl RunFile {
         Ok(file)
     }
 
-    /// The image-conditioned network of a run with cameras (`None` for a state-only run).
-    pub fn image_network(&self) -> Result<Option<ImageConditionedNet>> {
-        if self.cameras.is_empty() {
-            return Ok(None);
-        }
-        let cameras: Vec<(String, EncoderConfig)> = self
-            .cameras
+    fn camera_encoders(&self) -> Vec<(String, EncoderConfig)> {
+        self.cameras
             .iter()
             .map(|c| (c.name.clone(), c.encoder.clone()))
-            .collect();
+            .collect()
+    }
+
+    /// The image-conditioned network of a run with cameras whose condition is not fused (`None`
+    /// for a state-only or fused run).
+    pub fn image_network(&self) -> Result<Option<ImageConditionedNet>> {
+        if self.cameras.is_empty() || self.settings.fused() {
+            return Ok(None);
+        }
         ImageConditionedNet::new(
             &self.model,
-            &cameras,
+            &self.camera_encoders(),
             self.spec.obs_horizon,
             self.spec.obs_dim,
         )
         .map(Some)
     }
 
+    /// The fused network of a run with an instruction or a fusion (`None` otherwise).
+    pub fn fused_network(&self) -> Result<Option<FusedNet>> {
+        if !self.settings.fused() {
+            return Ok(None);
+        }
+        let text = self
+            .settings
+            .text
+            .as_ref()
+            .map_or(crate::fusion::TextShape::None, |t| {
+                t.shape(self.tasks.len())
+            });
+        FusedNet::new(
+            &self.model,
+            &self.camera_encoders(),
+            (self.spec.obs_horizon, self.spec.obs_dim),
+            text,
+            self.settings.fusion.as_ref(),
+        )
+        .map(Some)
+    }
+
     /// Every parameter of the run's network in checkpoint order: the U-Net's, then each camera
-    /// encoder's.
+    /// encoder's, the fusion's and the instruction table's.
     pub fn param_layout(&self) -> Result<ParamLayout> {
+        if let Some(net) = self.fused_network()? {
+            return Ok(net.layout().clone());
+        }
         Ok(match self.image_network()? {
             Some(net) => net.layout().clone(),
             None => ParamLayout::new(self.model.param_specs()),

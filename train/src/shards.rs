@@ -13,7 +13,8 @@ use std::ops::Range;
 use rayon::prelude::*;
 
 use crate::error::Result;
-use crate::model::{Model, ModelTape};
+use crate::fusion::TextRows;
+use crate::model::{Model, ModelTape, Observed};
 use crate::net::NetInput;
 
 /// The most rows one shard of a training batch holds.
@@ -47,13 +48,13 @@ fn rows_of<'a>(values: &'a [f32], rows: usize, range: &Range<usize>) -> &'a [f32
     &values[range.start * width..range.end * width]
 }
 
-/// The model's prediction for `input` (and each camera's `frames`, one row per batch row), shard by
-/// shard, with the tape [`backward`] needs.
+/// The model's prediction for `input` (and each camera's `frames` and the instructions `text`, one
+/// row per batch row), shard by shard, with the tape [`backward`] needs.
 pub(crate) fn forward(
     model: &Model,
     params: &[f32],
     input: &NetInput,
-    frames: &[Vec<f32>],
+    (frames, text): (&[Vec<f32>], TextRows),
 ) -> Result<(Vec<f32>, ShardedTape)> {
     let rows = input.timesteps.len();
     let passes = shard_ranges(rows)
@@ -69,7 +70,11 @@ pub(crate) fn forward(
                 .iter()
                 .map(|camera| rows_of(camera, rows, &range))
                 .collect();
-            let (prediction, tape) = model.forward(params, &shard, &frames)?;
+            let observed = Observed {
+                frames: &frames,
+                text: text.rows(rows, range.clone()),
+            };
+            let (prediction, tape) = model.forward(params, &shard, observed)?;
             Ok((prediction, (range, tape)))
         })
         .collect::<Result<Vec<_>>>()?;
@@ -126,7 +131,7 @@ mod tests {
     fn assert_shards_match_one_pass(
         (model, params): (&Model, &[f32]),
         (rows, cond_width): (usize, usize),
-        frames: &[Vec<f32>],
+        (frames, text): (&[Vec<f32>], TextRows),
         shards: usize,
     ) {
         let mut rng = Rng::new(11);
@@ -142,13 +147,15 @@ mod tests {
             horizon: 16,
         };
         let whole_frames: Vec<&[f32]> = frames.iter().map(Vec::as_slice).collect();
-        let (whole, tape) = model
-            .forward(params, &input, &whole_frames)
-            .expect("forward");
+        let observed = Observed {
+            frames: &whole_frames,
+            text,
+        };
+        let (whole, tape) = model.forward(params, &input, observed).expect("forward");
         let whole_grads = model.backward(params, &tape, &whole).expect("backward");
         let sharded = |threads: usize| {
             on_threads(threads, || {
-                let (out, tape) = forward(model, params, &input, frames).expect("forward");
+                let (out, tape) = forward(model, params, &input, (frames, text)).expect("forward");
                 assert_eq!(tape.shards.len(), shards);
                 let grads = backward(model, params, &tape, &out).expect("backward");
                 (out, grads)
@@ -174,7 +181,12 @@ mod tests {
         let params = Weights::init(&config.param_specs(), 5)
             .and_then(|w| w.flatten(network.layout()))
             .expect("params");
-        assert_shards_match_one_pass((&Model::State(network), &params), (150, 6), &[], 3);
+        assert_shards_match_one_pass(
+            (&Model::State(network), &params),
+            (150, 6),
+            (&[], TextRows::None),
+            3,
+        );
     }
 
     /// Two cameras' frames (two per row) are cut with their rows.
@@ -190,8 +202,23 @@ mod tests {
         assert_shards_match_one_pass(
             (&Model::Image(net), &params),
             (rows, to * low_dim),
-            &frames,
+            (&frames, TextRows::None),
             2,
+        );
+    }
+
+    /// A fused network's instructions (rows of its learned table) are cut with their rows, and the
+    /// table's gradient sums over the shards.
+    #[test]
+    fn sharded_fused_passes_equal_one_pass_over_the_batch() {
+        let (rows, to, low_dim) = (130, 2, 3);
+        let (net, params) = crate::fusion::tests::state_table_net(to, low_dim, 3);
+        let tasks: Vec<usize> = (0..rows).map(|r| r * 7 % 3).collect();
+        assert_shards_match_one_pass(
+            (&Model::Fused(Box::new(net)), &params),
+            (rows, to * low_dim),
+            (&[], TextRows::Tasks(&tasks)),
+            3,
         );
     }
 }

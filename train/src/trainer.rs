@@ -10,6 +10,8 @@ use dpdata_schemas::rng::Rng;
 
 use crate::data::{batch_rows, ChunkData, Split};
 use crate::error::{Error, Result};
+use crate::fusion::TextRows;
+use crate::instruction::{Embed, RowTasks, TextBatch};
 use crate::model::Model;
 use crate::net::NetInput;
 use crate::objective::Objective;
@@ -28,7 +30,7 @@ pub const DIFFUSION_STEPS: usize = 100;
 const MAX_VAL_ROWS: usize = 1024;
 
 /// How to train.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct TrainOptions {
     /// Model size, steps, batch, seed, optimizer, warmup, validation share.
     pub settings: TrainSettings,
@@ -47,6 +49,9 @@ pub struct TrainOptions {
     pub minutes: Option<f64>,
     /// How the run's policy is sampled by default, recorded in `run.json`.
     pub sampling: SamplingDefaults,
+    /// The frozen encoder of the instructions, for a run whose `settings.text` names one (not the
+    /// table): each of the dataset's tasks is embedded once.
+    pub embedder: Option<std::sync::Arc<dyn Embed>>,
 }
 
 /// Steps at most before a `--minutes` run plans its total (all inside the warmup).
@@ -155,6 +160,7 @@ fn gather(data: &ChunkData, rows: &[usize]) -> (Vec<f32>, Vec<f32>) {
 struct Context<'a> {
     data: &'a ChunkData,
     cameras: Option<&'a CameraLoader>,
+    tasks: Option<&'a RowTasks>,
     objective: Objective,
     schedule: NoiseSchedule,
     network: Model,
@@ -193,7 +199,10 @@ impl Context<'_> {
             global_cond: &batch.cond,
             horizon: self.data.horizon(),
         };
-        let (prediction, tape) = shards::forward(&self.network, params, &input, &frames)?;
+        let text = self.tasks.map(|t| t.batch(rows));
+        let text_rows = text.as_ref().map_or(TextRows::None, TextBatch::rows);
+        let (prediction, tape) =
+            shards::forward(&self.network, params, &input, (&frames, text_rows))?;
         let (loss, dprediction) = self.objective.loss_grad(&prediction, &batch)?;
         Ok(Forward {
             loss,
@@ -265,6 +274,13 @@ fn resume_conflict(run: &TrainSettings, asked: &TrainSettings) -> Option<String>
         })
         .or_else(|| {
             differs(
+                "the instruction and fusion settings (--text-encoder, --fusion, --fusion-*)",
+                format!("{:?} {:?}", run.text, run.fusion),
+                format!("{:?} {:?}", asked.text, asked.fusion),
+            )
+        })
+        .or_else(|| {
+            differs(
                 "the optimizer",
                 format!("{:?}", run.optimizer),
                 format!("{:?}", asked.optimizer),
@@ -296,6 +312,25 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
         .vision
         .as_ref()
         .map(|vision| CameraLoader::open(dataset, &data, vision))
+        .transpose()?;
+    let tasks = settings
+        .text
+        .as_ref()
+        .map(|text| {
+            let embedder = match (&options.embedder, text.is_table()) {
+                (_, true) => None,
+                (Some(embedder), false) if embedder.settings() == *text => Some(embedder.as_ref()),
+                _ => {
+                    return Err(Error::Setting {
+                        name: "--text-encoder",
+                        value: text.encoder.clone(),
+                        reason: "needs the encoder itself to embed the dataset's instructions"
+                            .into(),
+                    })
+                }
+            };
+            RowTasks::open(dataset, &data, embedder)
+        })
         .transpose()?;
     let to = data.file.spec.obs_horizon;
     let features = cameras.as_ref().map_or(0, |c| to * c.features());
@@ -337,14 +372,16 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
     }
     let (run, mut optimizer) = if options.resume && out.join("run.json").is_file() {
         let run = RunFile::read(out)?;
+        let run_tasks = tasks.as_ref().map_or(&[][..], |t| t.tasks.as_slice());
         if run.model != model
             || run.objective != options.objective
             || run.spec != data.file.spec
             || run.cameras != camera_inputs
+            || run.tasks != run_tasks
         {
             return Err(Error::Resume {
                 run: out.to_path_buf(),
-                reason: "--resume needs the same dataset chunks, network (preset and shape), cameras and objective as the run"
+                reason: "--resume needs the same dataset chunks, tasks, network (preset and shape, fusion), cameras and objective as the run"
                     .into(),
             });
         }
@@ -372,6 +409,7 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
             budget: None,
             sampling: options.sampling.clone(),
             cameras: camera_inputs,
+            tasks: tasks.as_ref().map_or(Vec::new(), |t| t.tasks.clone()),
         };
         let layout = run.param_layout()?;
         let params = Weights::init(layout.specs(), settings.seed)?.flatten(&layout)?;
@@ -380,6 +418,7 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
     let mut context = Context {
         data: &data,
         cameras: cameras.as_ref(),
+        tasks: tasks.as_ref(),
         objective: options.objective,
         schedule: NoiseSchedule::squaredcos_cap_v2(DIFFUSION_STEPS),
         network: Model::for_run(&run)?,

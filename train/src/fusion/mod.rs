@@ -3,20 +3,27 @@
 //! Linear layer to one width `d`, the tokens passed through pre-norm multi-head self-attention
 //! layers (`x + attn(norm(x))`), a final LayerNorm, and their mean: the U-Net's global condition
 //! under `--fusion pooled`. A hand-written forward and backward pass; the same module in torch is
-//! `train/python/fusion_torch.py`.
+//! `train/python/fusion_torch.py`. The network that feeds the fused condition to the U-Net is
+//! [`FusedNet`] (`net`).
 
 mod attention;
 mod layer_norm;
+mod net;
+
+pub use net::{FusedInput, FusedNet, FusedTape, TextRows, TextShape};
 
 use attention::{AttentionTape, SelfAttention};
 use layer_norm::{LayerNorm, NormTape};
+
+use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::net::dense::Dense;
 use crate::spec::{linear, norm, LinearSpec, NormSpec, ParamLayout, ParamSpec};
 
 /// How a policy's inputs reach the U-Net.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum FusionMode {
     /// Concatenated into the global condition (diffusion_policy's `obs_as_global_cond`).
     Concat,
@@ -47,6 +54,34 @@ impl FusionMode {
     }
 }
 
+/// A run's fusion (`dpdata train --fusion pooled`, `--fusion-width`, `--fusion-heads`,
+/// `--fusion-layers`), recorded in `run.json`; its inputs follow from the run's observation and
+/// instruction.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FusionSettings {
+    /// How the fused tokens reach the U-Net (`pooled`).
+    pub mode: FusionMode,
+    /// The token width `d`.
+    pub width: usize,
+    /// Attention heads (dividing `width`).
+    pub heads: usize,
+    /// Self-attention layers.
+    pub layers: usize,
+}
+
+impl Default for FusionSettings {
+    /// `pooled`, `d` 256, 4 heads, one layer.
+    fn default() -> FusionSettings {
+        FusionSettings {
+            mode: FusionMode::Pooled,
+            width: 256,
+            heads: 4,
+            layers: 1,
+        }
+    }
+}
+
 /// The shape of a [`Fusion`].
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct FusionConfig {
@@ -61,12 +96,12 @@ pub struct FusionConfig {
 }
 
 impl FusionConfig {
-    /// The default shape over `inputs`: `d` 256, 4 heads, one layer.
-    pub fn new(inputs: Vec<usize>) -> FusionConfig {
+    /// The shape `settings` give over `inputs`.
+    pub fn new(settings: &FusionSettings, inputs: Vec<usize>) -> FusionConfig {
         FusionConfig {
-            width: 256,
-            heads: 4,
-            layers: 1,
+            width: settings.width,
+            heads: settings.heads,
+            layers: settings.layers,
             inputs,
         }
     }
@@ -313,4 +348,4 @@ impl Fusion {
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

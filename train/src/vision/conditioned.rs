@@ -1,7 +1,8 @@
 //! An image-conditioned noise predictor ([`ImageConditionedNet`]): one encoder per camera and the
 //! U-Net, over one flat parameter vector, trained end to end. Each of the To observed steps
 //! contributes `[camera 0's features, camera 1's, ..., the low-dim state]` to the U-Net's global
-//! condition (diffusion_policy's `obs_as_global_cond`, its encoder's concatenation per step).
+//! condition (diffusion_policy's `obs_as_global_cond`, its encoder's concatenation per step). The
+//! encoders alone ([`CameraEncoders`]) also feed the fusion of `--fusion pooled` runs.
 
 use super::config::EncoderConfig;
 use super::encoder::{Encoder, EncoderTape};
@@ -31,35 +32,29 @@ pub struct ImageInput<'a> {
     pub horizon: usize,
 }
 
-/// What [`ImageConditionedNet::forward`] keeps for the backward pass.
-#[derive(Debug)]
-pub struct ImageTape {
-    unet: Tape,
-    encoders: Vec<EncoderTape>,
-}
-
-/// The cameras' encoders and the U-Net as one network. The flat parameter vector holds the
-/// U-Net's parameters first (under their own names), then each camera's encoder's under
-/// `obs_encoder.{camera}.`.
+/// The cameras' encoders of a policy: per observed step, `[camera 0's features, camera 1's, ...,
+/// the low-dim state]`, with their parameters (each camera's under `obs_encoder.{camera}.`) in one
+/// flat vector of their own.
 #[derive(Debug, Clone)]
-pub struct ImageConditionedNet {
-    unet: Network,
+pub struct CameraEncoders {
     cameras: Vec<Camera>,
     obs_horizon: usize,
     low_dim: usize,
     layout: ParamLayout,
 }
 
-impl ImageConditionedNet {
-    /// The network for `cameras` (name and encoder shape each, in condition order), `obs_horizon`
-    /// steps of `low_dim` state values, and the U-Net `unet`, whose global condition must be
-    /// `obs_horizon x (features of every camera + low_dim)` wide.
+/// What [`CameraEncoders::encode`] keeps for [`CameraEncoders::backward`].
+#[derive(Debug)]
+pub struct EncodersTape(Vec<EncoderTape>);
+
+impl CameraEncoders {
+    /// The encoders of `cameras` (name and encoder shape each, in condition order) over
+    /// `obs_horizon` steps beside `low_dim` state values.
     pub fn new(
-        unet: &UnetConfig,
         cameras: &[(String, EncoderConfig)],
         obs_horizon: usize,
         low_dim: usize,
-    ) -> Result<ImageConditionedNet> {
+    ) -> Result<CameraEncoders> {
         if cameras.is_empty() {
             return Err(Error::Setting {
                 name: "cameras",
@@ -67,18 +62,7 @@ impl ImageConditionedNet {
                 reason: "an image-conditioned policy needs at least one image feature".into(),
             });
         }
-        let per_step: usize = cameras.iter().map(|(_, c)| c.features).sum::<usize>() + low_dim;
-        if unet.global_cond_dim != obs_horizon * per_step {
-            return Err(Error::Setting {
-                name: "global condition",
-                value: unet.global_cond_dim.to_string(),
-                reason: format!(
-                    "must be To x (camera features + low-dim state) = {obs_horizon} x {per_step}"
-                ),
-            });
-        }
-        let network = Network::new(unet)?;
-        let mut specs: Vec<ParamSpec> = network.layout().specs().to_vec();
+        let mut specs = Vec::new();
         let cameras = cameras
             .iter()
             .map(|(name, config)| {
@@ -93,8 +77,7 @@ impl ImageConditionedNet {
                 })
             })
             .collect::<Result<Vec<Camera>>>()?;
-        Ok(ImageConditionedNet {
-            unet: network,
+        Ok(CameraEncoders {
             cameras,
             obs_horizon,
             low_dim,
@@ -102,19 +85,9 @@ impl ImageConditionedNet {
         })
     }
 
-    /// Where each parameter lives in the flat vector.
+    /// Where each encoder parameter lives in their flat vector.
     pub fn layout(&self) -> &ParamLayout {
         &self.layout
-    }
-
-    /// The U-Net behind the encoders.
-    pub fn unet(&self) -> &Network {
-        &self.unet
-    }
-
-    /// The U-Net's part of `params`.
-    pub fn unet_params<'a>(&self, params: &'a [f32]) -> Result<&'a [f32]> {
-        Ok(self.split(params)?.0)
     }
 
     /// The cameras' names, in condition order.
@@ -122,55 +95,50 @@ impl ImageConditionedNet {
         self.cameras.iter().map(|c| c.name.as_str())
     }
 
-    /// The U-Net's parameters, then each encoder's, as slices of `params`.
-    fn split<'a>(&self, params: &'a [f32]) -> Result<(&'a [f32], Vec<&'a [f32]>)> {
+    /// The widths of one observed step's parts: each camera's features, then the low-dim state.
+    pub fn parts(&self) -> Vec<usize> {
+        self.cameras
+            .iter()
+            .map(|c| c.encoder.config().features)
+            .chain([self.low_dim])
+            .collect()
+    }
+
+    /// The width of one observed step.
+    pub fn per_step(&self) -> usize {
+        self.parts().iter().sum()
+    }
+
+    /// Each camera's part of `params` (the encoders' own vector).
+    fn split<'a>(&self, params: &'a [f32]) -> Result<Vec<&'a [f32]>> {
         if params.len() != self.layout.total() {
             return Err(Error::Shape {
-                what: "image-conditioned network".into(),
+                what: "camera encoders".into(),
                 unit: "parameter",
                 got: params.len(),
                 expected: self.layout.total(),
             });
         }
-        let (unet, mut rest) = params.split_at(self.unet.layout().total());
+        let mut rest = params;
         let mut encoders = Vec::with_capacity(self.cameras.len());
         for camera in &self.cameras {
             let (mine, next) = rest.split_at(camera.encoder.layout().total());
             encoders.push(mine);
             rest = next;
         }
-        Ok((unet, encoders))
+        Ok(encoders)
     }
 
-    fn per_step(&self) -> usize {
-        self.cameras
-            .iter()
-            .map(|c| c.encoder.config().features)
-            .sum::<usize>()
-            + self.low_dim
-    }
-
-    /// The U-Net's global condition (`(B, To x per-step width)`) for `rows` rows of frames and
-    /// low-dim states: what sampling conditions every denoising step on.
-    pub fn condition(
+    /// The condition (`(rows, To x per-step width)`) of `rows` rows of frames and low-dim states,
+    /// and the encoders' tapes.
+    pub fn encode(
         &self,
         params: &[f32],
         frames: &[&[f32]],
         low_dim: &[f32],
         rows: usize,
-    ) -> Result<Vec<f32>> {
-        let (_, encoder_params) = self.split(params)?;
-        Ok(self.encode(&encoder_params, frames, low_dim, rows)?.0)
-    }
-
-    /// The global condition and the encoders' tapes.
-    fn encode(
-        &self,
-        encoder_params: &[&[f32]],
-        frames: &[&[f32]],
-        low_dim: &[f32],
-        rows: usize,
-    ) -> Result<(Vec<f32>, Vec<EncoderTape>)> {
+    ) -> Result<(Vec<f32>, EncodersTape)> {
+        let encoder_params = self.split(params)?;
         let steps = rows * self.obs_horizon;
         if frames.len() != self.cameras.len() {
             return Err(Error::Observation {
@@ -214,14 +182,139 @@ impl ImageConditionedNet {
             }
             cond.extend_from_slice(&low_dim[step * self.low_dim..(step + 1) * self.low_dim]);
         }
-        Ok((cond, tapes))
+        Ok((cond, EncodersTape(tapes)))
+    }
+
+    /// The encoders' parameter gradients (flat, in their layout's order) given the gradient of
+    /// the loss with respect to the condition [`CameraEncoders::encode`] made.
+    pub fn backward(&self, params: &[f32], tape: &EncodersTape, dcond: &[f32]) -> Result<Vec<f32>> {
+        let encoder_params = self.split(params)?;
+        let per_step = self.per_step();
+        let mut grads = Vec::with_capacity(self.layout.total());
+        let mut offset = 0;
+        for ((camera, p), encoder_tape) in self.cameras.iter().zip(&encoder_params).zip(&tape.0) {
+            let width = camera.encoder.config().features;
+            let dfeatures: Vec<f32> = dcond
+                .chunks_exact(per_step)
+                .flat_map(|step| &step[offset..offset + width])
+                .copied()
+                .collect();
+            grads.extend(camera.encoder.backward(p, encoder_tape, &dfeatures)?);
+            offset += width;
+        }
+        Ok(grads)
+    }
+}
+
+/// What [`ImageConditionedNet::forward`] keeps for the backward pass.
+#[derive(Debug)]
+pub struct ImageTape {
+    unet: Tape,
+    encoders: EncodersTape,
+}
+
+/// The cameras' encoders and the U-Net as one network. The flat parameter vector holds the
+/// U-Net's parameters first (under their own names), then each camera's encoder's under
+/// `obs_encoder.{camera}.`.
+#[derive(Debug, Clone)]
+pub struct ImageConditionedNet {
+    unet: Network,
+    encoders: CameraEncoders,
+    layout: ParamLayout,
+}
+
+impl ImageConditionedNet {
+    /// The network for `cameras` (name and encoder shape each, in condition order), `obs_horizon`
+    /// steps of `low_dim` state values, and the U-Net `unet`, whose global condition must be
+    /// `obs_horizon x (features of every camera + low_dim)` wide.
+    pub fn new(
+        unet: &UnetConfig,
+        cameras: &[(String, EncoderConfig)],
+        obs_horizon: usize,
+        low_dim: usize,
+    ) -> Result<ImageConditionedNet> {
+        let encoders = CameraEncoders::new(cameras, obs_horizon, low_dim)?;
+        let per_step = encoders.per_step();
+        if unet.global_cond_dim != obs_horizon * per_step {
+            return Err(Error::Setting {
+                name: "global condition",
+                value: unet.global_cond_dim.to_string(),
+                reason: format!(
+                    "must be To x (camera features + low-dim state) = {obs_horizon} x {per_step}"
+                ),
+            });
+        }
+        let network = Network::new(unet)?;
+        let specs: Vec<ParamSpec> = network
+            .layout()
+            .specs()
+            .iter()
+            .chain(encoders.layout().specs())
+            .cloned()
+            .collect();
+        Ok(ImageConditionedNet {
+            unet: network,
+            encoders,
+            layout: ParamLayout::new(specs),
+        })
+    }
+
+    /// Where each parameter lives in the flat vector.
+    pub fn layout(&self) -> &ParamLayout {
+        &self.layout
+    }
+
+    /// The U-Net behind the encoders.
+    pub fn unet(&self) -> &Network {
+        &self.unet
+    }
+
+    /// The U-Net's part of `params`.
+    pub fn unet_params<'a>(&self, params: &'a [f32]) -> Result<&'a [f32]> {
+        Ok(self.split(params)?.0)
+    }
+
+    /// The cameras' names, in condition order.
+    pub fn camera_names(&self) -> impl Iterator<Item = &str> {
+        self.encoders.camera_names()
+    }
+
+    /// The U-Net's parameters, then the encoders', as slices of `params`.
+    fn split<'a>(&self, params: &'a [f32]) -> Result<(&'a [f32], &'a [f32])> {
+        if params.len() != self.layout.total() {
+            return Err(Error::Shape {
+                what: "image-conditioned network".into(),
+                unit: "parameter",
+                got: params.len(),
+                expected: self.layout.total(),
+            });
+        }
+        Ok(params.split_at(self.unet.layout().total()))
+    }
+
+    /// The U-Net's global condition (`(B, To x per-step width)`) for `rows` rows of frames and
+    /// low-dim states: what sampling conditions every denoising step on.
+    pub fn condition(
+        &self,
+        params: &[f32],
+        frames: &[&[f32]],
+        low_dim: &[f32],
+        rows: usize,
+    ) -> Result<Vec<f32>> {
+        let (_, encoder_params) = self.split(params)?;
+        Ok(self
+            .encoders
+            .encode(encoder_params, frames, low_dim, rows)?
+            .0)
     }
 
     /// The noise (or sample) prediction for `input`, with the tape for the backward pass.
     pub fn forward(&self, params: &[f32], input: &ImageInput) -> Result<(Vec<f32>, ImageTape)> {
         let (unet_params, encoder_params) = self.split(params)?;
         let rows = input.timesteps.len();
-        let (cond, tapes) = self.encode(&encoder_params, input.frames, input.low_dim, rows)?;
+        let (cond, encoders) =
+            self.encoders
+                .encode(encoder_params, input.frames, input.low_dim, rows)?;
         let (prediction, unet_tape) = self.unet.forward(
             unet_params,
             &NetInput {
@@ -235,7 +328,7 @@ impl ImageConditionedNet {
             prediction,
             ImageTape {
                 unet: unet_tape,
-                encoders: tapes,
+                encoders,
             },
         ))
     }
@@ -247,21 +340,10 @@ impl ImageConditionedNet {
         let (mut grads, dcond) =
             self.unet
                 .backward_with_condition(unet_params, &tape.unet, dout)?;
-        grads.reserve(self.layout.total() - grads.len());
-        let per_step = self.per_step();
-        let mut offset = 0;
-        for ((camera, p), encoder_tape) in
-            self.cameras.iter().zip(&encoder_params).zip(&tape.encoders)
-        {
-            let width = camera.encoder.config().features;
-            let dfeatures: Vec<f32> = dcond
-                .chunks_exact(per_step)
-                .flat_map(|step| &step[offset..offset + width])
-                .copied()
-                .collect();
-            grads.extend(camera.encoder.backward(p, encoder_tape, &dfeatures)?);
-            offset += width;
-        }
+        grads.extend(
+            self.encoders
+                .backward(encoder_params, &tape.encoders, &dcond)?,
+        );
         Ok(grads)
     }
 }

@@ -22,7 +22,7 @@ mod windows;
 pub use augment::{frame_rng, Augmentation, ColorJitter, FrameAugment};
 #[cfg(test)]
 pub(crate) use conditioned::tests::two_camera_net;
-pub use conditioned::{ImageConditionedNet, ImageInput, ImageTape};
+pub use conditioned::{CameraEncoders, EncodersTape, ImageConditionedNet, ImageInput, ImageTape};
 pub use config::{EncoderConfig, EncoderKind};
 pub use encoder::{Encoder, EncoderTape};
 pub use frames::{batch_frames, CameraFrames};

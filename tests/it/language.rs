@@ -1,0 +1,307 @@
+//! Language-conditioned runs end to end: `dpdata train --text-encoder` on a LeRobot dataset with two
+//! instructions (tests/python/make_inputs.py), what `run.json` records, determinism and resume,
+//! `sample --task` and `serve`'s `"task"`, and the refusals.
+
+use std::io::Write;
+use std::path::Path;
+use std::process::{Command, Stdio};
+
+use dpdata_text::EncoderKind;
+
+use crate::common::{
+    dpdata, dpdata_ok, ingest_json, json, make_input, python, s, state_and_action_config,
+};
+
+const PICK: &str = "pick the cube";
+const PLACE: &str = "place the cube";
+
+/// The tiny network, 12 steps of 16 rows, nothing held out.
+const SHORT: [&str; 10] = [
+    "--preset",
+    "tiny",
+    "--steps",
+    "12",
+    "--batch-size",
+    "16",
+    "--val-ratio",
+    "0",
+    "--warmup",
+    "2",
+];
+
+/// The LeRobot v3.0 test input (3 episodes: pick, place, pick) ingested with its state and action.
+fn two_task_dataset(test: &str, dir: &Path) -> Option<std::path::PathBuf> {
+    let python = python(test)?;
+    let input = make_input(&python, "lerobot-v30", dir);
+    let out = dir.join("dataset");
+    ingest_json(&input, Some(&state_and_action_config(dir)), &out);
+    Some(out)
+}
+
+fn train(dataset: &Path, run: &Path, extra: &[&str]) -> serde_json::Value {
+    let mut args = vec!["train", s(dataset), "--out", s(run), "--json"];
+    args.extend_from_slice(&SHORT);
+    args.extend_from_slice(extra);
+    json(&dpdata_ok(&args))
+}
+
+fn run_file(run: &Path) -> serde_json::Value {
+    json(&std::fs::read_to_string(run.join("run.json")).expect("run.json"))
+}
+
+/// `dpdata sample RUN --obs ... --task TASK --json`'s first chunk, or its stderr on failure.
+fn sample(run: &Path, task: Option<&str>) -> Result<Vec<serde_json::Value>, String> {
+    let mut args = vec![
+        "sample",
+        s(run),
+        "--obs",
+        "[[1.0, -2.0, 3.0]]",
+        "--n",
+        "4",
+        "--json",
+    ];
+    if let Some(task) = task {
+        args.extend(["--task", task]);
+    }
+    let output = dpdata(&args);
+    if !output.status.success() {
+        return Err(String::from_utf8_lossy(&output.stderr).into_owned());
+    }
+    let report = json(&String::from_utf8_lossy(&output.stdout));
+    Ok(report["samples"].as_array().expect("samples").clone())
+}
+
+#[test]
+fn a_run_with_instructions_records_its_encoder_and_follows_the_task_it_is_given() {
+    let test = "a_run_with_instructions_records_its_encoder_and_follows_the_task_it_is_given";
+    let Some(_) = crate::text::encoder(test, EncoderKind::WordLlama) else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let Some(dataset) = two_task_dataset(test, dir.path()) else {
+        return;
+    };
+    let run = dir.path().join("run");
+    let fusion = ["--text-encoder", "wordllama", "--fusion-width", "32"];
+    let trained = train(&dataset, &run, &fusion);
+    assert_eq!(trained["total_steps"], 12);
+    let file = run_file(&run);
+    let text = &file["settings"]["text"];
+    assert_eq!(text["encoder"], "wordllama-l2-256");
+    assert_eq!(text["dim"], 256);
+    assert_eq!(text["sha256"], EncoderKind::WordLlama.sha256());
+    assert_eq!(
+        file["settings"]["fusion"],
+        serde_json::json!({"mode": "pooled", "width": 32, "heads": 4, "layers": 1})
+    );
+    assert_eq!(file["tasks"], serde_json::json!([PICK, PLACE]));
+    assert_eq!(file["model"]["global_cond_dim"], 32);
+
+    // The same seed, the same weights; a run stopped at step 5 and resumed is the same run.
+    let again = dir.path().join("again");
+    train(&dataset, &again, &fusion);
+    let resumed = dir.path().join("resumed");
+    let mut stopped = fusion.to_vec();
+    stopped.extend(["--stop-at", "5"]);
+    train(&dataset, &resumed, &stopped);
+    let mut resume = fusion.to_vec();
+    resume.push("--resume");
+    train(&dataset, &resumed, &resume);
+    let weights = |run: &Path, file: &str| std::fs::read(run.join(file)).expect("weights");
+    for file in [
+        "model.safetensors",
+        "ema.safetensors",
+        "optimizer.safetensors",
+    ] {
+        assert!(
+            weights(&run, file) == weights(&again, file),
+            "{file} differs"
+        );
+        assert!(
+            weights(&run, file) == weights(&resumed, file),
+            "resumed {file} differs"
+        );
+    }
+    // A resume that changes the instruction settings is refused.
+    let mut args = vec!["train", s(&dataset), "--out", s(&resumed)];
+    args.extend_from_slice(&SHORT);
+    args.extend([
+        "--text-encoder",
+        "wordllama",
+        "--fusion-width",
+        "64",
+        "--resume",
+    ]);
+    let refused = dpdata(&args);
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        !refused.status.success() && stderr.contains("fusion"),
+        "{stderr}"
+    );
+
+    // The instruction reaches the policy: one seed, two instructions, two chunks; the same
+    // instruction twice, the same chunk.
+    let pick = sample(&run, Some(PICK)).expect("sample pick");
+    let place = sample(&run, Some(PLACE)).expect("sample place");
+    assert_eq!(pick.len(), 4);
+    assert_ne!(pick, place);
+    assert_eq!(pick, sample(&run, Some(PICK)).expect("sample pick again"));
+    // A paraphrase the run never saw is embedded and followed (no table to miss it).
+    assert!(sample(&run, Some("grab the block")).is_ok());
+    let none = sample(&run, None).expect_err("no instruction");
+    assert!(
+        none.contains("pass --task") && none.contains(PLACE),
+        "{none}"
+    );
+    let empty = sample(&run, Some("  ")).expect_err("an empty instruction");
+    assert!(empty.contains("is empty"), "{empty}");
+
+    // serve: each request's "task", the --task default, and a bad one answered with an error.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_dpdata"))
+        .args(["serve", s(&run), "--task", PICK])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn serve");
+    let requests = concat!(
+        "{\"id\": 1, \"obs\": [[1.0, -2.0, 3.0]], \"seed\": 7}\n",
+        "{\"id\": 2, \"obs\": [[1.0, -2.0, 3.0]], \"seed\": 7, \"task\": \"place the cube\"}\n",
+        "{\"id\": 3, \"obs\": [[1.0, -2.0, 3.0]], \"seed\": 7, \"task\": \"pick the cube\"}\n",
+        "{\"id\": 4, \"obs\": [[1.0, -2.0, 3.0]], \"task\": 5}\n",
+        "{\"id\": 5, \"obs\": [[1.0, -2.0, 3.0]], \"task\": \"\"}\n",
+    );
+    let mut stdin = child.stdin.take().expect("stdin");
+    stdin.write_all(requests.as_bytes()).expect("write");
+    drop(stdin);
+    let output = child.wait_with_output().expect("serve");
+    assert!(output.status.success());
+    let replies: Vec<serde_json::Value> = String::from_utf8_lossy(&output.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("reply is JSON"))
+        .collect();
+    assert_eq!(replies.len(), 5);
+    assert_eq!(replies[0]["actions"], replies[2]["actions"]);
+    assert_ne!(replies[0]["actions"], replies[1]["actions"]);
+    assert!(replies[3]["error"]
+        .as_str()
+        .is_some_and(|e| e.contains("not a string")));
+    assert!(replies[4]["error"]
+        .as_str()
+        .is_some_and(|e| e.contains("empty")));
+}
+
+#[test]
+fn a_table_run_knows_only_its_tasks_and_a_run_without_text_refuses_one() {
+    let test = "a_table_run_knows_only_its_tasks_and_a_run_without_text_refuses_one";
+    let dir = tempfile::tempdir().expect("tempdir");
+    let Some(dataset) = two_task_dataset(test, dir.path()) else {
+        return;
+    };
+    let table = dir.path().join("table");
+    train(
+        &dataset,
+        &table,
+        &["--text-encoder", "table", "--fusion", "concat"],
+    );
+    let file = run_file(&table);
+    assert_eq!(
+        file["settings"]["text"],
+        serde_json::json!({"encoder": "table", "dim": 64})
+    );
+    assert!(file["settings"].get("fusion").is_none());
+    // The state window (To 2 x 3) and the table's row side by side.
+    assert_eq!(file["model"]["global_cond_dim"], 2 * 3 + 64);
+    assert_ne!(
+        sample(&table, Some(PICK)).expect("pick"),
+        sample(&table, Some(PLACE)).expect("place")
+    );
+    let unknown = sample(&table, Some("grab the block")).expect_err("a paraphrase");
+    assert!(
+        unknown.contains("grab the block") && unknown.contains("table") && unknown.contains(PICK),
+        "{unknown}"
+    );
+
+    let plain = dir.path().join("plain");
+    train(&dataset, &plain, &[]);
+    assert!(run_file(&plain)["settings"].get("text").is_none());
+    assert!(sample(&plain, None).is_ok());
+    let refused = sample(&plain, Some(PICK)).expect_err("a run without text");
+    assert!(
+        refused.contains("trained without instructions"),
+        "{refused}"
+    );
+
+    // The fusion without text: the state window as one token, pooled.
+    let pooled = dir.path().join("pooled");
+    train(
+        &dataset,
+        &pooled,
+        &[
+            "--fusion",
+            "pooled",
+            "--fusion-width",
+            "16",
+            "--fusion-heads",
+            "2",
+        ],
+    );
+    assert_eq!(run_file(&pooled)["model"]["global_cond_dim"], 16);
+    assert!(sample(&pooled, None).is_ok());
+
+    let shaped = dpdata(&[
+        "train",
+        s(&dataset),
+        "--out",
+        s(&dir.path().join("x")),
+        "--fusion-width",
+        "16",
+    ]);
+    let stderr = String::from_utf8_lossy(&shaped.stderr);
+    assert!(
+        !shaped.status.success() && stderr.contains("`concat`"),
+        "{stderr}"
+    );
+    let unknown = dpdata(&[
+        "train",
+        s(&dataset),
+        "--out",
+        s(&dir.path().join("y")),
+        "--text-encoder",
+        "bert",
+    ]);
+    let stderr = String::from_utf8_lossy(&unknown.stderr);
+    assert!(stderr.contains("unknown text encoder `bert`"), "{stderr}");
+    assert!(!dir.path().join("x").exists() && !dir.path().join("y").exists());
+}
+
+/// A missing encoder folder is an error naming the sha256 it expects and how to install it, and
+/// nothing is written.
+#[test]
+fn a_missing_encoder_names_its_weights_and_the_install_step() {
+    let test = "a_missing_encoder_names_its_weights_and_the_install_step";
+    let dir = tempfile::tempdir().expect("tempdir");
+    let Some(dataset) = two_task_dataset(test, dir.path()) else {
+        return;
+    };
+    let run = dir.path().join("run");
+    let output = Command::new(env!("CARGO_BIN_EXE_dpdata"))
+        .args([
+            "train",
+            s(&dataset),
+            "--out",
+            s(&run),
+            "--text-encoder",
+            "minilm",
+        ])
+        .env("DPDATA_TEXT_ENCODER", dir.path().join("nowhere"))
+        .output()
+        .expect("run dpdata");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    assert!(
+        stderr.contains(EncoderKind::MiniLm.sha256()) && stderr.contains("make text-encoders"),
+        "{stderr}"
+    );
+    assert!(!run.exists());
+}
