@@ -7,6 +7,12 @@
 //! The vision variant ([`SampleTask::vision_scene`]) moves the obstacle and the goal from scene to
 //! scene. The state stays the agent's position, so only the camera shows where they are: a policy
 //! has to look to succeed.
+//!
+//! The language variant ([`Variant::Language`]) keeps the fixed scene and gives every episode an
+//! instruction that names the way round ([`instruction`]); nothing else in the observation tells it,
+//! so a policy has to read the instruction to follow it. [`HELD_OUT`] holds paraphrases no
+//! demonstration uses, with words and order changed, and [`intent`] says which way any instruction
+//! of the variant asks for.
 
 use crate::rng::Rng;
 
@@ -23,9 +29,19 @@ pub const TASK: &str = "go around the obstacle to the goal";
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
     /// Passing with the obstacle on the right (x < 0.5).
-    Left,
+    Left = 0,
     /// Passing with the obstacle on the left (x > 0.5).
-    Right,
+    Right = 1,
+}
+
+impl Mode {
+    /// Its name, `left` or `right`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Left => "left",
+            Mode::Right => "right",
+        }
+    }
 }
 
 /// The task geometry and dynamics.
@@ -61,6 +77,52 @@ impl Default for SampleTask {
     }
 }
 
+/// The language variant's training phrasings of each way round (left, then right): the `k`-th
+/// demonstration of a way takes its phrasing `k % 4` ([`instruction`]).
+pub const PHRASINGS: [[&str; 4]; 2] = [
+    [
+        "go around the left side of the obstacle",
+        "pass the obstacle on the left",
+        "go left around the obstacle to the goal",
+        "take the left way around the obstacle",
+    ],
+    [
+        "go around the right side of the obstacle",
+        "pass the obstacle on the right",
+        "go right around the obstacle to the goal",
+        "take the right way around the obstacle",
+    ],
+];
+
+/// Paraphrases of each way round (left, then right) that no demonstration uses: other words, in
+/// another order (keeping the obstacle on your right means going left of it).
+pub const HELD_OUT: [[&str; 2]; 2] = [
+    [
+        "keep the obstacle on your right",
+        "take the path on the left",
+    ],
+    [
+        "keep the obstacle on your left",
+        "take the path on the right",
+    ],
+];
+
+/// The way round the language variant's instruction `text` asks for (a training phrasing or a
+/// held-out paraphrase, case and surrounding space ignored), or `None` for an instruction the
+/// variant does not know.
+pub fn intent(text: &str) -> Option<Mode> {
+    let text = text.trim().to_lowercase();
+    [Mode::Left, Mode::Right].into_iter().find(|mode| {
+        let way = *mode as usize;
+        PHRASINGS[way].contains(&text.as_str()) || HELD_OUT[way].contains(&text.as_str())
+    })
+}
+
+/// The instruction of the language variant's `k`-th demonstration going `mode`.
+pub fn instruction(mode: Mode, k: usize) -> &'static str {
+    PHRASINGS[mode as usize][k % 4]
+}
+
 /// Which scenes demonstrations and rollouts take place in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Variant {
@@ -69,13 +131,15 @@ pub enum Variant {
     /// A scene per episode, its obstacle and goal drawn from the episode's seed
     /// ([`SampleTask::vision_scene`]).
     Vision,
+    /// The fixed scene, each episode instructed which way round to go ([`instruction`]).
+    Language,
 }
 
 impl Variant {
     /// The scene of episode seed `seed`.
     pub fn scene(self, seed: u64) -> SampleTask {
         match self {
-            Variant::Plain => SampleTask::default(),
+            Variant::Plain | Variant::Language => SampleTask::default(),
             Variant::Vision => SampleTask::vision_scene(seed),
         }
     }
@@ -305,6 +369,49 @@ fn demo_rng(seed: u64, i: usize) -> Rng {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every instruction of the language variant asks for its own way; the held-out ones are no
+    /// training phrasing; a mirror's word swap (left <-> right) turns each into one of the other
+    /// way, so a mirrored set still names the way its mirrored paths go.
+    #[test]
+    fn language_instructions_name_their_way_and_mirror_into_the_other() {
+        let swap = |text: &str| {
+            text.split(' ')
+                .map(|w| match w {
+                    "left" => "right",
+                    "right" => "left",
+                    other => other,
+                })
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        for mode in [Mode::Left, Mode::Right] {
+            let other = if mode == Mode::Left {
+                Mode::Right
+            } else {
+                Mode::Left
+            };
+            let way = mode as usize;
+            for text in PHRASINGS[way].iter().chain(&HELD_OUT[way]) {
+                assert_eq!(intent(text), Some(mode), "{text}");
+                assert_eq!(intent(&swap(text)), Some(other), "{text}, mirrored");
+                assert_eq!(intent(&format!("  {}", text.to_uppercase())), Some(mode));
+            }
+            for text in &HELD_OUT[way] {
+                assert!(!PHRASINGS.iter().flatten().any(|p| p == text), "{text}");
+            }
+        }
+        assert_eq!(intent("go to the goal"), None);
+        let used: Vec<&str> = (0..8).map(|k| instruction(Mode::Right, k)).collect();
+        assert_eq!(
+            used[..4]
+                .iter()
+                .collect::<std::collections::BTreeSet<_>>()
+                .len(),
+            4
+        );
+        assert_eq!(used[..4], used[4..]);
+    }
 
     #[test]
     fn demos_reach_the_goal_without_collisions_in_both_modes() {

@@ -6,6 +6,10 @@ use dpdata_train::occlusion::Occlusion;
 use dpdata_train::rollout::{evaluate, Outcome, Scenes};
 use dpdata_train::{Inference, Policy};
 
+use anyhow::Context;
+use dpdata_schemas::sample_task::{intent, Mode, Variant};
+
+use super::embed::Instructor;
 use super::sample_data::SceneVariant;
 
 /// Arguments of `dpdata eval`.
@@ -41,8 +45,9 @@ pub struct Args {
     /// Actions executed per decision [default: the run's, else the chunks' Ta].
     #[arg(long)]
     pub action_horizon: Option<usize>,
-    /// `--env sample-task`: the scenes, `plain` (the fixed one) or `vision` (a scene per rollout,
-    /// never one a demonstration used), as `dpdata sample-data --variant` made the training data.
+    /// `--env sample-task`: the scenes, `plain` (the fixed one), `vision` (a scene per rollout,
+    /// never one a demonstration used) or `language` (the fixed one, each rollout judged by the way
+    /// round its instruction asks for), as `dpdata sample-data --variant` made the training data.
     #[arg(long, value_enum, default_value = "plain")]
     pub variant: SceneVariant,
     /// Black out a square of every frame an image policy observes (the sample task's 64x64 render,
@@ -51,6 +56,14 @@ pub struct Args {
     /// simulator; a state run, the state.
     #[arg(long, value_parser = parse_occlusion)]
     pub occlude: Option<Occlusion>,
+    /// The instruction a run trained with --text-encoder follows; --episodes rollouts of it.
+    #[arg(long, conflicts_with = "tasks")]
+    pub task: Option<String>,
+    /// A file of instructions, one per line: --episodes rollouts of each, reported per
+    /// instruction [default with a run that reads instructions: the run's own]. Under `--variant
+    /// language` each rollout is also judged by the way round its instruction asks for.
+    #[arg(long)]
+    pub tasks: Option<PathBuf>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -98,12 +111,50 @@ fn load(run: &Path, args: &Args) -> anyhow::Result<(Policy, Inference, (u64, u64
     ))
 }
 
+/// The instructions of `--task` or `--tasks FILE` (none given: a run's own, if it reads any).
+fn instructions(policy: &Policy, args: &Args) -> anyhow::Result<Vec<String>> {
+    if let Some(task) = &args.task {
+        return Ok(vec![task.clone()]);
+    }
+    let Some(path) = &args.tasks else {
+        return Ok(if policy.text().is_some() {
+            policy.run.tasks.clone()
+        } else {
+            Vec::new()
+        });
+    };
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the instructions {}", path.display()))?;
+    let tasks: Vec<String> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .map(str::to_string)
+        .collect();
+    anyhow::ensure!(
+        !tasks.is_empty(),
+        "{}: no instruction in it",
+        path.display()
+    );
+    Ok(tasks)
+}
+
 fn sample_task(run: &Path, args: &Args) -> anyhow::Result<()> {
-    let (policy, inference, seeds) = load(run, args)?;
+    let (mut policy, inference, seeds) = load(run, args)?;
     let scenes = Scenes {
         variant: args.variant.into(),
         occlusion: args.occlude,
     };
+    let tasks = instructions(&policy, args)?;
+    if !tasks.is_empty() {
+        return instructed(&mut policy, &tasks, (scenes, seeds, inference), args);
+    }
+    anyhow::ensure!(
+        scenes.variant != Variant::Language,
+        "--variant language judges rollouts by their instruction; {} reads none (train with \
+         --text-encoder)",
+        run.display()
+    );
     let result = evaluate(&policy, scenes, args.episodes, seeds, inference)?;
     if args.json {
         println!(
@@ -125,6 +176,99 @@ fn sample_task(run: &Path, args: &Args) -> anyhow::Result<()> {
         result.left,
         result.right
     );
+    Ok(())
+}
+
+/// One instruction's rollouts: how many reached the goal, and (for an instruction of the language
+/// variant) how many reached it the way the instruction asks.
+#[derive(Debug, serde::Serialize)]
+struct Instructed {
+    task: String,
+    /// The way round it asks for, when the language variant knows it.
+    intent: Option<&'static str>,
+    success_rate: f64,
+    /// Rollouts that reached the goal the way asked, over all of them (none without an intent).
+    followed_rate: Option<f64>,
+    left: usize,
+    right: usize,
+}
+
+/// `--episodes` rollouts per instruction (instruction `j`'s from seed `seed + j * episodes`),
+/// reported per instruction and over all those with an intent.
+fn instructed(
+    policy: &mut Policy,
+    tasks: &[String],
+    (scenes, (seed, sample_seed), inference): (Scenes, (u64, u64), Inference),
+    args: &Args,
+) -> anyhow::Result<()> {
+    let mut instructor = Instructor::for_policy(policy)?;
+    let mut rows = Vec::with_capacity(tasks.len());
+    for (j, task) in tasks.iter().enumerate() {
+        instructor.follow(policy, Some(task))?;
+        let offset = (j * args.episodes) as u64;
+        let result = evaluate(
+            policy,
+            scenes,
+            args.episodes,
+            (seed + offset, sample_seed + offset),
+            inference,
+        )?;
+        let intent = (scenes.variant == Variant::Language)
+            .then(|| intent(task))
+            .flatten();
+        let followed = intent.map(|mode| {
+            result
+                .rollouts
+                .iter()
+                .filter(|r| r.outcome == Outcome::Success && r.mode == mode.name())
+                .count() as f64
+                / args.episodes.max(1) as f64
+        });
+        rows.push(Instructed {
+            task: task.clone(),
+            intent: intent.map(Mode::name),
+            success_rate: result.success_rate,
+            followed_rate: followed,
+            left: result.left,
+            right: result.right,
+        });
+    }
+    let judged: Vec<f64> = rows.iter().filter_map(|r| r.followed_rate).collect();
+    let followed = (!judged.is_empty()).then(|| judged.iter().sum::<f64>() / judged.len() as f64);
+    let success = rows.iter().map(|r| r.success_rate).sum::<f64>() / rows.len() as f64;
+    if args.json {
+        let report = serde_json::json!({
+            "ok": true,
+            "episodes_per_instruction": args.episodes,
+            "success_rate": success,
+            "followed_rate": followed,
+            "instructions": rows,
+        });
+        println!("{report}");
+        return Ok(());
+    }
+    println!(
+        "{} instructions x {} rollouts: {:.0}% reached the goal{}",
+        rows.len(),
+        args.episodes,
+        100.0 * success,
+        followed.map_or(String::new(), |f| format!(
+            ", {:.0}% the way the instruction asks",
+            100.0 * f
+        ))
+    );
+    for row in &rows {
+        println!(
+            "  {:>4.0}% goal {:>6} {:>3} left {:>3} right  {:?}{}",
+            100.0 * row.success_rate,
+            row.followed_rate
+                .map_or("-".to_string(), |f| format!("{:.0}%", 100.0 * f)),
+            row.left,
+            row.right,
+            row.task,
+            row.intent.map_or(String::new(), |i| format!(" (asks {i})"))
+        );
+    }
     Ok(())
 }
 
@@ -159,7 +303,8 @@ mod pusht {
 
     /// Rolls a trained run out from seeded resets.
     pub fn run(run: &Path, args: &Args) -> anyhow::Result<()> {
-        let (policy, inference, seeds) = super::load(run, args)?;
+        let (mut policy, inference, seeds) = super::load(run, args)?;
+        super::Instructor::for_policy(&policy)?.follow(&mut policy, args.task.as_deref())?;
         let evaluation =
             pusht_env::evaluate_policy(&policy, args.episodes, seeds, inference, args.occlude)?;
         print(&evaluation, &run.display().to_string(), args.json);

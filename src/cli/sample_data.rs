@@ -6,7 +6,9 @@ use std::path::Path;
 use dpdata_ingest::sample_logs;
 use dpdata_schemas::atomic::StagedDir;
 use dpdata_schemas::images::encode_png;
-use dpdata_schemas::sample_task::{Demo, Mode, SampleTask, Variant, FPS, IMAGE_SIZE, TASK};
+use dpdata_schemas::sample_task::{
+    instruction, Demo, Mode, SampleTask, Variant, FPS, IMAGE_SIZE, TASK,
+};
 use dpdata_schemas::{
     Column, DatasetSpec, DatasetWriter, Episode, EpisodeOrigin, FeatureSpec, Provenance,
 };
@@ -28,6 +30,10 @@ pub enum SceneVariant {
     /// The obstacle and the goal moved per episode, visible only in the camera (the state is the
     /// agent's position): a policy must look to succeed.
     Vision,
+    /// The fixed scene, each episode's instruction naming the way round (`go around the left side
+    /// of the obstacle`), the only thing that tells it: a policy must read it to follow it (LeRobot
+    /// format only, whose meta/tasks carries the instructions).
+    Language,
 }
 
 impl From<SceneVariant> for Variant {
@@ -35,6 +41,7 @@ impl From<SceneVariant> for Variant {
         match variant {
             SceneVariant::Plain => Variant::Plain,
             SceneVariant::Vision => Variant::Vision,
+            SceneVariant::Language => Variant::Language,
         }
     }
 }
@@ -66,15 +73,19 @@ pub fn run(out: &Path, demos: Demos, format: Format, overwrite: bool) -> anyhow:
         "--left-share must be in [0, 1], not {left_share}"
     );
     let variant = Variant::from(variant);
+    anyhow::ensure!(
+        variant != Variant::Language || format == Format::Lerobot,
+        "--variant language writes each episode's instruction to meta/tasks: use --format lerobot"
+    );
     let demos = SampleTask::variant_demos(variant, episodes, seed, left_share);
     let rights = demos.iter().filter(|(_, d)| d.mode == Mode::Right).count();
     let modes = format!(
         "({} left, {rights} right{})",
         episodes - rights,
-        if variant == Variant::Vision {
-            ", one scene each"
-        } else {
-            ""
+        match variant {
+            Variant::Vision => ", one scene each",
+            Variant::Language => ", each instructed which way",
+            Variant::Plain => "",
         }
     );
     match format {
@@ -92,7 +103,7 @@ pub fn run(out: &Path, demos: Demos, format: Format, overwrite: bool) -> anyhow:
             );
         }
         Format::Lerobot => {
-            let (path, frames) = write_lerobot(out, &demos, overwrite)?;
+            let (path, frames) = write_lerobot(out, &demos, variant, overwrite)?;
             println!(
                 "wrote {}: {episodes} episodes {modes}, {frames} frames at {FPS} fps",
                 path.display()
@@ -105,6 +116,7 @@ pub fn run(out: &Path, demos: Demos, format: Format, overwrite: bool) -> anyhow:
 fn write_lerobot(
     out: &Path,
     demos: &[(SampleTask, Demo)],
+    variant: Variant,
     overwrite: bool,
 ) -> anyhow::Result<(std::path::PathBuf, usize)> {
     let xy = Some(vec!["x".to_string(), "y".to_string()]);
@@ -119,6 +131,7 @@ fn write_lerobot(
     };
     let mut writer = DatasetWriter::create(out, spec, None, overwrite)?;
     let mut from = 0;
+    let mut of_way = [0usize; 2];
     for (index, (scene, demo)) in demos.iter().enumerate() {
         let length = demo.states.len();
         let images = demo
@@ -133,8 +146,15 @@ fn write_lerobot(
                 )
             })
             .collect::<dpdata_schemas::Result<Vec<_>>>()?;
+        let task = match variant {
+            Variant::Language => {
+                of_way[demo.mode as usize] += 1;
+                instruction(demo.mode, of_way[demo.mode as usize] - 1)
+            }
+            Variant::Plain | Variant::Vision => TASK,
+        };
         let episode = Episode {
-            task: TASK.into(),
+            task: task.into(),
             length,
             columns: vec![
                 Column::Vector(demo.states.iter().flatten().copied().collect()),

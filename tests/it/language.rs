@@ -305,3 +305,169 @@ fn a_missing_encoder_names_its_weights_and_the_install_step() {
     );
     assert!(!run.exists());
 }
+
+/// The language sample task (80 demonstrations, half each way, every one instructed which way),
+/// ingested with the sample task's chunks, as a dpdata dataset under `dir`.
+fn language_dataset(dir: &Path) -> std::path::PathBuf {
+    let raw = dir.join("raw");
+    dpdata_ok(&[
+        "sample-data",
+        "--format",
+        "lerobot",
+        "--variant",
+        "language",
+        "--episodes",
+        "80",
+        "--left-share",
+        "0.5",
+        "--seed",
+        "1",
+        "--out",
+        s(&raw),
+    ]);
+    let config = dir.join("chunks.toml");
+    std::fs::write(
+        &config,
+        "[chunks]\nobs_horizon = 2\npred_horizon = 16\naction_horizon = 8\naction = \"relative\"\n\
+         relative_to = \"observation.state\"\nstate_dims = [0, 1]\nnormalize = \"min_max\"\n",
+    )
+    .expect("config");
+    let out = dir.join("language");
+    ingest_json(&raw, Some(&config), &out);
+    out
+}
+
+/// `dpdata eval RUN --variant language --episodes N --seed 1000 [--tasks FILE] --json`.
+fn eval_language(run: &Path, episodes: &str, tasks: Option<&Path>) -> serde_json::Value {
+    let mut args = vec![
+        "eval",
+        s(run),
+        "--variant",
+        "language",
+        "--episodes",
+        episodes,
+        "--seed",
+        "1000",
+        "--json",
+    ];
+    if let Some(tasks) = tasks {
+        args.extend(["--tasks", s(tasks)]);
+    }
+    crate::train::single_threaded(&args)
+}
+
+/// The closed loop: a `small` policy trained with MiniLM and `pooled` fusion follows the
+/// training instructions (8 phrasings x 13 rollouts), and a paraphrase that keeps the side word's
+/// meaning; the same network without text follows about half (it cannot tell); a `table` run
+/// refuses the paraphrases. Prints the table of instruction kind x encoder x fusion.
+#[test]
+fn the_language_sample_task_is_followed_with_text_and_by_chance_without() {
+    let test = "the_language_sample_task_is_followed_with_text_and_by_chance_without";
+    let Some(_) = crate::text::encoder(test, EncoderKind::MiniLm) else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = language_dataset(dir.path());
+    let trained = |name: &str, recipe: &[&str], extra: &[&str]| {
+        let run = dir.path().join(name);
+        let mut args = vec!["train", s(&dataset), "--out", s(&run), "--json"];
+        args.extend_from_slice(recipe);
+        args.extend(["--log-every", "1000", "--val-ratio", "0"]);
+        args.extend_from_slice(extra);
+        crate::train::single_threaded(&args);
+        run
+    };
+    let recipe = &crate::train::SMALL_2000[..10];
+    let minilm = trained("minilm", recipe, &["--text-encoder", "minilm"]);
+    let plain = trained("plain", recipe, &[]);
+    let held_out = dir.path().join("held-out.txt");
+    std::fs::write(
+        &held_out,
+        "keep the obstacle on your right\ntake the path on the left\n\
+         keep the obstacle on your left\ntake the path on the right\n",
+    )
+    .expect("held-out");
+
+    let seen = eval_language(&minilm, "13", None);
+    let unseen = eval_language(&minilm, "25", Some(&held_out));
+    let rate = |report: &serde_json::Value, key: &str| report[key].as_f64().expect(key);
+    let by_task = |report: &serde_json::Value, task: &str| {
+        report["instructions"]
+            .as_array()
+            .expect("instructions")
+            .iter()
+            .find(|r| r["task"] == task)
+            .and_then(|r| r["followed_rate"].as_f64())
+            .expect("followed")
+    };
+    // Without text: the plain scene's rollouts, judged against instructions half each way.
+    let blind = json(&dpdata_ok(&[
+        "eval",
+        s(&plain),
+        "--episodes",
+        "100",
+        "--seed",
+        "1000",
+        "--json",
+    ]));
+    let blind_success = blind["evaluation"]["success_rate"]
+        .as_f64()
+        .expect("success");
+    let blind_followed = 0.5 * blind_success;
+    println!("instruction kind     | encoder | fusion | followed");
+    println!(
+        "training phrasings   | minilm  | pooled | {:.0}%",
+        100.0 * rate(&seen, "followed_rate")
+    );
+    println!(
+        "held-out paraphrases | minilm  | pooled | {:.0}%",
+        100.0 * rate(&unseen, "followed_rate")
+    );
+    for task in [
+        "take the path on the left",
+        "take the path on the right",
+        "keep the obstacle on your right",
+        "keep the obstacle on your left",
+    ] {
+        println!(
+            "  {task:32} | minilm | pooled | {:.0}%",
+            100.0 * by_task(&unseen, task)
+        );
+    }
+    println!(
+        "any (no text: half)  | -       | concat | {:.0}%",
+        100.0 * blind_followed
+    );
+    assert!(rate(&seen, "followed_rate") >= 0.95, "{seen}");
+    for task in ["take the path on the left", "take the path on the right"] {
+        assert!(by_task(&unseen, task) >= 0.85, "{task}: {unseen}");
+    }
+    assert!(blind_followed <= 0.6, "{blind}");
+
+    // A table knows only its tasks: the paraphrases are refused, naming the first.
+    let table = trained("table", &SHORT[..6], &["--text-encoder", "table"]);
+    let refused = dpdata(&[
+        "eval",
+        s(&table),
+        "--variant",
+        "language",
+        "--episodes",
+        "1",
+        "--tasks",
+        s(&held_out),
+    ]);
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        !refused.status.success() && stderr.contains("keep the obstacle on your right"),
+        "{stderr}"
+    );
+    let no_text = dpdata(&[
+        "eval",
+        s(&plain),
+        "--variant",
+        "language",
+        "--episodes",
+        "1",
+    ]);
+    assert!(String::from_utf8_lossy(&no_text.stderr).contains("reads none"));
+}

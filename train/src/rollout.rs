@@ -3,7 +3,7 @@
 //! occluded) and the first Ta actions of each sampled chunk are executed.
 
 use dpdata_schemas::rng::Rng;
-use dpdata_schemas::sample_task::{Mode, SampleTask, Variant, IMAGE_SIZE};
+use dpdata_schemas::sample_task::{SampleTask, Variant, IMAGE_SIZE};
 use serde::Serialize;
 
 use crate::error::{Error, Result};
@@ -213,10 +213,7 @@ pub fn evaluate(
             seed: e.seed,
             outcome: e.outcome.unwrap_or(Outcome::Timeout),
             steps: e.steps,
-            mode: match e.scene.mode_of(&e.path) {
-                Mode::Left => "left",
-                Mode::Right => "right",
-            },
+            mode: e.scene.mode_of(&e.path).name(),
         })
         .collect();
     let successes = rollouts
