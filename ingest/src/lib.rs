@@ -14,6 +14,7 @@ pub mod mapping;
 pub mod merge;
 pub mod message;
 pub mod pipeline;
+pub mod repair;
 mod report;
 pub mod sample_logs;
 pub mod shard;

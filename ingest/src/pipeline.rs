@@ -38,6 +38,8 @@ pub struct IngestRequest {
     pub keep_going: bool,
     /// Write only this shard of the ingest (`dpdata merge` of every shard gives the whole).
     pub shard: Option<Shard>,
+    /// Source episodes of a dataset input to leave out, by index (`dpdata check --repair`).
+    pub leave_out: std::collections::BTreeSet<usize>,
 }
 
 enum Opened {
@@ -306,6 +308,14 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
         match prepare(path, request.kind, &request.config, &mut log_plan) {
             Ok(mut input) => {
                 input.position = position;
+                if !request.leave_out.is_empty() {
+                    match &mut input.opened {
+                        Opened::Arrays(source) => source.leave_out(&request.leave_out)?,
+                        Opened::Log(_) => {
+                            return Err(Error::input(path, "a log cannot leave episodes out"))
+                        }
+                    }
+                }
                 if let (Some(shard), Opened::Arrays(source)) = (&request.shard, &input.opened) {
                     input.episodes = Some(shard.episode_range(source.episode_count()));
                 }

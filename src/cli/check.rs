@@ -2,7 +2,8 @@
 
 use std::path::Path;
 
-use dpdata_ingest::check::{check, Severity};
+use dpdata_ingest::check::{check, CheckReport, Severity};
+use dpdata_ingest::repair::{repair as repair_dataset, Fate, RepairRequest};
 
 /// Checks the dataset at `path`; prints every finding (or, with `json`, the report as one object)
 /// and fails when any is an error.
@@ -12,6 +13,46 @@ pub fn run(path: &Path, json: bool) -> anyhow::Result<()> {
     if json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
+        print_findings(&report)?;
+    }
+    if errors > 0 {
+        anyhow::bail!("{}: errors: {errors}", report.dataset);
+    }
+    Ok(())
+}
+
+/// Writes the largest consistent subset of the dataset at `path` to `out`; prints the findings and
+/// each episode's fate (or, with `json`, the repair report as one object).
+pub fn repair(path: &Path, out: &Path, overwrite: bool, json: bool) -> anyhow::Result<()> {
+    let report = repair_dataset(&RepairRequest {
+        source: path.to_path_buf(),
+        out: out.to_path_buf(),
+        overwrite,
+    })?;
+    if json {
+        println!("{}", serde_json::to_string(&report)?);
+        return Ok(());
+    }
+    print_findings(&report.check)?;
+    for e in &report.episodes {
+        match (&e.fate, e.new_index) {
+            (Fate::Kept, Some(new)) => println!("kept episode {} as {new}", e.episode),
+            _ => println!("dropped episode {}: {}", e.episode, e.reasons.join("; ")),
+        }
+    }
+    println!(
+        "wrote {}: {} of {} episodes, {} frames",
+        report.out,
+        report.kept,
+        report.episodes.len(),
+        report.frames
+    );
+    Ok(())
+}
+
+fn print_findings(report: &CheckReport) -> anyhow::Result<()> {
+    let errors = report.count(Severity::Error);
+    {
         for f in &report.findings {
             let severity = match f.severity {
                 Severity::Error => "error",
@@ -39,9 +80,6 @@ pub fn run(path: &Path, json: bool) -> anyhow::Result<()> {
             report.frames,
             report.count(Severity::Warning)
         );
-    }
-    if errors > 0 {
-        anyhow::bail!("{}: errors: {errors}", report.dataset);
     }
     Ok(())
 }

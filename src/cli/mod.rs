@@ -71,13 +71,24 @@ enum Command {
         json: bool,
     },
     /// Check a LeRobot dataset (v2.0, v2.1, v3.0): every problem found, each with its file, episode
-    /// and frame; exit 1 when any is an error.
+    /// and frame; exit 1 when any is an error. With --repair, write its largest consistent subset.
     Check {
         /// The dataset root.
         path: PathBuf,
         /// Print the report as one JSON object instead of text.
         #[arg(long)]
         json: bool,
+        /// Write every episode whose data and files are whole to --out, re-indexed, with stats and
+        /// chunks recomputed (the source is only read); the report says which were kept, which
+        /// dropped and why.
+        #[arg(long, requires = "out")]
+        repair: bool,
+        /// The repaired dataset to create.
+        #[arg(long, requires = "repair")]
+        out: Option<PathBuf>,
+        /// Replace an existing dataset at --out.
+        #[arg(long, requires = "repair")]
+        overwrite: bool,
     },
     /// Print the messages of an MCAP file decoded to JSON lines (`topic`, `log_time`, `type`, `message`).
     Cat {
@@ -205,7 +216,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Episodes(args) => episodes::episodes(args),
         Command::Select(args) => episodes::select(args),
         Command::Inspect { path, json } => inspect::run(&path, json),
-        Command::Check { path, json } => check::run(&path, json),
+        Command::Check {
+            path,
+            json,
+            repair: true,
+            out: Some(out),
+            overwrite,
+        } => check::repair(&path, &out, overwrite, json),
+        Command::Check { path, json, .. } => check::run(&path, json),
         Command::Train(args) => train::run(args),
         Command::Sample(args) => sample::run(args),
         Command::Serve(args) => serve::run(args),

@@ -4,6 +4,9 @@
 
 use std::path::Path;
 
+use dpdata_schemas::images::decode;
+use dpdata_schemas::lerobot::LeRobotDataset;
+use dpdata_schemas::{Column, Episode};
 use serde_json::Value;
 
 use crate::common::{dpdata, fixtures, json, make_input, python, s};
@@ -248,4 +251,164 @@ fn a_feature_of_another_shape_than_declared_is_found() {
         (kind.as_str(), file.as_str(), episode),
         ("feature", "data/chunk-000/file-000.parquet", None)
     );
+}
+
+/// Episodes `range` of the LeRobot dataset at `root`, read whole (cameras decoded).
+fn read_range(root: &Path, range: std::ops::Range<usize>) -> (LeRobotDataset, Vec<Episode>) {
+    let dataset = LeRobotDataset::open(root).expect("open");
+    let mut episodes = Vec::new();
+    dataset
+        .read_episode_range(range, 0, |e| -> dpdata_schemas::Result<()> {
+            episodes.push(e);
+            Ok(())
+        })
+        .expect("read episodes");
+    (dataset, episodes)
+}
+
+/// Checks the repaired dataset's episodes are the source's `kept` episodes, frame for frame: every
+/// feature of the repaired one (vectors equal, camera frames equal once decoded).
+fn assert_frames_equal(repaired: &Path, source: &Path, kept: std::ops::Range<usize>) {
+    let (ours, written) = read_range(repaired, 0..kept.len());
+    let (theirs, originals) = read_range(source, kept);
+    assert_eq!(written.len(), originals.len());
+    for (a, b) in written.iter().zip(&originals) {
+        assert_eq!(a.length, b.length);
+        assert_eq!(a.task, b.task);
+        for (f, column) in ours.spec.features.iter().zip(&a.columns) {
+            let at = theirs
+                .spec
+                .feature_index(&f.name)
+                .expect("feature in the source");
+            match (column, &b.columns[at]) {
+                (Column::Vector(x), Column::Vector(y)) => assert_eq!(x, y, "{}", f.name),
+                (Column::Image(x), Column::Image(y)) => {
+                    for (p, q) in x.iter().zip(y) {
+                        let decoded = |png: &[u8]| decode(png, &f.name).expect("frame").pixels;
+                        assert!(decoded(p) == decoded(q), "{} differs", f.name);
+                    }
+                }
+                _ => panic!("{}: another kind of column", f.name),
+            }
+        }
+    }
+}
+
+/// `dpdata check --repair --json`, insisting on success; the report.
+fn repaired(source: &Path, out: &Path) -> Value {
+    json(&crate::common::dpdata_ok(&[
+        "check",
+        s(source),
+        "--repair",
+        "--out",
+        s(out),
+        "--json",
+    ]))
+}
+
+/// A v2.1 dataset whose last episode's data file was cut mid-file is repaired to the earlier
+/// episodes: re-indexed, clean by `check`, read by HF `datasets`, equal frame for frame; the source
+/// is left as it was.
+#[test]
+fn repair_keeps_the_episodes_before_a_truncated_data_file() {
+    let Some((dir, root, python)) = written(
+        "repair_keeps_the_episodes_before_a_truncated_data_file",
+        "lerobot-v21",
+    ) else {
+        return;
+    };
+    let last = "data/chunk-000/episode_000002.parquet";
+    let bytes = std::fs::read(root.join(last)).expect("read");
+    std::fs::write(root.join(last), &bytes[..bytes.len() * 2 / 3]).expect("truncate");
+    let before = crate::common::tree_bytes(&root);
+    let out = dir.path().join("repaired");
+    let report = repaired(&root, &out);
+    assert_eq!(
+        crate::common::tree_bytes(&root),
+        before,
+        "the source changed"
+    );
+    let fates: Vec<(u64, &str, Option<u64>)> = report["episodes"]
+        .as_array()
+        .expect("episodes")
+        .iter()
+        .map(|e| {
+            (
+                e["episode"].as_u64().expect("episode"),
+                e["fate"].as_str().expect("fate"),
+                e["new_index"].as_u64(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        fates,
+        [
+            (0, "kept", Some(0)),
+            (1, "kept", Some(1)),
+            (2, "dropped", None)
+        ]
+    );
+    let reason = report["episodes"][2]["reasons"][0]
+        .as_str()
+        .expect("reason");
+    assert!(
+        reason.contains("unreadable_file") && reason.contains(last),
+        "{reason}"
+    );
+    assert_eq!(report["kept"], 2);
+    let (code, check) = checked(&out);
+    assert_eq!(
+        (code, &check["findings"]),
+        (Some(0), &serde_json::json!([])),
+        "{check:#}"
+    );
+    assert_eq!(check["episodes"], 2);
+    crate::common::run_python(&python, "check_dataset.py", &[s(&out), s(&out)]);
+    assert_frames_equal(&out, &root, 0..2);
+    assert!(out.join("dpdata/chunks.json").is_file());
+}
+
+/// The real G1 fixture, whose episode 0 lacks its camera's video, is repaired to episodes 1 and 2.
+#[test]
+fn repair_writes_the_g1_episodes_that_are_whole() {
+    let Some(fixtures) = fixtures("repair_writes_the_g1_episodes_that_are_whole") else {
+        return;
+    };
+    let g1 = fixtures.join("lerobot/g1-v2.1");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("g1");
+    let report = repaired(&g1, &out);
+    let kept: Vec<(u64, Option<u64>)> = report["episodes"]
+        .as_array()
+        .expect("episodes")
+        .iter()
+        .map(|e| {
+            (
+                e["episode"].as_u64().expect("episode"),
+                e["new_index"].as_u64(),
+            )
+        })
+        .collect();
+    assert_eq!(kept, [(0, None), (1, Some(0)), (2, Some(1))]);
+    let reason = report["episodes"][0]["reasons"][0]
+        .as_str()
+        .expect("reason");
+    assert!(
+        reason.contains("missing_file") && reason.contains("episode_000000.mp4"),
+        "{reason}"
+    );
+    let (code, check) = checked(&out);
+    assert_eq!(
+        (code, &check["findings"]),
+        (Some(0), &serde_json::json!([])),
+        "{check:#}"
+    );
+    assert_frames_equal(&out, &g1, 1..3);
+    if let Some(python) = python("repair_writes_the_g1_episodes_that_are_whole") {
+        crate::common::run_python(&python, "check_dataset.py", &[s(&out), s(&out)]);
+    }
+    // The repair is refused where nothing is whole, and writes nothing.
+    let failed = dpdata(&["check", s(&out), "--repair"]);
+    assert!(!failed.status.success());
+    assert!(String::from_utf8_lossy(&failed.stderr).contains("--out"));
 }

@@ -93,6 +93,13 @@ impl ArraySource for LeRobotSource {
         self.dataset.episodes.iter().map(|e| e.length).collect()
     }
 
+    fn leave_out(&mut self, episodes: &std::collections::BTreeSet<usize>) -> Result<()> {
+        self.dataset
+            .episodes
+            .retain(|e| !episodes.contains(&e.index));
+        Ok(())
+    }
+
     fn episodes(
         &self,
         index: usize,

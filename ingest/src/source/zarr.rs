@@ -376,6 +376,13 @@ impl ArraySource for ZarrSource {
         self.episode_ends.len()
     }
 
+    fn leave_out(&mut self, _episodes: &std::collections::BTreeSet<usize>) -> Result<()> {
+        Err(Error::input(
+            &self.path,
+            "a zarr input cannot leave episodes out (only a LeRobot dataset can be repaired)",
+        ))
+    }
+
     fn episode_lengths(&self) -> Vec<usize> {
         self.episode_ranges()
             .iter()
