@@ -6,8 +6,9 @@
 //! `dataset_from_index`/`to_index`), `frame_index` and `index` gaps and duplicates, timestamps
 //! (each `1 / fps` after the one before, within LeRobot's tolerance), tasks referenced but not
 //! listed, features missing from the data or of another shape than `info.json` declares, files
-//! missing or unreadable (a data file's footer, a video file), and a version tag that disagrees
-//! with the layout.
+//! missing or unreadable (a data file's footer, a video file), each video's duration against the
+//! episodes it holds (and with `deep`, every frame decoded once and each episode frame's time found
+//! within the dataset's tolerance), and a version tag that disagrees with the layout.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -17,6 +18,7 @@ use dpdata_schemas::arrow_util::{
 };
 use dpdata_schemas::lerobot::info::{CodebaseVersion, FeatureInfo, DEFAULT_COLUMNS};
 use dpdata_schemas::lerobot::LeRobotDataset;
+use dpdata_schemas::video::{probe, FrameStream};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -53,6 +55,9 @@ pub enum FindingKind {
     UnreadableFile,
     /// `codebase_version` disagrees with the files.
     Version,
+    /// A video whose frames do not cover an episode's (its duration, or with `--deep` a frame not
+    /// decoded within LeRobot's tolerance of its time).
+    Video,
 }
 
 /// One problem.
@@ -139,7 +144,7 @@ fn relative(root: &Path, path: &Path) -> String {
 }
 
 /// Checks the dataset at `root`.
-pub fn check(root: &Path) -> CheckReport {
+pub fn check(root: &Path, deep: bool) -> CheckReport {
     let mut report = CheckReport {
         dataset: root.display().to_string(),
         version: None,
@@ -172,6 +177,7 @@ pub fn check(root: &Path) -> CheckReport {
     report.findings.extend(total_findings(&dataset));
     report.findings.extend(stats_findings(&dataset));
     report.findings.extend(file_findings(&dataset));
+    report.findings.extend(video_findings(&dataset, deep));
     report.findings.sort_by(|a, b| {
         (&a.file, a.episode, a.frame, a.kind).cmp(&(&b.file, b.episode, b.frame, b.kind))
     });
@@ -463,6 +469,111 @@ fn file_findings(dataset: &LeRobotDataset) -> Vec<Finding> {
         }
     }
     out
+}
+
+/// One episode's frames in a video file: its index, the file time of its first frame, its length.
+type Segment = (usize, f64, usize);
+
+/// The findings of every video file that exists (a missing one is [`file_findings`]'): ffprobe
+/// reads it and its duration covers each episode's frames; with `deep`, every frame is decoded
+/// once (files in parallel) and each of the episodes' frame times is found within the dataset's
+/// tolerance.
+fn video_findings(dataset: &LeRobotDataset, deep: bool) -> Vec<Finding> {
+    let mut files: BTreeMap<&PathBuf, Vec<Segment>> = BTreeMap::new();
+    for entry in &dataset.episodes {
+        for segment in &entry.videos {
+            files.entry(&segment.file).or_default().push((
+                entry.index,
+                segment.from_s,
+                entry.length,
+            ));
+        }
+    }
+    files
+        .par_iter()
+        .filter(|(path, _)| path.is_file())
+        .flat_map_iter(|(path, segments)| video_file_findings(dataset, path, segments, deep))
+        .collect()
+}
+
+fn video_file_findings(
+    dataset: &LeRobotDataset,
+    path: &Path,
+    segments: &[Segment],
+    deep: bool,
+) -> Vec<Finding> {
+    let at = At {
+        file: Some(relative(&dataset.root, path)),
+    };
+    let unreadable = |message: String| -> Vec<Finding> {
+        segments
+            .iter()
+            .map(|(e, ..)| at.error(FindingKind::UnreadableFile, Some(*e), None, message.clone()))
+            .collect()
+    };
+    let info = match probe(path) {
+        Ok(info) => info,
+        Err(e) => return unreadable(e.to_string()),
+    };
+    let fps = f64::from(dataset.info.fps.max(1));
+    let mut out = Vec::new();
+    for &(episode, from_s, length) in segments {
+        let end = from_s + length as f64 / fps;
+        if end > info.duration_s + 0.5 / fps {
+            out.push(at.error(
+                FindingKind::Video,
+                Some(episode),
+                None,
+                format!(
+                    "the episode's {length} frames run to {end:.3} s, the video is {:.3} s long",
+                    info.duration_s
+                ),
+            ));
+        }
+    }
+    if !deep || !out.is_empty() {
+        return out;
+    }
+    let times = match decoded_times(path, info.width, info.height) {
+        Ok(times) => times,
+        Err(e) => return unreadable(format!("decoding every frame: {e}")),
+    };
+    let tolerance = dataset.video_tolerance_s;
+    for &(episode, from_s, length) in segments {
+        let missing: Vec<usize> = (0..length)
+            .filter(|k| {
+                let t = from_s + *k as f64 / fps;
+                let next = times.partition_point(|x| *x < t);
+                let near = |i: usize| times.get(i).is_some_and(|x| (x - t).abs() <= tolerance);
+                !(near(next) || next.checked_sub(1).is_some_and(near))
+            })
+            .collect();
+        if let Some(&first) = missing.first() {
+            out.push(at.error(
+                FindingKind::Video,
+                Some(episode),
+                Some(first),
+                format!(
+                    "{} of the episode's {length} frames are not decoded within {tolerance} s of \
+                     their time (the first at {:.4} s)",
+                    missing.len(),
+                    from_s + first as f64 / fps
+                ),
+            ));
+        }
+    }
+    out
+}
+
+/// The time of every frame of `path`, decoded once, in order.
+fn decoded_times(path: &Path, width: u32, height: u32) -> dpdata_schemas::Result<Vec<f64>> {
+    let mut stream = FrameStream::open(path, 0.0, width, height)?;
+    let mut times = Vec::new();
+    while let Some((time, _)) = stream.next_frame()? {
+        times.push(time);
+    }
+    times.sort_by(f64::total_cmp);
+    Ok(times)
 }
 
 /// The findings of one data file holding the episodes at `positions`, whose first frames have the

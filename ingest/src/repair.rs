@@ -24,6 +24,8 @@ pub struct RepairRequest {
     pub out: PathBuf,
     /// Replace an existing dataset at `out`.
     pub overwrite: bool,
+    /// Decode every video frame in the check ([`check`]'s `deep`).
+    pub deep: bool,
 }
 
 /// What became of one source episode.
@@ -111,7 +113,7 @@ fn damaged(dataset: &LeRobotDataset, report: &CheckReport) -> BTreeMap<usize, Ve
 
 /// Repairs `request.source` into `request.out` (see the module's doc).
 pub fn repair(request: &RepairRequest) -> Result<RepairReport> {
-    let report = check(&request.source);
+    let report = check(&request.source, request.deep);
     let dataset = LeRobotDataset::open(&request.source).map_err(|e| {
         Error::input(
             &request.source,

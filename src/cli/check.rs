@@ -7,8 +7,8 @@ use dpdata_ingest::repair::{repair as repair_dataset, Fate, RepairRequest};
 
 /// Checks the dataset at `path`; prints every finding (or, with `json`, the report as one object)
 /// and fails when any is an error.
-pub fn run(path: &Path, json: bool) -> anyhow::Result<()> {
-    let report = check(path);
+pub fn run(path: &Path, deep: bool, json: bool) -> anyhow::Result<()> {
+    let report = check(path, deep);
     let errors = report.count(Severity::Error);
     if json {
         println!("{}", serde_json::to_string(&report)?);
@@ -23,11 +23,17 @@ pub fn run(path: &Path, json: bool) -> anyhow::Result<()> {
 
 /// Writes the largest consistent subset of the dataset at `path` to `out`; prints the findings and
 /// each episode's fate (or, with `json`, the repair report as one object).
-pub fn repair(path: &Path, out: &Path, overwrite: bool, json: bool) -> anyhow::Result<()> {
+pub fn repair(
+    path: &Path,
+    (out, overwrite): (&Path, bool),
+    deep: bool,
+    json: bool,
+) -> anyhow::Result<()> {
     let report = repair_dataset(&RepairRequest {
         source: path.to_path_buf(),
         out: out.to_path_buf(),
         overwrite,
+        deep,
     })?;
     if json {
         println!("{}", serde_json::to_string(&report)?);

@@ -78,6 +78,10 @@ enum Command {
         /// Print the report as one JSON object instead of text.
         #[arg(long)]
         json: bool,
+        /// Also decode every frame of every video (once, files in parallel) and find each
+        /// episode frame's time within the dataset's tolerance.
+        #[arg(long)]
+        deep: bool,
         /// Write every episode whose data and files are whole to --out, re-indexed, with stats and
         /// chunks recomputed (the source is only read); the report says which were kept, which
         /// dropped and why.
@@ -219,11 +223,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Check {
             path,
             json,
+            deep,
             repair: true,
             out: Some(out),
             overwrite,
-        } => check::repair(&path, &out, overwrite, json),
-        Command::Check { path, json, .. } => check::run(&path, json),
+        } => check::repair(&path, (&out, overwrite), deep, json),
+        Command::Check {
+            path, json, deep, ..
+        } => check::run(&path, deep, json),
         Command::Train(args) => train::run(args),
         Command::Sample(args) => sample::run(args),
         Command::Serve(args) => serve::run(args),

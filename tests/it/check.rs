@@ -231,6 +231,14 @@ fn our_datasets_and_the_real_g1_check_clean_but_for_its_missing_video() {
     assert_eq!(kind, "missing_file");
     assert_eq!(episode, Some(0));
     assert!(file.ends_with("episode_000000.mp4"), "{file}");
+    // Every frame of its other videos decodes at its time.
+    let deep = dpdata(&["check", s(&g1), "--deep", "--json"]);
+    let report = json(&String::from_utf8_lossy(&deep.stdout));
+    let kinds: Vec<&str> = errors(&report)
+        .iter()
+        .map(|f| f["kind"].as_str().expect("kind"))
+        .collect();
+    assert_eq!(kinds, ["missing_file"], "{report:#}");
 }
 
 #[test]
@@ -411,4 +419,46 @@ fn repair_writes_the_g1_episodes_that_are_whole() {
     let failed = dpdata(&["check", s(&out), "--repair"]);
     assert!(!failed.status.success());
     assert!(String::from_utf8_lossy(&failed.stderr).contains("--out"));
+}
+
+/// A video shorter than its episode is found without decoding; a video whose frames are off their
+/// times (episode 1 of `lerobot-v30-late-video` starts 10 ms late in its file) only with `--deep`,
+/// which names the episode and its first frame.
+#[test]
+fn videos_that_do_not_cover_their_episodes_are_found() {
+    let test = "videos_that_do_not_cover_their_episodes_are_found";
+    let Some((_dir, root, _)) = written(test, "lerobot-v21") else {
+        return;
+    };
+    let video = |e: u32| format!("videos/chunk-000/observation.images.front/episode_{e:06}.mp4");
+    // Episode 1's 17 frames in place of episode 2's 30.
+    std::fs::copy(root.join(video(1)), root.join(video(2))).expect("copy");
+    let (kind, file, episode, _) = the_finding(&root);
+    assert_eq!(
+        (kind.as_str(), file.as_str(), episode),
+        ("video", video(2).as_str(), Some(2))
+    );
+
+    let Some((_late_dir, late, _)) = written(test, "lerobot-v30-late-video") else {
+        return;
+    };
+    let out = dpdata(&["check", s(&late), "--deep", "--json"]);
+    let report = json(&String::from_utf8_lossy(&out.stdout));
+    let found: Vec<(&str, u64, u64)> = errors(&report)
+        .into_iter()
+        .map(|f| {
+            (
+                f["kind"].as_str().expect("kind"),
+                f["episode"].as_u64().expect("episode"),
+                f["frame"].as_u64().expect("frame"),
+            )
+        })
+        .collect();
+    assert_eq!(found, [("video", 1, 0)], "{report:#}");
+    assert_eq!(out.status.code(), Some(1));
+    let message = errors(&report)[0]["message"].as_str().expect("message");
+    assert!(
+        message.starts_with("17 of the episode's 17 frames"),
+        "{message}"
+    );
 }

@@ -169,7 +169,7 @@ pub fn lerobot(data: &[u8]) -> Result<Outcome, String> {
 /// frames when it finds no error, else the first error's message.
 pub fn lerobot_check(data: &[u8]) -> Result<Outcome, String> {
     lerobot_template().with_input(data, |root| {
-        let report = crate::check::check(root);
+        let report = crate::check::check(root, false);
         match report
             .findings
             .iter()
