@@ -8,7 +8,8 @@
 //! listed, features missing from the data or of another shape than `info.json` declares, files
 //! missing or unreadable (a data file's footer, a video file), each video's duration against the
 //! episodes it holds (and with `deep`, every frame decoded once and each episode frame's time found
-//! within the dataset's tolerance), and a version tag that disagrees with the layout.
+//! within the dataset's tolerance), statistics against the values recomputed from the data, and a
+//! version tag that disagrees with the layout.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -18,6 +19,7 @@ use dpdata_schemas::arrow_util::{
 };
 use dpdata_schemas::lerobot::info::{CodebaseVersion, FeatureInfo, DEFAULT_COLUMNS};
 use dpdata_schemas::lerobot::LeRobotDataset;
+use dpdata_schemas::stats::VectorStats;
 use dpdata_schemas::video::{probe, FrameStream};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -55,6 +57,9 @@ pub enum FindingKind {
     UnreadableFile,
     /// `codebase_version` disagrees with the files.
     Version,
+    /// Statistics (`meta/stats.json`, v2.1's `meta/episodes_stats.jsonl`) that differ from the
+    /// values recomputed from the data beyond a tolerance.
+    Stats,
     /// A video whose frames do not cover an episode's (its duration, or with `--deep` a frame not
     /// decoded within LeRobot's tolerance of its time).
     Video,
@@ -175,8 +180,9 @@ pub fn check(root: &Path, deep: bool) -> CheckReport {
     report.episodes = dataset.episodes.len();
     report.frames = dataset.total_frames();
     report.findings.extend(total_findings(&dataset));
-    report.findings.extend(stats_findings(&dataset));
-    report.findings.extend(file_findings(&dataset));
+    let (findings, stats) = file_findings(&dataset);
+    report.findings.extend(findings);
+    report.findings.extend(stats_findings(&dataset, &stats));
     report.findings.extend(video_findings(&dataset, deep));
     report.findings.sort_by(|a, b| {
         (&a.file, a.episode, a.frame, a.kind).cmp(&(&b.file, b.episode, b.frame, b.kind))
@@ -356,21 +362,167 @@ fn stored_features(dataset: &LeRobotDataset) -> (Vec<&FeatureInfo>, Vec<&str>) {
 }
 
 /// Statistics missing: LeRobot normalizes with them (dpdata computes its own, so a warning).
-fn stats_findings(dataset: &LeRobotDataset) -> Vec<Finding> {
+fn stats_findings(dataset: &LeRobotDataset, recomputed: &EpisodeStats) -> Vec<Finding> {
     let file = match dataset.info.version {
         CodebaseVersion::V21 => "meta/episodes_stats.jsonl",
         CodebaseVersion::V20 | CodebaseVersion::V30 => "meta/stats.json",
     };
-    if dataset.root.join(file).is_file() {
-        return Vec::new();
-    }
     let at = At {
         file: Some(file.into()),
     };
-    vec![at.warning(
-        FindingKind::MissingFile,
-        format!("no {file}: LeRobot normalizes with these statistics (dpdata computes its own)"),
-    )]
+    let path = dataset.root.join(file);
+    if !path.is_file() {
+        return vec![at.warning(
+            FindingKind::MissingFile,
+            format!(
+                "no {file}: LeRobot normalizes with these statistics (dpdata computes its own)"
+            ),
+        )];
+    }
+    let unreadable = |e: String| vec![at.error(FindingKind::Stats, None, None, e)];
+    let text = match std::fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(e) => return unreadable(e.to_string()),
+    };
+    let mut out = Vec::new();
+    if dataset.info.version == CodebaseVersion::V21 {
+        for (n, line) in text.lines().filter(|l| !l.trim().is_empty()).enumerate() {
+            let Ok(value) = serde_json::from_str::<serde_json::Value>(line) else {
+                return unreadable(format!("line {} is not JSON", n + 1));
+            };
+            let episode = value["episode_index"].as_u64().map(|e| e as usize);
+            let Some(ours) = episode.and_then(|e| recomputed.get(&e)) else {
+                continue;
+            };
+            for (feature, stats) in ours {
+                if let Some(drift) = drift(feature, stats, &value["stats"][feature]) {
+                    out.push(at.error(FindingKind::Stats, episode, None, drift));
+                }
+            }
+        }
+        return out;
+    }
+    let Ok(stored) = serde_json::from_str::<serde_json::Value>(&text) else {
+        return unreadable("not JSON".into());
+    };
+    let mut whole: BTreeMap<&String, VectorStats> = BTreeMap::new();
+    for features in recomputed.values() {
+        for (feature, stats) in features {
+            match whole.get_mut(feature) {
+                Some(all) => all.merge(stats),
+                None => {
+                    whole.insert(feature, stats.clone());
+                }
+            }
+        }
+    }
+    for (feature, stats) in whole {
+        if let Some(drift) = drift(feature, &stats, &stored[feature.as_str()]) {
+            out.push(at.error(FindingKind::Stats, None, None, drift));
+        }
+    }
+    out
+}
+
+/// Each episode's statistics of the number features, recomputed from the data.
+type EpisodeStats = BTreeMap<usize, BTreeMap<String, VectorStats>>;
+
+/// The statistics of each number feature of a data file's rows, by episode (`episode_index` per
+/// row, in file order); a feature whose values do not fit its shape is left out ([`feature_findings`]
+/// reports it).
+fn recomputed_stats(
+    dataset: &LeRobotDataset,
+    path: &Path,
+    batches: &[arrow::array::RecordBatch],
+    episode_index: &[i64],
+) -> EpisodeStats {
+    let (stored, numbers) = stored_features(dataset);
+    let mut out = EpisodeStats::new();
+    for feature in stored.iter().filter(|f| numbers.contains(&f.name.as_str())) {
+        let width: usize = feature.shape.iter().product::<usize>().max(1);
+        let mut per_episode: BTreeMap<usize, VectorStats> = BTreeMap::new();
+        let mut row = 0;
+        let mut whole = true;
+        for batch in batches {
+            let values = batch
+                .column_by_name(&feature.name)
+                .and_then(|c| to_f64_values(c.as_ref(), &feature.name, path).ok());
+            let Some(values) = values.filter(|v| v.len() == batch.num_rows() * width) else {
+                whole = false;
+                break;
+            };
+            for values in values.chunks_exact(width) {
+                let episode = episode_index
+                    .get(row)
+                    .and_then(|e| usize::try_from(*e).ok());
+                row += 1;
+                let Some(episode) = episode else { continue };
+                let stats = per_episode
+                    .entry(episode)
+                    .or_insert_with(|| VectorStats::new(width));
+                stats
+                    .dims
+                    .iter_mut()
+                    .zip(values)
+                    .for_each(|(d, v)| d.push(*v));
+            }
+        }
+        if whole {
+            for (episode, stats) in per_episode {
+                out.entry(episode)
+                    .or_default()
+                    .insert(feature.name.clone(), stats);
+            }
+        }
+    }
+    out
+}
+
+/// How far stored statistics may be from the recomputed: min and max to float32 rounding, the mean
+/// to 1e-4 of its scale, the std to 1 % (LeRobot's `E[x^2] - E[x]^2` loses digits in float32).
+fn drift(feature: &str, ours: &VectorStats, stored: &serde_json::Value) -> Option<String> {
+    let summary = ours.summary();
+    for (key, values) in [
+        ("min", &summary.min),
+        ("max", &summary.max),
+        ("mean", &summary.mean),
+        ("std", &summary.std),
+    ] {
+        let Some(theirs) = stored.get(key).and_then(serde_json::Value::as_array) else {
+            continue;
+        };
+        let theirs: Vec<f64> = theirs.iter().flat_map(flatten_numbers).collect();
+        if theirs.len() != values.len() {
+            return Some(format!(
+                "`{feature}` {key} has {} values, the data {}",
+                theirs.len(),
+                values.len()
+            ));
+        }
+        for (dim, (a, b)) in values.iter().zip(&theirs).enumerate() {
+            let (mean, std) = (summary.mean[dim].abs(), summary.std[dim]);
+            let tolerance = match key {
+                "min" | "max" => 1e-6 * (1.0 + a.abs()),
+                "mean" => 1e-4 * (mean + std) + 1e-6,
+                _ => 1e-2 * std + 1e-3 * mean + 1e-6,
+            };
+            if (a - b).abs() > tolerance {
+                return Some(format!(
+                    "`{feature}`[{dim}] {key} is {b} in the file, {a} in the data (tolerance \
+                     {tolerance:.2e})"
+                ));
+            }
+        }
+    }
+    None
+}
+
+/// The numbers of a JSON value, nested lists flattened.
+fn flatten_numbers(value: &serde_json::Value) -> Vec<f64> {
+    match value {
+        serde_json::Value::Array(items) => items.iter().flat_map(flatten_numbers).collect(),
+        other => other.as_f64().into_iter().collect(),
+    }
 }
 
 /// The per-frame columns every LeRobot data file holds.
@@ -425,7 +577,7 @@ fn read_frames(
 }
 
 /// The data and video files of every episode, each read once (the files in parallel).
-fn file_findings(dataset: &LeRobotDataset) -> Vec<Finding> {
+fn file_findings(dataset: &LeRobotDataset) -> (Vec<Finding>, EpisodeStats) {
     let root = &dataset.root;
     let mut files: BTreeMap<&PathBuf, Vec<usize>> = BTreeMap::new();
     for (position, entry) in dataset.episodes.iter().enumerate() {
@@ -441,12 +593,16 @@ fn file_findings(dataset: &LeRobotDataset) -> Vec<Finding> {
             Some(here)
         })
         .collect();
-    let mut out: Vec<Finding> = files
+    let read: Vec<(Vec<Finding>, EpisodeStats)> = files
         .par_iter()
-        .flat_map_iter(|(path, positions)| {
-            data_file_findings(dataset, path, positions, &first_index)
-        })
+        .map(|(path, positions)| data_file_findings(dataset, path, positions, &first_index))
         .collect();
+    let mut out = Vec::new();
+    let mut stats = EpisodeStats::new();
+    for (findings, file_stats) in read {
+        out.extend(findings);
+        stats.extend(file_stats);
+    }
     let mut videos: BTreeMap<&PathBuf, Vec<usize>> = BTreeMap::new();
     for entry in &dataset.episodes {
         for segment in &entry.videos {
@@ -468,7 +624,7 @@ fn file_findings(dataset: &LeRobotDataset) -> Vec<Finding> {
             }));
         }
     }
-    out
+    (out, stats)
 }
 
 /// One episode's frames in a video file: its index, the file time of its first frame, its length.
@@ -583,13 +739,13 @@ fn data_file_findings(
     path: &Path,
     positions: &[usize],
     first_index: &[usize],
-) -> Vec<Finding> {
+) -> (Vec<Finding>, EpisodeStats) {
     let at = At {
         file: Some(relative(&dataset.root, path)),
     };
     let entries = positions.iter().map(|&p| &dataset.episodes[p]);
     if !path.is_file() {
-        return entries
+        let missing = entries
             .map(|e| {
                 at.error(
                     FindingKind::MissingFile,
@@ -599,11 +755,12 @@ fn data_file_findings(
                 )
             })
             .collect();
+        return (missing, EpisodeStats::new());
     }
     let (frames, batches) = match read_frames(path, &stored_features(dataset).1) {
         Ok(read) => read,
         Err(e) => {
-            return entries
+            let unreadable = entries
                 .map(|entry| {
                     at.error(
                         FindingKind::UnreadableFile,
@@ -612,9 +769,11 @@ fn data_file_findings(
                         e.to_string(),
                     )
                 })
-                .collect()
+                .collect();
+            return (unreadable, EpisodeStats::new());
         }
     };
+    let stats = recomputed_stats(dataset, path, &batches, &frames.episode_index);
     let mut out = feature_findings(dataset, path, &at, &batches, frames.episode_index.len());
     // Each episode's rows in the file, in file order.
     let mut rows: BTreeMap<i64, Vec<usize>> = BTreeMap::new();
@@ -710,5 +869,5 @@ fn data_file_findings(
             ),
         ));
     }
-    out
+    (out, stats)
 }

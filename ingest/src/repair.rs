@@ -1,6 +1,6 @@
 //! `dpdata check DATASET --repair --out DIR`: the largest consistent subset of a LeRobot dataset.
 //! [`check`] names what is damaged; every episode an error is about (its own finding, or one on a
-//! file its data or video lives in) is left out, and the rest is ingested through the same
+//! file its data or video lives in; statistics aside, which are recomputed) is left out, and the rest is ingested through the same
 //! pipeline and writer as `dpdata ingest` (re-indexed, stats and chunks recomputed), with
 //! `--keep-going` so that an episode that fails to read is left out too. The source is only read.
 
@@ -12,7 +12,7 @@ use dpdata_schemas::manifest::Manifest;
 use dpdata_schemas::Config;
 use serde::Serialize;
 
-use crate::check::{check, CheckReport, Severity};
+use crate::check::{check, CheckReport, FindingKind, Severity};
 use crate::{Error, IngestRequest, Result, SourceKind};
 
 /// What to repair, and where to.
@@ -77,10 +77,11 @@ fn damaged(dataset: &LeRobotDataset, report: &CheckReport) -> BTreeMap<usize, Ve
             .to_string()
     };
     let mut out: BTreeMap<usize, Vec<String>> = BTreeMap::new();
+    // Statistics that drifted say nothing against the frames: the writer recomputes them.
     for finding in report
         .findings
         .iter()
-        .filter(|f| f.severity == Severity::Error)
+        .filter(|f| f.severity == Severity::Error && f.kind != FindingKind::Stats)
     {
         let kind = serde_json::to_value(finding.kind)
             .ok()

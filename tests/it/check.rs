@@ -462,3 +462,80 @@ fn videos_that_do_not_cover_their_episodes_are_found() {
         "{message}"
     );
 }
+
+/// Copies the folder `from` to `to`, file by file.
+fn copy_tree(from: &Path, to: &Path) {
+    for (relative, bytes) in crate::common::tree_bytes(from) {
+        let path = to.join(relative);
+        std::fs::create_dir_all(path.parent().expect("parent")).expect("mkdir");
+        std::fs::write(path, bytes).expect("write");
+    }
+}
+
+/// Statistics that drifted from the data are found: one mean in a copy of the real G1 fixture's
+/// `meta/episodes_stats.jsonl` (v2.1, per episode), one max in a dpdata v3.0 `meta/stats.json`.
+/// The untouched files (LeRobot's own and dpdata's) agree with the data.
+#[test]
+fn statistics_that_drifted_from_the_data_are_found() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = crate::common::sample_dataset(dir.path());
+    let stats = dataset.join("meta/stats.json");
+    let mut value = json(&std::fs::read_to_string(&stats).expect("stats"));
+    let max = value["observation.state"]["max"][1].as_f64().expect("max");
+    value["observation.state"]["max"][1] = serde_json::json!(max + 0.01);
+    std::fs::write(&stats, value.to_string()).expect("write");
+    let (kind, file, episode, _) = the_finding(&dataset);
+    assert_eq!(
+        (kind.as_str(), file.as_str(), episode),
+        ("stats", "meta/stats.json", None)
+    );
+    let (_, report) = checked(&dataset);
+    let message = errors(&report)[0]["message"].as_str().expect("message");
+    assert!(
+        message.starts_with("`observation.state`[1] max"),
+        "{message}"
+    );
+
+    let Some(fixtures) = fixtures("statistics_that_drifted_from_the_data_are_found") else {
+        return;
+    };
+    let g1 = dir.path().join("g1");
+    copy_tree(&fixtures.join("lerobot/g1-v2.1"), &g1);
+    let path = g1.join("meta/episodes_stats.jsonl");
+    let lines: Vec<String> = std::fs::read_to_string(&path)
+        .expect("episodes_stats")
+        .lines()
+        .map(|line| {
+            let mut value = json(line);
+            if value["episode_index"] == 1 {
+                let mean = value["stats"]["action"]["mean"][3].as_f64().expect("mean");
+                value["stats"]["action"]["mean"][3] = serde_json::json!(mean + 0.5);
+            }
+            value.to_string()
+        })
+        .collect();
+    std::fs::write(&path, lines.join("\n")).expect("write");
+    let (_, report) = checked(&g1);
+    let found: Vec<(&str, &str, Option<u64>)> = errors(&report)
+        .into_iter()
+        .map(|f| {
+            (
+                f["kind"].as_str().expect("kind"),
+                f["file"].as_str().expect("file"),
+                f["episode"].as_u64(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        found,
+        [
+            ("stats", "meta/episodes_stats.jsonl", Some(1)),
+            (
+                "missing_file",
+                "videos/chunk-000/observation.images.cam_high/episode_000000.mp4",
+                Some(0)
+            )
+        ],
+        "{report:#}"
+    );
+}
