@@ -435,6 +435,33 @@ fn lerobot_check_survives_hostile_files() {
     );
 }
 
+/// Configs: the presets, and one that maps the template (planned: 2 episodes of 5 frames, each cut
+/// into 5 + (To - 1) + (Ta - 1) - Tp + 1 = 4 rows), byte-mutated; each is planned or refused.
+#[test]
+fn config_planning_survives_hostile_files() {
+    let template = b"[features.\"observation.state\"]\narray = \"observation.state\"\n\
+        [features.action]\narray = \"action\"\n\
+        [chunks]\nobs_horizon = 2\npred_horizon = 4\naction_horizon = 2\n"
+        .to_vec();
+    let planned = hostile::config(&template).expect("the template's config plans");
+    assert_eq!((planned.read, planned.decoded), (2, 8));
+    // By structure too: each of the template's numbers replaced by an extreme.
+    let text = String::from_utf8(template.clone()).expect("utf-8");
+    let mut seeds = vec![template];
+    for key in ["obs_horizon = 2", "pred_horizon = 4", "action_horizon = 2"] {
+        let name = key.split(' ').next().expect("key");
+        for value in ["0", "-1", "4294967296", "9223372036854775807", "1e12", "[]"] {
+            seeds.push(text.replace(key, &format!("{name} = {value}")).into_bytes());
+        }
+    }
+    for preset in files_under(&workspace().join("presets")) {
+        seeds.push(std::fs::read(&preset).expect("read a preset"));
+    }
+    seeds.extend(regressions("config"));
+    let tally = smoke("config", hostile::config, &seeds);
+    assert!(tally.refused > 0, "no mutation was refused: {tally:?}");
+}
+
 #[test]
 fn zarr_reader_survives_hostile_files() {
     let template = hostile::zarr_template();

@@ -53,6 +53,16 @@ impl Template {
             return Err("empty input".into());
         };
         let replaced = usize::from(selector) % self.files.len().max(1);
+        self.written(Some((replaced, bytes)), read)
+    }
+
+    /// Writes the template (the file of index `replaced.0` replaced by `replaced.1`) into a scratch
+    /// folder of this thread, runs `read` on it, and removes it.
+    fn written<T>(
+        &self,
+        replaced: Option<(usize, &[u8])>,
+        read: impl FnOnce(&Path) -> Result<T, String>,
+    ) -> Result<T, String> {
         let root = scratch_folder("input");
         let _ = std::fs::remove_dir_all(&root);
         for (i, (path, original)) in self.files.iter().enumerate() {
@@ -60,7 +70,10 @@ impl Template {
             if let Some(parent) = file.parent() {
                 std::fs::create_dir_all(parent).map_err(|e| e.to_string())?;
             }
-            let contents = if i == replaced { bytes } else { original };
+            let contents = match replaced {
+                Some((at, bytes)) if at == i => bytes,
+                _ => original,
+            };
             std::fs::write(&file, contents).map_err(|e| e.to_string())?;
         }
         let result = read(&root);
@@ -181,6 +194,23 @@ pub fn lerobot_check(data: &[u8]) -> Result<Outcome, String> {
                 decoded: report.frames as u64,
             }),
         }
+    })
+}
+
+/// A `dpdata.toml` (the bytes as UTF-8 TOML) parsed, validated and planned against the LeRobot
+/// template as `dpdata config check FILE --input` plans it (the mapping against the template's
+/// arrays, the window against its episodes): its episodes and chunk rows, or its refusal.
+pub fn config(data: &[u8]) -> Result<Outcome, String> {
+    let text = std::str::from_utf8(data).map_err(|e| e.to_string())?;
+    let config = dpdata_schemas::Config::parse(text).map_err(|e| e.to_string())?;
+    lerobot_template().written(None, |root| {
+        let planned = crate::check_input(root, Some(crate::SourceKind::Lerobot), &config)
+            .map_err(|e| e.to_string())?;
+        let windows = planned.episodes.ok_or("a dataset input without episodes")?;
+        Ok(Outcome {
+            read: windows.count as u64,
+            decoded: windows.chunk_rows as u64,
+        })
     })
 }
 

@@ -5,7 +5,9 @@
 
 mod folders;
 
-pub use folders::{lerobot, lerobot_check, lerobot_template, zarr, zarr_template, Template};
+pub use folders::{
+    config, lerobot, lerobot_check, lerobot_template, zarr, zarr_template, Template,
+};
 
 use std::collections::BTreeMap;
 use std::path::Path;
