@@ -421,11 +421,84 @@ fn lerobot_reader_survives_hostile_files() {
     );
 }
 
+/// The JSON pointers of every leaf of `value` (an array counts once, by its first element, and as a
+/// whole), and of every object member (for its removal).
+fn json_leaves(value: &serde_json::Value, at: &str, out: &mut Vec<String>) {
+    match value {
+        serde_json::Value::Object(members) => {
+            for (key, member) in members {
+                let key = key.replace('~', "~0").replace('/', "~1");
+                let here = format!("{at}/{key}");
+                out.push(here.clone());
+                json_leaves(member, &here, out);
+            }
+        }
+        serde_json::Value::Array(items) => {
+            if let Some(first) = items.first() {
+                json_leaves(first, &format!("{at}/0"), out);
+            }
+        }
+        _ => {}
+    }
+}
+
+/// JSON mutated by structure: each leaf and member of the document `text` replaced, one at a
+/// time, by each of a few hostile values, and each object member removed.
+fn json_variants(text: &[u8]) -> Vec<Vec<u8>> {
+    let Ok(root) = serde_json::from_slice::<serde_json::Value>(text) else {
+        return Vec::new();
+    };
+    let hostile = [
+        serde_json::json!(0),
+        serde_json::json!(-1),
+        serde_json::json!(u64::MAX),
+        serde_json::json!(1e300),
+        serde_json::json!(""),
+        serde_json::json!("../../../etc/passwd"),
+        serde_json::json!([]),
+        serde_json::json!({}),
+        serde_json::Value::Null,
+    ];
+    let mut pointers = Vec::new();
+    json_leaves(&root, "", &mut pointers);
+    let mut out = Vec::new();
+    for pointer in &pointers {
+        for value in &hostile {
+            let mut variant = root.clone();
+            if let Some(slot) = variant.pointer_mut(pointer) {
+                *slot = value.clone();
+                out.push(serde_json::to_vec(&variant).expect("json"));
+            }
+        }
+        let (parent, key) = pointer.rsplit_once('/').expect("a pointer");
+        let mut variant = root.clone();
+        if let Some(serde_json::Value::Object(members)) = variant.pointer_mut(parent) {
+            members.remove(&key.replace("~1", "/").replace("~0", "~"));
+            out.push(serde_json::to_vec(&variant).expect("json"));
+        }
+    }
+    out
+}
+
 #[test]
 fn lerobot_check_survives_hostile_files() {
     let template = hostile::lerobot_template();
-    let seeds = template.seeds();
+    let mut seeds = template.seeds();
     let reads = (seeds.len(), (2, 10));
+    // The template's JSON metadata mutated by structure, beside the byte mutations.
+    for file in ["meta/info.json", "meta/stats.json"] {
+        let original = template.file(file).expect("a template file");
+        let variants = json_variants(original);
+        assert!(variants.len() > 50, "{file}: {} variants", variants.len());
+        // At most about 400 a file, spread over the document.
+        let stride = variants.len().div_ceil(400);
+        seeds.extend(
+            variants
+                .iter()
+                .step_by(stride)
+                .filter_map(|v| template.seed_at(file, v)),
+        );
+    }
     folder_smoke(
         "lerobot_check",
         hostile::lerobot_check,

@@ -30,6 +30,14 @@ impl Template {
             .collect()
     }
 
+    /// The bytes of the template's file at `path`, if it has one.
+    pub fn file(&self, path: &str) -> Option<&[u8]> {
+        self.files
+            .iter()
+            .find(|(p, _)| p == path)
+            .map(|(_, bytes)| bytes.as_slice())
+    }
+
     /// The input that replaces the file at `path` with `bytes`, if the template has that file.
     pub fn seed_at(&self, path: &str, bytes: &[u8]) -> Option<Vec<u8>> {
         let index = self.files.iter().position(|(p, _)| p == path)?;
