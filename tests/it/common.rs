@@ -285,3 +285,32 @@ pub fn state_and_action_config(dir: &Path) -> PathBuf {
     .expect("config");
     config
 }
+
+/// `dpdata serve ARGS...` fed `input` on stdin until it closes: its replies, one JSON value per
+/// line, after checking that it exited 0.
+pub fn serve_replies(args: &[&str], input: &[&[u8]]) -> Vec<serde_json::Value> {
+    use std::io::Write;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_dpdata"))
+        .arg("serve")
+        .args(args)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn serve");
+    let mut stdin = child.stdin.take().expect("stdin");
+    for part in input {
+        stdin.write_all(part).expect("write");
+    }
+    drop(stdin);
+    let output = child.wait_with_output().expect("serve");
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    String::from_utf8_lossy(&output.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("reply is JSON"))
+        .collect()
+}

@@ -2,14 +2,14 @@
 //! instructions (tests/python/make_inputs.py), what `run.json` records, determinism and resume,
 //! `sample --task` and `serve`'s `"task"`, and the refusals.
 
-use std::io::Write;
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 
 use dpdata_text::EncoderKind;
 
 use crate::common::{
-    dpdata, dpdata_ok, ingest_json, json, make_input, python, s, state_and_action_config,
+    dpdata, dpdata_ok, ingest_json, json, make_input, python, s, serve_replies,
+    state_and_action_config,
 };
 
 const PICK: &str = "pick the cube";
@@ -157,13 +157,6 @@ fn a_run_with_instructions_records_its_encoder_and_follows_the_task_it_is_given(
     assert!(empty.contains("is empty"), "{empty}");
 
     // serve: each request's "task", the --task default, and a bad one answered with an error.
-    let mut child = Command::new(env!("CARGO_BIN_EXE_dpdata"))
-        .args(["serve", s(&run), "--task", PICK])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn serve");
     let requests = concat!(
         "{\"id\": 1, \"obs\": [[1.0, -2.0, 3.0]], \"seed\": 7}\n",
         "{\"id\": 2, \"obs\": [[1.0, -2.0, 3.0]], \"seed\": 7, \"task\": \"place the cube\"}\n",
@@ -171,15 +164,7 @@ fn a_run_with_instructions_records_its_encoder_and_follows_the_task_it_is_given(
         "{\"id\": 4, \"obs\": [[1.0, -2.0, 3.0]], \"task\": 5}\n",
         "{\"id\": 5, \"obs\": [[1.0, -2.0, 3.0]], \"task\": \"\"}\n",
     );
-    let mut stdin = child.stdin.take().expect("stdin");
-    stdin.write_all(requests.as_bytes()).expect("write");
-    drop(stdin);
-    let output = child.wait_with_output().expect("serve");
-    assert!(output.status.success());
-    let replies: Vec<serde_json::Value> = String::from_utf8_lossy(&output.stdout)
-        .lines()
-        .map(|l| serde_json::from_str(l).expect("reply is JSON"))
-        .collect();
+    let replies = serve_replies(&[s(&run), "--task", PICK], &[requests.as_bytes()]);
     assert_eq!(replies.len(), 5);
     assert_eq!(replies[0]["actions"], replies[2]["actions"]);
     assert_ne!(replies[0]["actions"], replies[1]["actions"]);

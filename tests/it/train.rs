@@ -2,13 +2,14 @@
 //! the start state, closed-loop rollouts in the task's simulator, the policy server, Push-T chunks,
 //! determinism and resume.
 
-use std::io::Write;
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 
 use dpdata_schemas::chunk::table::read_chunk_rows;
 
-use crate::common::{dpdata, dpdata_ok, fixtures, ingest_json, json, root, s, sample_dataset};
+use crate::common::{
+    dpdata, dpdata_ok, fixtures, ingest_json, json, root, s, sample_dataset, serve_replies,
+};
 
 fn train(dataset: &Path, run: &Path, extra: &[&str]) -> serde_json::Value {
     let mut args = vec!["train", s(dataset), "--out", s(run), "--json"];
@@ -436,13 +437,6 @@ fn serve_answers_json_lines_and_survives_bad_requests() {
         &run,
         &["--preset", "tiny", "--steps", "5", "--batch-size", "16"],
     );
-    let mut child = Command::new(env!("CARGO_BIN_EXE_dpdata"))
-        .args(["serve", s(&run)])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn serve");
     let requests = concat!(
         "{\"id\": 1, \"obs\": [[0.5, 0.12], [0.5, 0.13]]}\n",
         "not json\n",
@@ -451,17 +445,14 @@ fn serve_answers_json_lines_and_survives_bad_requests() {
     );
     // A line over the 16 MiB bound is answered with an error, never held whole.
     let oversized = format!("[{}]\n", "0,".repeat(9 << 20));
-    let mut stdin = child.stdin.take().expect("stdin");
-    stdin.write_all(requests.as_bytes()).expect("write");
-    stdin.write_all(oversized.as_bytes()).expect("write");
-    stdin.write_all(requests.as_bytes()).expect("write");
-    drop(stdin);
-    let output = child.wait_with_output().expect("serve");
-    assert!(output.status.success());
-    let replies: Vec<serde_json::Value> = String::from_utf8_lossy(&output.stdout)
-        .lines()
-        .map(|l| serde_json::from_str(l).expect("reply is JSON"))
-        .collect();
+    let replies = serve_replies(
+        &[s(&run)],
+        &[
+            requests.as_bytes(),
+            oversized.as_bytes(),
+            requests.as_bytes(),
+        ],
+    );
     assert_eq!(replies.len(), 9);
     assert!(
         replies[4]["error"]

@@ -1,7 +1,6 @@
 //! Image-conditioned training's data path on the vision sample task: camera frames decoded once and
 //! found by the chunk rows' observed frame indices, cropped and drawn per row.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use base64::Engine;
@@ -314,24 +313,7 @@ fn image_runs_train_resume_sample_serve_and_evaluate_occluded() {
         serde_json::json!({ "id": 4, "obs": [[0.5, 0.12]] }),
     ];
     let input: String = requests.iter().map(|r| format!("{r}\n")).collect();
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_dpdata"))
-        .args(["serve", s(&run)])
-        .stdin(std::process::Stdio::piped())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("spawn serve");
-    child
-        .stdin
-        .take()
-        .expect("stdin")
-        .write_all(input.as_bytes())
-        .expect("write");
-    let output = child.wait_with_output().expect("serve");
-    let replies: Vec<serde_json::Value> = String::from_utf8_lossy(&output.stdout)
-        .lines()
-        .map(|l| serde_json::from_str(l).expect("reply is JSON"))
-        .collect();
+    let replies = crate::common::serve_replies(&[s(&run)], &[input.as_bytes()]);
     assert_eq!(replies.len(), 4);
     assert_eq!(
         replies[0]["actions"].as_array().map(Vec::len),

@@ -183,6 +183,16 @@ impl Error {
         }
     }
 
+    /// Camera frames given to a run that conditions on its state only.
+    pub fn frames_for_state_run(got: usize) -> Error {
+        Error::Observation {
+            what: "camera frames",
+            got,
+            needs: 0,
+            layout: "none: the run conditions on its state only".into(),
+        }
+    }
+
     /// A JSON error on `path`.
     pub fn json(path: &Path, source: serde_json::Error) -> Error {
         Error::Json {

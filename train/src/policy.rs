@@ -204,12 +204,7 @@ impl Policy {
         }
         let Some(encoders) = &self.encoders else {
             if !frames.is_empty() {
-                return Err(Error::Observation {
-                    what: "camera frames",
-                    got: frames.len(),
-                    needs: 0,
-                    layout: "none: the run conditions on its state only".into(),
-                });
+                return Err(Error::frames_for_state_run(frames.len()));
             }
             return Ok(state.to_vec());
         };

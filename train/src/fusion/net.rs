@@ -309,12 +309,7 @@ impl FusedNet {
             }
             None => {
                 if !frames.is_empty() {
-                    return Err(Error::Observation {
-                        what: "camera frames",
-                        got: frames.len(),
-                        needs: 0,
-                        layout: "none: the run conditions on its state only".into(),
-                    });
+                    return Err(Error::frames_for_state_run(frames.len()));
                 }
                 if low_dim.len() != rows * self.obs_width() {
                     return Err(Error::Observation {

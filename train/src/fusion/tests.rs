@@ -236,16 +236,7 @@ fn a_pooled_state_and_table_network_has_the_gradients_of_its_loss() {
 #[test]
 fn a_pooled_camera_network_with_vectors_has_the_gradients_of_its_loss() {
     let (to, low_dim, rows) = (2, 2, 3);
-    let encoder = |size| {
-        let mut config = crate::vision::EncoderKind::Small.config(size, size, 3);
-        (config.base_width, config.group_size) = (8, 4);
-        (config.keypoints, config.features) = (4, 6);
-        config
-    };
-    let cameras = vec![
-        ("top".to_string(), encoder(12)),
-        ("wrist".to_string(), encoder(10)),
-    ];
+    let cameras = crate::vision::conditioned_tests::two_cameras();
     let fusion = small_fusion();
     let (net, params) = fused_net(
         &cameras,

@@ -357,7 +357,7 @@ pub(crate) mod tests {
     use dpdata_schemas::rng::Rng;
 
     /// The cameras of [`two_camera_net`].
-    fn two_cameras() -> Vec<(String, EncoderConfig)> {
+    pub(crate) fn two_cameras() -> Vec<(String, EncoderConfig)> {
         let encoder = |size| {
             let mut config = EncoderKind::Small.config(size, size, 3);
             (config.base_width, config.group_size) = (8, 4);

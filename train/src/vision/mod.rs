@@ -21,6 +21,8 @@ mod windows;
 
 pub use augment::{frame_rng, Augmentation, ColorJitter, FrameAugment};
 #[cfg(test)]
+pub(crate) use conditioned::tests as conditioned_tests;
+#[cfg(test)]
 pub(crate) use conditioned::tests::two_camera_net;
 pub use conditioned::{CameraEncoders, EncodersTape, ImageConditionedNet, ImageInput, ImageTape};
 pub use config::{EncoderConfig, EncoderKind};
