@@ -4,16 +4,20 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use dpdata_schemas::modes::{cluster, spread};
 use dpdata_schemas::Column;
 use dpdata_train::data::ChunkData;
+use dpdata_train::policy::MAX_MODES;
 use dpdata_train::vision::CameraFrames;
 use dpdata_train::Policy;
 use dpdata_viz::coverage::{log_coverage, CoverageOptions};
 use dpdata_viz::demos::log_demos;
-use dpdata_viz::modes::{log_modes, ModesView, SampledObservation};
+use dpdata_viz::modes::{log_modes, Instructions, ModesView, SampledObservation};
 use dpdata_viz::{EpisodeSelection, PathSpec, Recording, ResolvedPath, Sink, VizDataset};
 
 use dpdata_train::policy::Sampled;
+
+use super::embed::Instructor;
 
 /// Observations `viz modes` samples at when `--frames` is not given.
 const DEFAULT_OBSERVATIONS: usize = 5;
@@ -106,9 +110,13 @@ pub struct ObservationArgs {
     /// Frames to sample at (default: five spread over the episode).
     #[arg(long, value_delimiter = ',')]
     frames: Vec<usize>,
-    /// Chunks per observation.
+    /// Chunks per observation (per instruction, for a run that follows instructions).
     #[arg(long, default_value_t = 32)]
     n: usize,
+    /// An instruction to sample under, for a run trained with --text-encoder; repeat for several,
+    /// each drawn in its own color [default: the run's own instructions].
+    #[arg(long = "task")]
+    tasks: Vec<String>,
 }
 
 /// Options of `viz modes`.
@@ -257,9 +265,46 @@ fn drawn_dims(policy: &Policy) -> Vec<usize> {
     }
 }
 
+/// `n` chunks at `(episode, frame)` under each of `tasks` (none: as the run samples), with the
+/// instruction of each and their modes over all of them.
+fn sample_under(
+    policy: &mut Policy,
+    (chunks, frames): (&ChunkData, &[CameraFrames]),
+    at: (i64, i64),
+    tasks: &[String],
+    (n, inference, seed): (usize, dpdata_train::Inference, u64),
+) -> anyhow::Result<(Sampled, Option<Instructions>)> {
+    if tasks.is_empty() {
+        let sampled = policy.sample_modes_at((chunks, frames), at, n, inference, seed)?;
+        return Ok((sampled, None));
+    }
+    let mut instructor = Instructor::for_policy(policy)?;
+    let (mut samples, mut of_sample) = (Vec::new(), Vec::new());
+    for (g, task) in tasks.iter().enumerate() {
+        instructor.follow(policy, Some(task))?;
+        let sampled = policy.sample_modes_at((chunks, frames), at, n, inference, seed)?;
+        of_sample.extend(std::iter::repeat_n(g, sampled.samples.len()));
+        samples.extend(sampled.samples);
+    }
+    let modes = cluster(&samples, MAX_MODES, seed);
+    let spread = spread(&samples, policy.action_dim());
+    let instructions = Instructions {
+        names: tasks.to_vec(),
+        of_sample,
+    };
+    Ok((
+        Sampled {
+            samples,
+            modes,
+            spread,
+        },
+        Some(instructions),
+    ))
+}
+
 /// Samples at each chosen observation of `episode` and pairs the chunks with the demo's own actions.
 fn sample_observations(
-    policy: &Policy,
+    policy: &mut Policy,
     (chunks, frames): (&ChunkData, &[CameraFrames]),
     data: &VizDataset,
     options: &ObservationOptions,
@@ -304,16 +349,24 @@ fn sample_observations(
             data.name(),
             options.at.episode
         );
-        let Sampled {
-            samples,
-            modes,
-            spread,
-        } = policy.sample_modes_at(
+        let tasks = match (&options.at.tasks, policy.text()) {
+            (given, _) if !given.is_empty() => given.clone(),
+            (_, Some(_)) => policy.run.tasks.clone(),
+            (_, None) => Vec::new(),
+        };
+        let (
+            Sampled {
+                samples,
+                modes,
+                spread,
+            },
+            instructions,
+        ) = sample_under(
+            policy,
             (chunks, frames),
             (options.at.episode as i64, frame as i64),
-            options.at.n,
-            inference,
-            options.seed,
+            &tasks,
+            (options.at.n, inference, options.seed),
         )?;
         let demo = (0..policy.horizon())
             .map(|k| {
@@ -331,6 +384,7 @@ fn sample_observations(
             modes,
             spread,
             demo,
+            instructions,
         });
     }
     let names = data.lerobot.spec.features[action_feature].names.clone();
@@ -360,9 +414,9 @@ fn modes_view(
     options: &ObservationOptions,
 ) -> anyhow::Result<(dpdata_viz::Layout, serde_json::Value)> {
     anyhow::ensure!(options.at.n > 0, "--n must be at least 1");
-    let (policy, chunks) = Policy::load_with_data(run, dataset)?;
+    let (mut policy, chunks) = Policy::load_with_data(run, dataset)?;
     let frames = policy.dataset_frames(dataset)?;
-    let (view, observations) = sample_observations(&policy, (&chunks, &frames), data, options)?;
+    let (view, observations) = sample_observations(&mut policy, (&chunks, &frames), data, options)?;
     log_modes(recording.stream(), &view, &observations)?;
     let json = serde_json::json!(observations
         .iter()
@@ -371,6 +425,8 @@ fn modes_view(
             "frame": o.frame,
             "n": o.samples.len(),
             "modes": { "count": o.modes.count, "shares": o.modes.shares, "labels": o.modes.labels },
+            "instructions": o.instructions.as_ref().map(|i| &i.names),
+            "instruction_of": o.instructions.as_ref().map(|i| &i.of_sample),
         }))
         .collect::<Vec<_>>());
     Ok((dpdata_viz::modes::layout(&view, &observations), json))

@@ -429,6 +429,59 @@ fn the_language_sample_task_is_followed_with_text_and_by_chance_without() {
     }
     assert!(blind_followed <= 0.6, "{blind}");
 
+    // `viz modes` draws the chunks under two instructions, each in its color: every chunk of one
+    // instruction in one mode, of the other in the other.
+    if let Some(python) = crate::common::python(test) {
+        let rrd = dir.path().join("modes.rrd");
+        let out = dpdata_ok(&[
+            "viz",
+            "modes",
+            s(&minilm),
+            "--dataset",
+            s(&dataset),
+            "--frames",
+            "0",
+            "--n",
+            "16",
+            "--task",
+            "go around the left side of the obstacle",
+            "--task",
+            "go around the right side of the obstacle",
+            "--save",
+            s(&rrd),
+            "--json",
+        ]);
+        let summary = dir.path().join("modes.json");
+        std::fs::write(&summary, &out).expect("summary");
+        let observation = &json(&out)["modes"][0];
+        let groups = observation["instruction_of"]
+            .as_array()
+            .expect("instruction_of");
+        let labels = observation["modes"]["labels"].as_array().expect("labels");
+        assert_eq!(groups.len(), 32);
+        assert_eq!(observation["modes"]["count"], 2, "{observation}");
+        let mode_of = |g: u64| -> Vec<&serde_json::Value> {
+            labels
+                .iter()
+                .zip(groups)
+                .filter(|(_, x)| **x == g)
+                .map(|(l, _)| l)
+                .collect()
+        };
+        let (left, right) = (mode_of(0), mode_of(1));
+        assert!(left.iter().all(|m| *m == left[0]) && right.iter().all(|m| *m == right[0]));
+        assert_ne!(left[0], right[0], "{observation}");
+        let check = json(&crate::common::run_python(
+            &python,
+            "check_rrd.py",
+            &["modes", s(&rrd), s(&summary)],
+        ));
+        assert_eq!(
+            check["observations"][0]["shares"],
+            serde_json::json!([0.5, 0.5])
+        );
+    }
+
     // A table knows only its tasks: the paraphrases are refused, naming the first.
     let table = trained("table", &SHORT[..6], &["--text-encoder", "table"]);
     let refused = dpdata(&[

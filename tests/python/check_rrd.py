@@ -194,13 +194,25 @@ def check_modes(rrd, summary_path):
         colors = [rgb(c) for c in column(t, f"{base}/chunks:LineStrips2D:colors")[0]]
         if len(strips) != obs["n"]:
             fail(f"{base}: {len(strips)} strips for n = {obs['n']}")
-        for i, (color, label) in enumerate(zip(colors, obs["modes"]["labels"])):
-            if color != MODE_COLORS[label]:
-                fail(f"{base}: strip {i} has color {color}, its mode {label}")
-        shares = [sum(1 for c in colors if c == MODE_COLORS[m]) / len(strips)
-                  for m in range(obs["modes"]["count"])]
-        if any(abs(a - b) > 1e-9 for a, b in zip(shares, obs["modes"]["shares"])):
-            fail(f"{base}: color shares {shares}, reported {obs['modes']['shares']}")
+        groups = obs.get("instruction_of")
+        if groups is not None:
+            # Colored by instruction: each strip its instruction's color.
+            for i, (color, group) in enumerate(zip(colors, groups)):
+                if color != MODE_COLORS[group % len(MODE_COLORS)]:
+                    fail(f"{base}: strip {i} has color {color}, its instruction {group}")
+            labels = column(t, f"{base}/chunks:LineStrips2D:labels")[0]
+            if labels != [obs["instructions"][g] for g in groups]:
+                fail(f"{base}: strip labels {labels[:3]}... are not their instructions")
+            shares = [sum(1 for g in groups if g == k) / len(strips)
+                      for k in range(len(obs["instructions"]))]
+        else:
+            for i, (color, label) in enumerate(zip(colors, obs["modes"]["labels"])):
+                if color != MODE_COLORS[label]:
+                    fail(f"{base}: strip {i} has color {color}, its mode {label}")
+            shares = [sum(1 for c in colors if c == MODE_COLORS[m]) / len(strips)
+                      for m in range(obs["modes"]["count"])]
+            if any(abs(a - b) > 1e-9 for a, b in zip(shares, obs["modes"]["shares"])):
+                fail(f"{base}: color shares {shares}, reported {obs['modes']['shares']}")
         points = np.array(strips, dtype=np.float64)           # (n, horizon, 2)
         std = points.std(axis=0)                              # (horizon, 2)
         spread = table(store, "frame", f"{base}/spread/**")

@@ -1,5 +1,6 @@
-//! `viz modes`: at each chosen observation, the sampled action chunks as line strips colored by mode,
-//! over the demo's own actions, with the per-step spread as series on the `frame` timeline.
+//! `viz modes`: at each chosen observation, the sampled action chunks as line strips colored by mode
+//! (or, for a run that follows instructions, by the instruction each was sampled under), over the
+//! demo's own actions, with the per-step spread as series on the `frame` timeline.
 
 use dpdata_schemas::modes::Modes;
 use rerun::blueprint::{
@@ -31,6 +32,18 @@ pub struct SampledObservation {
     pub spread: Vec<Vec<f64>>,
     /// The demo's own actions at the same steps (`horizon` rows).
     pub demo: Vec<Vec<f64>>,
+    /// The instructions the chunks were sampled under, when they were (the strips are then colored
+    /// by instruction).
+    pub instructions: Option<Instructions>,
+}
+
+/// The instructions of a [`SampledObservation`]'s chunks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Instructions {
+    /// Each instruction, in color order.
+    pub names: Vec<String>,
+    /// The instruction of each chunk (an index into `names`).
+    pub of_sample: Vec<usize>,
 }
 
 /// Which action dims are drawn, and how the chunks line up with frames.
@@ -105,19 +118,22 @@ pub fn log_modes(
                     .collect()
             })
             .collect();
-        let colors: Vec<rerun::Color> = obs
-            .modes
-            .labels
-            .iter()
-            .map(|m| rgb(mode_color(*m)))
-            .collect();
-        let class_ids: Vec<u16> = obs.modes.labels.iter().map(|m| *m as u16).collect();
-        let labels: Vec<String> = obs
-            .modes
-            .labels
-            .iter()
-            .map(|m| format!("mode {m}"))
-            .collect();
+        let (groups, labels): (&[usize], Vec<String>) = match &obs.instructions {
+            Some(i) => (
+                &i.of_sample,
+                i.of_sample.iter().map(|g| i.names[*g].clone()).collect(),
+            ),
+            None => (
+                &obs.modes.labels,
+                obs.modes
+                    .labels
+                    .iter()
+                    .map(|m| format!("mode {m}"))
+                    .collect(),
+            ),
+        };
+        let colors: Vec<rerun::Color> = groups.iter().map(|g| rgb(mode_color(*g))).collect();
+        let class_ids: Vec<u16> = groups.iter().map(|g| *g as u16).collect();
         let result = match strips_archetype(view, strips) {
             (Some(s2), _) => stream.log(
                 chunks.clone(),
@@ -228,6 +244,29 @@ fn markdown(obs: &SampledObservation) -> String {
             "| {m} | #{r:02x}{g:02x}{b:02x} | {:.0}% | {members} |\n",
             share * 100.0
         ));
+    }
+    if let Some(instructions) = &obs.instructions {
+        text.push_str(
+            "\nThe strips are colored by instruction:\n\n| instruction | color | samples | by mode |\n|---|---|---|---|\n",
+        );
+        for (g, name) in instructions.names.iter().enumerate() {
+            let [r, gr, b] = mode_color(g);
+            let mine: Vec<usize> = instructions
+                .of_sample
+                .iter()
+                .zip(&obs.modes.labels)
+                .filter(|(i, _)| **i == g)
+                .map(|(_, m)| *m)
+                .collect();
+            let by_mode: Vec<String> = (0..obs.modes.count)
+                .map(|m| mine.iter().filter(|l| **l == m).count().to_string())
+                .collect();
+            text.push_str(&format!(
+                "| {name} | #{r:02x}{gr:02x}{b:02x} | {} | {} |\n",
+                mine.len(),
+                by_mode.join(" / ")
+            ));
+        }
     }
     text.push_str("\nThe light strip is the demo's own actions over the same steps.\n");
     text
