@@ -3,6 +3,7 @@
 mod cli;
 mod episode_table;
 mod rebuild;
+mod requests;
 
 use std::process::ExitCode;
 

@@ -6,11 +6,11 @@ use std::path::Path;
 
 use dpdata_schemas::config::with_suggestion;
 use dpdata_schemas::limits::MAX_COPIES;
+use dpdata_schemas::random_erasing::{EraseValue, RandomErasing};
 use dpdata_schemas::selection::EpisodeSelection;
 use dpdata_schemas::Error as FormatError;
 use serde::{Deserialize, Serialize};
 
-use crate::erase::{EraseValue, RandomErasing};
 use crate::Result;
 
 /// The step kinds, as `kind = "..."` names them.

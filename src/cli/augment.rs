@@ -1,30 +1,12 @@
 //! `dpdata augment`.
 
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::path::PathBuf;
 use std::time::Instant;
 
 use dpdata_augment::balance::BalanceReport;
-use dpdata_augment::{AugmentConfig, AugmentReport, AugmentRequest, EpisodeQuery, ValidatorKind};
+use dpdata_augment::{AugmentReport, ValidatorKind};
 
-use crate::episode_table::EpisodeTable;
-
-/// The steps' `where` predicates, answered by the source dataset's episode table.
-struct TableQuery(EpisodeTable);
-
-impl std::fmt::Debug for TableQuery {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "the episode table of {}", self.0.dataset().display())
-    }
-}
-
-impl EpisodeQuery for TableQuery {
-    fn episodes(&self, predicate: &str) -> Result<Vec<usize>, String> {
-        self.0
-            .episodes(Some(predicate))
-            .map_err(|e| format!("{e:#}"))
-    }
-}
+use crate::requests::augment_request;
 
 /// Arguments of `dpdata augment`.
 #[derive(Debug, clap::Args)]
@@ -89,32 +71,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         report.chunk_rows
     );
     Ok(())
-}
-
-/// The augment of `dataset` into `out` by the config file `config`, its `where` predicates answered
-/// by the dataset's episode table (no simulator).
-pub fn augment_request(
-    dataset: &Path,
-    out: &Path,
-    config: &Path,
-    overwrite: bool,
-) -> anyhow::Result<AugmentRequest> {
-    let config = AugmentConfig::load(config)?;
-    let query: Option<Arc<dyn EpisodeQuery>> = if config.steps.iter().any(|s| s.filter().is_some())
-    {
-        Some(Arc::new(TableQuery(EpisodeTable::open(dataset)?)))
-    } else {
-        None
-    };
-    Ok(AugmentRequest {
-        dataset: dataset.to_path_buf(),
-        out: out.to_path_buf(),
-        config,
-        validate: None,
-        keep_invalid: false,
-        overwrite,
-        query,
-    })
 }
 
 fn shares(shares: &[f64]) -> String {

@@ -11,14 +11,6 @@ use dpdata_augment::AugmentConfig;
 use dpdata_schemas::episode_modes::ModeRule;
 use dpdata_schemas::Config;
 
-/// Loads a config file, or the defaults without one.
-pub fn load(file: Option<&Path>) -> anyhow::Result<Config> {
-    Ok(match file {
-        Some(path) => Config::load(path)?,
-        None => Config::default(),
-    })
-}
-
 fn is_augment_file(path: &Path) -> bool {
     std::fs::read_to_string(path).is_ok_and(|text| is_augment_config(&text))
 }
@@ -85,7 +77,7 @@ pub fn show(file: Option<&Path>, augment: bool) -> anyhow::Result<()> {
     match file {
         Some(path) if is_augment_file(path) => print!("{}", AugmentConfig::load(path)?.render()),
         None if augment => print!("{}", augment_defaults().render()),
-        _ => print!("{}", load(file)?.render()),
+        _ => print!("{}", crate::requests::ingest_config(file)?.render()),
     }
     Ok(())
 }

@@ -81,7 +81,7 @@ impl From<KindArg> for SourceKind {
 
 /// Runs an ingest and prints its report.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let config = super::config::load(args.config.as_deref())?;
+    let config = crate::requests::ingest_config(args.config.as_deref())?;
     let started = Instant::now();
     let request = IngestRequest {
         inputs: args.inputs,

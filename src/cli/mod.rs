@@ -18,9 +18,6 @@ mod viz;
 
 use std::path::PathBuf;
 
-pub use augment::augment_request;
-pub use config::load as load_config;
-
 use clap::{Parser, Subcommand};
 use dpdata_schemas::sample_task::DEFAULT_LEFT_SHARE;
 

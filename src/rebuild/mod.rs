@@ -109,7 +109,7 @@ pub fn rebuild(path: &Path, dry_run: bool) -> anyhow::Result<RebuildReport> {
     let started = Instant::now();
     let pipeline = Pipeline::read(path)?;
     let root = Root::lock(&pipeline.root)?;
-    let config = crate::cli::load_config(pipeline.config.as_deref())?;
+    let config = crate::requests::ingest_config(pipeline.config.as_deref())?;
     let config_hash = config.hash();
     let augment_sha256 = pipeline
         .augment
@@ -335,7 +335,7 @@ pub fn rebuild(path: &Path, dry_run: bool) -> anyhow::Result<RebuildReport> {
     let written = merge_parts(parts, &merged, true)?;
     (report.episodes, report.frames) = (written.episodes, written.frames);
     if let Some(augment) = &pipeline.augment {
-        let request = crate::cli::augment_request(&merged, &build, augment, true)?;
+        let request = crate::requests::augment_request(&merged, &build, augment, true)?;
         let augmented = dpdata_augment::augment(&request)?;
         (report.episodes, report.frames) = (augmented.episodes, augmented.frames);
         std::fs::remove_dir_all(&merged).with_context(|| format!("{}", merged.display()))?;
