@@ -10,6 +10,7 @@ use anyhow::Context;
 use dpdata_schemas::sample_task::{intent, Mode, Variant};
 
 use super::embed::Instructor;
+use super::inference::InferenceArgs;
 use super::sample_data::SceneVariant;
 
 /// Arguments of `dpdata eval`.
@@ -35,13 +36,8 @@ pub struct Args {
     /// Seed of the sampling noise [default: --seed]; the same rollouts with another noise stream.
     #[arg(long)]
     pub sample_seed: Option<u64>,
-    /// Inference steps: DDIM steps for DDPM runs (default 16), iterations for CIDM runs (default 50);
-    /// a run trained with a `[sampling]` config has its own default.
-    #[arg(long)]
-    pub steps: Option<usize>,
-    /// Ancestral DDPM over all 100 training steps instead of DDIM (DDPM runs).
-    #[arg(long, conflicts_with = "steps")]
-    pub ddpm: bool,
+    #[command(flatten)]
+    pub inference: InferenceArgs,
     /// Actions executed per decision [default: the run's, else the chunks' Ta].
     #[arg(long)]
     pub action_horizon: Option<usize>,
@@ -103,7 +99,7 @@ fn load(run: &Path, args: &Args) -> anyhow::Result<(Policy, Inference, (u64, u64
     if let Some(ta) = args.action_horizon {
         policy.set_action_horizon(ta)?;
     }
-    let inference = policy.inference(args.ddpm, args.steps);
+    let inference = args.inference.resolve(&policy);
     Ok((
         policy,
         inference,

@@ -7,6 +7,7 @@ mod config;
 mod embed;
 mod episodes;
 mod eval;
+mod inference;
 mod ingest;
 mod inspect;
 mod modes;

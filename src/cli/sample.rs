@@ -8,6 +8,7 @@ use dpdata_train::policy::Sampled;
 use dpdata_train::Policy;
 
 use super::embed::Instructor;
+use super::inference::InferenceArgs;
 
 /// Arguments of `dpdata sample`.
 #[derive(Debug, clap::Args)]
@@ -31,12 +32,8 @@ pub struct Args {
     /// Number of chunks.
     #[arg(long, default_value_t = 64)]
     pub n: usize,
-    /// Inference steps: DDIM steps for DDPM runs (default 16), iterations for CIDM runs (default 50).
-    #[arg(long)]
-    pub steps: Option<usize>,
-    /// Use ancestral DDPM over all 100 steps instead of DDIM (DDPM runs).
-    #[arg(long)]
-    pub ddpm: bool,
+    #[command(flatten)]
+    pub inference: InferenceArgs,
     /// Seed of the initial noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -59,7 +56,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let (mut policy, data) = Policy::load_with_data(&args.run, dataset)?;
             Instructor::for_policy(&policy)?.follow(&mut policy, args.task.as_deref())?;
             let frames = policy.dataset_frames(dataset)?;
-            let inference = policy.inference(args.ddpm, args.steps);
+            let inference = args.inference.resolve(&policy);
             let sampled = policy.sample_modes_at(
                 (&data, &frames),
                 (args.episode, args.frame),
@@ -76,7 +73,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let rows: Vec<Vec<f64>> = serde_json::from_str(obs)
                 .map_err(|e| anyhow::anyhow!("--obs: not JSON rows of numbers ({e})"))?;
             let cond = policy.normalize_history(&rows)?;
-            let inference = policy.inference(args.ddpm, args.steps);
+            let inference = args.inference.resolve(&policy);
             anyhow::ensure!(
                 policy.cameras().is_empty(),
                 "{} conditions on cameras; sample it at a dataset's frames (--dataset)",

@@ -26,15 +26,15 @@ use dpdata_train::Policy;
 use serde_json::{json, Value};
 
 use super::embed::Instructor;
+use super::inference::InferenceArgs;
 
 /// Arguments of `dpdata serve`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The run folder written by `dpdata train`.
     pub run: PathBuf,
-    /// Inference steps: DDIM steps for DDPM runs (default 16), iterations for CIDM runs (default 50).
-    #[arg(long)]
-    pub steps: Option<usize>,
+    #[command(flatten)]
+    pub inference: InferenceArgs,
     /// Seed of the first request's noise (request i uses seed + i unless it names one).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -203,7 +203,7 @@ fn answer(
         .get("seed")
         .and_then(Value::as_u64)
         .unwrap_or(args.seed.wrapping_add(index));
-    let inference = policy.inference(false, args.steps);
+    let inference = args.inference.resolve(policy);
     let result = observation_rows(policy, &request).and_then(|rows| {
         let obs = policy.normalize_history(&rows).map_err(|e| e.to_string())?;
         let frames = camera_frames(policy, &request)?;

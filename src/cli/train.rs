@@ -327,9 +327,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             steps,
             batch_size: args.batch_size.or(file.batch_size).unwrap_or(256),
             seed: args.seed.or(file.seed).unwrap_or(42),
-            optimizer: AdamWConfig {
-                lr: args.lr.or(file.lr).unwrap_or(1e-4),
-                ..AdamWConfig::default()
+            optimizer: {
+                let default = AdamWConfig::default();
+                AdamWConfig {
+                    lr: args.lr.or(file.lr).unwrap_or(default.lr),
+                    ..default
+                }
             },
             warmup: if minutes.is_some() {
                 warmup

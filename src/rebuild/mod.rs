@@ -27,14 +27,9 @@ pub use pipeline::Pipeline;
 pub use root::Busy;
 use root::{write_file, Root, Seen};
 
-/// An input the build left out, and why (it is retried when it changes).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SkippedInput {
-    /// The input.
-    pub path: String,
-    /// Why it could not be ingested.
-    pub error: String,
-}
+/// An input the build left out, and why (it is retried when it changes): the record ingest's
+/// `--keep-going` makes.
+pub use dpdata_ingest::SkippedInput;
 
 /// One input of a build.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
