@@ -37,7 +37,8 @@ pub struct Args {
     /// Seed of the initial noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// The instruction the policy follows (runs trained with --text-encoder).
+    /// The instruction the policy follows (runs trained with --text-encoder) [default with
+    /// --dataset: the episode's task].
     #[arg(long)]
     pub task: Option<String>,
     /// Also say which way around the obstacle each chunk goes (datasets of `dpdata sample-data`).
@@ -48,13 +49,29 @@ pub struct Args {
     pub json: bool,
 }
 
+/// The (first) task of `episode` in the dataset at `dataset`'s `meta/episodes`.
+fn episode_task(dataset: &std::path::Path, episode: i64) -> anyhow::Result<Option<String>> {
+    let meta = dpdata_schemas::lerobot::LeRobotDataset::open(dataset)?;
+    Ok(meta
+        .episodes
+        .iter()
+        .find(|e| e.index as i64 == episode)
+        .and_then(|e| e.tasks.first().cloned()))
+}
+
 /// Runs `dpdata sample`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(args.n > 0, "--n must be at least 1");
     let (policy, sampled, at, inference) = match (&args.dataset, &args.obs) {
         (Some(dataset), _) => {
             let (mut policy, data) = Policy::load_with_data(&args.run, dataset)?;
-            Instructor::for_policy(&policy)?.follow(&mut policy, args.task.as_deref())?;
+            // A run that follows instructions follows the episode's own unless told otherwise.
+            let task = match (&args.task, policy.text()) {
+                (Some(task), _) => Some(task.clone()),
+                (None, Some(_)) => episode_task(dataset, args.episode)?,
+                (None, None) => None,
+            };
+            Instructor::for_policy(&policy)?.follow(&mut policy, task.as_deref())?;
             let frames = policy.dataset_frames(dataset)?;
             let inference = args.inference.resolve(&policy);
             let sampled = policy.sample_modes_at(

@@ -148,6 +148,24 @@ fn a_run_with_instructions_records_its_encoder_and_follows_the_task_it_is_given(
     assert_eq!(pick, sample(&run, Some(PICK)).expect("sample pick again"));
     // A paraphrase the run never saw is embedded and followed (no table to miss it).
     assert!(sample(&run, Some("grab the block")).is_ok());
+    // At a dataset's observation, the episode's own task (episode 1: "place the cube") by default.
+    let at_dataset = |task: Option<&str>| {
+        let mut args = vec![
+            "sample",
+            s(&run),
+            "--dataset",
+            s(&dataset),
+            "--episode",
+            "1",
+            "--n",
+            "4",
+            "--json",
+        ];
+        args.extend(task.map(|t| ["--task", t]).into_iter().flatten());
+        json(&dpdata_ok(&args))["samples"].clone()
+    };
+    assert_eq!(at_dataset(None), at_dataset(Some(PLACE)));
+    assert_ne!(at_dataset(None), at_dataset(Some(PICK)));
     let none = sample(&run, None).expect_err("no instruction");
     assert!(
         none.contains("pass --task") && none.contains(PLACE),
