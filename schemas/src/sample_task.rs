@@ -8,11 +8,12 @@
 //! scene. The state stays the agent's position, so only the camera shows where they are: a policy
 //! has to look to succeed.
 //!
-//! The language variant ([`Variant::Language`]) keeps the fixed scene and gives every episode an
-//! instruction that names the way round ([`instruction`]); nothing else in the observation tells it,
-//! so a policy has to read the instruction to follow it. [`HELD_OUT`] holds paraphrases no
-//! demonstration uses, with words and order changed, and [`intent`] says which way any instruction
-//! of the variant asks for.
+//! The language variant ([`Variant::Language`]) gives every episode an instruction of one of two
+//! kinds ([`Ask`]): which way round the obstacle to go, in the fixed scene, or which of two visible
+//! goals to reach, in the two-goal scene ([`SampleTask::two_goals`]). Nothing else in the
+//! observation tells what is asked, so a policy has to read the instruction to follow it
+//! ([`instruction`]). [`HELD_OUT`] and [`GOAL_HELD_OUT`] hold paraphrases no demonstration uses,
+//! with words and order changed, and [`intent`] says what any instruction of the variant asks.
 
 use crate::rng::Rng;
 
@@ -61,6 +62,9 @@ pub struct SampleTask {
     pub start: [f64; 2],
     /// Fraction of the way to the target the agent moves per step.
     pub gain: f64,
+    /// A second visible goal that is not the one to reach (the two-goal scene): reaching it ends
+    /// the episode as a failure.
+    pub decoy: Option<[f64; 2]>,
 }
 
 impl Default for SampleTask {
@@ -73,6 +77,7 @@ impl Default for SampleTask {
             agent_radius: 0.03,
             start: [0.5, 0.12],
             gain: 0.5,
+            decoy: None,
         }
     }
 }
@@ -107,20 +112,100 @@ pub const HELD_OUT: [[&str; 2]; 2] = [
     ],
 ];
 
-/// The way round the language variant's instruction `text` asks for (a training phrasing or a
-/// held-out paraphrase, case and surrounding space ignored), or `None` for an instruction the
-/// variant does not know.
-pub fn intent(text: &str) -> Option<Mode> {
+/// The language variant's training phrasings of each goal of the two-goal scene (left, then
+/// right), taken as [`PHRASINGS`] are.
+pub const GOAL_PHRASINGS: [[&str; 4]; 2] = [
+    [
+        "go to the left goal",
+        "reach the goal on the left",
+        "move to the left target",
+        "head for the left goal and stop there",
+    ],
+    [
+        "go to the right goal",
+        "reach the goal on the right",
+        "move to the right target",
+        "head for the right goal and stop there",
+    ],
+];
+
+/// Paraphrases of each goal (left, then right) that no demonstration uses.
+pub const GOAL_HELD_OUT: [[&str; 2]; 2] = [
+    [
+        "the target on the left is where to end",
+        "stop at the left one",
+    ],
+    [
+        "the target on the right is where to end",
+        "stop at the right one",
+    ],
+];
+
+/// The two kinds of instruction of the language variant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AskKind {
+    /// Which way round the obstacle (the fixed scene).
+    Way,
+    /// Which of two goals (the two-goal scene).
+    Goal,
+}
+
+/// What an instruction of the language variant asks: its kind and its side.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Ask {
+    /// Way round or goal.
+    pub kind: AskKind,
+    /// The side.
+    pub side: Mode,
+}
+
+impl Ask {
+    /// The scenes a rollout of this instruction takes place in.
+    pub fn variant(self) -> Variant {
+        match self.kind {
+            AskKind::Way => Variant::Plain,
+            AskKind::Goal => Variant::TwoGoals(self.side),
+        }
+    }
+}
+
+/// What the language variant's instruction `text` asks (a training phrasing or a held-out
+/// paraphrase, case and surrounding space ignored), or `None` for an instruction the variant does
+/// not know.
+pub fn intent(text: &str) -> Option<Ask> {
     let text = text.trim().to_lowercase();
-    [Mode::Left, Mode::Right].into_iter().find(|mode| {
-        let way = *mode as usize;
-        PHRASINGS[way].contains(&text.as_str()) || HELD_OUT[way].contains(&text.as_str())
+    let known = |phrasings: &[&str], held_out: &[&str]| {
+        phrasings.contains(&text.as_str()) || held_out.contains(&text.as_str())
+    };
+    [Mode::Left, Mode::Right].into_iter().find_map(|side| {
+        let at = side as usize;
+        let kind = if known(&PHRASINGS[at], &HELD_OUT[at]) {
+            AskKind::Way
+        } else if known(&GOAL_PHRASINGS[at], &GOAL_HELD_OUT[at]) {
+            AskKind::Goal
+        } else {
+            return None;
+        };
+        Some(Ask { kind, side })
     })
 }
 
-/// The instruction of the language variant's `k`-th demonstration going `mode`.
-pub fn instruction(mode: Mode, k: usize) -> &'static str {
-    PHRASINGS[mode as usize][k % 4]
+/// The kind of the language variant's demonstration `i`: pairs alternate, `0, 1` way round, `2, 3`
+/// a goal, and so on.
+pub fn language_kind(i: usize) -> AskKind {
+    if (i / 2).is_multiple_of(2) {
+        AskKind::Way
+    } else {
+        AskKind::Goal
+    }
+}
+
+/// The instruction of the language variant's `k`-th demonstration of `kind` going `side`.
+pub fn instruction(kind: AskKind, side: Mode, k: usize) -> &'static str {
+    match kind {
+        AskKind::Way => PHRASINGS[side as usize][k % 4],
+        AskKind::Goal => GOAL_PHRASINGS[side as usize][k % 4],
+    }
 }
 
 /// Which scenes demonstrations and rollouts take place in.
@@ -131,8 +216,12 @@ pub enum Variant {
     /// A scene per episode, its obstacle and goal drawn from the episode's seed
     /// ([`SampleTask::vision_scene`]).
     Vision,
-    /// The fixed scene, each episode instructed which way round to go ([`instruction`]).
+    /// Each episode instructed which way round to go in the fixed scene, or which goal to reach in
+    /// the two-goal scene ([`instruction`]).
     Language,
+    /// The two-goal scene whose goal is on the `Mode` side ([`SampleTask::two_goals`]): where a
+    /// language run is rolled out under an instruction that names a goal.
+    TwoGoals(Mode),
 }
 
 impl Variant {
@@ -141,6 +230,7 @@ impl Variant {
         match self {
             Variant::Plain | Variant::Language => SampleTask::default(),
             Variant::Vision => SampleTask::vision_scene(seed),
+            Variant::TwoGoals(side) => SampleTask::two_goals(side),
         }
     }
 
@@ -198,8 +288,37 @@ impl SampleTask {
         distance(position, self.goal) < self.goal_radius
     }
 
-    /// The mode of a path: the side of the obstacle it passes at the obstacle's height.
+    /// Whether the agent at `position` is at the goal it was not to reach.
+    pub fn reached_decoy(&self, position: [f64; 2]) -> bool {
+        self.decoy
+            .is_some_and(|decoy| distance(position, decoy) < self.goal_radius)
+    }
+
+    /// The two-goal scene: the obstacle where it always is, and two goals below it, at x 0.25 and
+    /// 0.75 (y 0.40), the one to reach on the `side` side and the other a decoy. The scene is
+    /// symmetric about x = 0.5, as the fixed one is.
+    pub fn two_goals(side: Mode) -> SampleTask {
+        let (left, right) = ([0.25, 0.40], [0.75, 0.40]);
+        let (goal, decoy) = match side {
+            Mode::Left => (left, right),
+            Mode::Right => (right, left),
+        };
+        SampleTask {
+            goal,
+            decoy: Some(decoy),
+            ..SampleTask::default()
+        }
+    }
+
+    /// The mode of a path: the side of the obstacle it passes at the obstacle's height (in the
+    /// two-goal scene, the side it ends on).
     pub fn mode_of(&self, path: &[[f32; 2]]) -> Mode {
+        if self.decoy.is_some() {
+            return match path.last() {
+                Some(p) if f64::from(p[0]) > self.obstacle[0] => Mode::Right,
+                _ => Mode::Left,
+            };
+        }
         let at_obstacle = path.iter().min_by(|a, b| {
             (f64::from(a[1]) - self.obstacle[1])
                 .abs()
@@ -211,8 +330,9 @@ impl SampleTask {
         }
     }
 
-    /// A scripted teleoperator's demonstration: via a waypoint beside the obstacle to the goal, with
-    /// hand jitter, ending with a few frames at rest on the goal.
+    /// A scripted teleoperator's demonstration: via a waypoint beside the obstacle to the goal (in
+    /// the two-goal scene, straight to its goal), with hand jitter, ending with a few frames at rest
+    /// on the goal.
     pub fn demo(&self, mode: Mode, rng: &mut Rng) -> Demo {
         let side = if mode == Mode::Left { -1.0 } else { 1.0 };
         let clearance = self.obstacle_radius + self.agent_radius + 0.09 + rng.range(0.0, 0.04);
@@ -225,7 +345,10 @@ impl SampleTask {
             self.start[0] + rng.range(-0.04, 0.04),
             self.start[1] + rng.range(-0.02, 0.02),
         ];
-        let waypoints = self.route(position, waypoint, clearance);
+        let waypoints = match self.decoy {
+            Some(_) => vec![self.goal],
+            None => self.route(position, waypoint, clearance),
+        };
         let last = waypoints.len() - 1;
         let (mut states, mut actions) = (Vec::new(), Vec::new());
         let mut target = 0;
@@ -308,7 +431,8 @@ impl SampleTask {
     }
 
     /// `count` demonstrations of `variant`, each with its scene: demonstration `i` takes the scene
-    /// of seed `seed * 1000003 + i`, and its mode and jitter as [`SampleTask::demos_with_share`].
+    /// of seed `seed * 1000003 + i` (the language variant's goal episodes, the two-goal scene of
+    /// their side; [`language_kind`]), and its mode and jitter as [`SampleTask::demos_with_share`].
     pub fn variant_demos(
         variant: Variant,
         count: usize,
@@ -317,8 +441,14 @@ impl SampleTask {
     ) -> Vec<(SampleTask, Demo)> {
         (0..count)
             .map(|i| {
-                let scene = variant.scene(seed.wrapping_mul(1_000_003).wrapping_add(i as u64));
-                let demo = scene.demo(mode_of_demo(i, left_share), &mut demo_rng(seed, i));
+                let mode = mode_of_demo(i, left_share);
+                let scene = match variant {
+                    Variant::Language if language_kind(i) == AskKind::Goal => {
+                        SampleTask::two_goals(mode)
+                    }
+                    _ => variant.scene(seed.wrapping_mul(1_000_003).wrapping_add(i as u64)),
+                };
+                let demo = scene.demo(mode, &mut demo_rng(seed, i));
                 (scene, demo)
             })
             .collect()
@@ -338,7 +468,11 @@ impl SampleTask {
                     [30, 80, 220]
                 } else if distance(p, self.obstacle) < self.obstacle_radius {
                     [90, 90, 90]
-                } else if distance(p, self.goal) < self.goal_radius {
+                } else if distance(p, self.goal) < self.goal_radius
+                    || self
+                        .decoy
+                        .is_some_and(|d| distance(p, d) < self.goal_radius)
+                {
                     [60, 180, 75]
                 } else {
                     [240, 240, 240]
@@ -385,24 +519,35 @@ mod tests {
                 .collect::<Vec<_>>()
                 .join(" ")
         };
-        for mode in [Mode::Left, Mode::Right] {
-            let other = if mode == Mode::Left {
-                Mode::Right
-            } else {
-                Mode::Left
-            };
-            let way = mode as usize;
-            for text in PHRASINGS[way].iter().chain(&HELD_OUT[way]) {
-                assert_eq!(intent(text), Some(mode), "{text}");
-                assert_eq!(intent(&swap(text)), Some(other), "{text}, mirrored");
-                assert_eq!(intent(&format!("  {}", text.to_uppercase())), Some(mode));
-            }
-            for text in &HELD_OUT[way] {
-                assert!(!PHRASINGS.iter().flatten().any(|p| p == text), "{text}");
+        let side = |ask: Option<Ask>| ask.map(|a| a.side);
+        for (kind, phrasings, held_out) in [
+            (AskKind::Way, PHRASINGS, HELD_OUT),
+            (AskKind::Goal, GOAL_PHRASINGS, GOAL_HELD_OUT),
+        ] {
+            for mode in [Mode::Left, Mode::Right] {
+                let other = if mode == Mode::Left {
+                    Mode::Right
+                } else {
+                    Mode::Left
+                };
+                let at = mode as usize;
+                for text in phrasings[at].iter().chain(&held_out[at]) {
+                    assert_eq!(intent(text), Some(Ask { kind, side: mode }), "{text}");
+                    assert_eq!(side(intent(&swap(text))), Some(other), "{text}, mirrored");
+                    assert_eq!(
+                        side(intent(&format!("  {}", text.to_uppercase()))),
+                        Some(mode)
+                    );
+                }
+                for text in &held_out[at] {
+                    assert!(!phrasings.iter().flatten().any(|p| p == text), "{text}");
+                }
             }
         }
         assert_eq!(intent("go to the goal"), None);
-        let used: Vec<&str> = (0..8).map(|k| instruction(Mode::Right, k)).collect();
+        let used: Vec<&str> = (0..8)
+            .map(|k| instruction(AskKind::Way, Mode::Right, k))
+            .collect();
         assert_eq!(
             used[..4]
                 .iter()
@@ -411,6 +556,35 @@ mod tests {
             4
         );
         assert_eq!(used[..4], used[4..]);
+    }
+
+    /// The two-goal scene's demonstrations reach their goal, never the decoy nor the obstacle, and
+    /// a rollout path's mode is the side it ends on.
+    #[test]
+    fn two_goal_demos_reach_their_goal() {
+        for side in [Mode::Left, Mode::Right] {
+            let scene = SampleTask::two_goals(side);
+            for i in 0..20 {
+                let demo = scene.demo(side, &mut demo_rng(3, i));
+                let last = demo.states.last().expect("frames");
+                let at = [f64::from(last[0]), f64::from(last[1])];
+                assert!(demo.states.len() < 400, "demo {i} never arrived");
+                assert!(distance(at, scene.goal) < 0.06, "demo {i} ends at {at:?}");
+                for s in &demo.states {
+                    let p = [f64::from(s[0]), f64::from(s[1])];
+                    assert!(
+                        !scene.collides(p) && !scene.reached_decoy(p),
+                        "demo {i} at {p:?}"
+                    );
+                }
+                assert_eq!(scene.mode_of(&demo.states), side);
+            }
+        }
+        let kinds: Vec<AskKind> = (0..6).map(language_kind).collect();
+        assert_eq!(
+            kinds[..4],
+            [AskKind::Way, AskKind::Way, AskKind::Goal, AskKind::Goal]
+        );
     }
 
     #[test]

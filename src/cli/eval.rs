@@ -7,7 +7,7 @@ use dpdata_train::rollout::{evaluate, Outcome, Scenes};
 use dpdata_train::{Inference, Policy};
 
 use anyhow::Context;
-use dpdata_schemas::sample_task::{intent, Mode, Variant};
+use dpdata_schemas::sample_task::{intent, Ask, AskKind, Variant};
 
 use super::embed::Instructor;
 use super::inference::InferenceArgs;
@@ -175,13 +175,21 @@ fn sample_task(run: &Path, args: &Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// What an instruction of the language variant asks, in words.
+fn describe(ask: Ask) -> String {
+    match ask.kind {
+        AskKind::Way => format!("{} way round", ask.side.name()),
+        AskKind::Goal => format!("the {} goal", ask.side.name()),
+    }
+}
+
 /// One instruction's rollouts: how many reached the goal, and (for an instruction of the language
 /// variant) how many reached it the way the instruction asks.
 #[derive(Debug, serde::Serialize)]
 struct Instructed {
     task: String,
-    /// The way round it asks for, when the language variant knows it.
-    intent: Option<&'static str>,
+    /// What it asks (`left way round`, `the right goal`), when the language variant knows it.
+    intent: Option<String>,
     success_rate: f64,
     /// Rollouts that reached the goal the way asked, over all of them (none without an intent).
     followed_rate: Option<f64>,
@@ -202,6 +210,14 @@ fn instructed(
     for (j, task) in tasks.iter().enumerate() {
         instructor.follow(policy, Some(task))?;
         let offset = (j * args.episodes) as u64;
+        let ask = (scenes.variant == Variant::Language)
+            .then(|| intent(task))
+            .flatten();
+        // Each instruction in its own scenes: a goal's in the two-goal scene of its side.
+        let scenes = Scenes {
+            variant: ask.map_or(scenes.variant, Ask::variant),
+            ..scenes
+        };
         let result = evaluate(
             policy,
             scenes,
@@ -209,20 +225,17 @@ fn instructed(
             (seed + offset, sample_seed + offset),
             inference,
         )?;
-        let intent = (scenes.variant == Variant::Language)
-            .then(|| intent(task))
-            .flatten();
-        let followed = intent.map(|mode| {
+        let followed = ask.map(|ask| {
             result
                 .rollouts
                 .iter()
-                .filter(|r| r.outcome == Outcome::Success && r.mode == mode.name())
+                .filter(|r| r.outcome == Outcome::Success && r.mode == ask.side.name())
                 .count() as f64
                 / args.episodes.max(1) as f64
         });
         rows.push(Instructed {
             task: task.clone(),
-            intent: intent.map(Mode::name),
+            intent: ask.map(describe),
             success_rate: result.success_rate,
             followed_rate: followed,
             left: result.left,
@@ -262,7 +275,9 @@ fn instructed(
             row.left,
             row.right,
             row.task,
-            row.intent.map_or(String::new(), |i| format!(" (asks {i})"))
+            row.intent
+                .as_ref()
+                .map_or(String::new(), |i| format!(" (asks {i})"))
         );
     }
     Ok(())

@@ -7,7 +7,7 @@ use dpdata_ingest::sample_logs;
 use dpdata_schemas::atomic::StagedDir;
 use dpdata_schemas::images::encode_png;
 use dpdata_schemas::sample_task::{
-    instruction, Demo, Mode, SampleTask, Variant, FPS, IMAGE_SIZE, TASK,
+    instruction, language_kind, Demo, Mode, SampleTask, Variant, FPS, IMAGE_SIZE, TASK,
 };
 use dpdata_schemas::{
     Column, DatasetSpec, DatasetWriter, Episode, EpisodeOrigin, FeatureSpec, Provenance,
@@ -84,8 +84,8 @@ pub fn run(out: &Path, demos: Demos, format: Format, overwrite: bool) -> anyhow:
         episodes - rights,
         match variant {
             Variant::Vision => ", one scene each",
-            Variant::Language => ", each instructed which way",
-            Variant::Plain => "",
+            Variant::Language => ", each instructed which way round or which goal",
+            Variant::Plain | Variant::TwoGoals(_) => "",
         }
     );
     match format {
@@ -131,7 +131,8 @@ fn write_lerobot(
     };
     let mut writer = DatasetWriter::create(out, spec, None, overwrite)?;
     let mut from = 0;
-    let mut of_way = [0usize; 2];
+    // The k-th demonstration of each kind and side takes its k-th phrasing.
+    let mut taken = std::collections::BTreeMap::new();
     for (index, (scene, demo)) in demos.iter().enumerate() {
         let length = demo.states.len();
         let images = demo
@@ -148,10 +149,12 @@ fn write_lerobot(
             .collect::<dpdata_schemas::Result<Vec<_>>>()?;
         let task = match variant {
             Variant::Language => {
-                of_way[demo.mode as usize] += 1;
-                instruction(demo.mode, of_way[demo.mode as usize] - 1)
+                let kind = language_kind(index);
+                let k = taken.entry((kind as u8, demo.mode as u8)).or_insert(0usize);
+                *k += 1;
+                instruction(kind, demo.mode, *k - 1)
             }
-            Variant::Plain | Variant::Vision => TASK,
+            Variant::Plain | Variant::Vision | Variant::TwoGoals(_) => TASK,
         };
         let episode = Episode {
             task: task.into(),

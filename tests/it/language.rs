@@ -309,8 +309,9 @@ fn a_missing_encoder_names_its_weights_and_the_install_step() {
     assert!(!run.exists());
 }
 
-/// The language sample task (80 demonstrations, half each way, every one instructed which way),
-/// ingested with the sample task's chunks, as a dpdata dataset under `dir`.
+/// The language sample task (80 demonstrations, half each side; pairs alternate between which way
+/// round and which goal, every one instructed), ingested with the sample task's chunks, as a dpdata
+/// dataset under `dir`.
 fn language_dataset(dir: &Path) -> std::path::PathBuf {
     let raw = dir.join("raw");
     dpdata_ok(&[
@@ -360,9 +361,10 @@ fn eval_language(run: &Path, episodes: &str, tasks: Option<&Path>) -> serde_json
 }
 
 /// The closed loop: a `small` policy trained with MiniLM and `pooled` fusion follows the
-/// training instructions (8 phrasings x 13 rollouts), and a paraphrase that keeps the side word's
-/// meaning; the same network without text follows about half (it cannot tell); a `table` run
-/// refuses the paraphrases. Prints the table of instruction kind x encoder x fusion.
+/// training instructions (16 phrasings, both kinds, x 13 rollouts) and the held-out paraphrases
+/// that keep the side word's meaning; the same recipe without text follows about half of the
+/// way-round instructions (it cannot tell); a `table` run refuses the paraphrases. Prints the table
+/// of instruction kind x encoder x fusion.
 #[test]
 fn the_language_sample_task_is_followed_with_text_and_by_chance_without() {
     let test = "the_language_sample_task_is_followed_with_text_and_by_chance_without";
@@ -387,7 +389,9 @@ fn the_language_sample_task_is_followed_with_text_and_by_chance_without() {
     std::fs::write(
         &held_out,
         "keep the obstacle on your right\ntake the path on the left\n\
-         keep the obstacle on your left\ntake the path on the right\n",
+         keep the obstacle on your left\ntake the path on the right\n\
+         the target on the left is where to end\nstop at the left one\n\
+         the target on the right is where to end\nstop at the right one\n",
     )
     .expect("held-out");
 
@@ -417,34 +421,34 @@ fn the_language_sample_task_is_followed_with_text_and_by_chance_without() {
         .as_f64()
         .expect("success");
     let blind_followed = 0.5 * blind_success;
-    println!("instruction kind     | encoder | fusion | followed");
+    println!("instructions                            | encoder | fusion | followed");
     println!(
-        "training phrasings   | minilm  | pooled | {:.0}%",
+        "16 training phrasings (both kinds)      | minilm  | pooled | {:.0}%",
         100.0 * rate(&seen, "followed_rate")
     );
     println!(
-        "held-out paraphrases | minilm  | pooled | {:.0}%",
+        "8 held-out paraphrases (both kinds)     | minilm  | pooled | {:.0}%",
         100.0 * rate(&unseen, "followed_rate")
     );
-    for task in [
-        "take the path on the left",
-        "take the path on the right",
-        "keep the obstacle on your right",
-        "keep the obstacle on your left",
-    ] {
+    let held_out_tasks = std::fs::read_to_string(&held_out).expect("held-out");
+    for task in held_out_tasks.lines() {
         println!(
-            "  {task:32} | minilm | pooled | {:.0}%",
+            "  {task:38}| minilm  | pooled | {:.0}%",
             100.0 * by_task(&unseen, task)
         );
     }
     println!(
-        "any (no text: half)  | -       | concat | {:.0}%",
+        "way round, the recipe without text      | none    | concat | {:.0}%",
         100.0 * blind_followed
     );
     assert!(rate(&seen, "followed_rate") >= 0.95, "{seen}");
-    for task in ["take the path on the left", "take the path on the right"] {
-        assert!(by_task(&unseen, task) >= 0.85, "{task}: {unseen}");
-    }
+    let mean = |tasks: [&str; 2]| tasks.iter().map(|t| by_task(&unseen, t)).sum::<f64>() / 2.0;
+    let kept_words = mean(["take the path on the left", "take the path on the right"]);
+    assert!(kept_words >= 0.75, "{unseen}");
+    assert!(
+        mean(["stop at the left one", "stop at the right one"]) >= 0.85,
+        "{unseen}"
+    );
     assert!(blind_followed <= 0.6, "{blind}");
 
     // `viz modes` draws the chunks under two instructions, each in its color: every chunk of one

@@ -23,6 +23,9 @@ pub enum Outcome {
     Collision,
     /// Neither within [`MAX_STEPS`].
     Timeout,
+    /// Reached the other goal of a two-goal scene.
+    #[serde(rename = "wrong_goal")]
+    WrongGoal,
 }
 
 /// One rollout.
@@ -193,6 +196,8 @@ pub fn evaluate(
                     Some(Outcome::Collision)
                 } else if task.reached(episode.position) {
                     Some(Outcome::Success)
+                } else if task.reached_decoy(episode.position) {
+                    Some(Outcome::WrongGoal)
                 } else if episode.steps >= MAX_STEPS {
                     Some(Outcome::Timeout)
                 } else {
