@@ -362,7 +362,7 @@ fn eval_language(run: &Path, episodes: &str, tasks: Option<&Path>) -> serde_json
 
 /// The closed loop: a `small` policy trained with MiniLM and `pooled` fusion follows the
 /// training instructions (16 phrasings, both kinds, x 13 rollouts) and the held-out paraphrases
-/// that keep the side word's meaning; the same recipe without text follows about half of the
+/// that keep the side word's meaning; the same network without text follows about half of the
 /// way-round instructions (it cannot tell); a `table` run refuses the paraphrases. Prints the table
 /// of instruction kind x encoder x fusion.
 #[test]
@@ -384,7 +384,8 @@ fn the_language_sample_task_is_followed_with_text_and_by_chance_without() {
     };
     let recipe = &crate::train::SMALL_2000[..10];
     let minilm = trained("minilm", recipe, &["--text-encoder", "minilm"]);
-    let plain = trained("plain", recipe, &[]);
+    // The same network without the instruction: the state window its one token, pooled.
+    let plain = trained("plain", recipe, &["--fusion", "pooled"]);
     let held_out = dir.path().join("held-out.txt");
     std::fs::write(
         &held_out,
@@ -438,7 +439,7 @@ fn the_language_sample_task_is_followed_with_text_and_by_chance_without() {
         );
     }
     println!(
-        "way round, the recipe without text      | none    | concat | {:.0}%",
+        "way round, the same network, no text   | none    | pooled | {:.0}%",
         100.0 * blind_followed
     );
     assert!(rate(&seen, "followed_rate") >= 0.95, "{seen}");
