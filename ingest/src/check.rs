@@ -141,7 +141,7 @@ impl At {
     }
 }
 
-fn relative(root: &Path, path: &Path) -> String {
+pub(crate) fn relative(root: &Path, path: &Path) -> String {
     path.strip_prefix(root)
         .unwrap_or(path)
         .display()
@@ -278,23 +278,26 @@ fn total_findings(dataset: &LeRobotDataset) -> Vec<Finding> {
     out
 }
 
-/// The features `info.json` declares against a data file of `rows` rows: each stored in the file
-/// (video features are not), a number feature holding `rows x` its shape's values, an image feature
-/// a struct of bytes and path.
+/// The features `info.json` declares against a data file of one row per `episode_index` entry:
+/// each stored in the file (video features are not), a number feature holding `rows x` its
+/// shape's values, an image feature a struct of bytes and path; and, from the same values, each
+/// number feature's statistics by episode (a feature that does not fit is left out).
 fn feature_findings(
     dataset: &LeRobotDataset,
     path: &Path,
     at: &At,
     batches: &[arrow::array::RecordBatch],
-    rows: usize,
-) -> Vec<Finding> {
+    episode_index: &[i64],
+) -> (Vec<Finding>, EpisodeStats) {
+    let rows = episode_index.len();
     let mut out = Vec::new();
+    let mut stats = EpisodeStats::new();
     let (stored, numbers) = stored_features(dataset);
     let schema = match read_parquet_footer(path) {
         Ok(footer) => footer.schema().clone(),
         Err(e) => {
             out.push(at.error(FindingKind::UnreadableFile, None, None, e.to_string()));
-            return out;
+            return (out, stats);
         }
     };
     for feature in stored {
@@ -315,17 +318,47 @@ fn feature_findings(
         }
         let width: usize = feature.shape.iter().product::<usize>().max(1);
         let mut count = 0usize;
+        let mut whole = true;
+        let mut per_episode: BTreeMap<usize, VectorStats> = BTreeMap::new();
         for batch in batches {
             let Some(column) = batch.column_by_name(&feature.name) else {
                 continue;
             };
             match to_f64_values(column.as_ref(), &feature.name, path) {
-                Ok(values) => count += values.len(),
+                Ok(values) => {
+                    whole &= values.len() == batch.num_rows() * width;
+                    if whole {
+                        let first = count / width;
+                        for (k, values) in values.chunks_exact(width).enumerate() {
+                            let episode = episode_index
+                                .get(first + k)
+                                .and_then(|e| usize::try_from(*e).ok());
+                            let Some(episode) = episode else { continue };
+                            per_episode
+                                .entry(episode)
+                                .or_insert_with(|| VectorStats::new(width))
+                                .dims
+                                .iter_mut()
+                                .zip(values)
+                                .for_each(|(d, v)| d.push(*v));
+                        }
+                    }
+                    count += values.len();
+                }
                 Err(e) => {
                     out.push(at.error(FindingKind::Feature, None, None, e.to_string()));
                     count = rows * width;
+                    whole = false;
                     break;
                 }
+            }
+        }
+        if whole && count == rows * width {
+            for (episode, episode_stats) in per_episode {
+                stats
+                    .entry(episode)
+                    .or_default()
+                    .insert(feature.name.clone(), episode_stats);
             }
         }
         if count != rows * width {
@@ -341,7 +374,7 @@ fn feature_findings(
             ));
         }
     }
-    out
+    (out, stats)
 }
 
 /// The features a data file stores (all but video and the default columns), and of those the
@@ -426,57 +459,6 @@ fn stats_findings(dataset: &LeRobotDataset, recomputed: &EpisodeStats) -> Vec<Fi
 
 /// Each episode's statistics of the number features, recomputed from the data.
 type EpisodeStats = BTreeMap<usize, BTreeMap<String, VectorStats>>;
-
-/// The statistics of each number feature of a data file's rows, by episode (`episode_index` per
-/// row, in file order); a feature whose values do not fit its shape is left out ([`feature_findings`]
-/// reports it).
-fn recomputed_stats(
-    dataset: &LeRobotDataset,
-    path: &Path,
-    batches: &[arrow::array::RecordBatch],
-    episode_index: &[i64],
-) -> EpisodeStats {
-    let (stored, numbers) = stored_features(dataset);
-    let mut out = EpisodeStats::new();
-    for feature in stored.iter().filter(|f| numbers.contains(&f.name.as_str())) {
-        let width: usize = feature.shape.iter().product::<usize>().max(1);
-        let mut per_episode: BTreeMap<usize, VectorStats> = BTreeMap::new();
-        let mut row = 0;
-        let mut whole = true;
-        for batch in batches {
-            let values = batch
-                .column_by_name(&feature.name)
-                .and_then(|c| to_f64_values(c.as_ref(), &feature.name, path).ok());
-            let Some(values) = values.filter(|v| v.len() == batch.num_rows() * width) else {
-                whole = false;
-                break;
-            };
-            for values in values.chunks_exact(width) {
-                let episode = episode_index
-                    .get(row)
-                    .and_then(|e| usize::try_from(*e).ok());
-                row += 1;
-                let Some(episode) = episode else { continue };
-                let stats = per_episode
-                    .entry(episode)
-                    .or_insert_with(|| VectorStats::new(width));
-                stats
-                    .dims
-                    .iter_mut()
-                    .zip(values)
-                    .for_each(|(d, v)| d.push(*v));
-            }
-        }
-        if whole {
-            for (episode, stats) in per_episode {
-                out.entry(episode)
-                    .or_default()
-                    .insert(feature.name.clone(), stats);
-            }
-        }
-    }
-    out
-}
 
 /// How far stored statistics may be from the recomputed: min and max to float32 rounding, the mean
 /// to 1e-4 of its scale, the std to 1 % (LeRobot's `E[x^2] - E[x]^2` loses digits in float32).
@@ -773,8 +755,7 @@ fn data_file_findings(
             return (unreadable, EpisodeStats::new());
         }
     };
-    let stats = recomputed_stats(dataset, path, &batches, &frames.episode_index);
-    let mut out = feature_findings(dataset, path, &at, &batches, frames.episode_index.len());
+    let (mut out, stats) = feature_findings(dataset, path, &at, &batches, &frames.episode_index);
     // Each episode's rows in the file, in file order.
     let mut rows: BTreeMap<i64, Vec<usize>> = BTreeMap::new();
     for (row, episode) in frames.episode_index.iter().enumerate() {

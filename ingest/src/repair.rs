@@ -12,7 +12,7 @@ use dpdata_schemas::manifest::Manifest;
 use dpdata_schemas::Config;
 use serde::Serialize;
 
-use crate::check::{check, CheckReport, FindingKind, Severity};
+use crate::check::{check, relative, CheckReport, FindingKind, Severity};
 use crate::{Error, IngestRequest, Result, SourceKind};
 
 /// What to repair, and where to.
@@ -70,12 +70,7 @@ pub struct RepairReport {
 
 /// The errors about each episode: its own, and those on a file it reads from.
 fn damaged(dataset: &LeRobotDataset, report: &CheckReport) -> BTreeMap<usize, Vec<String>> {
-    let relative = |path: &Path| {
-        path.strip_prefix(&dataset.root)
-            .unwrap_or(path)
-            .display()
-            .to_string()
-    };
+    let relative = |path: &Path| relative(&dataset.root, path);
     let mut out: BTreeMap<usize, Vec<String>> = BTreeMap::new();
     // Statistics that drifted say nothing against the frames: the writer recomputes them.
     for finding in report
