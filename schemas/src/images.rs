@@ -46,10 +46,28 @@ pub struct Frame {
 
 /// Decodes a PNG or JPEG frame into 8-bit pixels, keeping its channel count (1, 3 or 4).
 pub fn decode(bytes: &[u8], context: &str) -> Result<Frame> {
-    let image = image::load_from_memory(bytes).map_err(|source| Error::Image {
+    decode_with(bytes, context, image::Limits::default())
+}
+
+/// [`decode`], refusing (before anything is allocated for the pixels) a frame whose header declares
+/// more than `height x width`: what a reader of untrusted frames of a known size calls.
+pub fn decode_at_most(bytes: &[u8], context: &str, [height, width]: [u32; 2]) -> Result<Frame> {
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(width);
+    limits.max_image_height = Some(height);
+    decode_with(bytes, context, limits)
+}
+
+fn decode_with(bytes: &[u8], context: &str, limits: image::Limits) -> Result<Frame> {
+    let failed = |source| Error::Image {
         context: context.into(),
         source,
-    })?;
+    };
+    let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| failed(image::ImageError::IoError(e)))?;
+    reader.limits(limits);
+    let image = reader.decode().map_err(failed)?;
     let (width, height) = (image.width(), image.height());
     let (channels, pixels) = match image.color().channel_count() {
         1 | 2 => (1, image.into_luma8().into_raw()),

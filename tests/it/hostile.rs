@@ -1,7 +1,9 @@
 //! Hostile input through the CLI: crafted schemas (written by the Python `mcap` writer) and seeded
 //! mutations of real logs and bags end in a result or a clean error naming the file (never a panic,
 //! an abort or a hang, and under 1 GiB); `--keep-going` skips bad inputs; a kill -9 at any moment
-//! of an ingest or a training leaves the previous version readable and the next run completes.
+//! of an ingest or a training leaves the previous version readable and the next run completes;
+//! `serve` answers every line of seeded mutations of its requests (the stable smoke run of the
+//! `serve_request` fuzz target).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -27,15 +29,19 @@ struct Ended {
 }
 
 /// Runs `dpdata args` under `/usr/bin/time` (for its peak resident memory), killing it as hung after
-/// [`HANG`].
-fn run_guarded(args: &[&str], scratch: &Path) -> Ended {
+/// [`HANG`]; its stdin is `stdin` (or nothing), its stdout goes to `scratch/stdout`.
+fn run_guarded(args: &[&str], scratch: &Path, stdin: Option<&Path>) -> Ended {
     let rss = scratch.join("rss");
     let stderr = scratch.join("stderr");
     let mut command = Command::new("/usr/bin/time");
     command
         .args(["-f", "%M", "-o", s(&rss), env!("CARGO_BIN_EXE_dpdata")])
         .args(args)
-        .stdout(Stdio::null())
+        .stdin(match stdin {
+            Some(path) => Stdio::from(std::fs::File::open(path).expect("stdin file")),
+            None => Stdio::null(),
+        })
+        .stdout(std::fs::File::create(scratch.join("stdout")).expect("stdout file"))
         .stderr(std::fs::File::create(&stderr).expect("stderr file"));
     let mut child = ChildGuard::spawn(&mut command);
     let started = Instant::now();
@@ -120,7 +126,7 @@ fn inspect_ingest_cat(file: &Path, config: &Path, scratch: &Path) -> Option<i32>
     ];
     let mut ingest = None;
     for args in &runs {
-        let ended = run_guarded(args, scratch);
+        let ended = run_guarded(args, scratch, None);
         assert_clean(args, file, &ended);
         if args[0] == "ingest" {
             ingest = ended.code;
@@ -363,4 +369,136 @@ fn a_killed_ingest_or_training_leaves_the_previous_version_readable() {
     let stderr = String::from_utf8_lossy(&changed.stderr);
     assert_eq!(changed.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("--batch-size 32"), "{stderr}");
+}
+
+/// Mutated requests per serve smoke run.
+const REQUEST_MUTATIONS: usize = 1500;
+
+/// Valid requests to an image run on the vision sample task (state `[x, y]`, one 64x64x3
+/// camera, To 2), and structurally hostile ones: extreme numbers and shapes, long and deep arrays.
+fn request_seeds() -> Vec<Vec<u8>> {
+    use base64::Engine;
+    let scene = dpdata_schemas::sample_task::SampleTask::vision_scene(3);
+    let pixels = scene.render([0.5, 0.12]);
+    let png = dpdata_schemas::images::encode_png(&pixels, 64, 64, 3).expect("png");
+    let b64 = |bytes: &[u8]| base64::engine::general_purpose::STANDARD.encode(bytes);
+    let step = |image: serde_json::Value| serde_json::json!({ "observation.state": [0.5, 0.12], "observation.image": image });
+    let png_step = step(serde_json::json!({ "png": b64(&png) }));
+    let bytes_step = step(serde_json::json!({ "shape": [64, 64, 3], "bytes": b64(&pixels) }));
+    let huge =
+        step(serde_json::json!({ "shape": [4294967296u64, 4294967296u64, 3], "bytes": "AAAA" }));
+    let big_png =
+        dpdata_schemas::images::encode_png(&vec![0u8; 640 * 480 * 3], 640, 480, 3).expect("png");
+    let wide = step(serde_json::json!({ "png": b64(&big_png) }));
+    let mut seeds: Vec<String> = [
+        serde_json::json!({ "id": 1, "seed": 5, "observation": [png_step.clone(), png_step.clone()] }),
+        serde_json::json!({ "id": "b", "observation": [bytes_step.clone()], "task": null }),
+        serde_json::json!({ "id": 3, "observation": [huge] }),
+        serde_json::json!({ "id": 4, "observation": [wide] }),
+        serde_json::json!({ "id": 5, "obs": [[0.5, 0.12]], "seed": -1 }),
+        serde_json::json!({ "id": 6, "observation": [bytes_step], "task": "go left" }),
+        serde_json::json!({ "observation": [{ "observation.state": [1e308, -1e308] }] }),
+    ]
+    .iter()
+    .map(serde_json::Value::to_string)
+    .collect();
+    seeds.push(format!(
+        "{{\"obs\": [{}]}}",
+        vec!["[0.5, 0.1]"; 20_000].join(",")
+    ));
+    seeds.push(format!("{}1{}", "[".repeat(200), "]".repeat(200)));
+    seeds.push(format!(
+        "{{\"observation\": [{}]}}",
+        vec![png_step.to_string(); 50].join(",")
+    ));
+    seeds
+        .into_iter()
+        .map(|line| (line + "\n").into_bytes())
+        .collect()
+}
+
+/// `dpdata serve` on an image run answers each line of the seeds and of seeded mutations of them
+/// with one JSON reply (actions or an error naming the field), in order, and keeps going: no
+/// panic, under the memory bound, no hang. With `DPDATA_FUZZ_CORPUS=DIR`, the seeds are written to
+/// `DIR/serve_request/`.
+#[test]
+fn serve_answers_every_mutated_request() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = crate::vision::vision_dataset(dir.path(), 2, 3);
+    let run = dir.path().join("run");
+    crate::vision::train_image_run(&dataset, &run, &[]);
+    let seeds = request_seeds();
+    if let Some(corpus) = std::env::var_os("DPDATA_FUZZ_CORPUS") {
+        let folder = Path::new(&corpus).join("serve_request");
+        std::fs::create_dir_all(&folder).expect("corpus folder");
+        for (i, seed) in seeds.iter().enumerate() {
+            std::fs::write(folder.join(format!("seed-{i:04}")), seed).expect("write a seed");
+        }
+    }
+    let mut rng = Rng::new(0x5e7e);
+    let mut input: Vec<u8> = seeds.concat();
+    for _ in 0..REQUEST_MUTATIONS {
+        let pick = |rng: &mut Rng| &seeds[(rng.next_u64() % seeds.len() as u64) as usize];
+        let (seed, donor) = (pick(&mut rng), pick(&mut rng));
+        let mut line = dpdata_ingest::hostile::mutate(seed, donor, &mut rng);
+        line.push(b'\n');
+        input.extend(line);
+    }
+    let requests = dir.path().join("requests.jsonl");
+    std::fs::write(&requests, &input).expect("requests");
+    let args = ["serve", s(&run), "--steps", "1"];
+    let ended = run_guarded(&args, dir.path(), Some(&requests));
+    assert_eq!(ended.code, Some(0), "{}", ended.stderr);
+    assert!(!ended.stderr.contains("panicked"), "{}", ended.stderr);
+    assert!(
+        ended.max_rss_kib < MEMORY_BOUND_KIB,
+        "serve held {} KiB",
+        ended.max_rss_kib
+    );
+    // One reply per line the server does not skip as blank, each actions or an error.
+    let lines = input
+        .split(|b| *b == b'\n')
+        .filter(|line| !String::from_utf8_lossy(line).trim().is_empty())
+        .count();
+    let stdout = std::fs::read_to_string(dir.path().join("stdout")).expect("stdout");
+    let replies: Vec<serde_json::Value> = stdout
+        .lines()
+        .map(|line| serde_json::from_str(line).expect("a JSON reply"))
+        .collect();
+    assert_eq!(replies.len(), lines);
+    let answered = replies.iter().filter(|r| r["actions"].is_array()).count();
+    let refused = replies.iter().filter(|r| r["error"].is_string()).count();
+    assert_eq!(answered + refused, replies.len());
+    eprintln!(
+        "serve: {} requests, {answered} answered, {refused} refused, peak RSS {} KiB",
+        replies.len(),
+        ended.max_rss_kib
+    );
+    // The seeds' own replies: the valid ones answered, the hostile ones refused by name.
+    assert_eq!(replies[0]["id"], 1);
+    assert_eq!(
+        replies[0]["actions"].as_array().map(Vec::len),
+        Some(8),
+        "{}",
+        replies[0]
+    );
+    assert!(replies[1]["actions"].is_array(), "{}", replies[1]);
+    let error = |i: usize| replies[i]["error"].as_str().unwrap_or_default().to_string();
+    assert!(
+        error(2).contains("observation[0].observation.image"),
+        "{}",
+        error(2)
+    );
+    assert!(
+        error(3).contains("observation[0].observation.image"),
+        "{}",
+        error(3)
+    );
+    assert!(
+        replies[4]["error"].is_string() && replies[5]["error"].is_string(),
+        "{} {}",
+        replies[4],
+        replies[5]
+    );
+    assert!(refused > REQUEST_MUTATIONS / 2, "{refused} refused");
 }

@@ -106,7 +106,7 @@ fn chunk_rows_find_their_scenes_frames_and_draws_reproduce() {
 }
 
 /// Trains `run` on `dataset` with the small encoder (tiny U-Net, a few steps) and `extra` flags.
-fn train_image_run(dataset: &Path, run: &Path, extra: &[&str]) -> serde_json::Value {
+pub(crate) fn train_image_run(dataset: &Path, run: &Path, extra: &[&str]) -> serde_json::Value {
     let mut args = vec![
         "train",
         s(dataset),
@@ -132,7 +132,7 @@ fn train_image_run(dataset: &Path, run: &Path, extra: &[&str]) -> serde_json::Va
 
 /// A vision sample-task dataset of `episodes` episodes of the scenes of `seed` in `dir`, its
 /// chunks observing the agent's position.
-fn vision_dataset(dir: &Path, episodes: usize, seed: u64) -> PathBuf {
+pub(crate) fn vision_dataset(dir: &Path, episodes: usize, seed: u64) -> PathBuf {
     let raw = dir.join("raw");
     let (count, seed) = (episodes.to_string(), seed.to_string());
     dpdata_ok(&[

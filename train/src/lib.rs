@@ -7,7 +7,7 @@
 //! the DDPM schedule with DDPM/DDIM sampling (`schedule`), DDPM and CIDM
 //! objectives (`objective`), the network bound to fixed weights for sampling (`infer`), AdamW +
 //! EMA (`optim`), seeded chunk batches (`data`), the loop and its checkpoints (`trainer`, `run`),
-//! sampling and serving (`policy`), closed-loop evaluation in the sample task (`rollout`), and the
+//! sampling and serving (`policy`, and serve's JSON-lines requests in `protocol`), closed-loop evaluation in the sample task (`rollout`), and the
 //! image encoder of image-conditioned policies (`vision`: ResNet-18-GN or a small backbone, spatial
 //! softmax, on the same plain buffers and products), the instruction as a third input
 //! (`instruction`) and the fusion of the inputs by self-attention (`fusion`).
@@ -39,6 +39,7 @@ pub mod objective;
 pub mod occlusion;
 pub mod optim;
 pub mod policy;
+pub mod protocol;
 #[cfg(feature = "pusht")]
 pub mod pusht_env;
 pub mod rollout;

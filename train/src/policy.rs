@@ -13,6 +13,7 @@ use crate::fusion::{FusedNet, TextRows};
 use crate::infer::InferenceUnet;
 use crate::instruction::{Embed, TextSettings};
 use crate::objective::{normal, Objective};
+use crate::protocol::Inputs;
 use crate::run::{self, CameraInput, RunFile};
 use crate::schedule::{NoiseSchedule, Sampler};
 use crate::vision::{CameraFrames, FrameAugment, ImageConditionedNet};
@@ -284,16 +285,16 @@ impl Policy {
     /// row: the last To, fewer padded by repeating the oldest, as [`Policy::normalize_history`]
     /// pads the state, appended to `out`.
     pub fn stack_frames(&self, frames: &[Vec<u8>], out: &mut Vec<u8>) -> Result<()> {
-        let to = self.run.spec.obs_horizon;
-        let recent = &frames[frames.len().saturating_sub(to)..];
-        let oldest = recent.first().ok_or(Error::NoObservation)?;
-        for _ in recent.len()..to {
-            out.extend_from_slice(oldest);
+        stack_frames(frames, self.run.spec.obs_horizon, out)
+    }
+
+    /// What a `serve` request must carry for this policy.
+    pub fn inputs(&self) -> Inputs<'_> {
+        Inputs {
+            obs_horizon: self.run.spec.obs_horizon,
+            features: &self.run.spec.obs_features,
+            cameras: self.cameras(),
         }
-        for frame in recent {
-            out.extend_from_slice(frame);
-        }
-        Ok(())
     }
 
     /// Every frame of the policy's cameras in the dataset at `dataset` (none for a state-only run),
@@ -534,6 +535,20 @@ impl Policy {
             .collect::<Result<Vec<_>>>()?;
         self.sample_modes(data.obs_row(row), &frames, n, inference, seed)
     }
+}
+
+/// The last `to` of one camera's `frames` (oldest first), fewer padded by repeating the oldest,
+/// appended to `out`.
+pub(crate) fn stack_frames(frames: &[Vec<u8>], to: usize, out: &mut Vec<u8>) -> Result<()> {
+    let recent = &frames[frames.len().saturating_sub(to)..];
+    let oldest = recent.first().ok_or(Error::NoObservation)?;
+    for _ in recent.len()..to {
+        out.extend_from_slice(oldest);
+    }
+    for frame in recent {
+        out.extend_from_slice(frame);
+    }
+    Ok(())
 }
 
 /// Draws one normalized chunk of `horizon` steps from `unet` per row of `cond` (normalized stacked
