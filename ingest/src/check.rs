@@ -658,10 +658,12 @@ fn video_file_findings(
     for &(episode, from_s, length) in segments {
         let end = from_s + length as f64 / fps;
         if end > info.duration_s + 0.5 / fps {
+            // About the first frame that ends past the video's end.
+            let covered = ((info.duration_s - from_s) * fps + 0.5).floor().max(0.0) as usize;
             out.push(at.error(
                 FindingKind::Video,
                 Some(episode),
-                None,
+                Some(covered.min(length)),
                 format!(
                     "the episode's {length} frames run to {end:.3} s, the video is {:.3} s long",
                     info.duration_s
@@ -767,10 +769,11 @@ fn data_file_findings(
         let mine = rows.remove(&(entry.index as i64)).unwrap_or_default();
         let e = Some(entry.index);
         if mine.len() != entry.length {
+            // About the first frame one of the two does not hold.
             out.push(at.error(
                 FindingKind::Metadata,
                 e,
-                None,
+                Some(mine.len().min(entry.length)),
                 format!(
                     "the metadata says {} frames, the data file holds {}",
                     entry.length,

@@ -38,8 +38,24 @@ pub struct IngestRequest {
     pub keep_going: bool,
     /// Write only this shard of the ingest (`dpdata merge` of every shard gives the whole).
     pub shard: Option<Shard>,
-    /// Source episodes of a dataset input to leave out, by index (`dpdata check --repair`).
+    /// Which source episodes of a dataset input are read, and how far (`dpdata check --repair`).
+    pub selection: EpisodeSelection,
+}
+
+/// Which source episodes of a dataset input are read, and how far: all of them whole by default.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct EpisodeSelection {
+    /// Source episodes left out, by index.
     pub leave_out: std::collections::BTreeSet<usize>,
+    /// Source episodes read only up to a frame, index to the frames kept (their verified prefix).
+    pub prefixes: std::collections::BTreeMap<usize, usize>,
+}
+
+impl EpisodeSelection {
+    /// Every episode, whole.
+    pub fn is_all(&self) -> bool {
+        self.leave_out.is_empty() && self.prefixes.is_empty()
+    }
 }
 
 enum Opened {
@@ -308,11 +324,11 @@ pub fn ingest(request: &IngestRequest) -> Result<IngestReport> {
         match prepare(path, request.kind, &request.config, &mut log_plan) {
             Ok(mut input) => {
                 input.position = position;
-                if !request.leave_out.is_empty() {
+                if !request.selection.is_all() {
                     match &mut input.opened {
-                        Opened::Arrays(source) => source.leave_out(&request.leave_out)?,
+                        Opened::Arrays(source) => source.select(&request.selection)?,
                         Opened::Log(_) => {
-                            return Err(Error::input(path, "a log cannot leave episodes out"))
+                            return Err(Error::input(path, "a log cannot select episodes"))
                         }
                     }
                 }

@@ -1,10 +1,12 @@
 //! `dpdata check DATASET --repair --out DIR`: the largest consistent subset of a LeRobot dataset.
 //! [`check`] names what is damaged; every episode an error is about (its own finding, or one on a
-//! file its data or video lives in; statistics aside, which are recomputed) is left out, and the rest is ingested through the same
+//! file its data or video lives in; statistics aside, which are recomputed) is left out, or with
+//! `--keep-prefix` cut to its verified prefix (the frames before the first one an error is about,
+//! when every error about the episode names a frame), and the rest is ingested through the same
 //! pipeline and writer as `dpdata ingest` (re-indexed, stats and chunks recomputed), with
 //! `--keep-going` so that an episode that fails to read is left out too. The source is only read.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use dpdata_schemas::lerobot::LeRobotDataset;
@@ -13,7 +15,7 @@ use dpdata_schemas::Config;
 use serde::Serialize;
 
 use crate::check::{check, relative, CheckReport, FindingKind, Severity};
-use crate::{Error, IngestRequest, Result, SourceKind};
+use crate::{EpisodeSelection, Error, IngestRequest, Result, SourceKind};
 
 /// What to repair, and where to.
 #[derive(Debug, Clone)]
@@ -26,6 +28,8 @@ pub struct RepairRequest {
     pub overwrite: bool,
     /// Decode every video frame in the check ([`check`]'s `deep`).
     pub deep: bool,
+    /// Keep the verified prefix of an episode cut short instead of dropping it.
+    pub keep_prefix: bool,
 }
 
 /// What became of one source episode.
@@ -34,6 +38,8 @@ pub struct RepairRequest {
 pub enum Fate {
     /// Written whole, as `episode_index` `new_index` of the repaired dataset.
     Kept,
+    /// Its verified prefix written (`--keep-prefix`), as `new_index`.
+    Cut,
     /// Left out.
     Dropped,
 }
@@ -45,10 +51,13 @@ pub struct EpisodeFate {
     pub episode: usize,
     /// Kept or dropped.
     pub fate: Fate,
-    /// Its `episode_index` in the repaired dataset, when kept.
+    /// Its `episode_index` in the repaired dataset, when kept or cut.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub new_index: Option<usize>,
-    /// Why it was dropped: the findings about it.
+    /// The frames written of a cut episode (of its `length` in the source).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frames: Option<usize>,
+    /// Why it was cut or dropped: the findings about it.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub reasons: Vec<String>,
 }
@@ -68,10 +77,14 @@ pub struct RepairReport {
     pub out: String,
 }
 
+/// The errors about one episode: each finding's line for the report, and the first frame each is
+/// about (`None`: the whole episode, or a file it reads from).
+type Damage = Vec<(String, Option<usize>)>;
+
 /// The errors about each episode: its own, and those on a file it reads from.
-fn damaged(dataset: &LeRobotDataset, report: &CheckReport) -> BTreeMap<usize, Vec<String>> {
+fn damaged(dataset: &LeRobotDataset, report: &CheckReport) -> BTreeMap<usize, Damage> {
     let relative = |path: &Path| relative(&dataset.root, path);
-    let mut out: BTreeMap<usize, Vec<String>> = BTreeMap::new();
+    let mut out: BTreeMap<usize, Damage> = BTreeMap::new();
     // Statistics that drifted say nothing against the frames: the writer recomputes them.
     for finding in report
         .findings
@@ -82,12 +95,16 @@ fn damaged(dataset: &LeRobotDataset, report: &CheckReport) -> BTreeMap<usize, Ve
             .ok()
             .and_then(|v| v.as_str().map(str::to_string))
             .unwrap_or_default();
-        let reason = match &finding.file {
-            Some(file) => format!("[{kind}] {file}: {}", finding.message),
-            None => format!("[{kind}] {}", finding.message),
+        let place = match finding.frame {
+            Some(frame) => format!(" (frame {frame})"),
+            None => String::new(),
         };
-        let about: Vec<usize> = match (finding.episode, &finding.file) {
-            (Some(episode), _) => vec![episode],
+        let reason = match &finding.file {
+            Some(file) => format!("[{kind}] {file}{place}: {}", finding.message),
+            None => format!("[{kind}]{place} {}", finding.message),
+        };
+        let about: Vec<(usize, Option<usize>)> = match (finding.episode, &finding.file) {
+            (Some(episode), _) => vec![(episode, finding.frame)],
             (None, Some(file)) => dataset
                 .episodes
                 .iter()
@@ -95,16 +112,30 @@ fn damaged(dataset: &LeRobotDataset, report: &CheckReport) -> BTreeMap<usize, Ve
                     relative(&e.data_file) == *file
                         || e.videos.iter().any(|v| relative(&v.file) == *file)
                 })
-                .map(|e| e.index)
+                .map(|e| (e.index, None))
                 .collect(),
             // A dataset-wide disagreement (totals, a version tag) is rewritten by the writer.
             (None, None) => Vec::new(),
         };
-        for episode in about {
-            out.entry(episode).or_default().push(reason.clone());
+        for (episode, frame) in about {
+            out.entry(episode)
+                .or_default()
+                .push((reason.clone(), frame));
         }
     }
     out
+}
+
+/// An episode's verified prefix: the frames before the first one an error is about, when every
+/// error names a frame and at least one frame comes before them.
+fn verified_prefix(damage: &Damage) -> Option<usize> {
+    let first = damage
+        .iter()
+        .map(|(_, frame)| *frame)
+        .collect::<Option<Vec<usize>>>()?
+        .into_iter()
+        .min()?;
+    (first > 0).then_some(first)
 }
 
 /// Repairs `request.source` into `request.out` (see the module's doc).
@@ -117,11 +148,18 @@ pub fn repair(request: &RepairRequest) -> Result<RepairReport> {
         )
     })?;
     let damaged = damaged(&dataset, &report);
-    let leave_out: BTreeSet<usize> = damaged.keys().copied().collect();
+    let mut selection = EpisodeSelection::default();
+    for (&episode, damage) in &damaged {
+        if let Some(frames) = verified_prefix(damage).filter(|_| request.keep_prefix) {
+            selection.prefixes.insert(episode, frames);
+        } else {
+            selection.leave_out.insert(episode);
+        }
+    }
     if dataset
         .episodes
         .iter()
-        .all(|e| leave_out.contains(&e.index))
+        .all(|e| selection.leave_out.contains(&e.index))
     {
         return Err(Error::input(
             &request.source,
@@ -139,7 +177,7 @@ pub fn repair(request: &RepairRequest) -> Result<RepairReport> {
         overwrite: request.overwrite,
         keep_going: true,
         shard: None,
-        leave_out,
+        selection: selection.clone(),
     })?;
     let manifest = Manifest::read(&request.out.join("dpdata/manifest.json"))?;
     let written: BTreeMap<usize, usize> = manifest
@@ -147,24 +185,36 @@ pub fn repair(request: &RepairRequest) -> Result<RepairReport> {
         .iter()
         .map(|e| (e.origin.source_episode, e.episode_index))
         .collect();
+    let reasons = |episode: usize| -> Vec<String> {
+        damaged
+            .get(&episode)
+            .map(|damage| damage.iter().map(|(reason, _)| reason.clone()).collect())
+            .unwrap_or_default()
+    };
     let episodes = dataset
         .episodes
         .iter()
-        .map(|e| match (written.get(&e.index), damaged.get(&e.index)) {
-            (Some(new), _) => EpisodeFate {
-                episode: e.index,
-                fate: Fate::Kept,
-                new_index: Some(*new),
-                reasons: Vec::new(),
-            },
-            (None, reasons) => EpisodeFate {
-                episode: e.index,
-                fate: Fate::Dropped,
-                new_index: None,
-                reasons: reasons.cloned().unwrap_or_else(|| {
-                    vec!["its frames could not be read (see dpdata/report.json)".into()]
-                }),
-            },
+        .map(|e| {
+            let cut = selection.prefixes.get(&e.index).copied();
+            match written.get(&e.index) {
+                Some(new) => EpisodeFate {
+                    episode: e.index,
+                    fate: if cut.is_some() { Fate::Cut } else { Fate::Kept },
+                    new_index: Some(*new),
+                    frames: cut,
+                    reasons: reasons(e.index),
+                },
+                None => EpisodeFate {
+                    episode: e.index,
+                    fate: Fate::Dropped,
+                    new_index: None,
+                    frames: None,
+                    reasons: match reasons(e.index) {
+                        found if !found.is_empty() && cut.is_none() => found,
+                        _ => vec!["its frames could not be read (see dpdata/report.json)".into()],
+                    },
+                },
+            }
         })
         .collect();
     Ok(RepairReport {

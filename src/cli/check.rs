@@ -21,12 +21,13 @@ pub fn run(path: &Path, deep: bool, json: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Writes the largest consistent subset of the dataset at `path` to `out`; prints the findings and
-/// each episode's fate (or, with `json`, the repair report as one object).
+/// Writes the largest consistent subset of the dataset at `path` to `out` (with `keep_prefix`, the
+/// verified prefixes of episodes cut short too); prints the findings and each episode's fate (or,
+/// with `json`, the repair report as one object).
 pub fn repair(
     path: &Path,
     (out, overwrite): (&Path, bool),
-    deep: bool,
+    (deep, keep_prefix): (bool, bool),
     json: bool,
 ) -> anyhow::Result<()> {
     let report = repair_dataset(&RepairRequest {
@@ -34,6 +35,7 @@ pub fn repair(
         out: out.to_path_buf(),
         overwrite,
         deep,
+        keep_prefix,
     })?;
     if json {
         println!("{}", serde_json::to_string(&report)?);
@@ -41,8 +43,13 @@ pub fn repair(
     }
     print_findings(&report.check)?;
     for e in &report.episodes {
-        match (&e.fate, e.new_index) {
-            (Fate::Kept, Some(new)) => println!("kept episode {} as {new}", e.episode),
+        match (&e.fate, e.new_index, e.frames) {
+            (Fate::Kept, Some(new), _) => println!("kept episode {} as {new}", e.episode),
+            (Fate::Cut, Some(new), Some(frames)) => println!(
+                "cut episode {} to its first {frames} frames, as {new}: {}",
+                e.episode,
+                e.reasons.join("; ")
+            ),
             _ => println!("dropped episode {}: {}", e.episode, e.reasons.join("; ")),
         }
     }

@@ -91,7 +91,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         overwrite: args.overwrite,
         keep_going: args.keep_going,
         shard: args.shard.map(ShardArg::resolve).transpose()?,
-        leave_out: Default::default(),
+        selection: Default::default(),
     };
     let report = dpdata_ingest::ingest(&request)?;
     print_report(

@@ -81,7 +81,7 @@ enum Command {
         #[arg(long)]
         deep: bool,
         /// Write every episode whose data and files are whole to --out, re-indexed, with stats and
-        /// chunks recomputed (the source is only read); the report says which were kept, which
+        /// chunks recomputed (the source is only read); the report says which were kept, cut or
         /// dropped and why.
         #[arg(long, requires = "out")]
         repair: bool,
@@ -91,6 +91,10 @@ enum Command {
         /// Replace an existing dataset at --out.
         #[arg(long, requires = "repair")]
         overwrite: bool,
+        /// Keep the verified prefix of an episode cut short (the frames before the first one an
+        /// error is about, when every error about it names a frame) instead of dropping it.
+        #[arg(long, requires = "repair")]
+        keep_prefix: bool,
     },
     /// Print the messages of an MCAP file decoded to JSON lines (`topic`, `log_time`, `type`, `message`).
     Cat {
@@ -225,7 +229,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             repair: true,
             out: Some(out),
             overwrite,
-        } => check::repair(&path, (&out, overwrite), deep, json),
+            keep_prefix,
+        } => check::repair(&path, (&out, overwrite), (deep, keep_prefix), json),
         Command::Check {
             path, json, deep, ..
         } => check::run(&path, deep, json),

@@ -256,7 +256,7 @@ pub fn rebuild(path: &Path, dry_run: bool) -> anyhow::Result<RebuildReport> {
                                 overwrite: true,
                                 keep_going: false,
                                 shard: None,
-                                leave_out: Default::default(),
+                                selection: Default::default(),
                             };
                             if let Err(error) = dpdata_ingest::ingest(&request) {
                                 failed.push((*input, error));

@@ -261,9 +261,15 @@ fn a_feature_of_another_shape_than_declared_is_found() {
     );
 }
 
-/// Episodes `range` of the LeRobot dataset at `root`, read whole (cameras decoded).
-fn read_range(root: &Path, range: std::ops::Range<usize>) -> (LeRobotDataset, Vec<Episode>) {
-    let dataset = LeRobotDataset::open(root).expect("open");
+/// Episodes `range` of the LeRobot dataset at `root` (cameras decoded), each read whole or up to
+/// its frames in `prefixes` (`(episode_index, frames)`).
+fn read_range(
+    root: &Path,
+    range: std::ops::Range<usize>,
+    prefixes: &[(usize, usize)],
+) -> (LeRobotDataset, Vec<Episode>) {
+    let mut dataset = LeRobotDataset::open(root).expect("open");
+    dataset.prefixes = prefixes.iter().copied().collect();
     let mut episodes = Vec::new();
     dataset
         .read_episode_range(range, 0, |e| -> dpdata_schemas::Result<()> {
@@ -274,11 +280,17 @@ fn read_range(root: &Path, range: std::ops::Range<usize>) -> (LeRobotDataset, Ve
     (dataset, episodes)
 }
 
-/// Checks the repaired dataset's episodes are the source's `kept` episodes, frame for frame: every
-/// feature of the repaired one (vectors equal, camera frames equal once decoded).
-fn assert_frames_equal(repaired: &Path, source: &Path, kept: std::ops::Range<usize>) {
-    let (ours, written) = read_range(repaired, 0..kept.len());
-    let (theirs, originals) = read_range(source, kept);
+/// Checks the repaired dataset's episodes are the source's `kept` episodes (cut to `prefixes`),
+/// frame for frame: every feature of the repaired one (vectors equal, camera frames equal once
+/// decoded).
+fn assert_frames_equal(
+    repaired: &Path,
+    source: &Path,
+    kept: std::ops::Range<usize>,
+    prefixes: &[(usize, usize)],
+) {
+    let (ours, written) = read_range(repaired, 0..kept.len(), &[]);
+    let (theirs, originals) = read_range(source, kept, prefixes);
     assert_eq!(written.len(), originals.len());
     for (a, b) in written.iter().zip(&originals) {
         assert_eq!(a.length, b.length);
@@ -304,14 +316,90 @@ fn assert_frames_equal(repaired: &Path, source: &Path, kept: std::ops::Range<usi
 
 /// `dpdata check --repair --json`, insisting on success; the report.
 fn repaired(source: &Path, out: &Path) -> Value {
-    json(&crate::common::dpdata_ok(&[
-        "check",
-        s(source),
-        "--repair",
-        "--out",
-        s(out),
-        "--json",
-    ]))
+    repaired_with(source, out, &[])
+}
+
+/// [`repaired`] with `extra` flags.
+fn repaired_with(source: &Path, out: &Path, extra: &[&str]) -> Value {
+    let mut args = vec!["check", s(source), "--repair", "--out", s(out), "--json"];
+    args.extend_from_slice(extra);
+    json(&crate::common::dpdata_ok(&args))
+}
+
+/// Each episode of a repair report as `(episode, fate, new index, frames of a cut one)`.
+fn fates(report: &Value) -> Vec<(u64, String, Option<u64>, Option<u64>)> {
+    report["episodes"]
+        .as_array()
+        .expect("episodes")
+        .iter()
+        .map(|e| {
+            (
+                e["episode"].as_u64().expect("episode"),
+                e["fate"].as_str().expect("fate").to_string(),
+                e["new_index"].as_u64(),
+                e["frames"].as_u64(),
+            )
+        })
+        .collect()
+}
+
+/// With --keep-prefix, an episode cut short keeps the frames before the first one an error is
+/// about: episode 1 has a frame_index gap at frame 5, episode 2's video holds 17 of its 30 frames.
+/// The output checks clean, loads in HF `datasets` and equals the source's prefixes frame for
+/// frame; without the flag both episodes are dropped.
+#[test]
+fn keep_prefix_writes_the_verified_frames_of_episodes_cut_short() {
+    let test = "keep_prefix_writes_the_verified_frames_of_episodes_cut_short";
+    let Some((dir, root, python)) = written(test, "lerobot-v21") else {
+        return;
+    };
+    rewrite_column(
+        &python,
+        &root.join(EPISODE_1),
+        "frame_index",
+        "v[:5] + [x + 1 for x in v[5:]]",
+    );
+    let video = |e: u32| format!("videos/chunk-000/observation.images.front/episode_{e:06}.mp4");
+    std::fs::copy(root.join(video(1)), root.join(video(2))).expect("copy");
+    let out = dir.path().join("cut");
+    let report = repaired_with(&root, &out, &["--keep-prefix"]);
+    let cut = |e: u64, new: u64, frames: u64| (e, "cut".to_string(), Some(new), Some(frames));
+    assert_eq!(
+        fates(&report),
+        [
+            (0, "kept".to_string(), Some(0), None),
+            cut(1, 1, 5),
+            cut(2, 2, 17)
+        ],
+        "{report:#}"
+    );
+    let reason = report["episodes"][1]["reasons"][0]
+        .as_str()
+        .expect("reason");
+    assert!(
+        reason.contains("[index]") && reason.contains("(frame 5)"),
+        "{reason}"
+    );
+    assert_eq!(report["frames"], 23 + 5 + 17);
+    let (code, check) = checked(&out);
+    assert_eq!(
+        (code, &check["findings"]),
+        (Some(0), &serde_json::json!([])),
+        "{check:#}"
+    );
+    crate::common::run_python(&python, "check_dataset.py", &[s(&out), s(&out)]);
+    assert_frames_equal(&out, &root, 0..3, &[(1, 5), (2, 17)]);
+
+    let whole = dir.path().join("whole");
+    let dropped = |e: u64| (e, "dropped".to_string(), None, None);
+    assert_eq!(
+        fates(&repaired(&root, &whole)),
+        [
+            (0, "kept".to_string(), Some(0), None),
+            dropped(1),
+            dropped(2)
+        ]
+    );
 }
 
 /// A v2.1 dataset whose last episode's data file was cut mid-file is repaired to the earlier
@@ -372,7 +460,7 @@ fn repair_keeps_the_episodes_before_a_truncated_data_file() {
     );
     assert_eq!(check["episodes"], 2);
     crate::common::run_python(&python, "check_dataset.py", &[s(&out), s(&out)]);
-    assert_frames_equal(&out, &root, 0..2);
+    assert_frames_equal(&out, &root, 0..2, &[]);
     assert!(out.join("dpdata/chunks.json").is_file());
 }
 
@@ -411,7 +499,7 @@ fn repair_writes_the_g1_episodes_that_are_whole() {
         (Some(0), &serde_json::json!([])),
         "{check:#}"
     );
-    assert_frames_equal(&out, &g1, 1..3);
+    assert_frames_equal(&out, &g1, 1..3, &[]);
     if let Some(python) = python("repair_writes_the_g1_episodes_that_are_whole") {
         crate::common::run_python(&python, "check_dataset.py", &[s(&out), s(&out)]);
     }

@@ -90,13 +90,18 @@ impl ArraySource for LeRobotSource {
     }
 
     fn episode_lengths(&self) -> Vec<usize> {
-        self.dataset.episodes.iter().map(|e| e.length).collect()
-    }
-
-    fn leave_out(&mut self, episodes: &std::collections::BTreeSet<usize>) -> Result<()> {
         self.dataset
             .episodes
-            .retain(|e| !episodes.contains(&e.index));
+            .iter()
+            .map(|e| self.dataset.read_length(e))
+            .collect()
+    }
+
+    fn select(&mut self, selection: &crate::EpisodeSelection) -> Result<()> {
+        self.dataset
+            .episodes
+            .retain(|e| !selection.leave_out.contains(&e.index));
+        self.dataset.prefixes = selection.prefixes.clone();
         Ok(())
     }
 

@@ -50,9 +50,10 @@ pub trait ArraySource: Send + Sync {
     fn episode_count(&self) -> usize;
     /// Each episode's frames, as its metadata says (before anything is read).
     fn episode_lengths(&self) -> Vec<usize>;
-    /// Leaves the episodes of source indices `episodes` out, as if the input did not hold them
-    /// (`dpdata check --repair` drops the damaged ones); an error for a source that cannot.
-    fn leave_out(&mut self, episodes: &std::collections::BTreeSet<usize>) -> Result<()>;
+    /// Reads only the episodes `selection` keeps, as if the input held no others, each up to its
+    /// prefix where it has one (`dpdata check --repair` drops or cuts the damaged ones); an error
+    /// for a source that cannot.
+    fn select(&mut self, selection: &crate::EpisodeSelection) -> Result<()>;
     /// Every episode with frames among `range` (all when `None`; source episode indices), its
     /// `needed` arrays read, built by `build` in parallel batches and handed to `sink` in order
     /// (input `index` goes into each origin); returns what was left out (empty episodes over the

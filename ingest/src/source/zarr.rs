@@ -376,10 +376,10 @@ impl ArraySource for ZarrSource {
         self.episode_ends.len()
     }
 
-    fn leave_out(&mut self, _episodes: &std::collections::BTreeSet<usize>) -> Result<()> {
+    fn select(&mut self, _selection: &crate::EpisodeSelection) -> Result<()> {
         Err(Error::input(
             &self.path,
-            "a zarr input cannot leave episodes out (only a LeRobot dataset can be repaired)",
+            "a zarr input cannot select episodes (only a LeRobot dataset can be repaired)",
         ))
     }
 

@@ -1,5 +1,6 @@
 //! Reads LeRobot v2.0, v2.1 and v3.0 datasets (as LeRobot writes them) into whole episodes.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use arrow::array::{Array, AsArray, RecordBatch};
@@ -61,6 +62,9 @@ pub struct LeRobotDataset {
     pub videos: Vec<String>,
     /// How far (seconds) a decoded video frame may lie from the time asked for.
     pub video_tolerance_s: f64,
+    /// Episodes read only up to a frame, `episode_index` to the frames kept (their verified
+    /// prefix: `dpdata check --repair --keep-prefix`); the others are read whole.
+    pub prefixes: BTreeMap<usize, usize>,
 }
 
 fn is_default_column(name: &str) -> bool {
@@ -141,7 +145,16 @@ impl LeRobotDataset {
             skipped,
             videos,
             video_tolerance_s: DEFAULT_TOLERANCE_S,
+            prefixes: BTreeMap::new(),
         })
+    }
+
+    /// The frames of `entry` that are read: its verified prefix when it has one
+    /// ([`LeRobotDataset::prefixes`]), else its length.
+    pub fn read_length(&self, entry: &EpisodeEntry) -> usize {
+        self.prefixes
+            .get(&entry.index)
+            .map_or(entry.length, |&kept| kept.min(entry.length))
     }
 
     /// The dataset reading only the features named in `names` (in spec order): a video feature
@@ -757,7 +770,10 @@ impl EpisodeReader<'_> {
                 .filter(|(_, e)| **e == entry.index as i64)
                 .map(|(i, _)| i)
                 .collect();
-            if rows.len() != entry.length {
+            // An episode cut to its verified prefix needs that many rows, any other its length.
+            let wanted = dataset.read_length(entry);
+            let cut = dataset.prefixes.contains_key(&entry.index);
+            if rows.len() != entry.length && !(cut && rows.len() >= wanted) {
                 return Err(Error::format(
                     path,
                     format!(
@@ -769,6 +785,7 @@ impl EpisodeReader<'_> {
                 )
                 .into());
             }
+            let rows = &rows[..wanted];
             let contiguous = rows.windows(2).all(|w| w[1] == w[0] + 1);
             let rows_table = match (rows.first(), contiguous) {
                 (Some(first), true) => table.slice(*first, rows.len()),
@@ -787,7 +804,7 @@ impl EpisodeReader<'_> {
                     input,
                     source_episode: entry.index,
                     from_frame: from,
-                    to_frame: from + entry.length,
+                    to_frame: from + wanted,
                 },
                 &mut self.cursors,
             )?;
