@@ -19,7 +19,7 @@ MINILM_SHA256 := 53aa51172d142c89d9012cce15ae4d6cc0ca6895895114379cacb4fab128d9d
 WORDLLAMA_VERSION := 0.4.0.post1
 WORDLLAMA_SHA256 := 64b47a2dc493cb8e85944076601189739852d7b64e0e1eedcb1937a251cd9fd5
 
-.PHONY: venv blas ffmpeg text-encoders torch-venv gnu-time demo screenshot test bench bench-policy bench-occlusion clean
+.PHONY: venv blas ffmpeg text-encoders torch-venv doctor-venv gnu-time demo screenshot test bench bench-policy bench-occlusion clean
 
 $(VENV)/.installed: requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
@@ -126,11 +126,20 @@ $(TORCH_VENV)/.installed: Makefile
 
 torch-venv: $(TORCH_VENV)/.installed
 
+# lerobot-doctor (no torch) in its own venv, the peer of `dpdata check` in bench/check.py.
+DOCTOR_VENV := .venv-doctor
+$(DOCTOR_VENV)/.installed: Makefile
+	$(PYTHON) -m venv $(DOCTOR_VENV)
+	$(DOCTOR_VENV)/bin/pip install --quiet lerobot-doctor==0.2.0
+	touch $@
+
+doctor-venv: $(DOCTOR_VENV)/.installed
+
 # GNU time, which the ingest benchmarks read each run's peak resident memory from.
 gnu-time:
 	@test -x /usr/bin/time || apt-get install -y --no-install-recommends time
 
-bench: venv blas ffmpeg torch-venv gnu-time
+bench: venv blas ffmpeg torch-venv doctor-venv gnu-time
 	cargo build --release --bin dpdata
 	cargo build --workspace --benches
 	$(PY) bench/train_step.py --ours "$$(ls -t $(CARGO_TARGET_DIR)/debug/deps/train_step-* | grep -v '\.d$$' | head -1)" --torch-python $(TORCH_VENV)/bin/python
@@ -144,6 +153,7 @@ bench: venv blas ffmpeg torch-venv gnu-time
 	$(PY) bench/augment.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/modes.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/hostile.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
+	$(PY) bench/check.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata --doctor $(DOCTOR_VENV)/bin/lerobot-doctor
 	$(PY) bench/video.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata --bench "$$(ls -t $(CARGO_TARGET_DIR)/debug/deps/video-* | grep -v '\.d$$' | head -1)"
 
 # Push-T policies (about an hour on 2 cores): the recipe (presets/pusht-train.toml) for its 30
