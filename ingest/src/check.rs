@@ -6,17 +6,21 @@
 //! `dataset_from_index`/`to_index`), `frame_index` and `index` gaps and duplicates, timestamps
 //! (each `1 / fps` after the one before, within LeRobot's tolerance), tasks referenced but not
 //! listed, features missing from the data or of another shape than `info.json` declares, files
-//! missing or unreadable (a data file's footer, a video file), each video's duration against the
-//! episodes it holds (and with `deep`, every frame decoded once and each episode frame's time found
-//! within the dataset's tolerance), statistics against the values recomputed from the data, and a
+//! missing or unreadable (a data file's footer, a video file, an image frame's PNG or JPEG header
+//! and size, and with `deep` its pixels), each video's duration against the episodes it holds (and
+//! with `deep`, every frame decoded once and each episode frame's time found within the dataset's
+//! tolerance), statistics against the values recomputed from the data, and a
 //! version tag that disagrees with the layout.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use arrow::array::{Array, AsArray};
 use dpdata_schemas::arrow_util::{
     read_parquet_columns, read_parquet_footer, to_f64_values, to_i64_values,
 };
+use dpdata_schemas::episode::FeatureShape;
+use dpdata_schemas::images;
 use dpdata_schemas::lerobot::info::{CodebaseVersion, FeatureInfo, DEFAULT_COLUMNS};
 use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::stats::VectorStats;
@@ -180,7 +184,7 @@ pub fn check(root: &Path, deep: bool) -> CheckReport {
     report.episodes = dataset.episodes.len();
     report.frames = dataset.total_frames();
     report.findings.extend(total_findings(&dataset));
-    let (findings, stats) = file_findings(&dataset);
+    let (findings, stats) = file_findings(&dataset, deep);
     report.findings.extend(findings);
     report.findings.extend(stats_findings(&dataset, &stats));
     report.findings.extend(video_findings(&dataset, deep));
@@ -507,6 +511,136 @@ fn flatten_numbers(value: &serde_json::Value) -> Vec<f64> {
     }
 }
 
+/// The image features stored in the data files (PNG or JPEG bytes, or a path), each with its
+/// `[height, width]`.
+fn image_features(dataset: &LeRobotDataset) -> Vec<(&str, [u32; 2])> {
+    dataset
+        .spec
+        .features
+        .iter()
+        .filter(|f| !dataset.videos.contains(&f.name))
+        .filter_map(|f| match f.shape {
+            FeatureShape::Image { height, width, .. } => Some((f.name.as_str(), [height, width])),
+            FeatureShape::Vector { .. } => None,
+        })
+        .collect()
+}
+
+/// Each episode's first image frame that does not read: bytes that are not a PNG or JPEG, a
+/// header of another size than `info.json` declares (a [`FindingKind::Feature`]), a path that
+/// leaves the dataset or is missing, or with `deep` pixels that do not decode (each frame once,
+/// the rows in parallel).
+fn image_findings(
+    dataset: &LeRobotDataset,
+    (at, path): (&At, &Path),
+    images: &[(&str, [u32; 2])],
+    (batches, frames): (&[arrow::array::RecordBatch], &Frames),
+    deep: bool,
+) -> Vec<Finding> {
+    let mut out = Vec::new();
+    for &(name, [height, width]) in images {
+        let mut cells: Vec<ImageCell> = Vec::new();
+        for batch in batches {
+            let Some(column) = batch.column_by_name(name) else {
+                continue;
+            };
+            let Some(structs) = column.as_struct_opt() else {
+                out.push(at.error(
+                    FindingKind::Feature,
+                    None,
+                    None,
+                    format!(
+                        "image column `{name}` is {}, not struct<bytes, path>",
+                        column.data_type()
+                    ),
+                ));
+                break;
+            };
+            let bytes = structs
+                .column_by_name("bytes")
+                .and_then(|b| b.as_binary_opt::<i32>());
+            let paths = structs
+                .column_by_name("path")
+                .and_then(|p| p.as_string_opt::<i32>());
+            for row in 0..structs.len() {
+                cells.push(match (bytes, paths) {
+                    (Some(b), _) if b.is_valid(row) => ImageCell::Bytes(b.value(row)),
+                    (_, Some(p)) if p.is_valid(row) => ImageCell::Path(p.value(row)),
+                    _ => ImageCell::Missing,
+                });
+            }
+        }
+        let problems: Vec<Option<(FindingKind, String)>> = cells
+            .par_iter()
+            .map(|cell| image_problem(dataset, cell, (name, [height, width]), deep))
+            .collect();
+        let mut reported = std::collections::BTreeSet::new();
+        for (row, problem) in problems.into_iter().enumerate() {
+            let (Some((kind, message)), Some(&episode)) = (problem, frames.episode_index.get(row))
+            else {
+                continue;
+            };
+            if reported.insert(episode) {
+                let frame = frames.frame_index.get(row).map(|f| (*f).max(0) as usize);
+                let file = Some(relative(&dataset.root, path));
+                out.push(At { file }.error(kind, usize::try_from(episode).ok(), frame, message));
+            }
+        }
+    }
+    out
+}
+
+/// One row's image in a data file.
+enum ImageCell<'a> {
+    Bytes(&'a [u8]),
+    Path(&'a str),
+    Missing,
+}
+
+/// What is wrong with one image frame, if anything.
+fn image_problem(
+    dataset: &LeRobotDataset,
+    cell: &ImageCell,
+    (name, [height, width]): (&str, [u32; 2]),
+    deep: bool,
+) -> Option<(FindingKind, String)> {
+    let unreadable = |why: String| Some((FindingKind::UnreadableFile, format!("`{name}`: {why}")));
+    let read;
+    let bytes: &[u8] = match cell {
+        ImageCell::Bytes(bytes) => bytes,
+        ImageCell::Path(relative) => {
+            match dpdata_schemas::confine::join(&dataset.root, relative, &format!("{name}.path"))
+                .map_err(|e| e.to_string())
+                .and_then(|file| {
+                    std::fs::read(&file).map_err(|e| format!("{}: {e}", file.display()))
+                }) {
+                Ok(bytes) => {
+                    read = bytes;
+                    &read
+                }
+                Err(e) => return unreadable(e),
+            }
+        }
+        ImageCell::Missing => return unreadable("neither bytes nor a path".into()),
+    };
+    match images::dimensions(bytes) {
+        Err(e) => return unreadable(e.to_string()),
+        Ok((w, h)) if (h, w) != (height, width) => {
+            return Some((
+                FindingKind::Feature,
+                format!("`{name}` is a {h}x{w} image, info.json declares {height}x{width}"),
+            ))
+        }
+        Ok(_) => {}
+    }
+    if deep {
+        if let Err(e) = images::decode_at_most(bytes, name, [height, width]) {
+            return unreadable(e.to_string());
+        }
+    }
+    None
+}
+
 /// The per-frame columns every LeRobot data file holds.
 struct Frames {
     episode_index: Vec<i64>,
@@ -517,10 +651,10 @@ struct Frames {
 }
 
 /// The per-frame columns of the data file at `path`, and the batches read with them, which also
-/// hold the `numbers` features: the file's pages are read once.
+/// hold the `others` features (the numbers and images): the file's pages are read once.
 fn read_frames(
     path: &Path,
-    numbers: &[&str],
+    others: &[&str],
 ) -> dpdata_schemas::Result<(Frames, Vec<arrow::array::RecordBatch>)> {
     let mut columns = vec![
         "episode_index",
@@ -529,7 +663,7 @@ fn read_frames(
         "timestamp",
         "task_index",
     ];
-    columns.extend_from_slice(numbers);
+    columns.extend_from_slice(others);
     let batches = read_parquet_columns(path, &columns)?;
     let mut frames = Frames {
         episode_index: Vec::new(),
@@ -559,7 +693,7 @@ fn read_frames(
 }
 
 /// The data and video files of every episode, each read once (the files in parallel).
-fn file_findings(dataset: &LeRobotDataset) -> (Vec<Finding>, EpisodeStats) {
+fn file_findings(dataset: &LeRobotDataset, deep: bool) -> (Vec<Finding>, EpisodeStats) {
     let root = &dataset.root;
     let mut files: BTreeMap<&PathBuf, Vec<usize>> = BTreeMap::new();
     for (position, entry) in dataset.episodes.iter().enumerate() {
@@ -577,7 +711,7 @@ fn file_findings(dataset: &LeRobotDataset) -> (Vec<Finding>, EpisodeStats) {
         .collect();
     let read: Vec<(Vec<Finding>, EpisodeStats)> = files
         .par_iter()
-        .map(|(path, positions)| data_file_findings(dataset, path, positions, &first_index))
+        .map(|(path, positions)| data_file_findings(dataset, path, positions, &first_index, deep))
         .collect();
     let mut out = Vec::new();
     let mut stats = EpisodeStats::new();
@@ -723,6 +857,7 @@ fn data_file_findings(
     path: &Path,
     positions: &[usize],
     first_index: &[usize],
+    deep: bool,
 ) -> (Vec<Finding>, EpisodeStats) {
     let at = At {
         file: Some(relative(&dataset.root, path)),
@@ -741,7 +876,10 @@ fn data_file_findings(
             .collect();
         return (missing, EpisodeStats::new());
     }
-    let (frames, batches) = match read_frames(path, &stored_features(dataset).1) {
+    let images = image_features(dataset);
+    let mut columns = stored_features(dataset).1;
+    columns.extend(images.iter().map(|(name, _)| *name));
+    let (frames, batches) = match read_frames(path, &columns) {
         Ok(read) => read,
         Err(e) => {
             let unreadable = entries
@@ -758,6 +896,13 @@ fn data_file_findings(
         }
     };
     let (mut out, stats) = feature_findings(dataset, path, &at, &batches, &frames.episode_index);
+    out.extend(image_findings(
+        dataset,
+        (&at, path),
+        &images,
+        (&batches, &frames),
+        deep,
+    ));
     // Each episode's rows in the file, in file order.
     let mut rows: BTreeMap<i64, Vec<usize>> = BTreeMap::new();
     for (row, episode) in frames.episode_index.iter().enumerate() {

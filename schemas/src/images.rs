@@ -82,6 +82,14 @@ fn decode_with(bytes: &[u8], context: &str, limits: image::Limits) -> Result<Fra
     })
 }
 
+/// The `(width, height)` a PNG or JPEG frame's header declares, read without decoding its pixels.
+pub fn dimensions(bytes: &[u8]) -> std::result::Result<(u32, u32), image::ImageError> {
+    image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(image::ImageError::IoError)?
+        .into_dimensions()
+}
+
 /// Whether `bytes` start with the PNG signature.
 pub fn is_png(bytes: &[u8]) -> bool {
     bytes.starts_with(b"\x89PNG\r\n\x1a\n")

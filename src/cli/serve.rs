@@ -6,7 +6,7 @@
 //! `--task` when the request names none; a new instruction is embedded once and kept until another
 //! comes.
 
-use std::io::{BufRead, Write};
+use std::io::Write;
 use std::path::PathBuf;
 
 use dpdata_train::protocol::{self, Request};

@@ -627,3 +627,76 @@ fn statistics_that_drifted_from_the_data_are_found() {
         "{report:#}"
     );
 }
+
+/// Image frames stored in the data file: one whose PNG is cut after its header is found only with
+/// `--deep` (which decodes every frame), one of another size than `info.json` declares from its
+/// header alone. Each is named by the data file, episode and frame.
+#[test]
+fn image_frames_that_do_not_read_are_found() {
+    let test = "image_frames_that_do_not_read_are_found";
+    let Some(python) = python(test) else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let clean = dir.path().join("clean");
+    crate::common::dpdata_ok(&[
+        "sample-data",
+        "--format",
+        "lerobot",
+        "--variant",
+        "vision",
+        "--episodes",
+        "2",
+        "--seed",
+        "3",
+        "--out",
+        s(&clean),
+    ]);
+    let (code, report) = checked(&clean);
+    assert_eq!((code, errors(&report).len()), (Some(0), 0), "{report:#}");
+    let file = "data/chunk-000/file-000.parquet";
+    let found = |root: &Path, deep: bool| -> Vec<(String, String, u64, u64)> {
+        let mut args = vec!["check", s(root), "--json"];
+        if deep {
+            args.push("--deep");
+        }
+        let out = dpdata(&args);
+        errors(&json(&String::from_utf8_lossy(&out.stdout)))
+            .into_iter()
+            .map(|f| {
+                (
+                    f["kind"].as_str().expect("kind").to_string(),
+                    f["file"].as_str().expect("file").to_string(),
+                    f["episode"].as_u64().expect("episode"),
+                    f["frame"].as_u64().expect("frame"),
+                )
+            })
+            .collect()
+    };
+    // Row 5 (episode 0, frame 5) cut to its first 60 bytes: the signature and header are whole.
+    let cut = dir.path().join("cut");
+    copy_tree(&clean, &cut);
+    rewrite_column(
+        &python,
+        &cut.join(file),
+        "observation.image",
+        "[dict(c, bytes=c['bytes'][:60]) if k == 5 else c for k, c in enumerate(v)]",
+    );
+    assert_eq!(found(&cut, false), []);
+    let fault = |kind: &str, frame| vec![(kind.to_string(), file.to_string(), 0, frame)];
+    assert_eq!(found(&cut, true), fault("unreadable_file", 5));
+    // Row 7 a whole 32x32 PNG in a 64x64 camera.
+    let small = dpdata_schemas::images::encode_png(&[9u8; 32 * 32 * 3], 32, 32, 3).expect("png");
+    let hex: String = small.iter().map(|b| format!("{b:02x}")).collect();
+    let resized = dir.path().join("resized");
+    copy_tree(&clean, &resized);
+    rewrite_column(
+        &python,
+        &resized.join(file),
+        "observation.image",
+        &format!(
+            "[dict(c, bytes=bytes.fromhex('{hex}')) if k == 7 else c for k, c in enumerate(v)]"
+        ),
+    );
+    assert_eq!(found(&resized, false), fault("feature", 7));
+}
