@@ -126,8 +126,9 @@ pub struct Args {
     #[arg(long)]
     pub text_encoder: Option<String>,
     /// How the observation and the instruction reach the U-Net: `concat` (side by side in the
-    /// global condition, the default without an instruction) or `pooled` (each projected to a
-    /// token, fused by self-attention and averaged; the default with one).
+    /// global condition, the default without an instruction), `pooled` (each projected to a
+    /// token, fused by self-attention and averaged; the default with one) or `cross` (pooled, and
+    /// every residual block of the U-Net attends to the fused tokens).
     #[arg(long, value_enum)]
     pub fusion: Option<FusionArg>,
     /// The fusion's token width d [default: 256].
@@ -197,6 +198,8 @@ pub enum FusionArg {
     Concat,
     /// Tokens fused by self-attention, averaged into the global condition.
     Pooled,
+    /// Pooled, and the U-Net's residual blocks attend to the fused tokens.
+    Cross,
 }
 
 /// `--encoder` values.
@@ -294,19 +297,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.fusion_heads.or(file.fusion_heads),
         args.fusion_layers.or(file.fusion_layers),
     );
-    let fusion = match args.fusion.or(file.fusion) {
-        Some(FusionArg::Pooled) => true,
-        Some(FusionArg::Concat) => false,
-        None => text.is_some(),
+    let mode = match args.fusion.or(file.fusion) {
+        Some(FusionArg::Pooled) => Some(FusionMode::Pooled),
+        Some(FusionArg::Cross) => Some(FusionMode::Cross),
+        Some(FusionArg::Concat) => None,
+        None => text.is_some().then_some(FusionMode::Pooled),
     };
     anyhow::ensure!(
-        fusion || shape == (None, None, None),
-        "--fusion-width, --fusion-heads and --fusion-layers shape the `pooled` fusion; this run's is `concat`"
+        mode.is_some() || shape == (None, None, None),
+        "--fusion-width, --fusion-heads and --fusion-layers shape the `pooled` or `cross` fusion; this run's is `concat`"
     );
-    let fusion = fusion.then(|| {
+    let fusion = mode.map(|mode| {
         let default = FusionSettings::default();
         FusionSettings {
-            mode: FusionMode::Pooled,
+            mode,
             width: shape.0.unwrap_or(default.width),
             heads: shape.1.unwrap_or(default.heads),
             layers: shape.2.unwrap_or(default.layers),

@@ -362,9 +362,10 @@ fn eval_language(run: &Path, episodes: &str, tasks: Option<&Path>) -> serde_json
 
 /// The closed loop: a `small` policy trained with MiniLM and `pooled` fusion follows the
 /// training instructions (16 phrasings, both kinds, x 13 rollouts) and the held-out paraphrases
-/// that keep the side word's meaning; the same network without text follows about half of the
-/// way-round instructions (it cannot tell); a `table` run refuses the paraphrases. Prints the table
-/// of instruction kind x encoder x fusion.
+/// that keep the side word's meaning; so does `cross` fusion, measured beside it, and a `table` run
+/// on the training phrasings (the paraphrases it refuses); the same network without text follows
+/// about half of the way-round instructions (it cannot tell). Every training is the same recipe,
+/// steps, batch and seed. Prints the table of instruction kind x encoder x fusion.
 #[test]
 fn the_language_sample_task_is_followed_with_text_and_by_chance_without() {
     let test = "the_language_sample_task_is_followed_with_text_and_by_chance_without";
@@ -373,19 +374,20 @@ fn the_language_sample_task_is_followed_with_text_and_by_chance_without() {
     };
     let dir = tempfile::tempdir().expect("tempdir");
     let dataset = language_dataset(dir.path());
-    let trained = |name: &str, recipe: &[&str], extra: &[&str]| {
+    let trained = |name: &str, extra: &[&str]| {
         let run = dir.path().join(name);
         let mut args = vec!["train", s(&dataset), "--out", s(&run), "--json"];
-        args.extend_from_slice(recipe);
+        args.extend_from_slice(&crate::train::SMALL_2000[..10]);
         args.extend(["--log-every", "1000", "--val-ratio", "0"]);
         args.extend_from_slice(extra);
         crate::train::single_threaded(&args);
         run
     };
-    let recipe = &crate::train::SMALL_2000[..10];
-    let minilm = trained("minilm", recipe, &["--text-encoder", "minilm"]);
+    let minilm = trained("minilm", &["--text-encoder", "minilm"]);
+    let cross = trained("cross", &["--text-encoder", "minilm", "--fusion", "cross"]);
+    let table = trained("table", &["--text-encoder", "table"]);
     // The same network without the instruction: the state window its one token, pooled.
-    let plain = trained("plain", recipe, &["--fusion", "pooled"]);
+    let plain = trained("plain", &["--fusion", "pooled"]);
     let held_out = dir.path().join("held-out.txt");
     std::fs::write(
         &held_out,
@@ -398,7 +400,10 @@ fn the_language_sample_task_is_followed_with_text_and_by_chance_without() {
 
     let seen = eval_language(&minilm, "13", None);
     let unseen = eval_language(&minilm, "25", Some(&held_out));
-    let rate = |report: &serde_json::Value, key: &str| report[key].as_f64().expect(key);
+    let cross_seen = eval_language(&cross, "13", None);
+    let cross_unseen = eval_language(&cross, "25", Some(&held_out));
+    let table_seen = eval_language(&table, "13", None);
+    let rate = |report: &serde_json::Value| report["followed_rate"].as_f64().expect("followed");
     let by_task = |report: &serde_json::Value, task: &str| {
         report["instructions"]
             .as_array()
@@ -422,34 +427,70 @@ fn the_language_sample_task_is_followed_with_text_and_by_chance_without() {
         .as_f64()
         .expect("success");
     let blind_followed = 0.5 * blind_success;
+    let percent = |v: f64| format!("{:.0}%", 100.0 * v);
     println!("instructions                            | encoder | fusion | followed");
-    println!(
-        "16 training phrasings (both kinds)      | minilm  | pooled | {:.0}%",
-        100.0 * rate(&seen, "followed_rate")
-    );
-    println!(
-        "8 held-out paraphrases (both kinds)     | minilm  | pooled | {:.0}%",
-        100.0 * rate(&unseen, "followed_rate")
-    );
+    for (what, encoder, fusion, report) in [
+        (
+            "16 training phrasings (both kinds)",
+            "minilm",
+            "pooled",
+            &seen,
+        ),
+        (
+            "16 training phrasings (both kinds)",
+            "minilm",
+            "cross",
+            &cross_seen,
+        ),
+        (
+            "16 training phrasings (both kinds)",
+            "table",
+            "pooled",
+            &table_seen,
+        ),
+        (
+            "8 held-out paraphrases (both kinds)",
+            "minilm",
+            "pooled",
+            &unseen,
+        ),
+        (
+            "8 held-out paraphrases (both kinds)",
+            "minilm",
+            "cross",
+            &cross_unseen,
+        ),
+    ] {
+        println!(
+            "{what:40}| {encoder:7} | {fusion:6} | {}",
+            percent(rate(report))
+        );
+    }
+    println!("8 held-out paraphrases (both kinds)     | table   | any    | refused");
     let held_out_tasks = std::fs::read_to_string(&held_out).expect("held-out");
     for task in held_out_tasks.lines() {
         println!(
-            "  {task:38}| minilm  | pooled | {:.0}%",
-            100.0 * by_task(&unseen, task)
+            "  {task:38}| minilm  | pooled / cross | {} / {}",
+            percent(by_task(&unseen, task)),
+            percent(by_task(&cross_unseen, task))
         );
     }
     println!(
-        "way round, the same network, no text   | none    | pooled | {:.0}%",
-        100.0 * blind_followed
+        "way round, the same network, no text   | none    | pooled | {}",
+        percent(blind_followed)
     );
-    assert!(rate(&seen, "followed_rate") >= 0.95, "{seen}");
-    let mean = |tasks: [&str; 2]| tasks.iter().map(|t| by_task(&unseen, t)).sum::<f64>() / 2.0;
-    let kept_words = mean(["take the path on the left", "take the path on the right"]);
-    assert!(kept_words >= 0.75, "{unseen}");
-    assert!(
-        mean(["stop at the left one", "stop at the right one"]) >= 0.85,
-        "{unseen}"
-    );
+    for report in [&seen, &cross_seen, &table_seen] {
+        assert!(rate(report) >= 0.95, "{report}");
+    }
+    for report in [&unseen, &cross_unseen] {
+        let mean = |tasks: [&str; 2]| tasks.iter().map(|t| by_task(report, t)).sum::<f64>() / 2.0;
+        let kept_words = mean(["take the path on the left", "take the path on the right"]);
+        assert!(kept_words >= 0.75, "{report}");
+        assert!(
+            mean(["stop at the left one", "stop at the right one"]) >= 0.85,
+            "{report}"
+        );
+    }
     assert!(blind_followed <= 0.6, "{blind}");
 
     // `viz modes` draws the chunks under two instructions, each in its color: every chunk of one
@@ -506,7 +547,6 @@ fn the_language_sample_task_is_followed_with_text_and_by_chance_without() {
     }
 
     // A table knows only its tasks: the paraphrases are refused, naming the first.
-    let table = trained("table", &SHORT[..6], &["--text-encoder", "table"]);
     let refused = dpdata(&[
         "eval",
         s(&table),

@@ -106,10 +106,36 @@ class Upsample1d(nn.Module):
         return self.conv(x)
 
 
-class ConditionalResidualBlock1D(nn.Module):
-    """Two Conv1dBlocks with FiLM (scale, bias) from the condition between them, plus a residual."""
+class CrossAttention(nn.Module):
+    """dpdata's ``--fusion cross``: a block's output (B, C, L) attends to tokens (B, T, W);
+    ``out(softmax(q k^T / sqrt(C / heads)) v)`` per head, q from LayerNorm(C) of the output, k and
+    v side by side from one Linear of each token. Returns what is added to the block's output."""
 
-    def __init__(self, cin: int, cout: int, cond_dim: int, kernel_size: int = 5, n_groups: int = 8):
+    def __init__(self, channels: int, width: int, heads: int):
+        super().__init__()
+        self.heads = heads
+        self.norm = nn.LayerNorm(channels)
+        self.q = nn.Linear(channels, channels)
+        self.kv = nn.Linear(width, 2 * channels)
+        self.out = nn.Linear(channels, channels)
+
+    def forward(self, x: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+        b, c, length = x.shape
+        h, dh = self.heads, c // self.heads
+        q = self.q(self.norm(x.transpose(1, 2))).reshape(b, length, h, dh).transpose(1, 2)
+        k, v = self.kv(tokens).chunk(2, dim=-1)
+        k = k.reshape(b, -1, h, dh).transpose(1, 2)
+        v = v.reshape(b, -1, h, dh).transpose(1, 2)
+        weights = torch.softmax(q @ k.transpose(-1, -2) / math.sqrt(dh), dim=-1)
+        attended = (weights @ v).transpose(1, 2).reshape(b, length, c)
+        return self.out(attended).transpose(1, 2)
+
+
+class ConditionalResidualBlock1D(nn.Module):
+    """Two Conv1dBlocks with FiLM (scale, bias) from the condition between them, plus a residual;
+    with ``context=(width, heads)``, cross-attention to the tokens after it (dpdata's ``cross``)."""
+
+    def __init__(self, cin: int, cout: int, cond_dim: int, kernel_size: int = 5, n_groups: int = 8, context=None):
         super().__init__()
         self.out_channels = cout
         self.blocks = nn.ModuleList(
@@ -121,13 +147,15 @@ class ConditionalResidualBlock1D(nn.Module):
         # Index 1 is the Linear, so its parameters are cond_encoder.1.{weight,bias}.
         self.cond_encoder = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * cout))
         self.residual_conv = nn.Conv1d(cin, cout, 1) if cin != cout else nn.Identity()
+        self.cross = CrossAttention(cout, *context) if context else None
 
-    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, cond: torch.Tensor, tokens=None) -> torch.Tensor:
         h = self.blocks[0](x)
         e = self.cond_encoder(cond).reshape(cond.shape[0], 2, self.out_channels, 1)
         h = e[:, 0] * h + e[:, 1]
         h = self.blocks[1](h)
-        return h + self.residual_conv(x)
+        h = h + self.residual_conv(x)
+        return h + self.cross(h, tokens) if self.cross is not None else h
 
 
 class ConditionalUnet1D(nn.Module):
@@ -139,6 +167,7 @@ class ConditionalUnet1D(nn.Module):
         down_dims=(256, 512, 1024),
         kernel_size: int = 5,
         n_groups: int = 8,
+        context=None,
     ):
         super().__init__()
         all_dims = [input_dim] + list(down_dims)
@@ -147,7 +176,7 @@ class ConditionalUnet1D(nn.Module):
         cond_dim = dsed + global_cond_dim
 
         def crb(i: int, o: int) -> ConditionalResidualBlock1D:
-            return ConditionalResidualBlock1D(i, o, cond_dim, kernel_size, n_groups)
+            return ConditionalResidualBlock1D(i, o, cond_dim, kernel_size, n_groups, context)
 
         mid = all_dims[-1]
         self.mid_modules = nn.ModuleList([crb(mid, mid), crb(mid, mid)])
@@ -171,8 +200,9 @@ class ConditionalUnet1D(nn.Module):
             nn.Conv1d(d0, input_dim, 1),
         )
 
-    def forward(self, sample: torch.Tensor, timestep, global_cond: torch.Tensor) -> torch.Tensor:
-        """sample (B,T,input_dim), timestep (B,) / scalar, global_cond (B,G) -> (B,T,input_dim)."""
+    def forward(self, sample: torch.Tensor, timestep, global_cond: torch.Tensor, tokens=None) -> torch.Tensor:
+        """sample (B,T,input_dim), timestep (B,) / scalar, global_cond (B,G), and with a context
+        the tokens (B, tokens, width) every block attends to -> (B,T,input_dim)."""
         b = sample.shape[0]
         if not torch.is_tensor(timestep):
             timestep = torch.tensor([timestep], device=sample.device)
@@ -184,14 +214,14 @@ class ConditionalUnet1D(nn.Module):
         x = sample.transpose(1, 2)
         skips = []
         for res1, res2, down in self.down_modules:
-            x = res2(res1(x, cond), cond)
+            x = res2(res1(x, cond, tokens), cond, tokens)
             skips.append(x)
             x = down(x)
         for m in self.mid_modules:
-            x = m(x, cond)
+            x = m(x, cond, tokens)
         for res1, res2, up in self.up_modules:
             x = torch.cat([x, skips.pop()], dim=1)
-            x = up(res2(res1(x, cond), cond))
+            x = up(res2(res1(x, cond, tokens), cond, tokens))
         x = self.final_conv(x)
         return x.transpose(1, 2)
 

@@ -552,7 +552,8 @@ pub(crate) fn stack_frames(frames: &[Vec<u8>], to: usize, out: &mut Vec<u8>) -> 
 }
 
 /// Draws one normalized chunk of `horizon` steps from `unet` per row of `cond` (normalized stacked
-/// observations, `global_cond_dim` wide): DDPM or DDIM steps from Gaussian noise for DDPM runs,
+/// observations or fused conditions, `condition_width` wide): DDPM or DDIM steps from Gaussian
+/// noise for DDPM runs,
 /// `y <- y - eps(y)` iterations from a uniform draw over [-1, 1] for CIDM runs.
 pub fn denoise(
     unet: &InferenceUnet,
@@ -565,7 +566,7 @@ pub fn denoise(
 ) -> Result<Vec<f32>> {
     crate::net::on_worker(|| {
         let (t, d) = (horizon, unet.config().input_dim);
-        let n = cond.len() / unet.config().global_cond_dim.max(1);
+        let n = cond.len() / unet.config().condition_width().max(1);
         let mut rng = Rng::new(seed);
         let width = n * t * d;
         let predict = |x: &[f32], step: f32| unet.forward(x, &vec![step; n], cond, t);

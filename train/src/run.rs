@@ -99,15 +99,27 @@ pub struct CameraInput {
 
 impl TrainSettings {
     /// The network these settings train for the given action width and observation condition
-    /// width (the state window and the cameras' features): the fusion's width, or the
-    /// observation's and instruction's side by side.
-    pub fn model(&self, input_dim: usize, obs_cond_dim: usize) -> UnetConfig {
-        let global_cond_dim = match (&self.fusion, &self.text) {
-            (Some(fusion), _) => fusion.width,
-            (None, text) => obs_cond_dim + text.as_ref().map_or(0, |t| t.dim),
+    /// width (the state window and the cameras' features) in `obs_tokens` fusion tokens (a
+    /// camera's features or the state window each): the fusion's width, or the observation's and
+    /// instruction's side by side; under `--fusion cross`, the fused tokens as its context.
+    pub fn model(
+        &self,
+        input_dim: usize,
+        (obs_cond_dim, obs_tokens): (usize, usize),
+    ) -> UnetConfig {
+        let text_dim = self.text.as_ref().map_or(0, |t| t.dim);
+        let global_cond_dim = match &self.fusion {
+            Some(fusion) => fusion.width,
+            None => obs_cond_dim + text_dim,
         };
-        self.shape
-            .apply(self.preset.config(input_dim, global_cond_dim))
+        let mut model = self
+            .shape
+            .apply(self.preset.config(input_dim, global_cond_dim));
+        model.context = self
+            .fusion
+            .as_ref()
+            .and_then(|fusion| fusion.context(obs_tokens + usize::from(text_dim > 0)));
+        model
     }
 
     /// Whether the run's condition goes through a [`FusedNet`] (an instruction, or a fusion).

@@ -334,7 +334,10 @@ fn train_on_worker(dataset: &Path, out: &Path, options: &TrainOptions) -> Result
         .transpose()?;
     let to = data.file.spec.obs_horizon;
     let features = cameras.as_ref().map_or(0, |c| to * c.features());
-    let model = settings.model(data.action_dim(), data.obs_width() + features);
+    // The fusion's observation tokens: each camera's features, and the state window.
+    let obs_tokens =
+        cameras.as_ref().map_or(0, |c| c.inputs().len()) + usize::from(data.file.spec.obs_dim > 0);
+    let model = settings.model(data.action_dim(), (data.obs_width() + features, obs_tokens));
     let camera_inputs = cameras.as_ref().map_or(Vec::new(), |c| c.inputs().to_vec());
     if let Some(minutes) = options.minutes {
         if !(minutes.is_finite() && minutes > 0.0) {

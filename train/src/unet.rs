@@ -90,8 +90,16 @@ pub struct Unet {
 }
 
 impl Unet {
-    /// Binds `config` to `weights` (every parameter of [`UnetConfig::spec`] must be there).
+    /// Binds `config` to `weights` (every parameter of [`UnetConfig::spec`] must be there). The
+    /// graph has no cross-attention: a network with a context is the PyTorch goldens' to check.
     pub fn new(config: &UnetConfig, weights: &Weights) -> Result<Unet> {
+        if config.context.is_some() {
+            return Err(crate::error::Error::Setting {
+                name: "U-Net context",
+                value: format!("{:?}", config.context),
+                reason: "the candle reference graph has no cross-attention".into(),
+            });
+        }
         let spec = config.spec();
         let levels = |specs: &[LevelSpec]| -> Result<Vec<Level>> {
             specs

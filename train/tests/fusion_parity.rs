@@ -21,6 +21,7 @@ fn fusion_matches_pytorch() {
         heads: 4,
         layers: 2,
         inputs: vec![10, 6, 12],
+        keep_tokens: false,
     })
     .expect("fusion");
     let weights = Weights::load(

@@ -212,3 +212,69 @@ fn sampling_forward_pass_matches_pytorch() {
     println!("sampling forward relative L2 {error:.2e}");
     assert!(error < 1e-5, "sampling forward relative L2 {error}");
 }
+
+/// `--fusion cross`: every residual block attends to a context of 3 tokens of 8 values (2 heads)
+/// after FiLM by a global condition of 8 (`train/python/make_cross_goldens.py`). The hand-written
+/// pass reproduces torch's output, every parameter's gradient (the cross-attention's norms,
+/// queries, keys and values, and outputs among them) and the condition's gradient, whose context
+/// part is what the fusion's tokens train on.
+#[test]
+fn cross_attention_gradients_match_pytorch() {
+    let mut config = Preset::Tiny.config(2, 8);
+    config.context = Some(dpdata_train::spec::ContextShape {
+        tokens: 3,
+        width: 8,
+        heads: 2,
+    });
+    let weights = Weights::load(
+        &goldens().join("unet_cross.weights.safetensors"),
+        &config.param_specs(),
+    )
+    .expect("weights");
+    let io: HashMap<String, Tensor> =
+        candle_core::safetensors::load(goldens().join("unet_cross.io.safetensors"), &Device::Cpu)
+            .expect("io");
+    let network = Network::new(&config).expect("network");
+    let params = weights.flatten(network.layout()).expect("flat");
+    let input = NetInput {
+        sample: &values(&io["sample"]),
+        timesteps: &values(&io["timestep"]),
+        global_cond: &values(&io["condition"]),
+        horizon: 16,
+    };
+    let (out, tape) = network.forward(&params, &input).expect("forward");
+    let target = values(&io["target"]);
+    let n = out.len() as f32;
+    let dout: Vec<f32> = out
+        .iter()
+        .zip(&target)
+        .map(|(o, t)| 2.0 * (o - t) / n)
+        .collect();
+    let (grads, dcondition) = network
+        .backward_with_condition(&params, &tape, &dout)
+        .expect("backward");
+    let grads = Weights::from_flat(network.layout(), &grads, "").expect("grads");
+    let out = Tensor::from_vec(out, (4, 16, 2), &Device::Cpu).expect("out");
+    let names: Vec<String> = network
+        .layout()
+        .specs()
+        .iter()
+        .map(|s| s.name.clone())
+        .collect();
+    assert_eq!(
+        names.iter().filter(|n| n.contains(".cross.")).count(),
+        12 * 8,
+        "every residual block attends"
+    );
+    check_against_goldens("cross", &out, &io, &names, |name| {
+        grads.get(name).expect("gradient")
+    });
+    let dcondition = Tensor::from_vec(dcondition, (4, 32), &Device::Cpu).expect("dcondition");
+    let error = relative_l2(&dcondition, &io["grad.condition"]);
+    println!("cross: condition gradient relative L2 {error:.2e}");
+    assert!(error < 1e-4, "condition gradient: relative L2 {error}");
+    // The candle graph has no cross-attention, and says so.
+    let (bound, _) = weights.to_vars().expect("vars");
+    let refused = Unet::new(&config, &bound).expect_err("no cross-attention in candle");
+    assert!(refused.to_string().contains("cross-attention"), "{refused}");
+}

@@ -1,10 +1,114 @@
-//! Multi-head self-attention over each row's tokens (torch's `nn.MultiheadAttention` with
-//! `batch_first`, no dropout): `in_proj` makes queries, keys and values, each head attends with
-//! `softmax(q k^T / sqrt(head width))`, `out_proj` mixes the heads. With its backward pass.
+//! Multi-head attention: the core shared by self- and cross-attention ([`attend`], each head's
+//! `softmax(q k^T / sqrt(head width)) v`, with its backward pass), and the self-attention layer
+//! of the fusion (torch's `nn.MultiheadAttention` with `batch_first`, no dropout: `in_proj` makes
+//! queries, keys and values, `out_proj` mixes the heads).
 
 use crate::error::Result;
 use crate::net::dense::Dense;
 use crate::spec::{weight_and_bias, LinearSpec, ParamLayout};
+
+/// The shape of one attention: `rows` rows, each of `queries` query tokens attending to `keys`
+/// key (and value) tokens, `width` values per token split into `heads` heads.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Shape {
+    pub(crate) rows: usize,
+    pub(crate) queries: usize,
+    pub(crate) keys: usize,
+    pub(crate) width: usize,
+    pub(crate) heads: usize,
+}
+
+impl Shape {
+    fn head_width(&self) -> usize {
+        self.width / self.heads
+    }
+
+    /// Where row `b`'s head `h` of token `t` starts in a buffer of `tokens` tokens per row.
+    fn at(&self, tokens: usize, b: usize, t: usize, h: usize) -> usize {
+        (b * tokens + t) * self.width + h * self.head_width()
+    }
+
+    /// Where row `b`'s head `h` weights of query `i` start in the `(rows, heads, queries, keys)`
+    /// attention weights.
+    fn probs_at(&self, b: usize, h: usize, i: usize) -> usize {
+        ((b * self.heads + h) * self.queries + i) * self.keys
+    }
+}
+
+/// Each head's attention of queries `q` `(rows, queries, width)` over keys `k` and values `v`
+/// `(rows, keys, width)`: the attended values `(rows, queries, width)` and the attention weights.
+pub(crate) fn attend(q: &[f32], k: &[f32], v: &[f32], s: Shape) -> (Vec<f32>, Vec<f32>) {
+    let dh = s.head_width();
+    let scale = 1.0 / (dh as f32).sqrt();
+    let mut probs = vec![0.0f32; s.rows * s.heads * s.queries * s.keys];
+    let mut context = vec![0.0f32; s.rows * s.queries * s.width];
+    for b in 0..s.rows {
+        for h in 0..s.heads {
+            for i in 0..s.queries {
+                let query = &q[s.at(s.queries, b, i, h)..][..dh];
+                let row = &mut probs[s.probs_at(b, h, i)..][..s.keys];
+                for (j, score) in row.iter_mut().enumerate() {
+                    let key = &k[s.at(s.keys, b, j, h)..][..dh];
+                    *score = query.iter().zip(key).map(|(a, c)| a * c).sum::<f32>() * scale;
+                }
+                let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                row.iter_mut().for_each(|x| *x = (*x - max).exp());
+                let sum: f32 = row.iter().sum();
+                row.iter_mut().for_each(|x| *x /= sum);
+                let out = &mut context[s.at(s.queries, b, i, h)..][..dh];
+                for (j, &w) in row.iter().enumerate() {
+                    let value = &v[s.at(s.keys, b, j, h)..][..dh];
+                    out.iter_mut().zip(value).for_each(|(o, v)| *o += w * v);
+                }
+            }
+        }
+    }
+    (context, probs)
+}
+
+/// The gradients of [`attend`]'s `q`, `k` and `v` given that of its attended values.
+pub(crate) fn attend_backward(
+    (q, k, v): (&[f32], &[f32], &[f32]),
+    probs: &[f32],
+    dcontext: &[f32],
+    s: Shape,
+) -> [Vec<f32>; 3] {
+    let dh = s.head_width();
+    let scale = 1.0 / (dh as f32).sqrt();
+    let (mut dq, mut dk, mut dv) = (
+        vec![0.0f32; q.len()],
+        vec![0.0f32; k.len()],
+        vec![0.0f32; v.len()],
+    );
+    let mut dprobs = vec![0.0f32; s.keys];
+    for b in 0..s.rows {
+        for h in 0..s.heads {
+            for i in 0..s.queries {
+                let weights = &probs[s.probs_at(b, h, i)..][..s.keys];
+                let dout = &dcontext[s.at(s.queries, b, i, h)..][..dh];
+                for (j, (dp, &w)) in dprobs.iter_mut().zip(weights).enumerate() {
+                    let at = s.at(s.keys, b, j, h);
+                    *dp = dout.iter().zip(&v[at..at + dh]).map(|(d, v)| d * v).sum();
+                    dv[at..at + dh]
+                        .iter_mut()
+                        .zip(dout)
+                        .for_each(|(dv, d)| *dv += w * d);
+                }
+                let weighted: f32 = dprobs.iter().zip(weights).map(|(d, w)| d * w).sum();
+                let qi = s.at(s.queries, b, i, h);
+                for (j, (&dp, &w)) in dprobs.iter().zip(weights).enumerate() {
+                    let ds = w * (dp - weighted) * scale;
+                    let kj = s.at(s.keys, b, j, h);
+                    for x in 0..dh {
+                        dq[qi + x] += ds * k[kj + x];
+                        dk[kj + x] += ds * q[qi + x];
+                    }
+                }
+            }
+        }
+    }
+    [dq, dk, dv]
+}
 
 /// The parameters of one attention layer named `name`: `{name}.in_proj_weight` `(3 d, d)`,
 /// `{name}.in_proj_bias`, `{name}.out_proj.weight` `(d, d)` and `{name}.out_proj.bias`.
@@ -37,7 +141,8 @@ pub(crate) struct SelfAttention {
 #[derive(Debug)]
 pub(crate) struct AttentionTape {
     input: Vec<f32>,
-    qkv: Vec<f32>,
+    /// Queries, keys and values, each `(rows, tokens, width)`.
+    qkv: [Vec<f32>; 3],
     /// `(rows, heads, tokens, tokens)` attention weights.
     probs: Vec<f32>,
     context: Vec<f32>,
@@ -57,44 +162,30 @@ impl SelfAttention {
         })
     }
 
-    fn head_width(&self) -> usize {
-        self.width / self.heads
-    }
-
-    /// Query `i`, key or value (`part` 0, 1, 2) of token `t` of row `b`, head `h`, in `qkv`.
-    fn at(&self, part: usize, tokens: usize, b: usize, t: usize, h: usize) -> usize {
-        (b * tokens + t) * 3 * self.width + part * self.width + h * self.head_width()
+    fn shape(&self, rows: usize, tokens: usize) -> Shape {
+        Shape {
+            rows,
+            queries: tokens,
+            keys: tokens,
+            width: self.width,
+            heads: self.heads,
+        }
     }
 
     /// `x` holds `rows x tokens` token vectors of `width`; gives as many outputs.
     pub(crate) fn forward(&self, p: &[f32], x: &[f32], tokens: usize) -> (Vec<f32>, AttentionTape) {
         let rows = x.len() / (tokens * self.width);
-        let qkv = self.in_proj.forward(p, x, rows * tokens);
-        let dh = self.head_width();
-        let scale = 1.0 / (dh as f32).sqrt();
-        let mut probs = vec![0.0f32; rows * self.heads * tokens * tokens];
-        let mut context = vec![0.0f32; rows * tokens * self.width];
-        for b in 0..rows {
-            for h in 0..self.heads {
-                for i in 0..tokens {
-                    let q = &qkv[self.at(0, tokens, b, i, h)..][..dh];
-                    let row = &mut probs[((b * self.heads + h) * tokens + i) * tokens..][..tokens];
-                    for (j, s) in row.iter_mut().enumerate() {
-                        let k = &qkv[self.at(1, tokens, b, j, h)..][..dh];
-                        *s = q.iter().zip(k).map(|(a, c)| a * c).sum::<f32>() * scale;
-                    }
-                    let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-                    row.iter_mut().for_each(|s| *s = (*s - max).exp());
-                    let sum: f32 = row.iter().sum();
-                    row.iter_mut().for_each(|s| *s /= sum);
-                    let out = &mut context[(b * tokens + i) * self.width + h * dh..][..dh];
-                    for (j, &w) in row.iter().enumerate() {
-                        let v = &qkv[self.at(2, tokens, b, j, h)..][..dh];
-                        out.iter_mut().zip(v).for_each(|(o, v)| *o += w * v);
-                    }
-                }
-            }
-        }
+        let packed = self.in_proj.forward(p, x, rows * tokens);
+        // in_proj's rows hold a token's query, key and value side by side.
+        let part = |k: usize| -> Vec<f32> {
+            packed
+                .chunks_exact(3 * self.width)
+                .flat_map(|row| &row[k * self.width..(k + 1) * self.width])
+                .copied()
+                .collect()
+        };
+        let qkv = [part(0), part(1), part(2)];
+        let (context, probs) = attend(&qkv[0], &qkv[1], &qkv[2], self.shape(rows, tokens));
         let y = self.out_proj.forward(p, &context, rows * tokens);
         let tape = AttentionTape {
             input: x.to_vec(),
@@ -117,41 +208,15 @@ impl SelfAttention {
         let rows = dy.len() / (tokens * self.width);
         let n = rows * tokens;
         let dcontext = self.out_proj.backward(p, &tape.context, dy, n, g);
-        let dh = self.head_width();
-        let scale = 1.0 / (dh as f32).sqrt();
-        let mut dqkv = vec![0.0f32; tape.qkv.len()];
-        let mut dprobs = vec![0.0f32; tokens];
-        for b in 0..rows {
-            for h in 0..self.heads {
-                for i in 0..tokens {
-                    let probs =
-                        &tape.probs[((b * self.heads + h) * tokens + i) * tokens..][..tokens];
-                    let dout = &dcontext[(b * tokens + i) * self.width + h * dh..][..dh];
-                    for (j, (dp, &w)) in dprobs.iter_mut().zip(probs).enumerate() {
-                        let v = self.at(2, tokens, b, j, h);
-                        *dp = dout
-                            .iter()
-                            .zip(&tape.qkv[v..v + dh])
-                            .map(|(d, v)| d * v)
-                            .sum();
-                        dqkv[v..v + dh]
-                            .iter_mut()
-                            .zip(dout)
-                            .for_each(|(dv, d)| *dv += w * d);
-                    }
-                    let weighted: f32 = dprobs.iter().zip(probs).map(|(d, w)| d * w).sum();
-                    let q = self.at(0, tokens, b, i, h);
-                    for (j, (&dp, &w)) in dprobs.iter().zip(probs).enumerate() {
-                        let ds = w * (dp - weighted) * scale;
-                        let k = self.at(1, tokens, b, j, h);
-                        for x in 0..dh {
-                            dqkv[q + x] += ds * tape.qkv[k + x];
-                            dqkv[k + x] += ds * tape.qkv[q + x];
-                        }
-                    }
-                }
+        let [q, k, v] = &tape.qkv;
+        let parts = attend_backward((q, k, v), &tape.probs, &dcontext, self.shape(rows, tokens));
+        let w = self.width;
+        let mut dpacked = Vec::with_capacity(3 * n * w);
+        for t in 0..n {
+            for part in &parts {
+                dpacked.extend_from_slice(&part[t * w..][..w]);
             }
         }
-        self.in_proj.backward(p, &tape.input, &dqkv, n, g)
+        self.in_proj.backward(p, &tape.input, &dpacked, n, g)
     }
 }

@@ -2,12 +2,14 @@
 //! features over the observed steps, the state window, the instruction's embedding) projected by a
 //! Linear layer to one width `d`, the tokens passed through pre-norm multi-head self-attention
 //! layers (`x + attn(norm(x))`), a final LayerNorm, and their mean: the U-Net's global condition
-//! under `--fusion pooled`. A hand-written forward and backward pass; the same module in torch is
-//! `train/python/fusion_torch.py`. The network that feeds the fused condition to the U-Net is
-//! [`FusedNet`] (`net`).
+//! under `--fusion pooled`; under `--fusion cross` the fused tokens follow the mean, for the
+//! U-Net's blocks to attend to. A hand-written forward and backward pass; the same module in torch
+//! is `train/python/fusion_torch.py`. The network that feeds the fused condition to the U-Net is
+//! [`FusedNet`] (`net`). `attention` holds the multi-head attention core the U-Net's
+//! cross-attention shares.
 
-mod attention;
-mod layer_norm;
+pub(crate) mod attention;
+pub(crate) mod layer_norm;
 mod net;
 
 pub use net::{FusedInput, FusedNet, FusedTape, TextRows, TextShape};
@@ -19,7 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::net::dense::Dense;
-use crate::spec::{linear, norm, LinearSpec, NormSpec, ParamLayout, ParamSpec};
+use crate::spec::{linear, norm, ContextShape, LinearSpec, NormSpec, ParamLayout, ParamSpec};
 
 /// How a policy's inputs reach the U-Net.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -29,18 +31,21 @@ pub enum FusionMode {
     Concat,
     /// Projected to tokens, fused by self-attention and averaged into the global condition.
     Pooled,
+    /// As `Pooled`, and every residual block of the U-Net attends to the fused tokens.
+    Cross,
 }
 
 impl FusionMode {
-    /// The mode named `name` (`concat`, `pooled`).
+    /// The mode named `name` (`concat`, `pooled`, `cross`).
     pub fn from_name(name: &str) -> Result<FusionMode> {
         match name {
             "concat" => Ok(FusionMode::Concat),
             "pooled" => Ok(FusionMode::Pooled),
+            "cross" => Ok(FusionMode::Cross),
             other => Err(Error::Setting {
                 name: "fusion",
                 value: other.into(),
-                reason: "one of concat, pooled".into(),
+                reason: "one of concat, pooled, cross".into(),
             }),
         }
     }
@@ -50,6 +55,7 @@ impl FusionMode {
         match self {
             FusionMode::Concat => "concat",
             FusionMode::Pooled => "pooled",
+            FusionMode::Cross => "cross",
         }
     }
 }
@@ -82,6 +88,18 @@ impl Default for FusionSettings {
     }
 }
 
+impl FusionSettings {
+    /// The tokens a U-Net attends to under this fusion of `tokens` inputs: some under `cross`
+    /// only.
+    pub fn context(&self, tokens: usize) -> Option<ContextShape> {
+        (self.mode == FusionMode::Cross).then_some(ContextShape {
+            tokens,
+            width: self.width,
+            heads: self.heads,
+        })
+    }
+}
+
 /// The shape of a [`Fusion`].
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct FusionConfig {
@@ -93,6 +111,8 @@ pub struct FusionConfig {
     pub layers: usize,
     /// The width of each input, in token order.
     pub inputs: Vec<usize>,
+    /// Whether each output row also holds the fused tokens after their mean (`--fusion cross`).
+    pub keep_tokens: bool,
 }
 
 impl FusionConfig {
@@ -103,6 +123,7 @@ impl FusionConfig {
             heads: settings.heads,
             layers: settings.layers,
             inputs,
+            keep_tokens: settings.mode == FusionMode::Cross,
         }
     }
 
@@ -233,11 +254,23 @@ impl Fusion {
         &self.config
     }
 
-    fn tokens(&self) -> usize {
+    /// Its tokens: one per input.
+    pub fn tokens(&self) -> usize {
         self.config.inputs.len()
     }
 
-    /// The pooled condition `(rows, d)` of `inputs` (each `(rows, its width)`), with the tape.
+    /// The width of one output row: `d`, and the `T x d` fused tokens after it when kept.
+    pub fn output_width(&self) -> usize {
+        let d = self.config.width;
+        d + if self.config.keep_tokens {
+            self.tokens() * d
+        } else {
+            0
+        }
+    }
+
+    /// The pooled condition `(rows, d)` of `inputs` (each `(rows, its width)`), each row followed
+    /// by the fused tokens when they are kept, with the tape.
     pub fn forward(&self, params: &[f32], inputs: &[&[f32]]) -> Result<(Vec<f32>, FusionTape)> {
         self.check(params, inputs)?;
         let (t, d) = (self.tokens(), self.config.width);
@@ -258,13 +291,19 @@ impl Fusion {
             tapes.push((norm_tape, attention_tape));
         }
         let (fused, norm_tape) = self.norm.forward(params, &x);
-        let mut pooled = vec![0.0f32; rows * d];
+        let width = self.output_width();
+        let mut pooled = vec![0.0f32; rows * width];
         for b in 0..rows {
-            for token in fused[b * t * d..][..t * d].chunks_exact(d) {
-                pooled[b * d..][..d]
+            let tokens = &fused[b * t * d..][..t * d];
+            let row = &mut pooled[b * width..][..width];
+            for token in tokens.chunks_exact(d) {
+                row[..d]
                     .iter_mut()
                     .zip(token)
                     .for_each(|(p, v)| *p += v / t as f32);
+            }
+            if self.config.keep_tokens {
+                row[d..].copy_from_slice(tokens);
             }
         }
         let tape = FusionTape {
@@ -277,7 +316,7 @@ impl Fusion {
     }
 
     /// Every parameter's gradient (flat, in layout order) and each input's gradient, given the
-    /// gradient of the loss with respect to the pooled condition.
+    /// gradient of the loss with respect to the output (the pooled condition, and the kept tokens).
     pub fn backward(
         &self,
         params: &[f32],
@@ -285,18 +324,31 @@ impl Fusion {
         dpooled: &[f32],
     ) -> Result<(Vec<f32>, Vec<Vec<f32>>)> {
         let (t, d, rows) = (self.tokens(), self.config.width, tape.rows);
-        if dpooled.len() != rows * d {
+        let width = self.output_width();
+        if dpooled.len() != rows * width {
             return Err(Error::Shape {
                 what: "fusion output gradient".into(),
                 unit: "value",
                 got: dpooled.len(),
-                expected: rows * d,
+                expected: rows * width,
             });
         }
         let mut g = vec![0.0f32; self.layout.total()];
-        let dfused: Vec<f32> = (0..rows * t)
-            .flat_map(|bt| dpooled[(bt / t) * d..][..d].iter().map(|v| v / t as f32))
+        let mut dfused: Vec<f32> = (0..rows * t)
+            .flat_map(|bt| {
+                dpooled[(bt / t) * width..][..d]
+                    .iter()
+                    .map(|v| v / t as f32)
+            })
             .collect();
+        if self.config.keep_tokens {
+            for (b, row) in dpooled.chunks_exact(width).enumerate() {
+                dfused[b * t * d..][..t * d]
+                    .iter_mut()
+                    .zip(&row[d..])
+                    .for_each(|(g, v)| *g += v);
+            }
+        }
         let mut dx = self.norm.backward(params, &tape.norm, &dfused, &mut g);
         for ((norm, attention), (norm_tape, attention_tape)) in
             self.layers.iter().zip(&tape.layers).rev()

@@ -1,7 +1,8 @@
 //! A noise predictor whose condition is fused ([`FusedNet`]): the observation (the cameras'
 //! encoders, when there are cameras, and the low-dim state) and the instruction reach the U-Net's
 //! global condition either concatenated (`--fusion concat`, the instruction's vector after the
-//! observation) or as tokens fused by [`Fusion`] and pooled (`--fusion pooled`). The instruction is
+//! observation) or as tokens fused by [`Fusion`] and pooled (`--fusion pooled`; under `--fusion
+//! cross` the fused tokens follow, for the U-Net's blocks to attend to). The instruction is
 //! a frozen encoder's vector per row, or a learned row of a table indexed by task (`text.table`).
 
 use super::{Fusion, FusionConfig, FusionSettings, FusionTape};
@@ -112,14 +113,15 @@ pub struct FusedNet {
 
 impl FusedNet {
     /// The network over `cameras` (none: the state alone), `obs_horizon` steps of `low_dim`
-    /// state values and the instruction `text`, fused by `fusion` (none: concatenated), into the
-    /// U-Net `unet`, whose global condition must be as wide as [`FusedNet::condition_width`].
+    /// state values and the instruction `text`, fused as `settings` say (none: concatenated), into
+    /// the U-Net `unet`, whose global condition must be as wide as the fused condition and whose
+    /// context the fusion's tokens under `cross` ([`FusionSettings::context`]).
     pub fn new(
         unet: &UnetConfig,
         cameras: &[(String, EncoderConfig)],
         (obs_horizon, low_dim): (usize, usize),
         text: TextShape,
-        fusion: Option<&FusionSettings>,
+        settings: Option<&FusionSettings>,
     ) -> Result<FusedNet> {
         let encoders = (!cameras.is_empty())
             .then(|| CameraEncoders::new(cameras, obs_horizon, low_dim))
@@ -128,7 +130,7 @@ impl FusedNet {
             Some(e) => e.parts(),
             None => vec![low_dim],
         };
-        let fusion = match fusion {
+        let fusion = match settings {
             Some(settings) => {
                 let mut inputs: Vec<usize> = parts
                     .iter()
@@ -153,6 +155,17 @@ impl FusedNet {
             Some(f) => f.config().width,
             None => obs_horizon * parts.iter().sum::<usize>() + text.dim(),
         };
+        let context = fusion
+            .as_ref()
+            .zip(settings)
+            .and_then(|(f, s)| s.context(f.tokens()));
+        if unet.context != context {
+            return Err(Error::Setting {
+                name: "U-Net context",
+                value: format!("{:?}", unet.context),
+                reason: format!("must be the fusion's tokens {context:?}"),
+            });
+        }
         if unet.global_cond_dim != width {
             return Err(Error::Setting {
                 name: "global condition",

@@ -15,6 +15,7 @@ fn small() -> (Fusion, Vec<f32>, Vec<Vec<f32>>) {
         heads: 2,
         layers: 2,
         inputs: vec![5, 3, 4],
+        keep_tokens: false,
     })
     .expect("fusion");
     let mut rng = Rng::new(3);
@@ -143,7 +144,9 @@ fn fused_net(
 ) -> (FusedNet, Vec<f32>) {
     let per_step: usize = cameras.iter().map(|(_, c)| c.features).sum::<usize>() + low_dim;
     let cond = fusion.map_or(to * per_step + text.dim(), |f| f.width);
-    let unet = crate::spec::Preset::Tiny.config(2, cond);
+    let mut unet = crate::spec::Preset::Tiny.config(2, cond);
+    let tokens = cameras.len() + usize::from(low_dim > 0) + usize::from(text.dim() > 0);
+    unet.context = fusion.and_then(|f| f.context(tokens));
     let net = FusedNet::new(&unet, cameras, (to, low_dim), text, fusion).expect("net");
     let params = uniform(&mut Rng::new(5), net.layout().total())
         .into_iter()
@@ -322,4 +325,65 @@ fn a_concatenated_instruction_has_the_gradients_of_its_loss() {
     )
     .expect_err("concat without an instruction");
     assert!(plain.to_string().contains("plain network"), "{plain}");
+}
+
+/// `--fusion cross`: the state window and a table's row fused, pooled into FiLM and attended to by
+/// every residual block; the fused tokens get their gradient from both ways in.
+#[test]
+fn a_cross_attending_network_has_the_gradients_of_its_loss() {
+    let (to, low_dim, rows) = (2, 3, 3);
+    let fusion = FusionSettings {
+        mode: FusionMode::Cross,
+        ..small_fusion()
+    };
+    let (net, params) = fused_net(
+        &[],
+        (to, low_dim),
+        TextShape::Table { tasks: 2, dim: 8 },
+        Some(&fusion),
+    );
+    let context = net.unet().config().context.expect("a context");
+    assert_eq!((context.tokens, context.width), (2, 8));
+    let mut rng = Rng::new(9);
+    let low = uniform(&mut rng, rows * to * low_dim);
+    let sample = uniform(&mut rng, rows * 16 * 2);
+    let tasks = [1, 0, 1];
+    let input = FusedInput {
+        frames: &[],
+        low_dim: &low,
+        text: TextRows::Tasks(&tasks),
+        sample: &sample,
+        timesteps: &[3.0, 50.0, 97.0],
+        horizon: 16,
+    };
+    assert_fused_gradients(
+        &net,
+        &params,
+        &input,
+        &[
+            "down_modules.0.0.cross.q.weight",
+            "down_modules.1.1.cross.kv.bias",
+            "mid_modules.1.cross.out.weight",
+            "up_modules.0.0.cross.norm.weight",
+            "fusion.proj.0.weight",
+            "fusion.layers.0.attn.in_proj_weight",
+            "text.table",
+        ],
+    );
+    // The condition holds the pooled vector, then the tokens the blocks attend to.
+    let cond = net
+        .condition(&params, &[], &low, TextRows::Tasks(&tasks), rows)
+        .expect("condition");
+    assert_eq!(cond.len(), rows * (8 + 2 * 8));
+    // A U-Net without the context is refused.
+    let plain = crate::spec::Preset::Tiny.config(2, 8);
+    let refused = FusedNet::new(
+        &plain,
+        &[],
+        (to, low_dim),
+        TextShape::Table { tasks: 2, dim: 8 },
+        Some(&fusion),
+    )
+    .expect_err("no context");
+    assert!(refused.to_string().contains("context"), "{refused}");
 }

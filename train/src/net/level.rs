@@ -1,7 +1,7 @@
 //! One level of the down or up path: two residual blocks, then a down- or upsampling (or neither).
 
 use super::block::Conv;
-use super::residual::{Pass, Residual, ResidualTape};
+use super::residual::{CondGrads, Pass, Residual, ResidualTape};
 use super::upsample::{Upsample, UpsampleTape};
 use crate::error::Result;
 use crate::kernels::add_into;
@@ -83,7 +83,7 @@ impl Level {
         tape: &LevelTape,
         dnext: Vec<f32>,
         dskip: Option<&[f32]>,
-        dmish_cond: &mut [f32],
+        dcond: &mut CondGrads,
         g: &mut [f32],
     ) -> Vec<f32> {
         let (p, batch, len) = (pass.p, pass.batch, tape.len);
@@ -100,8 +100,8 @@ impl Level {
         if let Some(dskip) = dskip {
             add_into(&mut dh, dskip);
         }
-        let dh = self.blocks[1].backward(pass, &tape.blocks[1], &dh, len, dmish_cond, g);
-        self.blocks[0].backward(pass, &tape.blocks[0], &dh, len, dmish_cond, g)
+        let dh = self.blocks[1].backward(pass, &tape.blocks[1], &dh, len, dcond, g);
+        self.blocks[0].backward(pass, &tape.blocks[0], &dh, len, dcond, g)
     }
 }
 

@@ -13,6 +13,7 @@ use crate::kernels::{mish, mish_grad};
 use crate::spec::{step_embedding_values, LevelSpec, ParamLayout, UnetConfig};
 
 mod block;
+mod cross;
 pub(crate) mod dense;
 mod level;
 mod residual;
@@ -21,7 +22,7 @@ mod upsample;
 use block::{Block, BlockTape, Conv};
 use dense::Dense;
 use level::{Level, LevelTape};
-use residual::{Pass, Residual, ResidualTape};
+use residual::{CondGrads, Pass, Residual, ResidualTape};
 
 /// The inputs of one forward pass.
 #[derive(Debug, Clone, Copy)]
@@ -30,7 +31,8 @@ pub struct NetInput<'a> {
     pub sample: &'a [f32],
     /// The diffusion step of each row.
     pub timesteps: &'a [f32],
-    /// `(B, global_cond_dim)` stacked observations.
+    /// `(B, condition_width)`: each row's global condition (stacked observations, or the fused
+    /// condition), then under `--fusion cross` the tokens the blocks attend to.
     pub global_cond: &'a [f32],
     /// Steps per chunk.
     pub horizon: usize,
@@ -47,6 +49,8 @@ pub struct Tape {
     activated: Vec<f32>,
     cond: Vec<f32>,
     mish_cond: Vec<f32>,
+    /// The context's tokens, `(B, T, width)` (empty without cross-attention).
+    context: Vec<f32>,
     down: Vec<LevelTape>,
     mid: Vec<ResidualTape>,
     up: Vec<LevelTape>,
@@ -117,7 +121,7 @@ impl Network {
     }
 
     fn check(&self, params: &[f32], input: &NetInput) -> Result<usize> {
-        let (d, width) = (self.config.input_dim, self.config.global_cond_dim);
+        let (d, width) = (self.config.input_dim, self.config.condition_width());
         let n = input.timesteps.len();
         self.check_params(params)?;
         let h = input.horizon;
@@ -154,17 +158,22 @@ impl Network {
         let hidden = self.step_encoder[0].forward(p, &embedding, batch);
         let activated: Vec<f32> = hidden.iter().map(|v| mish(*v)).collect();
         let step = self.step_encoder[1].forward(p, &activated, batch);
-        let width = self.config.global_cond_dim;
+        let (width, row_width) = (self.config.global_cond_dim, self.config.condition_width());
         let mut cond = Vec::with_capacity(batch * (d + width));
+        let mut context = Vec::with_capacity(batch * (row_width - width));
         for row in 0..batch {
+            let given = &input.global_cond[row * row_width..][..row_width];
             cond.extend_from_slice(&step[row * d..(row + 1) * d]);
-            cond.extend_from_slice(&input.global_cond[row * width..(row + 1) * width]);
+            cond.extend_from_slice(&given[..width]);
+            context.extend_from_slice(&given[width..]);
         }
         let mish_cond: Vec<f32> = cond.iter().map(|v| mish(*v)).collect();
         let pass = Pass {
             p,
             batch,
             mish_cond: &mish_cond,
+            context: &context,
+            tokens: self.config.context.map_or(0, |c| c.tokens),
         };
         let mut x = input.sample.to_vec();
         let mut len = input.horizon;
@@ -200,6 +209,7 @@ impl Network {
                 activated,
                 cond,
                 mish_cond,
+                context,
                 down,
                 mid,
                 up,
@@ -216,8 +226,9 @@ impl Network {
             .map(|(grads, _)| grads)
     }
 
-    /// [`Network::backward`], and the gradient of the global condition (`(B, global_cond_dim)`),
-    /// which an image encoder in front of the U-Net trains on.
+    /// [`Network::backward`], and the gradient of the condition (`(B, condition_width)`, the
+    /// global condition and the context's tokens), which an encoder in front of the U-Net trains
+    /// on.
     pub fn backward_with_condition(
         &self,
         params: &[f32],
@@ -248,7 +259,10 @@ impl Network {
         }
         let mut g = vec![0.0; self.layout.total()];
         let mc = &tape.mish_cond;
-        let mut dmc = vec![0.0; mc.len()];
+        let mut dcond = CondGrads {
+            mish_cond: vec![0.0; mc.len()],
+            context: vec![0.0; tape.context.len()],
+        };
         let len = horizon;
         let dh = self
             .final_conv
@@ -260,13 +274,15 @@ impl Network {
             p,
             batch,
             mish_cond: mc,
+            context: &tape.context,
+            tokens: self.config.context.map_or(0, |c| c.tokens),
         };
         // Up path in reverse: each level's input was [x, skip] along the channels. Up level j's
         // skip was down level `levels - 1 - j`'s output.
         let levels = self.down.len();
         let mut dskips: Vec<Option<Vec<f32>>> = (0..levels).map(|_| None).collect();
         for (j, (level, lt)) in self.up.iter().zip(&tape.up).enumerate().rev() {
-            let djoined = level.backward(&pass, lt, dx, None, &mut dmc, &mut g);
+            let djoined = level.backward(&pass, lt, dx, None, &mut dcond, &mut g);
             let skip_width = level.blocks[0].blocks[0].conv.channels / 2;
             let (d_x, d_skip) = split_channels(&djoined, batch * lt.len, skip_width);
             dx = d_x;
@@ -274,21 +290,24 @@ impl Network {
         }
         let mid_len = tape.down.last().map_or(horizon, |l| l.len);
         for (block, bt) in self.mid.iter().zip(&tape.mid).rev() {
-            dx = block.backward(&pass, bt, &dx, mid_len, &mut dmc, &mut g);
+            dx = block.backward(&pass, bt, &dx, mid_len, &mut dcond, &mut g);
         }
         for ((level, lt), dskip) in self.down.iter().zip(&tape.down).zip(&dskips).rev() {
-            dx = level.backward(&pass, lt, dx, dskip.as_deref(), &mut dmc, &mut g);
+            dx = level.backward(&pass, lt, dx, dskip.as_deref(), &mut dcond, &mut g);
         }
         // The condition: Mish(cat(step encoder(embedding), global_cond)); the step part goes on
-        // to the step encoder, the global part is returned.
+        // to the step encoder, the global part is returned, each row followed by its context's.
         let d = self.config.step_embed_dim;
         let width = self.config.global_cond_dim;
         let cond_width = d + width;
+        let tokens_width = self.config.condition_width() - width;
         let mut dstep = Vec::with_capacity(batch * d);
-        let mut dglobal = Vec::with_capacity(batch * width);
-        for (dr, cr) in dmc
+        let mut dglobal = Vec::with_capacity(batch * (width + tokens_width));
+        for (row, (dr, cr)) in dcond
+            .mish_cond
             .chunks_exact(cond_width)
             .zip(tape.cond.chunks_exact(cond_width))
+            .enumerate()
         {
             let through = |from: std::ops::Range<usize>, to: &mut Vec<f32>| {
                 to.extend(
@@ -300,6 +319,7 @@ impl Network {
             };
             through(0..d, &mut dstep);
             through(d..cond_width, &mut dglobal);
+            dglobal.extend_from_slice(&dcond.context[row * tokens_width..][..tokens_width]);
         }
         let dactivated = self.step_encoder[1].backward(p, &tape.activated, &dstep, batch, &mut g);
         let dhidden: Vec<f32> = dactivated

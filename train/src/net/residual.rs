@@ -1,8 +1,10 @@
-//! ConditionalResidualBlock1D with FiLM, and the arguments its passes share.
+//! ConditionalResidualBlock1D with FiLM (and, under `--fusion cross`, cross-attention to the
+//! context's tokens after it), and the arguments its passes share.
 
 use rayon::prelude::*;
 
 use super::block::{Block, BlockTape, Conv};
+use super::cross::{CrossAttention, CrossTape, Extent};
 use super::dense::Dense;
 use crate::error::Result;
 use crate::kernels::add_into;
@@ -16,6 +18,7 @@ pub(super) struct Residual {
     pub(super) blocks: [Block; 2],
     pub(super) film: Dense,
     pub(super) residual: Option<Conv>,
+    pub(super) cross: Option<CrossAttention>,
     pub(super) outputs: usize,
 }
 
@@ -26,6 +29,8 @@ pub(super) struct ResidualTape {
     pub(super) first: Vec<f32>,
     /// `(B, 2 C)`: scale, then bias.
     pub(super) film: Vec<f32>,
+    /// The cross-attention's, when the block has one.
+    pub(super) cross: Option<CrossTape>,
 }
 
 impl Residual {
@@ -40,6 +45,11 @@ impl Residual {
                 .residual_conv
                 .as_ref()
                 .map(|conv| Conv::new(layout, conv))
+                .transpose()?,
+            cross: spec
+                .cross
+                .as_ref()
+                .map(|cross| CrossAttention::new(layout, cross))
                 .transpose()?,
             outputs: spec.blocks[1].conv.outputs,
         })
@@ -70,28 +80,48 @@ impl Residual {
         let (mut out, tape1) = self.blocks[1].forward(p, h, batch, len);
         // The skip: the 1x1 convolution's output, or the block's input itself.
         add_into(&mut out, skip.as_deref().unwrap_or(&tape0.input));
+        let cross = self.cross.as_ref().map(|cross| {
+            let (delta, tape) = cross.forward(p, &out, pass.context, pass.extent(len));
+            add_into(&mut out, &delta);
+            tape
+        });
         (
             out,
             ResidualTape {
                 blocks: [tape0, tape1],
                 first,
                 film,
+                cross,
             },
         )
     }
 
-    /// Returns `dx`; adds the condition's gradient to `dmish_cond`.
+    /// Returns `dx`; adds the condition's and the context's gradients to `dcond`.
     pub(super) fn backward(
         &self,
         pass: &Pass,
         tape: &ResidualTape,
         dout: &[f32],
         len: usize,
-        dmish_cond: &mut [f32],
+        dcond: &mut CondGrads,
         g: &mut [f32],
     ) -> Vec<f32> {
         let (p, batch, mish_cond) = (pass.p, pass.batch, pass.mish_cond);
         let c = self.outputs;
+        // Through the cross-attention: the block's output went on unchanged and into the layer.
+        let through;
+        let dout = match (&self.cross, &tape.cross) {
+            (Some(cross), Some(cross_tape)) => {
+                let (dx, dcontext) =
+                    cross.backward(p, cross_tape, (dout, pass.context), pass.extent(len), g);
+                add_into(&mut dcond.context, &dcontext);
+                let mut sum = dout.to_vec();
+                add_into(&mut sum, &dx);
+                through = sum;
+                &through
+            }
+            _ => dout,
+        };
         let dh = self.blocks[1].backward(p, &tape.blocks[1], dout, batch, len, g);
         let mut dfilm = vec![0.0; batch * 2 * c];
         let mut dfirst = vec![0.0; dh.len()];
@@ -116,8 +146,8 @@ impl Residual {
                     }
                 }
             });
-        let dcond = self.film.backward(p, mish_cond, &dfilm, batch, g);
-        add_into(dmish_cond, &dcond);
+        let dfilm_cond = self.film.backward(p, mish_cond, &dfilm, batch, g);
+        add_into(&mut dcond.mish_cond, &dfilm_cond);
         let mut dx = self.blocks[0].backward(p, &tape.blocks[0], &dfirst, batch, len, g);
         match &self.residual {
             Some(conv) => {
@@ -135,4 +165,25 @@ pub(super) struct Pass<'a> {
     pub(super) p: &'a [f32],
     pub(super) batch: usize,
     pub(super) mish_cond: &'a [f32],
+    /// The context's tokens, `(B, T, width)` (empty without cross-attention).
+    pub(super) context: &'a [f32],
+    /// T.
+    pub(super) tokens: usize,
+}
+
+impl Pass<'_> {
+    fn extent(&self, len: usize) -> Extent {
+        Extent {
+            batch: self.batch,
+            len,
+            tokens: self.tokens,
+        }
+    }
+}
+
+/// The gradients the residual blocks' backward passes add up: of the Mish of the FiLM condition,
+/// and of the context's tokens.
+pub(super) struct CondGrads {
+    pub(super) mish_cond: Vec<f32>,
+    pub(super) context: Vec<f32>,
 }

@@ -19,6 +19,22 @@ pub struct UnetConfig {
     pub kernel_size: usize,
     /// GroupNorm groups.
     pub groups: usize,
+    /// The tokens every residual block attends to (`--fusion cross`), after the global condition
+    /// in each row of the condition; none for a network conditioned by FiLM alone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub context: Option<ContextShape>,
+}
+
+/// The tokens a U-Net attends to by cross-attention.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContextShape {
+    /// Tokens per row.
+    pub tokens: usize,
+    /// Values per token.
+    pub width: usize,
+    /// Attention heads (dividing every level's channels).
+    pub heads: usize,
 }
 
 /// The named model sizes.
@@ -67,6 +83,7 @@ impl Preset {
             down_dims,
             kernel_size: 5,
             groups: 8,
+            context: None,
         }
     }
 }
@@ -139,6 +156,19 @@ impl UnetConfig {
                 reason: "must be odd (the convolutions pad k / 2 on each side)".into(),
             });
         }
+        if let Some(context) = &self.context {
+            let divides = |c: &usize| context.heads > 0 && c.is_multiple_of(context.heads);
+            if context.tokens == 0 || context.width == 0 || !self.down_dims.iter().all(divides) {
+                return Err(Error::Setting {
+                    name: "fusion heads",
+                    value: context.heads.to_string(),
+                    reason: format!(
+                        "must divide every level's channels {:?} under --fusion cross",
+                        self.down_dims
+                    ),
+                });
+            }
+        }
         if self.step_embed_dim < 4 || !self.step_embed_dim.is_multiple_of(2) {
             return Err(Error::Setting {
                 name: "step_embed_dim",
@@ -152,6 +182,12 @@ impl UnetConfig {
     /// Width of the FiLM condition: the step embedding and the global condition.
     pub fn cond_dim(&self) -> usize {
         self.step_embed_dim + self.global_cond_dim
+    }
+
+    /// Width of one row of the condition the network takes: the global condition, then the
+    /// context's tokens.
+    pub fn condition_width(&self) -> usize {
+        self.global_cond_dim + self.context.map_or(0, |c| c.tokens * c.width)
     }
 }
 

@@ -10,12 +10,12 @@ mod config;
 mod layout;
 mod tree;
 
-pub use config::{Preset, ShapeOverrides, UnetConfig};
+pub use config::{ContextShape, Preset, ShapeOverrides, UnetConfig};
 pub use layout::{pack, unpack, Init, ParamLayout, ParamSpec, Slot};
 pub(crate) use tree::{linear, norm, weight_and_bias};
 pub use tree::{
-    ConvBlockSpec, ConvSpec, LevelSpec, LinearSpec, NormSpec, ResampleSpec, ResidualSpec, UnetSpec,
-    UpsampleSpec,
+    ConvBlockSpec, ConvSpec, CrossSpec, LevelSpec, LinearSpec, NormSpec, ResampleSpec,
+    ResidualSpec, UnetSpec, UpsampleSpec,
 };
 
 /// The sinusoidal embedding of the diffusion steps, sin half first (`f_i = exp(-i ln(10000) / (half -

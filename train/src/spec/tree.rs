@@ -78,6 +78,24 @@ pub struct ResidualSpec {
     pub cond_encoder: LinearSpec,
     /// `{name}.residual_conv`, where inputs and outputs differ.
     pub residual_conv: Option<ConvSpec>,
+    /// `{name}.cross`, under `--fusion cross`.
+    pub cross: Option<CrossSpec>,
+}
+
+/// Cross-attention of a residual block's output to the context's tokens, added to the output:
+/// `out(attend(q(norm(x)), kv(tokens)))`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CrossSpec {
+    /// `{name}.norm`: a LayerNorm over the channels.
+    pub norm: NormSpec,
+    /// `{name}.q`: the queries, channels to channels.
+    pub q: LinearSpec,
+    /// `{name}.kv`: a token to its key and its value, side by side.
+    pub kv: LinearSpec,
+    /// `{name}.out`: the attended values back to the channels.
+    pub out: LinearSpec,
+    /// Attention heads.
+    pub heads: usize,
 }
 
 /// What follows a level's two residual blocks.
@@ -121,7 +139,13 @@ impl UnetConfig {
     /// The network of this shape as a tree of layers.
     pub fn spec(&self) -> UnetSpec {
         let (k, g, cond) = (self.kernel_size, self.groups, self.cond_dim());
-        let residual = |name: &str, inputs, outputs| residual(name, inputs, outputs, cond, k, g);
+        let context = self.context;
+        let residual = |name: &str, inputs, outputs| {
+            let mut block = residual(name, inputs, outputs, cond, k, g);
+            block.cross =
+                context.map(|c| cross(&format!("{name}.cross"), outputs, c.width, c.heads));
+            block
+        };
         let d = self.step_embed_dim;
         let dims: Vec<usize> = std::iter::once(self.input_dim)
             .chain(self.down_dims.iter().copied())
@@ -263,6 +287,12 @@ impl Params for ResidualSpec {
         if let Some(conv) = &self.residual_conv {
             conv.collect(out);
         }
+        if let Some(cross) = &self.cross {
+            cross.norm.collect(out);
+            cross.q.collect(out);
+            cross.kv.collect(out);
+            cross.out.collect(out);
+        }
     }
 }
 
@@ -384,5 +414,17 @@ fn residual(
         cond_encoder: linear(&format!("{name}.cond_encoder.1"), cond, 2 * outputs),
         residual_conv: (inputs != outputs)
             .then(|| conv(&format!("{name}.residual_conv"), inputs, outputs, 1, 1)),
+        cross: None,
+    }
+}
+
+/// The cross-attention `name` of a block of `channels` to tokens of `width` values.
+fn cross(name: &str, channels: usize, width: usize, heads: usize) -> CrossSpec {
+    CrossSpec {
+        norm: norm(&format!("{name}.norm"), channels, 1),
+        q: linear(&format!("{name}.q"), channels, channels),
+        kv: linear(&format!("{name}.kv"), width, 2 * channels),
+        out: linear(&format!("{name}.out"), channels, channels),
+        heads,
     }
 }
