@@ -139,11 +139,15 @@ doctor-venv: $(DOCTOR_VENV)/.installed
 gnu-time:
 	@test -x /usr/bin/time || apt-get install -y --no-install-recommends time
 
-bench: venv blas ffmpeg torch-venv doctor-venv gnu-time
+bench: venv blas ffmpeg text-encoders torch-venv doctor-venv gnu-time
 	cargo build --release --bin dpdata
 	cargo build --workspace --benches
 	$(PY) bench/train_step.py --ours "$$(ls -t $(CARGO_TARGET_DIR)/debug/deps/train_step-* | grep -v '\.d$$' | head -1)" --torch-python $(TORCH_VENV)/bin/python
 	$(PY) bench/image_step.py --ours "$$(ls -t $(CARGO_TARGET_DIR)/debug/deps/image_step-* | grep -v '\.d$$' | head -1)" --torch-python $(TORCH_VENV)/bin/python
+	$(PY) bench/fused_step.py --ours "$$(ls -t $(CARGO_TARGET_DIR)/debug/deps/fused_step-* | grep -v '\.d$$' | head -1)" --torch-python $(TORCH_VENV)/bin/python
+	$(VENV)/bin/pip install --quiet tokenizers==0.22.1
+	$(PY) bench/text.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata --encoders $(TEXT_ENCODERS)
+	$(PY) bench/serve_task.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata --encoders $(TEXT_ENCODERS)
 	$(PY) bench/pusht_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/mcap_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/bag_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata

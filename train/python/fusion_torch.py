@@ -31,8 +31,12 @@ class Fusion(nn.Module):
         self.layers = nn.ModuleList(Layer(width, heads) for _ in range(layers))
         self.norm = nn.LayerNorm(width)
 
-    def forward(self, inputs: list[torch.Tensor]) -> torch.Tensor:
+    def tokens(self, inputs: list[torch.Tensor]) -> torch.Tensor:
+        """The fused tokens (B, inputs, width), what ``--fusion cross`` U-Nets attend to."""
         x = torch.stack([p(i) for p, i in zip(self.proj, inputs)], dim=1)
         for layer in self.layers:
             x = layer(x)
-        return self.norm(x).mean(dim=1)
+        return self.norm(x)
+
+    def forward(self, inputs: list[torch.Tensor]) -> torch.Tensor:
+        return self.tokens(inputs).mean(dim=1)
