@@ -20,12 +20,12 @@ pub enum Error {
         message: String,
     },
     /// A log whose messages cannot give a configured feature.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Feature {
         /// The log file.
         path: PathBuf,
         /// The feature and why.
-        source: crate::logs::FeatureError,
+        error: crate::logs::FeatureError,
     },
     /// The temporary file the input reports are kept in could not be written or read back.
     #[error("the temporary file of the input reports (in {dir}): {0}", dir = std::env::temp_dir().display())]

@@ -9,36 +9,36 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     /// An operating-system error on a named file.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Io {
         /// The file or folder.
         path: PathBuf,
         /// The underlying error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// A JSON file that does not parse or does not have the expected shape.
-    #[error("{path}: invalid JSON: {source}")]
+    #[error("{path}: invalid JSON: {error}")]
     Json {
         /// The file.
         path: PathBuf,
         /// The underlying error.
-        source: serde_json::Error,
+        error: serde_json::Error,
     },
     /// A parquet file that cannot be read or written.
-    #[error("{path}: parquet: {source}")]
+    #[error("{path}: parquet: {error}")]
     Parquet {
         /// The file.
         path: PathBuf,
         /// The underlying error.
-        source: parquet::errors::ParquetError,
+        error: parquet::errors::ParquetError,
     },
     /// An Arrow error while building or reading a table of a named file.
-    #[error("{path}: arrow: {source}")]
+    #[error("{path}: arrow: {error}")]
     Arrow {
         /// The file.
         path: PathBuf,
         /// The underlying error.
-        source: arrow::error::ArrowError,
+        error: arrow::error::ArrowError,
     },
     /// A dataset file whose content is not what the format requires.
     #[error("{path}: {message}")]
@@ -65,12 +65,12 @@ pub enum Error {
         message: String,
     },
     /// An image that cannot be encoded or decoded.
-    #[error("{context}: image: {source}")]
+    #[error("{context}: image: {error}")]
     Image {
         /// The feature and frame the image belongs to.
         context: String,
         /// The underlying error.
-        source: image::ImageError,
+        error: image::ImageError,
     },
     /// A path named by a dataset's metadata that would leave the dataset (`crate::confine`).
     #[error("`{key}` names {path}: {why}")]
@@ -97,7 +97,7 @@ impl Error {
     pub fn io(path: impl AsRef<Path>, source: std::io::Error) -> Self {
         Error::Io {
             path: path.as_ref().to_path_buf(),
-            source,
+            error: source,
         }
     }
 
@@ -105,7 +105,7 @@ impl Error {
     pub fn json(path: impl AsRef<Path>, source: serde_json::Error) -> Self {
         Error::Json {
             path: path.as_ref().to_path_buf(),
-            source,
+            error: source,
         }
     }
 
@@ -113,7 +113,7 @@ impl Error {
     pub fn parquet(path: impl AsRef<Path>, source: parquet::errors::ParquetError) -> Self {
         Error::Parquet {
             path: path.as_ref().to_path_buf(),
-            source,
+            error: source,
         }
     }
 
@@ -121,7 +121,7 @@ impl Error {
     pub fn arrow(path: impl AsRef<Path>, source: arrow::error::ArrowError) -> Self {
         Error::Arrow {
             path: path.as_ref().to_path_buf(),
-            source,
+            error: source,
         }
     }
 

@@ -26,7 +26,7 @@ pub fn encode_png(pixels: &[u8], width: u32, height: u32, channels: u32) -> Resu
         .write_image(pixels, width, height, color_type(channels)?)
         .map_err(|source| Error::Image {
             context: format!("{width}x{height}x{channels} frame"),
-            source,
+            error: source,
         })?;
     Ok(out)
 }
@@ -61,7 +61,7 @@ pub fn decode_at_most(bytes: &[u8], context: &str, [height, width]: [u32; 2]) ->
 fn decode_with(bytes: &[u8], context: &str, limits: image::Limits) -> Result<Frame> {
     let failed = |source| Error::Image {
         context: context.into(),
-        source,
+        error: source,
     };
     let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()

@@ -232,3 +232,42 @@ fn keep_going_leaves_out_a_zarr_episode_that_fails() {
     );
     assert!(warnings.contains("frame 5 dim 1 is NaN"), "{warnings}");
 }
+
+/// An operating-system error is said once, with the file it is about, however many error layers
+/// it went through (the chain `{:#}` prints does not repeat a cause the message already holds).
+#[test]
+fn an_os_error_is_said_once() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let missing = dir.path().join("missing.toml");
+    let dataset = crate::common::sample_dataset(dir.path());
+    let run = dir.path().join("run");
+    for args in [
+        vec!["config", "check", s(&missing)],
+        vec![
+            "ingest",
+            s(&dataset),
+            "--config",
+            s(&missing),
+            "--out",
+            s(&run),
+        ],
+        vec![
+            "train",
+            s(&dataset),
+            "--out",
+            s(&run),
+            "--config",
+            s(&missing),
+        ],
+    ] {
+        let out = dpdata(&args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?}");
+        assert_eq!(
+            stderr.matches("No such file or directory").count(),
+            1,
+            "{args:?}: {stderr}"
+        );
+        assert!(stderr.contains("missing.toml"), "{args:?}: {stderr}");
+    }
+}

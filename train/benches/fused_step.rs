@@ -48,7 +48,8 @@ fn main() -> dpdata_train::Result<()> {
     let mut optimizer = AdamW::new(AdamWConfig::default(), weights.flatten(net.layout())?);
     let schedule = NoiseSchedule::squaredcos_cap_v2(100);
     let mut rng = Rng::new(1);
-    let mut uniform = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect() };
+    let mut uniform =
+        |n: usize| -> Vec<f32> { (0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect() };
     let actions = uniform(BATCH * HORIZON * ACTION_DIM);
     let obs = uniform(BATCH * OBS_HORIZON * LOW_DIM);
     let vectors = uniform(BATCH * TEXT_DIM);

@@ -12,20 +12,20 @@ pub enum Error {
     #[error(transparent)]
     Schema(#[from] dpdata_schemas::Error),
     /// Reading or writing a file failed.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {error}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
         /// The cause.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// A JSON file could not be parsed.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {error}", path.display())]
     Json {
         /// The file.
         path: PathBuf,
         /// The cause.
-        source: serde_json::Error,
+        error: serde_json::Error,
     },
     /// A checkpoint or run file that cannot be used (another model's, damaged, unreadable).
     #[error("{}: {reason}", path.display())]
@@ -179,7 +179,7 @@ impl Error {
     pub fn io(path: &Path, source: std::io::Error) -> Error {
         Error::Io {
             path: path.to_path_buf(),
-            source,
+            error: source,
         }
     }
 
@@ -197,7 +197,7 @@ impl Error {
     pub fn json(path: &Path, source: serde_json::Error) -> Error {
         Error::Json {
             path: path.to_path_buf(),
-            source,
+            error: source,
         }
     }
 }

@@ -48,7 +48,7 @@ impl Recording {
                 if let Some(parent) = target.parent().filter(|p| !p.as_os_str().is_empty()) {
                     std::fs::create_dir_all(parent).map_err(|source| Error::Io {
                         path: parent.to_path_buf(),
-                        source,
+                        error: source,
                     })?;
                 }
                 let staging = staging_path(target);
@@ -108,7 +108,7 @@ impl Recording {
         if let Some((staging, target)) = self.staged.take() {
             std::fs::rename(&staging, &target).map_err(|source| Error::Io {
                 path: target,
-                source,
+                error: source,
             })?;
         }
         Ok(())

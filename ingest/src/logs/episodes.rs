@@ -615,7 +615,7 @@ fn episode_of(
                         let rgb = payload.to_rgb(*height, *width).map_err(|source| {
                             FeatureError::Image {
                                 feature: feature.name.clone(),
-                                source,
+                                error: source,
                             }
                         })?;
                         Ok(encode_png(&rgb, *width, *height, 3)?)

@@ -55,12 +55,12 @@ pub enum FeatureError {
     #[error("`{0}` is not a vector feature")]
     NotVector(String),
     /// A camera frame that cannot be made RGB.
-    #[error("features.\"{feature}\": {source}")]
+    #[error("features.\"{feature}\": {error}")]
     Image {
         /// The feature.
         feature: String,
         /// Why.
-        source: MessageError,
+        error: MessageError,
     },
     /// Encoding a frame as PNG failed.
     #[error(transparent)]

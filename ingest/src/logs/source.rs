@@ -58,7 +58,7 @@ impl LogSource {
     fn feature_error(&self, source: FeatureError) -> Error {
         Error::Feature {
             path: self.path.clone(),
-            source,
+            error: source,
         }
     }
 

@@ -88,7 +88,7 @@ fn decode_struct(
         }
         .map_err(|e| WireError::InField {
             field: format!("{}.{}", def.name, field.name),
-            source: Box::new(e),
+            error: Box::new(e),
         })?;
         values.push(value);
     }

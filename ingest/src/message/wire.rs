@@ -85,12 +85,12 @@ pub enum WireError {
     #[error("unknown type {0}")]
     UnknownType(String),
     /// The error inside one field (`Type.field`).
-    #[error("{field}: {source}")]
+    #[error("{field}: {error}")]
     InField {
         /// `Type.field`.
         field: String,
         /// What went wrong inside it.
-        source: Box<WireError>,
+        error: Box<WireError>,
     },
 }
 
