@@ -3,6 +3,28 @@
 
 use crate::planar::{self, Pose};
 
+/// The one bridge to gym-pusht (`schemas/python/pusht.py`): the exact restore of a recorded
+/// state, the replay of episodes (`dpdata augment --validate pusht`) and the batch of environments
+/// `dpdata eval --env pusht` steps.
+pub const BRIDGE: &str = include_str!("../python/pusht.py");
+
+/// The pinned gym-pusht.
+#[cfg(feature = "python")]
+pub const GYM_PUSHT: crate::python::Package = crate::python::Package {
+    module: "gym_pusht",
+    requirement: "gym-pusht==0.1.8",
+};
+
+/// The bridge loaded into `py` (as the module `pusht_bridge`), once gym-pusht is found; an error
+/// says how to install it, or what Python raised.
+#[cfg(feature = "python")]
+pub fn bridge(py: pyo3::Python<'_>) -> Result<pyo3::Bound<'_, pyo3::types::PyModule>, String> {
+    crate::python::ready(py, GYM_PUSHT)?;
+    let code = std::ffi::CString::new(BRIDGE).map_err(|e| e.to_string())?;
+    pyo3::types::PyModule::from_code(py, &code, c"pusht_bridge.py", c"pusht_bridge")
+        .map_err(|e| e.value(py).to_string())
+}
+
 /// diffusion_policy's 9 Push-T keypoints in the block frame (pixels): `world = R(theta) local + p`
 /// for the block position `p` and angle `theta` of the state (recovered from the demonstrations; the
 /// largest spread over all frames is 0.03 px).

@@ -41,7 +41,7 @@ def fit(keypoints):
 
 
 def render(env, state):
-    env.reset()
+    env.reset(seed=0)
     env.agent.position = [float(state[0]), float(state[1])]
     env.block.angle = float(state[4])
     env.block.position = [float(state[2]), float(state[3])]

@@ -6,10 +6,7 @@
 //! An episode's score is its largest `clip(coverage / 0.95, 0, 1)` (diffusion_policy's max reward);
 //! it succeeds when the coverage passes 0.95, where gym-pusht ends the episode.
 
-use std::ffi::CString;
-
 use dpdata_schemas::pusht::{self, OBS_DIM};
-use dpdata_schemas::python::{self, Package};
 use pyo3::prelude::*;
 use serde::Serialize;
 
@@ -18,16 +15,8 @@ use crate::occlusion::{Occluder, Occlusion};
 use crate::policy::{Inference, Policy};
 use crate::rollout::MAX_STEPS;
 
-/// The pinned gym-pusht.
-pub const GYM_PUSHT: Package = Package {
-    module: "gym_pusht",
-    requirement: "gym-pusht==0.1.8",
-};
-
 /// gym-pusht's success threshold on coverage.
 pub const SUCCESS_COVERAGE: f64 = 0.95;
-
-const BRIDGE: &str = include_str!("../python/pusht_env.py");
 
 /// Where the episodes start.
 #[derive(Debug, Clone, PartialEq)]
@@ -240,10 +229,7 @@ pub fn evaluate(
 ) -> Result<PushTEvaluation> {
     let max_steps = max_steps.min(MAX_STEPS);
     Python::attach(|py| -> Result<PushTEvaluation> {
-        python::ready(py, GYM_PUSHT).map_err(Error::Simulator)?;
-        let code = CString::new(BRIDGE).map_err(|e| Error::Simulator(e.to_string()))?;
-        let module = PyModule::from_code(py, &code, c"pusht_env.py", c"pusht_env")
-            .map_err(|e| python_error(py, &e))?;
+        let module = pusht::bridge(py).map_err(Error::Simulator)?;
         let (seeds, states): (Vec<u64>, Vec<Vec<f64>>) = match starts {
             Starts::Seeds(s) => (s.clone(), Vec::new()),
             Starts::States(s) => (Vec::new(), s.clone()),

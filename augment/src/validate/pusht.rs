@@ -4,11 +4,9 @@
 //! 0.02 rad of the pose its own last frame records. The dataset must be laid out as
 //! `presets/pusht.toml` lays Push-T out: 9 keypoints then the agent in `observation.state`.
 
-use std::ffi::CString;
-
 use dpdata_schemas::config::ChunkConfig;
-use dpdata_schemas::pusht;
-use dpdata_schemas::python::{self, Package};
+use dpdata_schemas::pusht::{self, GYM_PUSHT};
+use dpdata_schemas::python;
 use dpdata_schemas::{DatasetSpec, Episode};
 use pyo3::prelude::*;
 use serde_json::json;
@@ -17,18 +15,10 @@ use super::{replay_dims, rows, Validator, Verdict};
 use crate::mirror::geometry::angle_difference;
 use crate::{Error, Result};
 
-/// The pinned gym-pusht.
-pub const GYM_PUSHT: Package = Package {
-    module: "gym_pusht",
-    requirement: "gym-pusht==0.1.8",
-};
-
 /// Largest final block position error of a valid episode, pixels.
 pub const POSITION_TOLERANCE: f64 = 2.0;
 /// Largest final block angle error of a valid episode, radians.
 pub const ANGLE_TOLERANCE: f64 = 0.02;
-
-const BRIDGE: &str = include_str!("../../python/pusht_bridge.py");
 
 /// Replays episodes in gym-pusht.
 #[derive(Debug, Clone)]
@@ -91,11 +81,7 @@ impl Validator for PushTValidator {
             expected.push(end);
         }
         let replayed: Vec<Replayed> = Python::attach(|py| -> std::result::Result<_, String> {
-            python::ready(py, GYM_PUSHT)?;
-            let code = CString::new(BRIDGE).map_err(|e| e.to_string())?;
-            let module = PyModule::from_code(py, &code, c"pusht_bridge.py", c"pusht_bridge")
-                .map_err(|e| python_error(py, &e))?;
-            module
+            pusht::bridge(py)?
                 .getattr("replay")
                 .and_then(|f| f.call1((requests,)))
                 .and_then(|r| r.extract())
