@@ -3,15 +3,12 @@
 
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdout, Command, Stdio};
+use std::process::{ChildStdout, Command, Stdio};
 use std::sync::mpsc::{Receiver, Sender};
-use std::thread::JoinHandle;
 
+use super::process::{LogTail, Process};
 use super::Tools;
 use crate::{Error, Result};
-
-/// The lines of FFmpeg's log kept for an error message.
-const LOG_LINES_KEPT: usize = 20;
 
 /// One decoded frame's size and time, from its `showinfo` line.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -25,10 +22,9 @@ struct FrameInfo {
 /// of `ffmpeg`. Dropping it stops the process.
 pub struct FrameStream {
     file: PathBuf,
-    child: Child,
+    process: Process,
     stdout: BufReader<ChildStdout>,
     frames: Receiver<FrameInfo>,
-    log: Option<JoinHandle<Vec<String>>>,
     size: (u32, u32),
 }
 
@@ -56,25 +52,23 @@ impl FrameStream {
             "passthrough",
         ]);
         command.args(["-f", "rawvideo", "-pix_fmt", "rgb24", "pipe:1"]);
-        let mut child = command
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .map_err(|e| Error::io(&tools.ffmpeg, e))?;
-        let (Some(stdout), Some(stderr)) = (child.stdout.take(), child.stderr.take()) else {
-            let _ = child.kill();
-            let _ = child.wait();
-            return Err(Error::format(file, "ffmpeg started without its pipes"));
-        };
+        command.stdin(Stdio::null()).stdout(Stdio::piped());
         let (sender, frames) = std::sync::mpsc::channel();
-        let log = std::thread::spawn(move || read_log(stderr, sender));
+        let (process, _, stdout) =
+            Process::spawn(&mut command, (&tools.ffmpeg, file), move |stderr| {
+                read_log(stderr, sender)
+            })?;
+        let Some(stdout) = stdout else {
+            return Err(Error::format(
+                file,
+                "ffmpeg started without its output pipe",
+            ));
+        };
         Ok(FrameStream {
             file: file.to_path_buf(),
-            child,
+            process,
             stdout: BufReader::with_capacity(1 << 20, stdout),
             frames,
-            log: Some(log),
             size: (width, height),
         })
     }
@@ -93,10 +87,10 @@ impl FrameStream {
             }
         }
         if filled == 0 {
-            return self.finish().map(|()| None);
+            return self.process.wait().map(|()| None);
         }
         let Ok(info) = self.frames.recv() else {
-            return Err(self.failure("ffmpeg gave a frame without its time"));
+            return Err(self.process.failure("ffmpeg gave a frame without its time"));
         };
         if (info.width, info.height) != (width, height) {
             return Err(Error::format(
@@ -108,46 +102,15 @@ impl FrameStream {
             ));
         }
         if filled < pixels.len() {
-            return Err(self.failure("ffmpeg stopped within a frame"));
+            return Err(self.process.failure("ffmpeg stopped within a frame"));
         }
         Ok(Some((info.time, pixels)))
-    }
-
-    /// At the end of the output: an error if ffmpeg failed.
-    fn finish(&mut self) -> Result<()> {
-        match self.child.wait() {
-            Ok(status) if status.success() => Ok(()),
-            Ok(status) => Err(self.failure(&format!("ffmpeg failed ({status})"))),
-            Err(e) => Err(Error::io(&self.file, e)),
-        }
-    }
-
-    /// An error naming the file, with the end of ffmpeg's log.
-    fn failure(&mut self, what: &str) -> Error {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-        let log = self
-            .log
-            .take()
-            .and_then(|l| l.join().ok())
-            .unwrap_or_default();
-        Error::format(&self.file, format!("{what}: {}", log.join(" | ")))
-    }
-}
-
-impl Drop for FrameStream {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-        if let Some(log) = self.log.take() {
-            let _ = log.join();
-        }
     }
 }
 
 /// Reads ffmpeg's log: each `showinfo` frame line goes to `frames`; the last other lines are kept.
-fn read_log(stderr: impl Read, frames: Sender<FrameInfo>) -> Vec<String> {
-    let mut kept = std::collections::VecDeque::new();
+fn read_log(stderr: impl Read, frames: Sender<FrameInfo>) -> LogTail {
+    let mut kept = LogTail::default();
     let mut time_base = None;
     for line in BufReader::new(stderr).lines() {
         let Ok(line) = line else { break };
@@ -160,15 +123,10 @@ fn read_log(stderr: impl Read, frames: Sender<FrameInfo>) -> Vec<String> {
                 let _ = frames.send(info);
             }
             None if line.contains("Parsed_showinfo") => {}
-            None => {
-                if kept.len() == LOG_LINES_KEPT {
-                    kept.pop_front();
-                }
-                kept.push_back(line.trim().to_string());
-            }
+            None => kept.push(&line),
         }
     }
-    kept.into()
+    kept
 }
 
 /// The value after `key` in a log line.

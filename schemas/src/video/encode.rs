@@ -1,13 +1,13 @@
 //! Encoding: a LeRobot video file's episodes piped to one `ffmpeg` as raw RGB frames, one after the
 //! other.
 
-use std::io::{Read, Write};
+use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdin, Command, Stdio};
-use std::thread::JoinHandle;
+use std::process::{ChildStdin, Command, Stdio};
 
 use serde::{Deserialize, Serialize};
 
+use super::process::{LogTail, Process};
 use super::Tools;
 use crate::images::decode;
 use crate::{Error, Result};
@@ -59,9 +59,8 @@ const BITEXACT: [&str; 6] = [
 pub struct StreamEncoder {
     out: PathBuf,
     size: (u32, u32),
-    child: Child,
+    process: Process,
     stdin: Option<ChildStdin>,
-    log: Option<JoinHandle<String>>,
 }
 
 impl StreamEncoder {
@@ -86,26 +85,20 @@ impl StreamEncoder {
             command.args(["-preset", preset]);
         }
         command.args(BITEXACT).args(["-f", "mp4", "-y"]).arg(out);
-        let mut child = command
-            .stdin(Stdio::piped())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .map_err(|e| Error::io(&tools.ffmpeg, e))?;
-        let stdin = child.stdin.take();
-        let log = child.stderr.take().map(|mut stderr| {
-            std::thread::spawn(move || {
-                let mut text = String::new();
-                let _ = stderr.read_to_string(&mut text);
-                text
-            })
-        });
+        command.stdin(Stdio::piped()).stdout(Stdio::null());
+        let (process, stdin, _) = Process::spawn(&mut command, (&tools.ffmpeg, out), |stderr| {
+            let mut kept = LogTail::default();
+            for line in BufReader::new(stderr).lines() {
+                let Ok(line) = line else { break };
+                kept.push(&line);
+            }
+            kept
+        })?;
         Ok(StreamEncoder {
             out: out.to_path_buf(),
             size,
-            child,
+            process,
             stdin,
-            log,
         })
     }
 
@@ -143,39 +136,15 @@ impl StreamEncoder {
     /// Ends the stream and waits for the file.
     pub fn finish(mut self) -> Result<()> {
         drop(self.stdin.take());
-        match self.child.wait() {
-            Ok(status) if status.success() => Ok(()),
-            Ok(_) => Err(self.failure()),
-            Err(e) => Err(Error::io(&self.out, e)),
-        }
+        self.process.wait()
     }
 
-    /// An error naming the file, with the end of ffmpeg's log.
+    /// Why ffmpeg stopped taking frames: its status and log, once its input is closed.
     fn failure(&mut self) -> Error {
         drop(self.stdin.take());
-        let status = self.child.wait();
-        let log = self
-            .log
-            .take()
-            .and_then(|l| l.join().ok())
-            .unwrap_or_default();
-        let tail: Vec<&str> = log.lines().rev().take(8).collect();
-        let tail: Vec<&str> = tail.into_iter().rev().collect();
-        let status = status.map_or_else(|e| e.to_string(), |s| s.to_string());
-        Error::format(
-            &self.out,
-            format!("ffmpeg failed ({status}): {}", tail.join(" | ")),
-        )
-    }
-}
-
-impl Drop for StreamEncoder {
-    fn drop(&mut self) {
-        drop(self.stdin.take());
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-        if let Some(log) = self.log.take() {
-            let _ = log.join();
+        match self.process.wait() {
+            Err(e) => e,
+            Ok(()) => self.process.failure("ffmpeg stopped taking frames"),
         }
     }
 }

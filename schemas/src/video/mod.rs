@@ -5,6 +5,7 @@
 
 mod decode;
 mod encode;
+mod process;
 mod tools;
 
 pub use decode::{frames_at, FrameStream, VideoCursor};
