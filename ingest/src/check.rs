@@ -24,7 +24,7 @@ use dpdata_schemas::images;
 use dpdata_schemas::lerobot::info::{CodebaseVersion, FeatureInfo, DEFAULT_COLUMNS};
 use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::stats::VectorStats;
-use dpdata_schemas::video::{probe, FrameStream};
+use dpdata_schemas::video::{frame_times, probe};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -808,7 +808,7 @@ fn video_file_findings(
     if !deep || !out.is_empty() {
         return out;
     }
-    let times = match decoded_times(path, info.width, info.height) {
+    let times = match decoded_times(path) {
         Ok(times) => times,
         Err(e) => return unreadable(format!("decoding every frame: {e}")),
     };
@@ -839,13 +839,9 @@ fn video_file_findings(
     out
 }
 
-/// The time of every frame of `path`, decoded once, in order.
-fn decoded_times(path: &Path, width: u32, height: u32) -> dpdata_schemas::Result<Vec<f64>> {
-    let mut stream = FrameStream::open(path, 0.0, width, height)?;
-    let mut times = Vec::new();
-    while let Some((time, _)) = stream.next_frame()? {
-        times.push(time);
-    }
+/// The time of every frame of `path`, decoded once, sorted.
+fn decoded_times(path: &Path) -> dpdata_schemas::Result<Vec<f64>> {
+    let mut times = frame_times(path)?;
     times.sort_by(f64::total_cmp);
     Ok(times)
 }

@@ -33,24 +33,7 @@ impl FrameStream {
     /// (seconds, the file's own times), as `width` x `height` RGB.
     pub fn open(file: &Path, start_s: f64, width: u32, height: u32) -> Result<FrameStream> {
         let tools = Tools::get(file)?;
-        if !file.is_file() {
-            return Err(Error::format(file, "the video file does not exist"));
-        }
-        let mut command = Command::new(&tools.ffmpeg);
-        command.args(["-hide_banner", "-nostdin", "-nostats", "-loglevel", "info"]);
-        command.args(["-copyts", "-noaccurate_seek"]);
-        if start_s > 0.0 {
-            command.arg("-ss").arg(format!("{start_s:.6}"));
-        }
-        command.arg("-i").arg(file);
-        command.args([
-            "-map",
-            "0:v:0",
-            "-vf",
-            "showinfo=checksum=0",
-            "-fps_mode",
-            "passthrough",
-        ]);
+        let mut command = decoding(&tools.ffmpeg, file, start_s)?;
         command.args(["-f", "rawvideo", "-pix_fmt", "rgb24", "pipe:1"]);
         command.stdin(Stdio::null()).stdout(Stdio::piped());
         let (sender, frames) = std::sync::mpsc::channel();
@@ -106,6 +89,45 @@ impl FrameStream {
         }
         Ok(Some((info.time, pixels)))
     }
+}
+
+/// `ffmpeg` decoding `file`'s first video stream from the key frame at or before `start_s`, every
+/// frame's time logged by `showinfo`; its output is the caller's to add.
+fn decoding(ffmpeg: &Path, file: &Path, start_s: f64) -> Result<Command> {
+    if !file.is_file() {
+        return Err(Error::format(file, "the video file does not exist"));
+    }
+    let mut command = Command::new(ffmpeg);
+    command.args(["-hide_banner", "-nostdin", "-nostats", "-loglevel", "info"]);
+    command.args(["-copyts", "-noaccurate_seek"]);
+    if start_s > 0.0 {
+        command.arg("-ss").arg(format!("{start_s:.6}"));
+    }
+    command.arg("-i").arg(file);
+    command.args([
+        "-map",
+        "0:v:0",
+        "-vf",
+        "showinfo=checksum=0",
+        "-fps_mode",
+        "passthrough",
+    ]);
+    Ok(command)
+}
+
+/// The time of every frame of `file`'s first video stream, each decoded once and thrown away (no
+/// pixels leave `ffmpeg`), in presentation order: what checks that every frame decodes need.
+pub fn frame_times(file: &Path) -> Result<Vec<f64>> {
+    let tools = Tools::get(file)?;
+    let mut command = decoding(&tools.ffmpeg, file, 0.0)?;
+    command.args(["-f", "null", "-"]);
+    command.stdin(Stdio::null()).stdout(Stdio::null());
+    let (sender, frames) = std::sync::mpsc::channel();
+    let (mut process, _, _) = Process::spawn(&mut command, (&tools.ffmpeg, file), move |stderr| {
+        read_log(stderr, sender)
+    })?;
+    process.wait()?;
+    Ok(frames.try_iter().map(|info| info.time).collect())
 }
 
 /// Reads ffmpeg's log: each `showinfo` frame line goes to `frames`; the last other lines are kept.

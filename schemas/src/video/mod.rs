@@ -8,7 +8,7 @@ mod encode;
 mod process;
 mod tools;
 
-pub use decode::{frames_at, FrameStream, VideoCursor};
+pub use decode::{frame_times, frames_at, FrameStream, VideoCursor};
 pub use encode::{StreamEncoder, VideoSettings};
 pub use tools::{probe, Tools, VideoInfo};
 
