@@ -146,7 +146,9 @@ bench: venv blas ffmpeg text-encoders torch-venv doctor-venv gnu-time
 	$(PY) bench/image_step.py --ours "$$(ls -t $(CARGO_TARGET_DIR)/debug/deps/image_step-* | grep -v '\.d$$' | head -1)" --torch-python $(TORCH_VENV)/bin/python
 	$(PY) bench/fused_step.py --ours "$$(ls -t $(CARGO_TARGET_DIR)/debug/deps/fused_step-* | grep -v '\.d$$' | head -1)" --torch-python $(TORCH_VENV)/bin/python
 	$(VENV)/bin/pip install --quiet tokenizers==0.22.1
-	$(PY) bench/text.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata --encoders $(TEXT_ENCODERS)
+	# The workspace's release benches: features unify as in the dpdata binary (gemm's AVX-512 kernels).
+	cargo build --release --workspace --benches
+	$(PY) bench/text.py --ours "$$(ls -t $(CARGO_TARGET_DIR)/release/deps/embed-* | grep -v '\.d$$' | head -1)" --encoders $(TEXT_ENCODERS)
 	$(PY) bench/serve_task.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata --encoders $(TEXT_ENCODERS)
 	$(PY) bench/pusht_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/mcap_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata

@@ -1,7 +1,8 @@
 """Benchmark: `dpdata check` and `dpdata check --deep` on Push-T (the zarr fixture ingested with
 presets/pusht.toml), its camera stored as PNG and as video, against lerobot-doctor's checks on the
 same folders and against the cost of just reading the dataset (one process, pyarrow for the
-parquet files, PIL for the PNG frames, PyAV for the video frames).
+parquet files, PIL for the PNG frames, PyAV for the video frames) and of FFmpeg decoding the
+videos to nothing, which is what `check --deep` runs.
 
 Each command runs `--repeat` times and the best wall time is printed, with the findings each tool
 reported. lerobot-doctor runs from its own venv (`make doctor-venv`); where it is not installed
@@ -122,6 +123,12 @@ def main():
                 ("read the parquet files (pyarrow)", tables_s, f"{rows} rows"),
                 ("read + decode every frame (PIL/PyAV)", floor_s, f"{rows} rows, {frames} frames"),
             ]
+            videos = sorted(glob.glob(f"{root}/videos/**/*.mp4", recursive=True))
+            ffmpeg = shutil.which("ffmpeg")
+            if videos and ffmpeg:
+                decode = [[ffmpeg, "-hide_banner", "-nostdin", "-loglevel", "error", "-i", v, "-map", "0:v:0", "-f", "null", "-"] for v in videos]
+                ffmpeg_s, _ = best_of(args.repeat, lambda: [subprocess.run(c, check=True) for c in decode])
+                lines.append(("ffmpeg -f null (what --deep runs)", ffmpeg_s, f"{len(videos)} files"))
             for deep in (False, True):
                 command = [args.dpdata, "check", root, "--json"] + (["--deep"] if deep else [])
                 wall, (report, code) = best_of(args.repeat, lambda: run_json(command))
