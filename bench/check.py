@@ -20,6 +20,8 @@ import subprocess
 import tempfile
 import time
 
+from video import pusht_video_config
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 
@@ -105,11 +107,7 @@ def main():
         return
     work = tempfile.mkdtemp(prefix="dpdata-check-")
     try:
-        config = f"{work}/pusht-video.toml"
-        with open(f"{ROOT}/presets/pusht.toml") as f:
-            text = f.read()
-        with open(config, "w") as f:
-            f.write(text + '\n[output]\nimages = "video"\n')
+        config = pusht_video_config(work)
         datasets = {"png": f"{work}/png", "video": f"{work}/video"}
         subprocess.run([args.dpdata, "ingest", args.zarr, "--config", f"{ROOT}/presets/pusht.toml", "--out", datasets["png"]], check=True, stdout=subprocess.DEVNULL)
         subprocess.run([args.dpdata, "ingest", args.zarr, "--config", config, "--out", datasets["video"]], check=True, stdout=subprocess.DEVNULL)

@@ -59,6 +59,16 @@ def pyav_encode(frames, fps, path):
     return time.perf_counter() - started
 
 
+def pusht_video_config(work):
+    """presets/pusht.toml with the camera stored as LeRobot video, written in `work`; its path."""
+    config = f"{work}/pusht-video.toml"
+    with open(f"{ROOT}/presets/pusht.toml") as f:
+        text = f.read()
+    with open(config, "w") as f:
+        f.write(text + '\n[output]\nimages = "video"\n')
+    return config
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--dpdata", required=True)
@@ -70,11 +80,7 @@ def main():
         return
     work = tempfile.mkdtemp(prefix="dpdata-video-")
     try:
-        config = f"{work}/pusht-video.toml"
-        with open(f"{ROOT}/presets/pusht.toml") as f:
-            text = f.read()
-        with open(config, "w") as f:
-            f.write(text + '\n[output]\nimages = "video"\n')
+        config = pusht_video_config(work)
         png, video = f"{work}/png", f"{work}/video"
         png_s = timed([args.dpdata, "ingest", args.zarr, "--config", f"{ROOT}/presets/pusht.toml", "--out", png])
         video_s = timed([args.dpdata, "ingest", args.zarr, "--config", config, "--out", video])

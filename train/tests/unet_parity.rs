@@ -119,6 +119,25 @@ fn check_against_goldens(
     );
 }
 
+/// d mean((out - target)^2) / d out, as the DDPM objective's loss_grad gives it.
+fn mse_gradient(out: &[f32], target: &[f32]) -> Vec<f32> {
+    let n = out.len() as f32;
+    out.iter()
+        .zip(target)
+        .map(|(o, t)| 2.0 * (o - t) / n)
+        .collect()
+}
+
+/// Every parameter's name, in the network's layout order.
+fn param_names(network: &Network) -> Vec<String> {
+    network
+        .layout()
+        .specs()
+        .iter()
+        .map(|s| s.name.clone())
+        .collect()
+}
+
 fn expected_loss(io: &HashMap<String, Tensor>) -> f32 {
     values(&io["loss"])[0]
 }
@@ -137,7 +156,6 @@ fn hand_written_gradients_match_pytorch() {
     };
     let (out, tape) = network.forward(&params, &input).expect("forward");
     let target = values(&io["target"]);
-    // d mean((out - target)^2) / d out, as the DDPM objective's loss_grad gives it.
     let n = out.len() as f32;
     let loss: f32 = out
         .iter()
@@ -147,20 +165,11 @@ fn hand_written_gradients_match_pytorch() {
         / n;
     let expected = expected_loss(&io);
     assert!((loss - expected).abs() < 1e-5 * expected.abs().max(1.0));
-    let dout: Vec<f32> = out
-        .iter()
-        .zip(&target)
-        .map(|(o, t)| 2.0 * (o - t) / n)
-        .collect();
+    let dout = mse_gradient(&out, &target);
     let grads = network.backward(&params, &tape, &dout).expect("backward");
     let grads = Weights::from_flat(network.layout(), &grads, "").expect("grads");
     let out = Tensor::from_vec(out, (4, 16, 2), &Device::Cpu).expect("out");
-    let names: Vec<String> = network
-        .layout()
-        .specs()
-        .iter()
-        .map(|s| s.name.clone())
-        .collect();
+    let names = param_names(&network);
     check_against_goldens("hand-written", &out, &io, &names, |name| {
         grads.get(name).expect("gradient")
     });
@@ -243,24 +252,13 @@ fn cross_attention_gradients_match_pytorch() {
         horizon: 16,
     };
     let (out, tape) = network.forward(&params, &input).expect("forward");
-    let target = values(&io["target"]);
-    let n = out.len() as f32;
-    let dout: Vec<f32> = out
-        .iter()
-        .zip(&target)
-        .map(|(o, t)| 2.0 * (o - t) / n)
-        .collect();
+    let dout = mse_gradient(&out, &values(&io["target"]));
     let (grads, dcondition) = network
         .backward_with_condition(&params, &tape, &dout)
         .expect("backward");
     let grads = Weights::from_flat(network.layout(), &grads, "").expect("grads");
     let out = Tensor::from_vec(out, (4, 16, 2), &Device::Cpu).expect("out");
-    let names: Vec<String> = network
-        .layout()
-        .specs()
-        .iter()
-        .map(|s| s.name.clone())
-        .collect();
+    let names = param_names(&network);
     assert_eq!(
         names.iter().filter(|n| n.contains(".cross.")).count(),
         12 * 8,
