@@ -496,6 +496,23 @@ impl MirrorConfig {
     }
 }
 
+impl Default for EraseConfig {
+    /// One copy of every selected episode, every camera, torchvision's erasing.
+    fn default() -> EraseConfig {
+        let erasing = RandomErasing::default();
+        EraseConfig {
+            episodes: None,
+            filter: None,
+            copies: 1,
+            cameras: Vec::new(),
+            p: erasing.p,
+            scale: erasing.scale,
+            ratio: erasing.ratio,
+            value: erasing.value,
+        }
+    }
+}
+
 impl EraseConfig {
     /// The erasing transform the step applies.
     pub fn transform(&self) -> RandomErasing {

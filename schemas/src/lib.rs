@@ -16,6 +16,7 @@ pub mod episode_modes;
 mod error;
 pub mod feature_config;
 pub mod images;
+pub mod key_value;
 pub mod lerobot;
 pub mod limits;
 pub mod log_config;

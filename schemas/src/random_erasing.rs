@@ -6,6 +6,7 @@
 //! `erase` augmentor (dpdata-augment) and, per sample, the trainer's online augmentation
 //! (dpdata-train), so both erase alike.
 
+use crate::key_value;
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -96,6 +97,23 @@ impl RandomErasing {
     /// torchvision's default `ratio`.
     pub fn default_ratio() -> [f64; 2] {
         [0.3, 3.3]
+    }
+
+    /// Its keys, as `dpdata train --augment erase:KEY=VALUE,...` and an augment config's `erase`
+    /// step spell them.
+    pub const KEYS: &'static str = "p, scale, ratio, value";
+
+    /// Sets `key` from its `KEY=VALUE` text (`p=0.5`, `scale=0.02-0.33`, `ratio=0.3-3.3`,
+    /// `value=0`); an error names the key.
+    pub fn set(&mut self, key: &str, value: &str) -> Result<(), String> {
+        match key {
+            "p" => self.p = key_value::number(key, value)?,
+            "scale" => self.scale = key_value::range(key, value)?,
+            "ratio" => self.ratio = key_value::range(key, value)?,
+            "value" => self.value = EraseValue::Byte(key_value::byte(key, value)?),
+            other => return Err(format!("has no key `{other}` (erase takes {})", Self::KEYS)),
+        }
+        Ok(())
     }
 
     /// Checks the ranges; an error gives the key and what is wrong.

@@ -6,7 +6,6 @@ use dpdata_augment::config::{
     is_augment_config, BalanceConfig, EraseConfig, Generator, MirrorConfig, PerturbConfig,
     PlaneConfig, StepConfig,
 };
-use dpdata_augment::erase::RandomErasing;
 use dpdata_augment::AugmentConfig;
 use dpdata_schemas::episode_modes::ModeRule;
 use dpdata_schemas::Config;
@@ -25,7 +24,6 @@ fn is_mode_rule_file(path: &Path) -> bool {
 /// An augment config with one step of each kind at its defaults (the mirror's plane is required:
 /// shown as the line x = 0).
 fn augment_defaults() -> AugmentConfig {
-    let erasing = RandomErasing::default();
     AugmentConfig {
         seed: 0,
         steps: vec![
@@ -46,16 +44,7 @@ fn augment_defaults() -> AugmentConfig {
                 images: Default::default(),
                 words: Default::default(),
             }),
-            StepConfig::Erase(EraseConfig {
-                episodes: None,
-                filter: None,
-                copies: 1,
-                cameras: Vec::new(),
-                p: erasing.p,
-                scale: erasing.scale,
-                ratio: erasing.ratio,
-                value: erasing.value,
-            }),
+            StepConfig::Erase(EraseConfig::default()),
             StepConfig::Perturb(PerturbConfig::default()),
             StepConfig::Balance(Box::new(BalanceConfig {
                 path: None,

@@ -177,14 +177,11 @@ mod tests {
     fn copies_are_seeded_and_differ_from_each_other() {
         let (spec, episode) = dataset();
         let config = EraseConfig {
-            episodes: None,
-            filter: None,
             copies: 2,
-            cameras: Vec::new(),
             p: 1.0,
             scale: [0.05, 0.2],
             ratio: [0.5, 2.0],
-            value: EraseValue::Byte(0),
+            ..EraseConfig::default()
         };
         let erase = Erase::compile(1, &config, &spec).expect("compile");
         let a = erase.derive(&episode, 0, 42).expect("derive");
@@ -202,14 +199,8 @@ mod tests {
     fn no_camera_and_unknown_camera_are_refused() {
         let (mut spec, _) = dataset();
         let mut config = EraseConfig {
-            episodes: None,
-            filter: None,
-            copies: 1,
             cameras: vec!["observation.wrist".into()],
-            p: 0.5,
-            scale: [0.02, 0.33],
-            ratio: [0.3, 3.3],
-            value: EraseValue::Byte(0),
+            ..EraseConfig::default()
         };
         let err = Erase::compile(2, &config, &spec).expect_err("unknown camera");
         assert!(

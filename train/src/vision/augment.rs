@@ -4,7 +4,8 @@
 //! the bytes to [-1, 1] (`v / 255 * 2 - 1`, diffusion_policy's image normalizer). Every draw comes
 //! from [`frame_rng`] of (seed, step, row, camera, observed step), so a run reproduces.
 
-use dpdata_schemas::random_erasing::{EraseValue, RandomErasing};
+use dpdata_schemas::key_value;
+use dpdata_schemas::random_erasing::RandomErasing;
 use dpdata_schemas::rng::Rng;
 
 use crate::error::{Error, Result};
@@ -40,49 +41,12 @@ impl Augmentation {
             value: format!("`{text}`"),
             reason,
         };
-        let (kind, rest) = text.split_once(':').unwrap_or((text, ""));
-        let pairs: Vec<(&str, &str)> = rest
-            .split(',')
-            .filter(|p| !p.trim().is_empty())
-            .map(|p| {
-                p.split_once('=')
-                    .map(|(k, v)| (k.trim(), v.trim()))
-                    .ok_or_else(|| bad(format!("has `{p}` where KEY=VALUE belongs")))
-            })
-            .collect::<Result<_>>()?;
-        let number = |key: &str, value: &str| -> Result<f64> {
-            value
-                .parse::<f64>()
-                .ok()
-                .filter(|v| v.is_finite())
-                .ok_or_else(|| bad(format!("`{key}` must be a number, not `{value}`")))
-        };
-        let range = |key: &str, value: &str| -> Result<[f64; 2]> {
-            let (low, high) = value
-                .split_once('-')
-                .ok_or_else(|| bad(format!("`{key}` must be LOW-HIGH, not `{value}`")))?;
-            Ok([number(key, low)?, number(key, high)?])
-        };
-        match kind.trim() {
+        let (kind, pairs) = key_value::parse(text).map_err(bad)?;
+        match kind {
             "erase" => {
                 let mut erasing = RandomErasing::default();
                 for (key, value) in pairs {
-                    match key {
-                        "p" => erasing.p = number(key, value)?,
-                        "scale" => erasing.scale = range(key, value)?,
-                        "ratio" => erasing.ratio = range(key, value)?,
-                        "value" => {
-                            let byte = value.parse::<u8>().map_err(|_| {
-                                bad(format!("`value` must be a byte 0-255, not `{value}`"))
-                            })?;
-                            erasing.value = EraseValue::Byte(byte);
-                        }
-                        other => {
-                            return Err(bad(format!(
-                                "has no key `{other}` (erase takes p, scale, ratio, value)"
-                            )))
-                        }
-                    }
+                    erasing.set(key, value).map_err(bad)?;
                 }
                 erasing
                     .check()
@@ -96,7 +60,7 @@ impl Augmentation {
                     saturation: 0.0,
                 };
                 for (key, value) in pairs {
-                    let amount = number(key, value)?;
+                    let amount = key_value::number(key, value).map_err(bad)?;
                     if amount < 0.0 {
                         return Err(bad(format!("`{key}` must be at least 0")));
                     }
