@@ -226,4 +226,19 @@ fn usage_errors_exit_with_2() {
         dpdata(&["inspect", "/definitely/not/here"]).status.code(),
         Some(1)
     );
+    // Under --json a usage error is one JSON object on stdout too; --help is no error.
+    let out = dpdata(&["train", "--json", "--steps", "many"]);
+    assert_eq!(out.status.code(), Some(2));
+    let reply = json(&String::from_utf8_lossy(&out.stdout));
+    assert_eq!(
+        (&reply["ok"], &reply["usage"]),
+        (&serde_json::json!(false), &serde_json::json!(true))
+    );
+    assert!(
+        reply["error"].as_str().is_some_and(|e| e.contains("many")),
+        "{reply}"
+    );
+    let help = dpdata(&["check", "--help"]);
+    assert_eq!(help.status.code(), Some(0));
+    assert!(String::from_utf8_lossy(&help.stdout).contains("--keep-prefix"));
 }
