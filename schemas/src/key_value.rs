@@ -2,8 +2,11 @@
 //! the pairs, a number, a `LOW-HIGH` range and a byte. Errors are sentences naming the key; the
 //! caller adds which flag they came from.
 
+/// A setting's `KEY=VALUE` pairs, in order.
+pub type Pairs<'a> = Vec<(&'a str, &'a str)>;
+
 /// The kind before the `:` and the `KEY=VALUE` pairs after it (blank ones skipped).
-pub fn parse(text: &str) -> Result<(&str, Vec<(&str, &str)>), String> {
+pub fn parse(text: &str) -> Result<(&str, Pairs<'_>), String> {
     let (kind, rest) = text.split_once(':').unwrap_or((text, ""));
     let pairs = rest
         .split(',')
