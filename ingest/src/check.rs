@@ -532,7 +532,7 @@ fn image_features(dataset: &LeRobotDataset) -> Vec<(&str, [u32; 2])> {
 /// the rows in parallel).
 fn image_findings(
     dataset: &LeRobotDataset,
-    (at, path): (&At, &Path),
+    at: &At,
     images: &[(&str, [u32; 2])],
     (batches, frames): (&[arrow::array::RecordBatch], &Frames),
     deep: bool,
@@ -582,8 +582,7 @@ fn image_findings(
             };
             if reported.insert(episode) {
                 let frame = frames.frame_index.get(row).map(|f| (*f).max(0) as usize);
-                let file = Some(relative(&dataset.root, path));
-                out.push(At { file }.error(kind, usize::try_from(episode).ok(), frame, message));
+                out.push(at.error(kind, usize::try_from(episode).ok(), frame, message));
             }
         }
     }
@@ -894,7 +893,7 @@ fn data_file_findings(
     let (mut out, stats) = feature_findings(dataset, path, &at, &batches, &frames.episode_index);
     out.extend(image_findings(
         dataset,
-        (&at, path),
+        &at,
         &images,
         (&batches, &frames),
         deep,

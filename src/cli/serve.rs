@@ -9,7 +9,7 @@
 use std::io::Write;
 use std::path::PathBuf;
 
-use dpdata_train::protocol::{self, Request};
+use dpdata_train::protocol::{self, Inputs, Request};
 use dpdata_train::Policy;
 use serde_json::Value;
 
@@ -37,7 +37,7 @@ fn answer(
     line: &str,
     index: u64,
 ) -> Value {
-    let request = match Request::parse(line, &policy.inputs()) {
+    let request = match Request::parse(line, &Inputs::of(policy)) {
         Ok(request) => request,
         Err(e) => return protocol::error_reply(&e.id, &e.message),
     };

@@ -15,18 +15,12 @@ use dpdata_train::weights::Weights;
 use dpdata_train::Preset;
 
 const BATCH: usize = 256;
-const HORIZON: usize = 16;
-const ACTION_DIM: usize = 2;
 const OBS_HORIZON: usize = 2;
 const LOW_DIM: usize = 20;
 const TEXT_DIM: usize = 384;
 
 mod support;
-use support::flag;
-
-/// The allocator training wants (per-thread heaps, freed memory kept between steps).
-#[global_allocator]
-static ALLOCATOR: dpdata_train::Allocator = dpdata_train::Allocator;
+use support::{flag, ACTION_DIM, HORIZON};
 
 fn main() -> dpdata_train::Result<()> {
     dpdata_train::prepare_process();

@@ -17,18 +17,12 @@ use dpdata_train::vision::{EncoderKind, ImageConditionedNet, ImageInput};
 use dpdata_train::weights::Weights;
 use dpdata_train::{InferenceUnet, Preset};
 
-const HORIZON: usize = 16;
-const ACTION_DIM: usize = 2;
 const OBS_HORIZON: usize = 2;
 const LOW_DIM: usize = 2;
 const CAMERAS: usize = 2;
 
 mod support;
-use support::{flag, median};
-
-/// The allocator training wants (per-thread heaps, freed memory kept between steps).
-#[global_allocator]
-static ALLOCATOR: dpdata_train::Allocator = dpdata_train::Allocator;
+use support::{flag, median, ACTION_DIM, HORIZON};
 
 fn main() -> dpdata_train::Result<()> {
     dpdata_train::prepare_process();

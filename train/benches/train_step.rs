@@ -16,16 +16,10 @@ use dpdata_train::weights::Weights;
 use dpdata_train::{InferenceUnet, Preset};
 
 const BATCH: usize = 256;
-const HORIZON: usize = 16;
-const ACTION_DIM: usize = 2;
 const COND: usize = 40;
 
 mod support;
-use support::{flag, median};
-
-/// The allocator training wants (per-thread heaps, freed memory kept between steps).
-#[global_allocator]
-static ALLOCATOR: dpdata_train::Allocator = dpdata_train::Allocator;
+use support::{flag, median, ACTION_DIM, HORIZON};
 
 fn main() -> dpdata_train::Result<()> {
     // As the dpdata binary does, while this is the only thread.

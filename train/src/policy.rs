@@ -13,7 +13,6 @@ use crate::fusion::{FusedNet, TextRows};
 use crate::infer::InferenceUnet;
 use crate::instruction::{Embed, TextSettings};
 use crate::objective::{normal, Objective};
-use crate::protocol::Inputs;
 use crate::run::{self, CameraInput, RunFile};
 use crate::schedule::{NoiseSchedule, Sampler};
 use crate::vision::{CameraFrames, FrameAugment, ImageConditionedNet};
@@ -286,15 +285,6 @@ impl Policy {
     /// pads the state, appended to `out`.
     pub fn stack_frames(&self, frames: &[Vec<u8>], out: &mut Vec<u8>) -> Result<()> {
         stack_frames(frames, self.run.spec.obs_horizon, out)
-    }
-
-    /// What a `serve` request must carry for this policy.
-    pub fn inputs(&self) -> Inputs<'_> {
-        Inputs {
-            obs_horizon: self.run.spec.obs_horizon,
-            features: &self.run.spec.obs_features,
-            cameras: self.cameras(),
-        }
     }
 
     /// Every frame of the policy's cameras in the dataset at `dataset` (none for a state-only run),

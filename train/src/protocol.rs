@@ -19,6 +19,7 @@ use dpdata_schemas::chunk::ObsPart;
 use dpdata_schemas::images;
 use serde_json::{json, Value};
 
+use crate::policy::{stack_frames, Policy};
 use crate::run::CameraInput;
 
 /// The longest request line (16 MiB).
@@ -33,6 +34,17 @@ pub struct Inputs<'a> {
     pub features: &'a [ObsPart],
     /// The cameras.
     pub cameras: &'a [CameraInput],
+}
+
+impl Inputs<'_> {
+    /// What a request to `policy` must carry.
+    pub fn of(policy: &Policy) -> Inputs<'_> {
+        Inputs {
+            obs_horizon: policy.run.spec.obs_horizon,
+            features: &policy.run.spec.obs_features,
+            cameras: policy.cameras(),
+        }
+    }
 }
 
 /// A request that parsed.
@@ -193,7 +205,7 @@ fn camera_frames(inputs: &Inputs, request: &Value) -> Result<Vec<Vec<u8>>, Strin
                 )?);
             }
             let mut stacked = Vec::with_capacity(to * camera.frame.iter().product::<usize>());
-            crate::policy::stack_frames(&frames, to, &mut stacked).map_err(|e| e.to_string())?;
+            stack_frames(&frames, to, &mut stacked).map_err(|e| e.to_string())?;
             Ok(stacked)
         })
         .collect()
@@ -217,7 +229,7 @@ fn frame(camera: &CameraInput, value: &Value, what: &str) -> Result<Vec<u8>, Str
             shape[0], shape[1], shape[2], camera.name
         )
     };
-    let (pixels, shape) = if value.get("png").is_some() {
+    if value.get("png").is_some() {
         let bound = [h, w].map(|v| u32::try_from(v).unwrap_or(u32::MAX));
         let decoded = images::decode_at_most(&base64("png")?, what, bound).map_err(|e| {
             format!(
@@ -226,40 +238,39 @@ fn frame(camera: &CameraInput, value: &Value, what: &str) -> Result<Vec<u8>, Str
             )
         })?;
         let shape = [decoded.height, decoded.width, decoded.channels].map(|v| v as usize);
-        (decoded.pixels, shape)
-    } else if value.get("bytes").is_some() {
-        let shape: Vec<usize> = value
-            .get("shape")
-            .and_then(Value::as_array)
-            .map(|s| {
-                s.iter()
-                    .filter_map(Value::as_u64)
-                    .map(|v| usize::try_from(v).unwrap_or(usize::MAX))
-                    .collect()
-            })
-            .unwrap_or_default();
-        let shape: [usize; 3] = shape
-            .try_into()
-            .map_err(|_| format!("{what}.shape must be [height, width, channels]"))?;
         if shape != camera.frame {
             return Err(wrong_size(shape));
         }
-        let pixels = base64("bytes")?;
-        if pixels.len() != h * w * c {
-            return Err(format!(
-                "{what}.bytes holds {} bytes, its shape {shape:?} needs {}",
-                pixels.len(),
-                h * w * c
-            ));
-        }
-        (pixels, shape)
-    } else {
+        return Ok(decoded.pixels);
+    }
+    if value.get("bytes").is_none() {
         return Err(format!(
             "{what} must be {{\"png\": base64}} or {{\"shape\": [H, W, C], \"bytes\": base64}}"
         ));
-    };
+    }
+    let shape: Vec<usize> = value
+        .get("shape")
+        .and_then(Value::as_array)
+        .map(|s| {
+            s.iter()
+                .filter_map(Value::as_u64)
+                .map(|v| usize::try_from(v).unwrap_or(usize::MAX))
+                .collect()
+        })
+        .unwrap_or_default();
+    let shape: [usize; 3] = shape
+        .try_into()
+        .map_err(|_| format!("{what}.shape must be [height, width, channels]"))?;
     if shape != camera.frame {
         return Err(wrong_size(shape));
+    }
+    let pixels = base64("bytes")?;
+    if pixels.len() != h * w * c {
+        return Err(format!(
+            "{what}.bytes holds {} bytes, its shape {shape:?} needs {}",
+            pixels.len(),
+            h * w * c
+        ));
     }
     Ok(pixels)
 }

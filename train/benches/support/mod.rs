@@ -1,6 +1,17 @@
-//! What the step benchmarks share: their flags, medians, and the timed loop of training steps.
+//! What the step benchmarks share: Push-T's chunk shape, the trainer's allocator, their flags,
+//! medians, and the timed loop of training steps.
 
 use std::time::Instant;
+
+/// Steps per chunk (Push-T's Tp).
+pub const HORIZON: usize = 16;
+/// Values per action step (Push-T's agent target).
+pub const ACTION_DIM: usize = 2;
+
+/// The allocator training wants (per-thread heaps, freed memory kept between steps), as the dpdata
+/// binary has it.
+#[global_allocator]
+static ALLOCATOR: dpdata_train::Allocator = dpdata_train::Allocator;
 
 /// The value after `--name` on the command line, or `default`.
 pub fn flag(name: &str, default: &str) -> String {
