@@ -5,17 +5,15 @@
 //! under `--fusion pooled`; under `--fusion cross` the fused tokens follow the mean, for the
 //! U-Net's blocks to attend to. A hand-written forward and backward pass; the same module in torch
 //! is `train/python/fusion_torch.py`. The network that feeds the fused condition to the U-Net is
-//! [`FusedNet`] (`net`). `attention` holds the multi-head attention core the U-Net's
-//! cross-attention shares.
+//! [`FusedNet`] (`net`). Its layers (multi-head attention, LayerNorm) are the network's own
+//! (`crate::net::attention`, `crate::net::layer_norm`), shared with the U-Net's cross-attention.
 
-pub(crate) mod attention;
-pub(crate) mod layer_norm;
 mod net;
 
 pub use net::{FusedInput, FusedNet, FusedTape, TextRows, TextShape};
 
-use attention::{AttentionTape, SelfAttention};
-use layer_norm::{LayerNorm, NormTape};
+use crate::net::attention::{self, AttentionTape, SelfAttention};
+use crate::net::layer_norm::{LayerNorm, NormTape};
 
 use serde::{Deserialize, Serialize};
 

@@ -3,10 +3,10 @@
 //! to the block's output. `norm` is a LayerNorm over the channels, `kv` one Linear to a token's key
 //! and value side by side. With its backward pass.
 
+use super::attention::{attend, attend_backward, Shape};
 use super::dense::Dense;
+use super::layer_norm::{LayerNorm, NormTape};
 use crate::error::Result;
-use crate::fusion::attention::{attend, attend_backward, Shape};
-use crate::fusion::layer_norm::{LayerNorm, NormTape};
 use crate::spec::{CrossSpec, ParamLayout};
 
 /// One cross-attention layer.

@@ -1,6 +1,7 @@
 //! The U-Net (ConditionalUnet1D, defined in [`crate::spec`]; the candle graph `unet` is the same
 //! network) on plain `f32` buffers, with a hand-written backward pass: what training and sampling
-//! run, one file per layer (`dense`, `block`, `residual`, `upsample`, `level`). The parameters are
+//! run, one file per layer (`dense`, `block`, `residual`, `upsample`, `level`; `cross`, `attention`
+//! and `layer_norm` for `--fusion cross`, the last two shared with the fusion). The parameters are
 //! one flat vector in [`UnetConfig::param_specs`] order (torch layouts), activations are
 //! channels-last `(B, L, C)` with the batch folded into the rows of every matrix product.
 //!
@@ -12,9 +13,11 @@ use crate::error::{Error, Result};
 use crate::kernels::{mish, mish_grad};
 use crate::spec::{step_embedding_values, LevelSpec, ParamLayout, UnetConfig};
 
+pub(crate) mod attention;
 mod block;
 mod cross;
 pub(crate) mod dense;
+pub(crate) mod layer_norm;
 mod level;
 mod residual;
 mod upsample;

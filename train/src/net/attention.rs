@@ -3,8 +3,8 @@
 //! of the fusion (torch's `nn.MultiheadAttention` with `batch_first`, no dropout: `in_proj` makes
 //! queries, keys and values, `out_proj` mixes the heads).
 
+use super::dense::Dense;
 use crate::error::Result;
-use crate::net::dense::Dense;
 use crate::spec::{weight_and_bias, LinearSpec, ParamLayout};
 
 /// The shape of one attention: `rows` rows, each of `queries` query tokens attending to `keys`
