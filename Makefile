@@ -35,7 +35,7 @@ blas:
 	@/sbin/ldconfig -p | grep -q 'libopenblas\.so\.0' || apt-get install -y --no-install-recommends libopenblas0-pthread \
 		|| echo "note: OpenBLAS not installed; the trainer uses gemm's kernels"
 
-# FFmpeg's ffmpeg and ffprobe, which read LeRobot video features (schemas/src/video/): Debian's
+# FFmpeg's ffmpeg and ffprobe, which read LeRobot video features (media/src/video/): Debian's
 # ffmpeg package (libdav1d, libsvtav1, H.264, HEVC) when they are missing.
 ffmpeg:
 	@command -v ffmpeg > /dev/null && command -v ffprobe > /dev/null || apt-get install -y --no-install-recommends ffmpeg \

@@ -26,7 +26,7 @@ ROOT = os.path.dirname(HERE)
 
 
 def kmeans(points, k, rng, iterations=50):
-    """k-means++ seeding then Lloyd, as schemas/src/modes.rs."""
+    """k-means++ seeding then Lloyd, as modes/src/kmeans.rs."""
     centers = [points[rng.integers(len(points))]]
     while len(centers) < k:
         d = np.min(((points[:, None, :] - np.array(centers)[None]) ** 2).sum(2), 1)

@@ -6,9 +6,9 @@ use std::path::{Path, PathBuf};
 
 use arrow::array::{Array, AsArray};
 use arrow::datatypes::Float64Type;
+use dpdata_modes::episodes::EpisodeModes;
 use dpdata_schemas::arrow_util::{column, read_parquet, to_i64_values};
 use dpdata_schemas::chunk::table::ChunksFile;
-use dpdata_schemas::episode_modes::EpisodeModes;
 use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::manifest::Manifest;
 use polars::prelude::{

@@ -1,6 +1,6 @@
 //! The one trait every augmentor implements, and the seeds its draws use.
 
-use dpdata_schemas::rng::Rng;
+use dpdata_core::rng::Rng;
 use dpdata_schemas::Episode;
 
 use crate::Result;

@@ -9,12 +9,12 @@
 //! - `reweight`: no new episodes; a sampling weight per episode so the chunk rows drawn per mode
 //!   match the target.
 
-use dpdata_schemas::chunk::sampler::create_indices;
-use dpdata_schemas::chunk::ChunkSpec;
-use dpdata_schemas::episode_modes::{
+use dpdata_modes::episodes::{
     shares_of, EpisodeModes, ModeCount, ModeMethod, ModeModel, DEFAULT_RESAMPLE,
 };
-use dpdata_schemas::modes::normalized_entropy;
+use dpdata_modes::kmeans::normalized_entropy;
+use dpdata_schemas::chunk::sampler::create_indices;
+use dpdata_schemas::chunk::ChunkSpec;
 use dpdata_schemas::path_spec::PathSpec;
 use dpdata_schemas::{DatasetSpec, Episode};
 use rayon::prelude::*;
@@ -386,7 +386,7 @@ impl Balance {
         if fill.need.iter().all(|n| *n == 0) || donors.is_empty() {
             return Ok(report);
         }
-        dpdata_schemas::rng::Rng::new(seed_of(&[seed, self.step as u64, 0])).shuffle(&mut donors);
+        dpdata_core::rng::Rng::new(seed_of(&[seed, self.step as u64, 0])).shuffle(&mut donors);
         let made: Vec<(usize, Derived, usize)> = donors
             .par_iter()
             .map(|&parent| {

@@ -4,9 +4,9 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use dpdata_core::random_erasing::{EraseValue, RandomErasing};
 use dpdata_schemas::config::with_suggestion;
 use dpdata_schemas::limits::MAX_COPIES;
-use dpdata_schemas::random_erasing::{EraseValue, RandomErasing};
 use dpdata_schemas::selection::EpisodeSelection;
 use dpdata_schemas::Error as FormatError;
 use serde::{Deserialize, Serialize};
@@ -358,7 +358,7 @@ pub struct BalanceConfig {
     pub k: Option<String>,
     /// Label by this rule instead of k-means (the keys of a `dpdata modes --rule` file).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub rule: Option<dpdata_schemas::episode_modes::ModeRule>,
+    pub rule: Option<dpdata_modes::episodes::ModeRule>,
     /// Target share of each mode (summing to 1); uniform when empty.
     #[serde(default)]
     pub target: Vec<f64>,
@@ -417,7 +417,7 @@ impl BalanceConfig {
     /// Checks what the types cannot; the error names the key.
     pub fn check(&self) -> std::result::Result<(), (&'static str, String)> {
         if let Some(k) = &self.k {
-            k.parse::<dpdata_schemas::episode_modes::ModeCount>()
+            k.parse::<dpdata_modes::episodes::ModeCount>()
                 .map_err(|e| ("k", e))?;
         }
         if let Some(path) = &self.path {

@@ -42,3 +42,10 @@ impl Error {
         }
     }
 }
+
+impl From<dpdata_media::Error> for Error {
+    /// A frame's or video's error, as the dataset format says it.
+    fn from(error: dpdata_media::Error) -> Self {
+        Error::Dataset(error.into())
+    }
+}

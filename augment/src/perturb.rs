@@ -8,8 +8,8 @@
 //! `jitter` away and converges smoothly on its own last frame (the goal stays where it was).
 //! Neither is physics: the simulator decides whether a perturbed episode is kept.
 
+use dpdata_core::rng::Rng;
 use dpdata_schemas::config::ChunkConfig;
-use dpdata_schemas::rng::Rng;
 use dpdata_schemas::{Column, DatasetSpec, Episode};
 use serde_json::json;
 

@@ -5,11 +5,11 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use dpdata_modes::episodes::{EpisodeModes, ModeModel};
+use dpdata_modes::kmeans::normalized_entropy;
 use dpdata_schemas::config::ChunkConfig;
-use dpdata_schemas::episode_modes::{EpisodeModes, ModeModel};
 use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::manifest::{Lineage, Manifest};
-use dpdata_schemas::modes::normalized_entropy;
 use dpdata_schemas::path_spec::PathSpec;
 use dpdata_schemas::selection::EpisodeSelection;
 use dpdata_schemas::{DatasetSpec, DatasetWriter, Episode, Provenance};

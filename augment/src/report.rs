@@ -2,7 +2,7 @@
 //! out, validated and dropped, the mirror's involution error, the erased-area histogram, and the
 //! behaviour modes of the dataset before and after.
 
-use dpdata_schemas::modes::{cluster, resample};
+use dpdata_modes::kmeans::{cluster, resample};
 use dpdata_schemas::{DatasetSpec, Episode};
 use serde::Serialize;
 

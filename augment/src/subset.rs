@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use dpdata_schemas::episode_modes::{EpisodeMode, EpisodeModes};
+use dpdata_modes::episodes::{EpisodeMode, EpisodeModes};
 use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::manifest::{Lineage, Manifest};
 use dpdata_schemas::{DatasetWriter, Provenance, WrittenDataset};

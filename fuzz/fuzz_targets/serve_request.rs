@@ -5,7 +5,7 @@
 
 use dpdata_schemas::chunk::ObsPart;
 use dpdata_train::protocol::{next_line, Inputs, Request};
-use dpdata_train::run::CameraInput;
+use dpdata_train::vision::CameraInput;
 use dpdata_train::vision::EncoderKind;
 
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {

@@ -16,15 +16,15 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use arrow::array::{Array, AsArray};
+use dpdata_media::images;
+use dpdata_media::video::{frame_times, probe};
 use dpdata_schemas::arrow_util::{
     read_parquet_columns, read_parquet_footer, to_f64_values, to_i64_values,
 };
 use dpdata_schemas::episode::FeatureShape;
-use dpdata_schemas::images;
 use dpdata_schemas::lerobot::info::{CodebaseVersion, FeatureInfo, DEFAULT_COLUMNS};
 use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::stats::VectorStats;
-use dpdata_schemas::video::{frame_times, probe};
 use rayon::prelude::*;
 use serde::Serialize;
 

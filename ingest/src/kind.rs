@@ -6,6 +6,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
 
+/// The eight bytes an MCAP file starts (and ends) with.
+pub const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
 /// A kind of input ingest can read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -49,7 +52,7 @@ impl SourceKind {
             return Err(Error::input(path, "does not exist"));
         }
         if path.is_file() {
-            if crate::source::mcap::is_mcap(path) {
+            if is_mcap(path) {
                 return Ok(SourceKind::Mcap);
             }
             let mut head = [0u8; 16];
@@ -88,4 +91,13 @@ impl SourceKind {
             "unknown input kind: expected a LeRobot dataset folder (meta/info.json) or a zarr ReplayBuffer (.zgroup, data/, meta/episode_ends); force one with --kind",
         ))
     }
+}
+
+/// Whether `path` starts with the MCAP magic.
+pub fn is_mcap(path: &Path) -> bool {
+    let mut head = [0u8; 8];
+    std::fs::File::open(path)
+        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut head))
+        .is_ok()
+        && head == MCAP_MAGIC
 }

@@ -22,7 +22,6 @@ pub mod source;
 
 pub use error::{Error, Result};
 pub use kind::SourceKind;
-pub use pipeline::{
-    check_input, ingest, EpisodeSelection, EpisodeWindows, IngestRequest, InputCheck,
-};
+pub use pipeline::{check_input, ingest, EpisodeWindows, IngestRequest, InputCheck};
 pub use report::{IngestReport, InputReport, SkippedInput};
+pub use source::EpisodeSelection;

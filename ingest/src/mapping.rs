@@ -3,8 +3,8 @@
 use std::borrow::Cow;
 use std::path::Path;
 
+use dpdata_media::images::encode_png;
 use dpdata_schemas::config::{ArraySlice, Config, FeatureSource};
-use dpdata_schemas::images::encode_png;
 use dpdata_schemas::{Column, FeatureShape, FeatureSpec};
 
 use crate::{Error, Result};
@@ -190,7 +190,7 @@ impl PlannedFeature {
                     let pngs = pixels
                         .chunks_exact(size)
                         .map(|frame| encode_png(frame, *width, *height, *channels))
-                        .collect::<dpdata_schemas::Result<Vec<_>>>()?;
+                        .collect::<dpdata_media::Result<Vec<_>>>()?;
                     Ok(Column::Image(pngs))
                 }
                 Some(SourceColumn::Values(values)) => {
@@ -204,7 +204,7 @@ impl PlannedFeature {
                                 .collect();
                             encode_png(&pixels, *width, *height, *channels)
                         })
-                        .collect::<dpdata_schemas::Result<Vec<_>>>()?;
+                        .collect::<dpdata_media::Result<Vec<_>>>()?;
                     Ok(Column::Image(pngs))
                 }
                 None => Err(Error::input(

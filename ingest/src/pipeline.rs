@@ -18,7 +18,7 @@ use crate::report::{
     describe_skipped, IngestReport, InputReport, InputReportsWriter, SkippedInput,
 };
 use crate::shard::Shard;
-use crate::source::{self, ArraySource, RawEpisode};
+use crate::source::{self, ArraySource, EpisodeSelection, RawEpisode};
 use crate::{Error, Result};
 
 /// What to ingest, and where.
@@ -40,22 +40,6 @@ pub struct IngestRequest {
     pub shard: Option<Shard>,
     /// Which source episodes of a dataset input are read, and how far (`dpdata check --repair`).
     pub selection: EpisodeSelection,
-}
-
-/// Which source episodes of a dataset input are read, and how far: all of them whole by default.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
-pub struct EpisodeSelection {
-    /// Source episodes left out, by index.
-    pub leave_out: std::collections::BTreeSet<usize>,
-    /// Source episodes read only up to a frame, index to the frames kept (their verified prefix).
-    pub prefixes: std::collections::BTreeMap<usize, usize>,
-}
-
-impl EpisodeSelection {
-    /// Every episode, whole.
-    pub fn is_all(&self) -> bool {
-        self.leave_out.is_empty() && self.prefixes.is_empty()
-    }
 }
 
 enum Opened {
@@ -615,7 +599,12 @@ impl LogRun<'_> {
                             let Opened::Log(log) = &prepared[i].opened else {
                                 unreachable!("a log run holds only log inputs")
                             };
-                            log.episodes(i, self.config, &prepared[i].spec, c)
+                            let (episodes, outcome) =
+                                log.episodes(i, self.config, &prepared[i].spec, c)?;
+                            let input = &prepared[i];
+                            let report =
+                                InputReport::of_log(&input.path, input.kind, &episodes, outcome);
+                            Ok((episodes, report))
                         })
                         .collect();
                     let failed = !self.keep_going && built.iter().any(|b| b.is_err());

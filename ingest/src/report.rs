@@ -6,11 +6,12 @@ use std::os::unix::fs::FileExt;
 use std::path::Path;
 
 use dpdata_schemas::dataset::DatasetReport;
+use dpdata_schemas::lerobot::PreparedEpisode;
 use serde::ser::{Error as _, SerializeSeq};
 use serde::{Deserialize, Serialize, Serializer};
 
 use crate::kind::SourceKind;
-use crate::logs::LogReport;
+use crate::logs::{LogOutcome, LogReport};
 use crate::{Error, Result};
 
 /// An input `--keep-going` left out, and why.
@@ -40,6 +41,26 @@ pub struct InputReport {
     /// Logs: per topic counts and synchronization.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub log: Option<LogReport>,
+}
+
+impl InputReport {
+    /// The report of the log at `path` that gave `episodes`.
+    pub fn of_log(
+        path: &Path,
+        kind: SourceKind,
+        episodes: &[PreparedEpisode],
+        outcome: LogOutcome,
+    ) -> InputReport {
+        InputReport {
+            path: path.display().to_string(),
+            kind,
+            episodes: episodes.len(),
+            frames: episodes.iter().map(|e| e.episode().length).sum(),
+            warnings: outcome.warnings,
+            truncated: outcome.truncated,
+            log: Some(outcome.log),
+        }
+    }
 }
 
 /// The result of an ingest (also written to `dpdata/report.json`).

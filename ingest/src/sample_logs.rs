@@ -11,9 +11,9 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
 
-use dpdata_schemas::images::encode_png;
-use dpdata_schemas::rng::Rng;
-use dpdata_schemas::sample_task::{Demo, SampleTask, FPS, IMAGE_SIZE};
+use dpdata_core::rng::Rng;
+use dpdata_media::images::encode_png;
+use dpdata_tasks::sample_task::{Demo, SampleTask, FPS, IMAGE_SIZE};
 use mcap::records::MessageHeader;
 use rayon::prelude::*;
 

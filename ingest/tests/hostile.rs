@@ -13,9 +13,9 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
+use dpdata_core::rng::Rng;
 use dpdata_ingest::hostile::{self, Outcome};
-use dpdata_schemas::rng::Rng;
-use dpdata_schemas::sample_task::SampleTask;
+use dpdata_tasks::sample_task::SampleTask;
 
 /// The most one input may make the process hold at once (the readers' own bound is 64 MiB per
 /// record for small files).

@@ -12,8 +12,8 @@ use crate::log_config::check_seconds;
 pub use crate::log_config::{
     Clock, EpisodeConfig, EpisodeSplit, GridPhase, OnStale, SyncConfig, SyncMethod,
 };
-use crate::video::VideoSettings;
 use crate::{Error, Result};
+use dpdata_media::video::VideoSettings;
 
 /// The whole configuration of an ingest.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]

@@ -92,6 +92,20 @@ pub enum Error {
     },
 }
 
+impl From<dpdata_media::Error> for Error {
+    /// A frame's or video's error, as the dataset format says it (the same variant and message).
+    fn from(error: dpdata_media::Error) -> Self {
+        use dpdata_media::Error as Media;
+        match error {
+            Media::Io { path, error } => Error::Io { path, error },
+            Media::Json { path, error } => Error::Json { path, error },
+            Media::Format { path, message } => Error::Format { path, message },
+            Media::Image { context, error } => Error::Image { context, error },
+            Media::Invalid { context, message } => Error::Invalid { context, message },
+        }
+    }
+}
+
 impl Error {
     /// An I/O error on `path`.
     pub fn io(path: impl AsRef<Path>, source: std::io::Error) -> Self {

@@ -29,7 +29,7 @@ pub fn run(path: &Path, topics: &[String], limit: Option<usize>) -> anyhow::Resu
         }
         let codec = codecs
             .entry((channel.id, channel.topic.clone()))
-            .or_insert_with(|| Codec::of(channel));
+            .or_insert_with(|| channel.codec());
         let decoded = codec
             .as_ref()
             .map_err(Clone::clone)

@@ -7,7 +7,7 @@ use dpdata_augment::config::{
     PlaneConfig, StepConfig,
 };
 use dpdata_augment::AugmentConfig;
-use dpdata_schemas::episode_modes::ModeRule;
+use dpdata_modes::episodes::ModeRule;
 use dpdata_schemas::Config;
 
 fn is_augment_file(path: &Path) -> bool {

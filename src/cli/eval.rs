@@ -7,7 +7,7 @@ use dpdata_train::rollout::{evaluate, Outcome, Scenes};
 use dpdata_train::{Inference, Policy};
 
 use anyhow::Context;
-use dpdata_schemas::sample_task::{intent, Ask, AskKind, Variant};
+use dpdata_tasks::sample_task::{intent, Ask, AskKind, Variant};
 
 use super::embed::Instructor;
 use super::inference::InferenceArgs;
@@ -289,8 +289,8 @@ mod pusht {
 
     use anyhow::Context;
     use dpdata_schemas::lerobot::LeRobotDataset;
-    use dpdata_schemas::pusht::{self, OBS_DIM};
     use dpdata_schemas::Column;
+    use dpdata_tasks::pusht::{self, OBS_DIM};
     use dpdata_train::pusht_env::{self, PushTEvaluation, Replay, Starts, View};
 
     use super::Args;

@@ -20,7 +20,7 @@ mod viz;
 use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
-use dpdata_schemas::sample_task::DEFAULT_LEFT_SHARE;
+use dpdata_tasks::sample_task::DEFAULT_LEFT_SHARE;
 
 /// Robot teleoperation logs to diffusion-policy training data.
 #[derive(Debug, Parser)]

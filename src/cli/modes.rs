@@ -3,10 +3,10 @@
 
 use std::path::{Path, PathBuf};
 
-use dpdata_schemas::chunk::table::ChunksFile;
-use dpdata_schemas::episode_modes::{
+use dpdata_modes::episodes::{
     ModeCount, ModeMethod, ModeModel, ModeRule, DEFAULT_RESAMPLE, MODES_PARQUET,
 };
+use dpdata_schemas::chunk::table::ChunksFile;
 use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::path_spec::PathSpec;
 use dpdata_schemas::Episode;

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use dpdata_schemas::sample_task::{Mode, SampleTask};
+use dpdata_tasks::sample_task::{Mode, SampleTask};
 use dpdata_train::policy::Sampled;
 use dpdata_train::Policy;
 

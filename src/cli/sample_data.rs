@@ -4,13 +4,13 @@
 use std::path::Path;
 
 use dpdata_ingest::sample_logs;
+use dpdata_media::images::encode_png;
 use dpdata_schemas::atomic::StagedDir;
-use dpdata_schemas::images::encode_png;
-use dpdata_schemas::sample_task::{
-    instruction, language_kind, Demo, Mode, SampleTask, Variant, FPS, IMAGE_SIZE, TASK,
-};
 use dpdata_schemas::{
     Column, DatasetSpec, DatasetWriter, Episode, EpisodeOrigin, FeatureSpec, Provenance,
+};
+use dpdata_tasks::sample_task::{
+    instruction, language_kind, Demo, Mode, SampleTask, Variant, FPS, IMAGE_SIZE, TASK,
 };
 
 /// What `sample-data` writes.
@@ -146,7 +146,7 @@ fn write_lerobot(
                     3,
                 )
             })
-            .collect::<dpdata_schemas::Result<Vec<_>>>()?;
+            .collect::<dpdata_media::Result<Vec<_>>>()?;
         let task = match variant {
             Variant::Language => {
                 let kind = language_kind(index);

@@ -6,9 +6,10 @@ use anyhow::Context;
 use dpdata_train::fusion::{FusionMode, FusionSettings};
 use dpdata_train::objective::Objective;
 use dpdata_train::optim::AdamWConfig;
-use dpdata_train::run::{SamplingDefaults, TrainSettings, VisionSettings};
+use dpdata_train::run::{SamplingDefaults, TrainSettings};
 use dpdata_train::spec::ShapeOverrides;
 use dpdata_train::vision::EncoderKind;
+use dpdata_train::vision::VisionSettings;
 use dpdata_train::{Preset, TrainOptions};
 
 /// `--objective` values.

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use dpdata_schemas::modes::{cluster, spread};
+use dpdata_modes::kmeans::{cluster, spread};
 use dpdata_schemas::Column;
 use dpdata_train::data::ChunkData;
 use dpdata_train::policy::MAX_MODES;

@@ -1,6 +1,5 @@
-//! The crates' one-way dependency rule (ARCHITECTURE.md), read from `cargo metadata`: `schemas`
-//! and `text` depend on no dpdata crate; `ingest`, `augment`, `train` and `viz` only on `schemas`;
-//! only the `dpdata` binary on them.
+//! The crates' layers (ARCHITECTURE.md), read from `cargo metadata`: a crate may depend only on
+//! crates of a lower layer, never on one beside it or above it, and every dpdata crate has a layer.
 
 use std::collections::BTreeMap;
 
@@ -8,27 +7,33 @@ use serde_json::Value;
 
 use crate::common::root;
 
-/// The dpdata crates each dpdata crate may depend on (any kind of dependency).
-fn allowed(package: &str) -> Option<&'static [&'static str]> {
-    match package {
-        "dpdata-schemas" | "dpdata-text" => Some(&[]),
-        "dpdata-ingest" | "dpdata-augment" | "dpdata-train" | "dpdata-viz" => {
-            Some(&["dpdata-schemas"])
-        }
-        "dpdata" => Some(&[
-            "dpdata-schemas",
-            "dpdata-text",
-            "dpdata-ingest",
-            "dpdata-augment",
-            "dpdata-train",
-            "dpdata-viz",
-        ]),
-        _ => None,
-    }
+/// Every dpdata crate and its layer: 0 the foundation (utilities, frames and videos), 1 the
+/// dataset format and the simulated tasks, 2 behaviour modes, 3 the pipeline's stages and the
+/// instruction encoders, 4 the binary.
+const LAYERS: [(&str, u8); 11] = [
+    ("dpdata-core", 0),
+    ("dpdata-media", 0),
+    ("dpdata-schemas", 1),
+    ("dpdata-tasks", 1),
+    ("dpdata-modes", 2),
+    ("dpdata-text", 3),
+    ("dpdata-ingest", 3),
+    ("dpdata-augment", 3),
+    ("dpdata-train", 3),
+    ("dpdata-viz", 3),
+    ("dpdata", 4),
+];
+
+/// The layer of a dpdata crate, if the table names it.
+fn layer(package: &str) -> Option<u8> {
+    LAYERS
+        .iter()
+        .find(|(name, _)| *name == package)
+        .map(|(_, layer)| *layer)
 }
 
 /// Every dependency of a workspace package on a dpdata crate that the rule does not allow, as
-/// `from -> to`; a dpdata package the rule does not know is reported too.
+/// `from (layer) -> to (layer)`; a dpdata package without a layer is reported too.
 fn violations(metadata: &Value) -> Vec<String> {
     let mut edges: BTreeMap<String, Vec<String>> = BTreeMap::new();
     for package in metadata["packages"].as_array().into_iter().flatten() {
@@ -45,21 +50,23 @@ fn violations(metadata: &Value) -> Vec<String> {
     }
     let mut out = Vec::new();
     for (from, targets) in &edges {
-        match allowed(from) {
-            None => out.push(format!("{from}: a crate the dependency rule does not name")),
-            Some(ok) => out.extend(
-                targets
-                    .iter()
-                    .filter(|t| !ok.contains(&t.as_str()))
-                    .map(|t| format!("{from} -> {t}")),
-            ),
+        let Some(at) = layer(from) else {
+            out.push(format!("{from}: a crate without a layer"));
+            continue;
+        };
+        for to in targets {
+            match layer(to) {
+                Some(below) if below < at => {}
+                Some(other) => out.push(format!("{from} ({at}) -> {to} ({other})")),
+                None => out.push(format!("{from} -> {to}: a crate without a layer")),
+            }
         }
     }
     out
 }
 
 #[test]
-fn crates_depend_one_way() {
+fn crates_depend_on_lower_layers_only() {
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
     let output = std::process::Command::new(cargo)
         .args([
@@ -84,14 +91,20 @@ fn crates_depend_one_way() {
         .iter()
         .filter_map(|p| p["name"].as_str())
         .collect();
-    assert_eq!(names.len(), 7, "{names:?}");
+    let mut listed: Vec<&str> = LAYERS.iter().map(|(name, _)| *name).collect();
+    let mut found = names.clone();
+    listed.sort_unstable();
+    found.sort_unstable();
+    assert_eq!(found, listed, "every workspace crate has a layer");
     assert_eq!(violations(&metadata), Vec::<String>::new());
-    // The rule fails when broken: the trainer reading ingest's crate, and schemas reading viz.
+    // The rule fails when broken: the trainer reading ingest's crate (beside it), the format
+    // reading viz (above it) and the tasks reading the format (beside them).
     let mut broken = metadata.clone();
     for package in broken["packages"].as_array_mut().expect("packages") {
         let extra = match package["name"].as_str() {
             Some("dpdata-train") => "dpdata-ingest",
             Some("dpdata-schemas") => "dpdata-viz",
+            Some("dpdata-tasks") => "dpdata-schemas",
             _ => continue,
         };
         package["dependencies"]
@@ -102,8 +115,60 @@ fn crates_depend_one_way() {
     assert_eq!(
         violations(&broken),
         vec![
-            "dpdata-schemas -> dpdata-viz",
-            "dpdata-train -> dpdata-ingest"
+            "dpdata-schemas (1) -> dpdata-viz (3)",
+            "dpdata-tasks (1) -> dpdata-schemas (1)",
+            "dpdata-train (3) -> dpdata-ingest (3)",
         ]
     );
+}
+
+/// `tests/import_circles.py` run on `root`: its exit status and what it printed.
+fn import_circles(root: &std::path::Path) -> (bool, String) {
+    let script = crate::common::root().join("tests/import_circles.py");
+    let output = std::process::Command::new("python3")
+        .arg(script)
+        .arg(root)
+        .output()
+        .expect("run python3 tests/import_circles.py");
+    (
+        output.status.success(),
+        String::from_utf8_lossy(&output.stdout).into_owned(),
+    )
+}
+
+#[test]
+fn no_crate_has_an_import_circle() {
+    let (ok, printed) = import_circles(&root());
+    assert!(ok, "{printed}");
+    assert!(
+        printed.starts_with("no import circle in 11 crates"),
+        "{printed}"
+    );
+    // The script finds a circle when there is one: a crate whose `a` uses `b` through a
+    // re-export and a group, and whose `b` uses `a`, with a test module's use ignored.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let write = |path: &str, text: &str| {
+        let path = dir.path().join(path);
+        std::fs::create_dir_all(path.parent().expect("parent")).expect("mkdir");
+        std::fs::write(path, text).expect("write");
+    };
+    write("Cargo.toml", "[workspace]\nmembers = [\"one\"]\n");
+    write("src/main.rs", "fn main() {}\n");
+    write("one/Cargo.toml", "[package]\nname = \"one\"\n");
+    write(
+        "one/src/lib.rs",
+        "mod a;\nmod b;\nmod c;\npub use b::Thing;\n",
+    );
+    write("one/src/a.rs", "use crate::{c::Other, Thing};\n");
+    write(
+        "one/src/b.rs",
+        "pub struct Thing;\nfn f() { super::a::g() }\n",
+    );
+    write(
+        "one/src/c.rs",
+        "pub struct Other;\n#[cfg(test)]\nmod tests {\n    use crate::a;\n}\n",
+    );
+    let (ok, printed) = import_circles(dir.path());
+    assert!(!ok);
+    assert_eq!(printed, "one: a -> b -> a\n");
 }

@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use dpdata_schemas::images::decode;
+use dpdata_media::images::decode;
 use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::manifest::Manifest;
 use dpdata_schemas::{Column, Episode};

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use dpdata_schemas::images::decode;
+use dpdata_media::images::decode;
 use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::{Column, Episode};
 use serde_json::Value;
@@ -686,7 +686,7 @@ fn image_frames_that_do_not_read_are_found() {
     let fault = |kind: &str, frame| vec![(kind.to_string(), file.to_string(), 0, frame)];
     assert_eq!(found(&cut, true), fault("unreadable_file", 5));
     // Row 7 a whole 32x32 PNG in a 64x64 camera.
-    let small = dpdata_schemas::images::encode_png(&[9u8; 32 * 32 * 3], 32, 32, 3).expect("png");
+    let small = dpdata_media::images::encode_png(&[9u8; 32 * 32 * 3], 32, 32, 3).expect("png");
     let hex: String = small.iter().map(|b| format!("{b:02x}")).collect();
     let resized = dir.path().join("resized");
     copy_tree(&clean, &resized);

@@ -1,9 +1,9 @@
 //! The CLI surface on the sample task: sample-data -> ingest -> inspect, config show/check, usage errors.
 
-use dpdata_schemas::images::decode;
+use dpdata_media::images::decode;
 use dpdata_schemas::lerobot::LeRobotDataset;
-use dpdata_schemas::sample_task::{SampleTask, Variant, DEFAULT_LEFT_SHARE};
 use dpdata_schemas::Column;
+use dpdata_tasks::sample_task::{SampleTask, Variant, DEFAULT_LEFT_SHARE};
 
 use crate::common::{dpdata, dpdata_ok, ingest_json, json, root, tree_bytes};
 

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use dpdata_schemas::rng::Rng;
+use dpdata_core::rng::Rng;
 
 use crate::common::{
     assert_no_staging_folders, dpdata_ok, fixtures, json, python, root, run_python, s, ChildGuard,
@@ -378,9 +378,9 @@ const REQUEST_MUTATIONS: usize = 1500;
 /// camera, To 2), and structurally hostile ones: extreme numbers and shapes, long and deep arrays.
 fn request_seeds() -> Vec<Vec<u8>> {
     use base64::Engine;
-    let scene = dpdata_schemas::sample_task::SampleTask::vision_scene(3);
+    let scene = dpdata_tasks::sample_task::SampleTask::vision_scene(3);
     let pixels = scene.render([0.5, 0.12]);
-    let png = dpdata_schemas::images::encode_png(&pixels, 64, 64, 3).expect("png");
+    let png = dpdata_media::images::encode_png(&pixels, 64, 64, 3).expect("png");
     let b64 = |bytes: &[u8]| base64::engine::general_purpose::STANDARD.encode(bytes);
     let step = |image: serde_json::Value| serde_json::json!({ "observation.state": [0.5, 0.12], "observation.image": image });
     let png_step = step(serde_json::json!({ "png": b64(&png) }));
@@ -388,7 +388,7 @@ fn request_seeds() -> Vec<Vec<u8>> {
     let huge =
         step(serde_json::json!({ "shape": [4294967296u64, 4294967296u64, 3], "bytes": "AAAA" }));
     let big_png =
-        dpdata_schemas::images::encode_png(&vec![0u8; 640 * 480 * 3], 640, 480, 3).expect("png");
+        dpdata_media::images::encode_png(&vec![0u8; 640 * 480 * 3], 640, 480, 3).expect("png");
     let wide = step(serde_json::json!({ "png": b64(&big_png) }));
     let mut seeds: Vec<String> = [
         serde_json::json!({ "id": 1, "seed": 5, "observation": [png_step.clone(), png_step.clone()] }),

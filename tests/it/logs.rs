@@ -3,9 +3,9 @@
 
 use std::path::Path;
 
-use dpdata_schemas::images::decode;
+use dpdata_media::images::decode;
 use dpdata_schemas::lerobot::LeRobotDataset;
-use dpdata_schemas::sample_task::SampleTask;
+use dpdata_tasks::sample_task::SampleTask;
 use serde_json::Value;
 
 use crate::common::{

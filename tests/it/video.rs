@@ -6,7 +6,7 @@
 
 use sha2::{Digest, Sha256};
 
-use dpdata_schemas::images::decode;
+use dpdata_media::images::decode;
 use dpdata_schemas::lerobot::LeRobotDataset;
 
 use crate::common::{

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use base64::Engine;
-use dpdata_schemas::sample_task::{SampleTask, Variant, DEFAULT_LEFT_SHARE};
+use dpdata_tasks::sample_task::{SampleTask, Variant, DEFAULT_LEFT_SHARE};
 use dpdata_train::data::ChunkData;
 use dpdata_train::vision::{batch_frames, Augmentation, CameraFrames, FrameAugment};
 
@@ -303,7 +303,7 @@ fn image_runs_train_resume_sample_serve_and_evaluate_occluded() {
     // ... and served: frames as base64 PNG or raw bytes with their shape.
     let scene = SampleTask::vision_scene(11);
     let pixels = scene.render([0.5, 0.12]);
-    let png = dpdata_schemas::images::encode_png(&pixels, 64, 64, 3).expect("png");
+    let png = dpdata_media::images::encode_png(&pixels, 64, 64, 3).expect("png");
     let b64 = |bytes: &[u8]| base64::engine::general_purpose::STANDARD.encode(bytes);
     let step = |image: serde_json::Value| serde_json::json!({ "observation.state": [0.5, 0.12], "observation.image": image });
     let requests = [

@@ -51,7 +51,7 @@ fn zarr_values_chunks_and_determinism() {
                     ("action", Column::Vector(v)) => got_action.extend_from_slice(v),
                     ("observation.image", Column::Image(frames)) => {
                         for png in frames {
-                            let frame = dpdata_schemas::images::decode(png, "test")?;
+                            let frame = dpdata_media::images::decode(png, "test")?;
                             got_pixels.extend(frame.pixels.iter().map(|p| f32::from(*p)));
                         }
                     }

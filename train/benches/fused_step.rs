@@ -6,7 +6,7 @@
 //!
 //! `cargo bench --workspace --bench fused_step -- --preset small --fusion cross --steps 10`
 
-use dpdata_schemas::rng::Rng;
+use dpdata_core::rng::Rng;
 use dpdata_train::fusion::{FusedInput, FusedNet, FusionMode, FusionSettings, TextRows, TextShape};
 use dpdata_train::objective::Objective;
 use dpdata_train::optim::{AdamW, AdamWConfig};

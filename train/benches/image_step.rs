@@ -8,7 +8,7 @@
 
 use std::time::Instant;
 
-use dpdata_schemas::rng::Rng;
+use dpdata_core::rng::Rng;
 use dpdata_train::objective::Objective;
 use dpdata_train::optim::{AdamW, AdamWConfig};
 use dpdata_train::policy::{denoise, Inference};

@@ -6,7 +6,7 @@
 
 use std::time::Instant;
 
-use dpdata_schemas::rng::Rng;
+use dpdata_core::rng::Rng;
 use dpdata_train::net::{NetInput, Network};
 use dpdata_train::objective::Objective;
 use dpdata_train::optim::{AdamW, AdamWConfig};

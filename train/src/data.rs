@@ -3,8 +3,8 @@
 
 use std::path::Path;
 
+use dpdata_core::rng::Rng;
 use dpdata_schemas::chunk::table::{read_chunk_rows, ChunksFile};
-use dpdata_schemas::rng::Rng;
 
 use crate::error::{Error, Result};
 

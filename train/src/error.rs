@@ -204,3 +204,10 @@ impl Error {
 
 /// The trainer's result type.
 pub type Result<T> = std::result::Result<T, Error>;
+
+impl From<dpdata_media::Error> for Error {
+    /// A frame's or video's error, as the dataset format says it.
+    fn from(error: dpdata_media::Error) -> Self {
+        Error::Schema(error.into())
+    }
+}

@@ -1,8 +1,8 @@
 //! dpdata train: a compact Diffusion Policy trainer (CPU). ConditionalUnet1D with FiLM, defined once
 //! (`spec`: shape, presets, the layer tree with every parameter's name, shape and init, the flat
 //! layout), on plain buffers with a hand-written backward pass (`net`, over the gemm or OpenBLAS
-//! products in `kernels`); the same network as a candle graph that the hand-written gradients are
-//! checked against (`unet`, `layers`, `fused`, `mish`: in tests and with the `reference` feature
+//! products in `backend`, where every `unsafe` lives); the same network as a candle graph that the
+//! hand-written gradients are checked against (`reference`: in tests and with the `reference` feature
 //! only, never in the shipped binary);
 //! the DDPM schedule with DDPM/DDIM sampling (`schedule`), DDPM and CIDM
 //! objectives (`objective`), the network bound to fixed weights for sampling (`infer`), AdamW +
@@ -17,22 +17,12 @@
 //! How the crates depend on each other and where each kind of change goes: `ARCHITECTURE.md` at
 //! the repository root.
 
-mod blas;
-#[cfg(any(test, feature = "reference"))]
-mod cpu;
+mod backend;
 pub mod data;
 mod error;
-#[cfg(any(test, feature = "reference"))]
-mod fused;
 pub mod fusion;
-mod heap;
 pub mod infer;
 pub mod instruction;
-mod kernels;
-#[cfg(any(test, feature = "reference"))]
-pub mod layers;
-#[cfg(any(test, feature = "reference"))]
-mod mish;
 mod model;
 pub mod net;
 pub mod objective;
@@ -42,27 +32,26 @@ pub mod policy;
 pub mod protocol;
 #[cfg(feature = "pusht")]
 pub mod pusht_env;
+#[cfg(any(test, feature = "reference"))]
+pub mod reference;
 pub mod rollout;
 pub mod run;
 pub mod schedule;
 mod shards;
-mod simd;
 pub mod spec;
 pub mod trainer;
-#[cfg(any(test, feature = "reference"))]
-pub mod unet;
 pub mod vision;
 pub mod weights;
 
+pub use backend::heap::Allocator;
 pub use error::{Error, Result};
-pub use heap::Allocator;
 
 pub use infer::InferenceUnet;
 pub use policy::{Inference, Policy};
+#[cfg(any(test, feature = "reference"))]
+pub use reference::CandleUnet;
 pub use spec::{Preset, UnetConfig};
 pub use trainer::{train, TrainOptions, TrainSummary};
-#[cfg(any(test, feature = "reference"))]
-pub use unet::Unet;
 
 /// The process-wide settings the trainer wants, made once from `main` before any thread starts (they
 /// change the environment, which is sound only while one thread runs): OpenBLAS's environment (one
@@ -70,6 +59,6 @@ pub use unet::Unet;
 ///
 /// Without it everything still works: OpenBLAS with its own kernel choice.
 pub fn prepare_process() {
-    blas::set_environment();
-    blas::Blas::get();
+    backend::blas::set_environment();
+    backend::blas::Blas::get();
 }

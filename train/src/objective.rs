@@ -1,7 +1,7 @@
 //! What the network learns: DDPM noise prediction, or CIDM's time-invariant clipped denoising field
 //! with central sampling and the radial L1 loss.
 
-use dpdata_schemas::rng::Rng;
+use dpdata_core::rng::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};

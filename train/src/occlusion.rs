@@ -5,7 +5,7 @@
 
 use std::fmt;
 
-use dpdata_schemas::rng::Rng;
+use dpdata_core::rng::Rng;
 
 use crate::error::{Error, Result};
 

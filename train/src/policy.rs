@@ -3,9 +3,9 @@
 
 use std::path::Path;
 
+use dpdata_core::rng::Rng;
+use dpdata_modes::kmeans::{cluster, spread, Modes};
 use dpdata_schemas::chunk::build::absolute_actions;
-use dpdata_schemas::modes::{cluster, spread, Modes};
-use dpdata_schemas::rng::Rng;
 
 use crate::data::ChunkData;
 use crate::error::{Error, Result};
@@ -13,8 +13,9 @@ use crate::fusion::{FusedNet, TextRows};
 use crate::infer::InferenceUnet;
 use crate::instruction::{Embed, TextSettings};
 use crate::objective::{normal, Objective};
-use crate::run::{self, CameraInput, RunFile};
+use crate::run::{self, RunFile};
 use crate::schedule::{NoiseSchedule, Sampler};
+use crate::vision::CameraInput;
 use crate::vision::{CameraFrames, FrameAugment, ImageConditionedNet};
 
 /// How to draw samples.

@@ -15,12 +15,12 @@
 use std::io::BufRead;
 
 use base64::Engine;
+use dpdata_media::images;
 use dpdata_schemas::chunk::ObsPart;
-use dpdata_schemas::images;
 use serde_json::{json, Value};
 
 use crate::policy::{stack_frames, Policy};
-use crate::run::CameraInput;
+use crate::vision::CameraInput;
 
 /// The longest request line (16 MiB).
 pub const MAX_REQUEST_BYTES: usize = 16 << 20;

@@ -6,7 +6,7 @@
 //! An episode's score is its largest `clip(coverage / 0.95, 0, 1)` (diffusion_policy's max reward);
 //! it succeeds when the coverage passes 0.95, where gym-pusht ends the episode.
 
-use dpdata_schemas::pusht::{self, OBS_DIM};
+use dpdata_tasks::pusht::{self, OBS_DIM};
 use pyo3::prelude::*;
 use serde::Serialize;
 

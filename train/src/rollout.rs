@@ -2,8 +2,8 @@
 //! last To agent positions (and, for an image run, the last To frames the simulator renders, maybe
 //! occluded) and the first Ta actions of each sampled chunk are executed.
 
-use dpdata_schemas::rng::Rng;
-use dpdata_schemas::sample_task::{SampleTask, Variant, IMAGE_SIZE};
+use dpdata_core::rng::Rng;
+use dpdata_tasks::sample_task::{SampleTask, Variant, IMAGE_SIZE};
 use serde::Serialize;
 
 use crate::error::{Error, Result};

@@ -18,7 +18,7 @@ use crate::objective::Objective;
 use crate::optim::{AdamW, AdamWConfig};
 use crate::spec::{ParamLayout, ParamSpec};
 use crate::spec::{Preset, ShapeOverrides, UnetConfig};
-use crate::vision::{EncoderConfig, EncoderKind, ImageConditionedNet};
+use crate::vision::{CameraInput, EncoderConfig, ImageConditionedNet, VisionSettings};
 use crate::weights::Weights;
 
 /// The format tag of `run.json`.
@@ -55,46 +55,6 @@ pub struct TrainSettings {
     /// side by side).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fusion: Option<FusionSettings>,
-}
-
-/// How an image-conditioned run sees its cameras (`dpdata train --encoder`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct VisionSettings {
-    /// The backbone of every camera's encoder.
-    pub encoder: EncoderKind,
-    /// The image features observed, in condition order (empty: every image feature of the chunks).
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub cameras: Vec<String>,
-    /// `[height, width]` the frames are cropped to: a random crop in training, the centre crop
-    /// when sampling (none: 7/8 of each side, diffusion_policy's 84 of 96).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub crop: Option<[usize; 2]>,
-    /// Online augmentations of the training frames, in order (`erase:p=0.5,scale=0.02-0.33`,
-    /// `jitter:brightness=0.2`; see [`crate::vision::Augmentation::parse`]).
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub augment: Vec<String>,
-}
-
-impl VisionSettings {
-    /// The crop for frames of `height x width`: the asked one, else 7/8 of each side.
-    pub fn crop_for(&self, height: usize, width: usize) -> [usize; 2] {
-        self.crop
-            .unwrap_or([(height * 7).div_ceil(8), (width * 7).div_ceil(8)])
-    }
-}
-
-/// One camera of an image-conditioned run: the dataset's image feature, its frames' size and the
-/// encoder that reads its (cropped) frames.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CameraInput {
-    /// The image feature.
-    pub name: String,
-    /// `[height, width, channels]` of the dataset's frames (before cropping).
-    pub frame: [usize; 3],
-    /// The encoder.
-    pub encoder: EncoderConfig,
 }
 
 impl TrainSettings {

@@ -105,7 +105,7 @@ pub(crate) fn backward(
 
 #[cfg(test)]
 mod tests {
-    use dpdata_schemas::rng::Rng;
+    use dpdata_core::rng::Rng;
 
     use super::*;
     use crate::net::tests::{on_threads, relative_l2};

@@ -6,7 +6,7 @@ use std::io::IsTerminal;
 use std::path::Path;
 use std::time::Instant;
 
-use dpdata_schemas::rng::Rng;
+use dpdata_core::rng::Rng;
 
 use crate::data::{batch_rows, ChunkData, Split};
 use crate::error::{Error, Result};

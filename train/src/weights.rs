@@ -4,7 +4,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use candle_core::{DType, Device, Tensor, Var};
-use dpdata_schemas::rng::Rng;
+use dpdata_core::rng::Rng;
 
 use crate::error::{Error, Result};
 use crate::spec::{Init, ParamLayout, ParamSpec};

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use candle_core::{Device, Tensor};
 use dpdata_train::net::{NetInput, Network};
 use dpdata_train::weights::Weights;
-use dpdata_train::{InferenceUnet, Preset, Unet};
+use dpdata_train::{CandleUnet, InferenceUnet, Preset};
 
 fn goldens() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/goldens")
@@ -181,7 +181,7 @@ fn hand_written_gradients_match_pytorch() {
 fn candle_graph_gradients_match_pytorch() {
     let (config, weights, io) = golden_case();
     let (bound, vars) = weights.to_vars().expect("vars");
-    let unet = Unet::new(&config, &bound).expect("unet");
+    let unet = CandleUnet::new(&config, &bound).expect("unet");
     let timesteps = values(&io["timestep"]);
     let out = unet
         .forward(&io["sample"], &timesteps, &io["global_cond"])
@@ -273,6 +273,6 @@ fn cross_attention_gradients_match_pytorch() {
     assert!(error < 1e-4, "condition gradient: relative L2 {error}");
     // The candle graph has no cross-attention, and says so.
     let (bound, _) = weights.to_vars().expect("vars");
-    let refused = Unet::new(&config, &bound).expect_err("no cross-attention in candle");
+    let refused = CandleUnet::new(&config, &bound).expect_err("no cross-attention in candle");
     assert!(refused.to_string().contains("cross-attention"), "{refused}");
 }

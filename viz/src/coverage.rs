@@ -1,8 +1,8 @@
 //! `viz coverage`: every episode's path in one view colored by its mode (k-means over the paths
 //! resampled to a fixed length), a density image of the path dims, and a text summary.
 
-use dpdata_schemas::episode_modes::{shares_of, EpisodeModes, MODES_PARQUET};
-use dpdata_schemas::modes::{cluster, resample, Modes};
+use dpdata_modes::episodes::{shares_of, EpisodeModes, MODES_PARQUET};
+use dpdata_modes::kmeans::{cluster, resample, Modes};
 use rerun::blueprint::{
     BarChartView, ContainerLike, Horizontal, Spatial2DView, Spatial3DView, TextDocumentView,
     Vertical,

@@ -2,7 +2,7 @@
 //! (or, for a run that follows instructions, by the instruction each was sampled under), over the
 //! demo's own actions, with the per-step spread as series on the `frame` timeline.
 
-use dpdata_schemas::modes::Modes;
+use dpdata_modes::kmeans::Modes;
 use rerun::blueprint::{
     ContainerLike, Horizontal, Spatial2DView, Spatial3DView, Tabs, TextDocumentView,
     TimeSeriesView, Vertical,

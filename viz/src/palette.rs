@@ -1,4 +1,4 @@
-//! Colors: one per mode (largest mode first, as `schemas::modes` orders them) and a heat map.
+//! Colors: one per mode (largest mode first, as `dpdata_modes::kmeans` orders them) and a heat map.
 
 /// Mode colors (the matplotlib `tab10` palette): mode 0 blue, 1 orange, 2 green, 3 red, ...
 pub const MODE_COLORS: [[u8; 3]; 10] = [

@@ -1,12 +1,12 @@
 //! `kind = "erase"`: `copies` new episodes per selected episode, each camera frame randomly erased
 //! with its own seed (episode, copy, frame, camera). Vectors and task text are kept.
 
-use dpdata_schemas::images::{decode, encode_png};
-use dpdata_schemas::rng::Rng;
+use dpdata_core::rng::Rng;
+use dpdata_media::images::{decode, encode_png};
 use dpdata_schemas::{Column, DatasetSpec, Episode, FeatureShape};
 use serde_json::json;
 
-pub use dpdata_schemas::random_erasing::{EraseBox, EraseValue, RandomErasing, RandomFill};
+pub use dpdata_core::random_erasing::{EraseBox, EraseValue, RandomErasing, RandomFill};
 
 use crate::augmentor::{seed_of, Augmentor, Derived, Measures};
 use crate::config::EraseConfig;

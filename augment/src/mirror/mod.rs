@@ -9,7 +9,7 @@ pub mod rigid;
 
 use std::collections::BTreeMap;
 
-use dpdata_schemas::images::{decode, encode_png};
+use dpdata_media::images::{decode, encode_png};
 use dpdata_schemas::{Column, DatasetSpec, Episode, FeatureShape};
 use serde_json::json;
 

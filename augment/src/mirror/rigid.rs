@@ -8,7 +8,7 @@
 //! pose is `theta' = 2 phi - theta - 2 axis`, `p' = M(o) - c + R(theta') c`. With `c = 0` the position
 //! is mirrored as a point.
 
-use dpdata_schemas::planar::{self, rotate, Pose};
+use dpdata_core::planar::{self, rotate, Pose};
 
 use super::geometry::Reflection;
 

@@ -4,10 +4,10 @@
 //! 0.02 rad of the pose its own last frame records. The dataset must be laid out as
 //! `presets/pusht.toml` lays Push-T out: 9 keypoints then the agent in `observation.state`.
 
+use dpdata_core::python;
 use dpdata_schemas::config::ChunkConfig;
-use dpdata_schemas::pusht::{self, GYM_PUSHT};
-use dpdata_schemas::python;
 use dpdata_schemas::{DatasetSpec, Episode};
+use dpdata_tasks::pusht::{self, GYM_PUSHT};
 use pyo3::prelude::*;
 use serde_json::json;
 

@@ -3,8 +3,8 @@
 //! frames pass (a mirror's frames pass on the other side from its parent's).
 
 use dpdata_schemas::config::ChunkConfig;
-use dpdata_schemas::sample_task::{Mode, SampleTask};
 use dpdata_schemas::{DatasetSpec, Episode};
+use dpdata_tasks::sample_task::{Mode, SampleTask};
 use serde_json::json;
 
 use super::{replay_dims, rows, Validator, Verdict};

@@ -14,8 +14,8 @@ use std::path::{Path, PathBuf};
 use pyo3::prelude::*;
 use pyo3::pybacked::PyBackedBytes;
 
-pub use dpdata_schemas::python::interpreter;
-use dpdata_schemas::python::{self, Package};
+pub use dpdata_core::python::interpreter;
+use dpdata_core::python::{self, Package};
 
 /// The pinned rosbags the bridge is tested with.
 pub const ROSBAGS: Package = Package {

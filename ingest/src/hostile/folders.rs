@@ -142,7 +142,7 @@ fn build_lerobot() -> Result<Template, String> {
             let frame = |k: usize, d: usize| (e * 100 + k * 10 + d) as f32 * 0.01;
             let png = |k: usize| {
                 let pixels: Vec<u8> = (0..48).map(|i| (i * 5 + k * 17 + e * 31) as u8).collect();
-                dpdata_schemas::images::encode_png(&pixels, 4, 4, 3)
+                dpdata_media::images::encode_png(&pixels, 4, 4, 3)
             };
             Ok(Episode {
                 task: format!("task {e}"),

@@ -12,7 +12,7 @@ pub use folders::{
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use dpdata_schemas::rng::Rng;
+use dpdata_core::rng::Rng;
 
 use crate::message::definition::{Dialect, Registry};
 use crate::message::path::FieldPath;
@@ -44,7 +44,7 @@ pub fn mcap(data: &[u8]) -> Result<Outcome, String> {
             outcome.read += 1;
             let codec = codecs
                 .entry(channel.id)
-                .or_insert_with(|| Codec::of(channel).ok());
+                .or_insert_with(|| channel.codec().ok());
             if let Some(codec) = codec {
                 outcome.decoded += u64::from(codec.decode_json(message.data).is_ok());
             }
@@ -152,7 +152,7 @@ pub fn bag_batch(data: &[u8]) -> Result<Outcome, String> {
         })),
         metadata: BTreeMap::new(),
     };
-    let codec = Codec::of(&channel).map_err(|e| e.to_string())?;
+    let codec = channel.codec().map_err(|e| e.to_string())?;
     let mut outcome = Outcome::default();
     while let Some((length, rest)) = messages.split_first_chunk::<4>() {
         let length = (u32::from_le_bytes(*length) as usize).min(rest.len());

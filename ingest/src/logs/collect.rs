@@ -139,7 +139,7 @@ fn build_feed(
     if vectors.is_empty() && image_slots.is_empty() && !marker {
         return Ok(None);
     }
-    let codec = Codec::of(channel);
+    let codec = channel.codec();
     if vectors.is_empty() && image_slots.is_empty() {
         // A marker topic only needs its times.
         return Ok(Some(Feed {

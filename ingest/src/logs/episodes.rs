@@ -4,19 +4,19 @@
 
 use std::ops::Range;
 
+use dpdata_media::images::encode_png;
 use dpdata_schemas::config::{Config, EpisodeSplit, GridPhase, OnStale, SyncMethod};
-use dpdata_schemas::images::encode_png;
 use dpdata_schemas::{Column, FeatureSpec};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::collect::{Collected, ImageSeries};
-use super::error::FeatureError;
 use super::plan::{FeatureSource, LogFeature, LogPlan, VectorSource};
 use super::sync::{
     grid, least_stale_phase, median, period_ns, reference_ticks, sample, sample_indices, Series,
     MAX_FRAMES,
 };
+use crate::error::FeatureError;
 
 /// How far one feature source's samples were from the frames that used them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -3,7 +3,6 @@
 
 pub mod collect;
 pub mod episodes;
-mod error;
 pub mod plan;
 pub mod source;
 pub mod sync;
@@ -13,11 +12,11 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+pub use crate::error::FeatureError;
 use crate::source::mcap::{McapChannel, RawMessage};
 use crate::{Error, Result};
 pub use collect::{collect, Collected, TopicCounts};
 pub use episodes::{build, feature_specs, LogEpisode, SyncReport};
-pub use error::FeatureError;
 pub use plan::LogPlan;
 
 /// What ingest saw of one log file.
@@ -29,6 +28,17 @@ pub struct LogReport {
     pub topics: BTreeMap<String, TopicCounts>,
     /// Synchronization: windows, ticks, stale ticks, staleness per source.
     pub sync: SyncReport,
+}
+
+/// What cutting one log into episodes saw, besides the episodes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogOutcome {
+    /// Things skipped or worth knowing.
+    pub warnings: Vec<String>,
+    /// Whether the log ended early: what was complete was read.
+    pub truncated: bool,
+    /// Per topic counts and synchronization.
+    pub log: LogReport,
 }
 
 /// The MCAP files in a folder, in name order (a split bag or a folder of episodes); `None` if it holds

@@ -8,9 +8,10 @@ use dpdata_schemas::config::Config;
 use dpdata_schemas::lerobot::PreparedEpisode;
 use dpdata_schemas::{DatasetSpec, Episode, EpisodeOrigin, FeatureSpec};
 
-use super::{build, collect, feature_specs, Collected, FeatureError, LogPlan, LogReport};
+use super::{
+    build, collect, feature_specs, Collected, FeatureError, LogOutcome, LogPlan, LogReport,
+};
 use crate::kind::SourceKind;
-use crate::report::InputReport;
 use crate::{Error, Result};
 
 /// Log files read and cut into episodes in parallel, this many at a time.
@@ -79,14 +80,14 @@ impl LogSource {
     }
 
     /// Cuts the log into episodes of `spec` (input `index` in their origins), validated and with
-    /// their stats, and reports what happened; `collected` is the log already read, if it was.
+    /// their stats, and says what happened; `collected` is the log already read, if it was.
     pub fn episodes(
         &self,
         index: usize,
         config: &Config,
         spec: &DatasetSpec,
         collected: Option<Collected>,
-    ) -> Result<(Vec<PreparedEpisode>, InputReport)> {
+    ) -> Result<(Vec<PreparedEpisode>, LogOutcome)> {
         let collected = match collected {
             Some(c) => c,
             None => self.read(config)?,
@@ -130,19 +131,15 @@ impl LogSource {
                 warnings.push(format!("{}: {n} messages skipped: {reason}", counts.topic));
             }
         }
-        let report = InputReport {
-            path: self.path.display().to_string(),
-            kind: self.kind,
-            episodes: episodes.len(),
-            frames: episodes.iter().map(|e| e.episode().length).sum(),
+        let outcome = LogOutcome {
             warnings,
             truncated: collected.truncated.is_some(),
-            log: Some(LogReport {
+            log: LogReport {
                 reader: collected.reader,
                 topics: collected.topics,
                 sync,
-            }),
+            },
         };
-        Ok((episodes, report))
+        Ok((episodes, outcome))
     }
 }

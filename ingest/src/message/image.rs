@@ -2,7 +2,7 @@
 //! `sensor_msgs/CompressedImage` (jpeg, png), kept as payloads until a frame is chosen, then decoded to
 //! RGB at the configured size.
 
-use dpdata_schemas::images::decode;
+use dpdata_media::images::decode;
 use image::imageops::FilterType;
 use image::RgbImage;
 
@@ -227,7 +227,7 @@ fn expand(pixels: &[u8], channels: usize, bgr: bool) -> Result<Vec<u8>, MessageE
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dpdata_schemas::images::encode_png;
+    use dpdata_media::images::encode_png;
 
     #[test]
     fn only_rgb8_pngs_of_the_target_size_pass_as_they_are() {

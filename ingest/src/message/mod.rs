@@ -91,15 +91,6 @@ impl Codec {
         Ok(Codec::Ros { registry, format })
     }
 
-    /// The codec for an MCAP channel (or a bag connection shown as one), or why it has none.
-    pub fn of(channel: &crate::source::mcap::McapChannel) -> Result<Codec, MessageError> {
-        let schema = channel
-            .schema
-            .as_ref()
-            .map(|s| (s.name.as_str(), s.encoding.as_str(), s.data.as_slice()));
-        Codec::for_channel(&channel.message_encoding, schema)
-    }
-
     /// Decodes one whole message as JSON (field names and values), for `dpdata cat`.
     pub fn decode_json(&self, data: &[u8]) -> Result<serde_json::Value, MessageError> {
         match self {

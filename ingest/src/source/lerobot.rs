@@ -97,7 +97,7 @@ impl ArraySource for LeRobotSource {
             .collect()
     }
 
-    fn select(&mut self, selection: &crate::EpisodeSelection) -> Result<()> {
+    fn select(&mut self, selection: &super::EpisodeSelection) -> Result<()> {
         self.dataset
             .episodes
             .retain(|e| !selection.leave_out.contains(&e.index));

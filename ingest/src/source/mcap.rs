@@ -17,10 +17,9 @@ use mcap::sans_io::{
 
 use super::mcap_lengths::Damage;
 use super::{mcap_chunk, mcap_lengths};
+use crate::kind::MCAP_MAGIC as MAGIC;
+use crate::message::{Codec, MessageError};
 use crate::{Error, Result};
-
-/// The magic bytes an MCAP file starts with.
-pub const MAGIC: &[u8] = b"\x89MCAP0\r\n";
 
 /// A schema as the file declares it.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -48,6 +47,18 @@ pub struct McapChannel {
     pub schema: Option<Arc<McapSchema>>,
     /// Channel metadata.
     pub metadata: BTreeMap<String, String>,
+}
+
+impl McapChannel {
+    /// The codec of the channel's messages (a bag connection shown as a channel too), or why it
+    /// has none.
+    pub fn codec(&self) -> std::result::Result<Codec, MessageError> {
+        let schema = self
+            .schema
+            .as_ref()
+            .map(|s| (s.name.as_str(), s.encoding.as_str(), s.data.as_slice()));
+        Codec::for_channel(&self.message_encoding, schema)
+    }
 }
 
 /// One message record, borrowed from the reader's buffer.
@@ -108,15 +119,6 @@ pub struct McapScan {
     pub declared_counts: Option<BTreeMap<u16, u64>>,
 }
 
-/// Whether `path` starts with the MCAP magic.
-pub fn is_mcap(path: &Path) -> bool {
-    let mut head = [0u8; 8];
-    File::open(path)
-        .and_then(|mut f| f.read_exact(&mut head))
-        .is_ok()
-        && head == MAGIC
-}
-
 /// How much larger than the file a record may be once decompressed: zstd and lz4 reach a few
 /// hundred on images and point clouds; a length beyond this is damage, refused before it is allocated.
 const DECOMPRESSION_RATIO_LIMIT: u64 = 1024;
@@ -142,7 +144,7 @@ struct Opened {
 /// Opens `path`, checking it is an MCAP file.
 fn open(path: &Path) -> Result<Opened> {
     let file = File::open(path).map_err(|e| Error::input(path, format!("cannot open: {e}")))?;
-    if !is_mcap(path) {
+    if !crate::kind::is_mcap(path) {
         return Err(Error::input(
             path,
             "not an MCAP file (it does not start with the MCAP magic bytes)",

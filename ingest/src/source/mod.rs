@@ -36,6 +36,22 @@ pub struct RawEpisode {
 /// Builds a dataset episode from a raw one (the mapping, then the checks against the spec).
 pub type BuildEpisode<'a> = dyn Fn(RawEpisode) -> Result<Episode> + Sync + 'a;
 
+/// Which source episodes of a dataset input are read, and how far: all of them whole by default.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct EpisodeSelection {
+    /// Source episodes left out, by index.
+    pub leave_out: std::collections::BTreeSet<usize>,
+    /// Source episodes read only up to a frame, index to the frames kept (their verified prefix).
+    pub prefixes: std::collections::BTreeMap<usize, usize>,
+}
+
+impl EpisodeSelection {
+    /// Every episode, whole.
+    pub fn is_all(&self) -> bool {
+        self.leave_out.is_empty() && self.prefixes.is_empty()
+    }
+}
+
 /// An input read as named arrays: what it holds, and its episodes in order.
 pub trait ArraySource: Send + Sync {
     /// The arrays a mapping selects from.
@@ -53,7 +69,7 @@ pub trait ArraySource: Send + Sync {
     /// Reads only the episodes `selection` keeps, as if the input held no others, each up to its
     /// prefix where it has one (`dpdata check --repair` drops or cuts the damaged ones); an error
     /// for a source that cannot.
-    fn select(&mut self, selection: &crate::EpisodeSelection) -> Result<()>;
+    fn select(&mut self, selection: &EpisodeSelection) -> Result<()>;
     /// Every episode with frames among `range` (all when `None`; source episode indices), its
     /// `needed` arrays read, built by `build` in parallel batches and handed to `sink` in order
     /// (input `index` goes into each origin); returns what was left out (empty episodes over the

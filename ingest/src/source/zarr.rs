@@ -376,7 +376,7 @@ impl ArraySource for ZarrSource {
         self.episode_ends.len()
     }
 
-    fn select(&mut self, _selection: &crate::EpisodeSelection) -> Result<()> {
+    fn select(&mut self, _selection: &super::EpisodeSelection) -> Result<()> {
         Err(Error::input(
             &self.path,
             "a zarr input cannot select episodes (only a LeRobot dataset can be repaired)",

@@ -92,7 +92,7 @@ mod tests {
     }
 
     fn values(n: usize, seed: u64) -> Vec<f64> {
-        let mut rng = crate::rng::Rng::new(seed);
+        let mut rng = dpdata_core::rng::Rng::new(seed);
         (0..n)
             .map(|_| f64::from(rng.uniform_f32() * 500.0 - 100.0))
             .collect()

@@ -13,9 +13,9 @@ use crate::arrow_util::{
     to_f32_values, to_f64_values, to_i64_values,
 };
 use crate::episode::{Column, DatasetSpec, Episode, EpisodeOrigin, FeatureShape, FeatureSpec};
-use crate::images::{decode, encode_png, is_png};
-use crate::video::{frames_at, VideoCursor, DEFAULT_TOLERANCE_S};
 use crate::{confine, Error, Result};
+use dpdata_media::images::{decode, encode_png, is_png};
+use dpdata_media::video::{frames_at, VideoCursor, DEFAULT_TOLERANCE_S};
 use parquet::arrow::arrow_reader::ArrowReaderMetadata;
 
 /// One episode as the dataset's metadata lists it.
@@ -372,7 +372,7 @@ impl LeRobotDataset {
             &context,
         )?
         .iter()
-        .map(|pixels| encode_png(pixels, width, height, 3))
+        .map(|pixels| Ok(encode_png(pixels, width, height, 3)?))
         .collect()
     }
 
@@ -412,7 +412,12 @@ impl LeRobotDataset {
                     Ok(data)
                 } else {
                     let frame = decode(&data, &format!("{}: `{name}` row {row}", path.display()))?;
-                    encode_png(&frame.pixels, frame.width, frame.height, frame.channels)
+                    Ok(encode_png(
+                        &frame.pixels,
+                        frame.width,
+                        frame.height,
+                        frame.channels,
+                    )?)
                 }
             })
             .collect()

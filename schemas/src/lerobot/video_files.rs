@@ -10,8 +10,8 @@ use serde_json::{json, Value};
 
 use super::info::{expand_template, next_file_location};
 use crate::episode::{Column, DatasetSpec, Episode, FeatureShape};
-use crate::video::{probe, StreamEncoder, VideoSettings};
 use crate::{Error, Result};
+use dpdata_media::video::{probe, StreamEncoder, VideoSettings};
 
 /// LeRobot v3.0's video path template.
 pub const VIDEO_PATH_V3: &str =

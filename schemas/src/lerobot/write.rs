@@ -26,10 +26,10 @@ use crate::arrow_util::{
     RowGroupWriter,
 };
 use crate::episode::{Column, DatasetSpec, Episode, EpisodeOrigin, FeatureShape};
-use crate::images::channel_stats;
+use crate::image_stats::channel_stats;
 use crate::stats::{VectorStats, QUANTILES, SUMMARY_KEYS};
-use crate::video::VideoSettings;
 use crate::{Error, Result};
+use dpdata_media::video::VideoSettings;
 
 /// Statistics of one feature (or default column) over some frames.
 #[derive(Debug, Clone, PartialEq)]

@@ -6,7 +6,6 @@ mod report;
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use dpdata_ingest::message::Codec;
 use dpdata_ingest::source::mcap;
 use dpdata_ingest::source::zarr::ZarrSource;
 use dpdata_ingest::SourceKind;
@@ -169,10 +168,10 @@ fn describe_videos(dataset: &LeRobotDataset) -> anyhow::Result<Vec<VideoReport>>
                 exists: segment.file.is_file(),
             });
         }
-        let probed: Vec<(&Path, dpdata_schemas::video::VideoInfo)> = files
+        let probed: Vec<(&Path, dpdata_media::video::VideoInfo)> = files
             .iter()
             .filter(|f| f.is_file())
-            .map(|f| Ok((*f, dpdata_schemas::video::probe(f)?)))
+            .map(|f| Ok((*f, dpdata_media::video::probe(f)?)))
             .collect::<anyhow::Result<_>>()?;
         let Some((_, first)) = probed.first() else {
             anyhow::bail!(
@@ -212,7 +211,7 @@ fn describe_mcap(path: &Path) -> anyhow::Result<McapReport> {
         .map(|c| {
             let t = topics.get(&c.id).cloned().unwrap_or_default();
             let span = seconds(t.last_ns.saturating_sub(t.first_ns));
-            let codec = Codec::of(c);
+            let codec = c.codec();
             ChannelRow {
                 topic: c.topic.clone(),
                 channel_id: Some(c.id),
@@ -276,7 +275,7 @@ fn describe_bag(path: &Path, kind: SourceKind) -> anyhow::Result<BagReport> {
         .channels
         .values()
         .map(|c| {
-            let codec = Codec::of(c);
+            let codec = c.codec();
             ChannelRow {
                 topic: c.topic.clone(),
                 channel_id: None,

@@ -1,7 +1,7 @@
 //! The fusion's backward pass against central differences of its forward pass.
 
 use super::*;
-use dpdata_schemas::rng::Rng;
+use dpdata_core::rng::Rng;
 
 fn uniform(rng: &mut Rng, n: usize) -> Vec<f32> {
     (0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect()

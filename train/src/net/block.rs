@@ -2,8 +2,11 @@
 //! in a row).
 
 use super::dense::Dense;
+use crate::backend::activation::Mish;
+use crate::backend::bias::add_into;
+use crate::backend::group_norm::{GroupNorm, GroupStats};
+use crate::backend::im2col::Windows;
 use crate::error::Result;
-use crate::kernels::{add_into, GroupNorm, GroupStats, Mish, Windows};
 use crate::spec::{ConvBlockSpec, ConvSpec, ParamLayout, Slot};
 
 /// A "same"-padded convolution, stride 1 or 2: im2col (tap-major), then one product with the

@@ -1,7 +1,8 @@
 //! The Linear layer with torch's `(outputs, inputs)` weight.
 
+use crate::backend::bias::{add_bias, add_bias_grad};
+use crate::backend::matmul::{matmul, product, Mat};
 use crate::error::Result;
-use crate::kernels::{add_bias, add_bias_grad, matmul, product, Mat};
 use crate::spec::{LinearSpec, ParamLayout, ParamSpec, Slot};
 
 /// A Linear layer with torch's `(outputs, inputs)` weight.

@@ -3,8 +3,8 @@
 use super::block::Conv;
 use super::residual::{CondGrads, Pass, Residual, ResidualTape};
 use super::upsample::{Upsample, UpsampleTape};
+use crate::backend::bias::add_into;
 use crate::error::Result;
-use crate::kernels::add_into;
 use crate::spec::{LevelSpec, ParamLayout, ResampleSpec};
 
 /// A level's two residual blocks and what follows them.

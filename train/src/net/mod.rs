@@ -1,4 +1,4 @@
-//! The U-Net (ConditionalUnet1D, defined in [`crate::spec`]; the candle graph `unet` is the same
+//! The U-Net (ConditionalUnet1D, defined in [`crate::spec`]; the candle graph `reference::unet` is the same
 //! network) on plain `f32` buffers, with a hand-written backward pass: what training and sampling
 //! run, one file per layer (`dense`, `block`, `residual`, `upsample`, `level`; `cross`, `attention`
 //! and `layer_norm` for `--fusion cross`, the last two shared with the fusion). The parameters are
@@ -7,10 +7,10 @@
 //!
 //! The forward pass keeps what the backward pass needs (a [`Tape`]); the backward pass returns the
 //! gradient of every parameter in the same flat layout. Checked against PyTorch's autograd
-//! (`tests/unet_parity.rs`) and against candle's graph (`unet.rs`) in `net/tests.rs`.
+//! (`tests/unet_parity.rs`) and against candle's graph (`reference/unet.rs`) in `net/tests.rs`.
 
+use crate::backend::activation::{mish, mish_grad};
 use crate::error::{Error, Result};
-use crate::kernels::{mish, mish_grad};
 use crate::spec::{step_embedding_values, LevelSpec, ParamLayout, UnetConfig};
 
 pub(crate) mod attention;

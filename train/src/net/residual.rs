@@ -6,9 +6,9 @@ use rayon::prelude::*;
 use super::block::{Block, BlockTape, Conv};
 use super::cross::{CrossAttention, CrossTape, Extent};
 use super::dense::Dense;
+use crate::backend::bias::add_into;
+use crate::backend::samples_per_task;
 use crate::error::Result;
-use crate::kernels::add_into;
-use crate::kernels::samples_per_task;
 use crate::spec::{ParamLayout, ResidualSpec};
 
 /// ConditionalResidualBlock1D: `block1(scale * block0(x) + bias) + residual(x)`, FiLM terms from

@@ -2,11 +2,11 @@
 //! determinism.
 
 use candle_core::{Device, Tensor};
-use dpdata_schemas::rng::Rng;
+use dpdata_core::rng::Rng;
 
 use super::*;
+use crate::reference::CandleUnet;
 use crate::spec::{Preset, ShapeOverrides};
-use crate::unet::Unet;
 use crate::weights::Weights;
 
 /// Random weights (GroupNorm affines jittered away from 1 and 0) and inputs for `n` samples.
@@ -99,7 +99,7 @@ fn assert_gradients_match_the_candle_graph(config: UnetConfig) {
         .expect("backward");
 
     let (bound, vars) = weights.to_vars().expect("vars");
-    let unet = Unet::new(&config, &bound).expect("unet");
+    let unet = CandleUnet::new(&config, &bound).expect("unet");
     let cond_var = candle_core::Var::from_tensor(
         &Tensor::from_slice(&cond, (3, 40), &Device::Cpu).expect("c"),
     )
@@ -174,11 +174,11 @@ fn results_do_not_depend_on_the_thread_count() {
     // (batch * 16) x (c * kernel) by (c * kernel) x c.
     let c = config.down_dims[0];
     assert!(
-        batch > crate::kernels::samples_per_task(16 * c),
+        batch > crate::backend::samples_per_task(16 * c),
         "the first level's per-sample loops fit one task"
     );
     assert!(
-        batch * 16 * c * config.kernel_size * c >= 2 * crate::kernels::PART_WORK,
+        batch * 16 * c * config.kernel_size * c >= 2 * crate::backend::matmul::PART_WORK,
         "the first level's products are not cut"
     );
     let network = Network::new(&config).expect("network");

@@ -1,8 +1,10 @@
 //! diffusion_policy's Upsample1d as its polyphase rewrite.
 
+use crate::backend::bias::add_into;
+use crate::backend::bias::{add_bias, add_bias_grad};
+use crate::backend::im2col::Windows;
+use crate::backend::matmul::{product, Mat};
 use crate::error::Result;
-use crate::kernels::add_into;
-use crate::kernels::{add_bias, add_bias_grad, product, Mat, Windows};
 use crate::spec::{ParamLayout, Slot, UpsampleSpec};
 
 /// diffusion_policy's Upsample1d, `ConvTranspose1d(C, C, 4, 2, 1)` (weight kept as `(C_in, 4, C_out)`), as its polyphase rewrite:

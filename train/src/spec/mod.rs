@@ -3,7 +3,7 @@
 //! initialisation ([`UnetSpec`], [`UnetConfig::param_specs`] generated from it; `tree`), the flat
 //! layout the fast network trains on ([`ParamLayout`], with [`pack`]/[`unpack`] to and from
 //! torch's layout; `layout`) and the step embedding. The fast network (`net`) and the candle
-//! reference graph (`unet`, tests and the `reference` feature only) walk the tree for their
+//! reference graph (`reference::unet`, tests and the `reference` feature only) walk the tree for their
 //! parameters; the checkpoint code (`weights`, `run`) reads the list and the layout.
 
 mod config;

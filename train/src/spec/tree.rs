@@ -1,7 +1,7 @@
 //! The U-Net as a typed tree of its layers ([`UnetSpec`], diffusion_policy's ConditionalUnet1D
 //! module by module), each leaf holding its parameters' specs with their torch `state_dict` names:
 //! the one place those names are made. The parameter list ([`UnetConfig::param_specs`]) is
-//! generated from the tree, and the fast network (`net`) and the candle reference graph (`unet`)
+//! generated from the tree, and the fast network (`net`) and the candle reference graph (`reference::unet`)
 //! walk the same tree to find their parameters.
 
 use super::config::UnetConfig;

@@ -1,12 +1,12 @@
 //! Online augmentation of camera frames in the data loader ([`FrameAugment`]): a random crop in
 //! training and the centre crop at evaluation (diffusion_policy's `CropRandomizer`), colour jitter,
-//! and random erasing with the `erase` augmentor's own draw (`dpdata_schemas::random_erasing`), then
+//! and random erasing with the `erase` augmentor's own draw (`dpdata_core::random_erasing`), then
 //! the bytes to [-1, 1] (`v / 255 * 2 - 1`, diffusion_policy's image normalizer). Every draw comes
 //! from [`frame_rng`] of (seed, step, row, camera, observed step), so a run reproduces.
 
-use dpdata_schemas::key_value;
-use dpdata_schemas::random_erasing::RandomErasing;
-use dpdata_schemas::rng::Rng;
+use dpdata_core::key_value;
+use dpdata_core::random_erasing::RandomErasing;
+use dpdata_core::rng::Rng;
 
 use crate::error::{Error, Result};
 

@@ -354,7 +354,7 @@ pub(crate) mod tests {
     use crate::spec::Preset;
     use crate::vision::{EncoderConfig, EncoderKind};
     use crate::weights::Weights;
-    use dpdata_schemas::rng::Rng;
+    use dpdata_core::rng::Rng;
 
     /// The cameras of [`two_camera_net`].
     pub(crate) fn two_cameras() -> Vec<(String, EncoderConfig)> {

@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use dpdata_schemas::images::decode;
+use dpdata_media::images::decode;
 use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::{Column, FeatureShape};
 use rayon::prelude::*;

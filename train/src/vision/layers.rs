@@ -5,12 +5,13 @@
 use rayon::prelude::*;
 
 use super::spec::{ActivationSpec, BasicBlockSpec, Conv2dSpec, ConvNormSpec};
-use super::windows::Windows2d;
+use crate::backend::activation::{Identity, Mish, Relu};
+use crate::backend::bias::{add_bias, add_bias_grad, add_into};
+use crate::backend::group_norm::{GroupNorm, GroupStats};
+use crate::backend::im2col_2d::Windows2d;
+use crate::backend::matmul::{matmul_deep, product, Mat};
+use crate::backend::samples_per_task;
 use crate::error::Result;
-use crate::kernels::{
-    add_bias, add_bias_grad, add_into, matmul_deep, product, samples_per_task, GroupNorm,
-    GroupStats, Identity, Mat, Mish, Relu,
-};
 use crate::spec::{ParamLayout, Slot};
 
 /// The size of a batch of feature maps.

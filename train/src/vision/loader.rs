@@ -6,9 +6,9 @@ use std::path::Path;
 
 use super::augment::{Augmentation, FrameAugment};
 use super::frames::{batch_frames, CameraFrames};
+use super::{CameraInput, VisionSettings};
 use crate::data::ChunkData;
 use crate::error::{Error, Result};
-use crate::run::{CameraInput, VisionSettings};
 
 /// The frames and preparations of an image-conditioned run's cameras.
 #[derive(Debug)]

@@ -3,7 +3,7 @@
 //! backbones ([`EncoderKind`]): ResNet-18 with GroupNorm (diffusion_policy's, after robomimic) and a
 //! small three-layer network for CPU training; both end in robomimic's spatial softmax and a
 //! linear layer. Defined once as a typed tree of layers with torch names (`spec`), run on plain
-//! channels-last buffers with a hand-written backward pass (`encoder`, `layers`, `windows`: 2-D
+//! channels-last buffers with a hand-written backward pass (`encoder`, `layers`, over `backend::im2col_2d`: 2-D
 //! im2col and one product per convolution), checked against PyTorch on shared weights
 //! (`tests/encoder_parity.rs`); the encoders and the U-Net as one network over one parameter vector
 //! (`conditioned`); a dataset's camera frames decoded once and a step's batch cut from them
@@ -17,7 +17,6 @@ mod frames;
 mod layers;
 mod loader;
 mod spec;
-mod windows;
 
 pub use augment::{frame_rng, Augmentation, ColorJitter, FrameAugment};
 #[cfg(test)]
@@ -25,7 +24,7 @@ pub(crate) use conditioned::tests as conditioned_tests;
 #[cfg(test)]
 pub(crate) use conditioned::tests::two_camera_net;
 pub use conditioned::{CameraEncoders, EncodersTape, ImageConditionedNet, ImageInput, ImageTape};
-pub use config::{EncoderConfig, EncoderKind};
+pub use config::{CameraInput, EncoderConfig, EncoderKind, VisionSettings};
 pub use encoder::{Encoder, EncoderTape};
 pub use frames::{batch_frames, CameraFrames};
 pub(crate) use loader::CameraLoader;

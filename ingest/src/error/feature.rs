@@ -64,5 +64,5 @@ pub enum FeatureError {
     },
     /// Encoding a frame as PNG failed.
     #[error(transparent)]
-    Png(#[from] dpdata_schemas::Error),
+    Png(#[from] dpdata_media::Error),
 }

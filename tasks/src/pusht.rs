@@ -1,16 +1,16 @@
 //! Push-T (diffusion_policy's task, gym-pusht's simulator) as dpdata lays it out (`presets/pusht.toml`):
 //! `observation.state` holds diffusion_policy's 9 block keypoints (dims 0-17) and the agent (18, 19).
 
-use crate::planar::{self, Pose};
+use dpdata_core::planar::{self, Pose};
 
-/// The one bridge to gym-pusht (`schemas/python/pusht.py`): the exact restore of a recorded
+/// The one bridge to gym-pusht (`tasks/python/pusht.py`): the exact restore of a recorded
 /// state, the replay of episodes (`dpdata augment --validate pusht`) and the batch of environments
 /// `dpdata eval --env pusht` steps.
 pub const BRIDGE: &str = include_str!("../python/pusht.py");
 
 /// The pinned gym-pusht.
 #[cfg(feature = "python")]
-pub const GYM_PUSHT: crate::python::Package = crate::python::Package {
+pub const GYM_PUSHT: dpdata_core::python::Package = dpdata_core::python::Package {
     module: "gym_pusht",
     requirement: "gym-pusht==0.1.8",
 };
@@ -19,7 +19,7 @@ pub const GYM_PUSHT: crate::python::Package = crate::python::Package {
 /// says how to install it, or what Python raised.
 #[cfg(feature = "python")]
 pub fn bridge(py: pyo3::Python<'_>) -> Result<pyo3::Bound<'_, pyo3::types::PyModule>, String> {
-    crate::python::ready(py, GYM_PUSHT)?;
+    dpdata_core::python::ready(py, GYM_PUSHT)?;
     let code = std::ffi::CString::new(BRIDGE).map_err(|e| e.to_string())?;
     pyo3::types::PyModule::from_code(py, &code, c"pusht_bridge.py", c"pusht_bridge")
         .map_err(|e| e.value(py).to_string())

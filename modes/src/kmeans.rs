@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::rng::Rng;
+use dpdata_core::rng::Rng;
 
 /// The smallest mean silhouette that counts as more than one mode.
 pub const MIN_SILHOUETTE: f64 = 0.5;

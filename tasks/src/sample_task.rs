@@ -15,7 +15,7 @@
 //! ([`instruction`]). [`HELD_OUT`] and [`GOAL_HELD_OUT`] hold paraphrases no demonstration uses,
 //! with words and order changed, and [`intent`] says what any instruction of the variant asks.
 
-use crate::rng::Rng;
+use dpdata_core::rng::Rng;
 
 /// Frames per second of the task.
 pub const FPS: u32 = 10;

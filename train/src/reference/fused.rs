@@ -6,7 +6,7 @@
 use candle_core::{CpuStorage, CustomOp1, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
 
-use crate::cpu::contiguous;
+use super::cpu::contiguous;
 
 /// How columns are laid out in an im2col row.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -370,7 +370,7 @@ impl CustomOp3 for GroupNormOp {
 mod tests {
     use super::*;
     use candle_core::{Device, Var};
-    use dpdata_schemas::rng::Rng;
+    use dpdata_core::rng::Rng;
 
     fn random(shape: &[usize], seed: u64) -> Var {
         let mut rng = Rng::new(seed);

@@ -1,6 +1,10 @@
 //! Errors of ingest: the dataset format's, plus input files that cannot be read as their kind.
 
+mod feature;
+
 use std::path::PathBuf;
+
+pub use feature::FeatureError;
 
 /// A `Result` whose error is [`Error`].
 pub type Result<T, E = Error> = std::result::Result<T, E>;
@@ -25,7 +29,7 @@ pub enum Error {
         /// The log file.
         path: PathBuf,
         /// The feature and why.
-        error: crate::logs::FeatureError,
+        error: FeatureError,
     },
     /// The temporary file the input reports are kept in could not be written or read back.
     #[error("the temporary file of the input reports (in {dir}): {0}", dir = std::env::temp_dir().display())]
@@ -39,5 +43,12 @@ impl Error {
             path: path.into(),
             message: message.into(),
         }
+    }
+}
+
+impl From<dpdata_media::Error> for Error {
+    /// A frame's or video's error, as the dataset format says it.
+    fn from(error: dpdata_media::Error) -> Self {
+        Error::Dataset(error.into())
     }
 }

@@ -6,8 +6,8 @@
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Shape, Tensor};
 
-use crate::cpu::contiguous;
-use crate::kernels::{mish, mish_grad};
+use super::cpu::contiguous;
+use crate::backend::activation::{mish, mish_grad};
 use rayon::prelude::*;
 
 /// Elements per parallel task.

@@ -12,13 +12,15 @@ use arrow::array::{Array, AsArray, Float64Array, Int64Array, RecordBatch, String
 use arrow::datatypes::{DataType, Field, Float64Type, Schema};
 use serde::{Deserialize, Serialize};
 
-use crate::arrow_util::{column, read_parquet, to_i64_values, write_row_groups, Dictionary};
-use crate::atomic::replace_file;
-use crate::config::with_suggestion;
-use crate::lerobot::info::write_json_pretty;
-use crate::modes::{centres, cluster, cluster_into, distance, nearest, normalized_entropy};
-use crate::path_spec::{PathSpec, ResolvedPath};
-use crate::{DatasetSpec, Episode, Error, Result};
+use crate::kmeans::{centres, cluster, cluster_into, distance, nearest, normalized_entropy};
+use dpdata_schemas::arrow_util::{
+    column, read_parquet, to_i64_values, write_row_groups, Dictionary,
+};
+use dpdata_schemas::atomic::replace_file;
+use dpdata_schemas::config::with_suggestion;
+use dpdata_schemas::lerobot::info::write_json_pretty;
+use dpdata_schemas::path_spec::{PathSpec, ResolvedPath};
+use dpdata_schemas::{DatasetSpec, Episode, Error, Result};
 
 /// The labels, relative to the dataset root.
 pub const MODES_PARQUET: &str = "dpdata/modes.parquet";
@@ -36,7 +38,7 @@ pub const DEFAULT_MAX_MODES: usize = 4;
 #[serde(rename_all = "snake_case")]
 pub enum ModeCount {
     /// The count in `2..=max` with the best mean silhouette, or one mode when none reaches
-    /// [`crate::modes::MIN_SILHOUETTE`].
+    /// [`crate::kmeans::MIN_SILHOUETTE`].
     Auto {
         /// The largest count tried.
         max: usize,
@@ -246,7 +248,7 @@ impl PathReader {
                 format!("has no frames of `{}`", self.resolved.spec.feature),
             ));
         }
-        Ok(crate::modes::resample(&points, self.resample))
+        Ok(crate::kmeans::resample(&points, self.resample))
     }
 }
 
@@ -530,8 +532,8 @@ impl EpisodeModes {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sample_task::SampleTask;
-    use crate::{Column, EpisodeOrigin, FeatureSpec};
+    use dpdata_schemas::{Column, EpisodeOrigin, FeatureSpec};
+    use dpdata_tasks::sample_task::SampleTask;
 
     fn spec() -> DatasetSpec {
         DatasetSpec::new(10, vec![FeatureSpec::vector("observation.state", 2, None)])
@@ -573,7 +575,7 @@ mod tests {
         let refs: Vec<&Episode> = episodes.iter().collect();
         let truth: Vec<usize> = demos
             .iter()
-            .map(|d| usize::from(d.mode == crate::sample_task::Mode::Right))
+            .map(|d| usize::from(d.mode == dpdata_tasks::sample_task::Mode::Right))
             .collect();
         let path: PathSpec = "observation.state:0,1".parse().expect("path");
         let by_rule = ModeModel::fit(&spec(), &refs, &path, 32, ModeMethod::Rule(sample_rule()))

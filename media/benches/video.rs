@@ -2,14 +2,14 @@
 //! into one mp4 with the default settings: libsvtav1, yuv420p, g 2, crf 30) and prints JSON.
 //! `bench/video.py` runs it beside PyAV on the same file and frames and prints the ratios.
 //!
-//! `cargo bench -p dpdata-schemas --bench video -- FILE WIDTH HEIGHT FPS`
+//! `cargo bench -p dpdata-media --bench video -- FILE WIDTH HEIGHT FPS`
 
 use std::time::Instant;
 
-use dpdata_schemas::images::encode_png;
-use dpdata_schemas::video::{FrameStream, StreamEncoder, VideoSettings};
+use dpdata_media::images::encode_png;
+use dpdata_media::video::{FrameStream, StreamEncoder, VideoSettings};
 
-fn main() -> dpdata_schemas::Result<()> {
+fn main() -> dpdata_media::Result<()> {
     let args: Vec<String> = std::env::args()
         .skip(1)
         .filter(|a| a != "--bench")
@@ -34,7 +34,7 @@ fn main() -> dpdata_schemas::Result<()> {
     let pngs: Vec<Vec<u8>> = frames
         .iter()
         .map(|p| encode_png(p, width, height, 3))
-        .collect::<dpdata_schemas::Result<_>>()?;
+        .collect::<dpdata_media::Result<_>>()?;
     let out = std::env::temp_dir().join(format!("dpdata-video-bench-{}.mp4", std::process::id()));
     let started = Instant::now();
     let mut encoder = StreamEncoder::start(&out, (width, height), fps, &VideoSettings::default())?;

@@ -6,7 +6,7 @@ use std::mem::MaybeUninit;
 
 use rayon::prelude::*;
 
-use crate::kernels::samples_per_task;
+use super::samples_per_task;
 
 /// The windows of a zero-padded 2-D convolution (or pool) over a batch of frames.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -132,11 +132,7 @@ impl Windows2d {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn values(n: usize, seed: u64) -> Vec<f32> {
-        let mut rng = dpdata_schemas::rng::Rng::new(seed);
-        (0..n).map(|_| rng.range(-1.0, 1.0) as f32).collect()
-    }
+    use crate::backend::values;
 
     /// `<gather(x), g> == <x, scatter(g)>`, and a tap reads the pixel it names.
     #[test]

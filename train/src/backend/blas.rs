@@ -1,11 +1,11 @@
 //! OpenBLAS's `cblas_sgemm`, loaded at run time when the machine has it (Debian's
 //! `libopenblas0`): faster than gemm's kernels for the U-Net's products (measured in
-//! `train/NOTES.md`). Without it, [`crate::kernels::matmul`] uses gemm.
+//! `train/NOTES.md`). Without it, [`super::matmul::matmul`] uses gemm.
 //!
 //! OpenBLAS picks its kernels from the CPU model when it loads; a model newer than the library
 //! (Debian 12 ships 0.3.21) falls back to generic kernels, several times slower. So unless `OPENBLAS_CORETYPE` is
 //! set, it is set from the CPU's features before the library is opened. OpenBLAS runs
-//! single-threaded: [`crate::kernels::matmul`] shares a product's parts between rayon's threads, so
+//! single-threaded: [`super::matmul::matmul`] shares a product's parts between rayon's threads, so
 //! the program has one thread pool, not two competing for the cores. `DPDATA_BLAS=gemm` turns
 //! OpenBLAS off.
 

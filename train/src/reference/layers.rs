@@ -5,8 +5,8 @@
 
 use candle_core::Tensor;
 
+use super::fused::{group_norm, ColumnOrder, Im2Col};
 use crate::error::Result;
-use crate::fused::{group_norm, ColumnOrder, Im2Col};
 use crate::spec::{ConvBlockSpec, ConvSpec, LinearSpec, NormSpec, UpsampleSpec};
 use crate::weights::Weights;
 
@@ -162,6 +162,6 @@ impl ConvBlock {
     /// Applies the block to `(B, L, C_in)`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let h = self.norm.forward(&self.conv.forward(x)?)?;
-        Ok(crate::mish::apply(&h)?)
+        Ok(super::mish::apply(&h)?)
     }
 }

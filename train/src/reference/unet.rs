@@ -4,8 +4,8 @@
 
 use candle_core::{Device, Tensor};
 
+use super::layers::{Conv1d, ConvBlock, Linear, Upsample1d};
 use crate::error::Result;
-use crate::layers::{Conv1d, ConvBlock, Linear, Upsample1d};
 use crate::spec::{step_embedding_values, LevelSpec, ResampleSpec, ResidualSpec, UnetConfig};
 use crate::weights::Weights;
 
@@ -79,7 +79,7 @@ impl Level {
 
 /// The network, bound to a set of weights (trainable vars or plain tensors).
 #[derive(Debug, Clone)]
-pub struct Unet {
+pub struct CandleUnet {
     config: UnetConfig,
     step_encoder: [Linear; 2],
     down: Vec<Level>,
@@ -89,10 +89,10 @@ pub struct Unet {
     final_conv: Conv1d,
 }
 
-impl Unet {
+impl CandleUnet {
     /// Binds `config` to `weights` (every parameter of [`UnetConfig::spec`] must be there). The
     /// graph has no cross-attention: a network with a context is the PyTorch goldens' to check.
-    pub fn new(config: &UnetConfig, weights: &Weights) -> Result<Unet> {
+    pub fn new(config: &UnetConfig, weights: &Weights) -> Result<CandleUnet> {
         if config.context.is_some() {
             return Err(crate::error::Error::Setting {
                 name: "U-Net context",
@@ -107,7 +107,7 @@ impl Unet {
                 .map(|level| Level::new(weights, level))
                 .collect()
         };
-        Ok(Unet {
+        Ok(CandleUnet {
             config: config.clone(),
             step_encoder: [
                 Linear::new(weights, &spec.step_encoder[0])?,
@@ -139,9 +139,9 @@ impl Unet {
     ) -> Result<Tensor> {
         let embedding = step_embedding(timesteps, self.config.step_embed_dim, sample.device())?;
         let h = self.step_encoder[0].forward(&embedding)?;
-        let step = self.step_encoder[1].forward(&crate::mish::apply(&h)?)?;
+        let step = self.step_encoder[1].forward(&super::mish::apply(&h)?)?;
         let cond = Tensor::cat(&[&step, global_cond], 1)?;
-        let mish_cond = crate::mish::apply(&cond)?;
+        let mish_cond = super::mish::apply(&cond)?;
         let mut x = sample.clone();
         let mut skips = Vec::with_capacity(self.down.len());
         for level in &self.down {
@@ -184,7 +184,7 @@ mod tests {
     fn forward_keeps_the_sample_shape() {
         let config = Preset::Tiny.config(2, 4);
         let weights = Weights::init(&config.param_specs(), 1).expect("init");
-        let unet = Unet::new(&config, &weights).expect("unet");
+        let unet = CandleUnet::new(&config, &weights).expect("unet");
         let sample = Tensor::zeros((3, 16, 2), candle_core::DType::F32, &Device::Cpu).expect("x");
         let cond = Tensor::ones((3, 4), candle_core::DType::F32, &Device::Cpu).expect("c");
         let out = unet

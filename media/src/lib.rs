@@ -1,0 +1,9 @@
+//! Layer 0 of dpdata: frames and videos, depending on no dpdata crate.
+//! Holds the PNG/JPEG frame codec (`images`) and FFmpeg's decoder and encoder (`video`), with
+//! the one error type both return; the dataset format (`dpdata-schemas`) stores what they read.
+
+mod error;
+pub mod images;
+pub mod video;
+
+pub use error::{Error, Result};
