@@ -7,11 +7,13 @@
 //! `cargo bench --workspace --bench fused_step -- --preset small --fusion cross --steps 10`
 
 use dpdata_core::rng::Rng;
-use dpdata_train::fusion::{FusedInput, FusedNet, FusionMode, FusionSettings, TextRows, TextShape};
-use dpdata_train::objective::Objective;
-use dpdata_train::optim::{AdamW, AdamWConfig};
-use dpdata_train::schedule::NoiseSchedule;
-use dpdata_train::weights::Weights;
+use dpdata_train::nn::fusion::{
+    FusedInput, FusedNet, FusionMode, FusionSettings, TextRows, TextShape,
+};
+use dpdata_train::nn::weights::Weights;
+use dpdata_train::training::objective::Objective;
+use dpdata_train::training::optim::{AdamW, AdamWConfig};
+use dpdata_train::training::schedule::NoiseSchedule;
 use dpdata_train::Preset;
 
 const BATCH: usize = 256;

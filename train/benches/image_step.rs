@@ -9,12 +9,12 @@
 use std::time::Instant;
 
 use dpdata_core::rng::Rng;
-use dpdata_train::objective::Objective;
-use dpdata_train::optim::{AdamW, AdamWConfig};
-use dpdata_train::policy::{denoise, Inference};
-use dpdata_train::schedule::NoiseSchedule;
-use dpdata_train::vision::{EncoderKind, ImageConditionedNet, ImageInput};
-use dpdata_train::weights::Weights;
+use dpdata_train::eval::policy::{denoise, Inference};
+use dpdata_train::nn::vision::{EncoderKind, ImageConditionedNet, ImageInput};
+use dpdata_train::nn::weights::Weights;
+use dpdata_train::training::objective::Objective;
+use dpdata_train::training::optim::{AdamW, AdamWConfig};
+use dpdata_train::training::schedule::NoiseSchedule;
 use dpdata_train::{InferenceUnet, Preset};
 
 const OBS_HORIZON: usize = 2;

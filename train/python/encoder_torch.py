@@ -1,11 +1,11 @@
 """The image encoders of dpdata's image-conditioned policies in PyTorch: the reference side of
-``train/src/vision`` (its gradient-parity goldens, ``make_encoder_goldens.py``, and the image
+``train/src/nn/vision`` (its gradient-parity goldens, ``make_encoder_goldens.py``, and the image
 training-step benchmark).
 
 Written from the description in the shared notes (diffusion_policy's obs encoder: robomimic's
 ``VisualCore`` with a ``ResNet18Conv`` backbone, every BatchNorm replaced by GroupNorm(C/16),
 ``SpatialSoftmax`` with 32 keypoints, a linear layer to 64 features). ``state_dict()`` names are
-dpdata's (``train/src/vision/spec.rs``):
+dpdata's (``train/src/nn/vision/spec.rs``):
 
     backbone.nets.0.weight                   ResNet-18 stem conv (7x7, stride 2, no bias)
     backbone.nets.1.{weight,bias}            its GroupNorm

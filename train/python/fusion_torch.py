@@ -1,4 +1,4 @@
-"""The fusion of a policy's inputs in torch: the module dpdata's hand-written pass (train/src/fusion)
+"""The fusion of a policy's inputs in torch: the module dpdata's hand-written pass (train/src/nn/fusion)
 is checked against, parameter for parameter under the same ``state_dict`` names.
 
 Each input is projected by ``proj.{i}`` (Linear) to one width d; the tokens pass through pre-norm

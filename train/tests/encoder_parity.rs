@@ -7,8 +7,8 @@
 use std::collections::HashMap;
 
 use candle_core::{Device, Tensor};
-use dpdata_train::vision::{Encoder, EncoderConfig, EncoderKind};
-use dpdata_train::weights::Weights;
+use dpdata_train::nn::vision::{Encoder, EncoderConfig, EncoderKind};
+use dpdata_train::nn::weights::Weights;
 
 mod common;
 use common::{golden, relative_l2, values};

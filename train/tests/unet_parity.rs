@@ -8,8 +8,8 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 
 use candle_core::{Device, Tensor};
-use dpdata_train::net::{NetInput, Network};
-use dpdata_train::weights::Weights;
+use dpdata_train::nn::unet::{NetInput, Network};
+use dpdata_train::nn::weights::Weights;
 use dpdata_train::{CandleUnet, InferenceUnet, Preset};
 
 fn goldens() -> PathBuf {
@@ -230,7 +230,7 @@ fn sampling_forward_pass_matches_pytorch() {
 #[test]
 fn cross_attention_gradients_match_pytorch() {
     let mut config = Preset::Tiny.config(2, 8);
-    config.context = Some(dpdata_train::spec::ContextShape {
+    config.context = Some(dpdata_train::nn::spec::ContextShape {
         tokens: 3,
         width: 8,
         heads: 2,

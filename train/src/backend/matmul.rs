@@ -344,7 +344,7 @@ unsafe fn part_product(backend: Backend, c: Out, a: Mat, b: Mat, accumulate: boo
 mod tests {
     use super::*;
     use crate::backend::values;
-    use crate::net::tests::on_threads;
+    use crate::nn::unet::tests::on_threads;
 
     /// The largest absolute difference between computed and exact values.
     fn worst_error(got: &[f32], expected: &[f64]) -> f64 {

@@ -7,8 +7,8 @@ use candle_core::Tensor;
 
 use super::fused::{group_norm, ColumnOrder, Im2Col};
 use crate::error::Result;
-use crate::spec::{ConvBlockSpec, ConvSpec, LinearSpec, NormSpec, UpsampleSpec};
-use crate::weights::Weights;
+use crate::nn::spec::{ConvBlockSpec, ConvSpec, LinearSpec, NormSpec, UpsampleSpec};
+use crate::nn::weights::Weights;
 
 /// A Linear layer: `x W^T + b` on `(B, in)` rows.
 #[derive(Debug, Clone)]

@@ -6,8 +6,8 @@ use candle_core::{Device, Tensor};
 
 use super::layers::{Conv1d, ConvBlock, Linear, Upsample1d};
 use crate::error::Result;
-use crate::spec::{step_embedding_values, LevelSpec, ResampleSpec, ResidualSpec, UnetConfig};
-use crate::weights::Weights;
+use crate::nn::spec::{step_embedding_values, LevelSpec, ResampleSpec, ResidualSpec, UnetConfig};
+use crate::nn::weights::Weights;
 
 /// ConditionalResidualBlock1D with FiLM: `h = scale * block0(x) + bias`, `out = block1(h) + res(x)`.
 #[derive(Debug, Clone)]
@@ -178,7 +178,7 @@ fn step_embedding(timesteps: &[f32], dim: usize, device: &Device) -> Result<Tens
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::spec::Preset;
+    use crate::nn::spec::Preset;
 
     #[test]
     fn forward_keeps_the_sample_shape() {
