@@ -29,7 +29,7 @@ $(VENV)/.installed: requirements-dev.txt
 
 venv: $(VENV)/.installed
 
-# OpenBLAS, which the trainer opens at run time for its matrix products (train/src/blas.rs;
+# OpenBLAS, which the trainer opens at run time for its matrix products (train/src/backend/blas.rs;
 # without it, gemm's slower kernels): Debian's libopenblas0-pthread when it is missing.
 blas:
 	@/sbin/ldconfig -p | grep -q 'libopenblas\.so\.0' || apt-get install -y --no-install-recommends libopenblas0-pthread \

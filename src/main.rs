@@ -65,7 +65,7 @@ fn main() -> ExitCode {
             return Exit::Usage.into();
         }
     };
-    let json = args.json();
+    let json = args.json_errors();
     match cli::run(args) {
         Ok(()) => Exit::Ok.into(),
         Err(error) => {

@@ -1,12 +1,12 @@
 //! `cargo fuzz run serve_request`: bytes read as `dpdata serve` reads its stdin (lines of at most
 //! 16 MiB), each line parsed as a request to an image run (a 2-value state, one 64x64x3 camera,
-//! To 2; see `dpdata_train::protocol`). The seeds are the smoke run's (`tests/it/hostile.rs`).
+//! To 2; see `dpdata_train::eval::protocol`). The seeds are the smoke run's (`tests/it/hostile.rs`).
 #![no_main]
 
 use dpdata_schemas::chunk::ObsPart;
-use dpdata_train::protocol::{next_line, Inputs, Request};
-use dpdata_train::vision::CameraInput;
-use dpdata_train::vision::EncoderKind;
+use dpdata_train::eval::protocol::{next_line, Inputs, Request};
+use dpdata_train::nn::vision::CameraInput;
+use dpdata_train::nn::vision::EncoderKind;
 
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
     let features = [ObsPart {

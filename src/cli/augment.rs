@@ -28,9 +28,6 @@ pub struct Args {
     /// Replace an existing dataset at --out.
     #[arg(long)]
     pub overwrite: bool,
-    /// Print one JSON object instead of text.
-    #[arg(long)]
-    pub json: bool,
 }
 
 /// `--validate` values.
@@ -52,14 +49,14 @@ impl From<ValidateArg> for ValidatorKind {
 }
 
 /// Runs an augment and prints its report.
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub fn run(args: Args, json: bool) -> anyhow::Result<()> {
     let started = Instant::now();
     let mut request = augment_request(&args.dataset, &args.out, &args.config, args.overwrite)?;
     request.validate = args.validate.map(ValidatorKind::from);
     request.keep_invalid = args.keep_invalid;
     let report = dpdata_augment::augment(&request)?;
     let seconds = started.elapsed().as_secs_f64();
-    if args.json {
+    if json {
         return super::print_json_report(&report, &args.out, seconds);
     }
     print_report(&report);

@@ -4,7 +4,7 @@ use std::sync::Arc;
 
 use clap::Args as ClapArgs;
 use dpdata_text::{cosine, EncoderKind, TextEncoder};
-use dpdata_train::instruction::{Embed, TextSettings, TABLE_ID};
+use dpdata_train::training::instruction::{Embed, TextSettings, TABLE_ID};
 use dpdata_train::Policy;
 
 /// `dpdata embed` arguments.
@@ -17,9 +17,6 @@ pub struct Args {
     /// `make text-encoders`, or found in DPDATA_TEXT_ENCODER.
     #[arg(long, default_value = "minilm")]
     pub text_encoder: String,
-    /// Print one JSON object (the encoder, each instruction's vector and tokens) instead of text.
-    #[arg(long)]
-    pub json: bool,
 }
 
 /// A `dpdata-text` encoder as the trainer and the policy embed instructions with; an instruction
@@ -116,14 +113,14 @@ impl Instructor {
 }
 
 /// Embeds the instructions; prints the encoder and the cosine of every pair, or everything as JSON.
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub fn run(args: Args, json: bool) -> anyhow::Result<()> {
     let encoder = TextEncoder::open(EncoderKind::from_name(&args.text_encoder)?)?;
     let embedded = encoder.embed_all(&args.texts)?;
     for (text, e) in args.texts.iter().zip(&embedded) {
         warn_if_cut(text, e);
     }
     let info = encoder.info();
-    if args.json {
+    if json {
         let items: Vec<_> = args
             .texts
             .iter()

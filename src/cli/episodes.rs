@@ -13,9 +13,6 @@ pub struct EpisodesArgs {
     /// A polars SQL predicate over the columns, e.g. `mode = 1 AND length > 50`.
     #[arg(long = "where", value_name = "PREDICATE")]
     pub predicate: Option<String>,
-    /// Print one JSON object instead of text.
-    #[arg(long)]
-    pub json: bool,
 }
 
 /// Arguments of `dpdata select`.
@@ -32,17 +29,14 @@ pub struct SelectArgs {
     /// Replace an existing dataset at --out.
     #[arg(long)]
     pub overwrite: bool,
-    /// Print one JSON object instead of text.
-    #[arg(long)]
-    pub json: bool,
 }
 
 /// Prints the table (the matching rows).
-pub fn episodes(args: EpisodesArgs) -> anyhow::Result<()> {
+pub fn episodes(args: EpisodesArgs, json: bool) -> anyhow::Result<()> {
     let table = EpisodeTable::open(&args.dataset)?;
     let frame = table.select(args.predicate.as_deref())?;
     let rows = rows_json(&frame)?;
-    if args.json {
+    if json {
         let value = serde_json::json!({
             "ok": true,
             "dataset": args.dataset.display().to_string(),
@@ -91,7 +85,7 @@ pub fn episodes(args: EpisodesArgs) -> anyhow::Result<()> {
 }
 
 /// Writes the matching episodes as a new dataset.
-pub fn select(args: SelectArgs) -> anyhow::Result<()> {
+pub fn select(args: SelectArgs, json: bool) -> anyhow::Result<()> {
     let table = EpisodeTable::open(&args.dataset)?;
     let chosen = table.episodes(Some(&args.predicate))?;
     let why = format!("--where `{}`", args.predicate);
@@ -102,7 +96,7 @@ pub fn select(args: SelectArgs) -> anyhow::Result<()> {
         args.overwrite,
         &why,
     )?;
-    if args.json {
+    if json {
         let value = serde_json::json!({
             "ok": true,
             "out": written.path.display().to_string(),

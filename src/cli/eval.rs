@@ -2,8 +2,8 @@
 
 use std::path::{Path, PathBuf};
 
-use dpdata_train::occlusion::Occlusion;
-use dpdata_train::rollout::{evaluate, Outcome, Scenes};
+use dpdata_train::eval::occlusion::Occlusion;
+use dpdata_train::eval::rollout::{evaluate, Outcome, Scenes};
 use dpdata_train::{Inference, Policy};
 
 use anyhow::Context;
@@ -60,9 +60,6 @@ pub struct Args {
     /// language` each rollout is also judged by the way round its instruction asks for.
     #[arg(long)]
     pub tasks: Option<PathBuf>,
-    /// Print one JSON object instead of text.
-    #[arg(long)]
-    pub json: bool,
 }
 
 /// `--env` values.
@@ -79,11 +76,11 @@ fn parse_occlusion(text: &str) -> Result<Occlusion, String> {
 }
 
 /// Runs `dpdata eval`.
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub fn run(args: Args, json: bool) -> anyhow::Result<()> {
     match (args.env, &args.run, &args.replay) {
-        (EnvArg::Pusht, _, Some(dataset)) => pusht::replay(dataset, &args),
-        (EnvArg::Pusht, Some(run), None) => pusht::run(run, &args),
-        (EnvArg::SampleTask, Some(run), None) => sample_task(run, &args),
+        (EnvArg::Pusht, _, Some(dataset)) => pusht::replay(dataset, &args, json),
+        (EnvArg::Pusht, Some(run), None) => pusht::run(run, &args, json),
+        (EnvArg::SampleTask, Some(run), None) => sample_task(run, &args, json),
         _ => anyhow::bail!("--replay needs --env pusht"),
     }
 }
@@ -135,7 +132,7 @@ fn instructions(policy: &Policy, args: &Args) -> anyhow::Result<Vec<String>> {
     Ok(tasks)
 }
 
-fn sample_task(run: &Path, args: &Args) -> anyhow::Result<()> {
+fn sample_task(run: &Path, args: &Args, json: bool) -> anyhow::Result<()> {
     let (mut policy, inference, seeds) = load(run, args)?;
     let scenes = Scenes {
         variant: args.variant.into(),
@@ -143,7 +140,7 @@ fn sample_task(run: &Path, args: &Args) -> anyhow::Result<()> {
     };
     let tasks = instructions(&policy, args)?;
     if !tasks.is_empty() {
-        return instructed(&mut policy, &tasks, (scenes, seeds, inference), args);
+        return instructed(&mut policy, &tasks, (scenes, seeds, inference), args, json);
     }
     anyhow::ensure!(
         scenes.variant != Variant::Language,
@@ -152,7 +149,7 @@ fn sample_task(run: &Path, args: &Args) -> anyhow::Result<()> {
         run.display()
     );
     let result = evaluate(&policy, scenes, args.episodes, seeds, inference)?;
-    if args.json {
+    if json {
         println!(
             "{}",
             serde_json::json!({ "ok": true, "evaluation": result })
@@ -204,6 +201,7 @@ fn instructed(
     tasks: &[String],
     (scenes, (seed, sample_seed), inference): (Scenes, (u64, u64), Inference),
     args: &Args,
+    json: bool,
 ) -> anyhow::Result<()> {
     let mut instructor = Instructor::for_policy(policy)?;
     let mut rows = Vec::with_capacity(tasks.len());
@@ -245,7 +243,7 @@ fn instructed(
     let judged: Vec<f64> = rows.iter().filter_map(|r| r.followed_rate).collect();
     let followed = (!judged.is_empty()).then(|| judged.iter().sum::<f64>() / judged.len() as f64);
     let success = rows.iter().map(|r| r.success_rate).sum::<f64>() / rows.len() as f64;
-    if args.json {
+    if json {
         let report = serde_json::json!({
             "ok": true,
             "episodes_per_instruction": args.episodes,
@@ -291,7 +289,7 @@ mod pusht {
     use dpdata_schemas::lerobot::LeRobotDataset;
     use dpdata_schemas::Column;
     use dpdata_tasks::pusht::{self, OBS_DIM};
-    use dpdata_train::pusht_env::{self, PushTEvaluation, Replay, Starts, View};
+    use dpdata_train::eval::pusht_env::{self, PushTEvaluation, Replay, Starts, View};
 
     use super::Args;
 
@@ -313,17 +311,17 @@ mod pusht {
     }
 
     /// Rolls a trained run out from seeded resets.
-    pub fn run(run: &Path, args: &Args) -> anyhow::Result<()> {
+    pub fn run(run: &Path, args: &Args, json: bool) -> anyhow::Result<()> {
         let (mut policy, inference, seeds) = super::load(run, args)?;
         super::Instructor::for_policy(&policy)?.follow(&mut policy, args.task.as_deref())?;
         let evaluation =
             pusht_env::evaluate_policy(&policy, args.episodes, seeds, inference, args.occlude)?;
-        print(&evaluation, &run.display().to_string(), args.json);
+        print(&evaluation, &run.display().to_string(), json);
         Ok(())
     }
 
     /// Replays a Push-T dataset's first episodes open loop from their first states.
-    pub fn replay(dataset: &Path, args: &Args) -> anyhow::Result<()> {
+    pub fn replay(dataset: &Path, args: &Args, json: bool) -> anyhow::Result<()> {
         let data = LeRobotDataset::open(dataset)?;
         let state = data
             .spec
@@ -367,7 +365,7 @@ mod pusht {
         print(
             &evaluation,
             &format!("the demos of {}", dataset.display()),
-            args.json,
+            json,
         );
         Ok(())
     }
@@ -380,12 +378,12 @@ mod pusht {
     use super::Args;
 
     /// Without the `pusht` feature there is no gym-pusht.
-    pub fn run(_run: &Path, _args: &Args) -> anyhow::Result<()> {
+    pub fn run(_run: &Path, _args: &Args, _json: bool) -> anyhow::Result<()> {
         anyhow::bail!("this dpdata was built without the `pusht` feature (no embedded Python)")
     }
 
     /// Without the `pusht` feature there is no gym-pusht.
-    pub fn replay(dataset: &Path, args: &Args) -> anyhow::Result<()> {
-        run(dataset, args)
+    pub fn replay(dataset: &Path, args: &Args, json: bool) -> anyhow::Result<()> {
+        run(dataset, args, json)
     }
 }

@@ -35,9 +35,6 @@ pub struct Args {
     /// the N shards gives the dataset one ingest writes.
     #[arg(long)]
     pub shard: Option<ShardArg>,
-    /// Print one JSON object instead of text.
-    #[arg(long)]
-    pub json: bool,
 }
 
 /// Arguments of `dpdata merge`.
@@ -52,9 +49,6 @@ pub struct MergeArgs {
     /// Replace an existing dataset at --out.
     #[arg(long)]
     pub overwrite: bool,
-    /// Print one JSON object instead of text.
-    #[arg(long)]
-    pub json: bool,
 }
 
 /// `--kind` values.
@@ -80,7 +74,7 @@ impl From<KindArg> for SourceKind {
 }
 
 /// Runs an ingest and prints its report.
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub fn run(args: Args, json: bool) -> anyhow::Result<()> {
     let config = crate::requests::ingest_config(args.config.as_deref())?;
     let started = Instant::now();
     let request = IngestRequest {
@@ -94,16 +88,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         selection: Default::default(),
     };
     let report = dpdata_ingest::ingest(&request)?;
-    print_report(
-        &report,
-        &args.out,
-        started.elapsed().as_secs_f64(),
-        args.json,
-    )
+    print_report(&report, &args.out, started.elapsed().as_secs_f64(), json)
 }
 
 /// Runs a merge and prints its report.
-pub fn merge(args: MergeArgs) -> anyhow::Result<()> {
+pub fn merge(args: MergeArgs, json: bool) -> anyhow::Result<()> {
     let started = Instant::now();
     let request = MergeRequest {
         parts: args.datasets,
@@ -111,12 +100,7 @@ pub fn merge(args: MergeArgs) -> anyhow::Result<()> {
         overwrite: args.overwrite,
     };
     let report = dpdata_ingest::merge::merge(&request)?;
-    print_report(
-        &report,
-        &args.out,
-        started.elapsed().as_secs_f64(),
-        args.json,
-    )
+    print_report(&report, &args.out, started.elapsed().as_secs_f64(), json)
 }
 
 /// Prints an ingest's report: per input, what was skipped, and the totals (or one JSON line).

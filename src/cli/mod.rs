@@ -32,6 +32,10 @@ pub struct Cli {
     /// refused; links within a Hugging Face Hub cache's repository folder are always read).
     #[arg(long, global = true)]
     follow_symlinks: bool,
+    /// Print one JSON object instead of text: the command's report, or `{"ok": false, "error"}`
+    /// when it fails (serve, cat, config show and sample-data print what they always do).
+    #[arg(long, global = true)]
+    json: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -48,9 +52,6 @@ enum Command {
         /// List the added, changed and removed inputs and what would be ingested; change nothing.
         #[arg(long)]
         dry_run: bool,
-        /// Print one JSON object instead of text.
-        #[arg(long)]
-        json: bool,
     },
     /// Augment a dpdata dataset: mirrored and randomly erased episodes, optionally validated in a simulator.
     Augment(augment::Args),
@@ -64,18 +65,12 @@ enum Command {
     Inspect {
         /// A dpdata or LeRobot dataset, a zarr buffer or an MCAP file.
         path: PathBuf,
-        /// Print one JSON object instead of text.
-        #[arg(long)]
-        json: bool,
     },
     /// Check a LeRobot dataset (v2.0, v2.1, v3.0): every problem found, each with its file, episode
     /// and frame; exit 1 when any is an error. With --repair, write its largest consistent subset.
     Check {
         /// The dataset root.
         path: PathBuf,
-        /// Print the report as one JSON object instead of text.
-        #[arg(long)]
-        json: bool,
         /// Also decode every frame of every video (once, files in parallel) and find each
         /// episode frame's time within the dataset's tolerance.
         #[arg(long)]
@@ -175,71 +170,45 @@ enum ConfigAction {
         /// input's arrays or first log, and a dataset input's episodes against the window.
         #[arg(long)]
         input: Option<PathBuf>,
-        /// Print one JSON object instead of text.
-        #[arg(long)]
-        json: bool,
     },
 }
 
 impl Cli {
-    /// Whether the command asked for JSON output.
-    pub fn json(&self) -> bool {
-        match &self.command {
-            Command::Ingest(ingest::Args { json, .. })
-            | Command::Merge(ingest::MergeArgs { json, .. })
-            | Command::Rebuild { json, .. }
-            | Command::Inspect { json, .. }
-            | Command::Augment(augment::Args { json, .. })
-            | Command::Modes(modes::Args { json, .. })
-            | Command::Episodes(episodes::EpisodesArgs { json, .. })
-            | Command::Select(episodes::SelectArgs { json, .. })
-            | Command::Train(train::Args { json, .. })
-            | Command::Sample(sample::Args { json, .. })
-            | Command::Eval(eval::Args { json, .. })
-            | Command::Embed(embed::Args { json, .. }) => *json,
-            Command::Config {
-                action: ConfigAction::Check { json, .. },
-            } => *json,
-            Command::Viz { view } => view.json(),
-            _ => false,
-        }
+    /// Whether a failure is said as one JSON object: under `--json`, except for `check`, whose
+    /// report (printed whether or not it fails) is that object.
+    pub fn json_errors(&self) -> bool {
+        self.json && !matches!(self.command, Command::Check { .. })
     }
 }
 
 /// Runs the parsed command.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     dpdata_schemas::confine::set_follow_symlinks(cli.follow_symlinks);
+    let json = cli.json;
     match cli.command {
-        Command::Ingest(args) => ingest::run(args),
-        Command::Merge(args) => ingest::merge(args),
-        Command::Rebuild {
-            pipeline,
-            dry_run,
-            json,
-        } => rebuild(&pipeline, dry_run, json),
-        Command::Augment(args) => augment::run(args),
-        Command::Modes(args) => modes::run(args),
-        Command::Episodes(args) => episodes::episodes(args),
-        Command::Select(args) => episodes::select(args),
-        Command::Inspect { path, json } => inspect::run(&path, json),
+        Command::Ingest(args) => ingest::run(args, json),
+        Command::Merge(args) => ingest::merge(args, json),
+        Command::Rebuild { pipeline, dry_run } => rebuild(&pipeline, dry_run, json),
+        Command::Augment(args) => augment::run(args, json),
+        Command::Modes(args) => modes::run(args, json),
+        Command::Episodes(args) => episodes::episodes(args, json),
+        Command::Select(args) => episodes::select(args, json),
+        Command::Inspect { path } => inspect::run(&path, json),
         Command::Check {
             path,
-            json,
             deep,
             repair: true,
             out: Some(out),
             overwrite,
             keep_prefix,
         } => check::repair(&path, (&out, overwrite), (deep, keep_prefix), json),
-        Command::Check {
-            path, json, deep, ..
-        } => check::run(&path, deep, json),
-        Command::Train(args) => train::run(args),
-        Command::Sample(args) => sample::run(args),
+        Command::Check { path, deep, .. } => check::run(&path, deep, json),
+        Command::Train(args) => train::run(args, json),
+        Command::Sample(args) => sample::run(args, json),
         Command::Serve(args) => serve::run(args),
-        Command::Eval(args) => eval::run(args),
-        Command::Viz { view } => viz::run(view),
-        Command::Embed(args) => embed::run(args),
+        Command::Eval(args) => eval::run(args, json),
+        Command::Viz { view } => viz::run(view, json),
+        Command::Embed(args) => embed::run(args, json),
         Command::Cat {
             path,
             topics,
@@ -249,7 +218,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             action: ConfigAction::Show { file, augment },
         } => config::show(file.as_deref(), augment),
         Command::Config {
-            action: ConfigAction::Check { file, input, json },
+            action: ConfigAction::Check { file, input },
         } => config::check(&file, input.as_deref(), json),
         Command::SampleData {
             out,

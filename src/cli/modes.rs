@@ -31,9 +31,6 @@ pub struct Args {
     /// Seed of the k-means initialization.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Print one JSON object instead of text.
-    #[arg(long)]
-    pub json: bool,
 }
 
 /// Every episode of the dataset at `root`, in order.
@@ -48,7 +45,7 @@ pub fn read_all(root: &Path) -> anyhow::Result<(LeRobotDataset, Vec<Episode>)> {
 }
 
 /// Labels the episodes, writes the modes into the dataset and prints them.
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub fn run(args: Args, json: bool) -> anyhow::Result<()> {
     let (dataset, episodes) = read_all(&args.dataset)?;
     let chunks = match args.dataset.join("dpdata/chunks.json") {
         p if p.is_file() => Some(ChunksFile::read(&p)?),
@@ -75,7 +72,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     std::fs::create_dir_all(args.dataset.join("dpdata"))?;
     modes.write(&args.dataset)?;
     let shares = modes.shares();
-    if args.json {
+    if json {
         let value = serde_json::json!({
             "ok": true,
             "dataset": args.dataset.display().to_string(),

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use dpdata_tasks::sample_task::{Mode, SampleTask};
-use dpdata_train::policy::Sampled;
+use dpdata_train::eval::policy::Sampled;
 use dpdata_train::Policy;
 
 use super::embed::Instructor;
@@ -44,9 +44,6 @@ pub struct Args {
     /// Also say which way around the obstacle each chunk goes (datasets of `dpdata sample-data`).
     #[arg(long)]
     pub sample_task: bool,
-    /// Print one JSON object instead of text.
-    #[arg(long)]
-    pub json: bool,
 }
 
 /// The (first) task of `episode` in the dataset at `dataset`'s `meta/episodes`.
@@ -60,7 +57,7 @@ fn episode_task(dataset: &std::path::Path, episode: i64) -> anyhow::Result<Optio
 }
 
 /// Runs `dpdata sample`.
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub fn run(args: Args, json: bool) -> anyhow::Result<()> {
     anyhow::ensure!(args.n > 0, "--n must be at least 1");
     let (policy, sampled, at, inference) = match (&args.dataset, &args.obs) {
         (Some(dataset), _) => {
@@ -141,7 +138,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let left = sides
         .as_ref()
         .map(|s| s.iter().filter(|m| **m == Mode::Left).count());
-    if args.json {
+    if json {
         let chunks: Vec<Vec<Vec<f64>>> = samples
             .iter()
             .map(|s| s.chunks_exact(d).map(<[f64]>::to_vec).collect())

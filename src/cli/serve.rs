@@ -1,5 +1,5 @@
 //! `dpdata serve`: a JSON-lines policy server on stdin/stdout for any control loop or simulator.
-//! The protocol (requests, replies, the 16 MiB line bound) is `dpdata_train::protocol`'s; a bad
+//! The protocol (requests, replies, the 16 MiB line bound) is `dpdata_train::eval::protocol`'s; a bad
 //! request is answered with an error and the server keeps going.
 //!
 //! A run trained with instructions (`--text-encoder`) follows the request's `"task": "..."`, or
@@ -9,7 +9,7 @@
 use std::io::Write;
 use std::path::PathBuf;
 
-use dpdata_train::protocol::{self, Inputs, Request};
+use dpdata_train::eval::protocol::{self, Inputs, Request};
 use dpdata_train::Policy;
 use serde_json::Value;
 

@@ -3,13 +3,13 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use dpdata_train::fusion::{FusionMode, FusionSettings};
-use dpdata_train::objective::Objective;
-use dpdata_train::optim::AdamWConfig;
-use dpdata_train::run::{SamplingDefaults, TrainSettings};
-use dpdata_train::spec::ShapeOverrides;
-use dpdata_train::vision::EncoderKind;
-use dpdata_train::vision::VisionSettings;
+use dpdata_train::nn::fusion::{FusionMode, FusionSettings};
+use dpdata_train::nn::spec::ShapeOverrides;
+use dpdata_train::nn::vision::EncoderKind;
+use dpdata_train::nn::vision::VisionSettings;
+use dpdata_train::training::objective::Objective;
+use dpdata_train::training::optim::AdamWConfig;
+use dpdata_train::training::run::{SamplingDefaults, TrainSettings};
 use dpdata_train::{Preset, TrainOptions};
 
 /// `--objective` values.
@@ -155,9 +155,6 @@ pub struct Args {
     /// Stop after this step (a checkpoint is written), as an interruption would; --resume continues.
     #[arg(long)]
     pub stop_at: Option<usize>,
-    /// Print one JSON object instead of text.
-    #[arg(long)]
-    pub json: bool,
 }
 
 /// A train config file (`--config`): the flags' settings by name.
@@ -236,7 +233,7 @@ impl TrainFile {
 }
 
 /// Runs `dpdata train`.
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub fn run(args: Args, json: bool) -> anyhow::Result<()> {
     if args.out.exists() && !args.out.join("run.json").is_file() {
         anyhow::bail!(
             "{} exists and is not a run folder (no run.json){}; choose another --out",
@@ -360,7 +357,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let summary = dpdata_train::train(&args.dataset, &args.out, &options)?;
     let last = summary.run.history.last();
-    if args.json {
+    if json {
         let json = serde_json::json!({
             "ok": true,
             "run": args.out.display().to_string(),

@@ -6,16 +6,16 @@ use std::time::Instant;
 
 use dpdata_modes::kmeans::{cluster, spread};
 use dpdata_schemas::Column;
-use dpdata_train::data::ChunkData;
-use dpdata_train::policy::MAX_MODES;
-use dpdata_train::vision::CameraFrames;
+use dpdata_train::eval::policy::MAX_MODES;
+use dpdata_train::training::cameras::CameraFrames;
+use dpdata_train::training::data::ChunkData;
 use dpdata_train::Policy;
 use dpdata_viz::coverage::{log_coverage, CoverageOptions};
 use dpdata_viz::demos::log_demos;
 use dpdata_viz::modes::{log_modes, Instructions, ModesView, SampledObservation};
 use dpdata_viz::{EpisodeSelection, PathSpec, Recording, ResolvedPath, Sink, VizDataset};
 
-use dpdata_train::policy::Sampled;
+use dpdata_train::eval::policy::Sampled;
 
 use super::embed::Instructor;
 
@@ -140,9 +140,6 @@ pub struct ModesArgs {
 pub struct SinkArgs {
     #[command(flatten)]
     target: Target,
-    /// Print one JSON object with what was logged instead of text.
-    #[arg(long)]
-    pub json: bool,
 }
 
 /// Exactly one of --save, --connect, --spawn.
@@ -178,18 +175,6 @@ impl SinkArgs {
             ),
             Sink::Connect(url) => format!("sent to {url}"),
             Sink::Spawn => "sent to the spawned viewer".into(),
-        }
-    }
-}
-
-impl Command {
-    /// Whether the command prints JSON.
-    pub fn json(&self) -> bool {
-        match self {
-            Command::Demos { sink, .. }
-            | Command::Coverage { sink, .. }
-            | Command::Modes { sink, .. }
-            | Command::All { sink, .. } => sink.json,
         }
     }
 }
@@ -432,8 +417,13 @@ fn modes_view(
     Ok((dpdata_viz::modes::layout(&view, &observations), json))
 }
 
-fn report(sink: &SinkArgs, started: Instant, mut json: serde_json::Value, text: &str) {
-    if sink.json {
+fn report(
+    (sink, as_json): (&SinkArgs, bool),
+    started: Instant,
+    mut json: serde_json::Value,
+    text: &str,
+) {
+    if as_json {
         json["ok"] = true.into();
         json["seconds"] = started.elapsed().as_secs_f64().into();
         if let Some(file) = &sink.target.save {
@@ -446,7 +436,7 @@ fn report(sink: &SinkArgs, started: Instant, mut json: serde_json::Value, text: 
 }
 
 /// Runs `dpdata viz`.
-pub fn run(command: Command) -> anyhow::Result<()> {
+pub fn run(command: Command, as_json: bool) -> anyhow::Result<()> {
     let started = Instant::now();
     match command {
         Command::Demos {
@@ -466,7 +456,7 @@ pub fn run(command: Command) -> anyhow::Result<()> {
                 summary.episodes, summary.frames, summary.images
             );
             report(
-                &sink,
+                (&sink, as_json),
                 started,
                 serde_json::json!({ "demos": summary }),
                 &text,
@@ -485,7 +475,7 @@ pub fn run(command: Command) -> anyhow::Result<()> {
             recording.finish(dpdata_viz::coverage::layout(&route))?;
             let text = coverage_text(&summary);
             report(
-                &sink,
+                (&sink, as_json),
                 started,
                 serde_json::json!({ "coverage": summary }),
                 &text,
@@ -505,7 +495,12 @@ pub fn run(command: Command) -> anyhow::Result<()> {
                 "sampled {} observations",
                 json.as_array().map_or(0, Vec::len)
             );
-            report(&sink, started, serde_json::json!({ "modes": json }), &text);
+            report(
+                (&sink, as_json),
+                started,
+                serde_json::json!({ "modes": json }),
+                &text,
+            );
         }
         Command::All {
             dataset,
@@ -544,7 +539,7 @@ pub fn run(command: Command) -> anyhow::Result<()> {
                 demos.frames,
                 coverage_text(&covered)
             );
-            report(&sink, started, json, &text);
+            report((&sink, as_json), started, json, &text);
         }
     }
     Ok(())

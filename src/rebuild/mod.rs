@@ -77,6 +77,40 @@ pub struct RebuildReport {
     pub seconds: f64,
 }
 
+/// How a pipeline's inputs differ from the current build's, by path and content.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+struct Diff {
+    /// Paths not in the current build, in path order.
+    added: Vec<String>,
+    /// Paths in both whose sha256 differs, in path order.
+    changed: Vec<String>,
+    /// Paths of the current build that are gone, in path order.
+    removed: Vec<String>,
+}
+
+impl Diff {
+    /// The difference from the inputs `old` (the current build's) to `new`.
+    fn between(old: &[BuildInput], new: &[BuildInput]) -> Diff {
+        let by_path = |inputs: &[BuildInput]| -> BTreeMap<String, String> {
+            inputs
+                .iter()
+                .map(|i| (i.path.clone(), i.sha256.clone()))
+                .collect()
+        };
+        let (old, new) = (by_path(old), by_path(new));
+        let mut diff = Diff::default();
+        for (path, sha) in &new {
+            match old.get(path) {
+                None => diff.added.push(path.clone()),
+                Some(before) if before != sha => diff.changed.push(path.clone()),
+                Some(_) => {}
+            }
+        }
+        diff.removed = old.into_keys().filter(|p| !new.contains_key(p)).collect();
+        diff
+    }
+}
+
 /// The cache key of input `path` with content `sha256` under the config of hash `config_hash`.
 fn cache_key(path: &str, sha256: &str, config_hash: &str) -> String {
     let mut hasher = Sha256::new();
@@ -155,34 +189,10 @@ pub fn rebuild(path: &Path, dry_run: bool) -> anyhow::Result<RebuildReport> {
         .as_ref()
         .and_then(|id| std::fs::read(root.build_report(id)).ok())
         .and_then(|bytes| serde_json::from_slice(&bytes).ok());
-    let old: BTreeMap<&str, &str> = previous
-        .as_ref()
-        .map(|p| {
-            p.inputs
-                .iter()
-                .map(|i| (i.path.as_str(), i.sha256.as_str()))
-                .collect()
-        })
-        .unwrap_or_default();
-    let new: BTreeMap<&str, &str> = inputs
-        .iter()
-        .map(|i| (i.path.as_str(), i.sha256.as_str()))
-        .collect();
-    let added: Vec<String> = new
-        .keys()
-        .filter(|p| !old.contains_key(*p))
-        .map(|p| p.to_string())
-        .collect();
-    let changed: Vec<String> = new
-        .iter()
-        .filter(|(p, sha)| old.get(*p).is_some_and(|o| o != *sha))
-        .map(|(p, _)| p.to_string())
-        .collect();
-    let removed: Vec<String> = old
-        .keys()
-        .filter(|p| !new.contains_key(*p))
-        .map(|p| p.to_string())
-        .collect();
+    let diff = Diff::between(
+        previous.as_ref().map_or(&[][..], |p| p.inputs.as_slice()),
+        &inputs,
+    );
     let uncached: Vec<&BuildInput> = inputs
         .iter()
         .filter(|i| !root.cache_entry(&i.key).is_dir() && !root.cache_error(&i.key).is_file())
@@ -190,9 +200,9 @@ pub fn rebuild(path: &Path, dry_run: bool) -> anyhow::Result<RebuildReport> {
     let mut report = RebuildReport {
         status: String::new(),
         build: None,
-        added,
-        changed,
-        removed,
+        added: diff.added,
+        changed: diff.changed,
+        removed: diff.removed,
         read,
         ingested: uncached.iter().map(|i| i.path.clone()).collect(),
         cached: inputs.len() - uncached.len(),
@@ -412,4 +422,52 @@ fn prune_cache(root: &Root, inputs: &[BuildInput]) -> anyhow::Result<()> {
         .with_context(|| format!("{}", path.display()))?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn input(path: &str, sha256: &str) -> BuildInput {
+        BuildInput {
+            path: path.into(),
+            sha256: sha256.into(),
+            key: cache_key(path, sha256, "config"),
+        }
+    }
+
+    #[test]
+    fn a_diff_finds_added_changed_and_removed_inputs_in_path_order() {
+        let old = [
+            input("b.mcap", "1"),
+            input("a.mcap", "2"),
+            input("c.mcap", "3"),
+        ];
+        let new = [
+            input("d.mcap", "4"),
+            input("a.mcap", "2"),
+            input("c.mcap", "9"),
+        ];
+        let diff = Diff::between(&old, &new);
+        assert_eq!(diff.added, ["d.mcap"]);
+        assert_eq!(diff.changed, ["c.mcap"]);
+        assert_eq!(diff.removed, ["b.mcap"]);
+        // Nothing differs from itself, and the first build adds everything in path order.
+        assert_eq!(Diff::between(&new, &new), Diff::default());
+        let first = Diff::between(&[], &old);
+        assert_eq!(first.added, ["a.mcap", "b.mcap", "c.mcap"]);
+        assert!(first.changed.is_empty() && first.removed.is_empty());
+    }
+
+    #[test]
+    fn a_cache_key_changes_with_path_content_and_config_only() {
+        let key = cache_key("a.mcap", "sha", "config");
+        assert_eq!(key.len(), 32);
+        assert_eq!(key, cache_key("a.mcap", "sha", "config"));
+        assert_ne!(key, cache_key("b.mcap", "sha", "config"));
+        assert_ne!(key, cache_key("a.mcap", "other", "config"));
+        assert_ne!(key, cache_key("a.mcap", "sha", "other"));
+        // The parts are separated, so moving a character between them is another key.
+        assert_ne!(cache_key("ab", "c", "d"), cache_key("a", "bc", "d"));
+    }
 }

@@ -242,3 +242,48 @@ fn usage_errors_exit_with_2() {
     assert_eq!(help.status.code(), Some(0));
     assert!(String::from_utf8_lossy(&help.stdout).contains("--keep-prefix"));
 }
+
+#[test]
+fn json_is_one_global_flag() {
+    // Before the command or after it, --json gives the same one object: here inspect's failure.
+    let missing = "/definitely/not/here";
+    let before = dpdata(&["--json", "inspect", missing]);
+    let after = dpdata(&["inspect", missing, "--json"]);
+    for out in [&before, &after] {
+        assert_eq!(out.status.code(), Some(1));
+        let reply = json(&String::from_utf8_lossy(&out.stdout));
+        assert_eq!(reply["ok"], serde_json::json!(false));
+        assert!(
+            reply["error"].as_str().is_some_and(|e| e.contains(missing)),
+            "{reply}"
+        );
+    }
+    assert_eq!(before.stdout, after.stdout);
+    // One definition: a command's help lists the flag once, as the global one.
+    let help = String::from_utf8_lossy(&dpdata(&["embed", "--help"]).stdout).into_owned();
+    let flags: Vec<&str> = help
+        .lines()
+        .filter(|l| l.trim_start().starts_with("--json"))
+        .collect();
+    assert_eq!(flags.len(), 1, "{help}");
+    assert!(flags[0].contains("the command's report"), "{help}");
+    // A command with a JSON report gives it under the global flag.
+    let test = "cli::json_is_one_global_flag";
+    if crate::text::encoder(test, dpdata_text::EncoderKind::WordLlama).is_some() {
+        let embedded = dpdata(&[
+            "--json",
+            "embed",
+            "--text-encoder",
+            "wordllama",
+            "left",
+            "right",
+        ]);
+        assert!(embedded.status.success());
+        let reply = json(&String::from_utf8_lossy(&embedded.stdout));
+        assert_eq!(
+            reply["instructions"].as_array().map(Vec::len),
+            Some(2),
+            "{reply}"
+        );
+    }
+}

@@ -351,16 +351,16 @@ fn a_killed_ingest_or_training_leaves_the_previous_version_readable() {
         if !run.exists() {
             return; // Killed before the first checkpoint.
         }
-        let file = dpdata_train::run::RunFile::read(&run)
+        let file = dpdata_train::training::run::RunFile::read(&run)
             .unwrap_or_else(|e| panic!("kill {kill}: run.json is unreadable: {e}"));
-        dpdata_train::run::load_optimizer(&run, &file)
+        dpdata_train::training::run::load_optimizer(&run, &file)
             .unwrap_or_else(|e| panic!("kill {kill}: the checkpoint is unreadable: {e}"));
     });
     // The kills' resumes add up; the next run finishes what is left (or the run is already done).
-    if dpdata_train::run::RunFile::read(&run).map_or(true, |f| f.step < 1000) {
+    if dpdata_train::training::run::RunFile::read(&run).map_or(true, |f| f.step < 1000) {
         dpdata_ok(&train);
     }
-    let file = dpdata_train::run::RunFile::read(&run).expect("run");
+    let file = dpdata_train::training::run::RunFile::read(&run).expect("run");
     assert_eq!(file.step, 1000);
     assert_no_staging_folders(dir.path());
     // A resume that changes the batch size is refused, naming the flag.

@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 
 use base64::Engine;
 use dpdata_tasks::sample_task::{SampleTask, Variant, DEFAULT_LEFT_SHARE};
-use dpdata_train::data::ChunkData;
-use dpdata_train::vision::{batch_frames, Augmentation, CameraFrames, FrameAugment};
+use dpdata_train::training::cameras::{batch_frames, Augmentation, CameraFrames, FrameAugment};
+use dpdata_train::training::data::ChunkData;
 
 use crate::common::{dpdata, dpdata_ok, ingest_json, json, s};
 
@@ -182,9 +182,9 @@ fn image_runs_train_resume_sample_serve_and_evaluate_occluded() {
     );
     // The U-Net's condition is To x (64 features + the 2-value state).
     assert_eq!(file["model"]["global_cond_dim"], 2 * (64 + 2));
-    let tensors = dpdata_train::weights::Weights::load(
+    let tensors = dpdata_train::nn::weights::Weights::load(
         &run.join("ema.safetensors"),
-        &dpdata_train::run::RunFile::read(&run)
+        &dpdata_train::training::run::RunFile::read(&run)
             .and_then(|r| r.param_specs())
             .expect("specs"),
     )
