@@ -5,7 +5,7 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use dpdata_augment::{AugmentConfig, AugmentRequest, EpisodeQuery};
+use dpdata_augment::{AugmentConfig, AugmentRequest, EpisodeQuery, QueryError};
 use dpdata_schemas::Config;
 
 use crate::episode_table::EpisodeTable;
@@ -28,10 +28,10 @@ impl std::fmt::Debug for TableQuery {
 }
 
 impl EpisodeQuery for TableQuery {
-    fn episodes(&self, predicate: &str) -> Result<Vec<usize>, String> {
+    fn episodes(&self, predicate: &str) -> Result<Vec<usize>, QueryError> {
         self.0
             .episodes(Some(predicate))
-            .map_err(|e| format!("{e:#}"))
+            .map_err(|e| QueryError(format!("{e:#}")))
     }
 }
 

@@ -4,6 +4,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use dpdata_core::key_value::OutOfRange;
 use dpdata_core::random_erasing::{EraseValue, RandomErasing};
 use dpdata_schemas::config::with_suggestion;
 use dpdata_schemas::limits::MAX_COPIES;
@@ -389,22 +390,22 @@ fn default_tries() -> usize {
 
 impl PerturbConfig {
     /// Checks the ranges; the error names the key.
-    pub fn check(&self) -> std::result::Result<(), (&'static str, String)> {
+    pub fn check(&self) -> std::result::Result<(), OutOfRange> {
         let [lo, hi] = self.speed;
         if !(lo > 0.0 && lo <= hi && hi.is_finite()) {
-            return Err((
+            return Err(OutOfRange::new(
                 "speed",
                 format!("{:?} must be [low, high] with 0 < low <= high", self.speed),
             ));
         }
         if !(self.jitter >= 0.0 && self.jitter.is_finite()) {
-            return Err((
+            return Err(OutOfRange::new(
                 "jitter",
                 format!("{} must be a finite number >= 0", self.jitter),
             ));
         }
         if !(1..=MAX_COPIES).contains(&self.copies) {
-            return Err((
+            return Err(OutOfRange::new(
                 "copies",
                 format!("{} is outside 1..={MAX_COPIES}", self.copies),
             ));
@@ -415,43 +416,49 @@ impl PerturbConfig {
 
 impl BalanceConfig {
     /// Checks what the types cannot; the error names the key.
-    pub fn check(&self) -> std::result::Result<(), (&'static str, String)> {
+    pub fn check(&self) -> std::result::Result<(), OutOfRange> {
         if let Some(k) = &self.k {
             k.parse::<dpdata_modes::episodes::ModeCount>()
-                .map_err(|e| ("k", e))?;
+                .map_err(|e| OutOfRange::new("k", e))?;
         }
         if let Some(path) = &self.path {
             path.parse::<dpdata_schemas::path_spec::PathSpec>()
-                .map_err(|e| ("path", e))?;
+                .map_err(|e| OutOfRange::new("path", e))?;
         }
         if self.rule.is_some() && self.k.is_some() {
-            return Err(("k", "give `k` (k-means) or `rule`, not both".into()));
+            return Err(OutOfRange::new(
+                "k",
+                "give `k` (k-means) or `rule`, not both",
+            ));
         }
         if !self.target.is_empty() {
             let sum: f64 = self.target.iter().sum();
             if self.target.iter().any(|t| t.is_nan() || *t < 0.0) || (sum - 1.0).abs() > 1e-6 {
-                return Err((
+                return Err(OutOfRange::new(
                     "target",
                     format!("{:?} must be shares >= 0 summing to 1", self.target),
                 ));
             }
         }
         if self.generators.is_empty() {
-            return Err((
+            return Err(OutOfRange::new(
                 "generators",
-                "give at least one of mirror, perturb, duplicate, reweight".into(),
+                "give at least one of mirror, perturb, duplicate, reweight",
             ));
         }
         let mut seen = std::collections::BTreeSet::new();
         for g in &self.generators {
             if !seen.insert(*g as u8) {
-                return Err(("generators", format!("{g:?} is listed twice")));
+                return Err(OutOfRange::new(
+                    "generators",
+                    format!("{g:?} is listed twice"),
+                ));
             }
         }
         if self.generators.contains(&Generator::Mirror) && self.mirror.is_none() {
-            return Err((
+            return Err(OutOfRange::new(
                 "mirror",
-                "the `mirror` generator needs a `mirror` table (the keys of a mirror step)".into(),
+                "the `mirror` generator needs a `mirror` table (the keys of a mirror step)",
             ));
         }
         if self
@@ -459,26 +466,29 @@ impl BalanceConfig {
             .as_ref()
             .is_some_and(|m| m.episodes.is_some() || m.filter.is_some())
         {
-            return Err((
+            return Err(OutOfRange::new(
                 "mirror.episodes",
-                "the balance step chooses the episodes it mirrors".into(),
+                "the balance step chooses the episodes it mirrors",
             ));
         }
         if self.generators.last() != Some(&Generator::Reweight)
             && self.generators.contains(&Generator::Reweight)
         {
-            return Err((
+            return Err(OutOfRange::new(
                 "generators",
-                "`reweight` adds no episodes and comes last".into(),
+                "`reweight` adds no episodes and comes last",
             ));
         }
         if self.tries == 0 {
-            return Err(("tries", "must be at least 1".into()));
+            return Err(OutOfRange::new("tries", "must be at least 1"));
         }
-        self.perturb.check().map_err(|(key, message)| match key {
-            "speed" => ("perturb.speed", message),
-            "jitter" => ("perturb.jitter", message),
-            _ => ("perturb.copies", message),
+        self.perturb.check().map_err(|out| {
+            let key = match out.key {
+                "speed" => "perturb.speed",
+                "jitter" => "perturb.jitter",
+                _ => "perturb.copies",
+            };
+            OutOfRange::new(key, out.message)
         })
     }
 }
@@ -612,7 +622,7 @@ impl AugmentConfig {
                 StepConfig::Erase(erase) => erase
                     .transform()
                     .check()
-                    .map_err(|(key, message)| config_error(format!("steps[{i}].{key}"), message))
+                    .map_err(|out| config_error(format!("steps[{i}].{}", out.key), out.message))
                     .and_then(|()| {
                         if (1..=MAX_COPIES).contains(&erase.copies) {
                             Ok(())
@@ -625,10 +635,10 @@ impl AugmentConfig {
                     })?,
                 StepConfig::Perturb(perturb) => perturb
                     .check()
-                    .map_err(|(key, message)| config_error(format!("steps[{i}].{key}"), message))?,
+                    .map_err(|out| config_error(format!("steps[{i}].{}", out.key), out.message))?,
                 StepConfig::Balance(balance) => {
-                    balance.check().map_err(|(key, message)| {
-                        config_error(format!("steps[{i}].{key}"), message)
+                    balance.check().map_err(|out| {
+                        config_error(format!("steps[{i}].{}", out.key), out.message)
                     })?;
                     if let Some(mirror) = &balance.mirror {
                         mirror.check_words().map_err(|message| {

@@ -24,6 +24,6 @@ pub mod validate;
 pub use augmentor::{Augmentor, Derived};
 pub use config::AugmentConfig;
 pub use error::{Error, Result};
-pub use pipeline::{augment, AugmentRequest, EpisodeQuery};
+pub use pipeline::{augment, AugmentRequest, EpisodeQuery, QueryError};
 pub use report::AugmentReport;
 pub use validate::ValidatorKind;

@@ -69,7 +69,7 @@ impl Perturb {
     ) -> Result<Perturb> {
         config
             .check()
-            .map_err(|(key, message)| step_error(step, key, message))?;
+            .map_err(|out| step_error(step, out.key, out.message))?;
         let points = if config.points.is_empty() {
             default_points(spec, chunks)
         } else {

@@ -47,9 +47,15 @@ pub struct AugmentRequest {
 
 /// Chooses the source dataset's episodes by a predicate (the CLI's polars episode table).
 pub trait EpisodeQuery: Send + Sync + std::fmt::Debug {
-    /// The indices of the episodes matching `predicate`, ascending; the error names the problem.
-    fn episodes(&self, predicate: &str) -> std::result::Result<Vec<usize>, String>;
+    /// The indices of the episodes matching `predicate`, ascending.
+    fn episodes(&self, predicate: &str) -> std::result::Result<Vec<usize>, QueryError>;
 }
+
+/// Why an [`EpisodeQuery`] could not answer a predicate (one that does not parse, or names a
+/// column the episode table does not have): the query engine's own message.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct QueryError(pub String);
 
 /// One compiled step.
 enum Step {
@@ -99,7 +105,9 @@ fn compile(
                     let query = query.ok_or_else(|| {
                         error("`where` needs the episode table: run the step through `dpdata augment`".into())
                     })?;
-                    let chosen = query.episodes(predicate).map_err(error)?;
+                    let chosen = query
+                        .episodes(predicate)
+                        .map_err(|e| error(e.to_string()))?;
                     if chosen.is_empty() {
                         return Err(error(format!("no episode matches `{predicate}`")));
                     }

@@ -2,6 +2,34 @@
 //! the pairs, a number, a `LOW-HIGH` range and a byte. Errors are sentences naming the key; the
 //! caller adds which flag they came from.
 
+/// A setting whose value is out of its range: the key and what is wrong, which the caller places
+/// (`--augment erase:...`, `steps[2].scale`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct OutOfRange {
+    /// The key, as the setting spells it (`p`, `scale`).
+    pub key: &'static str,
+    /// What is wrong with its value.
+    pub message: String,
+}
+
+impl OutOfRange {
+    /// The value of `key` is out of range: `message` says how.
+    pub fn new(key: &'static str, message: impl Into<String>) -> OutOfRange {
+        OutOfRange {
+            key,
+            message: message.into(),
+        }
+    }
+}
+
+impl std::fmt::Display for OutOfRange {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "`{}`: {}", self.key, self.message)
+    }
+}
+
+impl std::error::Error for OutOfRange {}
+
 /// A setting's `KEY=VALUE` pairs, in order.
 pub type Pairs<'a> = Vec<(&'a str, &'a str)>;
 

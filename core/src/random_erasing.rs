@@ -6,7 +6,7 @@
 //! `erase` augmentor (dpdata-augment) and, per sample, the trainer's online augmentation
 //! (dpdata-train), so both erase alike.
 
-use crate::key_value;
+use crate::key_value::{self, OutOfRange};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -117,20 +117,23 @@ impl RandomErasing {
     }
 
     /// Checks the ranges; an error gives the key and what is wrong.
-    pub fn check(&self) -> Result<(), (&'static str, String)> {
+    pub fn check(&self) -> Result<(), OutOfRange> {
         if !(0.0..=1.0).contains(&self.p) {
-            return Err(("p", format!("{} is not a probability in [0, 1]", self.p)));
+            return Err(OutOfRange::new(
+                "p",
+                format!("{} is not a probability in [0, 1]", self.p),
+            ));
         }
         let [s0, s1] = self.scale;
         if !(s0 > 0.0 && s0 <= s1 && s1 <= 1.0) {
-            return Err((
+            return Err(OutOfRange::new(
                 "scale",
                 format!("[{s0}, {s1}] must satisfy 0 < low <= high <= 1"),
             ));
         }
         let [r0, r1] = self.ratio;
         if !(r0 > 0.0 && r0 <= r1 && r1.is_finite()) {
-            return Err((
+            return Err(OutOfRange::new(
                 "ratio",
                 format!("[{r0}, {r1}] must satisfy 0 < low <= high"),
             ));

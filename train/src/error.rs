@@ -161,9 +161,29 @@ pub enum Error {
         /// Why, naming the fix where known.
         reason: String,
     },
-    /// gym-pusht (embedded Python) could not be loaded or raised an error.
+    /// gym-pusht (embedded Python) could not be loaded, raised an error or gave a bad frame.
     #[error("gym-pusht failed: {0}")]
-    Simulator(String),
+    Simulator(SimulatorError),
+}
+
+/// What went wrong in gym-pusht, run through the embedded Python.
+#[derive(Debug, thiserror::Error)]
+pub enum SimulatorError {
+    /// The bridge could not be loaded: gym-pusht is missing (the message says how to install
+    /// it), or Python raised while loading it.
+    #[error("{0}")]
+    Unavailable(String),
+    /// Python raised while resetting, stepping or rendering.
+    #[error("{0}")]
+    Raised(String),
+    /// A rendered frame of another size than the camera's.
+    #[error("gym-pusht rendered {bytes} bytes, not a {side}x{side} RGB frame")]
+    Frame {
+        /// The bytes it rendered.
+        bytes: usize,
+        /// The camera's side, in pixels.
+        side: usize,
+    },
 }
 
 impl Error {

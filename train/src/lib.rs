@@ -19,7 +19,7 @@ pub mod reference;
 pub mod training;
 
 pub use backend::heap::Allocator;
-pub use error::{Error, Result};
+pub use error::{Error, Result, SimulatorError};
 
 pub use eval::policy::{Inference, Policy};
 pub use nn::infer::InferenceUnet;

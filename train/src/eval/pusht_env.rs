@@ -10,7 +10,7 @@ use dpdata_tasks::pusht::{self, OBS_DIM};
 use pyo3::prelude::*;
 use serde::Serialize;
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, SimulatorError};
 use crate::eval::occlusion::{Occluder, Occlusion};
 use crate::eval::policy::{Inference, Policy};
 use crate::eval::rollout::MAX_STEPS;
@@ -216,7 +216,7 @@ fn observation(view: View, state: &[f64]) -> Vec<f64> {
 }
 
 fn python_error(py: Python<'_>, error: &PyErr) -> Error {
-    Error::Simulator(error.value(py).to_string())
+    Error::Simulator(SimulatorError::Raised(error.value(py).to_string()))
 }
 
 /// Rolls every start out with `controller` for at most `max_steps` steps (all episodes advanced
@@ -229,7 +229,8 @@ pub fn evaluate(
 ) -> Result<PushTEvaluation> {
     let max_steps = max_steps.min(MAX_STEPS);
     Python::attach(|py| -> Result<PushTEvaluation> {
-        let module = pusht::bridge(py).map_err(Error::Simulator)?;
+        let module =
+            pusht::bridge(py).map_err(|e| Error::Simulator(SimulatorError::Unavailable(e)))?;
         let (seeds, states): (Vec<u64>, Vec<Vec<f64>>) = match starts {
             Starts::Seeds(s) => (s.clone(), Vec::new()),
             Starts::States(s) => (Vec::new(), s.clone()),
@@ -263,10 +264,10 @@ pub fn evaluate(
                 .and_then(|r| r.extract())
                 .map_err(|e| python_error(py, &e))?;
             if frame.len() != FRAME * FRAME * 3 {
-                return Err(Error::Simulator(format!(
-                    "gym-pusht rendered {} bytes, not a {FRAME}x{FRAME} RGB frame",
-                    frame.len()
-                )));
+                return Err(Error::Simulator(SimulatorError::Frame {
+                    bytes: frame.len(),
+                    side: FRAME,
+                }));
             }
             if let Some(occluder) = occluder {
                 occluder.cover(&mut frame, (FRAME, FRAME, 3));

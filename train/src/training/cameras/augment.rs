@@ -48,9 +48,7 @@ impl Augmentation {
                 for (key, value) in pairs {
                     erasing.set(key, value).map_err(bad)?;
                 }
-                erasing
-                    .check()
-                    .map_err(|(key, message)| bad(format!("`{key}`: {message}")))?;
+                erasing.check().map_err(|out| bad(out.to_string()))?;
                 Ok(Augmentation::Erase(erasing))
             }
             "jitter" => {
