@@ -174,7 +174,10 @@ fn sample_task_mirror_balances_the_modes_and_every_mirror_is_validated() {
         .collect();
     assert_eq!(shares, vec![0.5, 0.5]);
     // LeRobot's reader takes the result.
-    if let Some(python) = python("sample_task_mirror_balances_the_modes") {
+    if let Some(python) = python(
+        "sample_task_mirror_balances_the_modes",
+        &["datasets", "pyarrow"],
+    ) {
         run_python(&python, "check_dataset.py", &[s(&out), s(&out)]);
     }
 }
@@ -451,7 +454,10 @@ fn config_show_and_check_know_augment_files() {
 fn pusht_mirrors_replay_in_gym_pusht_and_match_its_render() {
     let (Some(fixtures), Some(python)) = (
         fixtures("pusht_mirrors_replay_in_gym_pusht"),
-        python("pusht_mirrors_replay_in_gym_pusht"),
+        python(
+            "pusht_mirrors_replay_in_gym_pusht",
+            &["gym_pusht", "pyarrow"],
+        ),
     ) else {
         return;
     };

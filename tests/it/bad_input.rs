@@ -44,7 +44,7 @@ fn missing_info_json_is_named() {
 
 #[test]
 fn truncated_parquet_is_named() {
-    let Some(python) = python("truncated_parquet_is_named") else {
+    let Some(python) = python("truncated_parquet_is_named", &["pyarrow"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -63,7 +63,7 @@ fn truncated_parquet_is_named() {
 /// Ingests a test zarr of `kind` (with `config`, else the standard mapping), expecting a failure that
 /// names the input and says each of `expected`.
 fn assert_zarr_fails(test: &str, kind: &str, config: Option<String>, expected: &[&str]) {
-    let Some(python) = python(test) else {
+    let Some(python) = python(test, &["pyarrow"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -175,7 +175,7 @@ fn an_existing_dataset_is_kept_unless_overwrite() {
 
 #[test]
 fn a_task_index_past_the_tasks_is_named() {
-    let Some(python) = python("a_task_index_past_the_tasks_is_named") else {
+    let Some(python) = python("a_task_index_past_the_tasks_is_named", &["pyarrow"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -206,7 +206,10 @@ fn a_task_index_past_the_tasks_is_named() {
 
 #[test]
 fn keep_going_leaves_out_a_zarr_episode_that_fails() {
-    let Some(python) = python("keep_going_leaves_out_a_zarr_episode_that_fails") else {
+    let Some(python) = python(
+        "keep_going_leaves_out_a_zarr_episode_that_fails",
+        &["pyarrow"],
+    ) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");

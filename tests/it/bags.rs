@@ -27,8 +27,10 @@ const TURTLESIM: &str = "fps = 10\ntask = \"turtlesim teleop\"\n\
 
 #[test]
 fn turtlesim_bags_ingest_identically_whatever_their_compression() {
-    let (Some(fixtures), Some(python)) = (fixtures("turtlesim bags"), python("turtlesim bags"))
-    else {
+    let (Some(fixtures), Some(python)) = (
+        fixtures("turtlesim bags"),
+        python("turtlesim bags", &["rosbags"]),
+    ) else {
         return;
     };
     let bags = fixtures.join("ros1/rosbag.js-fixtures/fixtures");
@@ -85,7 +87,10 @@ fn turtlesim_bags_ingest_identically_whatever_their_compression() {
 
 #[test]
 fn rosbag2_folders_read_with_their_declared_counts() {
-    let (Some(fixtures), Some(_)) = (fixtures("rosbag2 folders"), python("rosbag2 folders")) else {
+    let (Some(fixtures), Some(_)) = (
+        fixtures("rosbag2 folders"),
+        python("rosbag2 folders", &["rosbags"]),
+    ) else {
         return;
     };
     let root = fixtures.join("rosbag2/ros2-rosbag2/rosbag2_py/test/resources");
@@ -148,7 +153,10 @@ fn rosbag2_folders_read_with_their_declared_counts() {
 
 #[test]
 fn the_94_type_db3_decodes_like_its_mcap_twin() {
-    let (Some(fixtures), Some(_)) = (fixtures("94 types db3"), python("94 types db3")) else {
+    let (Some(fixtures), Some(_)) = (
+        fixtures("94 types db3"),
+        python("94 types db3", &["rosbags"]),
+    ) else {
         return;
     };
     let bags = fixtures.join("rosbag2/geocamxyz-rosbags-rs/tests/test_bags");
@@ -193,7 +201,7 @@ fn strip_stamps(value: &mut Value) {
 
 #[test]
 fn bad_bags_are_clear_errors_without_tracebacks() {
-    let (Some(fixtures), Some(_)) = (fixtures("bad bags"), python("bad bags")) else {
+    let (Some(fixtures), Some(_)) = (fixtures("bad bags"), python("bad bags", &["rosbags"])) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -257,7 +265,7 @@ fn bad_bags_are_clear_errors_without_tracebacks() {
 
 #[test]
 fn bags_written_by_rosbags_ingest_to_the_expected_frames() {
-    let Some(python) = python("rosbags writers") else {
+    let Some(python) = python("rosbags writers", &["pyarrow", "rosbags"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");

@@ -49,7 +49,7 @@ fn written(
     test: &str,
     kind: &str,
 ) -> Option<(tempfile::TempDir, std::path::PathBuf, std::path::PathBuf)> {
-    let python = python(test)?;
+    let python = python(test, &["pyarrow"])?;
     let dir = tempfile::tempdir().expect("tempdir");
     let root = make_input(&python, kind, dir.path());
     let (code, report) = checked(&root);
@@ -500,7 +500,10 @@ fn repair_writes_the_g1_episodes_that_are_whole() {
         "{check:#}"
     );
     assert_frames_equal(&out, &g1, 1..3, &[]);
-    if let Some(python) = python("repair_writes_the_g1_episodes_that_are_whole") {
+    if let Some(python) = python(
+        "repair_writes_the_g1_episodes_that_are_whole",
+        &["datasets", "pyarrow"],
+    ) {
         crate::common::run_python(&python, "check_dataset.py", &[s(&out), s(&out)]);
     }
     // The repair is refused where nothing is whole, and writes nothing.
@@ -634,7 +637,7 @@ fn statistics_that_drifted_from_the_data_are_found() {
 #[test]
 fn image_frames_that_do_not_read_are_found() {
     let test = "image_frames_that_do_not_read_are_found";
-    let Some(python) = python(test) else {
+    let Some(python) = python(test, &["pyarrow"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");

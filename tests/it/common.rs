@@ -61,31 +61,39 @@ pub fn fixtures(test: &str) -> Option<PathBuf> {
     None
 }
 
-/// The project venv's Python with pyarrow (`DPDATA_PYTHON`, else `.venv/bin/python`). Without one the
-/// test is skipped, except under CI, where `make test` must have created it.
-pub fn python(test: &str) -> Option<PathBuf> {
+/// The project venv's Python (`DPDATA_PYTHON`, else `.venv/bin/python`) when it imports every
+/// module of `packages`: the ones the test's scripts and its embedded Python use, so a missing
+/// package skips only the tests that need it. Without them the test is skipped, except under CI,
+/// where `make test` must have installed them.
+pub fn python(test: &str, packages: &[&str]) -> Option<PathBuf> {
     let python = std::env::var_os("DPDATA_PYTHON")
         .map(PathBuf::from)
         .unwrap_or_else(|| root().join(".venv/bin/python"));
+    let probe = format!(
+        "import sys{}",
+        packages
+            .iter()
+            .map(|p| format!(", {p}"))
+            .collect::<String>()
+    );
     let works = Command::new(&python)
-        .args([
-            "-c",
-            "import pyarrow, datasets, zarr, mcap, mcap_ros2, rosbags, gym_pusht",
-        ])
+        .args(["-c", &probe])
         .output()
         .is_ok_and(|o| o.status.success());
     if works {
         return Some(python);
     }
-    assert!(
-        std::env::var_os("CI").is_none(),
-        "{test}: no project venv at {} (run `make venv`)",
-        python.display()
+    let why = format!(
+        "no Python at {} that imports {} (run `make venv`)",
+        python.display(),
+        if packages.is_empty() {
+            "sys".to_string()
+        } else {
+            packages.join(", ")
+        }
     );
-    skip(
-        test,
-        &format!("no project venv at {} (run `make venv`)", python.display()),
-    );
+    assert!(std::env::var_os("CI").is_none(), "{test}: {why}");
+    skip(test, &why);
     None
 }
 

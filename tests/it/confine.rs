@@ -61,7 +61,7 @@ fn set_info(root: &Path, key: &str, value: &str) {
 /// A LeRobot input of `kind` in a folder of its own under a new temporary folder (the folder
 /// around it is "outside").
 fn input(test: &str, kind: &str) -> Option<(tempfile::TempDir, PathBuf)> {
-    let python = python(test)?;
+    let python = python(test, &["pyarrow"])?;
     let dir = tempfile::tempdir().expect("tempdir");
     let root = make_input(&python, kind, dir.path());
     Some((dir, root))
@@ -161,7 +161,7 @@ fn devices_and_fifos_are_never_read() {
 #[test]
 fn a_hub_cache_of_symlinks_into_blobs_reads() {
     let test = "a_hub_cache_of_symlinks_into_blobs_reads";
-    let Some(python) = python(test) else {
+    let Some(python) = python(test, &["huggingface_hub", "pyarrow"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -188,7 +188,7 @@ fn a_hub_cache_of_symlinks_into_blobs_reads() {
 #[test]
 fn a_zarr_chunk_linked_out_is_refused() {
     let test = "a_zarr_chunk_linked_out_is_refused";
-    let Some(python) = python(test) else {
+    let Some(python) = python(test, &["pyarrow"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");

@@ -46,7 +46,10 @@ fn indices(value: &serde_json::Value) -> Vec<u64> {
 
 #[test]
 fn episodes_and_select_match_the_same_filter_in_pyarrow_and_the_subset_reads_back() {
-    let Some(python) = python("episodes_and_select_match_pyarrow") else {
+    let Some(python) = python(
+        "episodes_and_select_match_pyarrow",
+        &["datasets", "pyarrow"],
+    ) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");

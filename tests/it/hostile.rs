@@ -137,7 +137,7 @@ fn inspect_ingest_cat(file: &Path, config: &Path, scratch: &Path) -> Option<i32>
 
 #[test]
 fn hostile_schemas_end_in_an_error_naming_the_file() {
-    let Some(python) = python("hostile_schemas_end_in_an_error_naming_the_file") else {
+    let Some(python) = python("hostile_schemas_end_in_an_error_naming_the_file", &["mcap"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");

@@ -31,7 +31,7 @@ const SHORT: [&str; 10] = [
 
 /// The LeRobot v3.0 test input (3 episodes: pick, place, pick) ingested with its state and action.
 fn two_task_dataset(test: &str, dir: &Path) -> Option<std::path::PathBuf> {
-    let python = python(test)?;
+    let python = python(test, &["pyarrow"])?;
     let input = make_input(&python, "lerobot-v30", dir);
     let out = dir.join("dataset");
     ingest_json(&input, Some(&state_and_action_config(dir)), &out);
@@ -495,7 +495,7 @@ fn the_language_sample_task_is_followed_with_text_and_by_chance_without() {
 
     // `viz modes` draws the chunks under two instructions, each in its color: every chunk of one
     // instruction in one mode, of the other in the other.
-    if let Some(python) = crate::common::python(test) {
+    if let Some(python) = crate::common::python(test, &["pyarrow", "rerun"]) {
         let rrd = dir.path().join("modes.rrd");
         let out = dpdata_ok(&[
             "viz",

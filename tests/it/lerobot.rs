@@ -9,7 +9,9 @@ use crate::common::{
 };
 
 fn round_trip(kind: &str) {
-    let Some(python) = python(kind) else { return };
+    let Some(python) = python(kind, &["datasets", "pyarrow"]) else {
+        return;
+    };
     let dir = tempfile::tempdir().expect("tempdir");
     let input = make_input(&python, kind, dir.path());
     let out = dir.path().join("out");
@@ -68,7 +70,10 @@ fn lerobot_v30_round_trips() {
 
 #[test]
 fn past_a_thousand_episodes_files_roll_and_read_back_in_pyarrow_and_datasets() {
-    let Some(python) = python("past_a_thousand_episodes_files_roll") else {
+    let Some(python) = python(
+        "past_a_thousand_episodes_files_roll",
+        &["datasets", "pyarrow"],
+    ) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");

@@ -14,7 +14,8 @@ use crate::common::{
 
 #[test]
 fn every_message_of_94_types_decodes_to_what_rosbags_decodes() {
-    let (Some(fixtures), Some(python)) = (fixtures("94 types"), python("94 types")) else {
+    let (Some(fixtures), Some(python)) = (fixtures("94 types"), python("94 types", &["rosbags"]))
+    else {
         return;
     };
     let bag = fixtures
@@ -50,8 +51,10 @@ fn every_message_of_94_types_decodes_to_what_rosbags_decodes() {
 
 #[test]
 fn the_94_types_as_ros1_decode_to_what_rosbags_decodes() {
-    let (Some(fixtures), Some(python)) = (fixtures("94 types ROS 1"), python("94 types ROS 1"))
-    else {
+    let (Some(fixtures), Some(python)) = (
+        fixtures("94 types ROS 1"),
+        python("94 types ROS 1", &["mcap", "rosbags"]),
+    ) else {
         return;
     };
     let bag = fixtures
@@ -106,7 +109,7 @@ fn ingest_and_check(python: &Path, dir: &Path, inputs: &[&str]) -> (String, Valu
 
 #[test]
 fn multi_rate_logs_from_independent_writers_sync_to_the_expected_grid() {
-    let Some(python) = python("multi-rate logs") else {
+    let Some(python) = python("multi-rate logs", &["mcap", "mcap_ros2", "pyarrow"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -141,7 +144,7 @@ fn multi_rate_logs_from_independent_writers_sync_to_the_expected_grid() {
 
 #[test]
 fn json_logs_split_on_gaps_with_actions_from_the_next_state() {
-    let Some(python) = python("json logs") else {
+    let Some(python) = python("json logs", &["mcap", "pyarrow"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -158,7 +161,7 @@ fn json_logs_split_on_gaps_with_actions_from_the_next_state() {
 
 #[test]
 fn camera_topics_decode_to_the_pixels_written() {
-    let Some(python) = python("camera topics") else {
+    let Some(python) = python("camera topics", &["mcap_ros2", "pyarrow"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -255,7 +258,7 @@ fn frames_paired_right(dataset: &Path) -> (usize, usize) {
 
 #[test]
 fn frame_rate_logs_pair_right_with_a_reference_and_the_default_warns() {
-    let Some(python) = python("frame-rate logs") else {
+    let Some(python) = python("frame-rate logs", &["mcap_ros2"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -322,7 +325,7 @@ fn frame_rate_logs_pair_right_with_a_reference_and_the_default_warns() {
 
 #[test]
 fn truncated_logs_ingest_what_is_complete_and_exit_0() {
-    let Some(python) = python("truncated logs") else {
+    let Some(python) = python("truncated logs", &["mcap", "mcap_ros2"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -394,7 +397,7 @@ fn truncated_logs_ingest_what_is_complete_and_exit_0() {
 
 #[test]
 fn a_log_cut_inside_its_one_chunk_keeps_the_prefix_that_decompresses() {
-    let Some(python) = python("a log cut inside its one chunk") else {
+    let Some(python) = python("a log cut inside its one chunk", &["mcap", "mcap_ros2"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");

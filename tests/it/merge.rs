@@ -158,7 +158,7 @@ fn sample_log_shards_merge_to_the_single_ingest_and_datasets_reads_the_merge() {
     );
     assert!(tree_bytes(&from_env) == tree_bytes(&shard), "--shard env");
 
-    let Some(python) = python("sample_log_shards_merge_datasets") else {
+    let Some(python) = python("sample_log_shards_merge_datasets", &["datasets", "pyarrow"]) else {
         return;
     };
     let check = json(&run_python(
@@ -335,7 +335,7 @@ fn ingested_datasets_merge_in_order_as_one_ingest_of_all_their_inputs() {
 
 #[test]
 fn a_local_ray_run_of_8_shards_equals_the_single_ingest_and_survives_a_killed_task() {
-    let Some(python) = python("a_local_ray_run_of_8_shards") else {
+    let Some(python) = python("a_local_ray_run_of_8_shards", &["ray"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -416,7 +416,7 @@ fn run_in(dir: &Path, program: &Path, args: &[&str], envs: &[(&str, String)]) {
 
 #[test]
 fn the_slurm_and_kubernetes_templates_shard_and_merge_to_the_single_ingest() {
-    let Some(python) = python("the_slurm_and_kubernetes_templates") else {
+    let Some(python) = python("the_slurm_and_kubernetes_templates", &["yaml"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");

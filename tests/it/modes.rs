@@ -205,7 +205,7 @@ fn balance_brings_a_90_10_set_to_50_50_by_validated_mirrors_or_within_40_60_by_p
         floats(&coverage["augmented"]["shares_before"]),
         vec![0.9, 0.1]
     );
-    if let Some(python) = python("balanced_coverage_recording") {
+    if let Some(python) = python("balanced_coverage_recording", &["pyarrow", "rerun"]) {
         let view = json(&run_python(&python, "check_rrd.py", &["lineage", s(&rrd)]));
         assert_eq!(
             (view["grey"].as_u64(), view["colored"].as_u64()),
@@ -338,7 +338,7 @@ fn policies_trained_on_balanced_sets_sample_the_rare_mode_and_reach_the_goal() {
 fn pusht_perturbations_are_kept_only_when_gym_pusht_validates_them() {
     let (Some(fixtures), Some(_python)) = (
         fixtures("pusht_perturbations_validate_in_gym_pusht"),
-        python("pusht_perturbations_validate_in_gym_pusht"),
+        python("pusht_perturbations_validate_in_gym_pusht", &["gym_pusht"]),
     ) else {
         return;
     };

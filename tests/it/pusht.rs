@@ -118,7 +118,7 @@ fn pusht_zarr_ingests_to_diffusion_policy_chunks() {
     assert_eq!(logged["demos"]["episodes"], 206);
     assert_eq!(logged["demos"]["frames"], 25_650);
     assert_eq!(logged["demos"]["images"], 25_650);
-    if let Some(python) = python("pusht_viz_demos") {
+    if let Some(python) = python("pusht_viz_demos", &["pyarrow", "rerun"]) {
         let check = json(&run_python(
             &python,
             "check_rrd.py",

@@ -162,7 +162,7 @@ fn keys_of(config: &Value, needed: &[&str]) -> Vec<Vec<String>> {
 
 #[test]
 fn every_numeric_ingest_setting_is_bounded() {
-    let Some(python) = python("every_numeric_ingest_setting_is_bounded") else {
+    let Some(python) = python("every_numeric_ingest_setting_is_bounded", &[]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -213,7 +213,7 @@ fn every_numeric_ingest_setting_is_bounded() {
 
 #[test]
 fn every_numeric_augment_setting_is_bounded() {
-    let Some(python) = python("every_numeric_augment_setting_is_bounded") else {
+    let Some(python) = python("every_numeric_augment_setting_is_bounded", &[]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -286,7 +286,10 @@ fn a_window_longer_than_every_episode_says_no_rows() {
 
 #[test]
 fn config_check_against_an_input_counts_its_windows() {
-    let Some(python) = python("config_check_against_an_input_counts_its_windows") else {
+    let Some(python) = python(
+        "config_check_against_an_input_counts_its_windows",
+        &["pyarrow"],
+    ) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");

@@ -621,7 +621,7 @@ fn pusht_losses_fall_and_samples_stay_in_the_workspace() {
 /// `dpdata eval --env pusht`: its harness replays the demos as gym-pusht does driven directly, and
 /// the trained run scores above random targets.
 fn pusht_eval_matches_gym_pusht(fixtures: &Path, dataset: &Path, run: &Path) {
-    let Some(python) = crate::common::python("pusht_eval_matches_gym_pusht") else {
+    let Some(python) = crate::common::python("pusht_eval_matches_gym_pusht", &["gym_pusht"]) else {
         return;
     };
     let zarr = fixtures.join("pusht/pusht_cchi_v7_replay.zarr");

@@ -17,7 +17,7 @@ const FRONT: &str = "observation.images.front";
 
 /// Ingests the input of `kind` and checks, with PyAV, every frame of the video camera.
 fn video_matches_pyav(kind: &str) -> serde_json::Value {
-    let Some(python) = python(kind) else {
+    let Some(python) = python(kind, &["datasets", "pyarrow"]) else {
         return serde_json::Value::Null;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -50,7 +50,7 @@ fn lossless_h264_camera_ingests_with_every_frame_equal_to_pyav() {
 
 #[test]
 fn inspect_shows_the_video_streams_files_and_episode_ranges() {
-    let Some(python) = python("inspect_shows_the_video_streams") else {
+    let Some(python) = python("inspect_shows_the_video_streams", &["pyarrow"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -98,7 +98,7 @@ fn av1_camera_ingests_as_pyav_decodes_it() {
 
 #[test]
 fn a_frame_off_its_time_names_the_episode_frame_and_nearest_time() {
-    let Some(python) = python("a_frame_off_its_time") else {
+    let Some(python) = python("a_frame_off_its_time", &["pyarrow"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -125,7 +125,7 @@ fn a_frame_off_its_time_names_the_episode_frame_and_nearest_time() {
 
 #[test]
 fn a_missing_or_damaged_video_file_is_an_error_naming_it() {
-    let Some(python) = python("a_missing_or_damaged_video_file") else {
+    let Some(python) = python("a_missing_or_damaged_video_file", &["pyarrow"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -159,9 +159,10 @@ fn a_missing_or_damaged_video_file_is_an_error_naming_it() {
 
 #[test]
 fn real_g1_av1_camera_decodes_as_pyav_decodes_it() {
-    let (Some(fixtures), Some(python)) =
-        (fixtures("real_g1_av1_camera"), python("real_g1_av1_camera"))
-    else {
+    let (Some(fixtures), Some(python)) = (
+        fixtures("real_g1_av1_camera"),
+        python("real_g1_av1_camera", &["av"]),
+    ) else {
         return;
     };
     let root = fixtures.join("lerobot/g1-v2.1");
@@ -220,7 +221,10 @@ fn video_config(dir: &std::path::Path, extra: &str) -> std::path::PathBuf {
 
 #[test]
 fn our_video_output_decodes_in_pyav_at_every_frame_time_and_reruns_to_the_same_bytes() {
-    let Some(python) = python("our_video_output_decodes_in_pyav") else {
+    let Some(python) = python(
+        "our_video_output_decodes_in_pyav",
+        &["av", "datasets", "pyarrow"],
+    ) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");

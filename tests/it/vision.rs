@@ -342,7 +342,7 @@ fn pusht_image_runs_see_gym_pushts_render_of_the_recorded_camera() {
     let Some(fixtures) = crate::common::fixtures(test) else {
         return;
     };
-    let Some(python) = crate::common::python(test) else {
+    let Some(python) = crate::common::python(test, &["gym_pusht"]) else {
         return;
     };
     let zarr = fixtures.join("pusht/pusht_cchi_v7_replay.zarr");

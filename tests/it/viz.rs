@@ -20,7 +20,7 @@ fn lengths(dataset: &Path) -> Vec<usize> {
 
 #[test]
 fn demos_recording_holds_every_series_image_and_path_of_the_chosen_episodes() {
-    let Some(python) = python("demos_recording") else {
+    let Some(python) = python("demos_recording", &["pyarrow", "rerun"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -67,7 +67,7 @@ fn demos_recording_holds_every_series_image_and_path_of_the_chosen_episodes() {
 
 #[test]
 fn coverage_recording_colors_each_path_by_its_mode() {
-    let Some(python) = python("coverage_recording") else {
+    let Some(python) = python("coverage_recording", &["pyarrow", "rerun"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
@@ -105,7 +105,7 @@ fn coverage_recording_colors_each_path_by_its_mode() {
 /// policy): the chunks drawn at episode 0 frame 0 are the ones `dpdata sample` gave (`sampled`, 64
 /// chunks, seed 0), and every strip's color is its mode's, so the color shares are the mode shares.
 pub fn check_modes_recording(run: &Path, dataset: &Path, dir: &Path, sampled: &serde_json::Value) {
-    let Some(python) = python("modes_recording") else {
+    let Some(python) = python("modes_recording", &["pyarrow", "rerun"]) else {
         return;
     };
     let rrd = dir.join("modes.rrd");
@@ -167,7 +167,7 @@ fn free_port() -> u16 {
 
 #[test]
 fn demos_stream_to_a_listening_viewer_over_grpc() {
-    let Some(python) = python("demos_stream") else {
+    let Some(python) = python("demos_stream", &["pyarrow", "rerun"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");

@@ -10,7 +10,7 @@ use crate::common::{ingest_json, json, python, run_python, tree_bytes, zarr_inpu
 
 #[test]
 fn zarr_values_chunks_and_determinism() {
-    let Some(python) = python("zarr_values_chunks_and_determinism") else {
+    let Some(python) = python("zarr_values_chunks_and_determinism", &["pyarrow", "zarr"]) else {
         return;
     };
     let dir = tempfile::tempdir().expect("tempdir");
