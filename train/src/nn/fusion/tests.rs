@@ -25,6 +25,19 @@ fn small() -> (Fusion, Vec<f32>, Vec<Vec<f32>>) {
     (fusion, params, inputs)
 }
 
+/// A batch of three rows at steps 3, 50 and 97, without cameras: the state window `low`, the
+/// instruction `text` and a noisy chunk of 16 steps `sample`.
+fn camera_free<'a>(low: &'a [f32], text: TextRows<'a>, sample: &'a [f32]) -> FusedInput<'a> {
+    FusedInput {
+        frames: &[],
+        low_dim: low,
+        text,
+        sample,
+        timesteps: &[3.0, 50.0, 97.0],
+        horizon: 16,
+    }
+}
+
 #[test]
 fn gradients_match_finite_differences() {
     let (fusion, params, inputs) = small();
@@ -294,14 +307,7 @@ fn a_concatenated_instruction_has_the_gradients_of_its_loss() {
     let low = uniform(&mut rng, rows * to * low_dim);
     let text = uniform(&mut rng, rows * 4);
     let sample = uniform(&mut rng, rows * 16 * 2);
-    let input = FusedInput {
-        frames: &[],
-        low_dim: &low,
-        text: TextRows::Vectors(&text),
-        sample: &sample,
-        timesteps: &[3.0, 50.0, 97.0],
-        horizon: 16,
-    };
+    let input = camera_free(&low, TextRows::Vectors(&text), &sample);
     assert_fused_gradients(
         &net,
         &params,
@@ -348,14 +354,7 @@ fn a_cross_attending_network_has_the_gradients_of_its_loss() {
     let low = uniform(&mut rng, rows * to * low_dim);
     let sample = uniform(&mut rng, rows * 16 * 2);
     let tasks = [1, 0, 1];
-    let input = FusedInput {
-        frames: &[],
-        low_dim: &low,
-        text: TextRows::Tasks(&tasks),
-        sample: &sample,
-        timesteps: &[3.0, 50.0, 97.0],
-        horizon: 16,
-    };
+    let input = camera_free(&low, TextRows::Tasks(&tasks), &sample);
     assert_fused_gradients(
         &net,
         &params,
