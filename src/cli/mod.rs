@@ -103,7 +103,7 @@ enum Command {
         limit: Option<usize>,
     },
     /// Train a Diffusion Policy (or CIDM) U-Net on a dataset's chunks.
-    Train(train::Args),
+    Train(Box<train::Args>),
     /// Sample action chunks from a trained run at one observation, with their spread and modes.
     Sample(sample::Args),
     /// Serve a trained run as a JSON-lines policy on stdin/stdout.
@@ -203,7 +203,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             keep_prefix,
         } => check::repair(&path, (&out, overwrite), (deep, keep_prefix), json),
         Command::Check { path, deep, .. } => check::run(&path, deep, json),
-        Command::Train(args) => train::run(args, json),
+        Command::Train(args) => train::run(*args, json),
         Command::Sample(args) => sample::run(args, json),
         Command::Serve(args) => serve::run(args),
         Command::Eval(args) => eval::run(args, json),

@@ -23,7 +23,8 @@ pub enum ObjectiveArg {
 }
 
 /// `--preset` values.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum PresetArg {
     /// down_dims [8, 16, 32], step embedding 16.
     Tiny,
@@ -60,6 +61,31 @@ pub struct Args {
     /// `action_horizon`), the run's default inference. See presets/pusht-train.toml.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// The run's settings, each also a key of `--config`.
+    #[command(flatten)]
+    pub knobs: TrainKnobs,
+    /// Steps between log lines with the validation loss.
+    #[arg(long, default_value_t = 100)]
+    pub log_every: usize,
+    /// Steps between checkpoints (the last step is always saved).
+    #[arg(long, default_value_t = 1000)]
+    pub checkpoint_every: usize,
+    /// Continue the run in --out (same dataset, network and objective) up to --steps. The learning-rate
+    /// schedule spans --steps, so resuming with the --steps of the first invocation continues the same
+    /// run exactly; a larger --steps stretches the rest of the schedule.
+    #[arg(long)]
+    pub resume: bool,
+    /// Stop after this step (a checkpoint is written), as an interruption would; --resume continues.
+    #[arg(long)]
+    pub stop_at: Option<usize>,
+}
+
+/// The settings of a run that a flag or the train config (`--config`) may give, each by its flag's
+/// name with `_` for `-`. The command line's win over the file's ([`TrainKnobs::over`]), then the
+/// defaults fill the rest ([`TrainKnobs::resolve`]), once.
+#[derive(Debug, Default, clap::Args, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainKnobs {
     /// Model size [default: small].
     #[arg(long, value_enum)]
     pub preset: Option<PresetArg>,
@@ -119,6 +145,7 @@ pub struct Args {
     /// repeat for several: `erase:p=0.5,scale=0.02-0.33,ratio=0.3-3.3,value=0` (random erasing,
     /// torchvision's parameters) or `jitter:brightness=0.2,contrast=0.2,saturation=0.2`.
     #[arg(long, requires = "encoder")]
+    #[serde(default)]
     pub augment: Vec<String>,
     /// Condition on each episode's instruction (its task in meta/tasks), embedded once per
     /// distinct instruction: `minilm` (all-MiniLM-L6-v2, 384-d), `wordllama` (256-d), both frozen
@@ -141,51 +168,10 @@ pub struct Args {
     /// The fusion's self-attention layers [default: 1].
     #[arg(long)]
     pub fusion_layers: Option<usize>,
-    /// Steps between log lines with the validation loss.
-    #[arg(long, default_value_t = 100)]
-    pub log_every: usize,
-    /// Steps between checkpoints (the last step is always saved).
-    #[arg(long, default_value_t = 1000)]
-    pub checkpoint_every: usize,
-    /// Continue the run in --out (same dataset, network and objective) up to --steps. The learning-rate
-    /// schedule spans --steps, so resuming with the --steps of the first invocation continues the same
-    /// run exactly; a larger --steps stretches the rest of the schedule.
-    #[arg(long)]
-    pub resume: bool,
-    /// Stop after this step (a checkpoint is written), as an interruption would; --resume continues.
-    #[arg(long)]
-    pub stop_at: Option<usize>,
-}
-
-/// A train config file (`--config`): the flags' settings by name.
-#[derive(Debug, Default, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-struct TrainFile {
-    preset: Option<Preset>,
-    down_dims: Option<Vec<usize>>,
-    step_embed_dim: Option<usize>,
-    kernel_size: Option<usize>,
-    objective: Option<ObjectiveArg>,
-    steps: Option<usize>,
-    minutes: Option<f64>,
-    batch_size: Option<usize>,
-    seed: Option<u64>,
-    lr: Option<f64>,
-    warmup: Option<usize>,
-    val_ratio: Option<f64>,
-    cidm_radius: Option<f64>,
-    encoder: Option<EncoderArg>,
-    cameras: Option<Vec<String>>,
-    crop: Option<[usize; 2]>,
+    /// The run's default inference (`[sampling]` of the file: `steps`, `ddpm`, `action_horizon`).
+    #[arg(skip)]
     #[serde(default)]
-    augment: Vec<String>,
-    text_encoder: Option<String>,
-    fusion: Option<FusionArg>,
-    fusion_width: Option<usize>,
-    fusion_heads: Option<usize>,
-    fusion_layers: Option<usize>,
-    #[serde(default)]
-    sampling: SamplingDefaults,
+    pub sampling: SamplingDefaults,
 }
 
 /// `--fusion` values.
@@ -219,16 +205,174 @@ impl From<EncoderArg> for EncoderKind {
     }
 }
 
-impl TrainFile {
-    fn read(path: &Path) -> anyhow::Result<TrainFile> {
+/// The run's length when nothing gives one.
+const DEFAULT_STEPS: usize = 3000;
+/// Chunk rows per batch when nothing gives them.
+const DEFAULT_BATCH_SIZE: usize = 256;
+/// The seed when nothing gives one.
+const DEFAULT_SEED: u64 = 42;
+/// Warmup steps when nothing gives them (at most half the steps of a run of fixed length).
+const DEFAULT_WARMUP: usize = 500;
+/// The share of episodes held out for validation when nothing gives it.
+const DEFAULT_VAL_RATIO: f64 = 0.02;
+/// CIDM's clipping radius when nothing gives it, in normalized action units.
+const DEFAULT_CIDM_RADIUS: f64 = 0.5;
+
+/// A run's settings resolved from its knobs, and what training needs beside them.
+struct Resolved {
+    settings: TrainSettings,
+    objective: Objective,
+    minutes: Option<f64>,
+    sampling: SamplingDefaults,
+    embedder: Option<std::sync::Arc<dyn dpdata_train::training::instruction::Embed>>,
+}
+
+impl TrainKnobs {
+    /// The train config at `path`.
+    fn read(path: &Path) -> anyhow::Result<TrainKnobs> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read the train config {}", path.display()))?;
-        let file: TrainFile = toml::from_str(&text)
+        let file: TrainKnobs = toml::from_str(&text)
             .with_context(|| format!("{}: not a train config", path.display()))?;
         if file.steps.is_some() && file.minutes.is_some() {
             anyhow::bail!("{}: give `steps` or `minutes`, not both", path.display());
         }
         Ok(file)
+    }
+
+    /// These settings (the command line's) over `file`'s: each one given here wins. The run's
+    /// length is one setting, whichever kind each side gives (`steps` or `minutes`), and a list
+    /// of augmentations given here replaces the file's whole; `[sampling]` is the file's.
+    fn over(self, file: TrainKnobs) -> TrainKnobs {
+        let (steps, minutes) = if self.steps.is_some() || self.minutes.is_some() {
+            (self.steps, self.minutes)
+        } else {
+            (file.steps, file.minutes)
+        };
+        macro_rules! either {
+            ($($field:ident),*) => {
+                TrainKnobs {
+                    $($field: self.$field.or(file.$field),)*
+                    steps,
+                    minutes,
+                    augment: if self.augment.is_empty() { file.augment } else { self.augment },
+                    sampling: file.sampling,
+                }
+            };
+        }
+        either!(
+            preset,
+            down_dims,
+            step_embed_dim,
+            kernel_size,
+            objective,
+            batch_size,
+            seed,
+            lr,
+            warmup,
+            val_ratio,
+            cidm_radius,
+            encoder,
+            cameras,
+            crop,
+            text_encoder,
+            fusion,
+            fusion_width,
+            fusion_heads,
+            fusion_layers
+        )
+    }
+
+    /// The run's settings: each knob given, else its default; the instruction encoder opened.
+    fn resolve(self) -> anyhow::Result<Resolved> {
+        let cidm_radius = self.cidm_radius.unwrap_or(DEFAULT_CIDM_RADIUS);
+        anyhow::ensure!(
+            cidm_radius > 0.0,
+            "--cidm-radius must be positive (it is in normalized action units)"
+        );
+        let objective = match self.objective.unwrap_or(ObjectiveArg::Ddpm) {
+            ObjectiveArg::Ddpm => Objective::Ddpm,
+            ObjectiveArg::Cidm => Objective::Cidm {
+                radius: cidm_radius,
+            },
+        };
+        // A `--minutes` run's steps are planned by the trainer.
+        let (steps, minutes) = match (self.steps, self.minutes) {
+            (Some(steps), _) => (steps, None),
+            (None, Some(minutes)) => (usize::MAX, Some(minutes)),
+            (None, None) => (DEFAULT_STEPS, None),
+        };
+        let crop = match self.crop.as_deref() {
+            None => None,
+            Some(&[height, width]) => Some([height, width]),
+            Some(other) => anyhow::bail!("--crop takes HEIGHT,WIDTH, not {} values", other.len()),
+        };
+        let vision = self.encoder.map(|encoder| VisionSettings {
+            encoder: encoder.into(),
+            cameras: self.cameras.unwrap_or_default(),
+            crop,
+            augment: self.augment,
+        });
+        let (text, embedder) = match &self.text_encoder {
+            Some(name) => {
+                let (settings, embedder) = super::embed::open_encoder(name)?;
+                (Some(settings), embedder)
+            }
+            None => (None, None),
+        };
+        let shape = (self.fusion_width, self.fusion_heads, self.fusion_layers);
+        let mode = match self.fusion {
+            Some(FusionArg::Pooled) => Some(FusionMode::Pooled),
+            Some(FusionArg::Cross) => Some(FusionMode::Cross),
+            Some(FusionArg::Concat) => None,
+            None => text.is_some().then_some(FusionMode::Pooled),
+        };
+        anyhow::ensure!(
+            mode.is_some() || shape == (None, None, None),
+            "--fusion-width, --fusion-heads and --fusion-layers shape the `pooled` or `cross` fusion; this run's is `concat`"
+        );
+        let fusion = mode.map(|mode| {
+            let default = FusionSettings::default();
+            FusionSettings {
+                mode,
+                width: shape.0.unwrap_or(default.width),
+                heads: shape.1.unwrap_or(default.heads),
+                layers: shape.2.unwrap_or(default.layers),
+            }
+        });
+        let warmup = self.warmup.unwrap_or(DEFAULT_WARMUP);
+        let default_optimizer = AdamWConfig::default();
+        let settings = TrainSettings {
+            preset: self.preset.map_or(Preset::Small, Preset::from),
+            shape: ShapeOverrides {
+                down_dims: self.down_dims,
+                step_embed_dim: self.step_embed_dim,
+                kernel_size: self.kernel_size,
+            },
+            steps,
+            batch_size: self.batch_size.unwrap_or(DEFAULT_BATCH_SIZE),
+            seed: self.seed.unwrap_or(DEFAULT_SEED),
+            optimizer: AdamWConfig {
+                lr: self.lr.unwrap_or(default_optimizer.lr),
+                ..default_optimizer
+            },
+            warmup: if minutes.is_some() {
+                warmup
+            } else {
+                warmup.min(steps / 2)
+            },
+            val_ratio: self.val_ratio.unwrap_or(DEFAULT_VAL_RATIO),
+            vision,
+            text,
+            fusion,
+        };
+        Ok(Resolved {
+            settings,
+            objective,
+            minutes,
+            sampling: self.sampling,
+            embedder,
+        })
     }
 }
 
@@ -246,114 +390,20 @@ pub fn run(args: Args, json: bool) -> anyhow::Result<()> {
         );
     }
     let file = match &args.config {
-        Some(path) => TrainFile::read(path)?,
-        None => TrainFile::default(),
+        Some(path) => TrainKnobs::read(path)?,
+        None => TrainKnobs::default(),
     };
-    let cidm_radius = args.cidm_radius.or(file.cidm_radius).unwrap_or(0.5);
-    anyhow::ensure!(
-        cidm_radius > 0.0,
-        "--cidm-radius must be positive (it is in normalized action units)"
-    );
-    let objective = match args
-        .objective
-        .or(file.objective)
-        .unwrap_or(ObjectiveArg::Ddpm)
-    {
-        ObjectiveArg::Ddpm => Objective::Ddpm,
-        ObjectiveArg::Cidm => Objective::Cidm {
-            radius: cidm_radius,
-        },
-    };
-    // A length given on the command line replaces the file's, whichever kind each is; a
-    // `--minutes` run's steps are planned by the trainer.
-    let (steps, minutes) = match (args.steps, args.minutes, file.steps, file.minutes) {
-        (Some(steps), _, _, _) => (steps, None),
-        (None, Some(minutes), _, _) | (None, None, _, Some(minutes)) => (usize::MAX, Some(minutes)),
-        (None, None, steps, None) => (steps.unwrap_or(3000), None),
-    };
-    let warmup = args.warmup.or(file.warmup).unwrap_or(500);
-    let vision = args.encoder.or(file.encoder).map(|encoder| VisionSettings {
-        encoder: encoder.into(),
-        cameras: args.cameras.clone().or(file.cameras).unwrap_or_default(),
-        crop: args.crop.as_deref().map(|c| [c[0], c[1]]).or(file.crop),
-        augment: if args.augment.is_empty() {
-            file.augment
-        } else {
-            args.augment.clone()
-        },
-    });
-    let text_encoder = args.text_encoder.clone().or(file.text_encoder);
-    let (text, embedder) = match &text_encoder {
-        Some(name) => {
-            let (settings, embedder) = super::embed::open_encoder(name)?;
-            (Some(settings), embedder)
-        }
-        None => (None, None),
-    };
-    let shape = (
-        args.fusion_width.or(file.fusion_width),
-        args.fusion_heads.or(file.fusion_heads),
-        args.fusion_layers.or(file.fusion_layers),
-    );
-    let mode = match args.fusion.or(file.fusion) {
-        Some(FusionArg::Pooled) => Some(FusionMode::Pooled),
-        Some(FusionArg::Cross) => Some(FusionMode::Cross),
-        Some(FusionArg::Concat) => None,
-        None => text.is_some().then_some(FusionMode::Pooled),
-    };
-    anyhow::ensure!(
-        mode.is_some() || shape == (None, None, None),
-        "--fusion-width, --fusion-heads and --fusion-layers shape the `pooled` or `cross` fusion; this run's is `concat`"
-    );
-    let fusion = mode.map(|mode| {
-        let default = FusionSettings::default();
-        FusionSettings {
-            mode,
-            width: shape.0.unwrap_or(default.width),
-            heads: shape.1.unwrap_or(default.heads),
-            layers: shape.2.unwrap_or(default.layers),
-        }
-    });
+    let resolved = args.knobs.over(file).resolve()?;
     let options = TrainOptions {
-        settings: TrainSettings {
-            preset: args
-                .preset
-                .map(Preset::from)
-                .or(file.preset)
-                .unwrap_or(Preset::Small),
-            shape: ShapeOverrides {
-                down_dims: args.down_dims.clone().or(file.down_dims),
-                step_embed_dim: args.step_embed_dim.or(file.step_embed_dim),
-                kernel_size: args.kernel_size.or(file.kernel_size),
-            },
-            steps,
-            batch_size: args.batch_size.or(file.batch_size).unwrap_or(256),
-            seed: args.seed.or(file.seed).unwrap_or(42),
-            optimizer: {
-                let default = AdamWConfig::default();
-                AdamWConfig {
-                    lr: args.lr.or(file.lr).unwrap_or(default.lr),
-                    ..default
-                }
-            },
-            warmup: if minutes.is_some() {
-                warmup
-            } else {
-                warmup.min(steps / 2)
-            },
-            val_ratio: args.val_ratio.or(file.val_ratio).unwrap_or(0.02),
-            vision,
-            text,
-            fusion,
-        },
-        objective,
+        settings: resolved.settings,
+        objective: resolved.objective,
         log_every: args.log_every,
         checkpoint_every: args.checkpoint_every,
         resume: args.resume,
         stop_at: args.stop_at,
-        minutes,
-        sampling: file.sampling,
-        embedder,
+        minutes: resolved.minutes,
+        sampling: resolved.sampling,
+        embedder: resolved.embedder,
     };
     let summary = dpdata_train::train(&args.dataset, &args.out, &options)?;
     let last = summary.run.history.last();
@@ -405,4 +455,50 @@ pub fn run(args: Args, json: bool) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn file(text: &str) -> TrainKnobs {
+        toml::from_str(text).expect("a train config")
+    }
+
+    #[test]
+    fn a_flag_wins_over_the_file_and_a_length_is_one_setting() {
+        let from_file = || {
+            file("lr = 0.001\nbatch_size = 64\nminutes = 2.0\naugment = [\"jitter:brightness=0.1\"]\n[sampling]\nsteps = 8\n")
+        };
+        let flags = TrainKnobs {
+            lr: Some(0.01),
+            steps: Some(100),
+            ..TrainKnobs::default()
+        };
+        let merged = flags.over(from_file());
+        assert_eq!((merged.lr, merged.batch_size), (Some(0.01), Some(64)));
+        // `--steps` replaces the file's `minutes`: the run has one length.
+        assert_eq!((merged.steps, merged.minutes), (Some(100), None));
+        assert_eq!(merged.augment, ["jitter:brightness=0.1"]);
+        assert_eq!(merged.sampling.steps, Some(8));
+        // Nothing on the command line: the file's, then the named defaults.
+        let resolved = TrainKnobs::default()
+            .over(file("seed = 7\n"))
+            .resolve()
+            .expect("resolve");
+        let settings = resolved.settings;
+        assert_eq!((settings.seed, settings.steps), (7, DEFAULT_STEPS));
+        assert_eq!(settings.batch_size, DEFAULT_BATCH_SIZE);
+        assert_eq!(settings.warmup, DEFAULT_WARMUP);
+        assert_eq!(settings.val_ratio, DEFAULT_VAL_RATIO);
+        assert_eq!(settings.optimizer.lr, AdamWConfig::default().lr);
+        assert!(resolved.minutes.is_none() && settings.vision.is_none());
+    }
+
+    #[test]
+    fn a_crop_of_other_than_two_sides_is_refused() {
+        let knobs = file("encoder = \"small\"\ncrop = [84, 84, 3]\n");
+        let error = knobs.resolve().err().expect("three sides");
+        assert!(error.to_string().contains("HEIGHT,WIDTH"), "{error}");
+    }
 }
