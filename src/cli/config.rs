@@ -71,6 +71,26 @@ pub fn show(file: Option<&Path>, augment: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Prints `dpdata train`'s defaults of each preset, as TOML tables a train config may take.
+pub fn show_train() -> anyhow::Result<()> {
+    use dpdata_train::training::recipe::Recipe;
+    use dpdata_train::Preset;
+    println!("# dpdata train's defaults by preset: a flag or a key of --config replaces each");
+    for (name, preset) in [
+        ("tiny", Preset::Tiny),
+        ("small", Preset::Small),
+        ("reference", Preset::Reference),
+        ("paper", Preset::Paper),
+    ] {
+        let recipe = Recipe::of(preset);
+        println!(
+            "\n[{name}]\nlr = {:e}\nwarmup = {}\nbatch_size = {}",
+            recipe.lr, recipe.warmup, recipe.batch_size
+        );
+    }
+    Ok(())
+}
+
 /// Validates a config file.
 pub fn check(file: &Path, input: Option<&Path>, json: bool) -> anyhow::Result<()> {
     if is_mode_rule_file(file) {

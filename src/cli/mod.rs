@@ -161,6 +161,10 @@ enum ConfigAction {
         /// Without a file: show the augment defaults (a mirror and an erase step) instead.
         #[arg(long)]
         augment: bool,
+        /// Without a file: show `dpdata train`'s defaults of each preset (learning rate, warmup,
+        /// batch) instead.
+        #[arg(long, conflicts_with_all = ["file", "augment"])]
+        train: bool,
     },
     /// Validate a config file; a bad key is named with the fix.
     Check {
@@ -215,7 +219,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             limit,
         } => cat::run(&path, &topics, limit),
         Command::Config {
-            action: ConfigAction::Show { file, augment },
+            action:
+                ConfigAction::Show {
+                    file,
+                    augment,
+                    train: true,
+                },
+        } if file.is_none() && !augment => config::show_train(),
+        Command::Config {
+            action: ConfigAction::Show { file, augment, .. },
         } => config::show(file.as_deref(), augment),
         Command::Config {
             action: ConfigAction::Check { file, input },

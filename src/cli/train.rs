@@ -9,6 +9,7 @@ use dpdata_train::nn::vision::EncoderKind;
 use dpdata_train::nn::vision::VisionSettings;
 use dpdata_train::training::objective::Objective;
 use dpdata_train::training::optim::AdamWConfig;
+use dpdata_train::training::recipe::Recipe;
 use dpdata_train::training::run::{SamplingDefaults, TrainSettings};
 use dpdata_train::{Preset, TrainOptions};
 
@@ -110,16 +111,18 @@ pub struct TrainKnobs {
     /// with its `planned_steps` reproduces the weights.
     #[arg(long)]
     pub minutes: Option<f64>,
-    /// Chunk rows per batch [default: 256].
+    /// Chunk rows per batch [default: the preset's, 256; `dpdata config show --train`].
     #[arg(long)]
     pub batch_size: Option<usize>,
     /// Seed of initialisation, split, shuffling and noise [default: 42].
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Peak learning rate (AdamW, betas 0.95/0.999, weight decay 1e-6) [default: 1e-4].
+    /// Peak learning rate (AdamW, betas 0.95/0.999, weight decay 1e-6) [default: the preset's:
+    /// 1e-3 for tiny and small, Push-T's CPU recipe; 1e-4 for reference and paper, the paper's].
     #[arg(long)]
     pub lr: Option<f64>,
-    /// Linear warmup steps before the cosine decay [default: 500, at most half the steps].
+    /// Linear warmup steps before the cosine decay [default: the preset's, 500; at most half the
+    /// steps].
     #[arg(long)]
     pub warmup: Option<usize>,
     /// Fraction of episodes held out for validation [default: 0.02].
@@ -207,12 +210,8 @@ impl From<EncoderArg> for EncoderKind {
 
 /// The run's length when nothing gives one.
 const DEFAULT_STEPS: usize = 3000;
-/// Chunk rows per batch when nothing gives them.
-const DEFAULT_BATCH_SIZE: usize = 256;
 /// The seed when nothing gives one.
 const DEFAULT_SEED: u64 = 42;
-/// Warmup steps when nothing gives them (at most half the steps of a run of fixed length).
-const DEFAULT_WARMUP: usize = 500;
 /// The share of episodes held out for validation when nothing gives it.
 const DEFAULT_VAL_RATIO: f64 = 0.02;
 /// CIDM's clipping radius when nothing gives it, in normalized action units.
@@ -340,21 +339,23 @@ impl TrainKnobs {
                 layers: shape.2.unwrap_or(default.layers),
             }
         });
-        let warmup = self.warmup.unwrap_or(DEFAULT_WARMUP);
-        let default_optimizer = AdamWConfig::default();
+        // The preset's recipe fills the learning rate, warmup and batch nothing gives.
+        let preset = self.preset.map_or(Preset::Small, Preset::from);
+        let recipe = Recipe::of(preset);
+        let warmup = self.warmup.unwrap_or(recipe.warmup);
         let settings = TrainSettings {
-            preset: self.preset.map_or(Preset::Small, Preset::from),
+            preset,
             shape: ShapeOverrides {
                 down_dims: self.down_dims,
                 step_embed_dim: self.step_embed_dim,
                 kernel_size: self.kernel_size,
             },
             steps,
-            batch_size: self.batch_size.unwrap_or(DEFAULT_BATCH_SIZE),
+            batch_size: self.batch_size.unwrap_or(recipe.batch_size),
             seed: self.seed.unwrap_or(DEFAULT_SEED),
             optimizer: AdamWConfig {
-                lr: self.lr.unwrap_or(default_optimizer.lr),
-                ..default_optimizer
+                lr: self.lr.unwrap_or(recipe.lr),
+                ..AdamWConfig::default()
             },
             warmup: if minutes.is_some() {
                 warmup
@@ -488,10 +489,17 @@ mod tests {
             .expect("resolve");
         let settings = resolved.settings;
         assert_eq!((settings.seed, settings.steps), (7, DEFAULT_STEPS));
-        assert_eq!(settings.batch_size, DEFAULT_BATCH_SIZE);
-        assert_eq!(settings.warmup, DEFAULT_WARMUP);
+        // The `small` preset's recipe: Push-T's on two cores.
+        let recipe = Recipe::of(Preset::Small);
+        assert_eq!(settings.batch_size, recipe.batch_size);
+        assert_eq!(
+            (settings.warmup, settings.optimizer.lr),
+            (recipe.warmup, 1e-3)
+        );
         assert_eq!(settings.val_ratio, DEFAULT_VAL_RATIO);
-        assert_eq!(settings.optimizer.lr, AdamWConfig::default().lr);
+        // `paper` trains with the paper's rate unless told otherwise.
+        let paper = file("preset = \"paper\"\n").resolve().expect("resolve");
+        assert_eq!(paper.settings.optimizer.lr, 1e-4);
         assert!(resolved.minutes.is_none() && settings.vision.is_none());
     }
 
