@@ -52,13 +52,13 @@ impl SourceKind {
             return Err(Error::input(path, "does not exist"));
         }
         if path.is_file() {
-            if is_mcap(path) {
-                return Ok(SourceKind::Mcap);
-            }
             let mut head = [0u8; 16];
             let read = std::fs::File::open(path)
                 .and_then(|mut f| std::io::Read::read(&mut f, &mut head))
                 .unwrap_or(0);
+            if head[..read].starts_with(MCAP_MAGIC) {
+                return Ok(SourceKind::Mcap);
+            }
             if head[..read].starts_with(b"#ROSBAG V2.0") {
                 return Ok(SourceKind::Bag);
             }

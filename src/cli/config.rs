@@ -73,19 +73,18 @@ pub fn show(file: Option<&Path>, augment: bool) -> anyhow::Result<()> {
 
 /// Prints `dpdata train`'s defaults of each preset, as TOML tables a train config may take.
 pub fn show_train() -> anyhow::Result<()> {
+    use clap::ValueEnum;
     use dpdata_train::training::recipe::Recipe;
-    use dpdata_train::Preset;
     println!("# dpdata train's defaults by preset: a flag or a key of --config replaces each");
-    for (name, preset) in [
-        ("tiny", Preset::Tiny),
-        ("small", Preset::Small),
-        ("reference", Preset::Reference),
-        ("paper", Preset::Paper),
-    ] {
-        let recipe = Recipe::of(preset);
+    for preset in super::train::PresetArg::value_variants() {
+        let name = preset.to_possible_value().map(|v| v.get_name().to_string());
+        let recipe = Recipe::of((*preset).into());
         println!(
-            "\n[{name}]\nlr = {:e}\nwarmup = {}\nbatch_size = {}",
-            recipe.lr, recipe.warmup, recipe.batch_size
+            "\n[{}]\nlr = {:e}\nwarmup = {}\nbatch_size = {}",
+            name.unwrap_or_default(),
+            recipe.lr,
+            recipe.warmup,
+            recipe.batch_size
         );
     }
     Ok(())

@@ -65,6 +65,15 @@ pub struct Args {
     /// The run's settings, each also a key of `--config`.
     #[command(flatten)]
     pub knobs: TrainKnobs,
+    /// How the run is driven: logging, checkpoints, resuming, stopping.
+    #[command(flatten)]
+    pub control: RunControl,
+}
+
+/// How a run is driven, which no train config gives: its log lines, checkpoints, resuming and
+/// stopping early.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunControl {
     /// Steps between log lines with the validation loss.
     #[arg(long, default_value_t = 100)]
     pub log_every: usize,
@@ -217,15 +226,6 @@ const DEFAULT_VAL_RATIO: f64 = 0.02;
 /// CIDM's clipping radius when nothing gives it, in normalized action units.
 const DEFAULT_CIDM_RADIUS: f64 = 0.5;
 
-/// A run's settings resolved from its knobs, and what training needs beside them.
-struct Resolved {
-    settings: TrainSettings,
-    objective: Objective,
-    minutes: Option<f64>,
-    sampling: SamplingDefaults,
-    embedder: Option<std::sync::Arc<dyn dpdata_train::training::instruction::Embed>>,
-}
-
 impl TrainKnobs {
     /// The train config at `path`.
     fn read(path: &Path) -> anyhow::Result<TrainKnobs> {
@@ -282,8 +282,9 @@ impl TrainKnobs {
         )
     }
 
-    /// The run's settings: each knob given, else its default; the instruction encoder opened.
-    fn resolve(self) -> anyhow::Result<Resolved> {
+    /// The run's options, driven by `control`: each knob given, else its default; the
+    /// instruction encoder opened.
+    fn resolve(self, control: &RunControl) -> anyhow::Result<TrainOptions> {
         let cidm_radius = self.cidm_radius.unwrap_or(DEFAULT_CIDM_RADIUS);
         anyhow::ensure!(
             cidm_radius > 0.0,
@@ -367,9 +368,13 @@ impl TrainKnobs {
             text,
             fusion,
         };
-        Ok(Resolved {
+        Ok(TrainOptions {
             settings,
             objective,
+            log_every: control.log_every,
+            checkpoint_every: control.checkpoint_every,
+            resume: control.resume,
+            stop_at: control.stop_at,
             minutes,
             sampling: self.sampling,
             embedder,
@@ -383,7 +388,7 @@ pub fn run(args: Args, json: bool) -> anyhow::Result<()> {
         anyhow::bail!(
             "{} exists and is not a run folder (no run.json){}; choose another --out",
             args.out.display(),
-            if args.resume {
+            if args.control.resume {
                 ", so there is nothing to resume"
             } else {
                 ""
@@ -394,18 +399,7 @@ pub fn run(args: Args, json: bool) -> anyhow::Result<()> {
         Some(path) => TrainKnobs::read(path)?,
         None => TrainKnobs::default(),
     };
-    let resolved = args.knobs.over(file).resolve()?;
-    let options = TrainOptions {
-        settings: resolved.settings,
-        objective: resolved.objective,
-        log_every: args.log_every,
-        checkpoint_every: args.checkpoint_every,
-        resume: args.resume,
-        stop_at: args.stop_at,
-        minutes: resolved.minutes,
-        sampling: resolved.sampling,
-        embedder: resolved.embedder,
-    };
+    let options = args.knobs.over(file).resolve(&args.control)?;
     let summary = dpdata_train::train(&args.dataset, &args.out, &options)?;
     let last = summary.run.history.last();
     if json {
@@ -466,6 +460,16 @@ mod tests {
         toml::from_str(text).expect("a train config")
     }
 
+    /// The run control of `dpdata train` without its flags.
+    fn control() -> RunControl {
+        RunControl {
+            log_every: 100,
+            checkpoint_every: 1000,
+            resume: false,
+            stop_at: None,
+        }
+    }
+
     #[test]
     fn a_flag_wins_over_the_file_and_a_length_is_one_setting() {
         let from_file = || {
@@ -485,9 +489,9 @@ mod tests {
         // Nothing on the command line: the file's, then the named defaults.
         let resolved = TrainKnobs::default()
             .over(file("seed = 7\n"))
-            .resolve()
+            .resolve(&control())
             .expect("resolve");
-        let settings = resolved.settings;
+        let settings = &resolved.settings;
         assert_eq!((settings.seed, settings.steps), (7, DEFAULT_STEPS));
         // The `small` preset's recipe: Push-T's on two cores.
         let recipe = Recipe::of(Preset::Small);
@@ -498,7 +502,9 @@ mod tests {
         );
         assert_eq!(settings.val_ratio, DEFAULT_VAL_RATIO);
         // `paper` trains with the paper's rate unless told otherwise.
-        let paper = file("preset = \"paper\"\n").resolve().expect("resolve");
+        let paper = file("preset = \"paper\"\n")
+            .resolve(&control())
+            .expect("resolve");
         assert_eq!(paper.settings.optimizer.lr, 1e-4);
         assert!(resolved.minutes.is_none() && settings.vision.is_none());
     }
@@ -506,7 +512,9 @@ mod tests {
     #[test]
     fn a_crop_of_other_than_two_sides_is_refused() {
         let knobs = file("encoder = \"small\"\ncrop = [84, 84, 3]\n");
-        let error = knobs.resolve().err().expect("three sides");
+        let Err(error) = knobs.resolve(&control()) else {
+            panic!("a crop of three sides resolved");
+        };
         assert!(error.to_string().contains("HEIGHT,WIDTH"), "{error}");
     }
 }
