@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use dpdata_train::eval::occlusion::Occlusion;
-use dpdata_train::eval::rollout::{evaluate, Outcome, Scenes};
+use dpdata_train::eval::sample_task::{evaluate, Outcome, Scenes};
 use dpdata_train::{Inference, Policy};
 
 use anyhow::Context;
@@ -289,7 +289,8 @@ mod pusht {
     use dpdata_schemas::lerobot::LeRobotDataset;
     use dpdata_schemas::Column;
     use dpdata_tasks::pusht::{self, OBS_DIM};
-    use dpdata_train::eval::pusht_env::{self, PushTEvaluation, Replay, Starts, View};
+    use dpdata_train::eval::env::Replay;
+    use dpdata_train::eval::pusht::{evaluate, evaluate_policy, PushTEvaluation, Starts, View};
 
     use super::Args;
 
@@ -314,8 +315,7 @@ mod pusht {
     pub fn run(run: &Path, args: &Args, json: bool) -> anyhow::Result<()> {
         let (mut policy, inference, seeds) = super::load(run, args)?;
         super::Instructor::for_policy(&policy)?.follow(&mut policy, args.task.as_deref())?;
-        let evaluation =
-            pusht_env::evaluate_policy(&policy, args.episodes, seeds, inference, args.occlude)?;
+        let evaluation = evaluate_policy(&policy, args.episodes, seeds, inference, args.occlude)?;
         print(&evaluation, &run.display().to_string(), json);
         Ok(())
     }
@@ -356,7 +356,7 @@ mod pusht {
             per_decision: 8,
             cursor: vec![0; n],
         };
-        let evaluation = pusht_env::evaluate(
+        let evaluation = evaluate(
             &mut controller,
             &Starts::States(starts),
             (usize::MAX, 2),

@@ -1,10 +1,12 @@
 //! Using a trained run: sampling a policy (`policy`), `serve`'s JSON-lines protocol (`protocol`),
-//! closed-loop rollouts in the sample task (`rollout`) and in gym-pusht (`pusht_env`, feature
-//! `pusht`), and the occluder of `eval --occlude` (`occlusion`).
+//! the one receding-horizon loop over an environment (`env`) with the sample task's simulator
+//! (`sample_task`) and gym-pusht (`pusht`, feature `pusht`) behind it, and the occluder of
+//! `eval --occlude` (`occlusion`).
 
+pub mod env;
 pub mod occlusion;
 pub mod policy;
 pub mod protocol;
 #[cfg(feature = "pusht")]
-pub mod pusht_env;
-pub mod rollout;
+pub mod pusht;
+pub mod sample_task;
