@@ -2,9 +2,6 @@
 //! 2 usage, 75 busy).
 
 mod cli;
-mod episode_table;
-mod rebuild;
-mod requests;
 
 use std::process::ExitCode;
 
@@ -35,7 +32,10 @@ impl From<Exit> for ExitCode {
 
 /// The exit of a command that failed with `error`.
 fn failed(error: &anyhow::Error) -> Exit {
-    if error.downcast_ref::<rebuild::Busy>().is_some() {
+    if error
+        .downcast_ref::<dpdata_datasets::rebuild::Busy>()
+        .is_some()
+    {
         Exit::Busy
     } else {
         Exit::Failure

@@ -1,13 +1,12 @@
-//! dpdata augment: new episodes from a dataset's own, each with its lineage. Steps (`[[steps]]` in
-//! `augment.toml`) run in order behind one trait ([`Augmentor`]): a geometric mirror of states,
-//! actions, images and task text together ([`mirror`]), and torchvision's random erasing of camera
-//! images ([`erase`]), time-warped and jittered copies ([`perturb`]); a [`balance`] step fills the
-//! behaviour modes a dataset lacks (mirror, perturb, duplicate) and weighs its chunk rows. New
-//! episodes can be replayed in the task's simulator and kept only when they reach their expected
-//! outcome ([`validate`]).
+//! Layer 3 of dpdata: new episodes from a dataset's own, each with its lineage, over layers 0-2.
+//! Holds the steps behind one [`Augmentor`] trait ([`mirror`], [`erase`], [`perturb`]), the
+//! [`balance`] step over behaviour modes, and the simulator replay that keeps what works ([`validate`]).
 //!
-//! How the crates depend on each other and where each kind of change goes: `ARCHITECTURE.md` at
-//! the repository root.
+//! Steps (`[[steps]]` in `augment.toml`) run in order: a geometric mirror of states, actions, images
+//! and task text together, torchvision's random erasing of camera images, time-warped and jittered
+//! copies; balance fills the behaviour modes a dataset lacks (mirror, perturb, duplicate) and weighs
+//! its chunk rows. How the crates depend on each other and where each kind of change goes:
+//! `ARCHITECTURE.md` at the repository root.
 
 pub mod augmentor;
 pub mod balance;

@@ -6,7 +6,7 @@ use std::time::Instant;
 use dpdata_augment::balance::BalanceReport;
 use dpdata_augment::{AugmentReport, ValidatorKind};
 
-use crate::requests::augment_request;
+use dpdata_datasets::requests::augment_request;
 
 /// Arguments of `dpdata augment`.
 #[derive(Debug, clap::Args)]

@@ -66,7 +66,10 @@ pub fn show(file: Option<&Path>, augment: bool) -> anyhow::Result<()> {
     match file {
         Some(path) if is_augment_file(path) => print!("{}", AugmentConfig::load(path)?.render()),
         None if augment => print!("{}", augment_defaults().render()),
-        _ => print!("{}", crate::requests::ingest_config(file)?.render()),
+        _ => print!(
+            "{}",
+            dpdata_datasets::requests::ingest_config(file)?.render()
+        ),
     }
     Ok(())
 }

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use crate::episode_table::{rows_json, EpisodeTable};
+use dpdata_datasets::episode_table::{rows_json, EpisodeTable};
 
 /// Arguments of `dpdata episodes`.
 #[derive(Debug, clap::Args)]

@@ -75,7 +75,7 @@ impl From<KindArg> for SourceKind {
 
 /// Runs an ingest and prints its report.
 pub fn run(args: Args, json: bool) -> anyhow::Result<()> {
-    let config = crate::requests::ingest_config(args.config.as_deref())?;
+    let config = dpdata_datasets::requests::ingest_config(args.config.as_deref())?;
     let started = Instant::now();
     let request = IngestRequest {
         inputs: args.inputs,

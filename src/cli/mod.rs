@@ -256,7 +256,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 
 /// Runs `dpdata rebuild` and prints what it did.
 fn rebuild(pipeline: &std::path::Path, dry_run: bool, json: bool) -> anyhow::Result<()> {
-    let report = crate::rebuild::rebuild(pipeline, dry_run)?;
+    let report = dpdata_datasets::rebuild::rebuild(pipeline, dry_run)?;
     if json {
         println!("{}", serde_json::to_string(&report)?);
         return Ok(());

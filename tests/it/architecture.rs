@@ -9,8 +9,8 @@ use crate::common::root;
 
 /// Every dpdata crate and its layer: 0 the foundation (utilities, frames and videos), 1 the
 /// dataset format and the simulated tasks, 2 behaviour modes, 3 the pipeline's stages and the
-/// instruction encoders, 4 the binary.
-const LAYERS: [(&str, u8); 11] = [
+/// instruction encoders, 4 the jobs over whole datasets that use several of those, 5 the binary.
+const LAYERS: [(&str, u8); 12] = [
     ("dpdata-core", 0),
     ("dpdata-media", 0),
     ("dpdata-schemas", 1),
@@ -21,7 +21,8 @@ const LAYERS: [(&str, u8); 11] = [
     ("dpdata-augment", 3),
     ("dpdata-train", 3),
     ("dpdata-viz", 3),
-    ("dpdata", 4),
+    ("dpdata-datasets", 4),
+    ("dpdata", 5),
 ];
 
 /// The layer of a dpdata crate, if the table names it.
@@ -140,10 +141,9 @@ fn import_circles(root: &std::path::Path) -> (bool, String) {
 fn no_crate_has_an_import_circle() {
     let (ok, printed) = import_circles(&root());
     assert!(ok, "{printed}");
-    assert!(
-        printed.starts_with("no import circle in 11 crates"),
-        "{printed}"
-    );
+    // Every crate of the table was read.
+    let all = format!("no import circle in {} crates", LAYERS.len());
+    assert!(printed.starts_with(&all), "{printed}");
     // The script finds a circle when there is one: a crate whose `a` uses `b` through a
     // re-export and a group, and whose `b` uses `a`, with a test module's use ignored.
     let dir = tempfile::tempdir().expect("tempdir");

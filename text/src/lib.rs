@@ -1,6 +1,6 @@
-//! Frozen instruction encoders for language-conditioned policies: all-MiniLM-L6-v2 (a BERT forward
-//! pass) and wordllama (static token rows), their weights from pinned PyPI wheels, checked by sha256.
-//! A foundation crate: it depends on no dpdata crate, and ingest, augment and train may all use it.
+//! Layer 3 of dpdata: frozen instruction encoders, depending on no dpdata crate; the binary hands
+//! their vectors to train. Holds all-MiniLM-L6-v2 (a BERT forward pass) and wordllama (static token
+//! rows), their weights from pinned PyPI wheels, checked by sha256.
 
 mod encoder;
 mod error;

@@ -1,6 +1,8 @@
-//! dpdata viz: Rerun recordings of demonstrations (`demos`), of how the demonstrations cover the task
-//! (`coverage`) and of the modes of a trained policy's sampled actions (`modes`), saved as `.rrd` or
-//! sent to a viewer. Entity paths follow ARCHITECTURE.md; every recording carries a blueprint.
+//! Layer 3 of dpdata: Rerun recordings, over the dataset format and behaviour modes.
+//! Holds the recordings of demonstrations (`demos`), of how they cover the task (`coverage`) and of
+//! a trained policy's sampled modes (`modes`), and where they go (`sink`: `.rrd` or a viewer).
+//!
+//! Entity paths follow ARCHITECTURE.md; every recording carries a blueprint.
 
 pub mod coverage;
 pub mod demos;

@@ -1,32 +1,35 @@
-//! `dpdata inspect`: a dataset's episodes, features, chunk spec and stats, or what ingest would see of
-//! an input, as a typed report ([`report`]) printed as text or JSON.
+//! What `dpdata inspect` shows: a dataset's episodes, features, chunk spec and stats, or what ingest
+//! would see of an input, as a typed report ([`report`]) that prints as text (`Display`) or JSON
+//! (`Serialize`).
 
-mod report;
+pub mod report;
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use dpdata_ingest::source::mcap;
-use dpdata_ingest::source::zarr::ZarrSource;
-use dpdata_ingest::SourceKind;
+use crate::source::mcap;
+use crate::source::zarr::ZarrSource;
+use crate::{Error, Result, SourceKind};
 use dpdata_schemas::chunk::table::ChunksFile;
 use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::manifest::Manifest;
 use dpdata_schemas::FeatureShape;
 
+pub use report::Inspected;
 use report::{
-    AttachmentRow, BagReport, ChannelRow, ChunksSummary, Column, DatasetReport, Inspected, Lengths,
+    AttachmentRow, BagReport, ChannelRow, ChunksSummary, Column, DatasetReport, Lengths,
     McapFolderReport, McapReport, MetadataRow, Normalize, VideoEpisodeRow, VideoFileRow,
     VideoReport, ZarrReport,
 };
 
-/// Describes `path` and prints it.
-pub fn run(path: &Path, json: bool) -> anyhow::Result<()> {
+/// Describes `path`: a dataset's episodes, features, chunk spec and stats, or what ingest would see
+/// of an input (a zarr buffer, an MCAP file or a folder of them, a ROS bag).
+pub fn inspect(path: &Path) -> Result<Inspected> {
     let logs = match path.is_dir() && SourceKind::detect(path).is_err() {
-        true => dpdata_ingest::logs::files_in(path)?,
+        true => crate::logs::files_in(path)?,
         false => None,
     };
-    let report = match logs {
+    Ok(match logs {
         Some(files) => Inspected::McapFolder(describe_mcap_folder(path, &files)?),
         None => match SourceKind::detect(path)? {
             SourceKind::Lerobot => Inspected::Dataset(Box::new(describe_dataset(path)?)),
@@ -36,16 +39,10 @@ pub fn run(path: &Path, json: bool) -> anyhow::Result<()> {
                 Inspected::Bag(describe_bag(path, kind)?)
             }
         },
-    };
-    if json {
-        println!("{}", serde_json::to_string(&report)?);
-    } else {
-        print!("{report}");
-    }
-    Ok(())
+    })
 }
 
-fn describe_dataset(path: &Path) -> anyhow::Result<DatasetReport> {
+fn describe_dataset(path: &Path) -> Result<DatasetReport> {
     let dataset = LeRobotDataset::open(path)?;
     let features = dataset
         .spec
@@ -142,7 +139,7 @@ fn describe_dataset(path: &Path) -> anyhow::Result<DatasetReport> {
 }
 
 /// Each video feature's stream, files (probed) and episode ranges.
-fn describe_videos(dataset: &LeRobotDataset) -> anyhow::Result<Vec<VideoReport>> {
+fn describe_videos(dataset: &LeRobotDataset) -> Result<Vec<VideoReport>> {
     let relative = |file: &Path| {
         file.strip_prefix(&dataset.root)
             .unwrap_or(file)
@@ -172,12 +169,12 @@ fn describe_videos(dataset: &LeRobotDataset) -> anyhow::Result<Vec<VideoReport>>
             .iter()
             .filter(|f| f.is_file())
             .map(|f| Ok((*f, dpdata_media::video::probe(f)?)))
-            .collect::<anyhow::Result<_>>()?;
+            .collect::<Result<_>>()?;
         let Some((_, first)) = probed.first() else {
-            anyhow::bail!(
-                "{}: none of the files of video feature `{feature}` exists",
-                dataset.root.display()
-            );
+            return Err(Error::input(
+                &dataset.root,
+                format!("none of the files of video feature `{feature}` exists"),
+            ));
         };
         reports.push(VideoReport {
             feature: feature.clone(),
@@ -200,7 +197,7 @@ fn describe_videos(dataset: &LeRobotDataset) -> anyhow::Result<Vec<VideoReport>>
     Ok(reports)
 }
 
-fn describe_mcap(path: &Path) -> anyhow::Result<McapReport> {
+fn describe_mcap(path: &Path) -> Result<McapReport> {
     let (scan, topics) = mcap::summarize(path)?;
     let seconds = |ns: u64| ns as f64 * 1e-9;
     let first = topics.values().map(|t| t.first_ns).min();
@@ -266,9 +263,9 @@ fn describe_mcap(path: &Path) -> anyhow::Result<McapReport> {
 }
 
 /// A ROS bag read through rosbags: per topic the messages yielded, per channel its decoder.
-fn describe_bag(path: &Path, kind: SourceKind) -> anyhow::Result<BagReport> {
+fn describe_bag(path: &Path, kind: SourceKind) -> Result<BagReport> {
     let mut topics: BTreeMap<String, u64> = BTreeMap::new();
-    let read = dpdata_ingest::logs::read_messages(path, kind, &mut |channel, _| {
+    let read = crate::logs::read_messages(path, kind, &mut |channel, _| {
         *topics.entry(channel.topic.clone()).or_default() += 1;
     })?;
     let channels = read
@@ -302,14 +299,11 @@ fn describe_bag(path: &Path, kind: SourceKind) -> anyhow::Result<BagReport> {
 }
 
 /// A folder of MCAP files (a split bag, or one file per episode): each file, and totals per topic.
-fn describe_mcap_folder(
-    path: &Path,
-    files: &[std::path::PathBuf],
-) -> anyhow::Result<McapFolderReport> {
+fn describe_mcap_folder(path: &Path, files: &[std::path::PathBuf]) -> Result<McapFolderReport> {
     let described = files
         .iter()
         .map(|f| describe_mcap(f))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+        .collect::<Result<Vec<_>>>()?;
     let mut topics: BTreeMap<String, u64> = BTreeMap::new();
     for c in described.iter().flat_map(|file| &file.channels) {
         *topics.entry(c.topic.clone()).or_default() += c.messages;
@@ -325,7 +319,7 @@ fn describe_mcap_folder(
     })
 }
 
-fn describe_zarr(path: &Path) -> anyhow::Result<ZarrReport> {
+fn describe_zarr(path: &Path) -> Result<ZarrReport> {
     let source = ZarrSource::open(path)?;
     let lengths: Vec<usize> = source
         .episode_ranges()
