@@ -7,30 +7,18 @@ we are faster), and each fusion's cost over `none`.
 
 usage: fused_step.py --ours PATH [--torch-python PATH] [--presets small] [--threads 1,2]
 """
-import argparse
-import json
 import os
-import subprocess
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def run_json(cmd, env):
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
-    return json.loads(out.strip().splitlines()[-1])
+from train_step import ROOT, run_json, step_arguments, torch_present
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--ours", required=True)
-    ap.add_argument("--torch-python", default=os.path.join(ROOT, ".venv-torch/bin/python"))
+    ap = step_arguments(__doc__)
     ap.add_argument("--presets", default="small")
     ap.add_argument("--threads", default="1,2")
     ap.add_argument("--steps", default="10")
     args = ap.parse_args()
-    have_torch = os.path.exists(args.torch_python)
-    if not have_torch:
-        print(f"torch side skipped: {args.torch_python} is missing (make torch-venv)")
+    have_torch = torch_present(args)
     for preset in args.presets.split(","):
         for threads in args.threads.split(","):
             env = dict(os.environ, RAYON_NUM_THREADS=threads, OMP_NUM_THREADS=threads)

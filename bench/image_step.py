@@ -12,24 +12,19 @@ OpenBLAS picks its kernels from OPENBLAS_CORETYPE when it is set; dpdata sets it
 features only when it is not. When the environment pins a core type, ours also runs without it, so
 the line shows what the pinned kernels cost.
 """
-import argparse
 import os
 import sys
 
-from train_step import ROOT, run_json
+from train_step import ROOT, run_json, step_arguments, torch_present, versus_torch
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--ours", required=True)
-    ap.add_argument("--torch-python", default=os.path.join(ROOT, ".venv-torch/bin/python"))
+    ap = step_arguments(__doc__)
     ap.add_argument("--encoders", default="resnet18,small")
     ap.add_argument("--threads", default="1,2")
     ap.add_argument("--steps", default="3")
     args = ap.parse_args()
-    have_torch = os.path.exists(args.torch_python)
-    if not have_torch:
-        print(f"torch side skipped: {args.torch_python} is missing (make torch-venv)")
+    have_torch = torch_present(args)
     for encoder in args.encoders.split(","):
         for threads in args.threads.split(","):
             env = dict(os.environ, RAYON_NUM_THREADS=threads, OMP_NUM_THREADS=threads)
@@ -48,11 +43,7 @@ def main():
                 theirs = run_json([args.torch_python, os.path.join(ROOT, "bench/image_step_torch.py"),
                                    "--encoder", encoder, "--threads", threads, "--steps", args.steps,
                                    "--json"], env)
-                assert theirs["params"] == ours["params"], (theirs["params"], ours["params"])
-                line += (f" | torch {theirs['torch']} train step {theirs['train_step_s']:.3f} s, DDIM-16 "
-                         f"{1000 * theirs['ddim16_s']:.1f} ms | ratio (torch/ours): train "
-                         f"{theirs['train_step_s'] / ours['train_step_s']:.2f}x, DDIM-16 "
-                         f"{theirs['ddim16_s'] / ours['ddim16_s']:.2f}x")
+                line += versus_torch(theirs, ours)
             print(line, flush=True)
     return 0
 

@@ -24,16 +24,38 @@ def run_json(cmd, env):
     return json.loads(out.strip().splitlines()[-1])
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def step_arguments(doc):
+    """The parser of the flags every step benchmark takes (`--ours`, `--torch-python`)."""
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--ours", required=True)
     ap.add_argument("--torch-python", default=os.path.join(ROOT, ".venv-torch/bin/python"))
+    return ap
+
+
+def torch_present(args):
+    """Whether `--torch-python` exists; says so when it does not."""
+    if os.path.exists(args.torch_python):
+        return True
+    print(f"torch side skipped: {args.torch_python} is missing (make torch-venv)")
+    return False
+
+
+def versus_torch(theirs, ours):
+    """The torch side of a train-step line (same network: the parameter counts must agree) and the
+    ratios, torch time / ours."""
+    assert theirs["params"] == ours["params"], (theirs["params"], ours["params"])
+    return (f" | torch {theirs['torch']} train step {theirs['train_step_s']:.3f} s, DDIM-16 "
+            f"{1000 * theirs['ddim16_s']:.1f} ms | ratio (torch/ours): train "
+            f"{theirs['train_step_s'] / ours['train_step_s']:.2f}x, DDIM-16 "
+            f"{theirs['ddim16_s'] / ours['ddim16_s']:.2f}x")
+
+
+def main():
+    ap = step_arguments(__doc__)
     ap.add_argument("--presets", default="small,paper")
     ap.add_argument("--threads", default="1,2", help="thread counts to run, comma-separated")
     args = ap.parse_args()
-    have_torch = os.path.exists(args.torch_python)
-    if not have_torch:
-        print(f"torch side skipped: {args.torch_python} is missing (make torch-venv)")
+    have_torch = torch_present(args)
     for preset in args.presets.split(","):
         for threads in args.threads.split(","):
             run_preset(args, preset, int(threads), have_torch)
@@ -53,11 +75,7 @@ def run_preset(args, preset, threads, have_torch):
         theirs = run_json([args.torch_python, os.path.join(ROOT, "bench/train_step_torch.py"),
                            "--preset", preset, "--threads", str(threads), "--steps", steps,
                            "--json"], env)
-        assert theirs["params"] == ours["params"], (theirs["params"], ours["params"])
-        line += (f" | torch {theirs['torch']} train step {theirs['train_step_s']:.3f} s, DDIM-16 "
-                 f"{1000 * theirs['ddim16_s']:.1f} ms | ratio (torch/ours): train "
-                 f"{theirs['train_step_s'] / ours['train_step_s']:.2f}x, DDIM-16 "
-                 f"{theirs['ddim16_s'] / ours['ddim16_s']:.2f}x")
+        line += versus_torch(theirs, ours)
     print(line, flush=True)
 
 

@@ -72,7 +72,7 @@ def pusht_video_config(work):
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--dpdata", required=True)
-    parser.add_argument("--bench", required=True, help="the dpdata-schemas `video` bench binary")
+    parser.add_argument("--bench", required=True, help="the dpdata-media `video` bench binary")
     parser.add_argument("--zarr", default=os.path.join(ROOT, "..", "shared", "fixtures", "pusht", "pusht_cchi_v7_replay.zarr"))
     args = parser.parse_args()
     if not os.path.isdir(args.zarr):

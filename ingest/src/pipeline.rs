@@ -18,7 +18,7 @@ use crate::report::{
     describe_skipped, IngestReport, InputReport, InputReportsWriter, SkippedInput,
 };
 use crate::shard::Shard;
-use crate::source::{self, ArraySource, EpisodeSelection, RawEpisode};
+use crate::source::{self, ArraySource, EpisodeRead, EpisodeSelection, RawEpisode};
 use crate::{Error, Result};
 
 /// What to ingest, and where.
@@ -183,18 +183,17 @@ fn array_episodes(
         let task = raw.task.unwrap_or_else(|| default_task.clone());
         build_episode(input, &raw.columns, raw.length, task, raw.origin, &context)
     };
-    let left_out = source.episodes(
+    let read = EpisodeRead {
         index,
-        &needed,
-        input.episodes.clone(),
-        &build,
-        &mut |episodes| {
-            report.episodes += episodes.len();
-            report.frames += episodes.iter().map(|e| e.length).sum::<usize>();
-            writer.write_episodes(episodes).map_err(Error::from)
-        },
+        needed: &needed,
+        range: input.episodes.clone(),
         keep_going,
-    )?;
+    };
+    let left_out = source.episodes(&read, &build, &mut |episodes| {
+        report.episodes += episodes.len();
+        report.frames += episodes.iter().map(|e| e.length).sum::<usize>();
+        writer.write_episodes(episodes).map_err(Error::from)
+    })?;
     report.warnings.extend(left_out);
     Ok(())
 }

@@ -14,7 +14,7 @@ use zarrs::storage::{ListableStorageTraits, ReadableStorageTraits};
 use super::Outcome;
 use crate::source::lerobot::LeRobotSource;
 use crate::source::zarr::ZarrSource;
-use crate::source::{ArraySource, RawEpisode};
+use crate::source::{ArraySource, EpisodeRead, RawEpisode};
 
 /// A folder as its files: paths relative to the root (sorted) and their bytes.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -236,16 +236,18 @@ fn read_all(source: &dyn ArraySource) -> Result<Outcome, String> {
     let mut outcome = Outcome::default();
     source
         .episodes(
-            0,
-            &needed,
-            None,
+            &EpisodeRead {
+                index: 0,
+                needed: &needed,
+                range: None,
+                keep_going: false,
+            },
             &build,
             &mut |episodes| {
                 outcome.read += episodes.len() as u64;
                 outcome.decoded += episodes.iter().map(|e| e.length as u64).sum::<u64>();
                 Ok(())
             },
-            false,
         )
         .map_err(|e| e.to_string())?;
     Ok(outcome)

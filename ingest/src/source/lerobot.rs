@@ -6,7 +6,7 @@ use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::{Column, Config, Episode, FeatureShape};
 use rayon::prelude::*;
 
-use super::{ArraySource, BuildEpisode, RawEpisode, EPISODE_BATCH};
+use super::{ArraySource, BuildEpisode, EpisodeRead, RawEpisode, EPISODE_BATCH};
 use crate::mapping::{SourceArray, SourceColumn};
 use crate::{Error, Result};
 
@@ -107,15 +107,12 @@ impl ArraySource for LeRobotSource {
 
     fn episodes(
         &self,
-        index: usize,
-        needed: &[String],
-        range: Option<std::ops::Range<usize>>,
+        read: &EpisodeRead<'_>,
         build: &BuildEpisode<'_>,
         sink: &mut dyn FnMut(Vec<Episode>) -> Result<()>,
-        keep_going: bool,
     ) -> Result<Vec<String>> {
         // Only the features the mapping uses are read: a camera it leaves out is not decoded.
-        let dataset = self.dataset.with_features(needed);
+        let dataset = self.dataset.with_features(read.needed);
         let mut left_out = Vec::new();
         let mut pending: Vec<Episode> = Vec::new();
         let mut flush = |pending: &mut Vec<Episode>, left_out: &mut Vec<String>| -> Result<()> {
@@ -136,21 +133,23 @@ impl ArraySource for LeRobotSource {
             for episode in built {
                 match episode {
                     Ok(episode) => episodes.push(episode),
-                    Err(e) if keep_going => left_out.push(format!("skipped (--keep-going): {e}")),
+                    Err(e) if read.keep_going => {
+                        left_out.push(format!("skipped (--keep-going): {e}"))
+                    }
                     Err(e) => return Err(e),
                 }
             }
             sink(episodes)
         };
-        let range = range.unwrap_or(0..dataset.episodes.len());
+        let range = read.range.clone().unwrap_or(0..dataset.episodes.len());
         // Episodes are read in runs; a run stops at an episode that cannot be read, which
         // --keep-going leaves out before the next run starts after it.
         let mut next = range.start;
         while next < range.end {
             let mut reached = next;
             let mut written = true;
-            let read =
-                dataset.read_episode_range(next..range.end, index, |episode| -> Result<()> {
+            let outcome =
+                dataset.read_episode_range(next..range.end, read.index, |episode| -> Result<()> {
                     reached += 1;
                     if episode.length > 0 {
                         pending.push(episode);
@@ -160,12 +159,12 @@ impl ArraySource for LeRobotSource {
                     }
                     Ok(())
                 });
-            match read {
+            match outcome {
                 Ok(()) => break,
                 Err(e) if !written => return Err(e),
                 Err(e) => {
                     let episode = dataset.episodes[reached].index;
-                    if !keep_going {
+                    if !read.keep_going {
                         return Err(Error::input(
                             &dataset.root,
                             format!(

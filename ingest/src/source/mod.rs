@@ -70,21 +70,29 @@ pub trait ArraySource: Send + Sync {
     /// prefix where it has one (`dpdata check --repair` drops or cuts the damaged ones); an error
     /// for a source that cannot.
     fn select(&mut self, selection: &EpisodeSelection) -> Result<()>;
-    /// Every episode with frames among `range` (all when `None`; source episode indices), its
-    /// `needed` arrays read, built by `build` in parallel batches and handed to `sink` in order
-    /// (input `index` goes into each origin); returns what was left out (empty episodes over the
-    /// whole input, so every shard of it says the same, and with `keep_going` each episode that
-    /// could not be read or built, named with its error). Without `keep_going` such an episode
-    /// fails the input, its error naming it.
+    /// Every episode `read` asks for, built by `build` in parallel batches and handed to `sink` in
+    /// order; returns what was left out (empty episodes over the whole input, so every shard of it
+    /// says the same, and with `keep_going` each episode that could not be read or built, named
+    /// with its error). Without `keep_going` such an episode fails the input, its error naming it.
     fn episodes(
         &self,
-        index: usize,
-        needed: &[String],
-        range: Option<std::ops::Range<usize>>,
+        read: &EpisodeRead<'_>,
         build: &BuildEpisode<'_>,
         sink: &mut dyn FnMut(Vec<Episode>) -> Result<()>,
-        keep_going: bool,
     ) -> Result<Vec<String>>;
+}
+
+/// What one [`ArraySource::episodes`] call reads.
+#[derive(Debug, Clone)]
+pub struct EpisodeRead<'a> {
+    /// The input's place in the ingest (it goes into each episode's origin).
+    pub index: usize,
+    /// The arrays the mapping needs; the others are not read.
+    pub needed: &'a [String],
+    /// The source episodes to read (indices; all when `None`).
+    pub range: Option<std::ops::Range<usize>>,
+    /// Leave out, named, an episode that cannot be read or built, instead of failing the input.
+    pub keep_going: bool,
 }
 
 /// Opens an array source of `kind` (LeRobot or zarr); `None` for log kinds.

@@ -10,7 +10,7 @@ use serde_json::Value;
 use zarrs::array::{Array, ArraySubset};
 use zarrs::filesystem::FilesystemStore;
 
-use super::{ArraySource, BuildEpisode, RawEpisode, EPISODE_BATCH};
+use super::{ArraySource, BuildEpisode, EpisodeRead, RawEpisode, EPISODE_BATCH};
 use crate::mapping::{SourceArray, SourceColumn};
 use crate::{Error, Result};
 
@@ -392,29 +392,28 @@ impl ArraySource for ZarrSource {
 
     fn episodes(
         &self,
-        index: usize,
-        needed: &[String],
-        range: Option<std::ops::Range<usize>>,
+        read: &EpisodeRead<'_>,
         build: &BuildEpisode<'_>,
         sink: &mut dyn FnMut(Vec<Episode>) -> Result<()>,
-        keep_going: bool,
     ) -> Result<Vec<String>> {
         let all = self.episode_ranges();
         let empty = all.iter().filter(|(s, e)| e <= s).count();
-        let taken = range.unwrap_or(0..all.len());
+        let taken = read.range.clone().unwrap_or(0..all.len());
         let ranges: Vec<(usize, (u64, u64))> = all
             .into_iter()
             .enumerate()
             .filter(|(episode, (s, e))| e > s && taken.contains(episode))
             .collect();
-        let frame_bytes: u64 = needed
+        let frame_bytes: u64 = read
+            .needed
             .iter()
             .filter_map(|name| self.arrays.iter().find(|a| a.name == *name))
             .map(|a| a.shape[1..].iter().product::<u64>() * decoded_size(&a.dtype))
             .sum();
         let build_batch = |batch: &[(usize, (u64, u64))]| -> Result<Vec<Episode>> {
             let (first, last) = (batch[0].1 .0, batch[batch.len() - 1].1 .1);
-            let block = needed
+            let block = read
+                .needed
                 .iter()
                 .map(|name| self.read_rows(name, first, last).map(|c| (name, c)))
                 .collect::<Result<Vec<_>>>()?;
@@ -434,7 +433,7 @@ impl ArraySource for ZarrSource {
                         length: (end - start) as usize,
                         task: None,
                         origin: EpisodeOrigin {
-                            input: index,
+                            input: read.index,
                             source_episode: episode,
                             from_frame: start as usize,
                             to_frame: end as usize,
@@ -468,7 +467,7 @@ impl ArraySource for ZarrSource {
             scope.spawn(move || {
                 for batch in byte_capped_batches(&ranges, frame_bytes) {
                     let built = match build_batch(batch) {
-                        Err(_) if keep_going => Ok(one_by_one(batch)),
+                        Err(_) if read.keep_going => Ok(one_by_one(batch)),
                         built => built.map(|episodes| (episodes, Vec::new())),
                     };
                     let failed = built.is_err();

@@ -187,17 +187,8 @@ fn assert_fused_gradients(net: &FusedNet, params: &[f32], input: &FusedInput, na
             slot.start + slot.len / 2,
             slot.start + slot.len - 1,
         ] {
-            let h = 1e-2f32;
-            let (mut up, mut down) = (params.to_vec(), params.to_vec());
-            up[i] += h;
-            down[i] -= h;
-            let numeric = (loss(&up) - loss(&down)) / f64::from(2.0 * h);
-            let analytic = f64::from(grads[i]);
-            assert!(
-                (numeric - analytic).abs() < 2e-3 + 2e-2 * analytic.abs(),
-                "{name}[{}]: finite differences {numeric}, backward {analytic}",
-                i - slot.start
-            );
+            let what = format!("{name}[{}]", i - slot.start);
+            crate::nn::assert_central_difference(&loss, params, i, grads[i], &what);
         }
     }
 }

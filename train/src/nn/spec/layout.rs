@@ -36,6 +36,16 @@ pub struct ParamSpec {
     pub init: Init,
 }
 
+impl ParamSpec {
+    /// The number of values of `specs` together.
+    pub fn count(specs: &[ParamSpec]) -> usize {
+        specs
+            .iter()
+            .map(|s| s.shape.iter().product::<usize>())
+            .sum()
+    }
+}
+
 /// Where one parameter lives in the flat vector.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Slot {

@@ -213,10 +213,7 @@ impl UnetConfig {
 
     /// Number of parameters.
     pub fn param_count(&self) -> usize {
-        self.param_specs()
-            .iter()
-            .map(|s| s.shape.iter().product::<usize>())
-            .sum()
+        ParamSpec::count(&self.param_specs())
     }
 }
 

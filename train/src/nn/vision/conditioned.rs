@@ -420,17 +420,8 @@ pub(crate) mod tests {
         ] {
             let slot = net.layout().slot(name).expect("slot");
             let i = slot.start + slot.len / 3;
-            let h = 1e-2f32;
-            let (mut up, mut down) = (params.clone(), params.clone());
-            up[i] += h;
-            down[i] -= h;
-            let numeric = (loss(&up) - loss(&down)) / f64::from(2.0 * h);
-            let analytic = f64::from(grads[i]);
-            assert!(
-                (numeric - analytic).abs() < 2e-3 + 2e-2 * analytic.abs(),
-                "{name}[{}]: finite differences {numeric}, backward {analytic}",
-                slot.len / 3
-            );
+            let what = format!("{name}[{}]", slot.len / 3);
+            crate::nn::assert_central_difference(&loss, &params, i, grads[i], &what);
         }
         let wrong =
             ImageConditionedNet::new(&Preset::Tiny.config(2, 20), &two_cameras(), to, low_dim)

@@ -119,10 +119,7 @@ impl EncoderConfig {
 
     /// Number of parameters.
     pub fn param_count(&self) -> usize {
-        self.param_specs()
-            .iter()
-            .map(|s| s.shape.iter().product::<usize>())
-            .sum()
+        ParamSpec::count(&self.param_specs())
     }
 
     fn groups(&self, channels: usize) -> usize {
@@ -327,13 +324,7 @@ mod tests {
     fn resnet18_has_torchvisions_parameters() {
         let config = EncoderKind::Resnet18.config(84, 84, 3);
         let spec = config.spec();
-        let backbone: usize = spec
-            .params()
-            .iter()
-            .map(|p| p.shape.iter().product::<usize>())
-            .sum::<usize>()
-            - (512 * 32 + 32)
-            - (64 * 64 + 64);
+        let backbone: usize = ParamSpec::count(&spec.params()) - (512 * 32 + 32) - (64 * 64 + 64);
         assert_eq!(backbone, 11_176_512);
         let names: Vec<String> = config.param_specs().into_iter().map(|p| p.name).collect();
         assert_eq!(names[0], "backbone.nets.0.weight");
