@@ -63,7 +63,15 @@ pub enum Error {
     },
     /// A tensor operation failed (a bug, or weights of the wrong model).
     #[error("tensor operation failed: {0}")]
-    Tensor(#[from] candle_core::Error),
+    Tensor(candle_core::Error),
+}
+
+/// A candle error, said once: its message is in this one's (not also its source, which `{:#}`
+/// would print a second time).
+impl From<candle_core::Error> for Error {
+    fn from(error: candle_core::Error) -> Self {
+        Error::Tensor(error)
+    }
 }
 
 /// The result type of this crate.

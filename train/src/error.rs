@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 pub enum Error {
     /// A tensor operation failed (a shape mismatch is a bug or a bad checkpoint).
     #[error("tensor operation failed: {0}")]
-    Candle(#[from] candle_core::Error),
+    Candle(candle_core::Error),
     /// The dataset layer failed (reading chunks, normalizers, the sample task).
     #[error(transparent)]
     Schema(#[from] dpdata_schemas::Error),
@@ -164,6 +164,14 @@ pub enum Error {
     /// gym-pusht (embedded Python) could not be loaded, raised an error or gave a bad frame.
     #[error("gym-pusht failed: {0}")]
     Simulator(SimulatorError),
+}
+
+/// A candle error, said once: its message is in this one's (not also its source, which `{:#}`
+/// would print a second time).
+impl From<candle_core::Error> for Error {
+    fn from(error: candle_core::Error) -> Self {
+        Error::Candle(error)
+    }
 }
 
 /// What went wrong in gym-pusht, run through the embedded Python.

@@ -33,7 +33,7 @@ pub enum Error {
     },
     /// The temporary file the input reports are kept in could not be written or read back.
     #[error("the temporary file of the input reports (in {dir}): {0}", dir = std::env::temp_dir().display())]
-    ReportSpill(#[source] std::io::Error),
+    ReportSpill(std::io::Error),
 }
 
 impl Error {
