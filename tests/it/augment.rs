@@ -59,13 +59,38 @@ fn frames(episode: &Episode, index: usize) -> &[Vec<u8>] {
     }
 }
 
+/// The sample dataset mirrored by `presets/sample-mirror.toml` with the sample task's validator,
+/// shared by the tests below (made once per test process).
+pub(crate) struct Mirrored {
+    /// The source dataset.
+    pub(crate) dataset: PathBuf,
+    /// The mirrored one.
+    pub(crate) out: PathBuf,
+    /// What `augment --json` printed.
+    pub(crate) report: serde_json::Value,
+}
+
+/// The shared [`Mirrored`] set.
+pub(crate) fn mirrored() -> &'static Mirrored {
+    static MIRRORED: std::sync::OnceLock<Mirrored> = std::sync::OnceLock::new();
+    MIRRORED.get_or_init(|| {
+        let dir = crate::common::shared_folder("sample-mirrored");
+        let dataset = sample_dataset(&dir);
+        let out = dir.join("mirrored");
+        let preset = root().join("presets/sample-mirror.toml");
+        let report = augment_json(&dataset, &out, &preset, &["--validate", "sample-task"]);
+        Mirrored {
+            dataset,
+            out,
+            report,
+        }
+    })
+}
+
+/// The sample task's mirror turns the 3:1 set into 1:1, every mirror validated in the simulator.
 #[test]
 fn sample_task_mirror_balances_the_modes_and_every_mirror_is_validated() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let dataset = sample_dataset(dir.path());
-    let out = dir.path().join("mirrored");
-    let preset = root().join("presets/sample-mirror.toml");
-    let report = augment_json(&dataset, &out, &preset, &["--validate", "sample-task"]);
+    let Mirrored { report, .. } = mirrored();
     let step = &report["steps"][0];
     println!(
         "sample task mirror: {} new, {} validated; involution error {}; modes {} -> {}",
@@ -91,12 +116,17 @@ fn sample_task_mirror_balances_the_modes_and_every_mirror_is_validated() {
     assert_eq!(before, vec![0.75, 0.25]);
     assert_eq!(after, vec![0.5, 0.5]);
     assert!((report["modes"]["entropy_after"].as_f64().expect("entropy") - 1.0).abs() < 1e-12);
+}
 
-    // The mirrored episodes: x -> 1 - x for states and targets, images flipped, lineage recorded.
-    let source = episodes(&dataset);
-    let mirrored = episodes(&out);
+/// The mirrored episodes: x -> 1 - x for states and targets, images flipped, lineage recorded,
+/// stats recomputed.
+#[test]
+fn mirrored_episodes_reflect_states_and_images_and_record_their_lineage() {
+    let Mirrored { dataset, out, .. } = mirrored();
+    let source = episodes(dataset);
+    let mirrored = episodes(out);
     assert_eq!(mirrored.len(), 80);
-    let data = LeRobotDataset::open(&out).expect("open");
+    let data = LeRobotDataset::open(out).expect("open");
     let (state, image) = (
         data.spec.feature_index("observation.state").expect("state"),
         data.spec.feature_index("observation.image").expect("image"),
@@ -124,7 +154,7 @@ fn sample_task_mirror_balances_the_modes_and_every_mirror_is_validated() {
             }
         }
     }
-    let manifest = Manifest::of_dataset(&out).expect("manifest");
+    let manifest = Manifest::of_dataset(out).expect("manifest");
     let lineage = manifest.lineage(41).expect("lineage");
     assert_eq!(
         (lineage.kind.as_str(), lineage.parent, lineage.validated),
@@ -141,18 +171,24 @@ fn sample_task_mirror_balances_the_modes_and_every_mirror_is_validated() {
         .as_f64()
         .expect("mean");
     assert!((mean_x - 0.5).abs() < 1e-3, "mean x {mean_x}");
-    let inspected = dpdata_ok(&["inspect", s(&out)]);
+    let inspected = dpdata_ok(&["inspect", s(out)]);
     assert!(
         inspected
             .contains("lineage: 40 mirror (40 validated, 0 failed, 0 not checked), 40 original"),
         "{inspected}"
     );
-    // viz coverage tells the originals from the mirrors and shows the modes before and after.
+}
+
+/// `viz coverage` tells the originals from the mirrors and shows the modes before and after.
+#[test]
+fn viz_coverage_tells_the_mirrors_from_the_originals() {
+    let Mirrored { out, .. } = mirrored();
+    let dir = tempfile::tempdir().expect("tempdir");
     let rrd = dir.path().join("coverage.rrd");
     let coverage = json(&dpdata_ok(&[
         "viz",
         "coverage",
-        s(&out),
+        s(out),
         "--save",
         s(&rrd),
         "--json",
@@ -173,13 +209,19 @@ fn sample_task_mirror_balances_the_modes_and_every_mirror_is_validated() {
         .map(|m| m["share"].as_f64().expect("share"))
         .collect();
     assert_eq!(shares, vec![0.5, 0.5]);
-    // LeRobot's reader takes the result.
-    if let Some(python) = python(
-        "sample_task_mirror_balances_the_modes",
+}
+
+/// LeRobot's reader (HF `datasets`) takes the mirrored dataset.
+#[test]
+fn the_mirrored_dataset_reads_in_lerobots_reader() {
+    let Some(python) = python(
+        "the_mirrored_dataset_reads_in_lerobots_reader",
         &["datasets", "pyarrow"],
-    ) {
-        run_python(&python, "check_dataset.py", &[s(&out), s(&out)]);
-    }
+    ) else {
+        return;
+    };
+    let Mirrored { out, .. } = mirrored();
+    run_python(&python, "check_dataset.py", &[s(out), s(out)]);
 }
 
 fn erase_config(dir: &Path) -> PathBuf {
@@ -360,7 +402,13 @@ fn bad_steps_name_the_step_key_and_fix_and_write_nothing() {
         err.contains("steps[0] (erase), key `episodes`") && err.contains("has no episode 40"),
         "{err}"
     );
-    // gym-pusht missing from the Python dpdata embeds.
+}
+
+/// `--validate pusht` with a Python that lacks gym-pusht says which package to install.
+#[test]
+fn validating_in_pusht_without_gym_pusht_names_the_package() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = sample_dataset(dir.path());
     let bare = tempfile::tempdir().expect("venv dir");
     let venv = bare.path().join("venv");
     let made = std::process::Command::new("python3")
@@ -380,7 +428,14 @@ fn bad_steps_name_the_step_key_and_fix_and_write_nothing() {
             "{err}"
         );
     }
-    // Erasing a dataset without a camera.
+}
+
+/// An erase step on a dataset without a camera is refused, naming the step.
+#[test]
+fn erasing_a_dataset_without_a_camera_is_refused() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    // The sample logs, which sample_dataset puts beside its dataset.
+    sample_dataset(dir.path());
     let logs = dir.path().join("logs");
     let no_camera = dir.path().join("no-camera.toml");
     let preset = std::fs::read_to_string(root().join("presets/sample.toml")).expect("preset");
@@ -403,7 +458,13 @@ fn bad_steps_name_the_step_key_and_fix_and_write_nothing() {
         err.contains("steps[0] (erase)") && err.contains("no image feature"),
         "{err}"
     );
-    // The source itself as --out.
+}
+
+/// An augment never writes over its source.
+#[test]
+fn an_augment_into_its_own_source_is_refused() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = sample_dataset(dir.path());
     let same = dpdata(&[
         "augment",
         s(&dataset),

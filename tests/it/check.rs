@@ -9,7 +9,7 @@ use dpdata_schemas::lerobot::LeRobotDataset;
 use dpdata_schemas::{Column, Episode};
 use serde_json::Value;
 
-use crate::common::{dpdata, fixtures, json, make_input, python, s};
+use crate::common::{copy_tree, dpdata, fixtures, json, make_input, python, s};
 
 /// `dpdata check --json` on `root`: its exit code and report.
 fn checked(root: &Path) -> (Option<i32>, Value) {
@@ -552,15 +552,6 @@ fn videos_that_do_not_cover_their_episodes_are_found() {
         message.starts_with("17 of the episode's 17 frames"),
         "{message}"
     );
-}
-
-/// Copies the folder `from` to `to`, file by file.
-fn copy_tree(from: &Path, to: &Path) {
-    for (relative, bytes) in crate::common::tree_bytes(from) {
-        let path = to.join(relative);
-        std::fs::create_dir_all(path.parent().expect("parent")).expect("mkdir");
-        std::fs::write(path, bytes).expect("write");
-    }
 }
 
 /// Statistics that drifted from the data are found: one mean in a copy of the real G1 fixture's

@@ -253,13 +253,57 @@ pub fn pusht_dataset(fixtures: &Path, dir: &Path) -> PathBuf {
     out
 }
 
-/// The sample task's logs (40 demos, 3:1 left/right) ingested with `presets/sample.toml`.
+/// The sample task's logs (40 demos, 3:1 left/right) ingested with `presets/sample.toml`: `logs`
+/// and `dataset` in `dir`, copied from the one ingest the tests share (the test may change its copy).
 pub fn sample_dataset(dir: &Path) -> PathBuf {
-    let logs = dir.join("logs");
-    dpdata_ok(&["sample-data", "--out", s(&logs)]);
-    let out = dir.join("dataset");
-    ingest_json(&logs, Some(&root().join("presets/sample.toml")), &out);
-    out
+    let shared = shared_sample_dataset();
+    for part in ["logs", "dataset"] {
+        copy_tree(&shared.join(part), &dir.join(part));
+    }
+    dir.join("dataset")
+}
+
+/// The one sample ingest this test process's tests share.
+fn shared_sample_dataset() -> &'static Path {
+    static SHARED: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    SHARED.get_or_init(|| {
+        let folder = shared_folder("sample-dataset");
+        let logs = folder.join("logs");
+        dpdata_ok(&["sample-data", "--out", s(&logs)]);
+        let preset = root().join("presets/sample.toml");
+        ingest_json(&logs, Some(&preset), &folder.join("dataset"));
+        folder
+    })
+}
+
+/// An empty folder for what the tests of this process share, made once per process by its caller
+/// (`NAME/PID` under the cargo target's test folder); the folders of earlier runs are removed.
+pub fn shared_folder(name: &str) -> PathBuf {
+    let parent = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let pid = std::process::id().to_string();
+    for entry in std::fs::read_dir(&parent).into_iter().flatten().flatten() {
+        let other = entry.file_name();
+        if other != pid.as_str() && !Path::new("/proc").join(&other).exists() {
+            let _ = std::fs::remove_dir_all(entry.path());
+        }
+    }
+    let folder = parent.join(pid);
+    let _ = std::fs::remove_dir_all(&folder);
+    std::fs::create_dir_all(&folder).expect("the shared folder");
+    folder
+}
+
+/// Copies the folder `from` (files and folders) to the new folder `to`.
+pub fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("create folder");
+    for entry in std::fs::read_dir(from).expect("read folder").flatten() {
+        let target = to.join(entry.file_name());
+        if entry.file_type().expect("file type").is_dir() {
+            copy_tree(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target).expect("copy file");
+        }
+    }
 }
 
 /// Checks no staging folder (`.NAME.partial-PID`) is left in `folder`.

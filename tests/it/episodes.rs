@@ -2,37 +2,29 @@
 //! written with pyarrow, bad predicates, the subset read back by HF `datasets`, and an augment step
 //! choosing its episodes with `where`.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use dpdata_schemas::manifest::Manifest;
 
 use crate::augment::augment_json;
-use crate::common::{dpdata, dpdata_ok, ingest_json, json, python, root, run_python, s};
+use crate::common::{dpdata, dpdata_ok, json, python, root, run_python, s};
 
-/// 40 sample-task demos 75/25 with their modes (`presets/sample-modes.toml`) and 40 validated mirrors.
-fn labelled_dataset(dir: &Path) -> std::path::PathBuf {
-    let logs = dir.join("logs");
-    dpdata_ok(&["sample-data", "--out", s(&logs)]);
-    let dataset = dir.join("dataset");
-    ingest_json(&logs, Some(&root().join("presets/sample.toml")), &dataset);
-    let mirrored = dir.join("mirrored");
-    dpdata_ok(&[
-        "augment",
-        s(&dataset),
-        "--out",
-        s(&mirrored),
-        "--config",
-        s(&root().join("presets/sample-mirror.toml")),
-        "--validate",
-        "sample-task",
-    ]);
-    dpdata_ok(&[
-        "modes",
-        s(&mirrored),
-        "--rule",
-        s(&root().join("presets/sample-modes.toml")),
-    ]);
-    mirrored
+/// 40 sample-task demos 75/25 and their 40 validated mirrors (the augment tests' shared
+/// [`crate::augment::mirrored`]) with their modes (`presets/sample-modes.toml`); made once per test
+/// process and only read.
+fn labelled_dataset() -> &'static Path {
+    static LABELLED: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    LABELLED.get_or_init(|| {
+        let mirrored = crate::common::shared_folder("labelled-dataset").join("mirrored");
+        crate::common::copy_tree(&crate::augment::mirrored().out, &mirrored);
+        dpdata_ok(&[
+            "modes",
+            s(&mirrored),
+            "--rule",
+            s(&root().join("presets/sample-modes.toml")),
+        ]);
+        mirrored
+    })
 }
 
 fn indices(value: &serde_json::Value) -> Vec<u64> {
@@ -44,17 +36,11 @@ fn indices(value: &serde_json::Value) -> Vec<u64> {
         .collect()
 }
 
+/// The episode table of a labelled, mirrored set: lineage, parents, modes and state ranges.
 #[test]
-fn episodes_and_select_match_the_same_filter_in_pyarrow_and_the_subset_reads_back() {
-    let Some(python) = python(
-        "episodes_and_select_match_pyarrow",
-        &["datasets", "pyarrow"],
-    ) else {
-        return;
-    };
-    let dir = tempfile::tempdir().expect("tempdir");
-    let dataset = labelled_dataset(dir.path());
-    let all = json(&dpdata_ok(&["episodes", s(&dataset), "--json"]));
+fn the_episode_table_holds_lineage_modes_and_ranges() {
+    let dataset = labelled_dataset();
+    let all = json(&dpdata_ok(&["episodes", s(dataset), "--json"]));
     let rows = all["rows"].as_array().expect("rows");
     assert_eq!(rows.len(), 80);
     assert_eq!(rows[0]["lineage"], "original");
@@ -68,6 +54,22 @@ fn episodes_and_select_match_the_same_filter_in_pyarrow_and_the_subset_reads_bac
     assert!(x_min > 0.15 && x_min < 0.25, "{x_min}");
     let x_max = rows[3]["state_max_0"].as_f64().expect("state range");
     assert!(x_max > 0.75 && x_max < 0.85, "{x_max}");
+}
+
+/// `episodes --where` and `select` give the episodes pyarrow's filter of the same predicate gives,
+/// and the subset reads back in HF `datasets` with each episode's row unchanged.
+#[test]
+fn episodes_and_select_match_the_same_filter_in_pyarrow_and_the_subset_reads_back() {
+    let Some(python) = python(
+        "episodes_and_select_match_pyarrow",
+        &["datasets", "pyarrow"],
+    ) else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = labelled_dataset();
+    let all = json(&dpdata_ok(&["episodes", s(dataset), "--json"]));
+    let rows = all["rows"].as_array().expect("rows");
     let mut lengths: Vec<u64> = rows
         .iter()
         .map(|r| r["length"].as_u64().expect("length"))
@@ -77,7 +79,7 @@ fn episodes_and_select_match_the_same_filter_in_pyarrow_and_the_subset_reads_bac
     let predicate = format!("mode = 1 AND length > {median}");
     let ours = json(&dpdata_ok(&[
         "episodes",
-        s(&dataset),
+        s(dataset),
         "--where",
         &predicate,
         "--json",
@@ -91,7 +93,7 @@ fn episodes_and_select_match_the_same_filter_in_pyarrow_and_the_subset_reads_bac
     let theirs = indices(&json(&run_python(
         &python,
         "filter_episodes.py",
-        &[s(&dataset), "1", &median.to_string()],
+        &[s(dataset), "1", &median.to_string()],
     )));
     println!(
         "`{predicate}`: {} episodes, pyarrow {}",
@@ -104,7 +106,7 @@ fn episodes_and_select_match_the_same_filter_in_pyarrow_and_the_subset_reads_bac
     let subset = dir.path().join("subset");
     let selected = json(&dpdata_ok(&[
         "select",
-        s(&dataset),
+        s(dataset),
         "--where",
         &predicate,
         "--out",
@@ -134,9 +136,15 @@ fn episodes_and_select_match_the_same_filter_in_pyarrow_and_the_subset_reads_bac
             assert_eq!(row[key], source[key], "{key} of old episode {old}");
         }
     }
+}
 
-    // A bad predicate names the column and lists the columns.
-    let out = dpdata(&["episodes", s(&dataset), "--where", "lenght > 3"]);
+/// A bad predicate names the column and lists the columns; a predicate nothing matches writes
+/// nothing.
+#[test]
+fn a_bad_predicate_names_the_column_and_an_empty_selection_writes_nothing() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = labelled_dataset();
+    let out = dpdata(&["episodes", s(dataset), "--where", "lenght > 3"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(
@@ -145,7 +153,7 @@ fn episodes_and_select_match_the_same_filter_in_pyarrow_and_the_subset_reads_bac
     );
     let out = dpdata(&[
         "select",
-        s(&dataset),
+        s(dataset),
         "--where",
         "mode = 7",
         "--out",
@@ -159,7 +167,7 @@ fn episodes_and_select_match_the_same_filter_in_pyarrow_and_the_subset_reads_bac
 #[test]
 fn an_augment_step_takes_its_episodes_from_a_where_predicate() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let dataset = labelled_dataset(dir.path());
+    let dataset = labelled_dataset();
     let config = dir.path().join("erase.toml");
     std::fs::write(
         &config,
@@ -167,7 +175,7 @@ fn an_augment_step_takes_its_episodes_from_a_where_predicate() {
     )
     .expect("write");
     let out = dir.path().join("erased");
-    let report = augment_json(&dataset, &out, &config, &[]);
+    let report = augment_json(dataset, &out, &config, &[]);
     assert_eq!(
         report["steps"][0]["selected"], 10,
         "the 10 original right demos: {report}"
@@ -187,7 +195,7 @@ fn an_augment_step_takes_its_episodes_from_a_where_predicate() {
     .expect("write");
     let failed = dpdata(&[
         "augment",
-        s(&dataset),
+        s(dataset),
         "--out",
         s(&dir.path().join("x")),
         "--config",

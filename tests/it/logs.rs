@@ -529,7 +529,16 @@ fn rosbag2_logs_count_every_topic_and_skip_service_events() {
             }
         }
     }
-    // Every message decodes except the service events, which are counted and reported as skipped.
+}
+
+/// `cat` of rosbag2's bag with service events: every message decodes except the service events,
+/// which are counted and reported as skipped.
+#[test]
+fn rosbag2_service_events_are_reported_as_skipped() {
+    let Some(fixtures) = fixtures("rosbag2 counts") else {
+        return;
+    };
+    let root = fixtures.join("rosbag2/ros2-rosbag2");
     let bag = root.join("rosbag2_tests/resources/mcap/bag_with_topics_and_service_events/bag_with_topics_and_service_events.mcap");
     let lines = by_topic(&dpdata_ok(&["cat", s(&bag)]));
     for (topic, messages) in &lines {
@@ -543,7 +552,16 @@ fn rosbag2_logs_count_every_topic_and_skip_service_events() {
             assert_eq!(errors, 0, "{topic}");
         }
     }
-    // A BasicTypes topic ingests next to an unmapped one; the report counts both.
+}
+
+/// A rosbag2 BasicTypes topic ingests next to an unmapped one; the report counts both.
+#[test]
+fn a_rosbag2_basic_types_topic_ingests_beside_an_unmapped_one() {
+    let Some(fixtures) = fixtures("rosbag2 counts") else {
+        return;
+    };
+    let root = fixtures.join("rosbag2/ros2-rosbag2");
+    let dir = tempfile::tempdir().expect("tempdir");
     let config = dir.path().join("basic.toml");
     std::fs::write(
         &config,

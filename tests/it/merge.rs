@@ -223,48 +223,60 @@ fn a_shard_that_holds_no_input_completes_and_merges() {
     assert!(!empty.join("meta").exists());
 }
 
+/// Two sample-task log folders (6 demos of seed 1, 5 of seed 2) and each ingested with
+/// `presets/sample.toml`, shared by the merge tests below (made once per test process).
+struct TwoIngests {
+    /// The logs.
+    a: PathBuf,
+    b: PathBuf,
+    /// Their datasets.
+    da: PathBuf,
+    db: PathBuf,
+}
+
+/// `dpdata ingest INPUTS... --config presets/sample.toml --out OUT`.
+fn ingest_sample(inputs: &[&Path], out: &Path) {
+    let config = root().join("presets/sample.toml");
+    let mut args = vec!["ingest"];
+    args.extend(inputs.iter().map(|p| s(p)));
+    args.extend(["--config", s(&config), "--out", s(out)]);
+    dpdata_ok(&args);
+}
+
+fn two_ingests() -> &'static TwoIngests {
+    static TWO: std::sync::OnceLock<TwoIngests> = std::sync::OnceLock::new();
+    TWO.get_or_init(|| {
+        let dir = crate::common::shared_folder("two-ingests");
+        let (a, b) = (dir.join("logs-a"), dir.join("logs-b"));
+        for (logs, episodes, seed) in [(&a, "6", "1"), (&b, "5", "2")] {
+            dpdata_ok(&[
+                "sample-data",
+                "--out",
+                s(logs),
+                "--episodes",
+                episodes,
+                "--seed",
+                seed,
+            ]);
+        }
+        let (da, db) = (dir.join("a"), dir.join("b"));
+        ingest_sample(&[&a], &da);
+        ingest_sample(&[&b], &db);
+        TwoIngests { a, b, da, db }
+    })
+}
+
 #[test]
 fn ingested_datasets_merge_in_order_as_one_ingest_of_all_their_inputs() {
+    let TwoIngests { a, b, da, db } = two_ingests();
     let dir = tempfile::tempdir().expect("tempdir");
-    let config = root().join("presets/sample.toml");
-    let (a, b) = (dir.path().join("logs-a"), dir.path().join("logs-b"));
-    dpdata_ok(&[
-        "sample-data",
-        "--out",
-        s(&a),
-        "--episodes",
-        "6",
-        "--seed",
-        "1",
-    ]);
-    dpdata_ok(&[
-        "sample-data",
-        "--out",
-        s(&b),
-        "--episodes",
-        "5",
-        "--seed",
-        "2",
-    ]);
-    let ingest = |inputs: &[&Path], out: &Path| {
-        let mut args = vec!["ingest"];
-        args.extend(inputs.iter().map(|p| s(p)));
-        args.extend(["--config", s(&config), "--out", s(out)]);
-        dpdata_ok(&args);
-    };
-    let (da, db, whole) = (
-        dir.path().join("a"),
-        dir.path().join("b"),
-        dir.path().join("whole"),
-    );
-    ingest(&[&a], &da);
-    ingest(&[&b], &db);
-    ingest(&[&a, &b], &whole);
+    let whole = dir.path().join("whole");
+    ingest_sample(&[a.as_path(), b.as_path()], &whole);
     let merged = dir.path().join("merged");
     let report = json(&dpdata_ok(&[
         "merge",
-        s(&da),
-        s(&db),
+        s(da),
+        s(db),
         "--out",
         s(&merged),
         "--json",
@@ -272,16 +284,24 @@ fn ingested_datasets_merge_in_order_as_one_ingest_of_all_their_inputs() {
     assert_eq!(report["episodes"], 11);
     assert_eq!(report["inputs"].as_array().map(Vec::len), Some(11));
     assert!(tree_bytes(&merged) == tree_bytes(&whole));
+}
 
-    // What cannot merge names both datasets and the difference. A log goes to the shard its path
-    // hashes to, and the temporary folder's name is random: take the first shard of two with
+/// What cannot merge names both datasets and the difference: a shard beside a whole dataset,
+/// shards that are not all there, another chunk spec, an augmented dataset.
+#[test]
+fn datasets_that_cannot_merge_are_named_with_the_difference() {
+    let TwoIngests { a, b, da, .. } = two_ingests();
+    let (a, b, da) = (a.as_path(), b.as_path(), da.as_path());
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = root().join("presets/sample.toml");
+    // A log goes to the shard its path hashes to, and the temporary folder's name is random: take the first shard of two with
     // episodes (of six logs, one has some).
     let shard = dir.path().join("shard");
     let taken = (0..2)
         .find(|index| {
             let _ = std::fs::remove_dir_all(&shard);
             let spec = format!("{index}/2");
-            let mut args = vec!["ingest", s(&a), "--config", s(&config)];
+            let mut args = vec!["ingest", s(a), "--config", s(&config)];
             args.extend(["--out", s(&shard), "--shard", &spec, "--json"]);
             json(&dpdata_ok(&args))["episodes"].as_u64() > Some(0)
         })
@@ -297,8 +317,8 @@ fn ingested_datasets_merge_in_order_as_one_ingest_of_all_their_inputs() {
     let refused_out = dir.path().join("refused");
     let to = s(&refused_out);
     refused(
-        &["merge", s(&da), s(&shard), "--out", to],
-        &[s(&da), s(&shard), "shard"],
+        &["merge", s(da), s(&shard), "--out", to],
+        &[s(da), s(&shard), "shard"],
     );
     refused(
         &["merge", s(&shard), "--out", to],
@@ -312,22 +332,22 @@ fn ingested_datasets_merge_in_order_as_one_ingest_of_all_their_inputs() {
         text.replace("pred_horizon = 16", "pred_horizon = 12"),
     )
     .expect("write");
-    dpdata_ok(&["ingest", s(&b), "--config", s(&toml), "--out", s(&other)]);
+    dpdata_ok(&["ingest", s(b), "--config", s(&toml), "--out", s(&other)]);
     refused(
-        &["merge", s(&da), s(&other), "--out", to],
-        &[s(&da), s(&other), "chunk spec"],
+        &["merge", s(da), s(&other), "--out", to],
+        &[s(da), s(&other), "chunk spec"],
     );
     let augmented = dir.path().join("augmented");
     dpdata_ok(&[
         "augment",
-        s(&da),
+        s(da),
         "--config",
         s(&root().join("presets/sample-mirror.toml")),
         "--out",
         s(&augmented),
     ]);
     refused(
-        &["merge", s(&da), s(&augmented), "--out", to],
+        &["merge", s(da), s(&augmented), "--out", to],
         &[s(&augmented), "augment the merge"],
     );
     assert!(!dir.path().join("refused").exists());

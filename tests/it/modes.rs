@@ -14,12 +14,20 @@ use crate::common::{
 };
 use crate::train::{single_threaded, SMALL_2000};
 
-/// 40 sample-task demos, 90 % left (`--left-share 0.9`), ingested with `presets/sample.toml`.
+/// 40 sample-task demos, 90 % left (`--left-share 0.9`), ingested with `presets/sample.toml`:
+/// `dir/dataset-90`, a copy of the one ingest the tests share (the test may change its copy).
 fn imbalanced_dataset(dir: &Path) -> PathBuf {
-    let logs = dir.join("logs-90");
-    dpdata_ok(&["sample-data", "--out", s(&logs), "--left-share", "0.9"]);
+    static SHARED: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    let shared = SHARED.get_or_init(|| {
+        let folder = crate::common::shared_folder("imbalanced-dataset");
+        let logs = folder.join("logs-90");
+        dpdata_ok(&["sample-data", "--out", s(&logs), "--left-share", "0.9"]);
+        let out = folder.join("dataset-90");
+        ingest_json(&logs, Some(&root().join("presets/sample.toml")), &out);
+        out
+    });
     let out = dir.join("dataset-90");
-    ingest_json(&logs, Some(&root().join("presets/sample.toml")), &out);
+    crate::common::copy_tree(shared, &out);
     out
 }
 
@@ -142,9 +150,10 @@ fn modes_find_both_ways_of_a_90_10_sample_task_by_kmeans_and_by_rule() {
     assert_eq!(kept["modes"], 3, "{kept}");
 }
 
+/// Balance by mirrors: the 90/10 set becomes 50/50, every new episode a validated mirror of a left
+/// demo into the right mode; `viz coverage` shows the modes, the new episodes apart.
 #[test]
-fn balance_brings_a_90_10_set_to_50_50_by_validated_mirrors_or_within_40_60_by_perturb_and_weights()
-{
+fn balance_brings_a_90_10_set_to_50_50_by_validated_mirrors() {
     let dir = tempfile::tempdir().expect("tempdir");
     let dataset = imbalanced_dataset(dir.path());
     let mirrored = dir.path().join("balanced-mirror");
@@ -215,7 +224,14 @@ fn balance_brings_a_90_10_set_to_50_50_by_validated_mirrors_or_within_40_60_by_p
         assert_eq!(floats(&view["before"]), vec![0.9, 0.1]);
         assert_eq!(floats(&view["after"]), vec![0.5, 0.5]);
     }
+}
 
+/// Balance by perturbed copies and weights: the rows drawn are within 40/60, every new episode a
+/// validated perturbation of a right demo, and the chunk table's weights give each mode its share.
+#[test]
+fn balance_brings_a_90_10_set_within_40_60_by_perturb_and_weights() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = imbalanced_dataset(dir.path());
     let perturbed = dir.path().join("balanced-perturb");
     let config = balance_config(dir.path(), "perturb", "\"perturb\", \"reweight\"");
     let report = balance(&dataset, &perturbed, &config);

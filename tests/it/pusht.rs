@@ -1,6 +1,8 @@
 //! The Push-T zarr of diffusion_policy: 206 episodes, 25,650 frames, 24,208 chunk rows (L - 7 per
 //! episode); normalized relative actions in [-1, 1] that turn back into the zarr actions.
 
+use std::path::{Path, PathBuf};
+
 use dpdata_ingest::mapping::SourceColumn;
 use dpdata_ingest::source::zarr::ZarrSource;
 use dpdata_schemas::chunk::build::absolute_actions;
@@ -18,13 +20,43 @@ fn digest_prefix(values: &[f32]) -> String {
         .collect()
 }
 
+/// The Push-T fixture ingested with `presets/pusht.toml`, shared by the tests below (made once
+/// per test process): the zarr, the dataset and what `ingest --json` printed.
+struct PushT {
+    zarr: PathBuf,
+    out: PathBuf,
+    report: serde_json::Value,
+}
+
+fn pusht(test: &str) -> Option<&'static PushT> {
+    let fixtures = fixtures(test)?;
+    static PUSHT: std::sync::OnceLock<PushT> = std::sync::OnceLock::new();
+    Some(PUSHT.get_or_init(|| {
+        let zarr = fixtures.join("pusht/pusht_cchi_v7_replay.zarr");
+        let out = crate::common::shared_folder("pusht").join("pusht");
+        let report = ingest_json(&zarr, Some(&root().join("presets/pusht.toml")), &out);
+        PushT { zarr, out, report }
+    }))
+}
+
+/// The episode lengths of the Push-T zarr.
+fn pusht_lengths(zarr: &Path) -> Vec<usize> {
+    ZarrSource::open(zarr)
+        .expect("open zarr")
+        .episode_ranges()
+        .iter()
+        .map(|(s, e)| (e - s) as usize)
+        .collect()
+}
+
+/// Our zarr reader decodes the Push-T arrays to the bytes the reference reader did (digests from
+/// the notes).
 #[test]
-fn pusht_zarr_ingests_to_diffusion_policy_chunks() {
-    let Some(fixtures) = fixtures("pusht_zarr_ingests_to_diffusion_policy_chunks") else {
+fn pusht_zarr_reads_to_the_reference_readers_bytes() {
+    let Some(fixtures) = fixtures("pusht_zarr_reads_to_the_reference_readers_bytes") else {
         return;
     };
     let zarr = fixtures.join("pusht/pusht_cchi_v7_replay.zarr");
-    // Our zarr reader decodes the arrays to the bytes the reference reader did (digests from the notes).
     let source = ZarrSource::open(&zarr).expect("open zarr");
     assert_eq!(source.episode_ends.len(), 206);
     let read = |name: &str| match source.read_rows(name, 0, 25_650).expect("read") {
@@ -35,11 +67,21 @@ fn pusht_zarr_ingests_to_diffusion_policy_chunks() {
     assert_eq!(digest_prefix(&action), "6691b085749144b8");
     assert_eq!(digest_prefix(&read("state")), "dcdc539bfdba9fc0");
     assert_eq!(digest_prefix(&read("keypoint")), "2419980734c1d410");
+}
 
-    let dir = tempfile::tempdir().expect("tempdir");
-    let out = dir.path().join("pusht");
-    let preset = root().join("presets/pusht.toml");
-    let report = ingest_json(&zarr, Some(&preset), &out);
+/// Push-T ingests to diffusion_policy's chunks: L - 7 windows per episode, normalized relative
+/// actions in [-1, 1] that `to_absolute` turns back into the zarr's actions.
+#[test]
+fn pusht_zarr_ingests_to_diffusion_policy_chunks() {
+    let Some(PushT { zarr, out, report }) = pusht("pusht_zarr_ingests_to_diffusion_policy_chunks")
+    else {
+        return;
+    };
+    let source = ZarrSource::open(zarr).expect("open zarr");
+    let action = match source.read_rows("action", 0, 25_650).expect("read") {
+        SourceColumn::Values(v) => v,
+        SourceColumn::Pixels(_) | SourceColumn::Png(_) => panic!("not images"),
+    };
     assert_eq!(report["episodes"], 206);
     assert_eq!(report["frames"], 25_650);
     assert_eq!(report["chunk_rows"], 24_208);
@@ -51,11 +93,7 @@ fn pusht_zarr_ingests_to_diffusion_policy_chunks() {
     let per_episode: Vec<usize> = (0..206)
         .map(|e| rows.episode_index.iter().filter(|x| **x == e).count())
         .collect();
-    let lengths: Vec<usize> = source
-        .episode_ranges()
-        .iter()
-        .map(|(s, e)| (e - s) as usize)
-        .collect();
+    let lengths = pusht_lengths(zarr);
     assert!(
         per_episode.iter().zip(&lengths).all(|(n, l)| *n == l - 7),
         "L - 7 windows per episode"
@@ -102,14 +140,22 @@ fn pusht_zarr_ingests_to_diffusion_policy_chunks() {
         worst < 1e-4,
         "to_absolute recovers the zarr actions to 1e-4 (worst {worst})"
     );
+}
 
-    // The whole dataset as a Rerun recording: every frame's 20 state dims, 2 action dims and camera
-    // image; three episodes read back with the rerun-sdk and compared with the dataset.
+/// The whole Push-T dataset as a Rerun recording: every frame's 20 state dims, 2 action dims and
+/// camera image; three episodes read back with the rerun-sdk and compared with the dataset.
+#[test]
+fn pusht_viz_demos_logs_every_frame() {
+    let Some(PushT { zarr, out, .. }) = pusht("pusht_viz_demos_logs_every_frame") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let lengths = pusht_lengths(zarr);
     let rrd = dir.path().join("pusht.rrd");
     let logged = json(&dpdata_ok(&[
         "viz",
         "demos",
-        s(&out),
+        s(out),
         "--save",
         s(&rrd),
         "--json",
@@ -122,7 +168,7 @@ fn pusht_zarr_ingests_to_diffusion_policy_chunks() {
         let check = json(&run_python(
             &python,
             "check_rrd.py",
-            &["demos", s(&rrd), s(&out), "0,100,205"],
+            &["demos", s(&rrd), s(out), "0,100,205"],
         ));
         let frames = lengths[0] + lengths[100] + lengths[205];
         assert_eq!(check["values"], 22 * frames);

@@ -362,7 +362,7 @@ fn a_train_config_sets_the_shape_and_sampling_and_flags_win_over_it() {
     ]));
     assert_eq!(sampled["executed"], serde_json::json!([1, 6]));
     assert_eq!(sampled["inference"], "Ddim(4)");
-    // A resume with another shape is refused, naming it; so is an even kernel and a bad key.
+    // A resume with another shape is refused, naming it.
     let other = dpdata(&[
         "train",
         s(&dataset),
@@ -383,6 +383,13 @@ fn a_train_config_sets_the_shape_and_sampling_and_flags_win_over_it() {
         "{}",
         String::from_utf8_lossy(&other.stderr)
     );
+}
+
+/// An even kernel and a key a train config does not have are refused, naming them.
+#[test]
+fn an_even_kernel_and_an_unknown_train_key_are_refused() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = sample_dataset(dir.path());
     let even = dpdata(&[
         "train",
         s(&dataset),
@@ -392,7 +399,29 @@ fn a_train_config_sets_the_shape_and_sampling_and_flags_win_over_it() {
         "4",
     ]);
     assert!(String::from_utf8_lossy(&even.stderr).contains("kernel_size 4 must be odd"));
-    // The Push-T recipe is a train config too (its 30 minutes replaced by 2 steps).
+    let config = dir.path().join("train.toml");
+    std::fs::write(&config, "preset = \"tiny\"\nlearning_rate = 1e-3\n").expect("write config");
+    let unknown = dpdata(&[
+        "train",
+        s(&dataset),
+        "--out",
+        s(&dir.path().join("bad")),
+        "--config",
+        s(&config),
+    ]);
+    let stderr = String::from_utf8_lossy(&unknown.stderr);
+    assert!(
+        stderr.contains("train.toml: not a train config") && stderr.contains("learning_rate"),
+        "{stderr}"
+    );
+}
+
+/// The Push-T recipe (`presets/pusht-train.toml`) is a train config too (its 30 minutes replaced
+/// by 2 steps).
+#[test]
+fn the_pusht_recipe_is_a_train_config() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let dataset = sample_dataset(dir.path());
     let recipe = dir.path().join("recipe");
     let report = train(
         &dataset,
@@ -410,20 +439,6 @@ fn a_train_config_sets_the_shape_and_sampling_and_flags_win_over_it() {
     assert_eq!(
         file["sampling"],
         serde_json::json!({"ddpm": true, "action_horizon": 8})
-    );
-    std::fs::write(&config, "preset = \"tiny\"\nlearning_rate = 1e-3\n").expect("write config");
-    let unknown = dpdata(&[
-        "train",
-        s(&dataset),
-        "--out",
-        s(&dir.path().join("bad")),
-        "--config",
-        s(&config),
-    ]);
-    let stderr = String::from_utf8_lossy(&unknown.stderr);
-    assert!(
-        stderr.contains("train.toml: not a train config") && stderr.contains("learning_rate"),
-        "{stderr}"
     );
 }
 

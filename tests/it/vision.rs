@@ -155,12 +155,35 @@ pub(crate) fn vision_dataset(dir: &Path, episodes: usize, seed: u64) -> PathBuf 
     dataset
 }
 
+/// The image run several tests share: a vision dataset (6 episodes of the scenes of seed 3) and a
+/// `tiny` run on it with the small encoder ([`train_image_run`]), made once per test process.
+struct ImageRun {
+    dataset: PathBuf,
+    run: PathBuf,
+    /// What `train --json` printed.
+    trained: serde_json::Value,
+}
+
+fn image_run() -> &'static ImageRun {
+    static RUN: std::sync::OnceLock<ImageRun> = std::sync::OnceLock::new();
+    RUN.get_or_init(|| {
+        let dir = crate::common::shared_folder("image-run");
+        let dataset = vision_dataset(&dir, 6, 3);
+        let run = dir.join("run");
+        let trained = train_image_run(&dataset, &run, &[]);
+        ImageRun {
+            dataset,
+            run,
+            trained,
+        }
+    })
+}
+
+/// An image run records its camera, its encoder and its augmentation, and its checkpoint holds the
+/// U-Net and the encoder.
 #[test]
-fn image_runs_train_resume_sample_serve_and_evaluate_occluded() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let dataset = vision_dataset(dir.path(), 6, 3);
-    let run = dir.path().join("run");
-    let trained = train_image_run(&dataset, &run, &[]);
+fn an_image_run_records_its_camera_encoder_and_weights() {
+    let ImageRun { run, trained, .. } = image_run();
     let file: serde_json::Value =
         serde_json::from_slice(&std::fs::read(run.join("run.json")).expect("run.json"))
             .expect("run.json is JSON");
@@ -184,7 +207,7 @@ fn image_runs_train_resume_sample_serve_and_evaluate_occluded() {
     assert_eq!(file["model"]["global_cond_dim"], 2 * (64 + 2));
     let tensors = dpdata_train::nn::weights::Weights::load(
         &run.join("ema.safetensors"),
-        &dpdata_train::training::run::RunFile::read(&run)
+        &dpdata_train::training::run::RunFile::read(run)
             .and_then(|r| r.param_specs())
             .expect("specs"),
     )
@@ -196,11 +219,18 @@ fn image_runs_train_resume_sample_serve_and_evaluate_occluded() {
         tensors.count() as u64,
         trained["params"].as_u64().expect("params")
     );
+}
 
+/// An image run interrupted and resumed ends with the same weights; resuming it with other image
+/// settings is refused.
+#[test]
+fn an_interrupted_image_run_resumes_to_the_same_weights() {
+    let ImageRun { dataset, run, .. } = image_run();
+    let dir = tempfile::tempdir().expect("tempdir");
     // Interrupted and resumed, the run (its frame draws included) ends with the same weights.
     let resumed = dir.path().join("resumed");
-    train_image_run(&dataset, &resumed, &["--stop-at", "3"]);
-    train_image_run(&dataset, &resumed, &["--resume"]);
+    train_image_run(dataset, &resumed, &["--stop-at", "3"]);
+    train_image_run(dataset, &resumed, &["--resume"]);
     for name in [
         "ema.safetensors",
         "model.safetensors",
@@ -214,7 +244,7 @@ fn image_runs_train_resume_sample_serve_and_evaluate_occluded() {
     }
     let conflict = dpdata(&[
         "train",
-        s(&dataset),
+        s(dataset),
         "--out",
         s(&resumed),
         "--encoder",
@@ -234,12 +264,18 @@ fn image_runs_train_resume_sample_serve_and_evaluate_occluded() {
         !conflict.status.success() && said.contains("image settings"),
         "{said}"
     );
+}
 
+/// An image run rolled out in held-out scenes with a moving patch repeats itself; a patch of no
+/// size is refused.
+#[test]
+fn an_image_run_evaluates_occluded_repeatably() {
+    let ImageRun { run, .. } = image_run();
     // Closed loop in held-out scenes, with a moving patch: seeded, so it repeats.
     let eval = |extra: &[&str]| {
         let mut args = vec![
             "eval",
-            s(&run),
+            s(run),
             "--variant",
             "vision",
             "--episodes",
@@ -252,19 +288,26 @@ fn image_runs_train_resume_sample_serve_and_evaluate_occluded() {
     let occluded = eval(&["--occlude", "patch:12:moving"]);
     assert_eq!(occluded.as_array().map(Vec::len), Some(3));
     assert_eq!(occluded, eval(&["--occlude", "patch:12:moving"]));
-    let bad = dpdata(&["eval", s(&run), "--occlude", "patch:0"]);
+    let bad = dpdata(&["eval", s(run), "--occlude", "patch:0"]);
     let said = String::from_utf8_lossy(&bad.stderr);
     assert!(
         !bad.status.success() && said.contains("positive patch size"),
         "{said}"
     );
+}
 
+/// An image run sampled at a dataset row (its frames found by the chunk's frame indices), and its
+/// modes drawn there.
+#[test]
+fn an_image_run_samples_and_draws_modes_at_a_dataset_row() {
+    let ImageRun { dataset, run, .. } = image_run();
+    let dir = tempfile::tempdir().expect("tempdir");
     // Sampled at a dataset row (its frames found by the chunk's frame indices) ...
     let sampled = json(&dpdata_ok(&[
         "sample",
-        s(&run),
+        s(run),
         "--dataset",
-        s(&dataset),
+        s(dataset),
         "--episode",
         "1",
         "--frame",
@@ -282,9 +325,9 @@ fn image_runs_train_resume_sample_serve_and_evaluate_occluded() {
     let modes = json(&dpdata_ok(&[
         "viz",
         "modes",
-        s(&run),
+        s(run),
         "--dataset",
-        s(&dataset),
+        s(dataset),
         "--episode",
         "1",
         "--frames",
@@ -299,8 +342,13 @@ fn image_runs_train_resume_sample_serve_and_evaluate_occluded() {
         rrd.is_file() && modes.to_string().contains("\"frame\":4"),
         "{modes}"
     );
+}
 
-    // ... and served: frames as base64 PNG or raw bytes with their shape.
+/// An image run served: frames as base64 PNG or as raw bytes with their shape give the same
+/// actions; a frame of the wrong size and a request without the camera are answered with errors.
+#[test]
+fn an_image_run_serves_png_and_raw_frames() {
+    let ImageRun { run, .. } = image_run();
     let scene = SampleTask::vision_scene(11);
     let pixels = scene.render([0.5, 0.12]);
     let png = dpdata_media::images::encode_png(&pixels, 64, 64, 3).expect("png");
@@ -313,7 +361,7 @@ fn image_runs_train_resume_sample_serve_and_evaluate_occluded() {
         serde_json::json!({ "id": 4, "obs": [[0.5, 0.12]] }),
     ];
     let input: String = requests.iter().map(|r| format!("{r}\n")).collect();
-    let replies = crate::common::serve_replies(&[s(&run)], &[input.as_bytes()]);
+    let replies = crate::common::serve_replies(&[s(run)], &[input.as_bytes()]);
     assert_eq!(replies.len(), 4);
     assert_eq!(
         replies[0]["actions"].as_array().map(Vec::len),

@@ -1,6 +1,8 @@
 //! diffusion_policy zarr buffers written by the `zarr` package ingest with the values it reads, the
 //! relative chunks invert to the source actions, and the same input gives byte-identical datasets.
 
+use std::path::PathBuf;
+
 use dpdata_schemas::chunk::build::absolute_actions;
 use dpdata_schemas::chunk::table::{read_chunk_rows, ChunksFile};
 use dpdata_schemas::lerobot::LeRobotDataset;
@@ -8,11 +10,20 @@ use dpdata_schemas::Column;
 
 use crate::common::{ingest_json, json, python, run_python, tree_bytes, zarr_input};
 
-#[test]
-fn zarr_values_chunks_and_determinism() {
-    let Some(python) = python("zarr_values_chunks_and_determinism", &["pyarrow", "zarr"]) else {
-        return;
-    };
+/// The zarr test input (3 episodes, 70 frames) ingested with its config into `dir/a`, with what
+/// the reference reader (`dump_zarr.py`) reads of it.
+struct ZarrCase {
+    dir: tempfile::TempDir,
+    input: PathBuf,
+    config: PathBuf,
+    out: PathBuf,
+    /// `dump_zarr.py`'s arrays.
+    expected: serde_json::Value,
+}
+
+/// A [`ZarrCase`]; `None` (and `test` skipped) without pyarrow and zarr.
+fn zarr_case(test: &str) -> Option<ZarrCase> {
+    let python = python(test, &["pyarrow", "zarr"])?;
     let dir = tempfile::tempdir().expect("tempdir");
     let (input, config) = zarr_input(&python, "zarr", dir.path());
     let out = dir.path().join("a");
@@ -21,25 +32,49 @@ fn zarr_values_chunks_and_determinism() {
         (report["episodes"].as_u64(), report["frames"].as_u64()),
         (Some(3), Some(70))
     );
-
     let expected = json(&run_python(
         &python,
         "dump_zarr.py",
         &[input.to_str().expect("path")],
     ));
-    let flat = |key: &str| -> Vec<f32> {
-        expected[key]
-            .as_array()
-            .expect("rows")
-            .iter()
-            .flat_map(|r| {
-                r.as_array()
-                    .expect("row")
-                    .iter()
-                    .map(|v| v.as_f64().expect("number") as f32)
-            })
-            .collect()
+    Some(ZarrCase {
+        dir,
+        input,
+        config,
+        out,
+        expected,
+    })
+}
+
+/// The rows of `dump_zarr.py`'s array `key`, flattened.
+fn flat(expected: &serde_json::Value, key: &str) -> Vec<f32> {
+    expected[key]
+        .as_array()
+        .expect("rows")
+        .iter()
+        .flat_map(|r| {
+            r.as_array()
+                .expect("row")
+                .iter()
+                .map(|v| v.as_f64().expect("number") as f32)
+        })
+        .collect()
+}
+
+/// A zarr buffer's state, action and image arrays come out as the reference reader reads them.
+#[test]
+fn zarr_values_are_the_reference_readers() {
+    // `_dir` keeps the temporary folder until the test ends.
+    let Some(ZarrCase {
+        dir: _dir,
+        out,
+        expected,
+        ..
+    }) = zarr_case("zarr_values_are_the_reference_readers")
+    else {
+        return;
     };
+    let flat = |key: &str| flat(&expected, key);
     let (state, action, img) = (flat("state"), flat("action"), flat("img"));
     let dataset = LeRobotDataset::open(&out).expect("open");
     let (mut got_state, mut got_action, mut got_pixels) = (Vec::new(), Vec::new(), Vec::new());
@@ -64,8 +99,22 @@ fn zarr_values_chunks_and_determinism() {
     assert_eq!(got_state, state);
     assert_eq!(got_action, action);
     assert_eq!(got_pixels, img);
+}
 
-    // Relative chunks: every row turns back into the source actions (rows t-1 .. t+14, edges repeated).
+/// Relative chunks: every row turns back into the source actions (rows t-1 .. t+14, edges
+/// repeated).
+#[test]
+fn zarr_chunks_turn_back_into_the_source_actions() {
+    let Some(ZarrCase {
+        dir: _dir,
+        out,
+        expected,
+        ..
+    }) = zarr_case("zarr_chunks_turn_back_into_the_source_actions")
+    else {
+        return;
+    };
+    let action = flat(&expected, "action");
     let chunks = ChunksFile::read(&out.join("dpdata/chunks.json")).expect("chunks.json");
     let rows = read_chunk_rows(&out.join("dpdata/chunks/file-000.parquet")).expect("rows");
     assert_eq!(rows.len(), 49);
@@ -100,8 +149,21 @@ fn zarr_values_chunks_and_determinism() {
             }
         }
     }
+}
 
-    // The same input and config give a byte-identical dataset.
+/// The same zarr input and config give a byte-identical dataset.
+#[test]
+fn zarr_ingest_is_deterministic() {
+    let Some(ZarrCase {
+        dir,
+        input,
+        config,
+        out,
+        ..
+    }) = zarr_case("zarr_ingest_is_deterministic")
+    else {
+        return;
+    };
     let again = dir.path().join("b");
     ingest_json(&input, Some(&config), &again);
     let (a, b) = (tree_bytes(&out), tree_bytes(&again));
