@@ -8,16 +8,20 @@ gripper at 100 Hz (sensor_msgs/msg/JointState) and a Float64MultiArray command o
 the state and the command as the action.
 
 Each size (`--sizes` files, and one file `--long` times as long) is ingested at each `--jobs`
-setting (10 Hz to 224x224, 30 Hz to 224x224, 10 Hz to 96x96, 10 Hz at full size), side by side:
+setting (10 Hz to 224x224, 30 Hz to 224x224, 10 Hz to 96x96, 10 Hz at full size) and in each of
+`--formats` (the cameras' `image_format`: png, jpeg at quality 95, source), side by side:
 - dpdata (`dpdata ingest`, release build, every core);
-- the Python loop (mcap, mcap-ros2-support, PIL, pyarrow): PNG frames as dpdata writes them, once
-  in one process and once over a `multiprocessing.Pool` with a worker per core, a file each;
+- the Python loop (mcap, mcap-ros2-support, PIL, pyarrow) writing the same format (PNG at PIL's
+  level 1, JPEG at quality 95, or the message's bytes when no resize is needed), once in one
+  process and once over a `multiprocessing.Pool` with a worker per core, a file each;
 - the floor: reading, decompressing and CDR-decoding every message, and decoding the JPEGs the
   output needs, nothing else, over the same Pool.
-Each prints the wall time, MB/s of input, frames/s of output and the peak RSS (GNU time).
+Each prints the wall time, MB/s of input, frames/s of output and the peak RSS (GNU time); dpdata's
+line also the dataset's bytes per camera frame.
 
 usage: rig.py --dpdata PATH [--sizes 1,4,16] [--long 4] [--seconds 60] [--jobs all|10Hz224,...]
-       rig.py --peer single|pool|floor --fps F --size S --out DIR FILE...   (one side, run by the above)
+              [--formats png,jpeg,source]
+       rig.py --peer single|pool|floor --fps F --size S --format F --out DIR FILE...   (one side)
 """
 import argparse
 import glob
@@ -95,11 +99,13 @@ def write_recording(path, seconds, start, frames):
         writer.finish()
 
 
-def config(fps, size):
+def config(fps, size, fmt="png"):
     text = f'fps = {fps}\n[features."observation.state"]\ntopic = "{JOINTS}"\nfields = ["position[0:8]"]\n' \
            f'[features.action]\ntopic = "{COMMAND}"\nfields = ["data[0:8]"]\n'
     for feature, topic in CAMERAS.items():
         text += f'[features."{feature}"]\ntopic = "{topic}"\n' + (f"image = [{size}, {size}]\n" if size else "image = [480, 640]\n")
+        if fmt != "png":
+            text += f'image_format = "{fmt}"\n'
     return text
 
 
@@ -124,18 +130,25 @@ def picked(series, fps):
     return {topic: asof(times, ticks) for topic, (times, _) in series.items()}, len(ticks)
 
 
-def frame_png(data, size):
+def frame(data, size, fmt):
+    """One camera frame as `fmt` stores it: PNG (PIL level 1), JPEG (quality 95), or the message's
+    own JPEG when no resize is needed (`source`)."""
+    if fmt == "source" and not size:
+        return data
     picture = Image.open(io.BytesIO(data)).convert("RGB")
     if size:
         picture = picture.resize((size, size), Image.BILINEAR)
     buffer = io.BytesIO()
-    picture.save(buffer, format="PNG", compress_level=1)
+    if fmt == "png":
+        picture.save(buffer, format="PNG", compress_level=1)
+    else:
+        picture.save(buffer, format="JPEG", quality=95)
     return buffer.getvalue()
 
 
 def convert(job):
-    """The Python loop on one file: sync, decode and resize, PNG, one parquet file; its frames."""
-    path, out, fps, size, index = job
+    """The Python loop on one file: sync, decode and resize, encode, one parquet file; its frames."""
+    path, out, fps, size, index, fmt = job
     series = read(path)
     at, n = picked(series, fps)
     columns = {
@@ -143,7 +156,7 @@ def convert(job):
         "action": pa.array([series[COMMAND][1][i] for i in at[COMMAND]], pa.list_(pa.float32(), 8)),
     }
     for feature, topic in CAMERAS.items():
-        columns[feature] = pa.array([{"bytes": frame_png(series[topic][1][i], size), "path": None} for i in at[topic]], type=IMAGE_TYPE)
+        columns[feature] = pa.array([{"bytes": frame(series[topic][1][i], size, fmt), "path": None} for i in at[topic]], type=IMAGE_TYPE)
     columns.update({"timestamp": pa.array(np.arange(n) / fps, pa.float32()), "frame_index": pa.array(np.arange(n)),
                     "episode_index": pa.array(np.full(n, index)), "task_index": pa.array(np.zeros(n, dtype=np.int64))})
     os.makedirs(f"{out}/data/chunk-000", exist_ok=True)
@@ -154,7 +167,7 @@ def convert(job):
 def floor(job):
     """Reading, decompressing and CDR-decoding every message, and decoding the JPEGs the output
     needs: what no ingest can skip."""
-    path, _, fps, _, _ = job
+    path, _, fps, _, _, _ = job
     series = read(path)
     at, n = picked(series, fps)
     for topic in CAMERAS.values():
@@ -164,7 +177,7 @@ def floor(job):
 
 
 def peer(args):
-    jobs = [(path, args.out, args.fps, args.size or None, i) for i, path in enumerate(args.files)]
+    jobs = [(path, args.out, args.fps, args.size or None, i, args.format) for i, path in enumerate(args.files)]
     if args.peer == "single":
         frames = sum(map(convert, jobs))
     else:
@@ -190,7 +203,9 @@ def main():
     ap.add_argument("--long", type=float, default=4, help="also one file this many times --seconds (0: none)")
     ap.add_argument("--seconds", type=float, default=60)
     ap.add_argument("--jobs", default="all", help="all, or the names of JOBS to run, comma-separated (10Hz224,30Hz224,10Hz96,10Hzfull)")
+    ap.add_argument("--formats", default="png", help="the cameras' image_format values to run, comma-separated (png,jpeg,source)")
     ap.add_argument("--peer", choices=["single", "pool", "floor"])
+    ap.add_argument("--format", default="png")
     ap.add_argument("--fps", type=int)
     ap.add_argument("--size", type=int)
     ap.add_argument("--out")
@@ -218,24 +233,30 @@ def main():
             files = sorted(glob.glob(f"{folder}/*.mcap"))
             megabytes = sum(os.path.getsize(f) for f in files) / 1e6
             print(f"\n{label}: {len(files)} files, {megabytes:,.0f} MB")
-            for job, (fps, size) in jobs.items():
+            for (job, (fps, size)), fmt in [(j, f) for j in jobs.items() for f in args.formats.split(",")]:
                 with open(f"{work}/config.toml", "w") as f:
-                    f.write(config(fps, size))
+                    f.write(config(fps, size, fmt))
                 out = f"{work}/out"
                 sides = [("dpdata ingest", [args.dpdata, "ingest", folder, "--config", f"{work}/config.toml", "--out", out, "--overwrite"])]
                 for side in ("single", "pool", "floor"):
                     sides.append(({"single": "python, one process", "pool": "python, Pool", "floor": "floor (read, decode JPEGs), Pool"}[side],
-                                  [sys.executable, os.path.abspath(__file__), "--peer", side, "--fps", str(fps), "--size", str(size or 0), "--out", out, *files]))
+                                  [sys.executable, os.path.abspath(__file__), "--peer", side, "--fps", str(fps), "--size", str(size or 0),
+                                   "--format", fmt, "--out", out, *files]))
                 results = {}
+                label_of = f"{job} {fmt}"
+                output_frames = count * int(seconds * fps) * len(CAMERAS)
                 for name, command in sides:
                     shutil.rmtree(out, ignore_errors=True)
                     wall, peak = timed(command)
                     results[name] = wall
-                    output_frames = count * int(seconds * fps) * len(CAMERAS)
-                    print(f"  {job:10} {name:34} {wall:7.1f} s  {megabytes / wall:6.1f} MB/s  "
-                          f"{output_frames / wall:7.0f} frames/s  peak {peak:7.0f} MB", flush=True)
+                    size_note = ""
+                    if name == "dpdata ingest":
+                        data = sum(os.path.getsize(p) for p in glob.glob(f"{out}/data/*/*.parquet"))
+                        size_note = f"  {data / output_frames / 1e3:6.1f} KB a frame"
+                    print(f"  {label_of:17} {name:34} {wall:7.1f} s  {megabytes / wall:6.1f} MB/s  "
+                          f"{output_frames / wall:7.0f} frames/s  peak {peak:7.0f} MB{size_note}", flush=True)
                 ours = results["dpdata ingest"]
-                print(f"  {job:10} python one process / dpdata {results['python, one process'] / ours:.2f}x, "
+                print(f"  {label_of:17} python one process / dpdata {results['python, one process'] / ours:.2f}x, "
                       f"Pool / dpdata {results['python, Pool'] / ours:.2f}x, dpdata / floor "
                       f"{ours / results['floor (read, decode JPEGs), Pool']:.2f}x", flush=True)
             shutil.rmtree(folder, ignore_errors=True)

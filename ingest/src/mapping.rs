@@ -3,8 +3,8 @@
 use std::borrow::Cow;
 use std::path::Path;
 
-use dpdata_media::images::encode_png;
-use dpdata_schemas::config::{ArraySlice, Config, FeatureSource};
+use dpdata_media::images::{decode, Frame, FrameFormat};
+use dpdata_schemas::config::{ArraySlice, Config, FeatureConfig, FeatureSource};
 use dpdata_schemas::{Column, FeatureShape, FeatureSpec};
 
 use crate::{Error, Result};
@@ -37,6 +37,8 @@ pub struct PlannedFeature {
     pub spec: FeatureSpec,
     /// Source arrays with the dims taken from each, in concatenation order (one array for images).
     pub parts: Vec<(String, Vec<usize>)>,
+    /// How an image feature's frames are stored.
+    pub format: FrameFormat,
 }
 
 /// One episode's data of one source array, as the source delivers it.
@@ -47,8 +49,8 @@ pub enum SourceColumn {
     /// Row-major 8-bit values, `frames * width` (a zarr `uint8` array: camera frames stay a quarter
     /// of their f32 size).
     Pixels(Vec<u8>),
-    /// PNG bytes per frame.
-    Png(Vec<Vec<u8>>),
+    /// Encoded frames (PNG or JPEG bytes), one per frame.
+    Encoded(Vec<Vec<u8>>),
 }
 
 impl SourceColumn {
@@ -57,7 +59,7 @@ impl SourceColumn {
         match self {
             SourceColumn::Values(values) => SourceColumn::Values(row_slice(values, rows, total)),
             SourceColumn::Pixels(values) => SourceColumn::Pixels(row_slice(values, rows, total)),
-            SourceColumn::Png(frames) => SourceColumn::Png(frames[rows].to_vec()),
+            SourceColumn::Encoded(frames) => SourceColumn::Encoded(frames[rows].to_vec()),
         }
     }
 }
@@ -77,9 +79,7 @@ pub fn plan(config: &Config, arrays: &[SourceArray], input: &Path) -> Result<Vec
         .features
         .iter()
         .map(|(name, feature)| match &feature.source {
-            FeatureSource::Arrays(slices) => {
-                plan_feature(name, slices, feature.names.clone(), arrays, input)
-            }
+            FeatureSource::Arrays(slices) => plan_feature(name, slices, feature, arrays, input),
             FeatureSource::Topics(_) | FeatureSource::Camera { .. } => Err(Error::input(
                 input,
                 format!(
@@ -105,17 +105,19 @@ fn pass_through(array: &SourceArray) -> PlannedFeature {
     PlannedFeature {
         spec,
         parts: vec![(array.name.clone(), (0..array.width()).collect())],
+        format: FrameFormat::Png,
     }
 }
 
 fn plan_feature(
     name: &str,
     sources: &[ArraySlice],
-    names: Option<Vec<String>>,
+    feature: &FeatureConfig,
     arrays: &[SourceArray],
     input: &Path,
 ) -> Result<PlannedFeature> {
     let key = format!("features.\"{name}\"");
+    let names = feature.names.clone();
     let mut parts = Vec::new();
     for source in sources {
         let wanted = &source.array;
@@ -143,7 +145,17 @@ fn plan_feature(
             return Ok(PlannedFeature {
                 spec,
                 parts: vec![(array.name.clone(), Vec::new())],
+                format: feature.image_format,
             });
+        }
+        if feature.image_format != FrameFormat::Png {
+            return Err(Error::input(
+                input,
+                format!(
+                    "{key}.image_format: array `{}` is not an image (rows of {:?})",
+                    array.name, array.row_shape
+                ),
+            ));
         }
         let width = array.width();
         let dims = source.dims.clone().unwrap_or_else(|| (0..width).collect());
@@ -167,10 +179,34 @@ fn plan_feature(
     Ok(PlannedFeature {
         spec: FeatureSpec::vector(name, dim, names),
         parts,
+        format: FrameFormat::Png,
     })
 }
 
 impl PlannedFeature {
+    /// One frame of this image feature's own shape stored from its raw pixels.
+    fn store_pixels(&self, pixels: Vec<u8>) -> dpdata_media::Result<Vec<u8>> {
+        let FeatureShape::Image {
+            height,
+            width,
+            channels,
+        } = self.spec.shape
+        else {
+            return Err(dpdata_media::Error::invalid(
+                &self.spec.name,
+                "a vector feature has no frames",
+            ));
+        };
+        self.format.store(None, (width, height, channels), || {
+            Ok(Frame {
+                width,
+                height,
+                channels,
+                pixels,
+            })
+        })
+    }
+
     /// Builds this feature's column for an episode of `frames` frames from its source columns.
     pub fn build<'a>(
         &self,
@@ -184,28 +220,39 @@ impl PlannedFeature {
                 width,
                 channels,
             } => match columns.first() {
-                Some(SourceColumn::Png(pngs)) => Ok(Column::Image(pngs.clone())),
+                Some(SourceColumn::Encoded(encoded)) => encoded
+                    .iter()
+                    .enumerate()
+                    .map(|(i, bytes)| {
+                        self.format
+                            .store(Some(bytes), (*width, *height, *channels), || {
+                                decode(bytes, &format!("{context}, `{}` frame {i}", self.spec.name))
+                            })
+                    })
+                    .collect::<dpdata_media::Result<Vec<_>>>()
+                    .map(Column::Image)
+                    .map_err(Error::from),
                 Some(SourceColumn::Pixels(pixels)) => {
                     let size = (*height * *width * *channels) as usize;
-                    let pngs = pixels
+                    let encoded = pixels
                         .chunks_exact(size)
-                        .map(|frame| encode_png(frame, *width, *height, *channels))
+                        .map(|frame| self.store_pixels(frame.to_vec()))
                         .collect::<dpdata_media::Result<Vec<_>>>()?;
-                    Ok(Column::Image(pngs))
+                    Ok(Column::Image(encoded))
                 }
                 Some(SourceColumn::Values(values)) => {
                     let size = (*height * *width * *channels) as usize;
-                    let pngs = values
+                    let encoded = values
                         .chunks_exact(size)
                         .map(|frame| {
                             let pixels: Vec<u8> = frame
                                 .iter()
                                 .map(|v| v.round().clamp(0.0, 255.0) as u8)
                                 .collect();
-                            encode_png(&pixels, *width, *height, *channels)
+                            self.store_pixels(pixels)
                         })
                         .collect::<dpdata_media::Result<Vec<_>>>()?;
-                    Ok(Column::Image(pngs))
+                    Ok(Column::Image(encoded))
                 }
                 None => Err(Error::input(
                     context,
@@ -218,7 +265,7 @@ impl PlannedFeature {
                     match column {
                         SourceColumn::Values(v) => Some(Cow::Borrowed(v.as_slice())),
                         SourceColumn::Pixels(v) => Some(v.iter().map(|p| f32::from(*p)).collect()),
-                        SourceColumn::Png(_) => None,
+                        SourceColumn::Encoded(_) => None,
                     }
                 };
                 // Each source as (its values, values per frame, the dims taken).

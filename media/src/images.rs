@@ -1,5 +1,7 @@
-//! PNG encoding and PNG/JPEG decoding of frames, bounded by the size a reader expects.
+//! PNG and JPEG encoding and decoding of frames, bounded by the size a reader expects, and how a
+//! dataset stores a camera's frames ([`FrameFormat`]).
 
+use image::codecs::jpeg::JpegEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::{ExtendedColorType, ImageEncoder};
 
@@ -94,9 +96,251 @@ pub fn is_png(bytes: &[u8]) -> bool {
     bytes.starts_with(b"\x89PNG\r\n\x1a\n")
 }
 
+/// Whether `bytes` start with a JPEG's start-of-image marker.
+pub fn is_jpeg(bytes: &[u8]) -> bool {
+    bytes.starts_with(&[0xFF, 0xD8, 0xFF])
+}
+
+/// Encodes an HWC u8 frame (1 or 3 channels) as a baseline JPEG of `quality` (1-100).
+pub fn encode_jpeg(
+    pixels: &[u8],
+    width: u32,
+    height: u32,
+    channels: u32,
+    quality: u8,
+) -> Result<Vec<u8>> {
+    let color = match channels {
+        1 | 3 => color_type(channels)?,
+        other => {
+            return Err(Error::invalid(
+                "image",
+                format!("{other} channels: a JPEG holds 1 or 3"),
+            ))
+        }
+    };
+    let mut out = Vec::with_capacity(pixels.len() / 8);
+    JpegEncoder::new_with_quality(&mut out, quality)
+        .write_image(pixels, width, height, color)
+        .map_err(|source| Error::Image {
+            context: format!("{width}x{height}x{channels} frame"),
+            error: source,
+        })?;
+    Ok(out)
+}
+
+/// The `(width, height, channels)` of an 8-bit, non-interlaced gray, RGB or RGBA PNG, read from
+/// its header; `None` for anything else.
+fn png_shape(bytes: &[u8]) -> Option<(u32, u32, u32)> {
+    // The signature, then the IHDR chunk: length, "IHDR", width, height, depth, color, ..., interlace.
+    let ihdr = bytes.get(8..29)?;
+    let be = |at: usize| u32::from_be_bytes([ihdr[at], ihdr[at + 1], ihdr[at + 2], ihdr[at + 3]]);
+    let channels = match ihdr[17] {
+        0 => 1,
+        2 => 3,
+        6 => 4,
+        _ => return None,
+    };
+    let plain = is_png(bytes) && &ihdr[4..8] == b"IHDR" && ihdr[16] == 8 && ihdr[20] == 0;
+    plain.then(|| (be(8), be(12), channels))
+}
+
+/// The `(width, height, components)` of an 8-bit JPEG, read from its frame header (the first SOF
+/// marker, the segments before it skipped by their lengths); `None` for anything else.
+fn jpeg_shape(bytes: &[u8]) -> Option<(u32, u32, u32)> {
+    if !is_jpeg(bytes) {
+        return None;
+    }
+    let mut at = 2;
+    loop {
+        let (&[0xFF, marker], rest) = bytes.get(at..)?.split_first_chunk::<2>()? else {
+            return None;
+        };
+        let length = usize::from(u16::from_be_bytes(*rest.first_chunk::<2>()?));
+        // SOF0-SOF15, except DHT (C4), JPG (C8) and DAC (CC).
+        if (0xC0..=0xCF).contains(&marker) && ![0xC4, 0xC8, 0xCC].contains(&marker) {
+            let header = rest.get(2..8)?;
+            let height = u32::from(u16::from_be_bytes([header[1], header[2]]));
+            let width = u32::from(u16::from_be_bytes([header[3], header[4]]));
+            return (header[0] == 8).then_some((width, height, u32::from(header[5])));
+        }
+        at += 2 + length;
+    }
+}
+
+/// How a dataset stores a camera's frames in its data files (a feature's `image_format`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FrameFormat {
+    /// PNG: lossless, and the same bytes on any machine. A source PNG of the output shape is kept
+    /// as it is.
+    #[default]
+    Png,
+    /// JPEG at this quality, every frame encoded from its pixels.
+    Jpeg(u8),
+    /// As the source stores it: a source PNG or JPEG of the output shape is kept byte for byte (no
+    /// decode, no re-encode); a JPEG of another size is resized and encoded as JPEG at this
+    /// quality, and raw pixels as PNG.
+    Source(u8),
+}
+
+/// The JPEG quality a format takes when none is given (where camera JPEGs usually sit).
+pub const DEFAULT_JPEG_QUALITY: u8 = 95;
+
+impl FrameFormat {
+    /// The bytes to store for one frame of `(width, height, channels)`: `compressed` are the
+    /// source's own bytes when it has them (a PNG or JPEG message, a LeRobot image cell), `frame`
+    /// makes its pixels at the output shape when they are needed (only then is it called). An
+    /// 8-bit PNG or JPEG's shape is read from its header.
+    pub fn store<E: From<Error>>(
+        self,
+        compressed: Option<&[u8]>,
+        shape: (u32, u32, u32),
+        frame: impl FnOnce() -> std::result::Result<Frame, E>,
+    ) -> std::result::Result<Vec<u8>, E> {
+        let kept = || Ok(compressed.unwrap_or_default().to_vec());
+        let as_png = compressed.is_some_and(|b| png_shape(b) == Some(shape));
+        let as_jpeg = compressed.is_some_and(|b| jpeg_shape(b) == Some(shape));
+        let encode = |quality: Option<u8>| -> std::result::Result<Vec<u8>, E> {
+            let f = frame()?;
+            Ok(match quality {
+                Some(q) if f.channels != 4 => {
+                    encode_jpeg(&f.pixels, f.width, f.height, f.channels, q)?
+                }
+                _ => encode_png(&f.pixels, f.width, f.height, f.channels)?,
+            })
+        };
+        match self {
+            FrameFormat::Png if as_png => kept(),
+            FrameFormat::Png => encode(None),
+            FrameFormat::Jpeg(quality) => encode(Some(quality)),
+            FrameFormat::Source(_) if as_png || as_jpeg => kept(),
+            FrameFormat::Source(quality) if compressed.is_some_and(is_jpeg) => {
+                encode(Some(quality))
+            }
+            FrameFormat::Source(_) => encode(None),
+        }
+    }
+
+    /// The format an edited frame (a mirror, an erased box) is stored in, given its original
+    /// `bytes`: PNG for a PNG, JPEG at [`DEFAULT_JPEG_QUALITY`] for a JPEG.
+    pub fn like(bytes: &[u8]) -> FrameFormat {
+        match is_jpeg(bytes) {
+            true => FrameFormat::Jpeg(DEFAULT_JPEG_QUALITY),
+            false => FrameFormat::Png,
+        }
+    }
+
+    /// Encodes an edited frame of `width` x `height` x `channels` as [`FrameFormat::like`] its
+    /// original `bytes`.
+    pub fn encode_like(
+        bytes: &[u8],
+        pixels: &[u8],
+        (width, height, channels): (u32, u32, u32),
+    ) -> Result<Vec<u8>> {
+        match FrameFormat::like(bytes) {
+            FrameFormat::Jpeg(q) if channels != 4 => {
+                encode_jpeg(pixels, width, height, channels, q)
+            }
+            _ => encode_png(pixels, width, height, channels),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A 16x8 gradient.
+    fn gradient() -> Vec<u8> {
+        (0..16 * 8 * 3).map(|i| (i * 5 % 256) as u8).collect()
+    }
+
+    fn frame_of(pixels: &[u8], width: u32, height: u32) -> Frame {
+        Frame {
+            width,
+            height,
+            channels: 3,
+            pixels: pixels.to_vec(),
+        }
+    }
+
+    #[test]
+    fn jpeg_round_trips_within_its_quality_and_its_header_is_read() {
+        let pixels = gradient();
+        let jpeg = encode_jpeg(&pixels, 16, 8, 3, 95).expect("encode");
+        assert!(is_jpeg(&jpeg) && !is_png(&jpeg));
+        assert_eq!(jpeg_shape(&jpeg), Some((16, 8, 3)));
+        assert_eq!(dimensions(&jpeg).expect("dimensions"), (16, 8));
+        let frame = decode(&jpeg, "test").expect("decode");
+        assert_eq!((frame.width, frame.height, frame.channels), (16, 8, 3));
+        let mean = frame
+            .pixels
+            .iter()
+            .zip(&pixels)
+            .map(|(a, b)| f64::from(a.abs_diff(*b)))
+            .sum::<f64>()
+            / pixels.len() as f64;
+        assert!(mean < 4.0, "mean error {mean}");
+        let gray = encode_jpeg(&[128u8; 16 * 8], 16, 8, 1, 90).expect("gray");
+        assert_eq!(jpeg_shape(&gray), Some((16, 8, 1)));
+        assert!(encode_jpeg(&[0u8; 16 * 8 * 4], 16, 8, 4, 90).is_err());
+        // Cut inside a segment, or no SOF at all: no size, no panic.
+        for cut in [3, 4, 6, 20] {
+            assert_eq!(jpeg_shape(&jpeg[..cut]), None, "cut at {cut}");
+        }
+        assert_eq!(jpeg_shape(&[0xFF, 0xD8, 0xFF, 0xD9]), None);
+        let png = encode_png(&pixels, 16, 8, 3).expect("png");
+        assert_eq!(png_shape(&png), Some((16, 8, 3)));
+        assert_eq!(png_shape(&png[..20]), None);
+    }
+
+    #[test]
+    fn each_format_keeps_or_encodes_as_it_says() {
+        let pixels = gradient();
+        let png = encode_png(&pixels, 16, 8, 3).expect("png");
+        let jpeg = encode_jpeg(&pixels, 16, 8, 3, 80).expect("jpeg");
+        let called = std::cell::Cell::new(0);
+        let frame = || -> Result<Frame> {
+            called.set(called.get() + 1);
+            Ok(frame_of(&pixels, 16, 8))
+        };
+        let store = |format: FrameFormat, compressed: Option<&[u8]>, shape| {
+            format.store(compressed, shape, frame).expect("store")
+        };
+        let full = (16, 8, 3);
+        // Kept as they are: no pixels made.
+        assert_eq!(store(FrameFormat::Png, Some(&png), full), png);
+        assert_eq!(store(FrameFormat::Source(95), Some(&png), full), png);
+        assert_eq!(store(FrameFormat::Source(95), Some(&jpeg), full), jpeg);
+        assert_eq!(called.get(), 0);
+        // Encoded from the pixels.
+        assert_eq!(store(FrameFormat::Png, Some(&jpeg), full), png);
+        assert_eq!(store(FrameFormat::Png, None, full), png);
+        assert_eq!(store(FrameFormat::Png, Some(&png), (16, 8, 4)), png);
+        let again = store(FrameFormat::Jpeg(80), Some(&jpeg), full);
+        assert_eq!(again, jpeg, "jpeg always encodes, deterministically");
+        assert!(is_jpeg(&store(
+            FrameFormat::Source(80),
+            Some(&jpeg),
+            (8, 4, 3)
+        )));
+        assert!(is_png(&store(FrameFormat::Source(80), None, full)));
+        assert!(is_png(&store(
+            FrameFormat::Source(80),
+            Some(&png),
+            (8, 4, 3)
+        )));
+        assert_eq!(called.get(), 7);
+        assert_eq!(
+            FrameFormat::like(&jpeg),
+            FrameFormat::Jpeg(DEFAULT_JPEG_QUALITY)
+        );
+        assert_eq!(FrameFormat::like(&png), FrameFormat::Png);
+        let edited = FrameFormat::encode_like(&jpeg, &pixels, full).expect("encode");
+        assert!(is_jpeg(&edited));
+        assert!(is_png(
+            &FrameFormat::encode_like(&png, &pixels, full).expect("encode")
+        ));
+    }
 
     #[test]
     fn png_round_trips() {

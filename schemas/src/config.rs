@@ -54,7 +54,8 @@ pub struct Config {
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
 pub struct OutputConfig {
-    /// `png` (every frame a PNG in the data parquet, lossless) or `video` (LeRobot's mp4 files).
+    /// `png` (every frame in the data parquet, as each camera's `image_format` says: PNG unless
+    /// set) or `video` (LeRobot's mp4 files).
     pub images: ImageStorage,
     /// The encoder settings when `images = "video"`.
     pub video: VideoSettings,
@@ -71,7 +72,8 @@ impl OutputConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum ImageStorage {
-    /// A PNG per frame in the data parquet: lossless, and the same bytes on any machine.
+    /// An encoded frame per row in the data parquet (each camera's `image_format`; PNG, lossless
+    /// and the same bytes on any machine, unless set).
     #[default]
     Png,
     /// LeRobot's `videos/<feature>/chunk-XXX/file-YYY.mp4`, several episodes per file.
@@ -262,6 +264,14 @@ impl Config {
             }
             if let Some(seconds) = feature.max_staleness {
                 check_seconds(&format!("features.\"{name}\".max_staleness"), seconds)?;
+            }
+            if self.output.images == ImageStorage::Video
+                && feature.image_format != dpdata_media::images::FrameFormat::Png
+            {
+                return Err(Error::config(
+                    format!("features.\"{name}\".image_format"),
+                    "stores frames in the data files; with `[output] images = \"video\"` every camera is an mp4 (leave image_format out)",
+                ));
             }
             if let FeatureSource::Derived {
                 state: Some(state), ..

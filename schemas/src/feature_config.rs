@@ -4,6 +4,7 @@
 
 use std::collections::BTreeMap;
 
+use dpdata_media::images::{FrameFormat, DEFAULT_JPEG_QUALITY};
 use serde::{Deserialize, Serialize};
 
 use crate::log_config::SyncMethod;
@@ -21,6 +22,18 @@ pub struct FeatureConfig {
     pub max_staleness: Option<f64>,
     /// Per-dim names written to `meta/info.json`.
     pub names: Option<Vec<String>>,
+    /// How an image feature's frames are stored in the data files (`image_format`, with
+    /// `jpeg_quality`): PNG unless set.
+    pub image_format: FrameFormat,
+}
+
+/// The values of `image_format`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum ImageFormatName {
+    Png,
+    Jpeg,
+    Source,
 }
 
 /// The four exclusive kinds of feature source.
@@ -123,6 +136,10 @@ struct FeatureToml {
     state: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     names: Option<Vec<String>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    image_format: Option<ImageFormatName>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    jpeg_quality: Option<u8>,
 }
 
 /// Deserializes `[features]`, resolving each feature's kind with errors that name its key.
@@ -141,6 +158,13 @@ pub(crate) fn deserialize_features<'de, D: serde::Deserializer<'de>>(
 impl FeatureConfig {
     fn resolve(name: &str, toml: FeatureToml) -> Result<FeatureConfig> {
         let key = format!("features.\"{name}\"");
+        let image_format = image_format(&key, &toml)?;
+        if image_format != FrameFormat::Png && (toml.from.is_some() || !toml.fields.is_empty()) {
+            return Err(Error::config(
+                format!("{key}.image_format"),
+                "is for a camera (`topic` with `image = [H, W]`) or an image array",
+            ));
+        }
         let inline = FeatureToml {
             array: toml.array,
             dims: toml.dims,
@@ -165,6 +189,7 @@ impl FeatureConfig {
                 sync: toml.sync,
                 max_staleness: toml.max_staleness,
                 names: toml.names,
+                image_format,
             });
         }
         if toml.state.is_some() {
@@ -261,6 +286,12 @@ impl FeatureConfig {
                 ))
             }
             (None, false, 0) => FeatureSource::Arrays(arrays),
+            (None, true, _) if image_format != FrameFormat::Png => {
+                return Err(Error::config(
+                    format!("{key}.image_format"),
+                    "is for a camera (`topic` with `image = [H, W]`) or an image array",
+                ))
+            }
             (None, true, _) => FeatureSource::Topics(topics),
             (None, false, _) => {
                 return Err(Error::config(
@@ -274,16 +305,52 @@ impl FeatureConfig {
             sync: toml.sync,
             max_staleness: toml.max_staleness,
             names: toml.names,
+            image_format,
         })
+    }
+}
+
+/// The frame format of `image_format` and `jpeg_quality` (1-100, for `jpeg` and `source`).
+fn image_format(key: &str, toml: &FeatureToml) -> Result<FrameFormat> {
+    if let Some(quality) = toml.jpeg_quality {
+        crate::limits::check_range(
+            &format!("{key}.jpeg_quality"),
+            quality,
+            1,
+            100,
+            "(JPEG quality)",
+        )?;
+    }
+    let quality = toml.jpeg_quality.unwrap_or(DEFAULT_JPEG_QUALITY);
+    match (toml.image_format, toml.jpeg_quality) {
+        (Some(ImageFormatName::Jpeg), _) => Ok(FrameFormat::Jpeg(quality)),
+        (Some(ImageFormatName::Source), _) => Ok(FrameFormat::Source(quality)),
+        (_, Some(_)) => Err(Error::config(
+            format!("{key}.jpeg_quality"),
+            "sets the quality of `image_format = \"jpeg\"` or `\"source\"`",
+        )),
+        (Some(ImageFormatName::Png) | None, None) => Ok(FrameFormat::Png),
+    }
+}
+
+/// The TOML keys of a frame format: none for PNG, the default.
+fn image_format_keys(format: FrameFormat) -> (Option<ImageFormatName>, Option<u8>) {
+    match format {
+        FrameFormat::Png => (None, None),
+        FrameFormat::Jpeg(q) => (Some(ImageFormatName::Jpeg), Some(q)),
+        FrameFormat::Source(q) => (Some(ImageFormatName::Source), Some(q)),
     }
 }
 
 impl From<FeatureConfig> for FeatureToml {
     fn from(feature: FeatureConfig) -> FeatureToml {
+        let (image_format, jpeg_quality) = image_format_keys(feature.image_format);
         let toml = FeatureToml {
             sync: feature.sync,
             max_staleness: feature.max_staleness,
             names: feature.names,
+            image_format,
+            jpeg_quality,
             ..FeatureToml::default()
         };
         let entries: Vec<FeatureToml> = match feature.source {
@@ -349,6 +416,80 @@ mod tests {
     fn feature(body: &str) -> Result<FeatureConfig> {
         let mut config = Config::parse(&format!("[features.f]\n{body}\n"))?;
         Ok(config.features.remove("f").expect("feature f"))
+    }
+
+    #[test]
+    fn image_format_resolves_and_round_trips_and_bad_uses_are_named() {
+        let camera = "topic = \"/cam\"\nimage = [48, 64]\n";
+        let format = |extra: &str| feature(&format!("{camera}{extra}")).map(|f| f.image_format);
+        assert_eq!(format("").expect("png"), FrameFormat::Png);
+        assert_eq!(
+            format("image_format = \"png\"").expect("png"),
+            FrameFormat::Png
+        );
+        assert_eq!(
+            format("image_format = \"jpeg\"").expect("jpeg"),
+            FrameFormat::Jpeg(DEFAULT_JPEG_QUALITY)
+        );
+        assert_eq!(
+            format("image_format = \"source\"\njpeg_quality = 80").expect("source"),
+            FrameFormat::Source(80)
+        );
+        // Written back as the keys it was read from; PNG, the default, as none.
+        let jpeg = feature(&format!(
+            "{camera}image_format = \"jpeg\"\njpeg_quality = 70"
+        ))
+        .expect("jpeg");
+        let text = toml::to_string(&jpeg).expect("toml");
+        assert!(
+            text.contains("image_format = \"jpeg\"") && text.contains("jpeg_quality = 70"),
+            "{text}"
+        );
+        let png = toml::to_string(&feature(camera).expect("png")).expect("toml");
+        assert!(!png.contains("image_format") && !png.contains("jpeg_quality"));
+        let array = feature("array = \"img\"\nimage_format = \"jpeg\"").expect("array");
+        assert_eq!(array.image_format, FrameFormat::Jpeg(DEFAULT_JPEG_QUALITY));
+        for (body, key, says) in [
+            (
+                format!("{camera}jpeg_quality = 90"),
+                "jpeg_quality",
+                "sets the quality of",
+            ),
+            (
+                format!("{camera}image_format = \"jpeg\"\njpeg_quality = 0"),
+                "jpeg_quality",
+                "0 is outside 1..=100",
+            ),
+            (
+                "topic = \"/joint\"\nfields = [\"position\"]\nimage_format = \"jpeg\"".into(),
+                "image_format",
+                "is for a camera",
+            ),
+            (
+                "from = \"next_state\"\nimage_format = \"source\"".into(),
+                "image_format",
+                "is for a camera",
+            ),
+        ] {
+            let error = feature(&body).expect_err(&body).to_string();
+            assert!(
+                error.contains(&format!("features.\"f\".{key}")) && error.contains(says),
+                "{body}: {error}"
+            );
+        }
+        let video = Config::parse(&format!(
+            "[output]\nimages = \"video\"\n[features.f]\n{camera}image_format = \"jpeg\"\n"
+        ))
+        .expect_err("image_format with video")
+        .to_string();
+        assert!(
+            video.contains("features.\"f\".image_format") && video.contains("mp4"),
+            "{video}"
+        );
+        let bad = feature(&format!("{camera}image_format = \"webp\""))
+            .expect_err("webp")
+            .to_string();
+        assert!(bad.contains("webp") && bad.contains("jpeg"), "{bad}");
     }
 
     #[test]

@@ -182,6 +182,59 @@ fn camera_topics_decode_to_the_pixels_written() {
     eprintln!("cameras: {}", checked.trim());
 }
 
+/// `image_format`: `jpeg` stores a JPEG per frame, within JPEG's error of the pixels written and
+/// read by HF `datasets` as images; `source` keeps the JPEG and PNG messages' bytes unchanged and
+/// stores the raw topics as lossless PNG. Both are byte-identical across two ingests.
+#[test]
+fn camera_frames_are_stored_as_jpeg_or_as_the_source_stores_them() {
+    let Some(python) = python(
+        "camera_frames_are_stored_as_jpeg_or_as_the_source_stores_them",
+        &["mcap_ros2", "pyarrow", "datasets"],
+    ) else {
+        return;
+    };
+    for format in ["jpeg", "source"] {
+        let dir = tempfile::tempdir().expect("tempdir");
+        run_python(
+            &python,
+            "make_image_log.py",
+            &["write", s(dir.path()), format],
+        );
+        let (log, config) = (
+            dir.path().join("cameras.mcap"),
+            dir.path().join("dpdata.toml"),
+        );
+        let out = dir.path().join("dataset");
+        let report = ingest_json(&log, Some(&config), &out);
+        assert_eq!(report["frames"], 9, "{format}");
+        let checked = run_python(
+            &python,
+            "make_image_log.py",
+            &["check", s(dir.path()), s(&out), format],
+        );
+        eprintln!("cameras as {format}: {}", checked.trim());
+        let again = dir.path().join("again");
+        ingest_json(&log, Some(&config), &again);
+        assert!(
+            crate::common::tree_bytes(&out) == crate::common::tree_bytes(&again),
+            "{format}: two ingests differ"
+        );
+        let read = json(&run_python(
+            &python,
+            "check_dataset.py",
+            &[s(&out), s(&out)],
+        ));
+        assert_eq!(
+            read["datasets_features"]["observation.images.jpeg"], "Image",
+            "{read}"
+        );
+        assert_eq!(
+            read["image_shapes"]["observation.images.bgr"],
+            serde_json::json!([12, 20, 3])
+        );
+    }
+}
+
 #[test]
 fn sample_logs_give_the_demonstrations_back() {
     let dir = tempfile::tempdir().expect("tempdir");

@@ -61,7 +61,7 @@ fn pusht_zarr_reads_to_the_reference_readers_bytes() {
     assert_eq!(source.episode_ends.len(), 206);
     let read = |name: &str| match source.read_rows(name, 0, 25_650).expect("read") {
         SourceColumn::Values(v) => v,
-        SourceColumn::Pixels(_) | SourceColumn::Png(_) => panic!("not images"),
+        SourceColumn::Pixels(_) | SourceColumn::Encoded(_) => panic!("not images"),
     };
     let action = read("action");
     assert_eq!(digest_prefix(&action), "6691b085749144b8");
@@ -80,7 +80,7 @@ fn pusht_zarr_ingests_to_diffusion_policy_chunks() {
     let source = ZarrSource::open(zarr).expect("open zarr");
     let action = match source.read_rows("action", 0, 25_650).expect("read") {
         SourceColumn::Values(v) => v,
-        SourceColumn::Pixels(_) | SourceColumn::Png(_) => panic!("not images"),
+        SourceColumn::Pixels(_) | SourceColumn::Encoded(_) => panic!("not images"),
     };
     assert_eq!(report["episodes"], 206);
     assert_eq!(report["frames"], 25_650);

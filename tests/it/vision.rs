@@ -155,6 +155,92 @@ pub(crate) fn vision_dataset(dir: &Path, episodes: usize, seed: u64) -> PathBuf 
     dataset
 }
 
+/// The encoded frames of the camera `observation.image` of `dataset`, in episode order.
+fn camera_frames(dataset: &Path) -> Vec<Vec<u8>> {
+    let data = dpdata_schemas::lerobot::LeRobotDataset::open(dataset).expect("open");
+    let camera = data
+        .spec
+        .feature_index("observation.image")
+        .expect("camera");
+    let mut frames = Vec::new();
+    data.read_episodes(0, |episode| -> dpdata_schemas::Result<()> {
+        if let dpdata_schemas::Column::Image(f) = &episode.columns[camera] {
+            frames.extend(f.iter().cloned());
+        }
+        Ok(())
+    })
+    .expect("read");
+    frames
+}
+
+/// A camera of a LeRobot input stored as JPEG (`image_format = "jpeg"`): every frame a JPEG within
+/// JPEG's error of the PNG ingest's, and the trainer, `augment` (whose mirrors are JPEG too) and
+/// `select` (the frames' bytes unchanged) read it.
+#[test]
+fn a_jpeg_camera_trains_augments_and_selects() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let png = vision_dataset(dir.path(), 3, 2);
+    let config = dir.path().join("jpeg.toml");
+    std::fs::write(
+        &config,
+        "[features.\"observation.state\"]\narray = \"observation.state\"\n\
+         [features.action]\narray = \"action\"\n\
+         [features.\"observation.image\"]\narray = \"observation.image\"\n\
+         image_format = \"jpeg\"\njpeg_quality = 90\n\
+         [chunks]\nstate_dims = [0, 1]\n",
+    )
+    .expect("config");
+    let jpeg = dir.path().join("jpeg");
+    ingest_json(&dir.path().join("raw"), Some(&config), &jpeg);
+    let (lossless, lossy) = (camera_frames(&png), camera_frames(&jpeg));
+    assert_eq!(lossless.len(), lossy.len());
+    let is_jpeg = dpdata_media::images::is_jpeg;
+    assert!(lossy.iter().all(|f| is_jpeg(f)) && !lossless.iter().any(|f| is_jpeg(f)));
+    let decode = |bytes: &[u8]| dpdata_media::images::decode(bytes, "frame").expect("decode");
+    let mut worst = 0.0f64;
+    for (a, b) in lossless.iter().zip(&lossy) {
+        let (a, b) = (decode(a), decode(b));
+        assert_eq!(
+            (a.width, a.height, a.channels),
+            (b.width, b.height, b.channels)
+        );
+        let mean = a
+            .pixels
+            .iter()
+            .zip(&b.pixels)
+            .map(|(x, y)| f64::from(x.abs_diff(*y)))
+            .sum::<f64>()
+            / a.pixels.len() as f64;
+        worst = worst.max(mean);
+    }
+    eprintln!("jpeg at quality 90: worst mean pixel error {worst:.2} against PNG");
+    assert!(worst < 3.0, "mean pixel error {worst}");
+
+    train_image_run(&jpeg, &dir.path().join("run"), &[]);
+    let mirrored = dir.path().join("mirrored");
+    crate::augment::augment_json(
+        &jpeg,
+        &mirrored,
+        &crate::common::root().join("presets/sample-mirror.toml"),
+        &[],
+    );
+    let frames = camera_frames(&mirrored);
+    assert_eq!(frames.len(), 2 * lossy.len());
+    assert!(frames.iter().all(|f| is_jpeg(f)), "mirrors are JPEG too");
+    assert!(frames[..lossy.len()] == lossy[..], "originals unchanged");
+    let selected = dir.path().join("selected");
+    dpdata_ok(&[
+        "select",
+        s(&jpeg),
+        "--where",
+        "episode_index = 0",
+        "--out",
+        s(&selected),
+    ]);
+    let first = camera_frames(&selected);
+    assert!(!first.is_empty() && first[..] == lossy[..first.len()]);
+}
+
 /// The image run several tests share: a vision dataset (6 episodes of the scenes of seed 3) and a
 /// `tiny` run on it with the small encoder ([`train_image_run`]), made once per test process.
 struct ImageRun {

@@ -1,7 +1,7 @@
 """Camera topics written with mcap-ros2-support, and a checker for the frames dpdata makes of them.
 
-usage: make_image_log.py write OUTDIR
-       make_image_log.py check OUTDIR DATASET
+usage: make_image_log.py write OUTDIR [FORMAT]
+       make_image_log.py check OUTDIR DATASET [FORMAT]
 
 `write` puts `cameras.mcap` and `dpdata.toml` in OUTDIR: 10 frames at 10 Hz on
 - /cam/bgr  sensor_msgs/msg/Image, bgr8, 20x12 pixels, rows padded to a step of 64 bytes;
@@ -12,6 +12,11 @@ usage: make_image_log.py write OUTDIR
 - /state    std_msgs/msg/Float64MultiArray, the frame number.
 `check` reads the dataset's PNG frames back and compares them with the pixels written: exact for the
 raw and PNG topics, close to PIL's decode of the same bytes for JPEG, and against PIL's own resize for mono.
+
+With FORMAT (`jpeg` or `source`), `write` sets every camera's `image_format` to it, and `check` also
+checks what is stored: `jpeg`, a JPEG per frame whose pixels are within JPEG's error of those written
+(the mean error of each topic is printed); `source`, the JPEG and PNG messages' bytes unchanged and
+the raw topics as lossless PNG.
 """
 import glob
 import io
@@ -77,7 +82,7 @@ def header(t):
     return {"stamp": {"sec": t // 1_000_000_000, "nanosec": t % 1_000_000_000}, "frame_id": "cam"}
 
 
-def write(outdir):
+def write(outdir, image_format=None):
     os.makedirs(outdir, exist_ok=True)
     with open(os.path.join(outdir, "cameras.mcap"), "wb") as stream:
         writer = Writer(stream)
@@ -103,12 +108,29 @@ def write(outdir):
             state = {"layout": {"dim": [], "data_offset": 0}, "data": [float(frame)]}
             writer.write_message("/state", array, state, log_time=t, publish_time=t)
         writer.finish()
+    config = CONFIG if image_format is None else CONFIG.replace("image = [12, 20]\n", f'image = [12, 20]\nimage_format = "{image_format}"\n')
     with open(os.path.join(outdir, "dpdata.toml"), "w", encoding="utf-8") as f:
-        f.write(CONFIG)
+        f.write(config)
     print(f"cameras.mcap: {FRAMES} frames on 5 camera topics")
 
 
-def check(dataset):
+def stored(column, frames, fmt):
+    """What `fmt` stores, checked cell by cell: each problem as a line."""
+    problems = []
+    for name, cells in column.items():
+        for i, cell in enumerate(cells):
+            data, frame = cell["bytes"], int(frames[i])
+            jpeg, png = data[:3] == b"\xff\xd8\xff", data[:8] == b"\x89PNG\r\n\x1a\n"
+            if fmt == "jpeg" and not jpeg:
+                problems.append(f"{name} frame {frame}: not a JPEG")
+            elif fmt == "source" and name in ("jpeg", "png") and data != encoded(frame, name.upper()):
+                problems.append(f"{name} frame {frame}: the message's bytes were not kept")
+            elif fmt == "source" and name not in ("jpeg", "png") and not png:
+                problems.append(f"{name} frame {frame}: a raw frame not stored as PNG")
+    return problems
+
+
+def check(dataset, fmt=None):
     files = sorted(glob.glob(os.path.join(dataset, "data", "*", "*.parquet")))
     table = pa.concat_tables([pq.read_table(f) for f in files])
     frames = table.column("observation.state").to_numpy()
@@ -117,9 +139,12 @@ def check(dataset):
         print(f"{len(frames)} frames, expected {FRAMES - 1}")
         return 1
     worst = {}
-    problems = []
-    for name in ("bgr", "rgba", "mono", "jpeg", "png"):
-        column = table.column(f"observation.images.{name}").to_pylist()
+    names = ("bgr", "rgba", "mono", "jpeg", "png")
+    columns = {name: table.column(f"observation.images.{name}").to_pylist() for name in names}
+    problems = stored(columns, frames, fmt) if fmt else []
+    for name in names:
+        column = columns[name]
+        errors = []
         for i, cell in enumerate(column):
             frame = int(frames[i])
             got = np.asarray(Image.open(io.BytesIO(cell["bytes"])).convert("RGB")).astype(int)
@@ -134,14 +159,24 @@ def check(dataset):
                 tolerance = 32
                 mean = float(np.abs(got - want).mean())
                 worst["jpeg mean"] = max(worst.get("jpeg mean", 0), round(mean, 2))
-                if mean > 2.0:
+                if mean > 2.0 and fmt != "jpeg":
                     problems.append(f"jpeg frame {frame}: mean pixel error {mean:.2f} > 2")
             else:
                 want, tolerance = rgb(frame).astype(int), 0
+            if fmt == "jpeg":
+                # Stored as JPEG: within its error, judged on the mean (single pixels at the
+                # gradient's sharp wraps move further).
+                tolerance = 255
+                mean = float(np.abs(got - want).mean()) if got.shape == want.shape else 999.0
+                errors.append(mean)
+                if mean > 3.0:
+                    problems.append(f"{name} frame {frame}: mean pixel error {mean:.2f} > 3 as JPEG")
             error = int(np.abs(got - want).max()) if got.shape == want.shape else 999
             worst[name] = max(worst.get(name, 0), error)
             if error > tolerance:
                 problems.append(f"{name} frame {frame}: shape {got.shape}, max pixel error {error} > {tolerance}")
+        if errors:
+            worst[f"{name} mean"] = round(max(errors), 2)
     print("max pixel error per topic: " + ", ".join(f"{k} {v}" for k, v in worst.items()))
     for p in problems[:10]:
         print(p)
@@ -149,11 +184,11 @@ def check(dataset):
 
 
 def main(argv):
-    if len(argv) == 3 and argv[1] == "write":
-        write(argv[2])
+    if len(argv) in (3, 4) and argv[1] == "write":
+        write(argv[2], *argv[3:])
         return 0
-    if len(argv) == 4 and argv[1] == "check":
-        return check(argv[3])
+    if len(argv) in (4, 5) and argv[1] == "check":
+        return check(argv[3], *argv[4:])
     sys.stderr.write(__doc__)
     return 2
 

@@ -115,7 +115,13 @@ fn log_episode(
             (FeatureShape::Image { .. }, Column::Image(frames)) => {
                 let entity = path(&["episodes", &id, "images", short_name(&feature.name)]);
                 images += frames.len();
-                let media_types = vec![rerun::MediaType::png(); frames.len()];
+                let media_types: Vec<rerun::MediaType> = frames
+                    .iter()
+                    .map(|f| match dpdata_media::images::is_jpeg(f) {
+                        true => rerun::MediaType::jpeg(),
+                        false => rerun::MediaType::png(),
+                    })
+                    .collect();
                 let columns = rerun::EncodedImage::update_fields()
                     .with_many_blob(frames)
                     .with_many_media_type(media_types)

@@ -2,7 +2,7 @@
 //! with its own seed (episode, copy, frame, camera). Vectors and task text are kept.
 
 use dpdata_core::rng::Rng;
-use dpdata_media::images::{decode, encode_png};
+use dpdata_media::images::{decode, FrameFormat};
 use dpdata_schemas::{Column, DatasetSpec, Episode, FeatureShape};
 use serde_json::json;
 
@@ -114,11 +114,10 @@ impl Augmentor for Erase {
                         );
                         erased.push(area.map(|a| a.area_fraction(h, w)));
                         if area.is_some() {
-                            *bytes = encode_png(
+                            *bytes = FrameFormat::encode_like(
+                                bytes,
                                 &frame.pixels,
-                                frame.width,
-                                frame.height,
-                                frame.channels,
+                                (frame.width, frame.height, frame.channels),
                             )?;
                         }
                     }
@@ -148,6 +147,7 @@ impl Augmentor for Erase {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use dpdata_media::images::encode_png;
     use dpdata_schemas::{EpisodeOrigin, FeatureSpec};
 
     fn dataset() -> (DatasetSpec, Episode) {

@@ -9,7 +9,7 @@ pub mod rigid;
 
 use std::collections::BTreeMap;
 
-use dpdata_media::images::{decode, encode_png};
+use dpdata_media::images::{decode, FrameFormat};
 use dpdata_schemas::{Column, DatasetSpec, Episode, FeatureShape};
 use serde_json::json;
 
@@ -383,11 +383,10 @@ impl Mirror {
                 if i == 0 {
                     involution = image::mirror(&mirrored, h, w, c, map) == frame.pixels;
                 }
-                Ok(encode_png(
+                Ok(FrameFormat::encode_like(
+                    bytes,
                     &mirrored,
-                    frame.width,
-                    frame.height,
-                    frame.channels,
+                    (frame.width, frame.height, frame.channels),
                 )?)
             })
             .collect::<Result<Vec<_>>>()?;

@@ -62,7 +62,7 @@ pub enum FeatureError {
         /// Why.
         error: MessageError,
     },
-    /// Encoding a frame as PNG failed.
+    /// Encoding a frame (PNG or JPEG) failed.
     #[error(transparent)]
-    Png(#[from] dpdata_media::Error),
+    Encode(#[from] dpdata_media::Error),
 }

@@ -4,7 +4,7 @@
 
 use std::ops::Range;
 
-use dpdata_media::images::encode_png;
+use dpdata_media::images::Frame;
 use dpdata_schemas::config::{Config, EpisodeSplit, GridPhase, OnStale, SyncMethod};
 use dpdata_schemas::{Column, FeatureSpec};
 use rayon::prelude::*;
@@ -166,6 +166,7 @@ pub fn feature_specs(
                 height,
                 width,
                 slot,
+                ..
             } => {
                 if collected.images[*slot].times.is_empty() {
                     return Err(no_messages(feature, topic, collected));
@@ -601,6 +602,7 @@ fn episode_of(
                     height,
                     width,
                     slot,
+                    format,
                     ..
                 },
             ) => {
@@ -609,16 +611,20 @@ fn episode_of(
                     .par_iter()
                     .map(|&tick| {
                         let payload = &series.payloads[picks[tick]];
-                        if let Some(png) = payload.png_as_is(*height, *width) {
-                            return Ok(png.to_vec());
-                        }
-                        let rgb = payload.to_rgb(*height, *width).map_err(|source| {
-                            FeatureError::Image {
-                                feature: feature.name.clone(),
-                                error: source,
-                            }
-                        })?;
-                        Ok(encode_png(&rgb, *width, *height, 3)?)
+                        format.store(payload.compressed(), (*width, *height, 3), || {
+                            let pixels = payload.to_rgb(*height, *width).map_err(|source| {
+                                FeatureError::Image {
+                                    feature: feature.name.clone(),
+                                    error: source,
+                                }
+                            })?;
+                            Ok(Frame {
+                                width: *width,
+                                height: *height,
+                                channels: 3,
+                                pixels,
+                            })
+                        })
                     })
                     .collect::<Result<Vec<_>, FeatureError>>()
                     .map(Column::Image)

@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use dpdata_media::images::FrameFormat;
 use dpdata_schemas::config::{Config, Derived, FeatureSource as ConfigSource, SyncMethod};
 
 use crate::message::path::FieldPath;
@@ -36,6 +37,8 @@ pub enum FeatureSource {
         width: u32,
         /// Index of the image series in a [`super::collect::Collected`].
         slot: usize,
+        /// How the frames are stored.
+        format: FrameFormat,
     },
     /// The named feature one frame later.
     NextState(String),
@@ -116,6 +119,7 @@ impl LogPlan {
                         height: *height,
                         width: *width,
                         slot: plan.image_slots - 1,
+                        format: feature.image_format,
                     }
                 }
                 ConfigSource::Arrays(_) => {

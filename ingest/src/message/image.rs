@@ -142,19 +142,12 @@ impl ImageReader {
 }
 
 impl ImagePayload {
-    /// The payload itself when it already is what the dataset stores: an 8-bit RGB, non-interlaced
-    /// PNG of `width` x `height` (re-encoding it would only cost time).
-    pub fn png_as_is(&self, height: u32, width: u32) -> Option<&[u8]> {
-        let ImagePayload::Compressed(bytes) = self else {
-            return None;
-        };
-        // The signature, then the IHDR chunk: length, "IHDR", width, height, depth, color, ..., interlace.
-        let ihdr = bytes.get(8..29)?;
-        let be =
-            |at: usize| u32::from_be_bytes([ihdr[at], ihdr[at + 1], ihdr[at + 2], ihdr[at + 3]]);
-        let png = bytes.starts_with(b"\x89PNG\r\n\x1a\n") && &ihdr[4..8] == b"IHDR";
-        let rgb8 = ihdr[16] == 8 && ihdr[17] == 2 && ihdr[20] == 0;
-        (png && rgb8 && be(8) == width && be(12) == height).then_some(bytes.as_slice())
+    /// The compressed bytes (a PNG or JPEG message), which a frame format may store as they are.
+    pub fn compressed(&self) -> Option<&[u8]> {
+        match self {
+            ImagePayload::Compressed(bytes) => Some(bytes),
+            ImagePayload::Raw { .. } => None,
+        }
     }
 
     /// The frame as RGB rows of `width` x `height` pixels (resized with a triangle filter if needed).
@@ -231,13 +224,36 @@ mod tests {
 
     #[test]
     fn only_rgb8_pngs_of_the_target_size_pass_as_they_are() {
+        use dpdata_media::images::{Frame, FrameFormat};
+        let store = |payload: &ImagePayload, (height, width)| {
+            FrameFormat::Png
+                .store(payload.compressed(), (width, height, 3), || {
+                    let pixels = payload.to_rgb(height, width).expect("rgb");
+                    Ok::<_, dpdata_media::Error>(Frame {
+                        width,
+                        height,
+                        channels: 3,
+                        pixels,
+                    })
+                })
+                .expect("store")
+        };
         let rgb = encode_png(&[7u8; 4 * 3 * 3], 4, 3, 3).expect("png");
         let payload = ImagePayload::Compressed(rgb.clone());
-        assert_eq!(payload.png_as_is(3, 4), Some(rgb.as_slice()));
-        assert_eq!(payload.png_as_is(4, 4), None);
+        assert_eq!(store(&payload, (3, 4)), rgb);
+        assert_ne!(store(&payload, (4, 4)), rgb, "resized");
         let gray = ImagePayload::Compressed(encode_png(&[7u8; 12], 4, 3, 1).expect("png"));
-        assert_eq!(gray.png_as_is(3, 4), None);
+        assert_eq!(store(&gray, (3, 4)), rgb, "gray is expanded to RGB");
         assert_eq!(gray.to_rgb(3, 4).expect("decode"), vec![7u8; 36]);
+        let raw = ImagePayload::Raw {
+            width: 4,
+            height: 3,
+            encoding: "rgb8".into(),
+            step: 12,
+            data: vec![7; 36],
+        };
+        assert_eq!(raw.compressed(), None);
+        assert_eq!(store(&raw, (3, 4)), rgb);
     }
 
     #[test]

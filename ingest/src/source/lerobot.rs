@@ -43,7 +43,7 @@ impl LeRobotSource {
             .map(|(f, column)| {
                 let column = match column {
                     Column::Vector(v) => SourceColumn::Values(v),
-                    Column::Image(pngs) => SourceColumn::Png(pngs),
+                    Column::Image(frames) => SourceColumn::Encoded(frames),
                 };
                 (f.name.clone(), column)
             })

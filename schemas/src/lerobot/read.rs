@@ -14,7 +14,7 @@ use crate::arrow_util::{
 };
 use crate::episode::{Column, DatasetSpec, Episode, EpisodeOrigin, FeatureShape, FeatureSpec};
 use crate::{confine, Error, Result};
-use dpdata_media::images::{decode, encode_png, is_png};
+use dpdata_media::images::{decode, encode_png, is_jpeg, is_png};
 use dpdata_media::video::{frames_at, VideoCursor, DEFAULT_TOLERANCE_S};
 use parquet::arrow::arrow_reader::ArrowReaderMetadata;
 
@@ -408,7 +408,9 @@ impl LeRobotDataset {
                         ))
                     }
                 };
-                if is_png(&data) {
+                // PNG and JPEG cells are handed on as they are (a feature's frame format decides
+                // what is stored); any other encoding is decoded and handed on as PNG.
+                if is_png(&data) || is_jpeg(&data) {
                     Ok(data)
                 } else {
                     let frame = decode(&data, &format!("{}: `{name}` row {row}", path.display()))?;
