@@ -17,7 +17,7 @@ setting (10 Hz to 224x224, 30 Hz to 224x224, 10 Hz to 96x96, 10 Hz at full size)
 - the floor: reading, decompressing and CDR-decoding every message, and decoding the JPEGs the
   output needs, nothing else, over the same Pool.
 Each prints the wall time, MB/s of input, frames/s of output and the peak RSS (GNU time); dpdata's
-line also the dataset's bytes per camera frame.
+line also the mean size of a stored camera frame.
 
 usage: rig.py --dpdata PATH [--sizes 1,4,16] [--long 4] [--seconds 60] [--jobs all|10Hz224,...]
               [--formats png,jpeg,source]
@@ -188,6 +188,19 @@ def peer(args):
 
 # ---------------------------------------------------------------- the benchmark
 
+def frame_kb(dataset):
+    """The mean size of a camera frame's encoded bytes in `dataset` (the cells, not the parquet
+    files, which dictionary-encode the rig's repeating frames)."""
+    import pyarrow.compute as pc
+    sizes = []
+    for path in glob.glob(f"{dataset}/data/*/*.parquet"):
+        table = pq.read_table(path, columns=list(CAMERAS))
+        for feature in CAMERAS:
+            cells = table.column(feature).combine_chunks().field("bytes")
+            sizes.extend(pc.binary_length(cells).to_pylist())
+    return sum(sizes) / max(len(sizes), 1) / 1e3
+
+
 def timed(command):
     started = time.perf_counter()
     code, stderr, peak = run_measured(command)
@@ -251,8 +264,7 @@ def main():
                     results[name] = wall
                     size_note = ""
                     if name == "dpdata ingest":
-                        data = sum(os.path.getsize(p) for p in glob.glob(f"{out}/data/*/*.parquet"))
-                        size_note = f"  {data / output_frames / 1e3:6.1f} KB a frame"
+                        size_note = f"  {frame_kb(out):6.1f} KB a frame"
                     print(f"  {label_of:17} {name:34} {wall:7.1f} s  {megabytes / wall:6.1f} MB/s  "
                           f"{output_frames / wall:7.0f} frames/s  peak {peak:7.0f} MB{size_note}", flush=True)
                 ours = results["dpdata ingest"]

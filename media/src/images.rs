@@ -1,7 +1,6 @@
 //! PNG and JPEG encoding and decoding of frames, bounded by the size a reader expects, and how a
 //! dataset stores a camera's frames ([`FrameFormat`]).
 
-use image::codecs::jpeg::JpegEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::{ExtendedColorType, ImageEncoder};
 
@@ -109,22 +108,27 @@ pub fn encode_jpeg(
     channels: u32,
     quality: u8,
 ) -> Result<Vec<u8>> {
+    let context = format!("{width}x{height}x{channels} frame");
     let color = match channels {
-        1 | 3 => color_type(channels)?,
+        1 => jpeg_encoder::ColorType::Luma,
+        3 => jpeg_encoder::ColorType::Rgb,
         other => {
             return Err(Error::invalid(
-                "image",
+                context,
                 format!("{other} channels: a JPEG holds 1 or 3"),
             ))
         }
     };
+    let (Ok(w), Ok(h)) = (u16::try_from(width), u16::try_from(height)) else {
+        return Err(Error::invalid(
+            context,
+            "a JPEG is at most 65,535 pixels a side",
+        ));
+    };
     let mut out = Vec::with_capacity(pixels.len() / 8);
-    JpegEncoder::new_with_quality(&mut out, quality)
-        .write_image(pixels, width, height, color)
-        .map_err(|source| Error::Image {
-            context: format!("{width}x{height}x{channels} frame"),
-            error: source,
-        })?;
+    jpeg_encoder::Encoder::new(&mut out, quality)
+        .encode(pixels, w, h, color)
+        .map_err(|e| Error::invalid(context, e.to_string()))?;
     Ok(out)
 }
 

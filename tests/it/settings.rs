@@ -104,6 +104,19 @@ struct Walk<'a> {
     command: Vec<&'a str>,
 }
 
+/// `dpdata VERB INPUT --config FILE --out OUT --overwrite`, the command a [`Walk`] runs.
+fn config_command<'a>(verb: &'a str, input: &'a Path, out: &'a Path) -> Vec<&'a str> {
+    vec![
+        verb,
+        s(input),
+        "--config",
+        "FILE",
+        "--out",
+        s(out),
+        "--overwrite",
+    ]
+}
+
 impl Walk<'_> {
     /// Sets every key to each of [`VALUES`]: `config check` refuses it naming the key, or the
     /// command ends (done or a clear error) under the watch; some values of each kind.
@@ -198,15 +211,7 @@ fn every_numeric_ingest_setting_is_bounded() {
         python: &python,
         keys,
         file: &file,
-        command: vec![
-            "ingest",
-            s(&logs),
-            "--config",
-            "FILE",
-            "--out",
-            s(&out),
-            "--overwrite",
-        ],
+        command: config_command("ingest", &logs, &out),
     }
     .run();
 }
@@ -246,15 +251,7 @@ fn every_numeric_augment_setting_is_bounded() {
         python: &python,
         keys,
         file: &file,
-        command: vec![
-            "augment",
-            s(&dataset),
-            "--config",
-            "FILE",
-            "--out",
-            s(&out),
-            "--overwrite",
-        ],
+        command: config_command("augment", &dataset, &out),
     }
     .run();
 }

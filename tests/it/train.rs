@@ -96,8 +96,7 @@ pub fn sample_task_policy(objective: &str, steps: &str, dataset: &Path, dir: &Pa
         "--sample-task",
         "--json",
     ]));
-    let left = sampled["sample_task"]["left"].as_u64().expect("left");
-    let right = sampled["sample_task"]["right"].as_u64().expect("right");
+    let (left, right) = sides(&sampled);
     let shares = &sampled["modes"]["shares"];
     println!("{objective}: 64 samples at the start state: {left} left, {right} right; k-means modes {shares}");
     assert!(
@@ -123,8 +122,7 @@ pub fn sample_task_policy(objective: &str, steps: &str, dataset: &Path, dir: &Pa
         "--sample-task",
         "--json",
     ]));
-    let start_left = at_start["sample_task"]["left"].as_u64().expect("left");
-    let start_right = at_start["sample_task"]["right"].as_u64().expect("right");
+    let (start_left, start_right) = sides(&at_start);
     println!("{objective}: 256 samples at the task's start (0.5, 0.12): {start_left} left, {start_right} right");
     let evaluation = single_threaded(&["eval", s(&run), "--episodes", "50", "--json"]);
     let rate = evaluation["evaluation"]["success_rate"]
@@ -692,4 +690,14 @@ fn pusht_eval_matches_gym_pusht(fixtures: &Path, dataset: &Path, run: &Path) {
         score > 2.0 * floor && score > floor + 0.05,
         "{score} vs the random floor {floor}"
     );
+}
+
+/// The chunks going left and right in a `sample --sample-task --json` report.
+fn sides(sampled: &serde_json::Value) -> (u64, u64) {
+    let count = |side: &str| {
+        sampled["sample_task"][side]
+            .as_u64()
+            .expect("a side's count")
+    };
+    (count("left"), count("right"))
 }
