@@ -184,20 +184,14 @@ fn plan_feature(
 }
 
 impl PlannedFeature {
-    /// One frame of this image feature's own shape stored from its raw pixels.
-    fn store_pixels(&self, pixels: Vec<u8>) -> dpdata_media::Result<Vec<u8>> {
-        let FeatureShape::Image {
-            height,
-            width,
-            channels,
-        } = self.spec.shape
-        else {
-            return Err(dpdata_media::Error::invalid(
-                &self.spec.name,
-                "a vector feature has no frames",
-            ));
-        };
-        self.format.store(None, (width, height, channels), || {
+    /// One raw frame of `(width, height, channels)` stored in this feature's format.
+    fn store_pixels(
+        &self,
+        pixels: Vec<u8>,
+        shape: (u32, u32, u32),
+    ) -> dpdata_media::Result<Vec<u8>> {
+        let (width, height, channels) = shape;
+        self.format.store(None, shape, || {
             Ok(Frame {
                 width,
                 height,
@@ -236,7 +230,9 @@ impl PlannedFeature {
                     let size = (*height * *width * *channels) as usize;
                     let encoded = pixels
                         .chunks_exact(size)
-                        .map(|frame| self.store_pixels(frame.to_vec()))
+                        .map(|frame| {
+                            self.store_pixels(frame.to_vec(), (*width, *height, *channels))
+                        })
                         .collect::<dpdata_media::Result<Vec<_>>>()?;
                     Ok(Column::Image(encoded))
                 }
@@ -249,7 +245,7 @@ impl PlannedFeature {
                                 .iter()
                                 .map(|v| v.round().clamp(0.0, 255.0) as u8)
                                 .collect();
-                            self.store_pixels(pixels)
+                            self.store_pixels(pixels, (*width, *height, *channels))
                         })
                         .collect::<dpdata_media::Result<Vec<_>>>()?;
                     Ok(Column::Image(encoded))

@@ -205,12 +205,11 @@ impl FrameFormat {
         let as_jpeg = compressed.is_some_and(|b| jpeg_shape(b) == Some(shape));
         let encode = |quality: Option<u8>| -> std::result::Result<Vec<u8>, E> {
             let f = frame()?;
-            Ok(match quality {
-                Some(q) if f.channels != 4 => {
-                    encode_jpeg(&f.pixels, f.width, f.height, f.channels, q)?
-                }
-                _ => encode_png(&f.pixels, f.width, f.height, f.channels)?,
-            })
+            Ok(encode_frame(
+                quality,
+                &f.pixels,
+                (f.width, f.height, f.channels),
+            )?)
         };
         match self {
             FrameFormat::Png if as_png => kept(),
@@ -240,12 +239,24 @@ impl FrameFormat {
         pixels: &[u8],
         (width, height, channels): (u32, u32, u32),
     ) -> Result<Vec<u8>> {
-        match FrameFormat::like(bytes) {
-            FrameFormat::Jpeg(q) if channels != 4 => {
-                encode_jpeg(pixels, width, height, channels, q)
-            }
-            _ => encode_png(pixels, width, height, channels),
-        }
+        let quality = match FrameFormat::like(bytes) {
+            FrameFormat::Jpeg(q) => Some(q),
+            _ => None,
+        };
+        encode_frame(quality, pixels, (width, height, channels))
+    }
+}
+
+/// Encodes a frame as JPEG at `quality`, or as PNG without one or when it has an alpha channel
+/// (which a JPEG cannot hold).
+fn encode_frame(
+    quality: Option<u8>,
+    pixels: &[u8],
+    (width, height, channels): (u32, u32, u32),
+) -> Result<Vec<u8>> {
+    match quality {
+        Some(q) if channels != 4 => encode_jpeg(pixels, width, height, channels, q),
+        _ => encode_png(pixels, width, height, channels),
     }
 }
 
