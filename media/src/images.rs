@@ -31,6 +31,24 @@ pub fn encode_png(pixels: &[u8], width: u32, height: u32, channels: u32) -> Resu
     Ok(out)
 }
 
+/// Resizes `width` x `height` RGB rows to `to` (width, height) with a triangle (bilinear)
+/// convolution whose support widens with the downscale ratio, as Pillow's and the image crate's
+/// do. The arithmetic is fixed-point, so every CPU (AVX2, SSE4.1, NEON or none) gives the same
+/// bytes; against the image crate's floating-point filter a pixel differs by at most 1.
+pub fn resize_rgb(pixels: &[u8], (width, height): (u32, u32), to: (u32, u32)) -> Result<Vec<u8>> {
+    use fast_image_resize::{images, FilterType, PixelType, ResizeAlg, ResizeOptions, Resizer};
+    let context = format!("{width}x{height} frame resized to {}x{}", to.0, to.1);
+    let bad = |e: &dyn std::fmt::Display| Error::invalid(&context, e.to_string());
+    let source =
+        images::ImageRef::new(width, height, pixels, PixelType::U8x3).map_err(|e| bad(&e))?;
+    let mut resized = images::Image::new(to.0, to.1, PixelType::U8x3);
+    let triangle = ResizeOptions::new().resize_alg(ResizeAlg::Convolution(FilterType::Bilinear));
+    Resizer::new()
+        .resize(&source, &mut resized, &triangle)
+        .map_err(|e| bad(&e))?;
+    Ok(resized.into_vec())
+}
+
 /// A decoded frame.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Frame {
@@ -276,6 +294,81 @@ mod tests {
             channels: 3,
             pixels: pixels.to_vec(),
         }
+    }
+
+    /// A 640x480 camera-like frame: a lit gradient, a block and sensor noise (a fixed LCG).
+    fn camera_frame() -> Vec<u8> {
+        let mut state = 12345u32;
+        let mut noise = move || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (state >> 24) as i32 / 16 - 8
+        };
+        let mut pixels = Vec::with_capacity(640 * 480 * 3);
+        for y in 0..480i32 {
+            for x in 0..640i32 {
+                let block = (150..270).contains(&y) && (100..260).contains(&x);
+                let base = if block {
+                    [200, 70, 40]
+                } else {
+                    [x * 180 / 640 + 40, y * 160 / 480 + 50, 90]
+                };
+                pixels.extend(base.map(|c| (c + noise()).clamp(0, 255) as u8));
+            }
+        }
+        pixels
+    }
+
+    #[test]
+    #[allow(unsafe_code)]
+    fn the_resizer_is_within_one_of_the_image_crates_triangle_filter_on_every_cpu() {
+        use fast_image_resize as fir;
+        let pixels = camera_frame();
+        let image = image::RgbImage::from_raw(640, 480, pixels.clone()).expect("frame");
+        for (width, height) in [(224, 224), (96, 96), (320, 240), (800, 600)] {
+            let ours = resize_rgb(&pixels, (640, 480), (width, height)).expect("resize");
+            let before = image::imageops::resize(
+                &image,
+                width,
+                height,
+                image::imageops::FilterType::Triangle,
+            );
+            let differences: Vec<u32> = ours
+                .iter()
+                .zip(before.as_raw())
+                .map(|(a, b)| u32::from(a.abs_diff(*b)))
+                .collect();
+            let mean = differences.iter().sum::<u32>() as f64 / differences.len() as f64;
+            let max = differences.iter().max().copied();
+            assert_eq!(ours.len(), before.as_raw().len());
+            assert!(max <= Some(1), "{width}x{height}: max {max:?}");
+            assert!(mean < 0.25, "{width}x{height}: mean {mean}");
+            assert!(
+                mean > 0.0,
+                "{width}x{height}: a different filter, not a copy"
+            );
+            // Every instruction set this CPU has gives the same bytes as the portable code.
+            let source = fir::images::ImageRef::new(640, 480, &pixels, fir::PixelType::U8x3)
+                .expect("source");
+            let triangle = fir::ResizeOptions::new()
+                .resize_alg(fir::ResizeAlg::Convolution(fir::FilterType::Bilinear));
+            let mut extensions = vec![fir::CpuExtensions::None];
+            #[cfg(target_arch = "x86_64")]
+            extensions.extend([fir::CpuExtensions::Sse4_1, fir::CpuExtensions::Avx2]);
+            #[cfg(target_arch = "aarch64")]
+            extensions.push(fir::CpuExtensions::Neon);
+            for extension in extensions.into_iter().filter(|e| e.is_supported()) {
+                let mut resizer = fir::Resizer::new();
+                // SAFETY: only extensions this CPU reports as supported are set.
+                unsafe { resizer.set_cpu_extensions(extension) };
+                let mut resized = fir::images::Image::new(width, height, fir::PixelType::U8x3);
+                resizer
+                    .resize(&source, &mut resized, &triangle)
+                    .expect("resize");
+                assert_eq!(resized.buffer(), ours.as_slice(), "{extension:?}");
+            }
+        }
+        let short = resize_rgb(&pixels[..100], (640, 480), (224, 224)).expect_err("short");
+        assert!(short.to_string().contains("640x480 frame"), "{short}");
     }
 
     #[test]

@@ -2,8 +2,7 @@
 //! `sensor_msgs/CompressedImage` (jpeg, png), kept as payloads until a frame is chosen, then decoded to
 //! RGB at the configured size.
 
-use dpdata_media::images::decode;
-use image::imageops::FilterType;
+use dpdata_media::images::{decode, resize_rgb};
 use image::RgbImage;
 
 use super::definition::Registry;
@@ -150,7 +149,7 @@ impl ImagePayload {
         }
     }
 
-    /// The frame as RGB rows of `width` x `height` pixels (resized with a triangle filter if needed).
+    /// The frame as RGB rows of `width` x `height` pixels (resized with [`resize_rgb`]'s triangle filter if needed).
     pub fn to_rgb(&self, height: u32, width: u32) -> Result<Vec<u8>, MessageError> {
         let bad = |reason: String| MessageError::Image(reason);
         let image = match self {
@@ -191,12 +190,11 @@ impl ImagePayload {
             }
         }
         .ok_or_else(|| bad("image size does not match its pixels".into()))?;
-        let image = if image.dimensions() == (width, height) {
-            image
-        } else {
-            image::imageops::resize(&image, width, height, FilterType::Triangle)
-        };
-        Ok(image.into_raw())
+        if image.dimensions() == (width, height) {
+            return Ok(image.into_raw());
+        }
+        resize_rgb(image.as_raw(), image.dimensions(), (width, height))
+            .map_err(|e| bad(e.to_string()))
     }
 }
 
