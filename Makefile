@@ -152,7 +152,8 @@ bench: venv blas ffmpeg text-encoders torch-venv doctor-venv gnu-time
 	$(PY) bench/serve_task.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata --encoders $(TEXT_ENCODERS)
 	$(PY) bench/pusht_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/mcap_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
-	$(PY) bench/rig.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata --formats png,jpeg,source
+	$(PY) bench/rig.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata --formats png,jpeg,source \
+		--png-levels "$$(ls -t $(CARGO_TARGET_DIR)/release/deps/png_levels-* | grep -v '\.d$$' | head -1)"
 	$(PY) bench/bag_ingest.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/ingest_memory.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata
 	$(PY) bench/rebuild.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata

@@ -14,13 +14,13 @@ setting (10 Hz to 224x224, 30 Hz to 224x224, 10 Hz to 96x96, 10 Hz at full size)
 - the Python loop (mcap, mcap-ros2-support, PIL, pyarrow) writing the same format (PNG at PIL's
   level 1, JPEG at quality 95, or the message's bytes when no resize is needed), once in one
   process and once over a `multiprocessing.Pool` with a worker per core, a file each;
-- the floor: reading, decompressing and CDR-decoding every message, and decoding the JPEGs the
-  output needs, nothing else, over the same Pool.
+- the floor: reading, decompressing and CDR-decoding every message, and decoding, resizing and
+  encoding the frames the output needs in its format, nothing else, over the same Pool.
 Each prints the wall time, MB/s of input, frames/s of output and the peak RSS (GNU time); dpdata's
 line also the mean size of a stored camera frame.
 
 usage: rig.py --dpdata PATH [--sizes 1,4,16] [--long 4] [--seconds 60] [--jobs all|10Hz224,...]
-              [--formats png,jpeg,source]
+              [--formats png,jpeg,source] [--png-levels PNG_LEVELS_BENCH]
        rig.py --peer single|pool|floor --fps F --size S --format F --out DIR FILE...   (one side)
 """
 import argparse
@@ -29,6 +29,7 @@ import io
 import multiprocessing
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -165,14 +166,15 @@ def convert(job):
 
 
 def floor(job):
-    """Reading, decompressing and CDR-decoding every message, and decoding the JPEGs the output
-    needs: what no ingest can skip."""
-    path, _, fps, _, _, _ = job
+    """Reading, decompressing and CDR-decoding every message, then decoding, resizing and encoding
+    the frames the output needs in the output's format (libjpeg-turbo, PIL's resize and zlib): what no
+    ingest of that format can skip. Nothing is synchronized beyond the picks, nothing is written."""
+    path, _, fps, size, _, fmt = job
     series = read(path)
     at, n = picked(series, fps)
     for topic in CAMERAS.values():
         for i in at[topic]:
-            Image.open(io.BytesIO(series[topic][1][i])).load()
+            frame(series[topic][1][i], size, fmt)
     return n
 
 
@@ -217,6 +219,7 @@ def main():
     ap.add_argument("--seconds", type=float, default=60)
     ap.add_argument("--jobs", default="all", help="all, or the names of JOBS to run, comma-separated (10Hz224,30Hz224,10Hz96,10Hzfull)")
     ap.add_argument("--formats", default="png", help="the cameras' image_format values to run, comma-separated (png,jpeg,source)")
+    ap.add_argument("--png-levels", help="media's png_levels bench binary: first time PNG's settings on the rig's frames")
     ap.add_argument("--peer", choices=["single", "pool", "floor"])
     ap.add_argument("--format", default="png")
     ap.add_argument("--fps", type=int)
@@ -231,6 +234,14 @@ def main():
     work = tempfile.mkdtemp(prefix="dpdata-rig-")
     try:
         frames = [camera_frames(c) for c in range(2)]
+        if args.png_levels:
+            paths = []
+            for k, data in enumerate(frames[0]):
+                paths.append(f"{work}/frame_{k:02d}.jpg")
+                with open(paths[-1], "wb") as f:
+                    f.write(data)
+            print("PNG settings on the rig's camera frames (dpdata's resizer, one core):", flush=True)
+            subprocess.run([args.png_levels, *paths], check=True)
         print(f"rig: 2 cameras 640x480 JPEG q90 at 30 Hz (mean {np.mean([len(f) for f in frames[0]]) / 1e3:.0f} KB a frame), "
               f"8 joints at 100 Hz, a command at 50 Hz; {os.cpu_count()} cores")
         sets = [(f"{n} x {args.seconds:.0f} s", n, args.seconds) for n in map(int, args.sizes.split(","))]
@@ -252,7 +263,7 @@ def main():
                 out = f"{work}/out"
                 sides = [("dpdata ingest", [args.dpdata, "ingest", folder, "--config", f"{work}/config.toml", "--out", out, "--overwrite"])]
                 for side in ("single", "pool", "floor"):
-                    sides.append(({"single": "python, one process", "pool": "python, Pool", "floor": "floor (read, decode JPEGs), Pool"}[side],
+                    sides.append(({"single": "python, one process", "pool": "python, Pool", "floor": "floor (read, decode, encode), Pool"}[side],
                                   [sys.executable, os.path.abspath(__file__), "--peer", side, "--fps", str(fps), "--size", str(size or 0),
                                    "--format", fmt, "--out", out, *files]))
                 results = {}
@@ -270,7 +281,7 @@ def main():
                 ours = results["dpdata ingest"]
                 print(f"  {label_of:17} python one process / dpdata {results['python, one process'] / ours:.2f}x, "
                       f"Pool / dpdata {results['python, Pool'] / ours:.2f}x, dpdata / floor "
-                      f"{ours / results['floor (read, decode JPEGs), Pool']:.2f}x", flush=True)
+                      f"{ours / results['floor (read, decode, encode), Pool']:.2f}x", flush=True)
             shutil.rmtree(folder, ignore_errors=True)
     finally:
         shutil.rmtree(work, ignore_errors=True)
