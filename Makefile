@@ -103,9 +103,17 @@ screenshot: venv
 	@ls /usr/share/vulkan/icd.d/lvp_icd.*.json > /dev/null 2>&1 || apt-get install -y --no-install-recommends mesa-vulkan-drivers libvulkan1
 	$(PY) viz/scripts/screenshot.py $(DEMO)/demo.rrd $(DEMO)/demo.png
 
+# Lints are enforced in the build the tests use: clippy-driver compiles the workspace's crates (given
+# `-D warnings` the way `cargo clippy -- -D warnings` gives it), so the dependencies are compiled once
+# instead of once more for a separate check build. cargo fingerprints the wrapper, so the test run
+# below reuses what the lint build compiled.
+CLIPPY_DRIVER := $(shell rustup which clippy-driver 2>/dev/null || command -v clippy-driver)
+test: export RUSTC_WORKSPACE_WRAPPER = $(CLIPPY_DRIVER)
+test: export CLIPPY_ARGS = -D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__
 test: venv blas ffmpeg text-encoders
 	cargo fmt --all -- --check
-	cargo clippy --workspace --all-targets --features dpdata-train/reference -- -D warnings
+	@test -x "$(CLIPPY_DRIVER)" || { echo "clippy-driver not found: rustup component add clippy"; exit 1; }
+	cargo test --workspace --all-targets --features dpdata-train/reference --no-run
 	@rm -f $(SKIPS) $(CARGO_TARGET_DIR)/dpdata-test.sid; status=0; \
 	set -o pipefail; DPDATA_SKIP_LOG=$(SKIPS) setsid -w bash -c 'echo $$$$ > $(CARGO_TARGET_DIR)/dpdata-test.sid; exec cargo test --workspace --features dpdata-train/reference' 2>&1 \
 		| tee $(CARGO_TARGET_DIR)/dpdata-test.log || status=$$?; \
