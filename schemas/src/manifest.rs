@@ -140,6 +140,7 @@ impl Manifest {
 }
 
 /// Size and sha256 of a file, or of a folder's files (sorted relative paths, each path and content hashed).
+/// Files are read through a fixed buffer, so memory does not grow with them.
 pub fn fingerprint(path: &Path) -> Result<(u64, String)> {
     let mut hasher = Sha256::new();
     let mut size = 0u64;
@@ -158,7 +159,8 @@ pub fn fingerprint(path: &Path) -> Result<(u64, String)> {
         }
         files.sort();
         for file in files {
-            let bytes = std::fs::read(&file).map_err(|e| Error::io(&file, e))?;
+            let mut opened = std::fs::File::open(&file).map_err(|e| Error::io(&file, e))?;
+            let len = opened.metadata().map_err(|e| Error::io(&file, e))?.len();
             let relative = file
                 .strip_prefix(path)
                 .unwrap_or(&file)
@@ -166,14 +168,74 @@ pub fn fingerprint(path: &Path) -> Result<(u64, String)> {
                 .replace('\\', "/");
             hasher.update(relative.as_bytes());
             hasher.update([0]);
-            hasher.update((bytes.len() as u64).to_le_bytes());
-            hasher.update(&bytes);
-            size += bytes.len() as u64;
+            hasher.update(len.to_le_bytes());
+            let read = hash_contents(&mut opened, &mut hasher).map_err(|e| Error::io(&file, e))?;
+            if read != len {
+                return Err(Error::io(
+                    &file,
+                    std::io::Error::other(format!(
+                        "it changed while it was hashed ({len} bytes, then {read})"
+                    )),
+                ));
+            }
+            size += len;
         }
     } else {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-        size = bytes.len() as u64;
-        hasher.update(&bytes);
+        let mut opened = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        size = hash_contents(&mut opened, &mut hasher).map_err(|e| Error::io(path, e))?;
     }
     Ok((size, hex(&hasher.finalize())))
+}
+
+/// Feeds everything `reader` gives to `hasher`, a MiB at a time; returns the byte count.
+fn hash_contents(reader: &mut impl std::io::Read, hasher: &mut Sha256) -> std::io::Result<u64> {
+    let mut buffer = vec![0u8; 1 << 20];
+    let mut total = 0u64;
+    loop {
+        match reader.read(&mut buffer) {
+            Ok(0) => return Ok(total),
+            Ok(n) => {
+                hasher.update(&buffer[..n]);
+                total += n as u64;
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fingerprints_stream_the_bytes_a_whole_read_would_hash() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        // Three MiB and a bit: more than one buffer, and a short last read.
+        let big: Vec<u8> = (0..(3 << 20) + 17)
+            .map(|i: u32| (i * 7 % 251) as u8)
+            .collect();
+        let file = dir.path().join("log.mcap");
+        std::fs::write(&file, &big).expect("write");
+        std::fs::create_dir(dir.path().join("sub")).expect("sub");
+        std::fs::write(dir.path().join("sub/b.bin"), b"second").expect("write");
+        assert_eq!(
+            fingerprint(&file).expect("file"),
+            (big.len() as u64, hex(&Sha256::digest(&big)))
+        );
+        // A folder: each sorted relative path, a 0, the length and the bytes.
+        let mut whole = Sha256::new();
+        for (relative, bytes) in [("log.mcap", &big[..]), ("sub/b.bin", &b"second"[..])] {
+            whole.update(relative.as_bytes());
+            whole.update([0]);
+            whole.update((bytes.len() as u64).to_le_bytes());
+            whole.update(bytes);
+        }
+        assert_eq!(
+            fingerprint(dir.path()).expect("folder"),
+            (big.len() as u64 + 6, hex(&whole.finalize()))
+        );
+        let missing = fingerprint(&dir.path().join("gone")).expect_err("missing");
+        assert!(missing.to_string().contains("gone"), "{missing}");
+    }
 }
