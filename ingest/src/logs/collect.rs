@@ -1,5 +1,7 @@
 //! One pass over a log file: every message on a mapped topic is decoded (only the fields the plan
-//! needs) into time series, images are kept as payloads, and every topic is counted.
+//! needs) into time series, camera messages are noted by their place in the read (or, from a ROS
+//! bag, kept as payloads), and every topic is counted. [`reread_images`] reads an MCAP file again for
+//! the camera messages its frames use.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -56,13 +58,32 @@ impl TopicCounts {
     }
 }
 
+/// Where a camera message's payload is until its frame is encoded.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PayloadAt {
+    /// Held since the read (a ROS bag's, which is read once).
+    Held(ImagePayload),
+    /// The `n`th camera message of the read, which [`reread_images`] finds again.
+    Message(u64),
+}
+
 /// Camera payloads of one topic in time order.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct ImageSeries {
     /// Times, ns, ascending.
     pub times: Vec<i64>,
     /// Payloads, one per time.
-    pub payloads: Vec<ImagePayload>,
+    pub payloads: Vec<PayloadAt>,
+}
+
+/// How an MCAP file was read, so that [`reread_images`] reads it again the same way and meets its
+/// camera messages in the same order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reader {
+    /// Through the chunk indexes, in log-time order.
+    Indexed,
+    /// Record by record, in file order.
+    Linear,
 }
 
 /// Everything one file gave.
@@ -84,6 +105,8 @@ pub struct Collected {
     pub reader: String,
     /// Things the reader warns about (declared and yielded counts that differ).
     pub warnings: Vec<String>,
+    /// How to read the file's camera messages again (`None`: their payloads are held).
+    pub reread: Option<Reader>,
 }
 
 /// What one channel feeds.
@@ -203,12 +226,21 @@ struct Collector<'a> {
     channel_counts: BTreeMap<(u32, u16), TopicCounts>,
     scratch: Extracted,
     pending: Vec<Pending>,
-    images: Vec<Vec<(i64, ImagePayload)>>,
+    images: Vec<Vec<(i64, PayloadAt)>>,
+    /// Whether payloads are held (a read that cannot be repeated) or noted by their place.
+    hold_images: bool,
+    /// Camera messages met so far: the place of the next one.
+    camera_messages: u64,
     collected: Collected,
 }
 
 impl<'a> Collector<'a> {
-    fn new(plan: &'a LogPlan, clock: Clock, marker_topic: Option<&'a str>) -> Collector<'a> {
+    fn new(
+        plan: &'a LogPlan,
+        clock: Clock,
+        marker_topic: Option<&'a str>,
+        hold_images: bool,
+    ) -> Collector<'a> {
         Collector {
             plan,
             clock,
@@ -220,6 +252,8 @@ impl<'a> Collector<'a> {
             scratch: Extracted::default(),
             pending: (0..plan.vector_slots).map(|_| Pending::default()).collect(),
             images: vec![Vec::new(); plan.image_slots],
+            hold_images,
+            camera_messages: 0,
             collected: Collected::default(),
         }
     }
@@ -253,6 +287,11 @@ impl<'a> Collector<'a> {
             Err(reason) => return counts.skip(reason.clone()),
         };
         let time = time_of(&message, clock, feed.stamp.as_ref());
+        // Counted before anything can skip the message, as `reread_images` counts.
+        let place = self.camera_messages;
+        if !feed.images.is_empty() {
+            self.camera_messages += 1;
+        }
         if feed.marker {
             self.collected.markers.push(time);
         }
@@ -300,7 +339,14 @@ impl<'a> Collector<'a> {
         }
         for (slot, reader) in &feed.images {
             match reader.payload(message.data) {
-                Ok(payload) => self.images[*slot].push((time, payload)),
+                Ok(payload) => self.images[*slot].push((
+                    time,
+                    if self.hold_images {
+                        PayloadAt::Held(payload)
+                    } else {
+                        PayloadAt::Message(place)
+                    },
+                )),
                 Err(reason) => return counts.skip(reason.to_string()),
             }
         }
@@ -310,7 +356,7 @@ impl<'a> Collector<'a> {
         }
     }
 
-    fn finish(mut self, scan: McapScan, reader: String) -> Collected {
+    fn finish(mut self, scan: McapScan, reader: String, reread: Option<Reader>) -> Collected {
         // Through the indexes, the channels nobody asked for are counted from the statistics.
         for (id, declared) in scan.declared_counts.iter().flatten() {
             if let Some(channel) = scan.channels.get(id) {
@@ -331,12 +377,14 @@ impl<'a> Collector<'a> {
             }
         }
         collected.reader = reader;
+        collected.reread = reread;
         collected.truncated = scan.truncated;
         collected.vectors = self.pending.into_iter().map(into_series).collect();
         collected.images = self
             .images
             .into_iter()
             .map(|mut samples| {
+                // Stable: equal times keep the order of the read.
                 samples.sort_by_key(|(t, _)| *t);
                 let (times, payloads) = samples.into_iter().unzip();
                 ImageSeries { times, payloads }
@@ -365,25 +413,103 @@ pub fn collect(
     if kind != SourceKind::Mcap {
         return collect_bag(path, plan, clock, marker_topic);
     }
-    let mut topics = plan.topics();
-    topics.extend(marker_topic);
-    let mut collector = Collector::new(plan, clock, marker_topic);
+    let topics = read_topics(plan, marker_topic);
+    let mut collector = Collector::new(plan, clock, marker_topic, false);
     let indexed = mcap::read_indexed(path, &topics, |channel, message| {
         collector.on_message(channel, message);
         Ok(())
     })
     .map_err(as_input)?;
     let why = match indexed {
-        IndexedRead::Read(scan) => return Ok(collector.finish(scan, "chunk indexes".into())),
+        IndexedRead::Read(scan) => {
+            return Ok(collector.finish(scan, "chunk indexes".into(), Some(Reader::Indexed)))
+        }
         IndexedRead::Unusable(why) => why,
     };
-    let mut collector = Collector::new(plan, clock, marker_topic);
+    let mut collector = Collector::new(plan, clock, marker_topic, false);
     let scan = mcap::read(path, |channel, message| {
         collector.on_message(channel, message);
         Ok(())
     })
     .map_err(as_input)?;
-    Ok(collector.finish(scan, format!("linear ({why})")))
+    Ok(collector.finish(scan, format!("linear ({why})"), Some(Reader::Linear)))
+}
+
+/// The topics a read of `plan` asks for (a re-read asks for the same, so its order is the same).
+fn read_topics<'a>(plan: &'a LogPlan, marker_topic: Option<&'a str>) -> Vec<&'a str> {
+    let mut topics = plan.topics();
+    topics.extend(marker_topic);
+    topics
+}
+
+/// Reads the MCAP file at `path` again as `reader` read it first, and hands `on_payload` the payload
+/// of each camera message `wanted` names (by its place in the read, with the time the first read
+/// gave it; ascending places), with the index into `wanted`. A file that changed since, so that a
+/// wanted message is missing or has another time, is an error.
+pub fn reread_images(
+    path: &Path,
+    plan: &LogPlan,
+    (clock, marker_topic): (Clock, Option<&str>),
+    reader: Reader,
+    wanted: &[(u64, i64)],
+    mut on_payload: impl FnMut(usize, ImagePayload) -> Result<()>,
+) -> Result<()> {
+    let changed = |what: String| {
+        Error::input(
+            path,
+            format!("the file changed while it was being ingested: {what}"),
+        )
+    };
+    let topics = read_topics(plan, marker_topic);
+    let mut feeds = BTreeMap::new();
+    let (mut place, mut next) = (0u64, 0usize);
+    let on_message = |channel: &McapChannel, message: RawMessage<'_>| -> Result<()> {
+        let feed = feeds
+            .entry(channel.id)
+            .or_insert_with(|| build_feed(plan, channel, clock, marker_topic));
+        let Ok(Some(feed)) = feed else {
+            return Ok(());
+        };
+        let Some((_, images)) = feed.images.first() else {
+            return Ok(());
+        };
+        let here = place;
+        place += 1;
+        let Some(&(at, time)) = wanted.get(next).filter(|(at, _)| *at == here) else {
+            return Ok(());
+        };
+        let read_time = time_of(&message, clock, feed.stamp.as_ref());
+        if read_time != time {
+            return Err(changed(format!(
+                "camera message {at} on {} is at {read_time} ns, it was at {time} ns",
+                channel.topic
+            )));
+        }
+        let payload = images
+            .payload(message.data)
+            .map_err(|e| changed(format!("camera message {at} on {}: {e}", channel.topic)))?;
+        on_payload(next, payload)?;
+        next += 1;
+        Ok(())
+    };
+    match reader {
+        Reader::Indexed => {
+            if let IndexedRead::Unusable(why) = mcap::read_indexed(path, &topics, on_message)? {
+                return Err(changed(format!(
+                    "its chunk indexes are no longer usable ({why})"
+                )));
+            }
+        }
+        Reader::Linear => {
+            mcap::read(path, on_message)?;
+        }
+    }
+    match wanted.get(next) {
+        Some((at, _)) => Err(changed(format!(
+            "camera message {at} is gone ({place} camera messages read)"
+        ))),
+        None => Ok(()),
+    }
 }
 
 #[cfg(feature = "rosbags")]
@@ -394,7 +520,7 @@ fn collect_bag(
     marker_topic: Option<&str>,
 ) -> Result<Collected> {
     // The bridge decodes with the GIL released, so the collector travels behind a lock.
-    let collector = std::sync::Mutex::new(Collector::new(plan, clock, marker_topic));
+    let collector = std::sync::Mutex::new(Collector::new(plan, clock, marker_topic, true));
     let read = crate::bags::read_with_fallback(
         path,
         &mut |channel, message| {
@@ -415,7 +541,7 @@ fn collect_bag(
         channels: read.channels,
         ..McapScan::default()
     };
-    let mut collected = collector.finish(scan, read.reader);
+    let mut collected = collector.finish(scan, read.reader, None);
     collected.warnings = read.warnings;
     Ok(collected)
 }
@@ -442,5 +568,101 @@ fn into_series(p: Pending) -> Series {
         values,
         width,
         quaternions: p.quaternions,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dpdata_schemas::config::Config;
+    use dpdata_tasks::sample_task::SampleTask;
+
+    /// The sample task's state and camera, as `presets/sample.toml` maps them.
+    const CONFIG: &str = r#"
+fps = 10
+[features."observation.state"]
+topic = "/robot/joint_states"
+fields = ["position{x,y}"]
+[features."observation.image"]
+topic = "/camera/image/compressed"
+image = [64, 64]
+"#;
+
+    #[test]
+    fn a_reread_meets_the_camera_messages_again_and_names_a_file_that_changed() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let task = SampleTask::default();
+        let demos = task.demos(2, 7);
+        let (path, other) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));
+        crate::sample_logs::write_demo(&path, &task, &demos[0], 0, 7).expect("log a");
+        crate::sample_logs::write_demo(&other, &task, &demos[1], 1, 7).expect("log b");
+        let config = Config::parse(CONFIG).expect("config");
+        let plan = LogPlan::new(&config, &path).expect("plan");
+        let collected =
+            collect(&path, SourceKind::Mcap, &plan, Clock::LogTime, None).expect("read");
+        assert_eq!(collected.reread, Some(Reader::Indexed));
+        let series = &collected.images[0];
+        let wanted: Vec<(u64, i64)> = series
+            .payloads
+            .iter()
+            .zip(&series.times)
+            .map(|(at, time)| match at {
+                PayloadAt::Message(place) => (*place, *time),
+                PayloadAt::Held(_) => panic!("an MCAP read holds no payload"),
+            })
+            .collect();
+        assert!(wanted.len() > 20, "{} camera messages", wanted.len());
+        // What a read that holds the payloads gives, through the same reader.
+        let mut holding = Collector::new(&plan, Clock::LogTime, None, true);
+        mcap::read_indexed(&path, &read_topics(&plan, None), |c, m| {
+            holding.on_message(c, m);
+            Ok(())
+        })
+        .expect("held read");
+        let held: Vec<(i64, PayloadAt)> = std::mem::take(&mut holding.images[0]);
+        let mut sorted = wanted.clone();
+        sorted.sort_unstable();
+        let mut again = Vec::new();
+        let how = (Clock::LogTime, None);
+        reread_images(
+            &path,
+            &plan,
+            how,
+            Reader::Indexed,
+            &sorted,
+            |at, payload| {
+                again.push((at, payload));
+                Ok(())
+            },
+        )
+        .expect("reread");
+        assert_eq!(again.len(), sorted.len());
+        for (k, (at, payload)) in again.iter().enumerate() {
+            assert_eq!(*at, k);
+            let (time, PayloadAt::Held(first)) = &held[sorted[k].0 as usize] else {
+                panic!("held");
+            };
+            assert_eq!((*time, first), (sorted[k].1, payload), "camera message {k}");
+        }
+        // Every other frame only: the same payloads, and their indexes in the shorter list.
+        let every_other: Vec<(u64, i64)> = sorted.iter().copied().step_by(2).collect();
+        let mut fewer = Vec::new();
+        reread_images(&path, &plan, how, Reader::Indexed, &every_other, |at, p| {
+            fewer.push((at, p));
+            Ok(())
+        })
+        .expect("a reread of fewer");
+        assert_eq!(fewer.len(), every_other.len());
+        assert_eq!(fewer[1], (1, again[2].1.clone()));
+        // The file replaced by another recording between the reads.
+        std::fs::copy(&other, &path).expect("replace");
+        let error = reread_images(&path, &plan, how, Reader::Indexed, &sorted, |_, _| Ok(()))
+            .expect_err("a changed file");
+        let text = error.to_string();
+        assert!(text.contains("a.mcap"), "{text}");
+        assert!(
+            text.contains("changed while it was being ingested"),
+            "{text}"
+        );
     }
 }

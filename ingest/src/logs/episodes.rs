@@ -4,10 +4,8 @@
 
 use std::ops::Range;
 
-use dpdata_media::images::Frame;
 use dpdata_schemas::config::{Config, EpisodeSplit, GridPhase, OnStale, SyncMethod};
 use dpdata_schemas::{Column, FeatureSpec};
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::collect::{Collected, ImageSeries};
@@ -114,10 +112,22 @@ pub struct SyncReport {
 pub struct LogEpisode {
     /// Frames.
     pub length: usize,
-    /// Columns, one per planned feature.
+    /// Columns, one per planned feature; an image column stays empty until
+    /// [`super::frames::encode`] fills it from `pending`.
     pub columns: Vec<Column>,
+    /// The image columns still to encode.
+    pub pending: Vec<PendingImages>,
     /// The first and one-past-last tick of the file's frame grid it covers.
     pub ticks: Range<usize>,
+}
+
+/// An image column whose frames are not encoded yet.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PendingImages {
+    /// The column (and the plan's feature) it fills.
+    pub column: usize,
+    /// Per frame, the index of its payload in the feature's image series.
+    pub picks: Vec<usize>,
 }
 
 /// The spec of every planned feature, from the widths `collected` shows.
@@ -591,56 +601,27 @@ fn episode_of(
         return Ok(None);
     }
     let frames = &frames[range.clone()];
-    let columns = plan
-        .features
-        .iter()
-        .enumerate()
-        .map(|(f, feature)| match (&sampled[f], &feature.source) {
-            (
-                Sampled::Image(picks),
-                FeatureSource::Image {
-                    height,
-                    width,
-                    slot,
-                    format,
-                    ..
-                },
-            ) => {
-                let series = &collected.images[*slot];
-                frames
-                    .par_iter()
-                    .map(|&tick| {
-                        let payload = &series.payloads[picks[tick]];
-                        format.store(payload.compressed(), (*width, *height, 3), || {
-                            let pixels = payload.to_rgb(*height, *width).map_err(|source| {
-                                FeatureError::Image {
-                                    feature: feature.name.clone(),
-                                    error: source,
-                                }
-                            })?;
-                            Ok(Frame {
-                                width: *width,
-                                height: *height,
-                                channels: 3,
-                                pixels,
-                            })
-                        })
-                    })
-                    .collect::<Result<Vec<_>, FeatureError>>()
-                    .map(Column::Image)
+    let mut pending = Vec::new();
+    let columns = (0..plan.features.len())
+        .map(|f| match &sampled[f] {
+            Sampled::Image(picks) => {
+                pending.push(PendingImages {
+                    column: f,
+                    picks: frames.iter().map(|&tick| picks[tick]).collect(),
+                });
+                Column::Image(Vec::new())
             }
             _ => {
                 let dim = specs[f].vector_dim().unwrap_or(0);
                 let values = rows[f].as_ref().map_or(&[][..], |v| v.as_slice());
-                Ok(Column::Vector(
-                    values[range.start * dim..range.end * dim].to_vec(),
-                ))
+                Column::Vector(values[range.start * dim..range.end * dim].to_vec())
             }
         })
-        .collect::<Result<Vec<_>, FeatureError>>()?;
+        .collect();
     Ok(Some(LogEpisode {
         length: frames.len(),
         columns,
+        pending,
         ticks: frames[0]..frames[frames.len() - 1] + 1,
     }))
 }

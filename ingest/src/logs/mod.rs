@@ -3,6 +3,7 @@
 
 pub mod collect;
 pub mod episodes;
+pub mod frames;
 pub mod plan;
 pub mod source;
 pub mod sync;

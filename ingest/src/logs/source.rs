@@ -8,8 +8,9 @@ use dpdata_schemas::config::Config;
 use dpdata_schemas::lerobot::PreparedEpisode;
 use dpdata_schemas::{DatasetSpec, Episode, EpisodeOrigin, FeatureSpec};
 
+use super::collect::reread_images;
 use super::{
-    build, collect, feature_specs, Collected, FeatureError, LogOutcome, LogPlan, LogReport,
+    build, collect, feature_specs, frames, Collected, FeatureError, LogOutcome, LogPlan, LogReport,
 };
 use crate::kind::SourceKind;
 use crate::{Error, Result};
@@ -98,8 +99,24 @@ impl LogSource {
                 "its topics give features of other sizes than the first log's: every input of one dataset must map to the same features",
             ));
         }
-        let (cut, sync) = build(&self.plan, &collected, config, spec.fps, &spec.features)
+        let (mut cut, sync) = build(&self.plan, &collected, config, spec.fps, &spec.features)
             .map_err(|source| self.feature_error(source))?;
+        let how = (config.sync.clock, config.episodes.marker_topic.as_deref());
+        frames::encode(
+            &self.path,
+            &self.plan,
+            &collected,
+            &mut cut,
+            |wanted, on_payload| match collected.reread {
+                Some(reader) => {
+                    reread_images(&self.path, &self.plan, how, reader, wanted, on_payload)
+                }
+                None => Err(Error::input(
+                    &self.path,
+                    "its camera payloads were neither held nor can the file be read again",
+                )),
+            },
+        )?;
         let task = config.task.clone().unwrap_or_else(|| "default".into());
         let mut episodes = Vec::with_capacity(cut.len());
         for (k, episode) in cut.into_iter().enumerate() {
