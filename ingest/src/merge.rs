@@ -1,7 +1,7 @@
 //! `dpdata merge`: ingested dpdata datasets with the same features, fps, chunk spec and config become
 //! one, as LeRobot's aggregate does (tasks by string in first-seen order, episode and frame indices
-//! offset, files rolled, one row group per episode), with every episode's origin and every input's
-//! record and report kept.
+//! offset, files rolled, a row group per episode or per 16 MB of its camera frames), with every
+//! episode's origin and every input's record and report kept.
 //!
 //! The shards of one sharded ingest (`dpdata ingest --shard I/N`) merge into the dataset the whole
 //! ingest writes, byte for byte: their inputs are put back in the ingest's order (each shard's manifest

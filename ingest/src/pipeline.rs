@@ -585,6 +585,8 @@ impl LogRun<'_> {
         skipped: &mut Vec<SkippedInput>,
     ) -> Result<()> {
         let prepared = self.prepared;
+        let scratch = writer.scratch_folder().to_path_buf();
+        let scratch = scratch.as_path();
         std::thread::scope(|scope| -> Result<()> {
             let (sender, batches) = std::sync::mpsc::sync_channel(1);
             scope.spawn(move || {
@@ -599,7 +601,7 @@ impl LogRun<'_> {
                                 unreachable!("a log run holds only log inputs")
                             };
                             let (episodes, outcome) =
-                                log.episodes(i, self.config, &prepared[i].spec, c)?;
+                                log.episodes(i, self.config, &prepared[i].spec, c, scratch)?;
                             let input = &prepared[i];
                             let report =
                                 InputReport::of_log(&input.path, input.kind, &episodes, outcome);

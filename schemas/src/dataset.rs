@@ -189,6 +189,11 @@ impl DatasetWriter {
         self.lerobot.spec()
     }
 
+    /// A folder on the output's disk for scratch files (they must be gone before [`DatasetWriter::finish`]).
+    pub fn scratch_folder(&self) -> &Path {
+        self.staged.path()
+    }
+
     /// Writes the metadata (and chunks with their provenance) and moves the dataset into place.
     pub fn finish<R: DatasetReport>(
         self,

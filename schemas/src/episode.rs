@@ -132,6 +132,17 @@ pub struct Episode {
 impl Episode {
     /// Checks every column against the spec: widths, lengths, kinds, finite values.
     pub fn validate(&self, spec: &DatasetSpec, context: &str) -> Result<()> {
+        self.validate_apart(spec, context, &[])
+    }
+
+    /// [`Episode::validate`], but the image features at `apart` keep their frames elsewhere (a
+    /// spill file): their columns are empty placeholders, and their lengths the caller's to check.
+    pub(crate) fn validate_apart(
+        &self,
+        spec: &DatasetSpec,
+        context: &str,
+        apart: &[usize],
+    ) -> Result<()> {
         if self.columns.len() != spec.features.len() {
             return Err(Error::invalid(
                 context,
@@ -142,9 +153,12 @@ impl Episode {
                 ),
             ));
         }
-        for (feature, column) in spec.features.iter().zip(&self.columns) {
+        for (index, (feature, column)) in spec.features.iter().zip(&self.columns).enumerate() {
             let ok = match (&feature.shape, column) {
                 (FeatureShape::Vector { dim }, Column::Vector(v)) => v.len() == dim * self.length,
+                (FeatureShape::Image { .. }, Column::Image(frames)) if apart.contains(&index) => {
+                    frames.is_empty()
+                }
                 (FeatureShape::Image { .. }, Column::Image(frames)) => frames.len() == self.length,
                 _ => false,
             };

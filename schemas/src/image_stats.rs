@@ -2,6 +2,7 @@
 
 use dpdata_media::images::decode;
 
+use crate::frames::Frames;
 use crate::stats::VectorStats;
 use crate::Result;
 
@@ -24,16 +25,15 @@ pub fn sample_indices(length: usize) -> Vec<usize> {
 
 /// Per-channel stats of sampled frames in [0, 1] (values / 255), computed exactly from 256-bin
 /// histograms. `count` is the number of sampled frames, as LeRobot reports it.
-pub fn channel_stats(
-    frames: &[Vec<u8>],
-    channels: u32,
-    context: &str,
-) -> Result<(VectorStats, u64)> {
+pub fn channel_stats(frames: Frames, channels: u32, context: &str) -> Result<(VectorStats, u64)> {
     let c = channels as usize;
     let mut histograms = vec![[0u64; 256]; c];
     let sampled = sample_indices(frames.len());
+    let mut scratch = Vec::new();
     for &i in &sampled {
-        let frame = decode(&frames[i], &format!("{context}, frame {i}"))?;
+        let frame = frames.with(i, &mut scratch, |bytes| {
+            Ok(decode(bytes, &format!("{context}, frame {i}"))?)
+        })?;
         let step = if frame.width.max(frame.height) >= 300 {
             (frame.width.max(frame.height) / 150) as usize
         } else {
@@ -87,7 +87,7 @@ mod tests {
             .iter()
             .map(|v| encode_png(&[*v, 0, 51, *v, 0, 51], 2, 1, 3).expect("png"))
             .collect();
-        let (stats, count) = channel_stats(&frames, 3, "test").expect("stats");
+        let (stats, count) = channel_stats(Frames::Held(&frames), 3, "test").expect("stats");
         assert_eq!(count, 2);
         assert_eq!(stats.dims[0].mean, 0.5);
         assert_eq!(stats.dims[1].max, 0.0);

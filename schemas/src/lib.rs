@@ -14,6 +14,7 @@ pub mod dataset;
 pub mod episode;
 mod error;
 pub mod feature_config;
+pub mod frames;
 pub mod image_stats;
 pub mod lerobot;
 pub mod limits;

@@ -79,10 +79,14 @@ def main(ours, source):
     if table.num_rows != src.num_rows or table.num_rows != info["total_frames"]:
         fail(f"rows: ours {table.num_rows}, source {src.num_rows}, info {info['total_frames']}")
     for f in files:
+        # Each row group holds one episode's rows (a long camera episode spans several), in order.
         md = pq.ParquetFile(f)
-        per_episode = len(set(pc.unique(md.read(columns=["episode_index"])["episode_index"]).to_pylist()))
-        if md.metadata.num_row_groups != per_episode:
-            fail(f"{f}: {md.metadata.num_row_groups} row groups for {per_episode} episodes")
+        groups = [pc.unique(md.read_row_group(g, columns=["episode_index"])["episode_index"]).to_pylist()
+                  for g in range(md.metadata.num_row_groups)]
+        if any(len(g) != 1 for g in groups):
+            fail(f"{f}: a row group holds the rows of several episodes: {groups}")
+        if [g[0] for g in groups] != sorted(g[0] for g in groups):
+            fail(f"{f}: row groups out of episode order: {groups}")
     checked = {}
     videos = source_videos(source)
     psnr = {}

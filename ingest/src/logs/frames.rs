@@ -1,13 +1,14 @@
 //! The frames of a file's image columns, encoded once its episodes are cut. Payloads a read held
 //! are encoded as they are; otherwise the file is read again and the camera messages the frames use
-//! are decoded, resized and encoded a batch at a time on every core, so memory holds one batch of
-//! payloads and the encoded frames, never the file's camera messages.
+//! are decoded, resized and encoded a batch at a time on every core. Each encoded frame goes to a
+//! spill file as it is made, so memory holds one batch of payloads and a place per frame, never the
+//! file's camera messages nor its encoded frames.
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
 use dpdata_media::images::{Frame, FrameFormat};
-use dpdata_schemas::Column;
+use dpdata_schemas::frames::{FrameRef, FrameSpill};
 use rayon::prelude::*;
 
 use super::collect::{Collected, PayloadAt};
@@ -22,6 +23,10 @@ const BATCH: usize = 32;
 
 /// Where one encoded frame goes: (episode, column, frame).
 type Slot = (usize, usize, usize);
+
+/// One episode's image columns once encoded: each column (its plan index) with the spill-file
+/// place of each of its frames.
+pub type SpilledImages = Vec<(usize, Vec<FrameRef>)>;
 
 /// What an image feature stores: its name (for errors), size and format.
 #[derive(Clone, Copy)]
@@ -46,16 +51,18 @@ struct Job<'a> {
     to: Vec<Slot>,
 }
 
-/// Fills every pending image column of `episodes` (cut from the file at `path`). `reread` reads the
-/// file again for the camera messages at the given (place, time)s, in ascending order of place, and
-/// hands each payload on with its index in that list.
+/// Encodes every pending image column of `episodes` (cut from the file at `path`) into `spill`;
+/// gives, per episode, each such column (its plan index) with the place of each frame. `reread`
+/// reads the file again for the camera messages at the given (place, time)s, in ascending order of
+/// place, and hands each payload on with its index in that list.
 pub fn encode(
     path: &Path,
     plan: &LogPlan,
     collected: &Collected,
     episodes: &mut [LogEpisode],
+    spill: &mut FrameSpill,
     reread: impl FnOnce(&[(u64, i64)], &mut dyn FnMut(usize, ImagePayload) -> Result<()>) -> Result<()>,
-) -> Result<()> {
+) -> Result<Vec<SpilledImages>> {
     let feature_error = |error: FeatureError| Error::Feature {
         path: path.to_path_buf(),
         error,
@@ -122,17 +129,19 @@ pub fn encode(
             }
         }
     }
-    let mut frames: BTreeMap<Slot, Vec<u8>> = BTreeMap::new();
-    let encoded = held
-        .par_iter()
-        .map(|(payload, job)| store(job.target, payload).map(|bytes| (job, bytes)))
-        .collect::<std::result::Result<Vec<_>, FeatureError>>()
-        .map_err(feature_error)?;
-    place(&mut frames, encoded);
+    let mut frames: BTreeMap<Slot, FrameRef> = BTreeMap::new();
+    for chunk in held.chunks(BATCH) {
+        let encoded = chunk
+            .par_iter()
+            .map(|(payload, job)| store(job.target, payload).map(|bytes| (job, bytes)))
+            .collect::<std::result::Result<Vec<_>, FeatureError>>()
+            .map_err(feature_error)?;
+        place(&mut frames, spill, encoded)?;
+    }
     if !wanted.is_empty() {
         let mut batch: Vec<(usize, ImagePayload)> = Vec::with_capacity(BATCH);
-        let flush = |batch: &mut Vec<(usize, ImagePayload)>,
-                     frames: &mut BTreeMap<Slot, Vec<u8>>|
+        let mut flush = |batch: &mut Vec<(usize, ImagePayload)>,
+                         frames: &mut BTreeMap<Slot, FrameRef>|
          -> Result<()> {
             let encoded = batch
                 .par_iter()
@@ -143,7 +152,7 @@ pub fn encode(
                 })
                 .collect::<std::result::Result<Vec<_>, FeatureError>>()
                 .map_err(feature_error)?;
-            place(frames, encoded);
+            place(frames, spill, encoded)?;
             batch.clear();
             Ok(())
         };
@@ -156,9 +165,11 @@ pub fn encode(
         })?;
         flush(&mut batch, &mut frames)?;
     }
+    let mut spilled = Vec::with_capacity(episodes.len());
     for (e, episode) in episodes.iter_mut().enumerate() {
+        let mut columns = Vec::new();
         for pending in std::mem::take(&mut episode.pending) {
-            let column = (0..pending.picks.len())
+            let places = (0..pending.picks.len())
                 .map(|frame| frames.remove(&(e, pending.column, frame)))
                 .collect::<Option<Vec<_>>>()
                 .ok_or_else(|| {
@@ -170,22 +181,26 @@ pub fn encode(
                         ),
                     )
                 })?;
-            episode.columns[pending.column] = Column::Image(column);
+            columns.push((pending.column, places));
+        }
+        spilled.push(columns);
+    }
+    Ok(spilled)
+}
+
+/// Spills each encoded frame once and gives its place to every frame its job sends it to.
+fn place(
+    frames: &mut BTreeMap<Slot, FrameRef>,
+    spill: &mut FrameSpill,
+    encoded: Vec<(&Job, Vec<u8>)>,
+) -> Result<()> {
+    for (job, bytes) in encoded {
+        let at = spill.push(&bytes)?;
+        for slot in &job.to {
+            frames.insert(*slot, at);
         }
     }
     Ok(())
-}
-
-/// Puts each encoded frame everywhere its job sends it.
-fn place(frames: &mut BTreeMap<Slot, Vec<u8>>, encoded: Vec<(&Job, Vec<u8>)>) {
-    for (job, bytes) in encoded {
-        if let Some((last, rest)) = job.to.split_last() {
-            for slot in rest {
-                frames.insert(*slot, bytes.clone());
-            }
-            frames.insert(*last, bytes);
-        }
-    }
 }
 
 /// One payload as `target` stores it.

@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use dpdata_schemas::config::Config;
-use dpdata_schemas::lerobot::PreparedEpisode;
+use dpdata_schemas::frames::FrameSpill;
+use dpdata_schemas::lerobot::{PreparedEpisode, SpilledColumns};
 use dpdata_schemas::{DatasetSpec, Episode, EpisodeOrigin, FeatureSpec};
 
 use super::collect::reread_images;
@@ -81,13 +82,15 @@ impl LogSource {
     }
 
     /// Cuts the log into episodes of `spec` (input `index` in their origins), validated and with
-    /// their stats, and says what happened; `collected` is the log already read, if it was.
+    /// their stats, and says what happened; `collected` is the log already read, if it was. The
+    /// camera frames are spilled to a file in `scratch` (a folder on the output's disk).
     pub fn episodes(
         &self,
         index: usize,
         config: &Config,
         spec: &DatasetSpec,
         collected: Option<Collected>,
+        scratch: &Path,
     ) -> Result<(Vec<PreparedEpisode>, LogOutcome)> {
         let collected = match collected {
             Some(c) => c,
@@ -102,11 +105,13 @@ impl LogSource {
         let (mut cut, sync) = build(&self.plan, &collected, config, spec.fps, &spec.features)
             .map_err(|source| self.feature_error(source))?;
         let how = (config.sync.clock, config.episodes.marker_topic.as_deref());
-        frames::encode(
+        let mut spill = FrameSpill::create_in(scratch)?;
+        let spilled = frames::encode(
             &self.path,
             &self.plan,
             &collected,
             &mut cut,
+            &mut spill,
             |wanted, on_payload| match collected.reread {
                 Some(reader) => {
                     reread_images(&self.path, &self.plan, how, reader, wanted, on_payload)
@@ -117,9 +122,10 @@ impl LogSource {
                 )),
             },
         )?;
+        let store = spill.finish()?;
         let task = config.task.clone().unwrap_or_else(|| "default".into());
         let mut episodes = Vec::with_capacity(cut.len());
-        for (k, episode) in cut.into_iter().enumerate() {
+        for (k, (episode, columns)) in cut.into_iter().zip(spilled).enumerate() {
             let context = format!("{} episode {k}", self.path.display());
             let episode = Episode {
                 task: task.clone(),
@@ -133,7 +139,11 @@ impl LogSource {
                 },
             };
             // Validated and its stats computed here, on a pool thread, so the writer only writes.
-            episodes.push(PreparedEpisode::new(spec, episode, &context)?);
+            let spilled = SpilledColumns {
+                store: store.clone(),
+                columns,
+            };
+            episodes.push(PreparedEpisode::spilled(spec, episode, spilled, &context)?);
         }
         let mut warnings = collected.warnings.clone();
         if let Some(why) = &collected.truncated {

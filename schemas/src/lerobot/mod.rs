@@ -9,4 +9,4 @@ pub mod write;
 
 pub use info::{CodebaseVersion, FeatureInfo, Info};
 pub use read::{EpisodeEntry, LeRobotDataset};
-pub use write::{EpisodeMeta, FeatureStats, LeRobotWriter, PreparedEpisode};
+pub use write::{EpisodeMeta, FeatureStats, LeRobotWriter, PreparedEpisode, SpilledColumns};

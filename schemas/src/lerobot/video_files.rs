@@ -9,13 +9,17 @@ use rayon::prelude::*;
 use serde_json::{json, Value};
 
 use super::info::{expand_template, next_file_location};
-use crate::episode::{Column, DatasetSpec, Episode, FeatureShape};
+use crate::episode::{DatasetSpec, FeatureShape};
+use crate::frames::Frames;
 use crate::{Error, Result};
 use dpdata_media::video::{probe, StreamEncoder, VideoSettings};
 
 /// LeRobot v3.0's video path template.
 pub const VIDEO_PATH_V3: &str =
     "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4";
+
+/// Spilled frames are read back and piped this many at a time.
+const SPILLED_FRAMES_PER_PUSH: usize = 32;
 
 /// Where one episode's frames of one camera went.
 #[derive(Debug, Clone, PartialEq)]
@@ -91,15 +95,18 @@ impl VideoFiles {
         self.cameras.iter().map(|c| c.name.as_str())
     }
 
-    /// Appends `episode`'s camera frames to each camera's file (the cameras in parallel); gives its
-    /// place in each.
-    pub fn append(&mut self, episode: &Episode) -> Result<Vec<VideoPlace>> {
+    /// Appends an episode's camera frames to each camera's file (the cameras in parallel); gives its
+    /// place in each. `frames_of` gives the frames of an image feature by its index in the spec.
+    pub fn append<'a>(
+        &mut self,
+        frames_of: &(dyn Fn(usize) -> Option<Frames<'a>> + Sync),
+    ) -> Result<Vec<VideoPlace>> {
         let limit = self.settings.file_size_mb.saturating_mul(1024 * 1024);
         let (root, settings, fps) = (&self.root, &self.settings, self.fps);
         self.cameras
             .par_iter_mut()
             .map(|camera| {
-                let Some(Column::Image(frames)) = episode.columns.get(camera.feature) else {
+                let Some(frames) = frames_of(camera.feature) else {
                     return Err(Error::invalid(
                         "episode",
                         format!("feature `{}` is not an image column", camera.name),
@@ -121,7 +128,15 @@ impl VideoFiles {
                         )?)
                     }
                 };
-                encoder.push(frames)?;
+                match frames {
+                    Frames::Held(frames) => encoder.push(frames)?,
+                    Frames::Spilled(..) => {
+                        for start in (0..frames.len()).step_by(SPILLED_FRAMES_PER_PUSH) {
+                            let end = (start + SPILLED_FRAMES_PER_PUSH).min(frames.len());
+                            encoder.push(&frames.to_vecs(start..end)?)?;
+                        }
+                    }
+                }
                 let place = VideoPlace {
                     chunk_index: camera.location.0,
                     file_index: camera.location.1,

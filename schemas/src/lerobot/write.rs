@@ -1,4 +1,5 @@
-//! Writes a LeRobot v3.0 dataset: data parquet (one row group per episode, files rolled at 100 MB),
+//! Writes a LeRobot v3.0 dataset: data parquet (one row group per episode, or per 16 MB of its
+//! camera frames; files rolled at 100 MB),
 //! `meta/tasks.parquet`, `meta/episodes/...`, `meta/stats.json`, `meta/info.json`.
 
 use std::collections::BTreeMap;
@@ -7,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use arrow::array::{
-    ArrayRef, BinaryArray, Float32Array, Float64Array, Float64Builder, Int64Array, Int64Builder,
+    ArrayRef, BinaryBuilder, Float32Array, Float64Array, Float64Builder, Int64Array, Int64Builder,
     ListBuilder, RecordBatch, StringArray, StringBuilder, StructArray,
 };
 use arrow::datatypes::{DataType, Field, Fields, Schema};
@@ -26,6 +27,7 @@ use crate::arrow_util::{
     RowGroupWriter,
 };
 use crate::episode::{Column, DatasetSpec, Episode, EpisodeOrigin, FeatureShape};
+use crate::frames::{FrameRef, Frames, SpilledFrames};
 use crate::image_stats::channel_stats;
 use crate::stats::{VectorStats, QUANTILES, SUMMARY_KEYS};
 use crate::{Error, Result};
@@ -97,6 +99,10 @@ pub struct EpisodeMeta {
 
 /// Episodes per row group of `meta/episodes`.
 const EPISODES_PER_META_GROUP: usize = 10;
+
+/// Camera bytes after which an episode's rows go on in a new row group of the data parquet, so a
+/// long camera episode is built, written and read back a slice at a time.
+const ROW_GROUP_IMAGE_BYTES: usize = 16 << 20;
 
 /// `meta/episodes`, written a row group at a time as episodes arrive, so no episode's statistics
 /// are held past its group.
@@ -234,31 +240,42 @@ impl LeRobotWriter {
     /// Appends episodes whose statistics are already computed, in order.
     pub fn write_prepared(&mut self, episodes: Vec<PreparedEpisode>) -> Result<()> {
         for prepared in episodes {
-            let PreparedEpisode { episode, stats } = prepared;
             let videos = match &mut self.video {
-                Some(video) => video.append(&episode)?,
+                Some(video) => video.append(&|feature| prepared.frames(feature))?,
                 None => Vec::new(),
             };
             let episode_index = self.episodes.len();
             let next_task = self.tasks.len();
-            let task_index = *self.tasks.entry(episode.task.clone()).or_insert(next_task);
+            let task_index = *self
+                .tasks
+                .entry(prepared.episode.task.clone())
+                .or_insert(next_task);
             let from = self.total_frames;
-            let (batch, stats) = build_episode(
-                &self.spec,
-                &self.schema,
-                &episode,
-                stats,
-                (episode_index, task_index, from),
-                self.video.is_some(),
-            )?;
+            let place = (episode_index, task_index, from);
+            let cameras_as_video = self.video.is_some();
             let (chunk_index, file_index) = self.location;
+            for rows in row_groups(&self.spec, &prepared, cameras_as_video) {
+                let batch = build_rows(
+                    &self.spec,
+                    &self.schema,
+                    &prepared,
+                    rows,
+                    place,
+                    cameras_as_video,
+                )?;
+                let open = self.open_file()?;
+                open.writer
+                    .write(&batch)
+                    .map_err(|e| Error::parquet(&open.path, e))?;
+                open.writer
+                    .flush()
+                    .map_err(|e| Error::parquet(&open.path, e))?;
+            }
+            let PreparedEpisode {
+                episode, mut stats, ..
+            } = prepared;
+            stats.extend(default_stats(self.spec.fps, episode.length, place));
             let open = self.open_file()?;
-            open.writer
-                .write(&batch)
-                .map_err(|e| Error::parquet(&open.path, e))?;
-            open.writer
-                .flush()
-                .map_err(|e| Error::parquet(&open.path, e))?;
             open.episodes += 1;
             let full = open.writer.bytes_written() as u64 >= DATA_FILES_SIZE_IN_MB * 1024 * 1024
                 || open.episodes == EPISODES_PER_FILE;
@@ -332,25 +349,84 @@ impl LeRobotWriter {
 /// An episode checked against the spec with its feature statistics computed: the costly part of
 /// writing it (images are decoded for their stats), independent of where in the dataset it lands, so
 /// it can run on any thread.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct PreparedEpisode {
     episode: Episode,
     stats: Vec<FeatureStats>,
+    spilled: Option<SpilledColumns>,
+}
+
+/// Image columns of one episode whose frames are in a spill file.
+#[derive(Debug, Clone)]
+pub struct SpilledColumns {
+    /// The spill file.
+    pub store: Arc<SpilledFrames>,
+    /// Per spilled feature (its index in the spec), the place of each of its frames.
+    pub columns: Vec<(usize, Vec<FrameRef>)>,
 }
 
 impl PreparedEpisode {
     /// Validates `episode` against `spec` (errors say `context`) and computes its statistics.
     pub fn new(spec: &DatasetSpec, episode: Episode, context: &str) -> Result<PreparedEpisode> {
         episode.validate(spec, context)?;
+        Self::with_stats(spec, episode, None, context)
+    }
+
+    /// [`PreparedEpisode::new`] for an episode whose image columns in `spilled` are empty
+    /// placeholders, their frames in a spill file.
+    pub fn spilled(
+        spec: &DatasetSpec,
+        episode: Episode,
+        spilled: SpilledColumns,
+        context: &str,
+    ) -> Result<PreparedEpisode> {
+        let apart: Vec<usize> = spilled.columns.iter().map(|(f, _)| *f).collect();
+        for (feature, places) in &spilled.columns {
+            let image = spec
+                .features
+                .get(*feature)
+                .filter(|f| matches!(f.shape, FeatureShape::Image { .. }));
+            match image {
+                Some(_) if places.len() == episode.length => {}
+                Some(f) => {
+                    return Err(Error::invalid(
+                        format!("{context}, feature `{}`", f.name),
+                        format!("{} frames for {} rows", places.len(), episode.length),
+                    ))
+                }
+                None => {
+                    return Err(Error::invalid(
+                        context,
+                        format!("spilled frames for feature {feature}, not an image feature"),
+                    ))
+                }
+            }
+        }
+        episode.validate_apart(spec, context, &apart)?;
+        Self::with_stats(spec, episode, Some(spilled), context)
+    }
+
+    fn with_stats(
+        spec: &DatasetSpec,
+        episode: Episode,
+        spilled: Option<SpilledColumns>,
+        context: &str,
+    ) -> Result<PreparedEpisode> {
+        let mut prepared = PreparedEpisode {
+            episode,
+            stats: Vec::new(),
+            spilled,
+        };
         let mut stats = Vec::new();
-        for (feature, column) in spec.features.iter().zip(&episode.columns) {
-            let (s, image, count) = match (&feature.shape, column) {
-                (FeatureShape::Vector { dim }, Column::Vector(values)) => {
+        for (index, feature) in spec.features.iter().enumerate() {
+            let column = &prepared.episode.columns[index];
+            let (s, image, count) = match (&feature.shape, column, prepared.frames(index)) {
+                (FeatureShape::Vector { dim }, Column::Vector(values), _) => {
                     let mut s = VectorStats::new(*dim);
                     s.push_rows(values);
-                    (s, false, episode.length as u64)
+                    (s, false, prepared.episode.length as u64)
                 }
-                (FeatureShape::Image { channels, .. }, Column::Image(frames)) => {
+                (FeatureShape::Image { channels, .. }, Column::Image(_), Some(frames)) => {
                     let (s, count) = channel_stats(
                         frames,
                         *channels,
@@ -372,7 +448,8 @@ impl PreparedEpisode {
                 count,
             });
         }
-        Ok(PreparedEpisode { episode, stats })
+        prepared.stats = stats;
+        Ok(prepared)
     }
 
     /// Prepares `episodes` in parallel, keeping their order.
@@ -390,42 +467,99 @@ impl PreparedEpisode {
             .collect()
     }
 
-    /// The episode.
+    /// The episode (a spilled image column is an empty placeholder: see [`PreparedEpisode::frames`]).
     pub fn episode(&self) -> &Episode {
         &self.episode
     }
+
+    /// The frames of image feature `index`, held or spilled.
+    pub fn frames(&self, index: usize) -> Option<Frames<'_>> {
+        let spilled = self.spilled.as_ref().and_then(|s| {
+            s.columns
+                .iter()
+                .find(|(f, _)| *f == index)
+                .map(|(_, places)| Frames::Spilled(&s.store, places))
+        });
+        match (spilled, self.episode.columns.get(index)) {
+            (Some(frames), _) => Some(frames),
+            (None, Some(Column::Image(frames))) => Some(Frames::Held(frames)),
+            _ => None,
+        }
+    }
 }
 
-/// The record batch of one episode at its place in the dataset (index, task index, first frame), and
-/// its stats with the default columns'. With `cameras_as_video` the image columns are left out.
-fn build_episode(
+/// The row ranges of `prepared`'s data parquet row groups: the whole episode, or a new group after
+/// each [`ROW_GROUP_IMAGE_BYTES`] of camera frames in the parquet.
+fn row_groups(
+    spec: &DatasetSpec,
+    prepared: &PreparedEpisode,
+    cameras_as_video: bool,
+) -> Vec<std::ops::Range<usize>> {
+    let n = prepared.episode.length;
+    let cameras: Vec<Frames> = if cameras_as_video {
+        Vec::new()
+    } else {
+        (0..spec.features.len())
+            .filter(|&f| matches!(spec.features[f].shape, FeatureShape::Image { .. }))
+            .filter_map(|f| prepared.frames(f))
+            .collect()
+    };
+    let mut groups = Vec::new();
+    let (mut start, mut bytes) = (0, 0);
+    for row in 0..n {
+        bytes += cameras.iter().map(|c| c.byte_len(row)).sum::<usize>();
+        if bytes >= ROW_GROUP_IMAGE_BYTES {
+            groups.push(start..row + 1);
+            (start, bytes) = (row + 1, 0);
+        }
+    }
+    if start < n || groups.is_empty() {
+        groups.push(start..n);
+    }
+    groups
+}
+
+/// The record batch of one episode's `rows` at its place in the dataset (index, task index, first
+/// frame). With `cameras_as_video` the image columns are left out.
+fn build_rows(
     spec: &DatasetSpec,
     schema: &Arc<Schema>,
-    episode: &Episode,
-    mut stats: Vec<FeatureStats>,
+    prepared: &PreparedEpisode,
+    rows: std::ops::Range<usize>,
     (episode_index, task_index, from): (usize, usize, usize),
     cameras_as_video: bool,
-) -> Result<(RecordBatch, Vec<FeatureStats>)> {
-    let n = episode.length;
+) -> Result<RecordBatch> {
+    let episode = &prepared.episode;
+    let n = rows.len();
     let context = format!("episode {episode_index}");
     let mut columns: Vec<ArrayRef> = Vec::new();
-    for (feature, column) in spec.features.iter().zip(&episode.columns) {
-        match (&feature.shape, column) {
-            (FeatureShape::Vector { dim }, Column::Vector(values)) => {
+    for (index, (feature, column)) in spec.features.iter().zip(&episode.columns).enumerate() {
+        match (&feature.shape, column, prepared.frames(index)) {
+            (FeatureShape::Vector { dim }, Column::Vector(values), _) => {
+                let values = values[rows.start * dim..rows.end * dim].to_vec();
                 columns.push(if *dim == 1 {
-                    Arc::new(Float32Array::from(values.clone()))
+                    Arc::new(Float32Array::from(values))
                 } else {
-                    fixed_list_f32(values.clone(), *dim)?
+                    fixed_list_f32(values, *dim)?
                 });
             }
-            (FeatureShape::Image { .. }, Column::Image(_)) if cameras_as_video => {}
-            (FeatureShape::Image { .. }, Column::Image(frames)) => {
-                let bytes = BinaryArray::from_iter_values(frames.iter());
-                let paths =
-                    StringArray::from_iter_values((0..n).map(|i| format!("frame-{i:06}.png")));
+            (FeatureShape::Image { .. }, Column::Image(_), _) if cameras_as_video => {}
+            (FeatureShape::Image { .. }, Column::Image(_), Some(frames)) => {
+                let size = rows.clone().map(|i| frames.byte_len(i)).sum();
+                let mut bytes = BinaryBuilder::with_capacity(n, size);
+                let mut scratch = Vec::new();
+                for i in rows.clone() {
+                    frames.with(i, &mut scratch, |frame| {
+                        bytes.append_value(frame);
+                        Ok(())
+                    })?;
+                }
+                let paths = StringArray::from_iter_values(
+                    rows.clone().map(|i| format!("frame-{i:06}.png")),
+                );
                 let array = StructArray::try_new(
                     image_fields(),
-                    vec![Arc::new(bytes), Arc::new(paths)],
+                    vec![Arc::new(bytes.finish()), Arc::new(paths)],
                     None,
                 )
                 .map_err(|e| Error::invalid(&context, e.to_string()))?;
@@ -440,34 +574,49 @@ fn build_episode(
         }
     }
     let fps = spec.fps as f32;
-    let timestamp: Vec<f32> = (0..n).map(|i| i as f32 / fps).collect();
+    let (start, end) = (rows.start as i64, rows.end as i64);
+    columns.push(Arc::new(Float32Array::from_iter_values(
+        rows.clone().map(|i| i as f32 / fps),
+    )));
+    columns.push(Arc::new(Int64Array::from_iter_values(start..end)));
+    columns.push(Arc::new(Int64Array::from(vec![episode_index as i64; n])));
+    columns.push(Arc::new(Int64Array::from_iter_values(
+        from as i64 + start..from as i64 + end,
+    )));
+    columns.push(Arc::new(Int64Array::from(vec![task_index as i64; n])));
+    RecordBatch::try_new(schema.clone(), columns)
+        .map_err(|e| Error::invalid(&context, e.to_string()))
+}
+
+/// The stats of the default columns of an episode of `n` frames at its place in the dataset
+/// (index, task index, first frame).
+fn default_stats(
+    fps: u32,
+    n: usize,
+    (episode_index, task_index, from): (usize, usize, usize),
+) -> Vec<FeatureStats> {
+    let fps = fps as f32;
     let defaults: [Vec<f64>; 5] = [
-        timestamp.iter().map(|t| f64::from(*t)).collect(),
+        (0..n).map(|i| f64::from(i as f32 / fps)).collect(),
         (0..n).map(|i| i as f64).collect(),
         vec![episode_index as f64; n],
         (from..from + n).map(|i| i as f64).collect(),
         vec![task_index as f64; n],
     ];
-    columns.push(Arc::new(Float32Array::from(timestamp)));
-    columns.push(Arc::new(Int64Array::from_iter_values(0..n as i64)));
-    columns.push(Arc::new(Int64Array::from(vec![episode_index as i64; n])));
-    columns.push(Arc::new(Int64Array::from_iter_values(
-        from as i64..(from + n) as i64,
-    )));
-    columns.push(Arc::new(Int64Array::from(vec![task_index as i64; n])));
-    for ((name, _), values) in DEFAULT_COLUMNS.iter().zip(defaults) {
-        let mut s = VectorStats::new(1);
-        values.iter().for_each(|v| s.dims[0].push(*v));
-        stats.push(FeatureStats {
-            name: (*name).into(),
-            stats: s,
-            image: false,
-            count: n as u64,
-        });
-    }
-    let batch = RecordBatch::try_new(schema.clone(), columns)
-        .map_err(|e| Error::invalid(&context, e.to_string()))?;
-    Ok((batch, stats))
+    DEFAULT_COLUMNS
+        .iter()
+        .zip(defaults)
+        .map(|((name, _), values)| {
+            let mut s = VectorStats::new(1);
+            values.iter().for_each(|v| s.dims[0].push(*v));
+            FeatureStats {
+                name: (*name).into(),
+                stats: s,
+                image: false,
+                count: n as u64,
+            }
+        })
+        .collect()
 }
 
 impl LeRobotWriter {
@@ -740,4 +889,141 @@ fn episodes_batch(
     columns.push(ints(&|_| chunk_index));
     columns.push(ints(&|_| file_index));
     RecordBatch::try_new(schema, columns)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::episode::FeatureSpec;
+    use crate::frames::FrameSpill;
+    use dpdata_media::images::encode_png;
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+
+    /// A 640x480 frame of noise (incompressible: about 900 KB as PNG).
+    fn noise_png(seed: u32) -> Vec<u8> {
+        let mut state = seed.wrapping_mul(2_654_435_761).wrapping_add(1);
+        let pixels: Vec<u8> = (0..640 * 480 * 3)
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 17;
+                state ^= state << 5;
+                state as u8
+            })
+            .collect();
+        encode_png(&pixels, 640, 480, 3).expect("png")
+    }
+
+    fn write(root: &Path, spec: &DatasetSpec, prepared: PreparedEpisode) {
+        let mut writer = LeRobotWriter::create(root, spec.clone()).expect("writer");
+        writer.write_prepared(vec![prepared]).expect("write");
+        writer.finish().expect("finish");
+    }
+
+    #[test]
+    fn a_long_camera_episode_is_written_a_row_group_at_a_time_the_same_held_or_spilled() {
+        let spec = DatasetSpec::new(
+            10,
+            vec![
+                FeatureSpec::vector("observation.state", 2, None),
+                FeatureSpec::image("observation.images.cam", 480, 640, 3),
+            ],
+        );
+        let frames: Vec<Vec<u8>> = (0..24).map(noise_png).collect();
+        let total: usize = frames.iter().map(Vec::len).sum();
+        assert!(total > ROW_GROUP_IMAGE_BYTES, "{total} bytes of frames");
+        let length = frames.len();
+        let state: Vec<f32> = (0..length * 2).map(|v| v as f32 * 0.25).collect();
+        let episode = |images: Vec<Vec<u8>>| Episode {
+            task: "reach".into(),
+            length,
+            columns: vec![Column::Vector(state.clone()), Column::Image(images)],
+            origin: EpisodeOrigin {
+                input: 0,
+                source_episode: 0,
+                from_frame: 0,
+                to_frame: length,
+            },
+        };
+        let dir = tempfile::tempdir().expect("tempdir");
+        let (held, spilled) = (dir.path().join("held"), dir.path().join("spilled"));
+        for root in [&held, &spilled] {
+            std::fs::create_dir_all(root).expect("mkdir");
+        }
+        let prepared = PreparedEpisode::new(&spec, episode(frames.clone()), "held").expect("held");
+        write(&held, &spec, prepared);
+
+        let mut spill = FrameSpill::create_in(&spilled).expect("spill");
+        let places = frames
+            .iter()
+            .map(|f| spill.push(f).expect("push"))
+            .collect();
+        let spilled_columns = SpilledColumns {
+            store: spill.finish().expect("finish"),
+            columns: vec![(1, places)],
+        };
+        let prepared =
+            PreparedEpisode::spilled(&spec, episode(Vec::new()), spilled_columns, "spilled")
+                .expect("spilled");
+        write(&spilled, &spec, prepared);
+
+        // Every file the same, byte for byte.
+        let files = |root: &Path| {
+            let mut files = Vec::new();
+            let mut folders = vec![root.to_path_buf()];
+            while let Some(folder) = folders.pop() {
+                for entry in std::fs::read_dir(&folder).expect("dir") {
+                    let path = entry.expect("entry").path();
+                    if path.is_dir() {
+                        folders.push(path);
+                    } else {
+                        let name = path.strip_prefix(root).expect("inside").to_path_buf();
+                        files.push((name, std::fs::read(&path).expect("read")));
+                    }
+                }
+            }
+            files.sort();
+            files
+        };
+        let written = files(&held);
+        assert_eq!(
+            written.len(),
+            5,
+            "{:?}",
+            written.iter().map(|f| &f.0).collect::<Vec<_>>()
+        );
+        assert!(
+            written == files(&spilled),
+            "the spilled episode's files differ"
+        );
+
+        // Two row groups (the first ends at the frame that passes the limit), read back whole.
+        let data = held.join("data/chunk-000/file-000.parquet");
+        let reader = SerializedFileReader::new(File::open(&data).expect("data")).expect("parquet");
+        let rows: Vec<i64> = reader
+            .metadata()
+            .row_groups()
+            .iter()
+            .map(|g| g.num_rows())
+            .collect();
+        let mut bytes = 0;
+        let first = frames
+            .iter()
+            .position(|f| {
+                bytes += f.len();
+                bytes >= ROW_GROUP_IMAGE_BYTES
+            })
+            .expect("past the limit")
+            + 1;
+        assert_eq!(rows, [first as i64, (length - first) as i64]);
+        let dataset = super::super::LeRobotDataset::open(&held).expect("open");
+        let mut read = Vec::new();
+        dataset
+            .read_episodes(0, |e: Episode| -> Result<()> {
+                read.push(e);
+                Ok(())
+            })
+            .expect("read");
+        assert_eq!(read.len(), 1);
+        assert_eq!(read[0].columns, episode(frames).columns);
+    }
 }
