@@ -4,9 +4,11 @@ diffusion_policy's sampler logic + pyarrow), low-dim and with the camera. Prints
 usage: pusht_ingest.py --dpdata PATH [--zarr PATH] [--repeat N]
 """
 import argparse
+import hashlib
 import io
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -115,6 +117,52 @@ def python_pipeline(zarr_path, out, images):
     return len(indices)
 
 
+def floor_parts(dpdata, zarr_path, ours, work, repeat):
+    """What no ingest of the low-dim job can skip, each part best of `repeat`: starting a process
+    (`dpdata --version`: exec and dynamic linking), reading and decompressing the arrays it maps
+    (zarr + numcodecs, C), and writing the bytes of dpdata's output files, each fsynced and the
+    folder renamed into place, as dpdata writes them. Also the provenance sha256 of every file of
+    the input, which dpdata hashes on a thread of its own beside the rest."""
+
+    def start():
+        subprocess.run([dpdata, "--version"], check=True, stdout=subprocess.DEVNULL)
+
+    def read():
+        group = zarr.open_group(zarr_path, mode="r")
+        return [group["meta"]["episode_ends"][:], group["data"]["keypoint"][:], group["data"]["state"][:], group["data"]["action"][:]]
+
+    files = []
+    for folder, _, names in os.walk(ours):
+        for name in names:
+            path = os.path.join(folder, name)
+            with open(path, "rb") as f:
+                files.append((os.path.relpath(path, ours), f.read()))
+
+    def write():
+        staged, final = f"{work}/floor.partial", f"{work}/floor"
+        shutil.rmtree(final, ignore_errors=True)
+        for rel, data in files:
+            path = os.path.join(staged, rel)
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            with open(path, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+        fd = os.open(staged, os.O_RDONLY)
+        os.fsync(fd)
+        os.close(fd)
+        os.rename(staged, final)
+
+    def hash_input():
+        for folder, _, names in sorted(os.walk(zarr_path)):
+            for name in sorted(names):
+                with open(os.path.join(folder, name), "rb") as f:
+                    hashlib.sha256(f.read()).digest()
+
+    parts = {name: best_of(repeat, job)[0] for name, job in [("start", start), ("read", read), ("write", write), ("hash", hash_input)]}
+    return parts, sum(len(d) for _, d in files)
+
+
 def best_of(repeat, job):
     times = []
     for _ in range(repeat):
@@ -161,10 +209,16 @@ def main():
                 shutil.rmtree(out, ignore_errors=True)
                 return python_pipeline(args.zarr, out, images)
 
-            t_ours, _ = best_of(args.repeat, ours)
+            t_ours, out = best_of(args.repeat, ours)
             t_py, windows = best_of(args.repeat, theirs)
             assert windows == 24208, windows
-            print(f"{label:<28}{t_ours:>10.2f}{t_py:>10.2f}{t_py / t_ours:>7.1f}x{max(peaks):>15.0f} MB")
+            print(f"{label:<28}{t_ours:>10.3f}{t_py:>10.3f}{t_py / t_ours:>7.1f}x{max(peaks):>15.0f} MB")
+            if not images:
+                parts, size = floor_parts(args.dpdata, args.zarr, out, work, max(args.repeat, 5))
+                floor = parts["start"] + parts["read"] + parts["write"]
+                print(f"  floor {floor:.3f} s: start a process {parts['start']:.3f} s, read and decompress the arrays "
+                      f"{parts['read']:.3f} s, write dpdata's {size / 1e6:.1f} MB of output with fsync {parts['write']:.3f} s; "
+                      f"dpdata / floor {t_ours / floor:.2f}x (besides: the input's sha256, {parts['hash']:.3f} s on one core)")
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -140,9 +140,10 @@ impl Manifest {
 }
 
 /// Size and sha256 of a file, or of a folder's files (sorted relative paths, each path and content hashed).
-/// Files are read through a fixed buffer, so memory does not grow with them.
+/// Files are read through one fixed buffer, so memory does not grow with them.
 pub fn fingerprint(path: &Path) -> Result<(u64, String)> {
     let mut hasher = Sha256::new();
+    let mut buffer = vec![0u8; 1 << 20];
     let mut size = 0u64;
     if path.is_dir() {
         let mut files = Vec::new();
@@ -169,7 +170,8 @@ pub fn fingerprint(path: &Path) -> Result<(u64, String)> {
             hasher.update(relative.as_bytes());
             hasher.update([0]);
             hasher.update(len.to_le_bytes());
-            let read = hash_contents(&mut opened, &mut hasher).map_err(|e| Error::io(&file, e))?;
+            let read = hash_contents(&mut opened, &mut hasher, &mut buffer)
+                .map_err(|e| Error::io(&file, e))?;
             if read != len {
                 return Err(Error::io(
                     &file,
@@ -182,17 +184,21 @@ pub fn fingerprint(path: &Path) -> Result<(u64, String)> {
         }
     } else {
         let mut opened = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-        size = hash_contents(&mut opened, &mut hasher).map_err(|e| Error::io(path, e))?;
+        size =
+            hash_contents(&mut opened, &mut hasher, &mut buffer).map_err(|e| Error::io(path, e))?;
     }
     Ok((size, hex(&hasher.finalize())))
 }
 
-/// Feeds everything `reader` gives to `hasher`, a MiB at a time; returns the byte count.
-fn hash_contents(reader: &mut impl std::io::Read, hasher: &mut Sha256) -> std::io::Result<u64> {
-    let mut buffer = vec![0u8; 1 << 20];
+/// Feeds everything `reader` gives to `hasher`, a `buffer` at a time; returns the byte count.
+fn hash_contents(
+    reader: &mut impl std::io::Read,
+    hasher: &mut Sha256,
+    buffer: &mut [u8],
+) -> std::io::Result<u64> {
     let mut total = 0u64;
     loop {
-        match reader.read(&mut buffer) {
+        match reader.read(buffer) {
             Ok(0) => return Ok(total),
             Ok(n) => {
                 hasher.update(&buffer[..n]);
