@@ -155,7 +155,7 @@ impl ImagePayload {
         let image = match self {
             ImagePayload::Compressed(bytes) => {
                 let frame = decode(bytes, "compressed image").map_err(|e| bad(e.to_string()))?;
-                let pixels = expand(&frame.pixels, frame.channels as usize, false)?;
+                let pixels = expand(frame.pixels, frame.channels as usize, false)?;
                 RgbImage::from_raw(frame.width, frame.height, pixels)
             }
             ImagePayload::Raw {
@@ -186,7 +186,7 @@ impl ImagePayload {
                 for r in 0..*h as usize {
                     packed.extend_from_slice(&data[r * step..r * step + row]);
                 }
-                RgbImage::from_raw(*w, *h, expand(&packed, channels, bgr)?)
+                RgbImage::from_raw(*w, *h, expand(packed, channels, bgr)?)
             }
         }
         .ok_or_else(|| bad("image size does not match its pixels".into()))?;
@@ -198,8 +198,12 @@ impl ImagePayload {
     }
 }
 
-/// `channels`-channel pixels as RGB (gray replicated, alpha dropped, BGR swapped).
-fn expand(pixels: &[u8], channels: usize, bgr: bool) -> Result<Vec<u8>, MessageError> {
+/// `channels`-channel pixels as RGB (gray replicated, alpha dropped, BGR swapped); RGB pixels are
+/// given back as they are, not copied.
+fn expand(pixels: Vec<u8>, channels: usize, bgr: bool) -> Result<Vec<u8>, MessageError> {
+    if channels == 3 && !bgr {
+        return Ok(pixels);
+    }
     let mut out = Vec::with_capacity(pixels.len() / channels.max(1) * 3);
     match channels {
         1 => pixels.iter().for_each(|g| out.extend([*g, *g, *g])),
