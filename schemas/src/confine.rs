@@ -90,12 +90,16 @@ pub fn check_file(root: &Path, path: &Path, key: &str) -> Result<()> {
     if kind.is_file() || kind.is_dir() {
         Ok(())
     } else {
-        Err(refuse(
-            key,
-            path,
-            "not a regular file (a device, FIFO or socket is never read)",
-        ))
+        Err(not_regular(key, path))
     }
+}
+
+fn not_regular(key: &str, path: &Path) -> Error {
+    refuse(
+        key,
+        path,
+        "not a regular file (a device, FIFO or socket is never read)",
+    )
 }
 
 /// Whether a folder between `root` and `path` is a symlink.
@@ -131,9 +135,15 @@ pub fn check_tree(root: &Path, key: &str) -> Result<()> {
         for entry in std::fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))? {
             let entry = entry.map_err(|e| Error::io(&dir, e))?;
             let path = entry.path();
-            check_file(root, &path, key)?;
-            if entry.file_type().map_err(|e| Error::io(&path, e))?.is_dir() {
+            // The folders above were checked on the way down, so only the entry itself: its kind
+            // as the listing gives it (no stat), and a symlink resolved as `check_file` does.
+            let kind = entry.file_type().map_err(|e| Error::io(&path, e))?;
+            if kind.is_symlink() {
+                check_file(root, &path, key)?;
+            } else if kind.is_dir() {
                 stack.push(path);
+            } else if !kind.is_file() {
+                return Err(not_regular(key, &path));
             }
         }
     }

@@ -210,4 +210,13 @@ fn a_zarr_chunk_linked_out_is_refused() {
         &["--config", s(&config)],
         &["`zarr store`", "outside"],
     );
+    // A FIFO in its place is refused by its kind in the listing, never opened.
+    std::fs::remove_file(&chunk).expect("unlink");
+    let made = Command::new("mkfifo").arg(&chunk).status().expect("mkfifo");
+    assert!(made.success());
+    assert_refused(
+        &store,
+        &["--config", s(&config)],
+        &["`zarr store`", "not a regular file"],
+    );
 }
