@@ -577,16 +577,8 @@ mod tests {
     use dpdata_schemas::config::Config;
     use dpdata_tasks::sample_task::SampleTask;
 
-    /// The sample task's state and camera, as `presets/sample.toml` maps them.
-    const CONFIG: &str = r#"
-fps = 10
-[features."observation.state"]
-topic = "/robot/joint_states"
-fields = ["position{x,y}"]
-[features."observation.image"]
-topic = "/camera/image/compressed"
-image = [64, 64]
-"#;
+    /// The sample task's config, whose logs the test writes.
+    const CONFIG: &str = include_str!("../../../presets/sample.toml");
 
     #[test]
     fn a_reread_meets_the_camera_messages_again_and_names_a_file_that_changed() {

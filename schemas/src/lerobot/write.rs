@@ -573,10 +573,9 @@ fn build_rows(
             }
         }
     }
-    let fps = spec.fps as f32;
     let (start, end) = (rows.start as i64, rows.end as i64);
     columns.push(Arc::new(Float32Array::from_iter_values(
-        rows.clone().map(|i| i as f32 / fps),
+        rows.clone().map(|i| timestamp(i, spec.fps)),
     )));
     columns.push(Arc::new(Int64Array::from_iter_values(start..end)));
     columns.push(Arc::new(Int64Array::from(vec![episode_index as i64; n])));
@@ -588,6 +587,11 @@ fn build_rows(
         .map_err(|e| Error::invalid(&context, e.to_string()))
 }
 
+/// The `timestamp` of frame `i` of an episode, as the data parquet stores it.
+fn timestamp(i: usize, fps: u32) -> f32 {
+    i as f32 / fps as f32
+}
+
 /// The stats of the default columns of an episode of `n` frames at its place in the dataset
 /// (index, task index, first frame).
 fn default_stats(
@@ -595,9 +599,8 @@ fn default_stats(
     n: usize,
     (episode_index, task_index, from): (usize, usize, usize),
 ) -> Vec<FeatureStats> {
-    let fps = fps as f32;
     let defaults: [Vec<f64>; 5] = [
-        (0..n).map(|i| f64::from(i as f32 / fps)).collect(),
+        (0..n).map(|i| f64::from(timestamp(i, fps))).collect(),
         (0..n).map(|i| i as f64).collect(),
         vec![episode_index as f64; n],
         (from..from + n).map(|i| i as f64).collect(),
