@@ -19,7 +19,7 @@ MINILM_SHA256 := 53aa51172d142c89d9012cce15ae4d6cc0ca6895895114379cacb4fab128d9d
 WORDLLAMA_VERSION := 0.4.0.post1
 WORDLLAMA_SHA256 := 64b47a2dc493cb8e85944076601189739852d7b64e0e1eedcb1937a251cd9fd5
 
-.PHONY: venv blas ffmpeg text-encoders torch-venv doctor-venv gnu-time demo screenshot test bench bench-policy bench-occlusion clean
+.PHONY: venv blas turbojpeg ffmpeg text-encoders torch-venv doctor-venv gnu-time demo screenshot test bench bench-policy bench-occlusion clean
 
 $(VENV)/.installed: requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
@@ -34,6 +34,13 @@ venv: $(VENV)/.installed
 blas:
 	@/sbin/ldconfig -p | grep -q 'libopenblas\.so\.0' || apt-get install -y --no-install-recommends libopenblas0-pthread \
 		|| echo "note: OpenBLAS not installed; the trainer uses gemm's kernels"
+
+# libjpeg-turbo's static TurboJPEG library, which dpdata-media links to encode JPEG frames
+# (media/build.rs finds it through pkg-config): Debian's libturbojpeg0-dev when it is missing.
+turbojpeg:
+	@pkg-config --exists libturbojpeg 2> /dev/null && test -f "$$(pkg-config --variable=libdir libturbojpeg)/libturbojpeg.a" \
+		|| apt-get install -y --no-install-recommends libturbojpeg0-dev pkg-config \
+		|| (apt-get update && apt-get install -y --no-install-recommends libturbojpeg0-dev pkg-config)
 
 # FFmpeg's ffmpeg and ffprobe, which read LeRobot video features (media/src/video/): Debian's
 # ffmpeg package (libdav1d, libsvtav1, H.264, HEVC) when they are missing.
@@ -78,7 +85,7 @@ text-encoders: venv
 		place "$${wordllama[@]}"; \
 	fi
 
-demo: venv blas ffmpeg text-encoders
+demo: venv blas turbojpeg ffmpeg text-encoders
 	cargo build --bin dpdata
 	$(BIN) sample-data --out $(DEMO)/logs --overwrite
 	$(BIN) inspect $(DEMO)/logs/episode_000000.mcap
@@ -110,7 +117,7 @@ screenshot: venv
 CLIPPY_DRIVER := $(shell rustup which clippy-driver 2>/dev/null || command -v clippy-driver)
 test: export RUSTC_WORKSPACE_WRAPPER = $(CLIPPY_DRIVER)
 test: export CLIPPY_ARGS = -D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__
-test: venv blas ffmpeg text-encoders
+test: venv blas turbojpeg ffmpeg text-encoders
 	cargo fmt --all -- --check
 	@test -x "$(CLIPPY_DRIVER)" || { echo "clippy-driver not found: rustup component add clippy"; exit 1; }
 	cargo test --workspace --all-targets --features dpdata-train/reference --no-run
@@ -147,7 +154,7 @@ doctor-venv: $(DOCTOR_VENV)/.installed
 gnu-time:
 	@test -x /usr/bin/time || apt-get install -y --no-install-recommends time
 
-bench: venv blas ffmpeg text-encoders torch-venv doctor-venv gnu-time
+bench: venv blas turbojpeg ffmpeg text-encoders torch-venv doctor-venv gnu-time
 	cargo build --release --bin dpdata
 	cargo build --workspace --benches
 	$(PY) bench/train_step.py --ours "$$(ls -t $(CARGO_TARGET_DIR)/debug/deps/train_step-* | grep -v '\.d$$' | head -1)" --torch-python $(TORCH_VENV)/bin/python
@@ -175,7 +182,7 @@ bench: venv blas ffmpeg text-encoders torch-venv doctor-venv gnu-time
 # Push-T policies (about an hour on 2 cores): the recipe (presets/pusht-train.toml) for its 30
 # minutes alone, then dpdata and PyTorch on the same network for the same steps side by side, each
 # rolled out in gym-pusht over 50 seeded resets x 3 sampling seeds (bench/policy.py).
-bench-policy: venv blas torch-venv
+bench-policy: venv blas turbojpeg torch-venv
 	cargo build --release --bin dpdata
 	$(PY) bench/policy.py --dpdata $(CARGO_TARGET_DIR)/release/dpdata --torch-python $(TORCH_VENV)/bin/python
 
@@ -183,7 +190,7 @@ bench-policy: venv blas torch-venv
 # (plain, online random erasing, materialized erased copies): about 45 minutes on 2 cores
 # (bench/occlusion.py). The dev binary trains as fast as the release one (dpdata-train is built at
 # opt-level 3 in both).
-bench-occlusion: venv blas
+bench-occlusion: venv blas turbojpeg
 	cargo build --bin dpdata
 	$(PY) bench/occlusion.py --dpdata $(BIN)
 

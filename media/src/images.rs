@@ -118,7 +118,9 @@ pub fn is_jpeg(bytes: &[u8]) -> bool {
     bytes.starts_with(&[0xFF, 0xD8, 0xFF])
 }
 
-/// Encodes an HWC u8 frame (1 or 3 channels) as a baseline JPEG of `quality` (1-100).
+/// Encodes an HWC u8 frame (1 or 3 channels) as a baseline JPEG of `quality` (1-100), with
+/// libjpeg-turbo's accurate DCT and its chroma subsampled 4:2:0 (as Pillow writes it): the same
+/// bytes on every CPU.
 pub fn encode_jpeg(
     pixels: &[u8],
     width: u32,
@@ -127,27 +129,7 @@ pub fn encode_jpeg(
     quality: u8,
 ) -> Result<Vec<u8>> {
     let context = format!("{width}x{height}x{channels} frame");
-    let color = match channels {
-        1 => jpeg_encoder::ColorType::Luma,
-        3 => jpeg_encoder::ColorType::Rgb,
-        other => {
-            return Err(Error::invalid(
-                context,
-                format!("{other} channels: a JPEG holds 1 or 3"),
-            ))
-        }
-    };
-    let (Ok(w), Ok(h)) = (u16::try_from(width), u16::try_from(height)) else {
-        return Err(Error::invalid(
-            context,
-            "a JPEG is at most 65,535 pixels a side",
-        ));
-    };
-    let mut out = Vec::with_capacity(pixels.len() / 8);
-    jpeg_encoder::Encoder::new(&mut out, quality)
-        .encode(pixels, w, h, color)
-        .map_err(|e| Error::invalid(context, e.to_string()))?;
-    Ok(out)
+    crate::turbojpeg::compress(pixels, (width, height), channels, quality, &context)
 }
 
 /// The `(width, height, channels)` of an 8-bit, non-interlaced gray, RGB or RGBA PNG, read from
@@ -380,14 +362,23 @@ mod tests {
         assert_eq!(dimensions(&jpeg).expect("dimensions"), (16, 8));
         let frame = decode(&jpeg, "test").expect("decode");
         assert_eq!((frame.width, frame.height, frame.channels), (16, 8, 3));
-        let mean = frame
+        // A camera's frame (smooth color, sensor noise) comes back within its quality; the 16x8
+        // gradient changes color every pixel, which 4:2:0 chroma cannot hold.
+        let camera = camera_frame();
+        let decoded = decode(
+            &encode_jpeg(&camera, 640, 480, 3, 95).expect("camera"),
+            "camera",
+        )
+        .expect("decode camera");
+        let mean = decoded
             .pixels
             .iter()
-            .zip(&pixels)
+            .zip(&camera)
             .map(|(a, b)| f64::from(a.abs_diff(*b)))
             .sum::<f64>()
-            / pixels.len() as f64;
+            / camera.len() as f64;
         assert!(mean < 4.0, "mean error {mean}");
+        assert!(mean > 0.0, "lossy");
         let gray = encode_jpeg(&[128u8; 16 * 8], 16, 8, 1, 90).expect("gray");
         assert_eq!(jpeg_shape(&gray), Some((16, 8, 1)));
         assert!(encode_jpeg(&[0u8; 16 * 8 * 4], 16, 8, 4, 90).is_err());

@@ -4,6 +4,7 @@
 
 mod error;
 pub mod images;
+mod turbojpeg;
 pub mod video;
 
 pub use error::{Error, Result};

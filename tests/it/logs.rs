@@ -184,7 +184,8 @@ fn camera_topics_decode_to_the_pixels_written() {
 
 /// `image_format`: `jpeg` stores a JPEG per frame, within JPEG's error of the pixels written and
 /// read by HF `datasets` as images; `source` keeps the JPEG and PNG messages' bytes unchanged and
-/// stores the raw topics as lossless PNG. Both are byte-identical across two ingests.
+/// stores the raw topics as lossless PNG. Both are byte-identical across ingests, whichever SIMD
+/// code libjpeg-turbo runs.
 #[test]
 fn camera_frames_are_stored_as_jpeg_or_as_the_source_stores_them() {
     let Some(python) = python(
@@ -213,12 +214,31 @@ fn camera_frames_are_stored_as_jpeg_or_as_the_source_stores_them() {
             &["check", s(dir.path()), s(&out), format],
         );
         eprintln!("cameras as {format}: {}", checked.trim());
-        let again = dir.path().join("again");
-        ingest_json(&log, Some(&config), &again);
-        assert!(
-            crate::common::tree_bytes(&out) == crate::common::tree_bytes(&again),
-            "{format}: two ingests differ"
-        );
+        // Again, and with libjpeg-turbo held to its portable C and to SSE2: the same bytes on every
+        // CPU (its own switches, read once per process).
+        for simd in [None, Some("JSIMD_FORCENONE"), Some("JSIMD_FORCESSE2")] {
+            let again = dir
+                .path()
+                .join(format!("again-{}", simd.unwrap_or("default")));
+            let mut ingest = std::process::Command::new(env!("CARGO_BIN_EXE_dpdata"));
+            ingest.args([
+                "ingest",
+                s(&log),
+                "--config",
+                s(&config),
+                "--out",
+                s(&again),
+            ]);
+            if let Some(switch) = simd {
+                ingest.env(switch, "1");
+            }
+            let status = ingest.status().expect("run dpdata");
+            assert!(status.success(), "{format} {simd:?}: {status}");
+            assert!(
+                crate::common::tree_bytes(&out) == crate::common::tree_bytes(&again),
+                "{format} {simd:?}: two ingests differ"
+            );
+        }
         let read = json(&run_python(
             &python,
             "check_dataset.py",

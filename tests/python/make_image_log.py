@@ -15,7 +15,9 @@ raw and PNG topics, close to PIL's decode of the same bytes for JPEG, and agains
 
 With FORMAT (`jpeg` or `source`), `write` sets every camera's `image_format` to it, and `check` also
 checks what is stored: `jpeg`, a JPEG per frame whose pixels are within JPEG's error of those written
-(the mean error of each topic is printed); `source`, the JPEG and PNG messages' bytes unchanged and
+(the mean error of each topic is printed), and for the frames whose pixels dpdata has exactly (the
+raw bgr and the PNG topic, at their size) the very bytes Pillow writes for them at quality 95;
+`source`, the JPEG and PNG messages' bytes unchanged and
 the raw topics as lossless PNG.
 """
 import glob
@@ -114,6 +116,14 @@ def write(outdir, image_format=None):
     print(f"cameras.mcap: {FRAMES} frames on 5 camera topics")
 
 
+def pillow_error(pixels):
+    """The mean pixel error of Pillow's JPEG (quality 95) of `pixels`, decoded again."""
+    out = io.BytesIO()
+    Image.fromarray(pixels).save(out, format="JPEG", quality=95)
+    back = np.asarray(Image.open(io.BytesIO(out.getvalue())).convert("RGB")).astype(int)
+    return float(np.abs(back - pixels.astype(int)).mean())
+
+
 def stored(column, frames, fmt):
     """What `fmt` stores, checked cell by cell: each problem as a line."""
     problems = []
@@ -123,6 +133,8 @@ def stored(column, frames, fmt):
             jpeg, png = data[:3] == b"\xff\xd8\xff", data[:8] == b"\x89PNG\r\n\x1a\n"
             if fmt == "jpeg" and not jpeg:
                 problems.append(f"{name} frame {frame}: not a JPEG")
+            elif fmt == "jpeg" and name in ("bgr", "png") and data != encoded(frame, "JPEG"):
+                problems.append(f"{name} frame {frame}: not the bytes Pillow writes for its pixels at quality 95")
             elif fmt == "source" and name in ("jpeg", "png") and data != encoded(frame, name.upper()):
                 problems.append(f"{name} frame {frame}: the message's bytes were not kept")
             elif fmt == "source" and name not in ("jpeg", "png") and not png:
@@ -165,12 +177,14 @@ def check(dataset, fmt=None):
                 want, tolerance = rgb(frame).astype(int), 0
             if fmt == "jpeg":
                 # Stored as JPEG: within its error, judged on the mean (single pixels at the
-                # gradient's sharp wraps move further).
+                # gradient's sharp wraps move further), against the error of Pillow's own JPEG of
+                # the same pixels (4:2:0 chroma loses the gradient's colour wraps).
                 tolerance = 255
                 mean = float(np.abs(got - want).mean()) if got.shape == want.shape else 999.0
                 errors.append(mean)
-                if mean > 3.0:
-                    problems.append(f"{name} frame {frame}: mean pixel error {mean:.2f} > 3 as JPEG")
+                limit = max(3.0, pillow_error(want.astype(np.uint8)) + 0.5)
+                if mean > limit:
+                    problems.append(f"{name} frame {frame}: mean pixel error {mean:.2f} > {limit:.2f} as JPEG")
             error = int(np.abs(got - want).max()) if got.shape == want.shape else 999
             worst[name] = max(worst.get(name, 0), error)
             if error > tolerance:
