@@ -18,7 +18,7 @@ pub mod nn;
 pub mod reference;
 pub mod training;
 
-pub use backend::heap::Allocator;
+pub use backend::heap::{return_freed_memory_soon, Allocator};
 pub use error::{Error, Result, SimulatorError};
 
 pub use eval::policy::{Inference, Policy};
