@@ -17,10 +17,11 @@ setting (10 Hz to 224x224, 30 Hz to 224x224, 10 Hz to 96x96, 10 Hz at full size)
 - the floor: reading, decompressing and CDR-decoding every message, and decoding, resizing and
   encoding the frames the output needs in its format, nothing else, over the same Pool.
 Each prints the wall time, MB/s of input, frames/s of output and the peak RSS (GNU time); dpdata's
-line also the mean size of a stored camera frame.
+line also the mean size of a stored camera frame. With `--repeat N`, every side runs N times in
+rounds and the medians are printed, the wall time's range beside it.
 
 usage: rig.py --dpdata PATH [--sizes 1,4,16] [--long 4] [--seconds 60] [--jobs all|10Hz224,...]
-              [--formats png,jpeg,source] [--png-levels PNG_LEVELS_BENCH]
+              [--formats png,jpeg,source] [--repeat N] [--png-levels PNG_LEVELS_BENCH]
        rig.py --peer single|pool|floor --fps F --size S --format F --out DIR FILE...   (one side)
 """
 import argparse
@@ -219,6 +220,7 @@ def main():
     ap.add_argument("--seconds", type=float, default=60)
     ap.add_argument("--jobs", default="all", help="all, or the names of JOBS to run, comma-separated (10Hz224,30Hz224,10Hz96,10Hzfull)")
     ap.add_argument("--formats", default="png", help="the cameras' image_format values to run, comma-separated (png,jpeg,source)")
+    ap.add_argument("--repeat", type=int, default=1, help="rounds of every side; the medians are printed (with the range)")
     ap.add_argument("--png-levels", help="media's png_levels bench binary: first time PNG's settings on the rig's frames")
     ap.add_argument("--peer", choices=["single", "pool", "floor"])
     ap.add_argument("--format", default="png")
@@ -266,18 +268,26 @@ def main():
                     sides.append(({"single": "python, one process", "pool": "python, Pool", "floor": "floor (read, decode, encode), Pool"}[side],
                                   [sys.executable, os.path.abspath(__file__), "--peer", side, "--fps", str(fps), "--size", str(size or 0),
                                    "--format", fmt, "--out", out, *files]))
-                results = {}
+                walls, peaks, size_note = {name: [] for name, _ in sides}, {name: [] for name, _ in sides}, ""
                 label_of = f"{job} {fmt}"
                 output_frames = count * int(seconds * fps) * len(CAMERAS)
-                for name, command in sides:
-                    shutil.rmtree(out, ignore_errors=True)
-                    wall, peak = timed(command)
-                    results[name] = wall
-                    size_note = ""
-                    if name == "dpdata ingest":
-                        size_note = f"  {frame_kb(out):6.1f} KB a frame"
-                    print(f"  {label_of:17} {name:34} {wall:7.1f} s  {megabytes / wall:6.1f} MB/s  "
-                          f"{output_frames / wall:7.0f} frames/s  peak {peak:7.0f} MB{size_note}", flush=True)
+                # Rounds of every side in turn, so a slow spell of the machine falls on all of them.
+                for _ in range(args.repeat):
+                    for name, command in sides:
+                        shutil.rmtree(out, ignore_errors=True)
+                        wall, peak = timed(command)
+                        walls[name].append(wall)
+                        peaks[name].append(peak)
+                        if name == "dpdata ingest":
+                            size_note = f"  {frame_kb(out):6.1f} KB a frame"
+                results = {name: float(np.median(w)) for name, w in walls.items()}
+                for name, _ in sides:
+                    wall, spread = results[name], ""
+                    if args.repeat > 1:
+                        spread = f" ({min(walls[name]):.1f}-{max(walls[name]):.1f})"
+                    print(f"  {label_of:17} {name:34} {wall:7.1f} s{spread}  {megabytes / wall:6.1f} MB/s  "
+                          f"{output_frames / wall:7.0f} frames/s  peak {np.median(peaks[name]):7.0f} MB"
+                          f"{size_note if name == 'dpdata ingest' else ''}", flush=True)
                 ours = results["dpdata ingest"]
                 print(f"  {label_of:17} python one process / dpdata {results['python, one process'] / ours:.2f}x, "
                       f"Pool / dpdata {results['python, Pool'] / ours:.2f}x, dpdata / floor "
