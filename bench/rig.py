@@ -278,7 +278,7 @@ def main():
                         wall, peak = timed(command)
                         walls[name].append(wall)
                         peaks[name].append(peak)
-                        if name == "dpdata ingest":
+                        if name == "dpdata ingest" and not size_note:
                             size_note = f"  {frame_kb(out):6.1f} KB a frame"
                 results = {name: float(np.median(w)) for name, w in walls.items()}
                 for name, _ in sides:

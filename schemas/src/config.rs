@@ -195,6 +195,13 @@ impl Default for ChunkConfig {
 }
 
 impl Config {
+    /// Whether a feature reads a log's camera topic (frames decoded and encoded by the megabyte).
+    pub fn maps_log_cameras(&self) -> bool {
+        self.features
+            .values()
+            .any(|feature| matches!(feature.source, FeatureSource::Camera { .. }))
+    }
+
     /// Reads and validates a config file.
     pub fn load(path: &Path) -> Result<Config> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;

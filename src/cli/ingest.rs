@@ -79,13 +79,7 @@ pub fn run(args: Args, json: bool) -> anyhow::Result<()> {
     // A log's camera frames are decoded and freed by the megabyte, never reused: return them
     // within 10 ms (a low-dim ingest keeps mimalloc's second: returning sooner cost Push-T's a fifth
     // of its quarter second).
-    let cameras = config.features.values().any(|feature| {
-        matches!(
-            feature.source,
-            dpdata_schemas::feature_config::FeatureSource::Camera { .. }
-        )
-    });
-    if cameras {
+    if config.maps_log_cameras() {
         dpdata_train::return_freed_memory_soon();
     }
     let started = Instant::now();
