@@ -7,6 +7,7 @@
 use sha2::{Digest, Sha256};
 
 use dpdata_media::images::decode;
+use dpdata_media::video::{Decoder, FrameStream};
 use dpdata_schemas::lerobot::LeRobotDataset;
 
 use crate::common::{
@@ -75,8 +76,121 @@ fn inspect_shows_the_video_streams_files_and_episode_ranges() {
         format!("videos/{FRONT}/chunk-000/file-001.mp4")
     );
     assert_eq!(episodes[2]["exists"], true);
+    // H.264 is not decoded in the process: FFmpeg reads it.
+    assert_eq!(video["decoder"], "ffmpeg (codec avc1)");
     let text = crate::common::dpdata_ok(&["inspect", s(&input)]);
     assert!(text.contains("h264 gbrp 6x8 15.000 fps, 2 files"), "{text}");
+    assert!(text.contains("decoded by ffmpeg (codec avc1)"), "{text}");
+}
+
+/// Every frame of `file` from the key frame before `start_s`, by `decoder`: times and pixels.
+fn decode_all(
+    decoder: Decoder,
+    file: &std::path::Path,
+    start_s: f64,
+    size: (u32, u32),
+) -> Vec<(f64, Vec<u8>)> {
+    let mut stream = FrameStream::open_with(decoder, file, start_s, size.0, size.1).expect("open");
+    assert_eq!(stream.decoder(), decoder);
+    let mut frames = Vec::new();
+    while let Some(frame) = stream.next_frame().expect("decode") {
+        frames.push(frame);
+    }
+    frames
+}
+
+/// libdav1d in the process and `ffmpeg` give `file`'s frames from each of `starts` at the same
+/// times with the same pixels; the number of frames compared.
+fn in_process_equals_ffmpeg(file: &std::path::Path, size: (u32, u32), starts: &[f64]) -> usize {
+    let mut compared = 0;
+    for &start in starts {
+        let ours = decode_all(Decoder::Dav1d, file, start, size);
+        let theirs = decode_all(Decoder::Ffmpeg, file, start, size);
+        // Both begin at a key frame at or before `start`; from `start` on they must agree.
+        let from = |frames: &[(f64, Vec<u8>)]| frames.iter().position(|(t, _)| *t >= start - 1e-9);
+        let (ours, theirs) = (
+            &ours[from(&ours).expect("ours")..],
+            &theirs[from(&theirs).expect("ffmpeg's")..],
+        );
+        assert_eq!(
+            ours.len(),
+            theirs.len(),
+            "{} from {start} s",
+            file.display()
+        );
+        for ((t, pixels), (their_t, their_pixels)) in ours.iter().zip(theirs) {
+            assert_eq!(t, their_t, "{}: frame times", file.display());
+            let (max, sum) = pixels
+                .iter()
+                .zip(their_pixels)
+                .fold((0u8, 0u64), |(m, s), (a, b)| {
+                    (m.max(a.abs_diff(*b)), s + u64::from(a.abs_diff(*b)))
+                });
+            assert_eq!(
+                (max, sum),
+                (0, 0),
+                "{} at {t} s: largest difference {max}, mean {}",
+                file.display(),
+                sum as f64 / pixels.len() as f64
+            );
+        }
+        compared += ours.len();
+    }
+    compared
+}
+
+/// AV1 is decoded in the process by libdav1d with the frames, times and pixels of `ffmpeg`
+/// (whose RGB conversion it reproduces): the real G1 camera (640x480) and PyAV's AV1 with
+/// LeRobot's settings (64x64, two episodes in one file), from the start and after a seek. A
+/// damaged sample is an error naming the file; `DPDATA_VIDEO_DECODER=ffmpeg` turns it off.
+#[test]
+fn av1_decodes_in_process_with_the_frames_of_ffmpeg() {
+    let Some(python) = python("av1_decodes_in_process", &["pyarrow"]) else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let input = make_input(&python, "lerobot-v30-av1", dir.path());
+    let file = input.join(format!("videos/{FRONT}/chunk-000/file-000.mp4"));
+    let compared = in_process_equals_ffmpeg(&file, (64, 64), &[0.0, 23.0 / 15.0]);
+    println!("AV1 64x64: {compared} frames equal");
+    assert!(compared >= 40, "{compared}");
+
+    let report = json(&crate::common::dpdata_ok(&["inspect", s(&input), "--json"]));
+    let decoder = report["videos"][0]["decoder"].as_str().expect("decoder");
+    assert!(decoder.starts_with("libdav1d 1."), "{decoder}");
+    let off = std::process::Command::new(env!("CARGO_BIN_EXE_dpdata"))
+        .args(["inspect", s(&input), "--json"])
+        .env("DPDATA_VIDEO_DECODER", "ffmpeg")
+        .output()
+        .expect("inspect");
+    let report = json(&String::from_utf8_lossy(&off.stdout));
+    assert_eq!(
+        report["videos"][0]["decoder"],
+        "ffmpeg (DPDATA_VIDEO_DECODER=ffmpeg)"
+    );
+
+    // Bytes inside the coded frames overwritten: libdav1d refuses them, naming the file.
+    let damaged = dir.path().join("damaged.mp4");
+    let mut bytes = std::fs::read(&file).expect("video");
+    let middle = bytes.len() / 2;
+    bytes[middle - 200..middle + 200].fill(0x5a);
+    std::fs::write(&damaged, &bytes).expect("write");
+    let mut stream = FrameStream::open_with(Decoder::Dav1d, &damaged, 0.0, 64, 64).expect("open");
+    let error = std::iter::from_fn(|| stream.next_frame().transpose())
+        .find_map(Result::err)
+        .expect("a damaged frame is an error");
+    assert!(
+        error.to_string().contains("damaged.mp4") && error.to_string().contains("libdav1d"),
+        "{error}"
+    );
+
+    if let Some(fixtures) = fixtures("av1_decodes_in_process (G1)") {
+        let camera = fixtures.join("lerobot/g1-v2.1/videos/chunk-000/observation.images.cam_high");
+        let compared =
+            in_process_equals_ffmpeg(&camera.join("episode_000001.mp4"), (640, 480), &[0.0, 5.0]);
+        println!("G1 640x480: {compared} frames equal");
+        assert!(compared >= 393 + 240, "{compared}");
+    }
 }
 
 #[test]

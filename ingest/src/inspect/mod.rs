@@ -176,8 +176,11 @@ fn describe_videos(dataset: &LeRobotDataset) -> Result<Vec<VideoReport>> {
                 format!("none of the files of video feature `{feature}` exists"),
             ));
         };
+        let (first_file, _) = probed[0];
+        let (_, decoder) = dpdata_media::video::decoder_for(first_file, first.width, first.height)?;
         reports.push(VideoReport {
             feature: feature.clone(),
+            decoder,
             codec: first.codec.clone(),
             pix_fmt: first.pix_fmt.clone(),
             width: first.width,

@@ -116,6 +116,9 @@ pub struct DatasetReport {
 pub struct VideoReport {
     /// The feature.
     pub feature: String,
+    /// What decodes the first file: `libdav1d <version>` in the process, or `ffmpeg (why not
+    /// in the process)`.
+    pub decoder: String,
     /// Codec, pixel format, size and frame rate of the first file's stream.
     pub codec: String,
     /// Pixel format.
@@ -166,7 +169,7 @@ impl Display for VideoReport {
         let bytes: u64 = self.files.iter().map(|file| file.bytes).sum();
         writeln!(
             f,
-            "    {}: {} {} {}x{} {:.3} fps, {} files, {:.1} MB",
+            "    {}: {} {} {}x{} {:.3} fps, {} files, {:.1} MB, decoded by {}",
             self.feature,
             self.codec,
             self.pix_fmt,
@@ -174,7 +177,8 @@ impl Display for VideoReport {
             self.height,
             self.fps,
             self.files.len(),
-            bytes as f64 / 1e6
+            bytes as f64 / 1e6,
+            self.decoder
         )?;
         for file in &self.files {
             writeln!(

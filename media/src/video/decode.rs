@@ -1,11 +1,14 @@
-//! Decoding: `ffmpeg` writes RGB frames to a pipe in presentation order, and its `showinfo` filter
-//! logs each frame's time, which pairs with the frame of the same rank.
+//! Decoding to RGB in presentation order: AV1 in the process by libdav1d where it covers the file
+//! ([`super::dav1d`]), otherwise `ffmpeg` writing RGB frames to a pipe while its `showinfo` filter
+//! logs each frame's time, which pairs with the frame of the same rank. Both give the same pixels
+//! and times (the tests compare them).
 
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{ChildStdout, Command, Stdio};
 use std::sync::mpsc::{Receiver, Sender};
 
+use super::dav1d::{Av1Stream, Plan};
 use super::process::{LogTail, Process};
 use super::Tools;
 use crate::{Error, Result};
@@ -18,9 +21,89 @@ struct FrameInfo {
     height: u32,
 }
 
-/// The decoded frames of one video file from a time on, in presentation order, as they come out
-/// of `ffmpeg`. Dropping it stops the process.
-pub struct FrameStream {
+/// Which decoder a [`FrameStream`] reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Decoder {
+    /// libdav1d in the process.
+    Dav1d,
+    /// An `ffmpeg` child process over a pipe.
+    Ffmpeg,
+}
+
+/// The decoder [`FrameStream::open`] picks for `file` at `width` x `height`, described for a
+/// report: `libdav1d <version>`, or `ffmpeg` with why the process does not decode it.
+pub fn decoder_for(file: &Path, width: u32, height: u32) -> Result<(Decoder, String)> {
+    Ok(match Plan::new(file, 0.0, (width, height))? {
+        Ok(plan) => (Decoder::Dav1d, plan.decoder_name()),
+        Err(why) => (Decoder::Ffmpeg, format!("ffmpeg ({})", why.0)),
+    })
+}
+
+/// The decoded frames of one video file from a time on, in presentation order. Dropping it stops
+/// the decoder.
+pub struct FrameStream(Source);
+
+enum Source {
+    Dav1d(Av1Stream),
+    Ffmpeg(Pipe),
+}
+
+impl FrameStream {
+    /// Starts decoding `file`'s first video stream at the key frame at or before `start_s`
+    /// (seconds, the file's own times), as `width` x `height` RGB: in the process when libdav1d
+    /// covers the file, else through `ffmpeg` (`DPDATA_VIDEO_DECODER=ffmpeg` always takes
+    /// `ffmpeg`).
+    pub fn open(file: &Path, start_s: f64, width: u32, height: u32) -> Result<FrameStream> {
+        Ok(FrameStream(
+            match Av1Stream::open(file, start_s, (width, height))? {
+                Ok(stream) => Source::Dav1d(stream),
+                Err(_) => Source::Ffmpeg(Pipe::open(file, start_s, width, height)?),
+            },
+        ))
+    }
+
+    /// [`FrameStream::open`] with the decoder chosen: `Decoder::Dav1d` on a file the process does
+    /// not cover is an error that says why.
+    pub fn open_with(
+        decoder: Decoder,
+        file: &Path,
+        start_s: f64,
+        width: u32,
+        height: u32,
+    ) -> Result<FrameStream> {
+        Ok(FrameStream(match decoder {
+            Decoder::Ffmpeg => Source::Ffmpeg(Pipe::open(file, start_s, width, height)?),
+            Decoder::Dav1d => match Av1Stream::open(file, start_s, (width, height))? {
+                Ok(stream) => Source::Dav1d(stream),
+                Err(why) => {
+                    return Err(Error::format(
+                        file,
+                        format!("libdav1d does not decode it in the process: {}", why.0),
+                    ))
+                }
+            },
+        }))
+    }
+
+    /// The decoder reading the file.
+    pub fn decoder(&self) -> Decoder {
+        match self.0 {
+            Source::Dav1d(_) => Decoder::Dav1d,
+            Source::Ffmpeg(_) => Decoder::Ffmpeg,
+        }
+    }
+
+    /// The next frame: its time (seconds) and RGB pixels; `None` at the end of the stream.
+    pub fn next_frame(&mut self) -> Result<Option<(f64, Vec<u8>)>> {
+        match &mut self.0 {
+            Source::Dav1d(stream) => stream.next_frame(),
+            Source::Ffmpeg(pipe) => pipe.next_frame(),
+        }
+    }
+}
+
+/// The frames as they come out of `ffmpeg`. Dropping it stops the process.
+struct Pipe {
     file: PathBuf,
     process: Process,
     stdout: BufReader<ChildStdout>,
@@ -28,10 +111,8 @@ pub struct FrameStream {
     size: (u32, u32),
 }
 
-impl FrameStream {
-    /// Starts decoding `file`'s first video stream at the key frame at or before `start_s`
-    /// (seconds, the file's own times), as `width` x `height` RGB.
-    pub fn open(file: &Path, start_s: f64, width: u32, height: u32) -> Result<FrameStream> {
+impl Pipe {
+    fn open(file: &Path, start_s: f64, width: u32, height: u32) -> Result<Pipe> {
         let tools = Tools::get(file)?;
         let mut command = decoding(&tools.ffmpeg, file, start_s)?;
         command.args(["-f", "rawvideo", "-pix_fmt", "rgb24", "pipe:1"]);
@@ -47,7 +128,7 @@ impl FrameStream {
                 "ffmpeg started without its output pipe",
             ));
         };
-        Ok(FrameStream {
+        Ok(Pipe {
             file: file.to_path_buf(),
             process,
             stdout: BufReader::with_capacity(1 << 20, stdout),
