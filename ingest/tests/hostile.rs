@@ -395,6 +395,34 @@ fn folder_smoke(
     assert!(tally.refused > 0, "no mutation was refused: {tally:?}");
 }
 
+/// AV1 in MP4 through the in-process decoder: dpdata's own encoder's output (8 frames of 64x64,
+/// FFmpeg's libsvtav1 at LeRobot's settings) decodes whole, and its mutations end in frames or an
+/// error, never a panic or an allocation past the bound.
+#[test]
+fn av1_video_decoder_survives_hostile_files() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("seed.mp4");
+    let side = hostile::AV1_SIDE;
+    let frames: Vec<Vec<u8>> = (0..8u32)
+        .map(|i| {
+            let pixels: Vec<u8> = (0..side * side * 3)
+                .map(|p| ((p * 7 + i * 31) % 251) as u8)
+                .collect();
+            dpdata_media::images::encode_png(&pixels, side, side, 3).expect("png")
+        })
+        .collect();
+    let settings = dpdata_media::video::VideoSettings::default();
+    let mut encoder = dpdata_media::video::StreamEncoder::start(&file, (side, side), 10, &settings)
+        .expect("FFmpeg's encoder (make test installs it)");
+    encoder.push(&frames).expect("encode");
+    encoder.finish().expect("finish");
+    let seed = std::fs::read(&file).expect("read the seed");
+    let outcome = hostile::av1_video(&seed).expect("the seed decodes in the process");
+    assert_eq!((outcome.read, outcome.decoded), (8, 8));
+    let tally = smoke("av1_video", hostile::av1_video, &[seed]);
+    assert!(tally.refused > 0, "no mutation was refused: {tally:?}");
+}
+
 #[test]
 fn lerobot_reader_survives_hostile_files() {
     let template = hostile::lerobot_template();

@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
+use dpdata_media::video::{Decoder, FrameStream};
 use dpdata_schemas::lerobot::LeRobotWriter;
 use dpdata_schemas::{Column, DatasetSpec, Episode, EpisodeOrigin, FeatureSpec};
 use zarrs::array::{data_type, ArrayBuilder, ArraySubset};
@@ -117,6 +118,32 @@ fn scratch_folder(what: &str) -> PathBuf {
         "dpdata-hostile-{what}-{}-{thread}",
         std::process::id()
     ))
+}
+
+/// The width and height of the frames [`av1_video`] decodes (the smoke run's seed is 64x64).
+pub const AV1_SIDE: u32 = 64;
+
+/// An MP4 file through the in-process AV1 decoder (MP4 sample table, libdav1d, RGB conversion) as
+/// [`AV1_SIDE`]-square frames: every frame, or the first error (a file the process does not cover,
+/// a damaged frame).
+pub fn av1_video(data: &[u8]) -> Result<Outcome, String> {
+    let root = scratch_folder("video");
+    std::fs::create_dir_all(&root).map_err(|e| e.to_string())?;
+    let file = root.join("input.mp4");
+    let decoded = std::fs::write(&file, data)
+        .map_err(|e| e.to_string())
+        .and_then(|()| {
+            let mut stream = FrameStream::open_with(Decoder::Dav1d, &file, 0.0, AV1_SIDE, AV1_SIDE)
+                .map_err(|e| e.to_string())?;
+            let mut outcome = Outcome::default();
+            while stream.next_frame().map_err(|e| e.to_string())?.is_some() {
+                outcome.read += 1;
+                outcome.decoded += 1;
+            }
+            Ok(outcome)
+        });
+    let _ = std::fs::remove_dir_all(&root);
+    decoded
 }
 
 /// The LeRobot template: two episodes of five frames (two tasks), a 3-number state, a 2-number action

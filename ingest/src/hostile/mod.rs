@@ -6,7 +6,8 @@
 mod folders;
 
 pub use folders::{
-    config, lerobot, lerobot_check, lerobot_template, zarr, zarr_template, Template,
+    av1_video, config, lerobot, lerobot_check, lerobot_template, zarr, zarr_template, Template,
+    AV1_SIDE,
 };
 
 use std::collections::BTreeMap;
