@@ -201,11 +201,12 @@ pub(super) struct Plan {
 }
 
 impl Plan {
-    /// The plan for `file` from `start_s` at `size`, or why the process cannot decode it.
+    /// The plan for `file` from `start_s` at `size` (`None`: the track's own), or why the process
+    /// cannot decode it.
     pub(super) fn new(
         file: &Path,
         start_s: f64,
-        size: (u32, u32),
+        size: Option<(u32, u32)>,
     ) -> Result<std::result::Result<Plan, Unsupported>> {
         let Some(library) = enabled().then(Library::get).flatten() else {
             return Ok(Err(Unsupported(if enabled() {
@@ -225,6 +226,7 @@ impl Plan {
                 String::from_utf8_lossy(&track.codec)
             ))));
         }
+        let size = size.unwrap_or(track.size);
         if track.size != size || size.0 % 2 == 1 || size.1 % 2 == 1 {
             let (w, h) = track.size;
             return Ok(Err(Unsupported(format!("{w}x{h} frames"))));
@@ -282,17 +284,18 @@ unsafe impl Send for Av1Stream {}
 
 impl Av1Stream {
     /// Starts at the key frame at or before `start_s` in `file`, `size` the frames' expected
-    /// width and height. `Ok(Err(why))` when in-process decoding does not cover the file (no
+    /// width and height (`None`: the track's own). `Ok(Err(why))` when in-process decoding does not cover the file (no
     /// libdav1d, another codec, another layout or colour description): decode it with `ffmpeg`.
     pub(super) fn open(
         file: &Path,
         start_s: f64,
-        size: (u32, u32),
+        size: Option<(u32, u32)>,
     ) -> Result<std::result::Result<Av1Stream, Unsupported>> {
         let plan = match Plan::new(file, start_s, size)? {
             Ok(plan) => plan,
             Err(why) => return Ok(Err(why)),
         };
+        let size = plan.track.size;
         let context = open_decoder(plan.library, file, size)?;
         Ok(Ok(Av1Stream {
             library: plan.library,

@@ -33,7 +33,7 @@ pub enum Decoder {
 /// The decoder [`FrameStream::open`] picks for `file` at `width` x `height`, described for a
 /// report: `libdav1d <version>`, or `ffmpeg` with why the process does not decode it.
 pub fn decoder_for(file: &Path, width: u32, height: u32) -> Result<(Decoder, String)> {
-    Ok(match Plan::new(file, 0.0, (width, height))? {
+    Ok(match Plan::new(file, 0.0, Some((width, height)))? {
         Ok(plan) => (Decoder::Dav1d, plan.decoder_name()),
         Err(why) => (Decoder::Ffmpeg, format!("ffmpeg ({})", why.0)),
     })
@@ -55,7 +55,7 @@ impl FrameStream {
     /// `ffmpeg`).
     pub fn open(file: &Path, start_s: f64, width: u32, height: u32) -> Result<FrameStream> {
         Ok(FrameStream(
-            match Av1Stream::open(file, start_s, (width, height))? {
+            match Av1Stream::open(file, start_s, Some((width, height)))? {
                 Ok(stream) => Source::Dav1d(stream),
                 Err(_) => Source::Ffmpeg(Pipe::open(file, start_s, width, height)?),
             },
@@ -73,7 +73,7 @@ impl FrameStream {
     ) -> Result<FrameStream> {
         Ok(FrameStream(match decoder {
             Decoder::Ffmpeg => Source::Ffmpeg(Pipe::open(file, start_s, width, height)?),
-            Decoder::Dav1d => match Av1Stream::open(file, start_s, (width, height))? {
+            Decoder::Dav1d => match Av1Stream::open(file, start_s, Some((width, height)))? {
                 Ok(stream) => Source::Dav1d(stream),
                 Err(why) => {
                     return Err(Error::format(
@@ -196,9 +196,17 @@ fn decoding(ffmpeg: &Path, file: &Path, start_s: f64) -> Result<Command> {
     Ok(command)
 }
 
-/// The time of every frame of `file`'s first video stream, each decoded once and thrown away (no
-/// pixels leave `ffmpeg`), in presentation order: what checks that every frame decodes need.
+/// The time of every frame of `file`'s first video stream, each decoded once and thrown away, in
+/// presentation order: what checks that every frame decodes need. In the process where libdav1d
+/// covers the file, else by `ffmpeg` (no pixels leave it).
 pub fn frame_times(file: &Path) -> Result<Vec<f64>> {
+    if let Ok(mut stream) = Av1Stream::open(file, 0.0, None)? {
+        let mut times = Vec::new();
+        while let Some((time, _)) = stream.next_frame()? {
+            times.push(time);
+        }
+        return Ok(times);
+    }
     let tools = Tools::get(file)?;
     let mut command = decoding(&tools.ffmpeg, file, 0.0)?;
     command.args(["-f", "null", "-"]);
